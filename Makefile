@@ -1,0 +1,40 @@
+# Two commands do all the set-up on a fresh machine with only Python 3:
+#   make demo   -> creates .venv if missing, flies the stadium mission against the mock
+#   make test   -> creates .venv if missing, runs ruff, mypy and the test suite
+PY ?= python3
+VENV := .venv
+BIN := $(VENV)/bin
+STAMP := $(VENV)/.installed
+
+.PHONY: venv demo test lint typecheck pytest bench replicate clean
+
+$(STAMP): pyproject.toml
+	test -x $(BIN)/python || $(PY) -m venv $(VENV)
+	$(BIN)/python -m pip install --quiet --upgrade pip
+	$(BIN)/python -m pip install --quiet -e '.[test]'
+	touch $(STAMP)
+
+venv: $(STAMP)
+
+demo: $(STAMP)
+	$(BIN)/python -m ibsmc_offboard.demo --out out/demo
+
+replicate: $(STAMP)
+	$(BIN)/ibsmc-replicate --out out/replicate
+
+lint: $(STAMP)
+	$(BIN)/ruff check ibsmc_offboard sitl_mock tests bench
+
+typecheck: $(STAMP)
+	$(BIN)/mypy ibsmc_offboard sitl_mock
+
+pytest: $(STAMP)
+	$(BIN)/python -m pytest -q tests
+
+test: lint typecheck pytest
+
+bench: $(STAMP)
+	$(BIN)/python -m bench
+
+clean:
+	rm -rf $(VENV) out .pytest_cache .mypy_cache .ruff_cache

@@ -1,0 +1,241 @@
+"""Frozen parameter sets (airframe, IB-SMC gains) loaded from self-describing YAML.
+
+One dataclass per parameter set (STYLE 6), validated on construction; the loaders reject
+unknown keys and impossible values with an error that names the file, line and key.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Literal
+
+from .errors import ConfigError
+from .yamlio import Document, get_number, get_vector, load_document, reject_unknown
+
+CONFIG_DIR = Path(__file__).resolve().parent.parent / "configs"
+
+Vec3 = tuple[float, float, float]
+Geometry = Literal["plus", "x"]
+SatMode = Literal["axis", "norm"]
+
+
+@dataclass(frozen=True)
+class Airframe:
+    """The quadrotor's physical parameters (SPEC 2; paper Table 1), SI units."""
+
+    name: str
+    geometry: Geometry
+    mass_kg: float
+    arm_length_m: float
+    inertia_kg_m2: Vec3
+    gravity_m_s2: float
+    thrust_coeff_n_s2: float          # kt, eq 4
+    drag_coeff_n_m_s2: float          # kd, eq 4
+    rotor_speed_min_rad_s: float
+    rotor_speed_max_rad_s: float
+    translational_drag_n_s_m: Vec3 = (0.0, 0.0, 0.0)   # k1..k3, eq 10
+    rotational_drag_n_m_s: Vec3 = (0.0, 0.0, 0.0)      # k4..k6, eq 18
+    rotor_inertia_kg_m2: float = 0.0                   # Ir, eq 17
+    motor_time_constant_s: float = 0.0                 # first-order rotor lag (mock only)
+
+    def __post_init__(self) -> None:
+        if self.geometry not in ("plus", "x"):
+            raise ValueError(f"geometry must be 'plus' or 'x', got {self.geometry!r}")
+        positive = {"mass_kg": self.mass_kg, "arm_length_m": self.arm_length_m,
+                    "gravity_m_s2": self.gravity_m_s2,
+                    "thrust_coeff_n_s2": self.thrust_coeff_n_s2,
+                    "drag_coeff_n_m_s2": self.drag_coeff_n_m_s2,
+                    "rotor_speed_max_rad_s": self.rotor_speed_max_rad_s}
+        for name, value in positive.items():
+            if not (math.isfinite(value) and value > 0):
+                raise ValueError(f"{name} must be > 0, got {value}")
+        if any(not (math.isfinite(i) and i > 0) for i in self.inertia_kg_m2):
+            raise ValueError("inertia_kg_m2 must hold three values > 0")
+        if not 0 <= self.rotor_speed_min_rad_s < self.rotor_speed_max_rad_s:
+            raise ValueError("rotor_speed_min_rad_s must be >= 0 and below the maximum")
+        if self.thrust_to_weight <= 1.0:
+            raise ValueError(f"rotor_speed_max_rad_s gives thrust-to-weight "
+                             f"{self.thrust_to_weight:.2f}: the vehicle cannot hover")
+
+    @property
+    def weight_n(self) -> float:
+        return self.mass_kg * self.gravity_m_s2
+
+    @property
+    def max_thrust_n(self) -> float:
+        return 4.0 * self.thrust_coeff_n_s2 * self.rotor_speed_max_rad_s**2
+
+    @property
+    def thrust_to_weight(self) -> float:
+        return self.max_thrust_n / self.weight_n
+
+    @property
+    def hover_rotor_speed_rad_s(self) -> float:
+        return math.sqrt(self.weight_n / (4.0 * self.thrust_coeff_n_s2))
+
+    @property
+    def hover_thrust_norm(self) -> float:
+        """Collective thrust at hover as a fraction of the maximum (PX4's MPC_THR_HOVER)."""
+        return self.weight_n / self.max_thrust_n
+
+
+@dataclass(frozen=True)
+class LoopGains:
+    """Diagonal IB-SMC gains of one loop (SPEC 4-5; paper Table 2)."""
+
+    A: Vec3        # backstepping gain A1 / A2
+    J: Vec3        # integral gain J1 / J2
+    Q: Vec3        # sliding reaching gain Q1 / Q2
+    eps: Vec3      # switching gain eps1 / eps2
+    delta: float   # boundary-layer width Delta of sat (eq 41)
+    sat_mode: SatMode = "axis"
+    textbook_cross_term: bool = False   # add +e3 to alpha (SPEC 4 note); off as printed
+
+    def __post_init__(self) -> None:
+        for name in ("A", "J", "Q", "eps"):
+            values = getattr(self, name)
+            if len(values) != 3 or any(not (math.isfinite(v) and v >= 0) for v in values):
+                raise ValueError(f"{name} must hold three values >= 0")
+        if not (math.isfinite(self.delta) and self.delta > 0):
+            raise ValueError("delta must be > 0")
+        if self.sat_mode not in ("axis", "norm"):
+            raise ValueError("sat_mode must be 'axis' or 'norm'")
+
+
+@dataclass(frozen=True)
+class Gains:
+    """Both loops' gains: translational (position, eq 52) and rotational (attitude, eq 40)."""
+
+    name: str
+    translational: LoopGains
+    rotational: LoopGains
+    notes: dict[str, str] = field(default_factory=dict)
+
+
+_AIRFRAME_KEYS = {
+    "type", "version", "name", "geometry", "mass_kg", "arm_length_m", "inertia_kg_m2",
+    "gravity_m_s2", "thrust_coeff_n_s2", "drag_coeff_n_m_s2", "rotor_speed_min_rad_s",
+    "rotor_speed_max_rad_s", "thrust_to_weight", "translational_drag_n_s_m",
+    "rotational_drag_n_m_s", "rotor_inertia_kg_m2", "motor_time_constant_s",
+}
+
+
+def airframe_from_document(doc: Document) -> Airframe:
+    d = doc.data
+    reject_unknown(doc, d, _AIRFRAME_KEYS)
+    geometry = d.get("geometry", "plus")
+    if geometry not in ("plus", "x"):
+        raise doc.error(("geometry",), f"must be 'plus' or 'x', got {geometry!r}")
+    mass = get_number(doc, d, "mass_kg", minimum=0, strict_min=True)
+    g = get_number(doc, d, "gravity_m_s2", minimum=0, strict_min=True)
+    kt = get_number(doc, d, "thrust_coeff_n_s2", minimum=0, strict_min=True)
+    if "rotor_speed_max_rad_s" in d and "thrust_to_weight" in d:
+        raise doc.error(("thrust_to_weight",),
+                        "give rotor_speed_max_rad_s or thrust_to_weight, not both")
+    if "rotor_speed_max_rad_s" in d:
+        omax = get_number(doc, d, "rotor_speed_max_rad_s", minimum=0, strict_min=True)
+    else:
+        tw = get_number(doc, d, "thrust_to_weight", default=2.0, minimum=1.0, strict_min=True)
+        omax = math.sqrt(tw * mass * g / (4.0 * kt))
+    omin = get_number(doc, d, "rotor_speed_min_rad_s", default=0.0, minimum=0)
+    if omin >= omax:
+        raise doc.error(("rotor_speed_min_rad_s",), "must be below the maximum rotor speed")
+    if 4 * kt * omax**2 <= mass * g:
+        raise doc.error(("rotor_speed_max_rad_s",), "thrust-to-weight <= 1: cannot hover")
+    name = d.get("name", Path(doc.path).stem)
+    if not isinstance(name, str):
+        raise doc.error(("name",), "must be a string")
+    return Airframe(
+        name=name,
+        geometry=geometry,
+        mass_kg=mass,
+        arm_length_m=get_number(doc, d, "arm_length_m", minimum=0, strict_min=True),
+        inertia_kg_m2=_vec3(get_vector(doc, d, "inertia_kg_m2", minimum=0, strict_min=True,
+                                       scalar_ok=False)),
+        gravity_m_s2=g,
+        thrust_coeff_n_s2=kt,
+        drag_coeff_n_m_s2=get_number(doc, d, "drag_coeff_n_m_s2", minimum=0, strict_min=True),
+        rotor_speed_min_rad_s=omin,
+        rotor_speed_max_rad_s=omax,
+        translational_drag_n_s_m=_vec3(get_vector(doc, d, "translational_drag_n_s_m",
+                                                  default=(0, 0, 0), minimum=0)),
+        rotational_drag_n_m_s=_vec3(get_vector(doc, d, "rotational_drag_n_m_s",
+                                               default=(0, 0, 0), minimum=0)),
+        rotor_inertia_kg_m2=get_number(doc, d, "rotor_inertia_kg_m2", default=0.0, minimum=0),
+        motor_time_constant_s=get_number(doc, d, "motor_time_constant_s", default=0.0,
+                                         minimum=0, maximum=1.0),
+    )
+
+
+_LOOP_KEYS = {"A", "J", "Q", "eps", "delta", "sat_mode", "textbook_cross_term"}
+
+
+def _loop_from(doc: Document, mapping: Any, key: str) -> LoopGains:
+    if not isinstance(mapping, dict):
+        raise doc.error((key,), "must be a mapping of gains (A, J, Q, eps, delta)")
+    reject_unknown(doc, mapping, _LOOP_KEYS, (key,))
+    sat_mode = mapping.get("sat_mode", "axis")
+    if sat_mode not in ("axis", "norm"):
+        raise doc.error((key, "sat_mode"), f"must be 'axis' or 'norm', got {sat_mode!r}")
+    cross = mapping.get("textbook_cross_term", False)
+    if not isinstance(cross, bool):
+        raise doc.error((key, "textbook_cross_term"), "must be true or false")
+    return LoopGains(
+        A=_vec3(get_vector(doc, mapping, "A", (key,), minimum=0, strict_min=True)),
+        J=_vec3(get_vector(doc, mapping, "J", (key,), minimum=0)),
+        Q=_vec3(get_vector(doc, mapping, "Q", (key,), minimum=0)),
+        eps=_vec3(get_vector(doc, mapping, "eps", (key,), minimum=0)),
+        delta=get_number(doc, mapping, "delta", (key,), minimum=0, strict_min=True),
+        sat_mode=sat_mode,
+        textbook_cross_term=cross,
+    )
+
+
+def gains_from_document(doc: Document) -> Gains:
+    d = doc.data
+    reject_unknown(doc, d, {"type", "version", "name", "translational", "rotational", "notes"})
+    for key in ("translational", "rotational"):
+        if key not in d:
+            raise doc.error((key,), "missing required section")
+    notes = d.get("notes", {}) or {}
+    if not isinstance(notes, dict):
+        raise doc.error(("notes",), "must be a mapping of strings")
+    return Gains(
+        name=str(d.get("name", Path(doc.path).stem)),
+        translational=_loop_from(doc, d["translational"], "translational"),
+        rotational=_loop_from(doc, d["rotational"], "rotational"),
+        notes={str(k): str(v) for k, v in notes.items()},
+    )
+
+
+def _vec3(values: tuple[float, ...]) -> Vec3:
+    return (values[0], values[1], values[2])
+
+
+def _resolve(path: str | Path) -> Path:
+    """A bare name like ``paper`` means ``configs/airframe_paper.yaml`` etc. (see loaders)."""
+    return Path(path)
+
+
+def load_airframe(path: str | Path = CONFIG_DIR / "airframe_paper.yaml") -> Airframe:
+    """Load an ``type: airframe`` YAML file into an :class:`Airframe`."""
+    doc = load_document(_resolve(path), "airframe")
+    try:
+        return airframe_from_document(doc)
+    except ValueError as exc:
+        if isinstance(exc, ConfigError):
+            raise
+        raise ConfigError(str(exc), file=str(path)) from None
+
+
+def load_gains(path: str | Path = CONFIG_DIR / "gains_paper.yaml") -> Gains:
+    """Load an ``type: gains`` YAML file into :class:`Gains`."""
+    doc = load_document(_resolve(path), "gains")
+    try:
+        return gains_from_document(doc)
+    except ValueError as exc:
+        if isinstance(exc, ConfigError):
+            raise
+        raise ConfigError(str(exc), file=str(path)) from None
