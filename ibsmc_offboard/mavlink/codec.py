@@ -1,60 +1,288 @@
 """Sans-I/O MAVLink 2 codec over pymavlink's generated ``common`` dialect (STYLE 2).
 
-Bytes in, messages out; messages in, bytes out. No sockets, no clocks, no ``mavutil``.
-Bad-CRC, truncated and unknown-id frames are dropped and counted, never raised.
+Bytes in, messages out; messages in, bytes out. No sockets, no ``mavutil``.
+Bad-CRC, truncated, garbage and unknown-id frames are dropped and counted, never raised.
 (Owner: the mavlink helper; extend, keep this API.)
+
+Framing is our own, not pymavlink's ``parse_buffer``:
+
+* after a bad CRC (or an unknown id, whose CRC cannot be checked) the parser re-scans from
+  the byte after the bad frame's start marker, so a truncated frame no longer swallows the
+  valid frame behind it (pymavlink loses both, reliability.md 5);
+* ``decode(data, datagram=True)`` drops an incomplete frame at the end of a UDP datagram at
+  once instead of letting it wait for (and eat into) the next datagram;
+* pymavlink's generated ``decode`` is used only for one already-delimited, CRC-checked frame,
+  with no signing key on that parser, so its signature code never runs.
+
+Signing (:mod:`ibsmc_offboard.mavlink.signing`): outgoing frames are signed when a
+:class:`SigningConfig` is given; incoming signed frames are verified *before* any stream
+state changes; with ``require=True`` unsigned (except HEARTBEAT and RADIO_STATUS), badly
+signed, replayed, MAVLink 1 and unknown-id frames are rejected and counted.
 """
 
 from __future__ import annotations
 
 import os
-from dataclasses import dataclass
+from dataclasses import dataclass, fields
+from typing import Any, TypeAlias
 
 os.environ.setdefault("MAVLINK20", "1")
 
 from pymavlink.dialects.v20 import common as mavlink2  # noqa: E402
 
-MAVLinkMessage = mavlink2.MAVLink_message
+from ibsmc_offboard.mavlink.signing import (  # noqa: E402
+    DEFAULT_ALLOW_UNSIGNED,
+    IFLAG_SIGNED,
+    SigningConfig,
+    SigningState,
+    Verdict,
+    generate_signing_key,
+    load_signing_key,
+)
+
+MAVLinkMessage: TypeAlias = mavlink2.MAVLink_message
+
+STX_V1 = 0xFE
+STX_V2 = 0xFD
+HEADER_LEN_V1 = 6
+HEADER_LEN_V2 = 10
+_MAP = mavlink2.mavlink_map
 
 
 @dataclass
 class CodecStats:
+    """Counters. ``bad_data`` is every dropped piece of non-message input (a run of
+    garbage bytes, a bad CRC, bad flags, an undecodable payload, a frame cut off at the end
+    of a datagram); ``bad_crc`` is the subset with a bad checksum."""
+
     received: int = 0
     bad_data: int = 0
     unknown_id: int = 0
     sent: int = 0
+    bad_crc: int = 0
+    garbage_bytes: int = 0
+    truncated: int = 0
+    mavlink1: int = 0             # MAVLink 1 frames seen (accepted unless signing required)
+    signed_ok: int = 0            # correctly signed frames accepted
+    unsigned_accepted: int = 0    # unsigned frames accepted while a key is configured
+    signed_unverified: int = 0    # signed frames accepted with no key configured
+    bad_signature: int = 0
+    replayed: int = 0
+    old_stream: int = 0           # new stream more than 60 s behind our timestamp
+    rejected_unsigned: int = 0
+    rejected_v1: int = 0
+    rejected_unknown: int = 0     # unknown-id frames while signing is required
+    sent_signed: int = 0
+
+    @property
+    def signature_failures(self) -> int:
+        return self.bad_signature + self.replayed + self.old_stream
+
+    @property
+    def rejected(self) -> int:
+        """Frames with a good CRC refused by the signing policy."""
+        return (self.signature_failures + self.rejected_unsigned + self.rejected_v1
+                + self.rejected_unknown)
+
+    def as_dict(self) -> dict[str, int]:
+        return {f.name: getattr(self, f.name) for f in fields(self)}
 
 
 class MavCodec:
-    """One MAVLink endpoint's framing state: our ids and sequence, the parse buffer."""
+    """One MAVLink endpoint's framing state: our ids and sequence, the parse buffer,
+    and (optionally) the signing state.
 
-    def __init__(self, system_id: int, component_id: int) -> None:
+    ``mav`` is pymavlink's ``MAVLink`` object, for the ``*_encode`` constructors only; it is
+    never given the signing key.
+    """
+
+    def __init__(self, system_id: int, component_id: int,
+                 signing: SigningConfig | None = None) -> None:
         self.mav = mavlink2.MAVLink(None, srcSystem=system_id, srcComponent=component_id)
         self.mav.robust_parsing = True
+        # a second parser object for decode(): never holds a key, never sees our seq
+        self._rx = mavlink2.MAVLink(None, srcSystem=system_id, srcComponent=component_id)
+        self._rx.robust_parsing = True
         self.stats = CodecStats()
+        self._buf = bytearray()
+        self.signing: SigningState | None = SigningState(signing) if signing else None
+
+    def __repr__(self) -> str:
+        return (f"<MavCodec {self.mav.srcSystem}/{self.mav.srcComponent} "
+                f"signing={'on' if self.signing else 'off'}>")
+
+    @property
+    def system_id(self) -> int:
+        return int(self.mav.srcSystem)
+
+    @property
+    def component_id(self) -> int:
+        return int(self.mav.srcComponent)
+
+    # ---------------------------------------------------------------------- encoding
 
     def encode(self, msg: MAVLinkMessage) -> bytes:
-        """Pack ``msg`` with our system/component ids and the next sequence number."""
+        """Pack ``msg`` with our system/component ids and the next sequence number
+        (signed when signing is configured with ``sign_outgoing``)."""
         data: bytes = msg.pack(self.mav)
         self.mav.seq = (self.mav.seq + 1) % 256
+        if self.signing is not None and self.signing.config.sign_outgoing:
+            data = self.signing.sign(data, msg.crc_extra)
+            self.stats.sent_signed += 1
         self.stats.sent += 1
         return data
 
-    def decode(self, data: bytes) -> list[MAVLinkMessage]:
-        """Every good message in ``data`` (partial frames are kept for the next call)."""
+    def encode_message(self, name: str, **fields: Any) -> bytes:
+        """``encode_message("HEARTBEAT", type=6, autopilot=8, ...)`` (fields by name)."""
+        ctor = getattr(self.mav, f"{name.lower()}_encode", None)
+        if ctor is None:
+            raise ValueError(f"unknown MAVLink message {name!r}")
+        return self.encode(ctor(**fields))
+
+    def close(self) -> None:
+        """Persist the signing timestamp (if a store is configured)."""
+        if self.signing is not None:
+            self.signing.close()
+
+    # ---------------------------------------------------------------------- decoding
+
+    def decode(self, data: bytes, *, datagram: bool = False) -> list[MAVLinkMessage]:
+        """Every good message in ``data``; partial frames are kept for the next call
+        (dropped instead when ``datagram`` is set: UDP never splits a frame)."""
+        buf = self._buf
+        buf += data
         out: list[MAVLinkMessage] = []
-        try:
-            msgs = self.mav.parse_buffer(data) or []
-        except mavlink2.MAVError:
-            self.stats.bad_data += 1
-            return out
-        for m in msgs:
-            kind = m.get_type()
-            if kind == "BAD_DATA":
-                self.stats.bad_data += 1
-            elif kind.startswith("UNKNOWN_"):
-                self.stats.unknown_id += 1
+        n = len(buf)
+        i = 0
+        stats = self.stats
+        while i < n:
+            a = buf.find(b"\xfd", i)
+            b = buf.find(b"\xfe", i)
+            j = a if b < 0 else (b if a < 0 else min(a, b))
+            if j < 0:
+                self._garbage(n - i)
+                i = n
+                break
+            if j > i:
+                self._garbage(j - i)
+                i = j
+            if buf[i] == STX_V2:
+                if n - i < 3:
+                    break  # (datagram mode drops the tail below)
+                flags = buf[i + 2]
+                if flags & ~IFLAG_SIGNED:
+                    stats.bad_data += 1     # unknown incompat flag: not a frame we may parse
+                    i += 1
+                    continue
+                flen = HEADER_LEN_V2 + buf[i + 1] + 2 + (13 if flags & IFLAG_SIGNED else 0)
             else:
-                self.stats.received += 1
-                out.append(m)
+                if n - i < 2:
+                    break
+                flen = HEADER_LEN_V1 + buf[i + 1] + 2
+            if n - i < flen:
+                if not datagram:
+                    break  # wait for the rest of the frame
+                # UDP never splits a frame: this start marker was not one; scan on
+                stats.truncated += 1
+                stats.bad_data += 1
+                i += 1
+                continue
+            msg, skip = self._frame(bytes(buf[i:i + flen]))
+            if msg is not None:
+                out.append(msg)
+            i += flen if skip else 1
+        if datagram and i < n:
+            stats.truncated += 1
+            stats.bad_data += 1
+            i = n
+        del buf[:i]
         return out
+
+    def _garbage(self, count: int) -> None:
+        self.stats.bad_data += 1
+        self.stats.garbage_bytes += count
+
+    def _frame(self, frame: bytes) -> tuple[MAVLinkMessage | None, bool]:
+        """Decode one delimited frame: (message or None, whether to skip the whole frame).
+
+        A frame with a good CRC is skipped whole even when refused; a bad CRC or an
+        unknown id (unverifiable) only moves the scan on by one byte.
+        """
+        stats = self.stats
+        v2 = frame[0] == STX_V2
+        if v2:
+            msgid = frame[7] | (frame[8] << 8) | (frame[9] << 16)
+            signed = bool(frame[2] & IFLAG_SIGNED)
+        else:
+            msgid = frame[5]
+            signed = False
+        signing = self.signing
+        if msgid not in _MAP:
+            stats.unknown_id += 1
+            if signing is not None and signing.config.require:
+                stats.rejected_unknown += 1
+            return None, False
+        try:
+            msg = self._rx.decode(bytearray(frame))
+        except mavlink2.MAVError as err:
+            stats.bad_data += 1
+            if "CRC" in str(err):
+                stats.bad_crc += 1
+            return None, False
+        except Exception:  # pymavlink raising something else on hostile input
+            stats.bad_data += 1
+            return None, False
+        if not v2:
+            stats.mavlink1 += 1
+        if signing is None:
+            if signed:
+                stats.signed_unverified += 1
+            stats.received += 1
+            return msg, True
+        config = signing.config
+        if signed:
+            verdict = signing.check(frame, frame[5], frame[6])
+            if verdict != Verdict.ACCEPT_SIGNED:
+                if verdict == Verdict.BAD_SIGNATURE:
+                    stats.bad_signature += 1
+                elif verdict == Verdict.REPLAY:
+                    stats.replayed += 1
+                else:
+                    stats.old_stream += 1
+                return None, True
+            msg._signed = True
+            msg._link_id = frame[-13]
+            stats.signed_ok += 1
+        elif config.require:
+            if not v2:
+                stats.rejected_v1 += 1
+                return None, True
+            if msgid not in config.allow_unsigned_ids:
+                stats.rejected_unsigned += 1
+                return None, True
+            stats.unsigned_accepted += 1
+        else:
+            stats.unsigned_accepted += 1
+        stats.received += 1
+        return msg, True
+
+
+def raw_payload(msg: MAVLinkMessage) -> bytes:
+    """A decoded message's payload bytes as on the wire (MAVLink 1 or 2).
+
+    pymavlink's ``get_payload()`` assumes a 6-byte header and is wrong for MAVLink 2.
+    """
+    buf = bytes(msg.get_msgbuf())
+    header = HEADER_LEN_V2 if buf[:1] == b"\xfd" else HEADER_LEN_V1
+    return buf[header:header + buf[1]]
+
+
+def crc_extra_of(msgid: int) -> int:
+    """CRC_EXTRA of a known message id (KeyError if unknown)."""
+    return int(_MAP[msgid].crc_extra)
+
+
+__all__ = [
+    "DEFAULT_ALLOW_UNSIGNED", "CodecStats", "MAVLinkMessage", "MavCodec", "SigningConfig",
+    "crc_extra_of", "generate_signing_key", "load_signing_key", "mavlink2", "raw_payload",
+]

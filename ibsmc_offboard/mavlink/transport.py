@@ -1,0 +1,964 @@
+"""Asyncio byte transports for MAVLink: UDP, TCP, serial and pty (STYLE 2, 9).
+
+Bytes only: framing and parsing belong to :mod:`ibsmc_offboard.mavlink.codec`, which keeps
+partial frames, so a stream link may hand over any split of the byte stream.
+
+URLs are written as MAVSDK writes them (:func:`parse_url`)::
+
+    udp://:14540              listen on every interface, reply to the peer last heard
+    udp://127.0.0.1:14540     listen on that address only (udpin:// is a synonym)
+    udpout://host:port        send to host:port from an ephemeral port, receive its replies
+    tcp://host:port           TCP client
+    tcpserver://:port         TCP server, one client at a time (the newest wins)
+    serial:///dev/ttyACM0:57600   serial port (pyserial-asyncio); a pty path works too
+
+Rules every link keeps:
+
+* ``send(data)`` never blocks and never raises for a lost peer: when the peer is not known
+  yet, the link is closed or the outgoing buffer is over its limit the data is dropped and
+  counted in ``stats.drops_out``. A control loop can call it at any rate.
+* ``await recv()`` returns the next chunk (one datagram for UDP, one read for streams) and
+  raises :class:`~ibsmc_offboard.errors.LinkError` once the link is closed (by us or by the
+  peer) and everything already received has been returned.
+* Nothing is awaited in ``__init__``: construct, then ``await link.open()`` or use
+  ``async with link``; :func:`open_link` does both for a URL.
+
+For the mock autopilot there are server-side endpoints that behave like PX4 SITL:
+:class:`UdpPeerEndpoint` (bind a port, send to a default remote until the first datagram
+arrives, then to that peer; px4_facts 4.1), :class:`TcpServerEndpoint` and
+:func:`open_pty_pair` + :class:`PtyMasterLink` (a serial-like link over a pseudo-terminal).
+"""
+
+from __future__ import annotations
+
+import asyncio
+import contextlib
+import errno
+import ipaddress
+import logging
+import os
+import re
+import socket
+import termios
+import tty
+from collections import deque
+from dataclasses import dataclass
+from types import TracebackType
+from typing import Any, Literal, NamedTuple, Protocol, cast, runtime_checkable
+
+from ibsmc_offboard.errors import LinkError, UsageError
+
+log = logging.getLogger(__name__)
+
+Scheme = Literal["udp", "udpout", "tcp", "tcpserver", "serial"]
+Address = tuple[str, int]
+
+DEFAULT_BAUD = 57600  # MAVSDK's default and SiK radios' default
+MIN_BAUD = 50
+MAX_BAUD = 4_000_000
+#: Outgoing bytes a link may hold before send() starts dropping (about 0.1 s at 4 Mbit/s).
+DEFAULT_SEND_LIMIT = 64 * 1024
+#: Received bytes held for recv() before datagrams are dropped / stream reading pauses.
+DEFAULT_RECV_LIMIT = 1024 * 1024
+#: PX4 waits this long before adopting a non-localhost partner (MavlinkReceiver::run).
+PX4_PARTNER_DELAY_S = 3.0
+
+
+# --------------------------------------------------------------------------- URLs
+
+
+@dataclass(frozen=True)
+class Endpoint:
+    """A parsed link URL. ``host`` "" means every interface (listening schemes only).
+
+    ``port`` 0 on a listening scheme (``udp``, ``tcpserver``) asks the OS for an ephemeral
+    port (tests use it; read the bound port from ``Link.local_address``).
+    """
+
+    scheme: Scheme
+    host: str = ""
+    port: int = 0
+    device: str = ""
+    baud: int = 0
+    url: str = ""
+
+    @property
+    def listening(self) -> bool:
+        return self.scheme in ("udp", "tcpserver")
+
+    def __str__(self) -> str:
+        return self.url or self.scheme
+
+
+_SCHEMES: dict[str, Scheme] = {
+    "udp": "udp",
+    "udpin": "udp",
+    "udpout": "udpout",
+    "tcp": "tcp",
+    "tcpout": "tcp",
+    "tcpserver": "tcpserver",
+    "tcpin": "tcpserver",
+    "serial": "serial",
+}
+
+_HOST_RE = re.compile(r"^[A-Za-z0-9]([A-Za-z0-9\-.]*[A-Za-z0-9])?$")
+
+
+def _bad(url: str, what: str) -> UsageError:
+    return UsageError(f"bad link URL {url!r}: {what}")
+
+
+def _parse_port(url: str, text: str, *, allow_zero: bool) -> int:
+    if not text.isdigit():
+        return _raise(_bad(url, f"port {text!r} is not a number"))
+    port = int(text)
+    low = 0 if allow_zero else 1
+    if not low <= port <= 65535:
+        return _raise(_bad(url, f"port {port} is outside {low}..65535"))
+    return port
+
+
+def _raise(err: Exception) -> Any:
+    raise err
+
+
+def _parse_host(url: str, text: str, *, listening: bool) -> str:
+    if text.startswith("[") and text.endswith("]"):
+        text = text[1:-1]
+        try:
+            ipaddress.IPv6Address(text)
+        except ValueError:
+            _raise(_bad(url, f"{text!r} is not an IPv6 address"))
+        return text
+    if text == "":
+        if listening:
+            return ""
+        _raise(_bad(url, "a host is required (e.g. 127.0.0.1)"))
+    if listening:
+        # a local address to bind: an IP literal (or localhost), never a name to resolve
+        if text == "localhost":
+            return "127.0.0.1"
+        try:
+            ipaddress.ip_address(text)
+        except ValueError:
+            _raise(_bad(url, f"{text!r} is not an IP address to listen on"))
+        return text
+    try:
+        ipaddress.ip_address(text)
+        return text
+    except ValueError:
+        pass
+    if not _HOST_RE.match(text):
+        _raise(_bad(url, f"{text!r} is not a host name or IP address"))
+    return text
+
+
+def parse_url(url: str) -> Endpoint:
+    """Parse a MAVSDK-style link URL; :class:`UsageError` (one line naming the URL) if bad."""
+    if not isinstance(url, str) or not url.strip():
+        raise UsageError(f"bad link URL {url!r}: empty")
+    url = url.strip()
+    if "://" not in url:
+        raise _bad(url, "expected scheme://..., one of udp, udpout, tcp, tcpserver, serial")
+    raw_scheme, rest = url.split("://", 1)
+    scheme = _SCHEMES.get(raw_scheme.lower())
+    if scheme is None:
+        raise _bad(
+            url,
+            f"unknown scheme {raw_scheme!r} (use udp, udpin, udpout, tcp, tcpserver, serial)",
+        )
+    if scheme == "serial":
+        return _parse_serial(url, rest)
+    if "/" in rest or "?" in rest:
+        raise _bad(url, "expected host:port with nothing after it")
+    if ":" not in rest:
+        raise _bad(url, "missing :port")
+    host_text, port_text = rest.rsplit(":", 1)
+    listening = scheme in ("udp", "tcpserver")
+    port = _parse_port(url, port_text, allow_zero=listening)
+    host = _parse_host(url, host_text, listening=listening)
+    if host in ("0.0.0.0", "::"):
+        host = ""
+    return Endpoint(scheme=scheme, host=host, port=port, url=url)
+
+
+def _parse_serial(url: str, rest: str) -> Endpoint:
+    # serial:///dev/ttyACM0:57600 -> rest "/dev/ttyACM0:57600"; serial://COM3:57600 on Windows
+    if not rest:
+        raise _bad(url, "missing device path (e.g. serial:///dev/ttyACM0:57600)")
+    device, baud = rest, DEFAULT_BAUD
+    if ":" in rest:
+        device, baud_text = rest.rsplit(":", 1)
+        if not baud_text.isdigit():
+            raise _bad(url, f"baud {baud_text!r} is not a number")
+        baud = int(baud_text)
+        if not MIN_BAUD <= baud <= MAX_BAUD:
+            raise _bad(url, f"baud {baud} is outside {MIN_BAUD}..{MAX_BAUD}")
+    if not device or device.endswith("/"):
+        raise _bad(url, "missing device path (e.g. serial:///dev/ttyACM0:57600)")
+    if not (device.startswith("/") or re.match(r"^COM\d+$", device, re.IGNORECASE)):
+        raise _bad(url, f"device {device!r} must be an absolute path like /dev/ttyACM0")
+    return Endpoint(scheme="serial", device=device, baud=baud, url=url)
+
+
+# --------------------------------------------------------------------------- links
+
+
+@dataclass
+class LinkStats:
+    """Counters of one link. For streams a "datagram" is one read or one send() call."""
+
+    bytes_in: int = 0
+    bytes_out: int = 0
+    datagrams_in: int = 0
+    datagrams_out: int = 0
+    drops_out: int = 0      # send() calls dropped: peer unknown, closed, or buffer full
+    drops_in: int = 0       # received datagrams dropped: recv() too slow, or not yet accepted
+    foreign_in: int = 0     # datagrams from an address that is not the partner (counted, kept)
+    errors: int = 0         # socket errors reported by the OS (e.g. ICMP port unreachable)
+    peer_changes: int = 0
+
+
+@runtime_checkable
+class Transport(Protocol):
+    """The role every link plays (STYLE 10)."""
+
+    stats: LinkStats
+
+    @property
+    def peer(self) -> Address | str | None: ...
+
+    @property
+    def closed(self) -> bool: ...
+
+    def send(self, data: bytes) -> None: ...
+
+    async def recv(self) -> bytes: ...
+
+    async def close(self) -> None: ...
+
+
+class _Inbox:
+    """Received chunks waiting for recv(); a byte budget, a wake-up future, an end marker."""
+
+    def __init__(self, limit_bytes: int) -> None:
+        self.limit = limit_bytes
+        self._chunks: deque[bytes] = deque()
+        self.size = 0
+        self._waiter: asyncio.Future[None] | None = None
+        self._end: LinkError | None = None
+
+    def full(self) -> bool:
+        return self.size >= self.limit
+
+    def put(self, data: bytes) -> None:
+        self._chunks.append(data)
+        self.size += len(data)
+        self._wake()
+
+    def end(self, err: LinkError) -> None:
+        if self._end is None:
+            self._end = err
+        self._wake()
+
+    def discard(self) -> None:
+        self._chunks.clear()
+        self.size = 0
+
+    def _wake(self) -> None:
+        if self._waiter is not None and not self._waiter.done():
+            self._waiter.set_result(None)
+
+    async def get(self) -> bytes:
+        while not self._chunks:
+            if self._end is not None:
+                raise self._end
+            self._waiter = asyncio.get_running_loop().create_future()
+            try:
+                await self._waiter
+            finally:
+                self._waiter = None
+        data = self._chunks.popleft()
+        self.size -= len(data)
+        return data
+
+
+class Link:
+    """Base of every link: counters, inbox, context manager. Subclasses do the I/O.
+
+    ``datagram`` is True when each recv() chunk holds whole MAVLink frames (UDP): pass it
+    to ``MavCodec.decode(data, datagram=link.datagram)`` so a cut frame is dropped at once.
+    """
+
+    datagram: bool = False
+
+    def __init__(self, name: str, *, send_limit: int = DEFAULT_SEND_LIMIT,
+                 recv_limit: int = DEFAULT_RECV_LIMIT) -> None:
+        self.name = name
+        self.stats = LinkStats()
+        self.send_limit = send_limit
+        self._inbox = _Inbox(recv_limit)
+        self._opened = False
+        self._closed = False
+
+    # -- role
+    @property
+    def peer(self) -> Address | str | None:
+        """Where send() goes: an (ip, port), a device path, or None while unknown."""
+        return None
+
+    @property
+    def local_address(self) -> Address | str | None:
+        return None
+
+    @property
+    def closed(self) -> bool:
+        return self._closed
+
+    def send(self, data: bytes) -> None:
+        if self._closed or not self._opened or not data:
+            self.stats.drops_out += 1
+            return
+        if self._send(bytes(data)):
+            self.stats.datagrams_out += 1
+            self.stats.bytes_out += len(data)
+        else:
+            self.stats.drops_out += 1
+
+    async def recv(self) -> bytes:
+        if self._closed:
+            raise LinkError(f"{self.name}: link is closed")
+        if not self._opened:
+            raise LinkError(f"{self.name}: link is not open")
+        data = await self._inbox.get()
+        self._after_get()
+        return data
+
+    async def open(self) -> Link:
+        if self._closed:
+            raise LinkError(f"{self.name}: link is closed")
+        if not self._opened:
+            await self._open()
+            self._opened = True
+        return self
+
+    async def close(self) -> None:
+        if self._closed:
+            return
+        self._closed = True
+        self._inbox.end(LinkError(f"{self.name}: link is closed"))
+        self._inbox.discard()
+        await self._close()
+
+    async def __aenter__(self) -> Link:
+        return await self.open()
+
+    async def __aexit__(self, exc_type: type[BaseException] | None,
+                        exc: BaseException | None, tb: TracebackType | None) -> None:
+        await self.close()
+
+    def __repr__(self) -> str:
+        state = "closed" if self._closed else ("open" if self._opened else "new")
+        return f"<{type(self).__name__} {self.name} {state} peer={self.peer}>"
+
+    # -- for subclasses
+    def _received(self, data: bytes, *, droppable: bool) -> bool:
+        """Queue received bytes; a datagram is dropped when the inbox is full."""
+        if self._closed:
+            return False
+        if droppable and self._inbox.full():
+            self.stats.drops_in += 1
+            return False
+        self.stats.datagrams_in += 1
+        self.stats.bytes_in += len(data)
+        self._inbox.put(data)
+        return True
+
+    def _lost(self, why: str) -> None:
+        """The peer went away: recv() returns what is queued, then raises LinkError."""
+        self._inbox.end(LinkError(f"{self.name}: {why}"))
+
+    def _after_get(self) -> None:
+        """Hook for stream links to resume reading once the inbox has drained."""
+
+    async def _open(self) -> None:
+        raise NotImplementedError
+
+    def _send(self, data: bytes) -> bool:
+        raise NotImplementedError
+
+    async def _close(self) -> None:
+        raise NotImplementedError
+
+
+# ----------------------------------------------------------------------------- UDP
+
+
+class _DatagramProtocol(asyncio.DatagramProtocol):
+    def __init__(self, link: _UdpLinkBase) -> None:
+        self.link = link
+
+    def datagram_received(self, data: bytes, addr: Any) -> None:
+        self.link._datagram(data, (str(addr[0]), int(addr[1])))
+
+    def error_received(self, exc: Exception) -> None:
+        # e.g. ECONNREFUSED when nobody listens yet: keep the link, count it
+        self.link.stats.errors += 1
+
+    def connection_lost(self, exc: Exception | None) -> None:
+        self.link._lost("socket closed")
+
+
+class _UdpLinkBase(Link):
+    datagram = True
+
+    def __init__(self, name: str, **kw: Any) -> None:
+        super().__init__(name, **kw)
+        self._transport: asyncio.DatagramTransport | None = None
+        self._peer: Address | None = None
+
+    @property
+    def peer(self) -> Address | None:
+        return self._peer
+
+    @property
+    def local_address(self) -> Address | None:
+        if self._transport is None:
+            return None
+        sockname = self._transport.get_extra_info("sockname")
+        return (str(sockname[0]), int(sockname[1])) if sockname else None
+
+    def _datagram(self, data: bytes, addr: Address) -> None:
+        raise NotImplementedError
+
+    def _buffer_ok(self) -> bool:
+        t = self._transport
+        if t is None or t.is_closing():
+            return False
+        size = getattr(t, "get_write_buffer_size", None)  # selector transports have it
+        return size is None or int(size()) < self.send_limit
+
+    async def _close(self) -> None:
+        if self._transport is not None:
+            self._transport.close()
+            # let connection_lost run so the socket is really released
+            await asyncio.sleep(0)
+
+
+def _family_for(host: str) -> int:
+    with contextlib.suppress(ValueError):
+        if ipaddress.ip_address(host).version == 6:
+            return socket.AF_INET6
+    return socket.AF_INET
+
+
+class UdpListenLink(_UdpLinkBase):
+    """``udp://[host]:port``: bind, receive from anyone, reply to the peer last heard."""
+
+    def __init__(self, host: str, port: int, **kw: Any) -> None:
+        super().__init__(f"udp://{host}:{port}", **kw)
+        self.host = host
+        self.port = port
+
+    async def _open(self) -> None:
+        loop = asyncio.get_running_loop()
+        family = _family_for(self.host)
+        bind = self.host or ("::" if family == socket.AF_INET6 else "0.0.0.0")
+        try:
+            transport, _ = await loop.create_datagram_endpoint(
+                lambda: _DatagramProtocol(self), local_addr=(bind, self.port), family=family)
+        except OSError as exc:
+            raise LinkError(f"{self.name}: cannot listen: {exc.strerror or exc}") from exc
+        self._transport = transport
+
+    def _datagram(self, data: bytes, addr: Address) -> None:
+        if self._received(data, droppable=True) and addr != self._peer:
+            if self._peer is not None:
+                self.stats.peer_changes += 1
+            self._peer = addr
+
+    def _send(self, data: bytes) -> bool:
+        if self._peer is None or not self._buffer_ok():
+            return False
+        assert self._transport is not None
+        self._transport.sendto(data, self._peer)
+        return True
+
+
+class UdpOutLink(_UdpLinkBase):
+    """``udpout://host:port``: a connected UDP socket on an ephemeral port.
+
+    The kernel delivers only datagrams from host:port (the peer's replies).
+    """
+
+    def __init__(self, host: str, port: int, **kw: Any) -> None:
+        super().__init__(f"udpout://{host}:{port}", **kw)
+        self.host = host
+        self.port = port
+
+    async def _open(self) -> None:
+        loop = asyncio.get_running_loop()
+        try:
+            infos = await loop.getaddrinfo(self.host, self.port, type=socket.SOCK_DGRAM)
+        except OSError as exc:
+            raise LinkError(f"{self.name}: cannot resolve {self.host!r}: {exc}") from exc
+        infos.sort(key=lambda i: i[0] != socket.AF_INET)  # prefer IPv4, as PX4 is IPv4 only
+        family, _, _, _, sockaddr = infos[0]
+        try:
+            transport, _ = await loop.create_datagram_endpoint(
+                lambda: _DatagramProtocol(self), remote_addr=(str(sockaddr[0]), int(sockaddr[1])),
+                family=family)
+        except OSError as exc:
+            raise LinkError(f"{self.name}: cannot open: {exc.strerror or exc}") from exc
+        self._transport = transport
+        self._peer = (str(sockaddr[0]), int(sockaddr[1]))
+
+    def _datagram(self, data: bytes, addr: Address) -> None:
+        self._received(data, droppable=True)
+
+    def _send(self, data: bytes) -> bool:
+        if not self._buffer_ok():
+            return False
+        assert self._transport is not None
+        self._transport.sendto(data)
+        return True
+
+
+def _is_loopback(host: str) -> bool:
+    try:
+        return ipaddress.ip_address(host).is_loopback
+    except ValueError:
+        return host == "localhost"
+
+
+class UdpPeerEndpoint(_UdpLinkBase):
+    """A PX4 SITL style UDP endpoint, for the mock autopilot.
+
+    Binds ``host:bind_port`` (default 127.0.0.1) and sends to ``default_remote`` until a
+    partner is known. The first datagram received sets the partner at once when the
+    current partner is a loopback address, otherwise only once ``partner_delay_s`` (3 s,
+    PX4 ``MavlinkReceiver::run``) has passed since open; before that, datagrams are dropped
+    (PX4 accepts messages only once the partner is initialised). The partner is then kept
+    for the life of the endpoint; datagrams from other addresses are still received (PX4
+    parses everything on its socket) and counted in ``stats.foreign_in``.
+
+    Example (PX4 instance 0's offboard link): ``UdpPeerEndpoint(14580, ("127.0.0.1", 14540))``.
+    """
+
+    def __init__(self, bind_port: int, default_remote: Address | None = ("127.0.0.1", 14540),
+                 host: str = "127.0.0.1", *, partner_delay_s: float = PX4_PARTNER_DELAY_S,
+                 **kw: Any) -> None:
+        super().__init__(f"udp-peer://{host}:{bind_port}", **kw)
+        if not 0 <= bind_port <= 65535:
+            raise UsageError(f"UdpPeerEndpoint: bind port {bind_port} is outside 0..65535")
+        self.host = host
+        self.bind_port = bind_port
+        self.default_remote = default_remote
+        self.partner_delay_s = partner_delay_s
+        self._peer = default_remote
+        self.partner_initialized = False
+        self._opened_at = 0.0
+
+    async def _open(self) -> None:
+        loop = asyncio.get_running_loop()
+        try:
+            transport, _ = await loop.create_datagram_endpoint(
+                lambda: _DatagramProtocol(self), local_addr=(self.host, self.bind_port),
+                family=_family_for(self.host))
+        except OSError as exc:
+            raise LinkError(f"{self.name}: cannot bind: {exc.strerror or exc}") from exc
+        self._transport = transport
+        self._opened_at = loop.time()
+
+    def _datagram(self, data: bytes, addr: Address) -> None:
+        if not self.partner_initialized:
+            current = self._peer
+            waited = asyncio.get_running_loop().time() - self._opened_at
+            if current is None or _is_loopback(current[0]) or waited > self.partner_delay_s:
+                if addr != current:
+                    self.stats.peer_changes += 1
+                self._peer = addr
+                self.partner_initialized = True
+                log.debug("%s: partner is now %s:%d", self.name, addr[0], addr[1])
+            else:
+                self.stats.drops_in += 1
+                return
+        elif addr != self._peer:
+            self.stats.foreign_in += 1
+        self._received(data, droppable=True)
+
+    def _send(self, data: bytes) -> bool:
+        if self._peer is None or not self._buffer_ok():
+            return False
+        assert self._transport is not None
+        self._transport.sendto(data, self._peer)
+        return True
+
+
+#: The name docs/contracts.md first gave this endpoint.
+UdpServerEndpoint = UdpPeerEndpoint
+
+
+# ------------------------------------------------------------------- streams (TCP, serial)
+
+
+class _StreamProtocol(asyncio.Protocol):
+    def __init__(self, link: _StreamLink) -> None:
+        self.link = link
+        self.transport: asyncio.Transport | None = None
+
+    def connection_made(self, transport: asyncio.BaseTransport) -> None:
+        assert isinstance(transport, asyncio.Transport)
+        self.transport = transport
+        self.link._connected(self)
+
+    def data_received(self, data: bytes) -> None:
+        self.link._stream_data(self, data)
+
+    def eof_received(self) -> bool | None:
+        return None  # close our side too
+
+    def connection_lost(self, exc: Exception | None) -> None:
+        self.link._disconnected(self, exc)
+
+
+class _StreamLink(Link):
+    """Byte-stream link: the inbox never drops; reading pauses while it is full."""
+
+    def __init__(self, name: str, **kw: Any) -> None:
+        super().__init__(name, **kw)
+        self._proto: _StreamProtocol | None = None
+        self._paused = False
+
+    @property
+    def peer(self) -> Address | str | None:
+        if self._proto is None or self._proto.transport is None:
+            return None
+        addr = self._proto.transport.get_extra_info("peername")
+        if isinstance(addr, tuple):
+            return (str(addr[0]), int(addr[1]))
+        return str(addr) if addr else None
+
+    @property
+    def local_address(self) -> Address | str | None:
+        if self._proto is None or self._proto.transport is None:
+            return None
+        addr = self._proto.transport.get_extra_info("sockname")
+        return (str(addr[0]), int(addr[1])) if isinstance(addr, tuple) else None
+
+    def _connected(self, proto: _StreamProtocol) -> None:
+        self._proto = proto
+
+    def _stream_data(self, proto: _StreamProtocol, data: bytes) -> None:
+        if proto is not self._proto:
+            return
+        self._received(data, droppable=False)
+        if self._inbox.full() and not self._paused and proto.transport is not None:
+            proto.transport.pause_reading()
+            self._paused = True
+
+    def _after_get(self) -> None:
+        if self._paused and self._inbox.size < self._inbox.limit // 2:
+            self._paused = False
+            if self._proto is not None and self._proto.transport is not None:
+                self._proto.transport.resume_reading()
+
+    def _disconnected(self, proto: _StreamProtocol, exc: Exception | None) -> None:
+        if proto is self._proto:
+            self._lost(f"connection lost ({exc})" if exc else "closed by peer")
+
+    def _send(self, data: bytes) -> bool:
+        proto = self._proto
+        if proto is None or proto.transport is None or proto.transport.is_closing():
+            return False
+        if proto.transport.get_write_buffer_size() + len(data) > self.send_limit:
+            return False  # drop whole messages only, so the stream keeps its framing
+        proto.transport.write(data)
+        return True
+
+    async def _close(self) -> None:
+        if self._proto is not None and self._proto.transport is not None:
+            self._proto.transport.close()
+            await asyncio.sleep(0)
+
+
+class TcpClientLink(_StreamLink):
+    """``tcp://host:port``: a TCP client."""
+
+    def __init__(self, host: str, port: int, *, connect_timeout_s: float = 5.0,
+                 **kw: Any) -> None:
+        super().__init__(f"tcp://{host}:{port}", **kw)
+        self.host = host
+        self.port = port
+        self.connect_timeout_s = connect_timeout_s
+
+    async def _open(self) -> None:
+        loop = asyncio.get_running_loop()
+        try:
+            transport, _ = await asyncio.wait_for(
+                loop.create_connection(lambda: _StreamProtocol(self), self.host, self.port),
+                self.connect_timeout_s)
+        except (OSError, asyncio.TimeoutError) as exc:
+            why = "timed out" if isinstance(exc, asyncio.TimeoutError) else \
+                (exc.strerror or str(exc))
+            raise LinkError(f"{self.name}: cannot connect: {why}") from exc
+        sock = transport.get_extra_info("socket")
+        if sock is not None:
+            with contextlib.suppress(OSError):
+                sock.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
+
+
+class TcpServerEndpoint(_StreamLink):
+    """``tcpserver://[host]:port``: accept TCP clients, one at a time.
+
+    A new client replaces the current one (its connection is closed): interleaving two
+    byte streams into one would corrupt frames. ``recv()`` does not end when a client
+    leaves; it waits for the next one. ``send()`` drops while no client is connected.
+    """
+
+    def __init__(self, port: int, host: str = "127.0.0.1", **kw: Any) -> None:
+        super().__init__(f"tcpserver://{host}:{port}", **kw)
+        self.host = host
+        self.port = port
+        self._server: asyncio.Server | None = None
+        self.clients_accepted = 0
+
+    @property
+    def local_address(self) -> Address | None:
+        if self._server is None or not self._server.sockets:
+            return None
+        name = self._server.sockets[0].getsockname()
+        return (str(name[0]), int(name[1]))
+
+    async def _open(self) -> None:
+        loop = asyncio.get_running_loop()
+        try:
+            self._server = cast(asyncio.Server, await loop.create_server(
+                lambda: _StreamProtocol(self), self.host or None, self.port,
+                reuse_address=True))
+        except OSError as exc:
+            raise LinkError(f"{self.name}: cannot listen: {exc.strerror or exc}") from exc
+
+    def _connected(self, proto: _StreamProtocol) -> None:
+        old = self._proto
+        self._proto = proto
+        self._paused = False
+        self.clients_accepted += 1
+        self.stats.peer_changes += 1
+        if old is not None and old.transport is not None:
+            old.transport.close()
+        if proto.transport is not None:
+            sock = proto.transport.get_extra_info("socket")
+            if sock is not None:
+                with contextlib.suppress(OSError):
+                    sock.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
+
+    def _disconnected(self, proto: _StreamProtocol, exc: Exception | None) -> None:
+        if proto is self._proto:
+            self._proto = None  # wait for the next client; recv() keeps waiting
+
+    async def _close(self) -> None:
+        await super()._close()
+        if self._server is not None:
+            self._server.close()
+            with contextlib.suppress(Exception):
+                await asyncio.wait_for(self._server.wait_closed(), 1.0)
+
+
+class SerialLink(_StreamLink):
+    """``serial:///dev/ttyX:baud`` via pyserial-asyncio (raw 8N1, no flow control)."""
+
+    def __init__(self, device: str, baud: int = DEFAULT_BAUD, **kw: Any) -> None:
+        super().__init__(f"serial://{device}:{baud}", **kw)
+        self.device = device
+        self.baud = baud
+
+    @property
+    def peer(self) -> str | None:
+        return self.device if self._proto is not None else None
+
+    @property
+    def local_address(self) -> str:
+        return self.device
+
+    async def _open(self) -> None:
+        import serial_asyncio  # local import: serial support is optional at runtime
+
+        loop = asyncio.get_running_loop()
+        try:
+            await serial_asyncio.create_serial_connection(
+                loop, lambda: _StreamProtocol(self), self.device, baudrate=self.baud)
+        except Exception as exc:  # serial.SerialException subclasses IOError, others vary
+            raise LinkError(f"{self.name}: cannot open: {exc}") from exc
+        # connection_made runs via call_soon: wait for it so send() works once open returns
+        for _ in range(100):
+            if self._proto is not None:
+                break
+            await asyncio.sleep(0)
+
+
+# --------------------------------------------------------------------------------- pty
+
+
+class PtyPair(NamedTuple):
+    """A pseudo-terminal: the mock holds ``master_fd``, a client opens ``slave_path``.
+
+    ``keeper_fd`` is a raw-mode descriptor on the slave side that we keep open so that
+    the master neither reads EIO nor spins on HUP while no client has the slave open, and
+    so the raw settings (no echo, no CR/LF translation) persist. Close with
+    :func:`close_pty_pair`.
+    """
+
+    master_fd: int
+    slave_path: str
+    keeper_fd: int
+
+
+def open_pty_pair() -> PtyPair:
+    """Create a raw pty for a serial-like link: ``master_fd, slave_path, _ = open_pty_pair()``."""
+    master_fd, slave_fd = os.openpty()
+    tty.setraw(slave_fd, termios.TCSANOW)
+    attrs = termios.tcgetattr(slave_fd)
+    attrs[3] &= ~(termios.ECHO | termios.ECHONL | termios.ICANON | termios.ISIG | termios.IEXTEN)
+    termios.tcsetattr(slave_fd, termios.TCSANOW, attrs)
+    os.set_blocking(master_fd, False)
+    return PtyPair(master_fd, os.ttyname(slave_fd), slave_fd)
+
+
+def close_pty_pair(pair: PtyPair) -> None:
+    for fd in (pair.keeper_fd, pair.master_fd):
+        with contextlib.suppress(OSError):
+            os.close(fd)
+
+
+class PtyMasterLink(Link):
+    """The master side of a pty as a link (the mock's end of a simulated serial port).
+
+    Non-blocking reads with ``loop.add_reader``; writes that do not fit are buffered up to
+    ``send_limit`` bytes and flushed with ``add_writer``; beyond that send() drops.
+    The link does not own the fd unless ``owns_fd`` is set (then close() closes it).
+    """
+
+    def __init__(self, master_fd: int, name: str = "pty", *, owns_fd: bool = False,
+                 **kw: Any) -> None:
+        super().__init__(name, **kw)
+        self.fd = master_fd
+        self.owns_fd = owns_fd
+        self._out = bytearray()
+        self._loop: asyncio.AbstractEventLoop | None = None
+        self._writing = False
+        self._reading = False
+
+    @property
+    def peer(self) -> str:
+        return self.name
+
+    async def _open(self) -> None:
+        self._loop = asyncio.get_running_loop()
+        os.set_blocking(self.fd, False)
+        self._loop.add_reader(self.fd, self._readable)
+        self._reading = True
+
+    def _readable(self) -> None:
+        try:
+            data = os.read(self.fd, 65536)
+        except BlockingIOError:
+            return
+        except OSError as exc:
+            if exc.errno == errno.EIO:  # no slave open (keeper closed): treat as hang-up
+                self._stop_reading()
+                self._lost("pty hung up")
+                return
+            self.stats.errors += 1
+            self._stop_reading()
+            self._lost(f"pty read failed: {exc.strerror or exc}")
+            return
+        if not data:
+            self._stop_reading()
+            self._lost("pty closed")
+            return
+        self._received(data, droppable=False)
+        if self._inbox.full():
+            self._stop_reading()
+
+    def _stop_reading(self) -> None:
+        if self._reading and self._loop is not None:
+            self._loop.remove_reader(self.fd)
+            self._reading = False
+
+    def _after_get(self) -> None:
+        if not self._reading and not self._closed and self._loop is not None \
+                and self._inbox.size < self._inbox.limit // 2:
+            self._loop.add_reader(self.fd, self._readable)
+            self._reading = True
+
+    def _send(self, data: bytes) -> bool:
+        if len(self._out) + len(data) > self.send_limit:
+            return False
+        if not self._out:
+            try:
+                n = os.write(self.fd, data)
+            except BlockingIOError:
+                n = 0
+            except OSError:
+                self.stats.errors += 1
+                return False
+            data = data[n:]
+        if data:
+            self._out += data
+            if not self._writing and self._loop is not None:
+                self._loop.add_writer(self.fd, self._writable)
+                self._writing = True
+        return True
+
+    def _writable(self) -> None:
+        try:
+            n = os.write(self.fd, self._out)
+        except BlockingIOError:
+            return
+        except OSError:
+            self.stats.errors += 1
+            n = len(self._out)
+        del self._out[:n]
+        if not self._out and self._loop is not None:
+            self._loop.remove_writer(self.fd)
+            self._writing = False
+
+    async def _close(self) -> None:
+        self._stop_reading()
+        if self._writing and self._loop is not None:
+            self._loop.remove_writer(self.fd)
+            self._writing = False
+        if self.owns_fd:
+            with contextlib.suppress(OSError):
+                os.close(self.fd)
+
+
+# ----------------------------------------------------------------------------- factory
+
+
+def link_for(endpoint: Endpoint | str, **kw: Any) -> Link:
+    """The (not yet opened) link for an endpoint or URL."""
+    ep = parse_url(endpoint) if isinstance(endpoint, str) else endpoint
+    if ep.scheme == "udp":
+        return UdpListenLink(ep.host, ep.port, **kw)
+    if ep.scheme == "udpout":
+        return UdpOutLink(ep.host, ep.port, **kw)
+    if ep.scheme == "tcp":
+        return TcpClientLink(ep.host, ep.port, **kw)
+    if ep.scheme == "tcpserver":
+        return TcpServerEndpoint(ep.port, ep.host, **kw)
+    return SerialLink(ep.device, ep.baud, **kw)
+
+
+async def open_link(url: str | Endpoint, **kw: Any) -> Link:
+    """Parse ``url`` and open the link (UsageError for a bad URL, LinkError if it fails)."""
+    return await link_for(url, **kw).open()
+
+
+__all__ = [
+    "DEFAULT_BAUD", "Endpoint", "Link", "LinkStats", "PtyMasterLink", "PtyPair", "SerialLink",
+    "TcpClientLink", "TcpServerEndpoint", "Transport", "UdpListenLink", "UdpOutLink",
+    "UdpPeerEndpoint", "UdpServerEndpoint", "close_pty_pair", "link_for",
+    "open_link", "open_pty_pair", "parse_url",
+]
