@@ -1,0 +1,167 @@
+"""``ibsmc-replicate``: the paper's simulation (section 4.1) offline, with its figures.
+
+A thin argparse layer over ``ibsmc_offboard.replicate.run``. Bad options or config files
+give one line on stderr and exit 2; no traceback.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import sys
+from collections.abc import Sequence
+from typing import Any, NoReturn
+
+from ..errors import IbsmcError, UsageError
+from ..params import CONFIG_DIR, load_airframe, load_gains
+
+
+class _Parser(argparse.ArgumentParser):
+    def error(self, message: str) -> NoReturn:
+        raise UsageError(message)
+
+
+def _on_off(text: str) -> bool:
+    v = text.strip().lower()
+    if v in ("on", "yes", "true", "1"):
+        return True
+    if v in ("off", "no", "false", "0"):
+        return False
+    raise argparse.ArgumentTypeError(f"expected on or off, got {text!r}")
+
+
+def build_parser() -> argparse.ArgumentParser:
+    p = _Parser(prog="ibsmc-replicate",
+                description="Reproduce the simulation of Tsai et al. (Processes 2021, "
+                            "section 4.1): both IB-SMC loops, Tables 1-2, the paper's "
+                            "reference and disturbances, in the paper's z-up frame.")
+    p.add_argument("--airframe", default=str(CONFIG_DIR / "airframe_paper.yaml"),
+                   help="airframe YAML (default: configs/airframe_paper.yaml, Table 1)")
+    p.add_argument("--gains", default=str(CONFIG_DIR / "gains_paper.yaml"),
+                   help="gains YAML (default: configs/gains_paper.yaml, Table 2)")
+    p.add_argument("--seed", type=int, default=0, help="seed of the disturbance noise")
+    p.add_argument("--out", default="out/replicate",
+                   help="directory for summary.json, timeseries.csv and the figures")
+    p.add_argument("--no-figures", action="store_true", help="do not write the PNG figures")
+    p.add_argument("--json", action="store_true",
+                   help="print one JSON object on stdout instead of the table")
+    p.add_argument("--control-rate", type=float, default=1000.0, metavar="HZ",
+                   help="control rate of both loops (default 1000 Hz)")
+    p.add_argument("--physics-substeps", type=int, default=4, metavar="N",
+                   help="RK4 steps per control period (default 4: physics at 4 kHz)")
+    p.add_argument("--duration", type=float, default=10.0, metavar="S",
+                   help="simulated time (default 10 s, the paper's)")
+    p.add_argument("--rotor-limits", type=_on_off, default=False, metavar="on|off",
+                   help="pass T and M through eq 30 and clamp rotor speeds to the "
+                        "airframe's range (default off: ideal actuators)")
+    p.add_argument("--disturbance", type=_on_off, default=True, metavar="on|off",
+                   help="the paper's force and torque disturbances (default on)")
+    p.add_argument("--diff-tau", type=float, default=0.0, metavar="S",
+                   help="time constant of the first-order filter on the attitude-reference "
+                        "differences (default 0: plain backward differences)")
+    p.add_argument("--eta-dot", choices=("body", "euler"), default="body",
+                   help="Euler rates fed to the attitude law: body rates w as the paper "
+                        "(default) or W^-1 w (eq 3)")
+    return p
+
+
+def _fmt(v: Any, unit: str = "") -> str:
+    if v is None:
+        return "n/a"
+    if isinstance(v, float):
+        if not math.isfinite(v):
+            return str(v)
+        return f"{v:.6g}{unit}"
+    return str(v)
+
+
+def format_table(s: dict[str, Any]) -> str:
+    """The summary as a readable table, the paper's figures beside ours."""
+    lines = ["IB-SMC replication of Tsai et al. 2021, section 4.1 (paper z-up frame)", ""]
+    o = s["options"]
+    lines.append(f"options: control {o['control_rate_hz']:g} Hz, physics "
+                 f"{o['physics_rate_hz']:g} Hz RK4, seed {o['seed']}, rotor limits "
+                 f"{'on' if o['rotor_limits'] else 'off'}, disturbance "
+                 f"{'on' if o['disturbance'] else 'off'}, eta_dot {o['eta_dot']}, "
+                 f"differentiator: {o['differentiator']}")
+    lines.append("")
+    lines.append(f"{'quantity':<34}{'x':>13}{'y':>13}{'z':>13}")
+    rows = [("error at 5 s (m), this run", s["error_at_5s_m"]),
+            ("error at 5 s (m), paper", s["paper_error_at_5s_m"]),
+            ("RMS error 0-10 s (m)", s["rms_error_m"]),
+            ("max |error| 0-10 s (m)", s["max_abs_error_m"])]
+    for w, vals in s.get("windows", {}).items():
+        rows.append((f"max |error| {w} (m)", vals["max_abs_error_m"]))
+    for name, vals in rows:
+        lines.append(f"{name:<34}" + "".join(f"{_fmt(vals[a]):>13}" for a in "xyz"))
+    lines.append("")
+    lines.append(f"{'':<34}{'roll':>13}{'pitch':>13}{'yaw':>13}")
+    pk = s["peak_attitude_deg"]
+    lines.append(f"{'peak |attitude| (deg)':<34}"
+                 + "".join(f"{_fmt(pk[a]):>13}" for a in ("roll", "pitch", "yaw")))
+    for w, vals in s.get("windows", {}).items():
+        pw = vals["peak_attitude_deg"]
+        lines.append(f"{'peak |attitude| ' + w + ' (deg)':<34}"
+                     + "".join(f"{_fmt(pw[a]):>13}" for a in ("roll", "pitch", "yaw")))
+    lines.append("")
+    lines.append(f"{'|M| (N m)':<34}{'roll':>22}{'pitch':>22}{'yaw':>22}")
+    for kind in ("commanded", "applied"):
+        tr = s["torque_abs_range_n_m"][kind]
+        for lo, hi, label in (("min", "max", "min..max"), ("p05", "p95", "p5..p95")):
+            lines.append(f"{kind + ' ' + label:<34}"
+                         + "".join(f"{_fmt(tr[a][lo]) + '..' + _fmt(tr[a][hi]):>22}"
+                                   for a in ("roll", "pitch", "yaw")))
+    pr = s["paper_torque_range_n_m"]
+    lines.append(f"{'torque range, paper (N m)':<34}{pr[0]:g}..{pr[1]:g}")
+    th = s["thrust_range_n"]
+    lines.append(f"thrust commanded {_fmt(th['commanded']['min'])} .. "
+                 f"{_fmt(th['commanded']['max'])} N, applied {_fmt(th['applied']['min'])} .. "
+                 f"{_fmt(th['applied']['max'])} N")
+    lines.append("")
+    for note in s["notes"]:
+        lines.append(f"note: {note}")
+    lines.append(f"wall time {s['wall_time_s']:.2f} s, real-time factor "
+                 f"{s['real_time_factor']:.1f}")
+    return "\n".join(lines)
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    try:
+        return _main(argv)
+    except IbsmcError as exc:
+        print(f"ibsmc-replicate: error: {exc}", file=sys.stderr)
+        return exc.exit_code
+    except KeyboardInterrupt:
+        print("ibsmc-replicate: interrupted", file=sys.stderr)
+        return 130
+
+
+def _main(argv: Sequence[str] | None) -> int:
+    from ..replicate import ReplicationConfig, run, write_outputs
+
+    args = build_parser().parse_args(argv)
+    airframe = load_airframe(args.airframe)
+    gains = load_gains(args.gains)
+    config = ReplicationConfig(
+        airframe=airframe, gains=gains, duration_s=args.duration,
+        control_rate_hz=args.control_rate, physics_substeps=args.physics_substeps,
+        seed=args.seed, rotor_limits=args.rotor_limits, disturbance=args.disturbance,
+        diff_tau_s=args.diff_tau, eta_dot=args.eta_dot)
+    result = run(config)
+    try:
+        files = write_outputs(result, args.out, figures=not args.no_figures)
+    except OSError as exc:
+        raise UsageError(f"cannot write to {args.out}: {exc}") from None
+    summary = result.summary()
+    summary["files"] = files
+    if args.json:
+        print(json.dumps(summary))
+    else:
+        print(format_table(summary))
+        print(f"wrote {', '.join(files)}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,75 @@
+"""The differentiator for the attitude reference's derivatives eta_d_dot, eta_d_ddot (SPEC 5).
+
+The paper does not say how it obtains them; the project uses, and states:
+
+    backward differences at the control rate, each optionally through a first-order
+    low-pass with time constant tau (tau = 0: plain differences, the default)
+
+    rate_raw[k] = wrap(eta_d[k] - eta_d[k-1]) / dt      (angle differences wrapped to
+                                                          (-pi, pi], so yaw crossing +-pi
+                                                          gives the short way round)
+    rate[k]     = rate[k-1] + beta (rate_raw[k] - rate[k-1]),  beta = dt / (tau + dt)
+    acc_raw[k]  = (rate[k] - rate[k-1]) / dt
+    acc[k]      = acc[k-1] + beta (acc_raw[k] - acc[k-1])
+
+The first sample has no history: its rate and acceleration are zero; the second sample's
+acceleration is zero too (one rate is not enough for a difference). The filter is the
+backward-Euler discretisation of ``tau y' + y = u``. Plain differences are exact for
+polynomials of degree 1 (rate) and 2 (rate up to dt/2 of lag; acceleration exact):
+tested in tests/test_control.py.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from dataclasses import dataclass
+
+import numpy as np
+from numpy.typing import NDArray
+
+from ..frames import wrap_pi
+
+FloatArray = NDArray[np.float64]
+Vec3 = tuple[float, float, float]
+
+_ZERO: Vec3 = (0.0, 0.0, 0.0)
+
+
+@dataclass(frozen=True)
+class DiffState:
+    """History of the differentiator: samples seen (saturates at 2), last angle, rate, acc."""
+
+    count: int = 0
+    prev: Vec3 = _ZERO
+    rate: Vec3 = _ZERO
+    acc: Vec3 = _ZERO
+
+
+def differentiate(state: DiffState, eta_d: Sequence[float] | FloatArray, dt: float,
+                  tau_s: float = 0.0) -> tuple[Vec3, Vec3, DiffState]:
+    """One sample: returns (eta_d_dot rad/s, eta_d_ddot rad/s^2, next state); pure.
+
+    ``dt`` (s) is the time since the previous sample (> 0); ``tau_s`` >= 0 the filter's
+    time constant.
+    """
+    if not dt > 0:
+        raise ValueError("dt must be > 0")
+    if not tau_s >= 0:
+        raise ValueError("tau_s must be >= 0")
+    e = eta_d.tolist() if isinstance(eta_d, np.ndarray) else [float(x) for x in eta_d]
+    cur: Vec3 = (e[0], e[1], e[2])
+    if state.count == 0:
+        return _ZERO, _ZERO, DiffState(1, cur, _ZERO, _ZERO)
+    beta = dt / (tau_s + dt)
+    r0, r1, r2 = state.rate
+    p0, p1, p2 = state.prev
+    rate: Vec3 = (r0 + beta * (wrap_pi(cur[0] - p0) / dt - r0),
+                  r1 + beta * (wrap_pi(cur[1] - p1) / dt - r1),
+                  r2 + beta * (wrap_pi(cur[2] - p2) / dt - r2))
+    if state.count == 1:
+        return rate, _ZERO, DiffState(2, cur, rate, _ZERO)
+    a0, a1, a2 = state.acc
+    acc: Vec3 = (a0 + beta * ((rate[0] - r0) / dt - a0),
+                 a1 + beta * ((rate[1] - r1) / dt - a1),
+                 a2 + beta * ((rate[2] - r2) / dt - a2))
+    return rate, acc, DiffState(2, cur, rate, acc)
