@@ -62,7 +62,7 @@ class PaperReference:
             # at t = 0 itself the first segment's velocity applies (0 <= t <= 2)
             v = ((self._points[1] - self._points[0]) / (times[1] - times[0])
                  if t == times[0] else zero)
-            return PaperSample(t, self._points[0].copy(), v, zero, 0.0, "track", 1)
+            return PaperSample(t, self._points[0].copy(), v, zero, 0.0, "takeoff", 1)
         if t > times[-1]:
             return PaperSample(t, self._points[-1].copy(), zero, zero.copy(), 0.0, "hold",
                                len(times) - 1)
@@ -70,4 +70,6 @@ class PaperReference:
         t0, t1 = times[i - 1], times[i]
         p0, p1 = self._points[i - 1], self._points[i]
         v = (p1 - p0) / (t1 - t0)
-        return PaperSample(t, p0 + v * (t - t0), v, zero, 0.0, "track", i)
+        # the first segment is the climb to the square (SPEC 6): "takeoff"
+        phase = "takeoff" if i == 1 else "track"
+        return PaperSample(t, p0 + v * (t - t0), v, zero, 0.0, phase, i)
