@@ -1,0 +1,192 @@
+"""``ibsmc-sim``: a mock PX4 quadrotor that MAVLink clients (MAVSDK, mavutil, QGC) fly.
+
+A thin argparse layer over :func:`run`. Prints one line to stdout when the links are up
+(the ports, the serial pty path); logs go to stderr. Exit codes: 0 done, 2 bad usage or
+config, 3 a port could not be opened, 130 interrupted.
+"""
+
+from __future__ import annotations
+
+import argparse
+import asyncio
+import contextlib
+import logging
+import signal
+import sys
+from collections.abc import Callable, Sequence
+from pathlib import Path
+from typing import NoReturn, TypeVar
+
+from ibsmc_offboard.errors import IbsmcError, UsageError
+
+from .config import (
+    DEFAULT_AIRFRAME,
+    HOME_P1,
+    LinkSpec,
+    SimConfig,
+    parse_home,
+    parse_link_spec,
+    parse_vector,
+)
+
+_LINKS = ("offboard", "gcs", "tcp", "serial")
+T = TypeVar("T")
+
+
+class _Parser(argparse.ArgumentParser):
+    """argparse, but a usage error is one line (and exit code 2)."""
+
+    def error(self, message: str) -> NoReturn:
+        self.exit(2, f"{self.prog}: {message} (see --help)\n")
+
+
+def _arg(fn: Callable[[str], T]) -> Callable[[str], T]:
+    """Let a parser's own one-line message through argparse."""
+    def parse(text: str) -> T:
+        try:
+            return fn(text)
+        except UsageError as exc:
+            raise argparse.ArgumentTypeError(str(exc)) from None
+    parse.__name__ = getattr(fn, "__name__", "value")
+    return parse
+
+
+def build_parser() -> argparse.ArgumentParser:
+    p = _Parser(
+        prog="ibsmc-sim",
+        description="Mock PX4 autopilot (v1.14-v1.16 as a MAVLink client sees it) flying the "
+                    "paper's quadrotor plant. Ports as PX4 SITL: offboard link binds "
+                    "14580+i and sends to 14540+i, GCS link binds 18570+i and sends to 14550.")
+    p.add_argument("--speed", type=float, default=1.0,
+                   help="simulated seconds per wall second (default 1; 0 = as fast as possible)")
+    p.add_argument("--physics-rate", type=float, default=500.0, metavar="HZ",
+                   help="plant integration rate (default 500 Hz)")
+    p.add_argument("--control-rate", type=float, default=250.0, metavar="HZ",
+                   help="attitude/rate controller rate (default 250 Hz, PX4 SITL's gyro rate)")
+    p.add_argument("--seed", type=int, default=0, help="seed for every noise source")
+    p.add_argument("--config", type=Path, default=DEFAULT_AIRFRAME, metavar="YAML",
+                   help=f"airframe file (default {DEFAULT_AIRFRAME.name})")
+    p.add_argument("--home", type=_arg(parse_home), default=HOME_P1, metavar="LAT,LON,ALT",
+                   help="home (degrees or DMS, m AMSL); default the stadium's P1 "
+                        "24°58'05.9\"N 121°11'25.2\"E at 30 m AMSL (assumed)")
+    p.add_argument("--yaw", type=float, default=0.0, metavar="DEG",
+                   help="initial heading (default 0, north)")
+    p.add_argument("--instance", type=int, default=0, metavar="I",
+                   help="PX4 SITL instance: ports +I, system id I+1 (default 0)")
+    p.add_argument("--host", default="127.0.0.1",
+                   help="address the endpoints bind (default 127.0.0.1; 0.0.0.0 for all)")
+    p.add_argument("--remote-host", default="127.0.0.1",
+                   help="where the UDP links send before a peer is heard (default 127.0.0.1)")
+    p.add_argument("--offboard-port", type=int, help="offboard link local port (14580+I)")
+    p.add_argument("--offboard-remote-port", type=int,
+                   help="offboard link remote port (14540+I)")
+    p.add_argument("--gcs-port", type=int, help="GCS link local port (18570+I)")
+    p.add_argument("--gcs-remote-port", type=int, default=14550,
+                   help="GCS link remote port (14550)")
+    p.add_argument("--no-gcs", action="store_true", help="do not open the GCS link")
+    p.add_argument("--tcp", type=int, metavar="PORT", help="also serve MAVLink on TCP PORT")
+    p.add_argument("--serial", action="store_true",
+                   help="also offer a serial-like link on a pty (its path is printed)")
+    p.add_argument("--wind", type=_arg(lambda s: parse_vector(s, "--wind")),
+                   default=(0.0, 0.0, 0.0),
+                   metavar="N,E,D", help="steady wind, m/s NED (default 0,0,0)")
+    p.add_argument("--gust", type=float, default=0.0, metavar="SIGMA",
+                   help="gust standard deviation, m/s (Gauss-Markov, 2 s; default 0)")
+    p.add_argument("--paper-disturbances", action="store_true",
+                   help="add the paper's d1 (0-5 s) and d2 (5-10 s) from the first OFFBOARD")
+    p.add_argument("--truth", type=Path, metavar="FILE", help="write ground truth CSV to FILE")
+    p.add_argument("--truth-rate", type=float, default=50.0, metavar="HZ",
+                   help="ground truth rows per simulated second (default 50)")
+    p.add_argument("--gps-noise", choices=("on", "off"), default="on",
+                   help="GPS and sensor noise (default on); off: the estimate is the truth")
+    p.add_argument("--gps-rate", type=float, default=10.0, metavar="HZ",
+                   help="GPS fix rate (default 10 Hz; a NEO-M8N does 5-10)")
+    p.add_argument("--link", metavar="SPEC", type=str,
+                   help="impairments for every link, e.g. latency=20ms,jitter=5ms,loss=1%%,"
+                        "baud=57600")
+    for name in _LINKS:
+        p.add_argument(f"--link-{name}", metavar="SPEC", type=str,
+                       help=f"impairments of the {name} link (overrides --link)")
+    p.add_argument("--param", action="append", default=[], metavar="NAME=VALUE",
+                   help="set a parameter at boot (repeatable), e.g. COM_OF_LOSS_T=0.5")
+    p.add_argument("--duration", type=float, metavar="S",
+                   help="stop after S simulated seconds")
+    p.add_argument("--log-level", default="warning",
+                   choices=("debug", "info", "warning", "error"), help="stderr log level")
+    return p
+
+
+def config_from_args(args: argparse.Namespace) -> SimConfig:
+    base = parse_link_spec(args.link) if args.link else None
+    links: dict[str, LinkSpec] = {}
+    for name in _LINKS:
+        spec = getattr(args, f"link_{name}")
+        if spec:
+            links[name] = parse_link_spec(spec, base)
+        elif base is not None:
+            links[name] = base
+    params: dict[str, float] = {}
+    for item in args.param:
+        if "=" not in item:
+            raise UsageError(f"--param {item!r}: expected NAME=VALUE")
+        name, raw = item.split("=", 1)
+        try:
+            params[name.strip().upper()] = float(raw)
+        except ValueError:
+            raise UsageError(f"--param {item!r}: {raw!r} is not a number") from None
+    return SimConfig(
+        airframe=args.config, speed=args.speed, physics_rate_hz=args.physics_rate,
+        control_rate_hz=min(args.control_rate, args.physics_rate), seed=args.seed,
+        home=args.home, yaw_deg=args.yaw, instance=args.instance, host=args.host,
+        remote_host=args.remote_host, offboard_port=args.offboard_port,
+        offboard_remote_port=args.offboard_remote_port, gcs_port=args.gcs_port,
+        gcs_remote_port=args.gcs_remote_port, gcs=not args.no_gcs, tcp_port=args.tcp,
+        serial=args.serial, wind_ned_m_s=args.wind, gust_sigma_m_s=args.gust,
+        paper_disturbances=args.paper_disturbances, truth_path=args.truth,
+        truth_rate_hz=args.truth_rate, gps_noise=args.gps_noise == "on",
+        gps_rate_hz=args.gps_rate, links=links,
+        duration_s=args.duration, params=params)
+
+
+async def run(cfg: SimConfig, *, ready: bool = True) -> int:
+    """Run the mock until ``duration``, SIGINT or SIGTERM; returns an exit code."""
+    from .sim import Simulator
+
+    sim = Simulator(cfg)
+    loop = asyncio.get_running_loop()
+    for sig in (signal.SIGINT, signal.SIGTERM):
+        with contextlib.suppress(NotImplementedError, RuntimeError):
+            loop.add_signal_handler(sig, sim.stop)
+    started = False
+    try:
+        await sim.start()
+        started = True
+        if ready:
+            print(sim.ready_line(), flush=True)
+        await sim.run()
+    finally:
+        await sim.close()
+        if started:   # one closing line with the counters (stderr; stdout had "ready")
+            print(f"ibsmc-sim: stopped at t={sim.vehicle.t:.2f} s (real-time factor "
+                  f"{sim.stats.rtf:.1f}), {sim.summary()}", file=sys.stderr, flush=True)
+    return 0
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    parser = build_parser()
+    try:
+        args = parser.parse_args(argv)
+        logging.basicConfig(level=getattr(logging, args.log_level.upper()),
+                            format="%(asctime)s %(name)s %(levelname)s: %(message)s",
+                            stream=sys.stderr)
+        cfg = config_from_args(args)
+        return asyncio.run(run(cfg))
+    except IbsmcError as exc:
+        print(f"ibsmc-sim: {exc}", file=sys.stderr)
+        return exc.exit_code
+    except KeyboardInterrupt:
+        return 130
+
+
+if __name__ == "__main__":
+    sys.exit(main())

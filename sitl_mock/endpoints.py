@@ -1,0 +1,132 @@
+"""The mock's MAVLink endpoints: a transport link, its codec, streams and link model.
+
+Transports come from :mod:`ibsmc_offboard.mavlink.transport` (the project's one
+implementation): :class:`UdpPeerEndpoint` behaves as PX4 SITL's UDP instances (bind
+``14580+i``/``18570+i``, send to ``14540+i``/``14550`` until the first peer is heard, then
+to it), :class:`TcpServerEndpoint` accepts one client at a time, and a pseudo-terminal
+(:func:`open_pty_pair`) stands in for a serial port.
+
+Outgoing frames collect during a chunk of simulation and leave together, packed into
+datagrams of at most ``MTU`` bytes (PX4 also sends several messages per datagram). With
+a link model the frames first pass through its latency, loss and bandwidth, in vehicle
+time; the receive direction likewise delays or loses whole messages.
+"""
+
+from __future__ import annotations
+
+import logging
+import time
+from collections import deque
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+
+from ibsmc_offboard.mavlink.codec import MavCodec
+from ibsmc_offboard.mavlink.transport import Link
+
+from .config import LinkSpec
+from .linkmodel import LinkModel
+from .streams import StreamState
+
+log = logging.getLogger(__name__)
+
+MTU = 1400                       # bytes per UDP datagram the mock sends at most
+HEARTBEAT_TIMEOUT_S = 2.5        # PX4 TelemetryStatus HEARTBEAT_TIMEOUT_US
+STATUSTEXT_MAX_AGE_S = 5.0       # PX4's STATUSTEXT stream drops older messages (wall s)
+
+
+@dataclass
+class EndpointStats:
+    frames_in: int = 0
+    frames_out: int = 0
+    bad_frames: int = 0          # bad CRC, truncated, malformed
+    unknown_ids: int = 0
+    decode_errors: int = 0
+    ignored: int = 0             # not for us (other system id / component)
+    forwarded: int = 0
+
+
+class MavEndpoint:
+    """One MAVLink link of the mock (offboard, gcs, tcp or serial)."""
+
+    def __init__(self, name: str, link: Link, codec: MavCodec, rates: dict[str, float],
+                 spec: LinkSpec | None, rng: np.random.Generator, *, datagram: bool,
+                 forwarding: bool) -> None:
+        self.name = name
+        self.link = link
+        self.codec = codec
+        # a radio-like link (baud set): PX4 uses half the baud rate as its data rate
+        # (MAV_x_RATE 0) and slows its streams to fit it
+        datarate = spec.baud / 10.0 / 2.0 if spec is not None and spec.baud > 0 else 0.0
+        self.streams = StreamState(rates, datarate=datarate)
+        self.tx = LinkModel(spec, rng) if spec is not None and spec.active else None
+        self.rx = LinkModel(spec, rng) if spec is not None and spec.active else None
+        self.datagram = datagram
+        self.forwarding = forwarding
+        self.stats = EndpointStats()
+        self._out: list[bytes] = []
+        # wall-clock time of the last GCS / onboard-computer HEARTBEAT: clients beat at 1 Hz
+        # of wall time whatever --speed is, so liveness is judged on the wall clock
+        self.gcs_heartbeat_wall = -1e9
+        self.texts: deque[tuple[float, int, str]] = deque(maxlen=8)   # ORB queue of 8
+        self.param_queue: deque[int] = deque()
+
+    # ------------------------------------------------------------------ sending
+
+    def send(self, msg: Any, t: float) -> None:
+        """Encode with this link's sequence and queue it (through the link model)."""
+        frame = self.codec.encode(msg)
+        self.send_frame(frame, t)
+
+    def send_frame(self, frame: bytes, t: float) -> None:
+        self.stats.frames_out += 1
+        if self.tx is not None:
+            self.tx.submit(t, frame)
+        else:
+            self._out.append(frame)
+
+    def flush(self, t: float) -> None:
+        """Hand everything due to the transport (never blocks; the link drops if full)."""
+        frames = self._out
+        if self.tx is not None:
+            frames = frames + self.tx.due(t)
+        if not frames:
+            return
+        self._out = []
+        if not self.datagram:
+            self.link.send(b"".join(frames))
+            return
+        batch: list[bytes] = []
+        size = 0
+        for f in frames:
+            if size + len(f) > MTU and batch:
+                self.link.send(b"".join(batch))
+                batch, size = [], 0
+            batch.append(f)
+            size += len(f)
+        if batch:
+            self.link.send(b"".join(batch))
+
+    # ---------------------------------------------------------------- receiving
+
+    def decode(self, data: bytes) -> list[Any]:
+        """Every good message in ``data``; bad and unknown frames are counted, not raised.
+
+        On datagram links a frame cut off at the end of a datagram is dropped at once
+        (UDP never splits a frame), so it cannot swallow the next datagram.
+        """
+        stats = self.codec.stats
+        bad0, unk0 = stats.bad_data, stats.unknown_id
+        try:
+            msgs = self.codec.decode(data, datagram=self.datagram)
+        except Exception:  # the codec promises not to raise; never crash if it does
+            self.stats.decode_errors += 1
+            return []
+        self.stats.bad_frames += stats.bad_data - bad0
+        self.stats.unknown_ids += stats.unknown_id - unk0
+        self.stats.frames_in += len(msgs)
+        return msgs
+
+    def gcs_connected(self) -> bool:
+        return time.monotonic() - self.gcs_heartbeat_wall < HEARTBEAT_TIMEOUT_S

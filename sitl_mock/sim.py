@@ -1,0 +1,712 @@
+"""The mock autopilot's run loop and its MAVLink side: endpoints, handlers, timing.
+
+One asyncio loop does everything. The world advances in chunks so that vehicle time runs
+``speed`` times faster than the wall clock (``speed`` 0: as fast as the CPU allows);
+between chunks the loop receives, so a message is acted on at the vehicle time of the
+chunk boundary (at most 50 ms of vehicle time late). Streams are scheduled per physics
+step in vehicle time and leave at the end of the chunk, batched per link. If the host
+cannot keep up, the debt is dropped after 0.25 s of vehicle time ("slips" are counted)
+rather than run in a burst.
+
+Incoming MAVLink (px4_facts 1-4; v1.16 behaviour): commands for another system id or
+component are ignored; every command for us gets one COMMAND_ACK on the link it came in
+on (unsupported ones: 3); SET_ATTITUDE_TARGET / SET_POSITION_TARGET_* are parsed with
+PX4's type_mask rules, and setpoints that are non-finite or out of range (|position| >
+1e4 m, |velocity| > 100 m/s, |acceleration| > 100 m/s^2, |rate| > 50 rad/s, thrust
+outside [-1, 1], a quaternion of norm outside [0.5, 2]) are rejected and counted; the
+parameter protocol; TIMESYNC requests answered; MANUAL_CONTROL; an empty mission for
+MISSION_REQUEST_LIST. Messages that are not addressed to us are forwarded between the
+offboard and GCS links as PX4's ``-f`` does (NAMED_VALUE_FLOAT, DEBUG_VECT, ...).
+Malformed, truncated, bad-CRC and unknown-id frames are dropped and counted.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import contextlib
+import logging
+import math
+import struct
+import time
+from collections.abc import Callable
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+
+from ibsmc_offboard.control.ppid import setpoint_valid
+from ibsmc_offboard.errors import LinkError
+from ibsmc_offboard.mavlink.codec import MavCodec
+from ibsmc_offboard.mavlink.codec import mavlink2 as mav
+from ibsmc_offboard.mavlink.px4 import (
+    MAV_TYPE_GCS,
+    MAV_TYPE_ONBOARD_CONTROLLER,
+    MavCmd,
+    MavResult,
+    float_to_param_value,
+    param_id_str,
+    param_value_to_float,
+)
+from ibsmc_offboard.mavlink.transport import (
+    Link,
+    PtyMasterLink,
+    PtyPair,
+    TcpServerEndpoint,
+    UdpPeerEndpoint,
+    close_pty_pair,
+    open_pty_pair,
+)
+from ibsmc_offboard.params import load_airframe
+
+from .config import SimConfig
+from .endpoints import STATUSTEXT_MAX_AGE_S, MavEndpoint
+from .params import INT32
+from .streams import NORMAL_RATES, ONBOARD_RATES, SILENT_STREAMS, STREAM_NAMES, Telemetry
+from .truth import TruthWriter
+from .vehicle import Vehicle
+
+log = logging.getLogger("sitl_mock")
+
+NAN = float("nan")
+COMP_ID = 1
+MAX_POS_M = 1e4
+MAX_VEL_M_S = 100.0
+MAX_ACC_M_S2 = 100.0
+MAX_RATE_RAD_S = 50.0
+_GLOBAL_FRAMES = (0, 3, 5, 6, 10, 11)
+_SET_ATT_BASE_LEN = 39      # SET_ATTITUDE_TARGET payload before the thrust_body extension
+
+
+@dataclass
+class SimStats:
+    rejected_setpoints: int = 0
+    handler_errors: int = 0
+    commands: int = 0
+    slips: int = 0
+    wall_s: float = 0.0
+    sim_s: float = 0.0
+
+    @property
+    def rtf(self) -> float:
+        return self.sim_s / self.wall_s if self.wall_s > 0 else 0.0
+
+
+def _finite(*xs: float) -> bool:
+    return all(math.isfinite(x) for x in xs)
+
+
+def _no_inf(*xs: float) -> bool:
+    return not any(x in (math.inf, -math.inf) for x in xs)
+
+
+class Simulator:
+    """A mock PX4: construct, ``await start()``, ``await run()``, ``await close()``."""
+
+    def __init__(self, cfg: SimConfig) -> None:
+        self.cfg = cfg
+        self.airframe = load_airframe(cfg.airframe)
+        seeds = np.random.SeedSequence(cfg.seed).spawn(3)
+        self.vehicle = Vehicle(cfg, self.airframe, np.random.default_rng(seeds[0]))
+        self._link_rng = np.random.default_rng(seeds[1])
+        self.sysid = cfg.system_id
+        self.telemetry = Telemetry(self.vehicle, MavCodec(self.sysid, COMP_ID).mav)
+        self.endpoints: list[MavEndpoint] = []
+        self.stats = SimStats()
+        self.truth = TruthWriter(cfg.truth_path, cfg.truth_rate_hz) if cfg.truth_path else None
+        self.pty: PtyPair | None = None
+        self._tasks: list[asyncio.Task[None]] = []
+        self._stop = asyncio.Event()
+        self.vehicle.commander.on_statustext = self._on_statustext
+        self._handlers: dict[str, Callable[[MavEndpoint, Any], None]] = {
+            "HEARTBEAT": self._on_heartbeat, "COMMAND_LONG": self._on_command_long,
+            "COMMAND_INT": self._on_command_int, "SET_MODE": self._on_set_mode,
+            "SET_ATTITUDE_TARGET": self._on_set_attitude_target,
+            "SET_POSITION_TARGET_LOCAL_NED": self._on_set_position_target_local_ned,
+            "SET_POSITION_TARGET_GLOBAL_INT": self._on_set_position_target_global_int,
+            "PARAM_REQUEST_LIST": self._on_param_request_list,
+            "PARAM_REQUEST_READ": self._on_param_request_read, "PARAM_SET": self._on_param_set,
+            "TIMESYNC": self._on_timesync, "MANUAL_CONTROL": self._on_manual_control,
+            "MISSION_REQUEST_LIST": self._on_mission_request_list,
+        }
+
+    # ------------------------------------------------------------------ set-up
+
+    async def start(self) -> None:
+        cfg = self.cfg
+        for name, (local, remote) in cfg.ports.items():
+            link: Link = UdpPeerEndpoint(local, (cfg.remote_host, remote), host=cfg.host)
+            rates = ONBOARD_RATES if name == "offboard" else NORMAL_RATES
+            await self._add(name, link, rates, datagram=True, forwarding=True)
+        if cfg.tcp_port is not None:
+            await self._add("tcp", TcpServerEndpoint(cfg.tcp_port, host=cfg.host),
+                            ONBOARD_RATES, datagram=False, forwarding=False)
+        if cfg.serial:
+            self.pty = open_pty_pair()
+            await self._add("serial", PtyMasterLink(self.pty.master_fd, "pty"),
+                            ONBOARD_RATES, datagram=False, forwarding=False)
+
+    async def _add(self, name: str, link: Link, rates: dict[str, float], *, datagram: bool,
+                   forwarding: bool) -> None:
+        try:
+            await link.open()
+        except LinkError:
+            for ep in self.endpoints:
+                await ep.link.close()
+            raise
+        ep = MavEndpoint(name, link, MavCodec(self.sysid, COMP_ID), rates,
+                         self.cfg.links.get(name), self._link_rng, datagram=datagram,
+                         forwarding=forwarding)
+        self.endpoints.append(ep)
+        self._tasks.append(asyncio.create_task(self._receiver(ep), name=f"rx-{name}"))
+
+    def ready_line(self) -> str:
+        parts = [f"ibsmc-sim ready: sysid {self.sysid}"]
+        for ep in self.endpoints:
+            link = ep.link
+            if isinstance(link, UdpPeerEndpoint):
+                remote = link.default_remote
+                r = f"{remote[0]}:{remote[1]}" if remote else "-"
+                parts.append(f"{ep.name} udp {link.host}:{link.bind_port} -> {r}")
+            elif isinstance(link, TcpServerEndpoint):
+                addr = link.local_address
+                parts.append(f"tcp {addr[0]}:{addr[1]}" if addr else "tcp ?")
+        if self.pty is not None:
+            parts.append(f"serial {self.pty.slave_path}")
+        h = self.cfg.home
+        speed = "max" if self.cfg.speed == 0 else f"{self.cfg.speed:g}x"
+        parts.append(f"speed {speed}")
+        parts.append(f"home {h[0]:.7f},{h[1]:.7f},{h[2]:.1f}")
+        return ", ".join(parts)
+
+    async def close(self) -> None:
+        self._stop.set()
+        for task in self._tasks:
+            task.cancel()
+        for task in self._tasks:
+            with contextlib.suppress(asyncio.CancelledError, Exception):
+                await task
+        for ep in self.endpoints:
+            with contextlib.suppress(Exception):
+                ep.flush(self.vehicle.t)
+                await ep.link.close()
+        if self.pty is not None:
+            close_pty_pair(self.pty)
+            self.pty = None
+        if self.truth is not None:
+            self.truth.close()
+
+    def stop(self) -> None:
+        self._stop.set()
+
+    # -------------------------------------------------------------------- loop
+
+    async def run(self) -> None:
+        """Advance the world until stopped or ``duration`` of vehicle time has passed."""
+        loop = asyncio.get_running_loop()
+        v = self.vehicle
+        cfg = self.cfg
+        speed = cfg.speed
+        dt = v.dt
+        max_chunk = max(1, int(round(0.05 / dt)))
+        wall0 = loop.time()
+        sim0 = v.t
+        start_wall, start_sim = time.perf_counter(), v.t
+        stats_wall, stats_sim = start_wall, v.t
+        duration = cfg.duration_s
+        endpoints = self.endpoints
+        truth = self.truth
+        telemetry = self.telemetry
+        while not self._stop.is_set():
+            if speed > 0:
+                target = sim0 + (loop.time() - wall0) * speed
+                n = int((target - v.t) / dt + 1e-9)
+                if n > max_chunk:
+                    if target - v.t > 0.25 + max_chunk * dt:
+                        self.stats.slips += 1
+                        wall0, sim0 = loop.time(), v.t + max_chunk * dt
+                    n = max_chunk
+            else:
+                n = max_chunk
+            for ep in endpoints:
+                if ep.rx is not None:
+                    for ep_msg in ep.rx.due(v.t):
+                        self._dispatch(ep, ep_msg)
+            for _ in range(n):
+                v.step()
+                t = v.t
+                for ep in endpoints:
+                    st = ep.streams
+                    if t + 1e-9 >= st.next_any:
+                        for name in st.due(t):
+                            msg = telemetry.build(name, st)
+                            if msg is not None:
+                                ep.send(msg, t)
+                if truth is not None and t + 1e-9 >= truth.next_t:
+                    truth.write(v)
+                if duration is not None and t >= duration - 1e-9:
+                    self._stop.set()
+                    break
+            self._service(v.t, n)
+            now = time.perf_counter()
+            if now - stats_wall >= cfg.stats_interval_s:
+                log.info("t=%.1f s, real-time factor %.1f (last %.0f s), %s", v.t,
+                         (v.t - stats_sim) / (now - stats_wall), now - stats_wall,
+                         self.summary())
+                stats_wall, stats_sim = now, v.t
+            self.stats.wall_s = now - start_wall
+            self.stats.sim_s = v.t - start_sim
+            if speed > 0:
+                delay = wall0 + (v.t + dt - sim0) / speed - loop.time()
+                await asyncio.sleep(min(delay, 0.02) if delay > 0 else 0)
+            else:
+                await asyncio.sleep(0)
+
+    def _service(self, t: float, steps: int) -> None:
+        """End of a chunk: STATUSTEXT, paced parameter lists, then flush every link."""
+        self._texts_now(t)
+        for ep in self.endpoints:
+            if ep.param_queue:
+                for _ in range(max(2, steps // 2)):
+                    if not ep.param_queue:
+                        break
+                    self._send_param(ep, ep.param_queue.popleft(), t)
+            ep.flush(t)
+
+    def summary(self) -> str:
+        bad = sum(ep.stats.bad_frames for ep in self.endpoints)
+        unk = sum(ep.stats.unknown_ids for ep in self.endpoints)
+        err = sum(ep.stats.decode_errors for ep in self.endpoints)
+        ign = sum(ep.stats.ignored for ep in self.endpoints)
+        return (f"frames bad {bad}, unknown id {unk}, decode errors {err}, ignored {ign}, "
+                f"rejected setpoints {self.stats.rejected_setpoints}, handler errors "
+                f"{self.stats.handler_errors}, slips {self.stats.slips}")
+
+    # ------------------------------------------------------------------ receive
+
+    async def _receiver(self, ep: MavEndpoint) -> None:
+        while True:
+            try:
+                data = await ep.link.recv()
+            except LinkError:
+                return
+            self.on_data(ep, data)
+
+    def on_data(self, ep: MavEndpoint, data: bytes) -> None:
+        t = self.vehicle.t
+        for msg in ep.decode(data):
+            if ep.rx is not None:
+                ep.rx.submit(t, msg.get_msgbuf(), msg)
+            else:
+                self._dispatch(ep, msg)
+        ep.flush(t)
+
+    def _dispatch(self, ep: MavEndpoint, msg: Any) -> None:
+        kind = msg.get_type()
+        handler = self._handlers.get(kind)
+        try:
+            if handler is not None:
+                handler(ep, msg)
+            else:
+                self._maybe_forward(ep, msg)
+        except Exception:  # never crash on a message: count it and go on
+            self.stats.handler_errors += 1
+            log.debug("error handling %s", kind, exc_info=True)
+
+    def _maybe_forward(self, ep: MavEndpoint, msg: Any) -> None:
+        """PX4 ``-f``: pass on messages not addressed to this system (offboard <-> GCS)."""
+        if not ep.forwarding or msg.get_srcSystem() == self.sysid:
+            return
+        target = getattr(msg, "target_system", 0)
+        if target == self.sysid:
+            return
+        frame = bytes(msg.get_msgbuf())
+        t = self.vehicle.t
+        for other in self.endpoints:
+            if other is not ep and other.forwarding:
+                other.send_frame(frame, t)
+                ep.stats.forwarded += 1
+
+    def _for_us(self, ep: MavEndpoint, msg: Any, *, allow_broadcast: bool) -> bool:
+        ts = getattr(msg, "target_system", 0)
+        tc = getattr(msg, "target_component", 0)
+        ok = (ts == self.sysid or (allow_broadcast and ts == 0)) and tc in (COMP_ID, 0)
+        if not ok:
+            ep.stats.ignored += 1
+        return ok
+
+    # ----------------------------------------------------------------- handlers
+
+    def _on_heartbeat(self, ep: MavEndpoint, msg: Any) -> None:
+        if msg.type in (MAV_TYPE_GCS, MAV_TYPE_ONBOARD_CONTROLLER) \
+                or msg.get_srcSystem() == self.sysid:
+            now = time.monotonic()
+            ep.gcs_heartbeat_wall = now
+            log.debug("GCS heartbeat on %s from %d", ep.name, msg.get_srcSystem())
+            self.vehicle.commander.gcs_last_heartbeat = now
+        self._maybe_forward(ep, msg)
+
+    def _ack(self, ep: MavEndpoint, msg: Any, command: int, result: int) -> None:
+        ack = self.telemetry.m.command_ack_encode(command, int(result), 0, 0,
+                                                  msg.get_srcSystem(), msg.get_srcComponent())
+        ep.send(ack, self.vehicle.t)
+
+    def _on_command_long(self, ep: MavEndpoint, msg: Any) -> None:
+        params = [msg.param1, msg.param2, msg.param3, msg.param4, msg.param5, msg.param6,
+                  msg.param7]
+        self._command(ep, msg, msg.command, params, frame=None)
+
+    def _on_command_int(self, ep: MavEndpoint, msg: Any) -> None:
+        if msg.frame in _GLOBAL_FRAMES:
+            x, y = msg.x * 1e-7, msg.y * 1e-7
+        else:
+            x, y = float(msg.x), float(msg.y)
+        params = [msg.param1, msg.param2, msg.param3, msg.param4, x, y, msg.z]
+        self._command(ep, msg, msg.command, params, frame=msg.frame)
+
+    def _command(self, ep: MavEndpoint, msg: Any, cmd: int, p: list[float],
+                 frame: int | None) -> None:
+        broadcast_ok = cmd in (MavCmd.REQUEST_AUTOPILOT_CAPABILITIES,
+                               MavCmd.REQUEST_PROTOCOL_VERSION)
+        if not self._for_us(ep, msg, allow_broadcast=broadcast_ok):
+            return                      # v1.16: mis-targeted commands are ignored
+        self.stats.commands += 1
+        v = self.vehicle
+        t = v.t
+        if cmd == MavCmd.SET_MESSAGE_INTERVAL:
+            result = self._set_message_interval(ep, p)
+        elif cmd == MavCmd.REQUEST_MESSAGE:
+            result = self._request_message(ep, p)
+        elif cmd == MavCmd.REQUEST_AUTOPILOT_CAPABILITIES:
+            ep.send(self.telemetry.autopilot_version(), t)
+            result = MavResult.ACCEPTED
+        elif cmd == MavCmd.GET_HOME_POSITION:
+            home = self.telemetry.home_position(ep.streams)
+            if home is not None:
+                ep.send(home, t)
+            result = MavResult.ACCEPTED if home is not None else MavResult.FAILED
+        else:
+            if cmd == MavCmd.DO_REPOSITION and frame in (3, 6):
+                home = v.commander.home        # relative altitude -> AMSL
+                p[6] = p[6] + home.alt if home is not None and math.isfinite(p[6]) else p[6]
+            result = v.commander.command(cmd, p, t, msg.get_srcComponent()).result
+        self._texts_now(t)
+        self._ack(ep, msg, cmd, result)
+
+    def _set_message_interval(self, ep: MavEndpoint, p: list[float]) -> int:
+        if not _finite(p[0], p[1]):
+            return MavResult.FAILED
+        msg_id = int(round(p[0]))
+        name = STREAM_NAMES.get(msg_id)
+        if name is None:
+            silent = SILENT_STREAMS.get(msg_id)
+            if silent is None:
+                return MavResult.FAILED  # PX4 has no such stream
+            ep.streams.silent[silent] = p[1] * 1e-6 if p[1] > 0 else None
+            return MavResult.ACCEPTED
+        if name == "HEARTBEAT":
+            return MavResult.FAILED     # PX4: HEARTBEAT is a constant-rate stream
+        ep.streams.set_interval(name, p[1], self.vehicle.t)
+        return MavResult.ACCEPTED
+
+    def _request_message(self, ep: MavEndpoint, p: list[float]) -> int:
+        if not math.isfinite(p[0]):
+            return MavResult.DENIED
+        msg_id = int(round(p[0]))
+        t = self.vehicle.t
+        tm = self.telemetry
+        if msg_id == mav.MAVLINK_MSG_ID_AUTOPILOT_VERSION:
+            ep.send(tm.autopilot_version(), t)
+            return MavResult.ACCEPTED
+        if msg_id == mav.MAVLINK_MSG_ID_MESSAGE_INTERVAL:
+            other = int(round(p[1])) if math.isfinite(p[1]) else -1
+            name = STREAM_NAMES.get(other) or SILENT_STREAMS.get(other)
+            interval = ep.streams.interval_us(name) if name else 0
+            ep.send(tm.m.message_interval_encode(other, interval), t)
+            return MavResult.ACCEPTED
+        name = STREAM_NAMES.get(msg_id)
+        if name is None:
+            return MavResult.DENIED
+        msg = tm.build(name, ep.streams, forced=True)
+        if msg is None:
+            return MavResult.DENIED     # no data yet (e.g. HOME_POSITION before a fix)
+        ep.send(msg, t)
+        return MavResult.ACCEPTED
+
+    def _on_set_mode(self, ep: MavEndpoint, msg: Any) -> None:
+        if msg.target_system != self.sysid:
+            ep.stats.ignored += 1
+            return
+        main = (msg.custom_mode >> 16) & 0xFF
+        sub = (msg.custom_mode >> 24) & 0xFF
+        v = self.vehicle
+        res = v.commander.command(MavCmd.DO_SET_MODE,
+                                  [float(msg.base_mode), float(main), float(sub), NAN, NAN,
+                                   NAN, NAN], v.t, msg.get_srcComponent())
+        self._ack(ep, msg, MavCmd.DO_SET_MODE, res.result)
+
+    def _reject(self, why: str) -> None:
+        self.stats.rejected_setpoints += 1
+        log.debug("setpoint rejected: %s", why)
+
+    def _setpoints_allowed(self, ep: MavEndpoint, msg: Any) -> bool:
+        return self._for_us(ep, msg, allow_broadcast=True) \
+            and self.vehicle.params.get_int("MAV_FWDEXTSP") == 1
+
+    def _on_set_attitude_target(self, ep: MavEndpoint, msg: Any) -> None:
+        if not self._setpoints_allowed(ep, msg):
+            return
+        mask = msg.type_mask
+        attitude = not mask & 128
+        body_rates = not mask & 1 and not mask & 2
+        thrust_body_set = bool(mask & 32)
+        if not (attitude or body_rates):
+            return                          # PX4 publishes nothing: not a signal either
+        q = tuple(msg.q)
+        rates = (msg.body_roll_rate, msg.body_pitch_rate, msg.body_yaw_rate)
+        thrust = msg.thrust
+        if attitude:
+            n = math.sqrt(sum(c * c for c in q)) if _finite(*q) else NAN
+            if not 0.5 <= n <= 2.0:
+                return self._reject(f"quaternion {q} (norm {n})")
+            qn = (q[0] / n, q[1] / n, q[2] / n, q[3] / n)
+            yawspeed = NAN if mask & 4 else rates[2]
+            if not (_no_inf(yawspeed) and (yawspeed != yawspeed
+                                           or abs(yawspeed) <= MAX_RATE_RAD_S)):
+                return self._reject(f"yaw rate {yawspeed}")
+            if thrust_body_set:
+                tb = self._thrust_body(msg)
+                if not (_finite(*tb) and all(abs(c) <= 1.0 for c in tb)):
+                    return self._reject(f"thrust_body {tb}")
+                collective = -tb[2]         # a multicopter uses the z component only
+            elif mask & 64:
+                collective = 0.0            # throttle ignored: PX4 flies with zero thrust
+            else:
+                if not (math.isfinite(thrust) and -1.0 <= thrust <= 1.0):
+                    return self._reject(f"thrust {thrust}")
+                collective = thrust
+            self.vehicle.offboard_attitude(self.vehicle.t, qn, min(1.0, max(0.0, collective)),
+                                           yawspeed, rates if body_rates else None)
+            return
+        r = tuple(NAN if mask & bit else x for bit, x in zip((1, 2, 4), rates, strict=True))
+        if not all(x != x or (math.isfinite(x) and abs(x) <= MAX_RATE_RAD_S) for x in r):
+            return self._reject(f"body rates {r}")
+        if mask & 64:
+            collective = 0.0
+        else:
+            if not (math.isfinite(thrust) and -1.0 <= thrust <= 1.0):
+                return self._reject(f"thrust {thrust}")
+            collective = thrust             # thrust_body is ignored in the rate branch
+        self.vehicle.offboard_rates(self.vehicle.t, (r[0], r[1], r[2]),
+                                    min(1.0, max(0.0, collective)))
+
+    @staticmethod
+    def _thrust_body(msg: Any) -> tuple[float, float, float]:
+        tb = getattr(msg, "thrust_body", None)
+        if tb is not None:
+            return (float(tb[0]), float(tb[1]), float(tb[2]))
+        # this pymavlink's dialect predates the extension: read it from the raw payload
+        buf = bytes(msg.get_msgbuf())
+        if not buf or buf[0] != 0xFD:
+            return (0.0, 0.0, 0.0)
+        payload = buf[10:10 + buf[1]].ljust(_SET_ATT_BASE_LEN + 12, b"\0")
+        x, y, z = struct.unpack_from("<3f", payload, _SET_ATT_BASE_LEN)
+        return (x, y, z)
+
+    def _trajectory_from_masks(self, mask: int, p: tuple[float, float, float],
+                               vel: tuple[float, float, float],
+                               acc: tuple[float, float, float]
+                               ) -> tuple[tuple[float, ...], tuple[float, ...], tuple[float, ...]]:
+        pp = tuple(NAN if mask & (1 << k) else p[k] for k in range(3))
+        vv = tuple(NAN if mask & (8 << k) else vel[k] for k in range(3))
+        aa = tuple(NAN if mask & (64 << k) else acc[k] for k in range(3))
+        return pp, vv, aa
+
+    def _check_trajectory(self, p: tuple[float, ...], vel: tuple[float, ...],
+                          acc: tuple[float, ...], yaw: float, yaw_rate: float) -> str | None:
+        if not _no_inf(*p, *vel, *acc, yaw, yaw_rate):
+            return "infinite value"
+        if any(abs(x) > MAX_POS_M for x in p if x == x):
+            return f"position {p} beyond {MAX_POS_M:g} m"
+        if any(abs(x) > MAX_VEL_M_S for x in vel if x == x):
+            return f"velocity {vel}"
+        if any(abs(x) > MAX_ACC_M_S2 for x in acc if x == x):
+            return f"acceleration {acc}"
+        if yaw == yaw and abs(yaw) > 4 * math.pi:
+            return f"yaw {yaw}"
+        if yaw_rate == yaw_rate and abs(yaw_rate) > MAX_RATE_RAD_S:
+            return f"yaw rate {yaw_rate}"
+        if all(x != x for x in (*p, *vel, *acc)):
+            return "no position, velocity or acceleration set"
+        if not setpoint_valid(p, vel, acc):
+            return "an axis without setpoint, or x and y not in pairs"
+        return None
+
+    def _publish_trajectory(self, p: tuple[float, ...], vel: tuple[float, ...],
+                            acc: tuple[float, ...], yaw: float, yaw_rate: float) -> None:
+        why = self._check_trajectory(p, vel, acc, yaw, yaw_rate)
+        if why is not None:
+            return self._reject(why)
+        self.vehicle.offboard_trajectory(self.vehicle.t, (p[0], p[1], p[2]),
+                                         (vel[0], vel[1], vel[2]), (acc[0], acc[1], acc[2]),
+                                         yaw, yaw_rate)
+
+    def _on_set_position_target_local_ned(self, ep: MavEndpoint, msg: Any) -> None:
+        if not self._setpoints_allowed(ep, msg):
+            return
+        mask = msg.type_mask
+        if mask & 512 and not (mask & 64 and mask & 128 and mask & 256):
+            return self._reject("FORCE_SET with acceleration is not supported")
+        yaw = NAN if mask & 1024 else msg.yaw
+        yaw_rate = NAN if mask & 2048 else msg.yaw_rate
+        raw_p = (msg.x, msg.y, msg.z)
+        raw_v = (msg.vx, msg.vy, msg.vz)
+        raw_a = (msg.afx, msg.afy, msg.afz)
+        if msg.coordinate_frame == mav.MAV_FRAME_LOCAL_NED:
+            p, vel, acc = self._trajectory_from_masks(mask, raw_p, raw_v, raw_a)
+        elif msg.coordinate_frame == mav.MAV_FRAME_BODY_NED:
+            est = self.vehicle.sensors.out
+            psi = self.vehicle.yaw_estimate()
+            p = (NAN, NAN, NAN)
+            if mask & 0x38 == 0x38:
+                vel = (NAN, NAN, NAN)
+            else:
+                bx, by, bz = (0.0 if mask & (8 << k) else raw_v[k] for k in range(3))
+                c, s = math.cos(psi), math.sin(psi)
+                vel = (c * bx - s * by, s * bx + c * by, bz)      # yaw only (px4_facts 3.3)
+            if mask & 0x1C0 == 0x1C0:
+                acc = (NAN, NAN, NAN)
+            else:
+                ax, ay, az = (0.0 if mask & (64 << k) else raw_a[k] for k in range(3))
+                w, x, y, z = est.q
+                acc = ((1 - 2 * (y * y + z * z)) * ax + 2 * (x * y - w * z) * ay
+                       + 2 * (x * z + w * y) * az,
+                       2 * (x * y + w * z) * ax + (1 - 2 * (x * x + z * z)) * ay
+                       + 2 * (y * z - w * x) * az,
+                       2 * (x * z - w * y) * ax + 2 * (y * z + w * x) * ay
+                       + (1 - 2 * (x * x + y * y)) * az)
+        else:
+            return self._reject(f"coordinate frame {msg.coordinate_frame} unsupported")
+        self._publish_trajectory(p, vel, acc, yaw, yaw_rate)
+
+    def _on_set_position_target_global_int(self, ep: MavEndpoint, msg: Any) -> None:
+        if not self._setpoints_allowed(ep, msg):
+            return
+        mask = msg.type_mask
+        if mask & 512 and not (mask & 64 and mask & 128 and mask & 256):
+            return self._reject("FORCE_SET with acceleration is not supported")
+        v = self.vehicle
+        p: tuple[float, ...] = (NAN, NAN, NAN)
+        if not mask & 7:
+            origin = v.sensors.origin
+            if origin is None:
+                return self._reject("global position setpoint without a local origin")
+            frame = msg.coordinate_frame
+            x, y, _ = v.sensors.global_to_local(msg.lat_int * 1e-7, msg.lon_int * 1e-7, 0.0)
+            if frame == mav.MAV_FRAME_GLOBAL_INT:
+                z = origin[2] - msg.alt
+            elif frame == mav.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT:
+                home_alt = v.commander.home.alt if v.commander.home else origin[2]
+                z = (home_alt - msg.alt) - origin[2]   # verbatim PX4 (px4_facts 3.4)
+            else:
+                return self._reject(f"coordinate frame {frame} unsupported")
+            p = (x, y, z)
+        _, vel, acc = self._trajectory_from_masks(mask | 7, (0.0, 0.0, 0.0),
+                                                  (msg.vx, msg.vy, msg.vz),
+                                                  (msg.afx, msg.afy, msg.afz))
+        yaw = NAN if mask & 1024 else msg.yaw
+        yaw_rate = NAN if mask & 2048 else msg.yaw_rate
+        self._publish_trajectory(p, vel, acc, yaw, yaw_rate)
+
+    # ----------------------------------------------------------------- params
+
+    def _param_msg(self, index: int) -> Any:
+        store = self.vehicle.params
+        prm = store.by_index(index)
+        assert prm is not None
+        value = float_to_param_value(prm.value, prm.ptype)
+        return self.telemetry.m.param_value_encode(prm.name.encode("ascii"), value, prm.ptype,
+                                                   len(store), index)
+
+    def _send_param(self, ep: MavEndpoint, index: int, t: float) -> None:
+        ep.send(self._param_msg(index), t)
+
+    def _on_param_request_list(self, ep: MavEndpoint, msg: Any) -> None:
+        if not self._for_us(ep, msg, allow_broadcast=True):
+            return
+        ep.param_queue.clear()
+        ep.param_queue.extend(range(len(self.vehicle.params)))
+
+    def _on_param_request_read(self, ep: MavEndpoint, msg: Any) -> None:
+        if not self._for_us(ep, msg, allow_broadcast=True):
+            return
+        store = self.vehicle.params
+        if msg.param_index >= 0:
+            if store.by_index(msg.param_index) is None:
+                return
+            index = msg.param_index
+        else:
+            name = param_id_str(msg.param_id)
+            if name not in store:
+                return
+            index = store.index_of(name)
+        self._send_param(ep, index, self.vehicle.t)
+
+    def _on_param_set(self, ep: MavEndpoint, msg: Any) -> None:
+        if not self._for_us(ep, msg, allow_broadcast=False):
+            return
+        store = self.vehicle.params
+        name = param_id_str(msg.param_id)
+        if name not in store:
+            log.info("PARAM_SET for unknown parameter %r ignored", name)
+            return
+        value = param_value_to_float(msg.param_value, msg.param_type)
+        if store.param(name).ptype == INT32 and msg.param_type != INT32 \
+                and not float(value).is_integer():
+            log.info("PARAM_SET %s: %r is not an integer", name, value)
+        store.set(name, value)
+        index = store.index_of(name)
+        t = self.vehicle.t
+        for other in self.endpoints:           # PX4 announces a change on every link
+            other.send(self._param_msg(index), t)
+
+    # ------------------------------------------------------------------ misc
+
+    def _on_timesync(self, ep: MavEndpoint, msg: Any) -> None:
+        if msg.tc1 == 0:
+            ep.send(self.telemetry.m.timesync_encode(int(self.vehicle.t * 1e9), msg.ts1),
+                    self.vehicle.t)
+
+    def _on_manual_control(self, ep: MavEndpoint, msg: Any) -> None:
+        if msg.target != self.sysid:
+            ep.stats.ignored += 1
+            return
+        vals = (msg.x / 1000.0, msg.y / 1000.0, msg.z / 1000.0, msg.r / 1000.0)
+        if not all(math.isfinite(x) and -1.0 <= x <= 1.0 for x in vals):
+            return self._reject(f"manual control {vals}")
+        self.vehicle.manual_control(self.vehicle.t, *vals)
+
+    def _on_mission_request_list(self, ep: MavEndpoint, msg: Any) -> None:
+        if not self._for_us(ep, msg, allow_broadcast=False):
+            return
+        ep.send(self.telemetry.m.mission_count_encode(msg.get_srcSystem(),
+                                                      msg.get_srcComponent(), 0,
+                                                      getattr(msg, "mission_type", 0)),
+                self.vehicle.t)
+
+    # -------------------------------------------------------------- statustext
+
+    def _on_statustext(self, severity: int, text: str) -> None:
+        now = time.monotonic()
+        for ep in self.endpoints:
+            ep.texts.append((now, severity, text))
+
+    def _texts_now(self, t: float) -> None:
+        """Send pending STATUSTEXT on links with a GCS or onboard computer (PX4's rule)."""
+        now = time.monotonic()
+        for ep in self.endpoints:
+            if ep.texts and ep.gcs_connected():
+                while ep.texts:
+                    t0, sev, text = ep.texts.popleft()
+                    if now - t0 <= STATUSTEXT_MAX_AGE_S:
+                        for m in self.telemetry.statustext(sev, text):
+                            ep.send(m, t)

@@ -1,0 +1,183 @@
+"""The simulated world: the paper's plant stepped in NED with ground, wind and disturbances.
+
+The plant is ``ibsmc_offboard.model.rk4_step`` in ``"ned"`` (the same code the flight side
+and the replication use). World frame: NED about the home point given on the command line,
+ground level at ``z = 0`` (flat). The ground is a constraint applied after every step:
+
+* the vehicle never goes below it (``z`` clamped to 0, downward velocity removed);
+* while it is pressed onto the ground (thrust below weight) it rests: no horizontal
+  motion, no rotation, level attitude with its heading kept (like SIH's "fake ground",
+  px4_facts 9.2, plus the levelling a real landing gear does);
+* resting and with the rotors stopped, the plant is not integrated at all (nothing can
+  change), which keeps an idle mock cheap.
+
+Wind: a steady wind (NED, m/s) plus gusts (a first-order Gauss-Markov process per axis,
+``sigma`` m/s, time constant ``gust_tau_s``), applied as the force ``k (v_wind + gust)``
+with ``k`` the airframe's translational drag (k1..k3) or, when those are zero (the paper's
+simplified model), ``wind_drag_n_s_m``. The plant's own ``-k v`` drag acts as configured.
+The paper's disturbances d1 (force, world) and d2 (torque, body) of SPEC 6 can be added,
+their clock starting when the vehicle first enters OFFBOARD (the experiment's t = 0).
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+from dataclasses import dataclass
+
+import numpy as np
+
+from ibsmc_offboard.model import PaperDisturbance, PlantState, rk4_step
+from ibsmc_offboard.params import Airframe
+
+Vec3 = tuple[float, float, float]
+
+
+class Noise:
+    """Standard normal samples drawn in blocks from a numpy Generator (fast scalar access)."""
+
+    def __init__(self, rng: np.random.Generator, block: int = 4096) -> None:
+        self._rng = rng
+        self._block = block
+        self._buf: list[float] = []
+
+    def normal(self) -> float:
+        if not self._buf:
+            self._buf = self._rng.standard_normal(self._block).tolist()
+        return self._buf.pop()
+
+    def uniform(self) -> float:
+        return float(self._rng.random())
+
+
+@dataclass(frozen=True)
+class WindConfig:
+    wind_ned_m_s: Vec3 = (0.0, 0.0, 0.0)
+    gust_sigma_m_s: float = 0.0
+    gust_tau_s: float = 2.0
+    wind_drag_n_s_m: float = 0.25     # used when the airframe has no translational drag
+
+
+class World:
+    """Plant state, ground contact and the disturbances; stepped at a fixed ``dt``."""
+
+    def __init__(self, airframe: Airframe, dt: float, rng: np.random.Generator,
+                 wind: WindConfig | None = None, paper_disturbances: bool = False,
+                 yaw0: float = 0.0) -> None:
+        self.airframe = airframe
+        self.dt = dt
+        self.noise = Noise(rng)
+        self.wind = wind or WindConfig()
+        k = airframe.translational_drag_n_s_m
+        self._k_wind = k if any(k) else (self.wind.wind_drag_n_s_m,) * 3
+        self._gust = [0.0, 0.0, 0.0]
+        self._has_wind = any(self.wind.wind_ned_m_s) or self.wind.gust_sigma_m_s > 0.0
+        self.paper = PaperDisturbance(rng, frame="ned") if paper_disturbances else None
+        self.paper_t0: float | None = None       # set when the experiment clock starts
+        cy, sy = math.cos(yaw0 / 2.0), math.sin(yaw0 / 2.0)
+        self.state = PlantState(p=np.zeros(3), v=np.zeros(3), q=np.array((cy, 0.0, 0.0, sy)),
+                                w=np.zeros(3), rotor=np.zeros(4))
+        self.on_ground = True
+        self.resting = True
+        self.steps = 0
+        self.skipped_steps = 0
+        self.resets = 0
+        self.weight_n = airframe.weight_n
+        self._kt = airframe.thrust_coeff_n_s2
+        # the acceleration over the last step (world, m/s^2), for the IMU and estimator
+        self.accel_ned: Vec3 = (0.0, 0.0, 0.0)
+
+    # ------------------------------------------------------------------ disturbances
+
+    def _external(self, t: float) -> tuple[Vec3, Vec3]:
+        fx = fy = fz = 0.0
+        tx = ty = tz = 0.0
+        if self._has_wind:
+            w = self.wind
+            if w.gust_sigma_m_s > 0.0:
+                a = math.exp(-self.dt / w.gust_tau_s)
+                b = w.gust_sigma_m_s * math.sqrt(1.0 - a * a)
+                g = self._gust
+                g[0] = a * g[0] + b * self.noise.normal()
+                g[1] = a * g[1] + b * self.noise.normal()
+                g[2] = a * g[2] + 0.5 * b * self.noise.normal()
+            kx, ky, kz = self._k_wind
+            fx = kx * (w.wind_ned_m_s[0] + self._gust[0])
+            fy = ky * (w.wind_ned_m_s[1] + self._gust[1])
+            fz = kz * (w.wind_ned_m_s[2] + self._gust[2])
+        if self.paper is not None and self.paper_t0 is not None:
+            tp = t - self.paper_t0
+            d1 = self.paper.force(tp).tolist()
+            d2 = self.paper.torque(tp).tolist()
+            fx, fy, fz = fx + d1[0], fy + d1[1], fz + d1[2]
+            tx, ty, tz = d2[0], d2[1], d2[2]
+        return (fx, fy, fz), (tx, ty, tz)
+
+    # ---------------------------------------------------------------------- stepping
+
+    def step(self, omega_cmd: Sequence[float], t: float) -> None:
+        """Advance by ``dt`` with rotor speed commands ``omega_cmd`` (rad/s) held."""
+        self.steps += 1
+        s = self.state
+        if self.resting and max(omega_cmd) <= 0.0 \
+                and (self.paper is None or self.paper_t0 is None):
+            if s.rotor.any() and float(s.rotor.max()) < 1.0:
+                # the motor lag decays forever: a rotor below 1 rad/s has stopped
+                s = self.state = PlantState(p=s.p, v=s.v, q=s.q, w=s.w, rotor=np.zeros(4))
+            if not s.rotor.any():
+                self.skipped_steps += 1
+                self.accel_ned = (0.0, 0.0, 0.0)
+                return
+        force, torque = self._external(t)
+        if self.on_ground:
+            # the ground carries the horizontal wind force while the vehicle rests
+            thrust = self._kt * sum(o * o for o in s.rotor.tolist())
+            if thrust < self.weight_n:
+                force = (0.0, 0.0, force[2])
+        v0 = s.v.tolist()
+        try:
+            s = rk4_step(s, omega_cmd, self.dt, self.airframe, "ned", force, torque)
+        except (FloatingPointError, ValueError, OverflowError):
+            # never crash: put the vehicle back on the ground at rest and count it
+            self.resets += 1
+            self.state = PlantState(p=np.array((s.p[0], s.p[1], 0.0)), v=np.zeros(3),
+                                    q=np.array((1.0, 0.0, 0.0, 0.0)), w=np.zeros(3),
+                                    rotor=np.zeros(4))
+            self.on_ground = self.resting = True
+            return
+        p = s.p.tolist()
+        if p[2] >= 0.0:
+            s = self._ground(s, p)
+        else:
+            self.on_ground = self.resting = False
+            self.state = s
+        v1 = self.state.v.tolist()
+        inv = 1.0 / self.dt
+        self.accel_ned = ((v1[0] - v0[0]) * inv, (v1[1] - v0[1]) * inv, (v1[2] - v0[2]) * inv)
+
+    def _ground(self, s: PlantState, p: list[float]) -> PlantState:
+        v = s.v.tolist()
+        thrust = self._kt * sum(o * o for o in s.rotor.tolist())
+        q = s.q.tolist()
+        # vertical component of thrust (body -z axis in NED: -R[:, 2])
+        uz = 1.0 - 2.0 * (q[1] * q[1] + q[2] * q[2])
+        pressed = thrust * uz < self.weight_n
+        self.on_ground = True
+        if pressed:
+            w, _, _, z = q
+            yaw = math.atan2(2.0 * (w * z + q[1] * q[2]), 1.0 - 2.0 * (q[2] * q[2] + z * z))
+            out = PlantState(p=np.array((p[0], p[1], 0.0)), v=np.zeros(3),
+                             q=np.array((math.cos(yaw / 2), 0.0, 0.0, math.sin(yaw / 2))),
+                             w=np.zeros(3), rotor=s.rotor)
+            self.resting = True
+        else:
+            out = PlantState(p=np.array((p[0], p[1], 0.0)),
+                             v=np.array((v[0], v[1], min(v[2], 0.0))), q=s.q, w=s.w,
+                             rotor=s.rotor)
+            self.resting = False
+        self.state = out
+        return out
+
+    @property
+    def gust_ned_m_s(self) -> Vec3:
+        return (self._gust[0], self._gust[1], self._gust[2])
