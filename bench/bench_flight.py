@@ -1,0 +1,107 @@
+"""Flight client benchmark against the mock on loopback (``python -m bench.bench_flight``).
+
+For each control rate (50 Hz and 250 Hz by default) it flies a hover mission in real time
+(mock ``--speed 1``, so wall-clock periods mean what they say) and prints:
+
+* **latency**: from a LOCAL_POSITION_NED datagram's arrival in ``ibsmc-fly`` (its
+  ``recv()`` returning) to the setpoint it causes leaving through ``send()``: median,
+  99th percentile, worst. Measured inside ``ibsmc-fly`` with the monotonic clock;
+  kernel socket queues on either side are not included.
+* **period jitter**: the wall-clock interval between successive setpoints, against the
+  nominal control period: standard deviation, 99th percentile of |dev|, worst.
+* **CPU**: user + system CPU time of the ``ibsmc-fly`` process (``os.wait4`` rusage)
+  over its wall time, as a share of one core, and its peak resident memory.
+
+Aim (issue 4): p99 latency < 2 ms, CPU < 10 % of one core at 50 Hz.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+from typing import Any
+
+from ibsmc_offboard.demo import FLY_NICE, mock_command, stop_process
+
+ROOT = Path(__file__).resolve().parent.parent
+
+
+def hover_mission(tmp: Path, hold_s: float) -> Path:
+    text = (ROOT / "missions" / "hover.yaml").read_text().replace("hold_s: 3.0",
+                                                                  f"hold_s: {hold_s}")
+    path = tmp / "bench_hover.yaml"
+    path.write_text(text)
+    return path
+
+
+def run(rate_hz: float, *, instance: int, hold_s: float, speed: float) -> dict[str, Any]:
+    with tempfile.TemporaryDirectory() as tmpdir:
+        tmp = Path(tmpdir)
+        mission = hover_mission(tmp, hold_s)
+        env = dict(os.environ, PYTHONUNBUFFERED="1")
+        with open(tmp / "mock.log", "w") as mlog:
+            port = 24500 + instance
+            mock = subprocess.Popen(mock_command(instance, speed, None, remote_port=port,
+                                                 gcs=False), stdout=mlog,
+                                    stderr=subprocess.STDOUT, env=env, cwd=ROOT)
+            try:
+                cmd = [sys.executable, "-m", "ibsmc_offboard.cli.fly", str(mission),
+                       "--connect", f"udp://127.0.0.1:{port}",
+                       "--rate", f"{rate_hz:g}", "--summary-json", str(tmp / "s.json"),
+                       "--quiet", "--nice", str(FLY_NICE)]
+                t0 = time.monotonic()
+                fly = subprocess.Popen(cmd, stdout=subprocess.DEVNULL,
+                                       stderr=subprocess.DEVNULL, env=env, cwd=ROOT)
+                _, status, usage = os.wait4(fly.pid, 0)
+                fly.returncode = os.waitstatus_to_exitcode(status)
+                wall = time.monotonic() - t0
+            finally:
+                stop_process(mock)
+        res = json.loads((tmp / "s.json").read_text())
+    cpu = usage.ru_utime + usage.ru_stime
+    return {"rate_hz": rate_hz, "exit_code": fly.returncode, "wall_s": wall,
+            "cpu_s": cpu, "cpu_share": cpu / wall, "maxrss_mb": usage.ru_maxrss / 1024,
+            "latency": res["latency"], "period": res["period"],
+            "setpoints": res["setpoints_sent"]}
+
+
+def jitter(period: dict[str, Any], rate_hz: float) -> str:
+    return (f"period median {period['median_ms']:.2f} ms (nominal {1e3 / rate_hz:.2f}); "
+            f"jitter std {period['jitter_std_ms']:.2f} ms, p99 |dev| "
+            f"{period['jitter_p99_ms']:.2f} ms, worst {period['jitter_max_ms']:.2f} ms")
+
+
+def main(argv: list[str] | None = None) -> int:
+    p = argparse.ArgumentParser(prog="python -m bench.bench_flight")
+    p.add_argument("--rates", default="50,250", help="control rates, Hz (comma separated)")
+    p.add_argument("--hold", type=float, default=20.0, help="hover time, s")
+    p.add_argument("--speed", type=float, default=1.0, help="mock speed (1 = real time)")
+    p.add_argument("--instance", type=int, default=67, help="mock instance; the client "
+                   "listens on 24500 + instance")
+    p.add_argument("--json", action="store_true")
+    args = p.parse_args(argv)
+    results = []
+    for rate in (float(r) for r in args.rates.split(",")):
+        r = run(rate, instance=args.instance, hold_s=args.hold, speed=args.speed)
+        results.append(r)
+        lat = r["latency"]
+        print(f"{rate:5.0f} Hz: exit {r['exit_code']}, {r['setpoints']} setpoints in "
+              f"{r['wall_s']:.1f} s wall")
+        print(f"         latency median {lat['median_ms']:.3f} ms, p99 {lat['p99_ms']:.3f} ms, "
+              f"worst {lat['max_ms']:.3f} ms (n={lat['n']})")
+        print(f"         {jitter(r['period'], rate)}")
+        print(f"         CPU {100 * r['cpu_share']:.1f} % of one core ({r['cpu_s']:.2f} s), "
+              f"peak RSS {r['maxrss_mb']:.0f} MB")
+    if args.json:
+        print(json.dumps(results, indent=2))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,230 @@
+"""``ibsmc-fly MISSION --connect URL``: fly a mission with the IB-SMC over MAVLink.
+
+A thin argparse layer over :func:`run` (STYLE 12). Every user error (bad mission, bad URL,
+bad option) is one line on stderr and exit code 2, never a traceback; the other exit codes
+come from :mod:`ibsmc_offboard.errors` and :mod:`ibsmc_offboard.failsafe`:
+
+    0  landed and disarmed as planned      4  the vehicle refused a command
+    1  internal error                      5  flight aborted (failsafe, takeover)
+    2  usage / mission / config error      130 interrupted (Ctrl-C)
+    3  link lost / no vehicle / stale telemetry
+"""
+
+from __future__ import annotations
+
+import argparse
+import asyncio
+import json
+import math
+import os
+import sys
+from collections.abc import Sequence
+from pathlib import Path
+from typing import Any, NoReturn, TextIO
+
+from ..errors import IbsmcError, UsageError
+from ..flight import FlightConfig, FlightResult, fly, latency_stats, period_stats
+from ..geodesy import parse_angle
+from ..params import CONFIG_DIR
+
+PROG = "ibsmc-fly"
+
+
+class _Parser(argparse.ArgumentParser):
+    """argparse that reports a usage error as one line and exit code 2."""
+
+    def error(self, message: str) -> NoReturn:
+        self.exit(2, f"{self.prog}: error: {message} (see --help)\n")
+
+
+def parse_origin(text: str) -> tuple[float, float, float]:
+    """``lat,lon,alt`` (decimal degrees or DMS like 24°58'05.9"N; alt in m AMSL)."""
+    parts = [p.strip() for p in text.split(",")]
+    if len(parts) != 3:
+        raise UsageError(f"bad --origin {text!r}: expected lat,lon,alt")
+    try:
+        lat = parse_angle(_number_or_text(parts[0]), "lat")
+        lon = parse_angle(_number_or_text(parts[1]), "lon")
+        alt = float(parts[2])
+    except ValueError as exc:
+        raise UsageError(f"bad --origin {text!r}: {exc}") from None
+    if not math.isfinite(alt):
+        raise UsageError(f"bad --origin {text!r}: altitude must be finite")
+    return lat, lon, alt
+
+
+def _number_or_text(s: str) -> float | str:
+    try:
+        return float(s)
+    except ValueError:
+        return s
+
+
+def _positive(name: str, lo: float, hi: float) -> Any:
+    def conv(text: str) -> float:
+        try:
+            v = float(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"{name} must be a number, got {text!r}") from None
+        if not (math.isfinite(v) and lo <= v <= hi):
+            raise argparse.ArgumentTypeError(f"{name} must be in {lo:g}..{hi:g}, got {text}")
+        return v
+    return conv
+
+
+def build_parser() -> argparse.ArgumentParser:
+    p = _Parser(prog=PROG, description="Fly a mission with the IB-SMC (or PX4's own "
+                "position controller) over MAVLink, PX4 offboard.")
+    p.add_argument("mission", type=Path, help="mission YAML (type: mission)")
+    p.add_argument("--connect", default="udp://:14540", metavar="URL",
+                   help="MAVLink link: udp://:14540 (listen, default), udpout://host:port, "
+                        "tcp://host:port, serial:///dev/ttyACM0:57600")
+    p.add_argument("--airframe", type=Path, default=CONFIG_DIR / "airframe_x.yaml",
+                   help="airframe YAML (mass for thrust in N; default configs/airframe_x.yaml)")
+    p.add_argument("--gains", type=Path, default=CONFIG_DIR / "gains_flight.yaml",
+                   help="IB-SMC gains YAML (default configs/gains_flight.yaml; "
+                        "configs/gains_paper.yaml is Table 2)")
+    p.add_argument("--rate", type=_positive("--rate", 5, 500), default=50.0, metavar="HZ",
+                   help="control rate, Hz (default 50)")
+    p.add_argument("--log", type=Path, default=None, metavar="CSV", help="flight log CSV")
+    p.add_argument("--summary-json", type=Path, default=None, metavar="FILE",
+                   help="write the result (summary, waypoints, latency) as JSON")
+    p.add_argument("--controller", choices=("ibsmc", "px4"), default="ibsmc",
+                   help="ibsmc (attitude + thrust setpoints) or px4 (position, velocity and "
+                        "acceleration setpoints flown by PX4's P-PID: the baseline)")
+    p.add_argument("--telemetry-timeout", type=_positive("--telemetry-timeout", 0.05, 10),
+                   default=0.5, metavar="S",
+                   help="failsafe when the position estimate is older than this (s, 0.5)")
+    p.add_argument("--failsafe", choices=("hold", "land"), default="hold",
+                   help="PX4 mode to hand over to on stale telemetry (default hold)")
+    p.add_argument("--timeout", type=_positive("--timeout", 0.1, 3600), default=30.0,
+                   metavar="S", help="wall seconds to find the vehicle and finish preflight")
+    p.add_argument("--battery-min", type=_positive("--battery-min", 0, 100), default=20.0,
+                   metavar="PCT", help="land below this battery charge (default 20 %%)")
+    p.add_argument("--max-error", type=_positive("--max-error", 0.1, 1000), default=5.0,
+                   metavar="M", help="hold when the 3-D tracking error (desired - estimate) "
+                                     "exceeds this in flight (default 5 m)")
+    p.add_argument("--start-at", type=_positive("--start-at", 0, 1e6), default=None,
+                   metavar="S", help="switch to OFFBOARD at this vehicle time (s since boot): "
+                   "flights compared against a seeded simulator then see the same noise")
+    p.add_argument("--no-hover-estimate", action="store_true",
+                   help="keep MPC_THR_HOVER fixed (no online hover-thrust estimate)")
+    p.add_argument("--dry-run", action="store_true",
+                   help="print the plan as one JSON object and exit; needs --origin")
+    p.add_argument("--origin", default=None, metavar="LAT,LON,ALT",
+                   help="local origin for --dry-run (decimal degrees or DMS, m AMSL)")
+    p.add_argument("--nice", type=int, default=None, metavar="N",
+                   help="scheduling priority change for this process (e.g. -10 raises it, "
+                        "as a control process on a busy companion computer should run; "
+                        "needs the privilege to lower the nice value)")
+    p.add_argument("--quiet", action="store_true", help="print only the summary")
+    return p
+
+
+def dry_run(mission_path: Path, origin: tuple[float, float, float]) -> dict[str, Any]:
+    """The plan about ``origin`` as one JSON-able dict (no vehicle)."""
+    from ..mission import load_mission, plan
+
+    mission = load_mission(mission_path)
+    result: dict[str, Any] = plan(mission, *origin).to_json_dict()
+    return result
+
+
+def format_result(result: FlightResult) -> str:
+    lines = []
+    if result.summary is not None:
+        lines.append(result.summary.format())
+    for w in result.waypoints:
+        mark = "passed" if w["passed"] else "MISSED"
+        lines.append(f"  waypoint {w['name']}: closest {w['closest_m']:.2f} m, {mark}")
+    lat = latency_stats(result.latency_s)
+    if lat["n"]:
+        lines.append(f"telemetry->setpoint latency: median {lat['median_ms']:.3f} ms, "
+                     f"p99 {lat['p99_ms']:.3f} ms, max {lat['max_ms']:.3f} ms "
+                     f"({result.setpoints_sent} setpoints)")
+    lines.append(f"result: {result.reason} (exit {result.exit_code})")
+    return "\n".join(lines)
+
+
+def result_json(result: FlightResult) -> dict[str, Any]:
+    d = result.to_dict()
+    d["latency"] = latency_stats(result.latency_s)
+    d["period"] = period_stats(result.period_s, result.rate_hz)
+    return d
+
+
+def run(config: FlightConfig, *, out: TextIO | None = None, err: TextIO | None = None,
+        summary_json: Path | None = None, quiet: bool = False) -> int:
+    """Fly ``config``; print progress to ``err`` and the summary to ``out``; exit code."""
+    out = out or sys.stdout
+    err = err or sys.stderr
+
+    def report(text: str) -> None:
+        if not quiet:
+            print(f"{PROG}: {text}", file=err, flush=True)
+
+    try:
+        result = asyncio.run(fly(config, report=report))
+    except IbsmcError as exc:
+        print(f"{PROG}: error: {exc}", file=err, flush=True)
+        return exc.exit_code
+    except KeyboardInterrupt:
+        print(f"{PROG}: interrupted", file=err, flush=True)
+        return 130
+    except OSError as exc:
+        print(f"{PROG}: error: {exc.strerror or exc}"
+              + (f": {exc.filename}" if exc.filename else ""), file=err, flush=True)
+        return 2
+    print(format_result(result), file=out, flush=True)
+    if summary_json is not None:
+        summary_json.parent.mkdir(parents=True, exist_ok=True)
+        summary_json.write_text(json.dumps(result_json(result), indent=2, default=str,
+                                           allow_nan=True) + "\n")
+    if result.exit_code != 0:
+        print(f"{PROG}: {result.reason}", file=err, flush=True)
+    return result.exit_code
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
+    try:
+        if args.dry_run:
+            if args.origin is None:
+                raise UsageError("--dry-run needs --origin lat,lon,alt")
+            origin = parse_origin(args.origin)
+            print(json.dumps(dry_run(args.mission, origin), default=float))
+            return 0
+        if args.origin is not None:
+            raise UsageError("--origin is only for --dry-run (in flight the vehicle's own "
+                             "local origin is used)")
+        from ..mavlink.transport import parse_url
+
+        parse_url(args.connect)          # a bad URL is a usage error before anything else
+        config = FlightConfig(
+            mission=args.mission, connect=args.connect, airframe=args.airframe,
+            gains=args.gains, rate_hz=args.rate, log_path=args.log,
+            controller=args.controller, telemetry_timeout_s=args.telemetry_timeout,
+            failsafe=args.failsafe, timeout_s=args.timeout, battery_min_pct=args.battery_min,
+            max_error_m=args.max_error, start_at_s=args.start_at,
+            estimate_hover=not args.no_hover_estimate)
+    except IbsmcError as exc:
+        print(f"{PROG}: error: {exc}", file=sys.stderr)
+        return exc.exit_code
+    except ValueError as exc:
+        print(f"{PROG}: error: {exc}", file=sys.stderr)
+        return 2
+    except OSError as exc:
+        print(f"{PROG}: error: {exc.strerror or exc}"
+              + (f": {exc.filename}" if exc.filename else ""), file=sys.stderr)
+        return 2
+    if args.nice is not None:
+        try:
+            os.nice(args.nice)
+        except OSError as exc:
+            print(f"{PROG}: warning: --nice {args.nice} not applied: {exc.strerror}",
+                  file=sys.stderr)
+    return run(config, summary_json=args.summary_json, quiet=args.quiet)
+
+
+if __name__ == "__main__":
+    sys.exit(main())

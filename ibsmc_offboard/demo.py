@@ -1,0 +1,266 @@
+"""The README's main command: fly the stadium mission against the mock, faster than real time.
+
+    python -m ibsmc_offboard.demo --out out/demo        (what ``make demo`` runs)
+
+Starts the mock PX4 (``python -m sitl_mock`` on its own instance, sensor noise on, at
+``--speed``), flies ``missions/stadium.yaml`` with ``ibsmc-fly`` against it, and leaves in
+``--out``: the flight log (``flight.csv``), the mock's ground truth (``truth.csv``), the
+result (``summary.json``), the tracking plots (``tracking.png``: desired and flown per
+axis and the error; ``track_3d.png``) and both programs' output. It prints the summary
+and exits 0 only if the flight landed (and disarmed).
+
+:func:`run_flight` is the same machinery for the tests, the gain sweep and the bench.
+"""
+
+from __future__ import annotations
+
+import argparse
+import bisect
+import contextlib
+import csv
+import json
+import math
+import os
+import signal
+import subprocess
+import sys
+import time
+from collections.abc import Sequence
+from pathlib import Path
+from typing import Any
+
+from .geodesy import project, reproject
+
+ROOT = Path(__file__).resolve().parent.parent
+STADIUM = ROOT / "missions" / "stadium.yaml"
+# The stadium's P1 (paper section 4.2) at the mock's assumed 30 m AMSL (sitl_mock.config).
+STADIUM_HOME = (24.0 + 58 / 60 + 5.9 / 3600, 121.0 + 11 / 60 + 25.2 / 3600, 30.0)
+OFFBOARD_LOCAL_PORT = 14540      # the client listens on 14540 + instance (px4_facts 4.1)
+#: The flight client runs at a raised priority: on a busy machine a starved client leaves
+#: a faster-than-real-time vehicle on stale setpoints (the mock, if starved, just slows).
+FLY_NICE = -10
+
+
+def client_port(instance: int, remote_port: int | None = None) -> int:
+    """The UDP port ``ibsmc-fly`` listens on for a mock instance (PX4 SITL: 14540+i, and
+    14549 for every instance above 9; px4_facts 4.1)."""
+    if remote_port is not None:
+        return remote_port
+    return OFFBOARD_LOCAL_PORT + instance if instance <= 9 else OFFBOARD_LOCAL_PORT + 9
+
+
+def mock_command(instance: int, speed: float, truth: Path | None, *, seed: int = 1,
+                 home: tuple[float, float, float] = STADIUM_HOME,
+                 extra: Sequence[str] = (), remote_port: int | None = None,
+                 gcs: bool = True) -> list[str]:
+    cmd = [sys.executable, "-m", "sitl_mock", "--instance", str(instance),
+           "--speed", f"{speed:g}", "--seed", str(seed),
+           "--home", f"{home[0]!r},{home[1]!r},{home[2]!r}"]
+    if remote_port is not None:
+        cmd += ["--offboard-remote-port", str(remote_port)]
+    if not gcs:
+        cmd += ["--no-gcs"]
+    if truth is not None:
+        cmd += ["--truth", str(truth), "--truth-rate", "50"]
+    return cmd + list(extra)
+
+
+def fly_command(mission: Path, instance: int, log: Path, summary: Path, *,
+                gains: Path | None = None, controller: str = "ibsmc",
+                extra: Sequence[str] = (), remote_port: int | None = None) -> list[str]:
+    cmd = [sys.executable, "-m", "ibsmc_offboard.cli.fly", str(mission),
+           "--connect", f"udp://127.0.0.1:{client_port(instance, remote_port)}",
+           "--log", str(log), "--summary-json", str(summary), "--controller", controller,
+           "--nice", str(FLY_NICE)]
+    if gains is not None:
+        cmd += ["--gains", str(gains)]
+    return cmd + list(extra)
+
+
+def stop_process(proc: subprocess.Popen[Any], timeout_s: float = 5.0) -> None:
+    """SIGINT, then SIGTERM, then SIGKILL: ends only the process we started."""
+    if proc.poll() is not None:
+        return
+    for sig in (signal.SIGINT, signal.SIGTERM):
+        with contextlib.suppress(ProcessLookupError):
+            proc.send_signal(sig)
+        try:
+            proc.wait(timeout_s)
+            return
+        except subprocess.TimeoutExpired:
+            continue
+    with contextlib.suppress(ProcessLookupError):
+        proc.kill()
+    proc.wait(timeout_s)
+
+
+def read_truth(path: Path) -> dict[str, list[float]]:
+    """The mock's ground-truth CSV as columns (docs/contracts.md)."""
+    cols: dict[str, list[float]] = {}
+    with open(path, newline="") as f:
+        reader = csv.DictReader(row for row in f if not row.startswith("#"))
+        for rec in reader:
+            for k, v in rec.items():
+                if k is None:
+                    continue
+                try:
+                    cols.setdefault(k, []).append(float(v))
+                except (TypeError, ValueError):
+                    cols.setdefault(k, []).append(math.nan)
+    return cols
+
+
+def truth_errors(log_path: Path, truth_path: Path, home: tuple[float, float, float]
+                 ) -> dict[str, Any]:
+    """Tracking error against the mock's truth (desired minus true position).
+
+    The truth is NED about the mock's home; the flight's frame is PX4's local frame about
+    its own origin (the first good GPS fix): each true position goes through lat/lon/alt
+    about home and back about the origin, as the vehicle's own projection does. Also the
+    estimate's own error (estimate minus truth), which is what the GPS noise costs.
+    """
+    from .flightlog import ErrorStats, read_flight_log
+
+    log = read_flight_log(log_path)
+    origin = log.metadata.get("origin") or {}
+    lat0, lon0, alt0 = origin["lat_deg"], origin["lon_deg"], origin["alt_m"]
+    tr = read_truth(truth_path)
+    ts = tr["time_s"]
+
+    def true_local(t: float) -> tuple[float, float, float] | None:
+        i = bisect.bisect_left(ts, t)
+        if i <= 0 or i >= len(ts):
+            return None
+        t0, t1 = ts[i - 1], ts[i]
+        w = 0.0 if t1 == t0 else (t - t0) / (t1 - t0)
+        n = tr["north_m"][i - 1] * (1 - w) + tr["north_m"][i] * w
+        e = tr["east_m"][i - 1] * (1 - w) + tr["east_m"][i] * w
+        d = tr["down_m"][i - 1] * (1 - w) + tr["down_m"][i] * w
+        lat, lon = reproject(n, e, home[0], home[1])
+        nl, el = project(lat, lon, lat0, lon0)
+        return nl, el, -((home[2] - d) - alt0)
+
+    track: list[tuple[float, float, float]] = []
+    overall: list[tuple[float, float, float]] = []
+    est: list[tuple[float, float, float]] = []
+    for r in log.rows:
+        if r["phase"] not in ("takeoff", "track", "hold", "land"):
+            continue
+        p = true_local(float(r["time_s"]))
+        if p is None:
+            continue
+        err = (r["north_d_m"] - p[0], r["east_d_m"] - p[1], r["down_d_m"] - p[2])
+        overall.append(err)
+        if r["phase"] == "track":
+            track.append(err)
+            est.append((r["north_m"] - p[0], r["east_m"] - p[1], r["down_m"] - p[2]))
+    return {"tracking_vs_truth": ErrorStats.of(track).__dict__,
+            "overall_vs_truth": ErrorStats.of(overall).__dict__,
+            "estimate_minus_truth": ErrorStats.of(est).__dict__}
+
+
+def run_flight(mission: Path, out: Path, *, instance: int, speed: float = 20.0,
+               gains: Path | None = None, controller: str = "ibsmc",
+               mock_args: Sequence[str] = (), fly_args: Sequence[str] = (), seed: int = 1,
+               quiet: bool = False, timeout_s: float = 300.0,
+               home: tuple[float, float, float] = STADIUM_HOME,
+               remote_port: int | None = None) -> dict[str, Any]:
+    """Start the mock, fly ``mission`` with ``ibsmc-fly``, stop the mock; the result dict.
+
+    The dict is ``ibsmc-fly``'s ``--summary-json`` plus ``exit_code``, the error against
+    the truth (``truth``) and the paths written. Both processes' output go to files in
+    ``out`` (``mock.log``, ``fly.log``).
+    """
+    out.mkdir(parents=True, exist_ok=True)
+    log, summary, truth = out / "flight.csv", out / "summary.json", out / "truth.csv"
+    for p in (log, summary, truth):
+        with contextlib.suppress(FileNotFoundError):
+            p.unlink()
+    env = dict(os.environ, PYTHONUNBUFFERED="1")
+    with open(out / "mock.log", "w") as mock_out, open(out / "fly.log", "w") as fly_out:
+        mock = subprocess.Popen(mock_command(instance, speed, truth, seed=seed, home=home,
+                                             extra=mock_args, remote_port=remote_port),
+                                stdout=mock_out, stderr=subprocess.STDOUT, env=env, cwd=ROOT)
+        try:
+            fly = subprocess.Popen(fly_command(mission, instance, log, summary, gains=gains,
+                                               controller=controller, extra=fly_args,
+                                               remote_port=remote_port),
+                                   stdout=subprocess.PIPE, stderr=fly_out, text=True, env=env,
+                                   cwd=ROOT)
+            try:
+                stdout, _ = fly.communicate(timeout=timeout_s)
+            except subprocess.TimeoutExpired:
+                stop_process(fly)
+                stdout = ""
+            code = fly.returncode
+        finally:
+            stop_process(mock)
+    result: dict[str, Any] = {}
+    if summary.exists():
+        result = json.loads(summary.read_text())
+    result["exit_code"] = code
+    result["stdout"] = stdout
+    result["paths"] = {"log": str(log), "truth": str(truth), "summary": str(summary),
+                       "fly_log": str(out / "fly.log"), "mock_log": str(out / "mock.log")}
+    if log.exists() and truth.exists():
+        try:
+            result["truth"] = truth_errors(log, truth, home)
+        except (KeyError, ValueError, OSError) as exc:
+            result["truth"] = {"error": str(exc)}
+    if not quiet:
+        print(stdout, end="")
+    return result
+
+
+def plot(out: Path) -> list[Path]:
+    """The tracking plots of ``out/flight.csv`` (the report's figures, reused)."""
+    from .report import figure_position_error, figure_track_3d, load_flight
+
+    flight = load_flight(out / "flight.csv")
+    paths = []
+    for name, fig in (("tracking.png", figure_position_error([flight])),
+                      ("track_3d.png", figure_track_3d([flight]))):
+        fig.savefig(out / name, dpi=110)
+        paths.append(out / name)
+    return paths
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    p = argparse.ArgumentParser(prog="python -m ibsmc_offboard.demo",
+                                description="Fly the stadium mission against the mock PX4.")
+    p.add_argument("--out", type=Path, default=Path("out/demo"))
+    p.add_argument("--mission", type=Path, default=STADIUM)
+    p.add_argument("--instance", type=int, default=7, help="mock instance (ports +i)")
+    p.add_argument("--speed", type=float, default=5.0, help="mock speed-up factor")
+    p.add_argument("--controller", choices=("ibsmc", "px4"), default="ibsmc")
+    p.add_argument("--disturbance", action="store_true", help="the paper's d1/d2 (SPEC 6)")
+    p.add_argument("--seed", type=int, default=1)
+    args = p.parse_args(argv)
+    t0 = time.monotonic()
+    mock_args = ["--paper-disturbance"] if args.disturbance else []
+    res = run_flight(args.mission, args.out, instance=args.instance, speed=args.speed,
+                     controller=args.controller, mock_args=mock_args, seed=args.seed)
+    wall = time.monotonic() - t0
+    truth = res.get("truth", {})
+    if "tracking_vs_truth" in truth:
+        t = truth["tracking_vs_truth"]
+        e = truth["estimate_minus_truth"]
+        print(f"against the mock's truth: tracking RMS 3-D {t['rms_3d_m']:.3f} m, max "
+              f"{t['max_3d_m']:.3f} m (the estimate itself is off by {e['rms_3d_m']:.3f} m "
+              "RMS: GPS)")
+    if (args.out / "flight.csv").exists():
+        try:
+            for path in plot(args.out):
+                print(f"plot: {path}")
+        except Exception as exc:  # a plot failure must not hide the flight's outcome
+            print(f"plot failed: {exc}", file=sys.stderr)
+    print(f"outputs in {args.out} ({wall:.1f} s wall)")
+    landed = bool(res.get("landed")) and res.get("exit_code") == 0
+    if not landed:
+        print(f"demo: the flight did not land (exit {res.get('exit_code')}); see "
+              f"{args.out / 'fly.log'}", file=sys.stderr)
+    return 0 if landed else 1
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,181 @@
+"""Failsafe rules of the flight, as pure decisions (no I/O; the flight carries them out).
+
+==========================  =========================================  =========  ====
+condition                   reaction                                   reason     exit
+==========================  =========================================  =========  ====
+position estimate older     stop streaming, command Hold (``--failsafe``  stale      3
+than ``--telemetry-timeout``  land: Land); PX4 falls back by itself if
+(monotonic clock)           the command cannot reach it
+no heartbeat for 2.5 s      as above                                   stale      3
+vehicle leaves OFFBOARD     stop streaming at once, send nothing,      takeover   5
+(pilot, GCS, PX4 failsafe)  never re-request OFFBOARD
+disarmed in flight          stop at once                               disarmed   5
+outside the geofence        stop streaming, command Land               geofence   5
+radius or above the
+height limit
+battery below the limit     stop streaming, command Land               battery    5
+tracking error (desired -   stop streaming, command Hold               tracking   5
+estimate) above the limit
+a setpoint fails its check  not sent; stop streaming, command Hold     setpoint   5
+first Ctrl-C                controlled landing by the controller       interrupt  130
+                            (descend in place, touchdown, disarm)
+second Ctrl-C               stop streaming, command Hold, exit         interrupt  130
+==========================  =========================================  =========  ====
+
+The supervisor is consulted on every fresh state sample and every heartbeat (and by a
+watchdog timer when samples stop); it returns at most one :class:`Decision`, which is
+final: once a decision is taken the flight never resumes its mission.
+"""
+
+from __future__ import annotations
+
+import enum
+import math
+from dataclasses import dataclass
+
+from .vehicle import VehicleState
+
+HEARTBEAT_TIMEOUT_S = 2.5   # PX4's TelemetryStatus HEARTBEAT_TIMEOUT_US (px4_facts 1.4)
+
+EXIT_LINK = 3
+EXIT_ABORTED = 5
+EXIT_INTERRUPTED = 130
+
+
+class Action(enum.Enum):
+    """What the flight does about a failsafe condition."""
+
+    STOP = "stop"                   # stop streaming at once; send nothing more
+    HOLD = "hold"                   # stop streaming; command AUTO.LOITER
+    LAND = "land"                   # stop streaming; command AUTO.LAND
+    CONTROLLED_LAND = "controlled"  # keep OFFBOARD; descend in place; disarm
+
+
+@dataclass(frozen=True)
+class Decision:
+    action: Action
+    reason: str          # one line, for the user
+    cause: str           # machine-readable: stale, takeover, disarmed, geofence, ...
+    exit_code: int
+
+
+@dataclass(frozen=True)
+class FailsafeConfig:
+    telemetry_timeout_s: float = 0.5
+    stale_action: Action = Action.HOLD
+    geofence_radius_m: float = math.inf    # horizontal, about the local origin
+    height_max_m: float = math.inf         # above the local origin
+    battery_min_pct: float = 20.0          # land below this (NaN battery: no check)
+    tracking_error_max_m: float = 5.0      # 3-D, desired minus estimate, in flight
+
+    def __post_init__(self) -> None:
+        if not self.telemetry_timeout_s > 0:
+            raise ValueError("telemetry_timeout_s must be > 0")
+        if self.stale_action not in (Action.HOLD, Action.LAND):
+            raise ValueError("stale_action must be HOLD or LAND")
+
+
+class Supervisor:
+    """Watches a flight in progress and decides when it must end (see the module table).
+
+    ``expect_mode(custom_mode)`` is called once the vehicle has confirmed OFFBOARD (from
+    then on any other mode is a takeover); ``in_flight`` once armed for the flight.
+    """
+
+    def __init__(self, config: FailsafeConfig) -> None:
+        self.config = config
+        self.expected_mode: int | None = None
+        self.in_flight = False
+        self.decision: Decision | None = None
+        self.interrupts = 0
+
+    def expect_mode(self, custom_mode: int) -> None:
+        self.expected_mode = custom_mode & 0xFFFF0000
+
+    def _decide(self, d: Decision) -> Decision:
+        if self.decision is None:
+            self.decision = d
+        return d
+
+    def check(self, state: VehicleState, now_s: float) -> Decision | None:
+        """The decision the state calls for at monotonic time ``now_s``, or None."""
+        if self.decision is not None and self.decision.action != Action.CONTROLLED_LAND:
+            return None
+        cfg = self.config
+        pos_age = state.age_s("position", now_s)
+        if pos_age > cfg.telemetry_timeout_s:
+            return self._decide(Decision(
+                cfg.stale_action,
+                f"telemetry stale: no position estimate for {pos_age:.2f} s "
+                f"(limit {cfg.telemetry_timeout_s:.2f} s)", "stale", EXIT_LINK))
+        hb_age = state.age_s("heartbeat", now_s)
+        if hb_age > max(HEARTBEAT_TIMEOUT_S, cfg.telemetry_timeout_s):
+            return self._decide(Decision(
+                cfg.stale_action, f"telemetry stale: no heartbeat for {hb_age:.2f} s",
+                "stale", EXIT_LINK))
+        hb = state.heartbeat
+        if hb is not None and self.expected_mode is not None:
+            if (hb.custom_mode & 0xFFFF0000) != self.expected_mode:
+                from .mavlink.px4 import mode_name
+
+                return self._decide(Decision(
+                    Action.STOP,
+                    f"vehicle left OFFBOARD for {mode_name(hb.custom_mode)} (pilot or "
+                    "ground station takeover, or PX4 failsafe): stopped, not re-engaging",
+                    "takeover", EXIT_ABORTED))
+            if self.in_flight and not hb.armed:
+                return self._decide(Decision(
+                    Action.STOP, "vehicle disarmed in flight: stopped", "disarmed",
+                    EXIT_ABORTED))
+        if self.decision is not None:
+            return None     # controlled landing in progress: only the rules above apply
+        pos = state.position
+        if pos is not None and self.in_flight:
+            n, e, d = pos.p_ned
+            dist = math.hypot(n, e)
+            if dist > cfg.geofence_radius_m:
+                return self._decide(Decision(
+                    Action.LAND, f"geofence breach: {dist:.1f} m from the origin (radius "
+                    f"{cfg.geofence_radius_m:.1f} m): landing", "geofence", EXIT_ABORTED))
+            if -d > cfg.height_max_m:
+                return self._decide(Decision(
+                    Action.LAND, f"height breach: {-d:.1f} m (limit {cfg.height_max_m:.1f}"
+                    " m): landing", "geofence", EXIT_ABORTED))
+        bat = state.battery
+        if bat is not None and self.in_flight and math.isfinite(bat.remaining_pct) \
+                and bat.remaining_pct < cfg.battery_min_pct:
+            return self._decide(Decision(
+                Action.LAND, f"low battery: {bat.remaining_pct:.0f} % (limit "
+                f"{cfg.battery_min_pct:.0f} %): landing", "battery", EXIT_ABORTED))
+        return None
+
+    def check_tracking(self, err_3d_m: float) -> Decision | None:
+        """The controller has lost the reference (e.g. gains too fast for the vehicle)."""
+        if self.decision is not None or not self.in_flight:
+            return None
+        limit = self.config.tracking_error_max_m
+        if not err_3d_m <= limit:       # also catches NaN
+            return self._decide(Decision(
+                Action.HOLD, f"tracking error {err_3d_m:.2f} m above the limit {limit:.2f} m:"
+                " holding", "tracking", EXIT_ABORTED))
+        return None
+
+    def setpoint_rejected(self, why: str) -> Decision:
+        """A computed setpoint failed its envelope check: it was not sent."""
+        return self._decide(Decision(Action.HOLD, f"setpoint not sent ({why}): holding",
+                                     "setpoint", EXIT_ABORTED))
+
+    def interrupt(self) -> Decision:
+        """Ctrl-C: the first asks for a controlled landing, the second for Hold and exit."""
+        self.interrupts += 1
+        if self.interrupts == 1 and self.in_flight:
+            d = Decision(Action.CONTROLLED_LAND,
+                         "interrupted (Ctrl-C): controlled landing; Ctrl-C again to hold",
+                         "interrupt", EXIT_INTERRUPTED)
+            self.decision = d
+            return d
+        d = Decision(Action.HOLD if self.in_flight else Action.STOP,
+                     "interrupted (Ctrl-C)" + (": holding" if self.in_flight else ""),
+                     "interrupt", EXIT_INTERRUPTED)
+        self.decision = d
+        return d

@@ -1,0 +1,1093 @@
+"""The flight: fly a mission with the IB-SMC (or PX4's own P-PID) over MAVLink.
+
+    connect -> pin the PX4 autopilot -> message intervals -> parameters -> local origin
+    and a healthy estimate -> project the waypoints about PX4's origin (SPEC 8) -> stream
+    setpoints >= 1 s -> OFFBOARD -> arm -> takeoff -> track -> descend -> touchdown
+    (EXTENDED_SYS_STATE ON_GROUND) -> disarm -> summary
+
+The control runs in the receive path: on each fresh LOCAL_POSITION_NED sample (at most at
+the control rate) the reference is sampled at the *vehicle's* time since takeoff, the law
+runs with the vehicle-time dt, the setpoint is checked against the envelope and sent at
+once. So the telemetry-to-setpoint latency is one decode and one control update, and a
+mock running faster than real time flies exactly the same flight.
+
+Watchdogs (telemetry age, command retries, heartbeat) use the monotonic clock. The
+failsafe rules are in :mod:`ibsmc_offboard.failsafe`; this module carries them out.
+Library code: nothing is printed; progress goes to ``report`` (the CLI prints it).
+"""
+
+from __future__ import annotations
+
+import asyncio
+import contextlib
+import logging
+import math
+import signal
+import time
+from collections import deque
+from collections.abc import Callable, Iterator
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+from typing import Any, Literal
+
+import numpy as np
+
+from . import __version__, publish
+from .errors import CommandRejected, FlightAborted, IbsmcError, LinkError, LinkTimeout
+from .failsafe import (
+    EXIT_ABORTED,
+    Action,
+    Decision,
+    FailsafeConfig,
+    Supervisor,
+)
+from .flightcontrol import (
+    AttitudeSetpoint,
+    DescentPlan,
+    Envelope,
+    HoldReference,
+    IbsmcOffboardController,
+    PositionSetpoint,
+    check_attitude_setpoint,
+    check_position_setpoint,
+    position_setpoint,
+    tilt_of_quat,
+)
+from .flightlog import FlightLogWriter, FlightSummary, summarize
+from .frames import quat_to_euler, quat_to_matrix, wrap_pi
+from .mavlink.codec import MavCodec
+from .mavlink.px4 import (
+    ATTITUDE_THRUST_MASK,
+    CommandOutcome,
+    CommandRequest,
+    CommandTracker,
+    MavCmd,
+    PX4Mode,
+    command_name,
+    do_set_mode_params,
+    mode_name,
+)
+from .mavlink.transport import Link, open_link
+from .params import CONFIG_DIR, Airframe, Gains, load_airframe, load_gains
+from .vehicle import MAV_LANDED_STATE_IN_AIR, MAV_LANDED_STATE_UNDEFINED, VehicleState
+
+log = logging.getLogger(__name__)
+
+GCS_SYSTEM_ID = 255
+GCS_COMPONENT_ID = 190          # PX4 prints mode-rejection reasons for component 190
+MAV_TYPE_GCS = 6
+MAV_AUTOPILOT_INVALID = 8
+MAV_STATE_ACTIVE = 4
+MAV_FRAME_LOCAL_NED = 1
+POSITION_MASK_YAW_RATE_IGNORE = 2048
+
+MSG_ATTITUDE_QUATERNION = 31
+MSG_LOCAL_POSITION_NED = 32
+MSG_GPS_GLOBAL_ORIGIN = 49
+MSG_ATTITUDE_TARGET = 83
+MSG_HOME_POSITION = 242
+MSG_EXTENDED_SYS_STATE = 245
+#: Onboard-mode streams the flight does not use (px4_facts 4.2), switched off on the link:
+#: ATTITUDE (ATTITUDE_QUATERNION is used), HIGHRES_IMU, GLOBAL_POSITION_INT, ALTITUDE,
+#: VFR_HUD, TIMESYNC, POSITION_TARGET_LOCAL_NED, ESTIMATOR_STATUS, NAV_CONTROLLER_OUTPUT,
+#: SERVO_OUTPUT_RAW, GPS_RAW_INT, POSITION_TARGET_GLOBAL_INT.
+UNUSED_STREAMS = (30, 105, 33, 141, 74, 111, 85, 230, 62, 36, 24, 87)
+
+PARAMS = ("MPC_THR_HOVER", "MPC_THR_MIN", "MPC_THR_MAX", "MPC_TILTMAX_AIR", "COM_OF_LOSS_T")
+PARAM_DEFAULTS = {"MPC_THR_MIN": 0.12, "MPC_THR_MAX": 1.0, "MPC_TILTMAX_AIR": 45.0,
+                  "COM_OF_LOSS_T": 1.0}          # PX4 defaults (px4_facts 1.3, 6.1)
+
+PREFLIGHT_STREAM_S = 1.0        # stream >= 1 s before OFFBOARD (SPEC 9), vehicle time
+TOUCHDOWN_DWELL_S = 0.3         # ON_GROUND this long (vehicle time) = touchdown
+GROUND_IDLE_S = 0.3             # idle thrust this long before the disarm command
+PRESS_DEPTH_M = 3.0             # the landing reference may go this far below the ground
+STATUS_PERIOD_S = 1.0 / publish.PUBLISH_RATE_HZ
+
+ControllerName = Literal["ibsmc", "px4"]
+
+
+@dataclass(frozen=True)
+class FlightConfig:
+    """Everything ``ibsmc-fly`` needs (the CLI builds it; tests build it directly)."""
+
+    mission: Path
+    connect: str = "udp://:14540"
+    airframe: Path = CONFIG_DIR / "airframe_x.yaml"
+    gains: Path = CONFIG_DIR / "gains_flight.yaml"
+    rate_hz: float = 50.0
+    log_path: Path | None = None
+    controller: ControllerName = "ibsmc"
+    telemetry_timeout_s: float = 0.5
+    failsafe: Literal["hold", "land"] = "hold"
+    timeout_s: float = 30.0            # wall: find the vehicle, preflight
+    battery_min_pct: float = 20.0
+    max_error_m: float = 5.0           # tracking-error failsafe (desired - estimate, 3-D)
+    start_at_s: float | None = None    # vehicle time (since boot) to switch to OFFBOARD at
+    estimate_hover: bool = True
+    waypoint_radius_m: float = 0.5     # tolerance beyond each waypoint's blend radius
+    command_timeout_s: float = 0.5
+    command_retries: int = 5
+    handle_sigint: bool = True
+
+    def __post_init__(self) -> None:
+        if not (math.isfinite(self.rate_hz) and 5.0 <= self.rate_hz <= 500.0):
+            raise ValueError(f"control rate {self.rate_hz} Hz outside 5..500 Hz")
+        if not (math.isfinite(self.telemetry_timeout_s) and self.telemetry_timeout_s > 0):
+            raise ValueError("telemetry timeout must be > 0 s")
+        if not (math.isfinite(self.timeout_s) and self.timeout_s > 0):
+            raise ValueError("timeout must be > 0 s")
+        if not self.max_error_m > 0:
+            raise ValueError("max error must be > 0 m")
+        if self.controller not in ("ibsmc", "px4"):
+            raise ValueError(f"unknown controller {self.controller!r} (ibsmc or px4)")
+        if self.failsafe not in ("hold", "land"):
+            raise ValueError(f"unknown failsafe {self.failsafe!r} (hold or land)")
+
+
+@dataclass
+class FlightResult:
+    """How the flight ended. ``exit_code`` 0 only when it landed and disarmed as planned."""
+
+    exit_code: int
+    reason: str
+    landed: bool = False
+    disarmed: bool = False
+    summary: FlightSummary | None = None
+    waypoints: list[dict[str, Any]] = field(default_factory=list)
+    log_path: Path | None = None
+    latency_s: list[float] = field(default_factory=list)
+    period_s: list[float] = field(default_factory=list)
+    setpoints_sent: int = 0
+    setpoints_refused: int = 0
+    vehicle: str = ""
+    rate_hz: float = math.nan
+    link: dict[str, int] = field(default_factory=dict)   # the transport's counters
+
+    @property
+    def all_waypoints_passed(self) -> bool:
+        return bool(self.waypoints) and all(w["passed"] for w in self.waypoints)
+
+    def to_dict(self) -> dict[str, Any]:
+        d = {k: v for k, v in asdict(self).items() if k not in ("latency_s", "period_s")}
+        d["log_path"] = str(self.log_path) if self.log_path else None
+        d["all_waypoints_passed"] = self.all_waypoints_passed
+        return d
+
+
+# ------------------------------------------------------------------ summary rows
+
+_SUMMARY_KEYS = ("time_s", "phase", "north_d_m", "east_d_m", "down_d_m", "north_m",
+                 "east_m", "down_m", "roll_rad", "pitch_rad", "thrust_sp_norm",
+                 "thrust_sp_n", "saturated", "controller")
+
+
+class _SummaryRows:
+    """The few columns ``summarize`` needs, kept compactly for the whole flight."""
+
+    def __init__(self) -> None:
+        self._rows: list[tuple[Any, ...]] = []
+
+    def add(self, row: dict[str, Any]) -> None:
+        self._rows.append(tuple(row.get(k) for k in _SUMMARY_KEYS))
+
+    def __iter__(self) -> Iterator[dict[str, Any]]:
+        for r in self._rows:
+            yield dict(zip(_SUMMARY_KEYS, r, strict=True))
+
+    def __len__(self) -> int:
+        return len(self._rows)
+
+
+# ------------------------------------------------------------------------ flight
+
+
+def _resolve(fut: asyncio.Future[None]) -> None:
+    if not fut.done():
+        fut.set_result(None)
+
+
+async def _cancel_and_wait(task: asyncio.Task[Any], timeout_s: float = 5.0) -> None:
+    """Cancel ``task`` and wait (bounded) for it to finish; its outcome is dropped."""
+    if not task.done():
+        task.cancel()
+    await asyncio.wait({task}, timeout=timeout_s)
+    if task.done() and not task.cancelled():
+        task.exception()        # retrieved: no "exception was never retrieved" warning
+
+
+class Flight:
+    """One flight over one open link (see the module docstring)."""
+
+    def __init__(self, config: FlightConfig, link: Link, mission: Any, airframe: Airframe,
+                 gains: Gains, *, report: Callable[[str], None] | None = None) -> None:
+        self.config = config
+        self.link = link
+        self.mission = mission
+        self.airframe = airframe
+        self.gains = gains
+        self.report = report or (lambda text: log.info("%s", text))
+        self.codec = MavCodec(GCS_SYSTEM_ID, GCS_COMPONENT_ID)
+        self.state = VehicleState()
+        self.tracker = CommandTracker(config.command_timeout_s, config.command_retries,
+                                      own_system=GCS_SYSTEM_ID)
+        self._cmd_futures: dict[tuple[int, int, int], asyncio.Future[CommandOutcome]] = {}
+        self._waiters: list[asyncio.Future[None]] = []
+        self.supervisor = Supervisor(FailsafeConfig(
+            telemetry_timeout_s=config.telemetry_timeout_s,
+            stale_action=Action.LAND if config.failsafe == "land" else Action.HOLD,
+            battery_min_pct=config.battery_min_pct, tracking_error_max_m=config.max_error_m))
+        self._decision_fut: asyncio.Future[Decision] | None = None
+        self._watch = False            # supervisor active (streaming has started)
+        # streaming
+        self.streaming = False
+        self._mode = "off"             # off, idle, trajectory, descent, ground
+        self._stream_start_s = math.nan
+        self._last_ctrl_s: float | None = None
+        self._last_send_wall: float | None = None
+        self._t0 = math.nan
+        self._descent: DescentPlan | None = None
+        self._on_ground_since: float | None = None
+        self._ground_since: float | None = None
+        self._seen_airborne = False
+        self._idle_p: tuple[float, float, float] = (0.0, 0.0, 0.0)
+        self._idle_yaw = 0.0
+        self._ground_down_m = 0.0
+        self._last_status_s = -math.inf
+        self._last_hb_wall = -math.inf
+        self._last_hb_vehicle = -math.inf
+        self._reported_texts = 0
+        # planning and control
+        self.plan: Any = None
+        self.trajectory: Any = None
+        self.envelope = Envelope()
+        self.controller: IbsmcOffboardController | None = None
+        self.hover_thrust_norm = airframe.hover_thrust_norm
+        self.params: dict[str, float] = {}
+        self._wp_min: list[float] = []
+        self._wp: list[tuple[str, float, float, float]] = []
+        self._wp_radius: list[float] = []
+        # records
+        self.log: FlightLogWriter | None = None
+        self.rows = _SummaryRows()
+        self.latency_s: deque[float] = deque(maxlen=500_000)
+        self.period_s: deque[float] = deque(maxlen=500_000)
+        self.setpoints_sent = 0
+        self.setpoints_refused = 0
+        self.last_setpoint: AttitudeSetpoint | PositionSetpoint | None = None
+
+    # ================================================================== I/O plumbing
+
+    def _send(self, msg: Any) -> None:
+        self.link.send(self.codec.encode(msg))
+
+    def _notify(self) -> None:
+        waiters, self._waiters = self._waiters, []
+        for w in waiters:
+            if not w.done():
+                w.set_result(None)
+
+    async def _until(self, predicate: Callable[[], bool], timeout_s: float, what: str) -> None:
+        """Wait (monotonic ``timeout_s``) until ``predicate()`` holds after some update."""
+        deadline = time.monotonic() + timeout_s
+        loop = asyncio.get_running_loop()
+        while not predicate():
+            remaining = deadline - time.monotonic()
+            if remaining <= 0:
+                raise LinkTimeout(f"timed out after {timeout_s:.1f} s waiting for {what}")
+            # a plain future and a timer, not asyncio.wait_for: on Python 3.11 wait_for
+            # loses a cancellation that arrives as its future completes, and _notify
+            # completes these futures on every datagram
+            fut: asyncio.Future[None] = loop.create_future()
+            self._waiters.append(fut)
+            timer = loop.call_later(min(remaining, 0.1), _resolve, fut)
+            try:
+                await fut
+            finally:
+                timer.cancel()
+
+    async def _reader(self) -> None:
+        state = self.state
+        while True:
+            data = await self.link.recv()
+            t = time.monotonic()
+            for msg in self.codec.decode(data):
+                kind = state.update(msg, t)
+                if kind is None:
+                    continue
+                if kind == "LOCAL_POSITION_NED":
+                    self._on_position(t)
+                elif kind == "COMMAND_ACK":
+                    self._on_ack(msg, t)
+                elif kind == "HEARTBEAT":
+                    self._supervise(t)
+                elif kind == "STATUSTEXT":
+                    st = state.statustexts[-1]
+                    if st.severity <= 4:
+                        self.report(f"vehicle says: {st.text}")
+            self._notify()
+            # recv() does not suspend while datagrams are queued: yield, or a backlog
+            # would starve the watchdogs, the command retries and the failsafe handling
+            await asyncio.sleep(0)
+
+    async def _heartbeat(self) -> None:
+        """GCS heartbeat at 1 Hz (of wall time, or of vehicle time if that runs faster)."""
+        while True:
+            now = time.monotonic()
+            pos = self.state.position
+            vt = pos.time_s if pos is not None else -math.inf
+            if now - self._last_hb_wall >= 1.0 or vt - self._last_hb_vehicle >= 1.0:
+                self._send(self.codec.mav.heartbeat_encode(
+                    MAV_TYPE_GCS, MAV_AUTOPILOT_INVALID, 0, 0, MAV_STATE_ACTIVE))
+                self._last_hb_wall, self._last_hb_vehicle = now, vt
+            await asyncio.sleep(0.02)
+
+    async def _pump(self) -> None:
+        """Command retries and the telemetry watchdog (monotonic clock)."""
+        while True:
+            now = time.monotonic()
+            poll = self.tracker.poll(now)
+            for req in poll.resend:
+                self._send_command(req)
+            for outcome in poll.finished:
+                key = (outcome.command, outcome.target_system, outcome.target_component)
+                fut = self._cmd_futures.pop(key, None)
+                if fut is not None and not fut.done():
+                    fut.set_result(outcome)
+            if self._watch:
+                self._supervise(now)
+            await asyncio.sleep(0.01)
+
+    def _send_command(self, req: CommandRequest) -> None:
+        p = req.params
+        self._send(self.codec.mav.command_long_encode(
+            req.target_system, req.target_component, req.command, req.confirmation,
+            p[0], p[1], p[2], p[3], p[4], p[5], p[6]))
+
+    def _on_ack(self, msg: Any, t: float) -> None:
+        outcome = self.tracker.on_ack(
+            int(msg.command), int(msg.result), msg.get_srcSystem(), msg.get_srcComponent(), t,
+            progress=int(getattr(msg, "progress", 0) or 0),
+            result_param2=int(getattr(msg, "result_param2", 0) or 0),
+            target_system=int(getattr(msg, "target_system", 0) or 0),
+            target_component=int(getattr(msg, "target_component", 0) or 0))
+        if outcome is None or not outcome.done:
+            return
+        key = (outcome.command, outcome.target_system, outcome.target_component)
+        fut = self._cmd_futures.pop(key, None)
+        if fut is not None and not fut.done():
+            fut.set_result(outcome)
+
+    async def command(self, command: int, params: tuple[float, ...], what: str
+                      ) -> CommandOutcome:
+        """Send a COMMAND_LONG with retries; CommandRejected (with the STATUSTEXT reason)
+        unless ACCEPTED, LinkTimeout if never acknowledged."""
+        sysid, compid = self.state.system_id, self.state.component_id
+        assert sysid is not None and compid is not None
+        now = time.monotonic()
+        key = (int(command), sysid, compid)
+        old = self._cmd_futures.pop(key, None)
+        if old is not None:
+            self.tracker.cancel(*key)
+            if not old.done():
+                old.cancel()
+        req = self.tracker.submit(command, params, sysid, compid, now)
+        fut: asyncio.Future[CommandOutcome] = asyncio.get_running_loop().create_future()
+        self._cmd_futures[key] = fut
+        self._send_command(req)
+        outcome = await fut
+        if outcome.timed_out:
+            raise LinkTimeout(f"{what}: no COMMAND_ACK for {command_name(command)} after "
+                              f"{outcome.attempts} attempts")
+        if not outcome.accepted:
+            reason = self.state.recent_statustext(now - 0.05)
+            if not reason:   # PX4 may send the reason just after the ack
+                with contextlib.suppress(LinkTimeout):
+                    await self._until(lambda: bool(self.state.recent_statustext(now - 0.05)),
+                                      0.3, "a STATUSTEXT")
+                reason = self.state.recent_statustext(now - 0.05)
+            assert outcome.result is not None
+            err = CommandRejected(command, outcome.result, reason)
+            # one line that names the command: "arm: MAV_CMD_COMPONENT_ARM_DISARM (400)
+            # refused: TEMPORARILY_REJECTED (No offboard signal; ...)"
+            err.args = (f"{what}: {command_name(command)} ({int(command)}) "
+                        + str(err).replace(f"command {int(command)} ", "", 1),)
+            raise err
+        return outcome
+
+    async def set_mode(self, mode: PX4Mode, what: str) -> CommandOutcome:
+        return await self.command(MavCmd.DO_SET_MODE, do_set_mode_params(mode), what)
+
+    # ================================================================== supervision
+
+    def _supervise(self, now: float) -> None:
+        if not self._watch:
+            return
+        d = self.supervisor.check(self.state, now)
+        if d is not None:
+            self._trigger(d)
+
+    def _trigger(self, d: Decision) -> None:
+        if d.action != Action.CONTROLLED_LAND:
+            self.streaming = False      # stop at once, before anything else runs
+        if self._decision_fut is not None and not self._decision_fut.done():
+            self._decision_fut.set_result(d)
+        elif self._decision_fut is not None:
+            # a later, escalating decision (e.g. second Ctrl-C): new future
+            loop = asyncio.get_running_loop()
+            self._decision_fut = loop.create_future()
+            self._decision_fut.set_result(d)
+
+    def _on_sigint(self) -> None:
+        self._trigger(self.supervisor.interrupt())
+
+    # ================================================================== control tick
+
+    def _on_position(self, t_arrival: float) -> None:
+        self._supervise(t_arrival)
+        if not self.streaming:
+            return
+        pos = self.state.position
+        assert pos is not None
+        tv = pos.time_s
+        period = 1.0 / self.config.rate_hz
+        if self._last_ctrl_s is not None and tv - self._last_ctrl_s < 0.75 * period:
+            return
+        dt = period if self._last_ctrl_s is None else min(max(tv - self._last_ctrl_s, 1e-3), 0.1)
+        self._last_ctrl_s = tv
+        self._tick(tv, dt, t_arrival)
+
+    def _reference(self, tv: float) -> tuple[Any, str, bool, bool]:
+        """(reference sample, log phase, integrate allowed, ground idle) at vehicle time."""
+        if self._mode == "trajectory":
+            tau = tv - self._t0
+            if tau >= float(self.trajectory.duration_s):
+                end = self.trajectory.sample(float(self.trajectory.duration_s))
+                self._start_descent(tv, end, press=True)
+            else:
+                s = self.trajectory.sample(tau)
+                return s, str(s.phase), True, False
+        if self._mode == "descent":
+            assert self._descent is not None
+            ref = self._descent.sample(tv)
+            above = self._ground_down_m - float(ref.p[2])
+            return ref, "land", above > 0.3, False
+        if self._mode == "ground":
+            if self.config.controller == "px4" and self._descent is not None:
+                return self._descent.sample(tv), "landed", False, False
+            return HoldReference(tv, self._idle_p, yaw=self._idle_yaw,
+                                 phase="landed"), "landed", False, True
+        return HoldReference(tv, self._idle_p, yaw=self._idle_yaw,
+                             phase="preflight"), "preflight", False, True
+
+    def _start_descent(self, tv: float, ref: Any, *, press: bool) -> None:
+        p = (float(ref.p[0]), float(ref.p[1]), float(ref.p[2]))
+        v0 = max(0.0, float(ref.v[2]))
+        speed = max(0.3, min(0.7, v0)) if press else self._descent_speed()
+        # keep descending past the planned ground until touchdown is seen: the estimate's
+        # ground may be off by the GPS's vertical error (about 1 m on an M8N)
+        self._descent = DescentPlan(tv, p, wrap_pi(float(ref.yaw)), self._ground_down_m,
+                                    speed_m_s=speed, ramp_s=1.0, v0_down_m_s=v0,
+                                    overshoot_m=PRESS_DEPTH_M)
+        self._mode = "descent"
+
+    def _descent_speed(self) -> float:
+        return float(min(max(float(self.mission.descent_speed_m_s), 0.2), 1.0))
+
+    def _tick(self, tv: float, dt: float, t_arrival: float) -> None:
+        state = self.state
+        pos, att = state.position, state.attitude
+        assert pos is not None
+        if att is None:
+            return
+        ref, phase, integrate_ok, idle = self._reference(tv)
+        airborne = self._airborne()
+        sysid, compid = state.system_id or 0, state.component_id or 0
+        p, v = pos.p_ned, pos.v_ned
+        row: dict[str, Any]
+        if self.config.controller == "ibsmc":
+            assert self.controller is not None
+            if idle:
+                sp = self.controller.idle(self._idle_yaw)
+            else:
+                sp = self.controller.update(ref, p, v, quat_to_matrix(att.q_ned_frd),
+                                            tilt_of_quat(att.q_ned_frd), dt,
+                                            integrate=integrate_ok and airborne,
+                                            airborne=airborne)
+            why = check_attitude_setpoint(sp, self.envelope)
+            if why is not None:
+                self.setpoints_refused += 1
+                self._trigger(self.supervisor.setpoint_rejected(why))
+                return
+            q = sp.q_ned_frd
+            self._send(self.codec.mav.set_attitude_target_encode(
+                pos.time_boot_ms & 0xFFFFFFFF, sysid, compid, ATTITUDE_THRUST_MASK,
+                [q[0], q[1], q[2], q[3]], 0.0, 0.0, 0.0, sp.thrust_norm))
+            row = self._row_ibsmc(sp)
+        else:
+            if idle:
+                psp = PositionSetpoint(self._idle_p, (0.0, 0.0, 0.0), (0.0, 0.0, 0.0),
+                                       self._idle_yaw)
+            else:
+                psp = position_setpoint(ref)
+            why = check_position_setpoint(psp, self.envelope)
+            if why is not None:
+                self.setpoints_refused += 1
+                self._trigger(self.supervisor.setpoint_rejected(why))
+                return
+            self._send(self.codec.mav.set_position_target_local_ned_encode(
+                pos.time_boot_ms & 0xFFFFFFFF, sysid, compid, MAV_FRAME_LOCAL_NED,
+                POSITION_MASK_YAW_RATE_IGNORE, *psp.p_ned, *psp.v_ned, *psp.a_ned,
+                psp.yaw_rad, 0.0))
+            sp = psp  # type: ignore[assignment]
+            row = self._row_px4()
+        t_out = time.monotonic()
+        self.latency_s.append(t_out - t_arrival)
+        if self._last_send_wall is not None:
+            self.period_s.append(t_out - self._last_send_wall)
+        self._last_send_wall = t_out
+        self.setpoints_sent += 1
+        self.last_setpoint = sp
+        self._after_send(tv, pos, att, ref, phase, row)
+
+    def _after_send(self, tv: float, pos: Any, att: Any, ref: Any, phase: str,
+                    row: dict[str, Any]) -> None:
+        p, v = pos.p_ned, pos.v_ned
+        pd = (float(ref.p[0]), float(ref.p[1]), float(ref.p[2]))
+        row.update({
+            "time_s": tv, "time_boot_ms": pos.time_boot_ms, "phase": phase,
+            "waypoint_index": int(getattr(ref, "waypoint_index", -1)),
+            "north_d_m": pd[0], "east_d_m": pd[1], "down_d_m": pd[2],
+            "north_m": p[0], "east_m": p[1], "down_m": p[2],
+            "vn_d_m_s": float(ref.v[0]), "ve_d_m_s": float(ref.v[1]),
+            "vd_d_m_s": float(ref.v[2]),
+            "vn_m_s": v[0], "ve_m_s": v[1], "vd_m_s": v[2],
+            "an_d_m_s2": float(ref.a[0]), "ae_d_m_s2": float(ref.a[1]),
+            "ad_d_m_s2": float(ref.a[2]),
+            "roll_rad": att.roll_rad, "pitch_rad": att.pitch_rad, "yaw_rad": att.yaw_rad,
+            "controller": self.config.controller,
+        })
+        if self.log is not None:
+            self.log.write(row)
+        self.rows.add(row)
+        if phase in ("takeoff", "track", "hold", "land"):
+            for i, (_, n, e, d) in enumerate(self._wp):
+                dist = math.sqrt((p[0] - n) ** 2 + (p[1] - e) ** 2 + (p[2] - d) ** 2)
+                if dist < self._wp_min[i]:
+                    self._wp_min[i] = dist
+        err = (pd[0] - p[0], pd[1] - p[1], pd[2] - p[2])
+        if phase in ("takeoff", "track", "hold") and self.streaming:
+            dec = self.supervisor.check_tracking(math.sqrt(err[0] ** 2 + err[1] ** 2
+                                                           + err[2] ** 2))
+            if dec is not None:
+                self._trigger(dec)
+        if tv - self._last_status_s >= STATUS_PERIOD_S:
+            self._last_status_s = tv
+            for m in publish.status_messages(self.codec.mav, pos.time_boot_ms, phase, err, pd):
+                self._send(m)
+        if self.streaming:
+            self._touchdown_check(tv)
+
+    def _row_ibsmc(self, sp: AttitudeSetpoint) -> dict[str, Any]:
+        q = sp.q_ned_frd
+        return {
+            "an_cmd_m_s2": sp.a_cmd_ned[0], "ae_cmd_m_s2": sp.a_cmd_ned[1],
+            "ad_cmd_m_s2": sp.a_cmd_ned[2],
+            "roll_sp_rad": sp.roll_rad, "pitch_sp_rad": sp.pitch_rad, "yaw_sp_rad": sp.yaw_rad,
+            "q_sp_w": q[0], "q_sp_x": q[1], "q_sp_y": q[2], "q_sp_z": q[3],
+            "thrust_sp_norm": sp.thrust_norm, "thrust_sp_n": sp.thrust_n,
+            "hover_thrust_norm": sp.hover_thrust_norm,
+            "s2_n": sp.s2[0], "s2_e": sp.s2[1], "s2_d": sp.s2[2],
+            "chi_n": sp.chi[0], "chi_e": sp.chi[1], "chi_d": sp.chi[2],
+            "saturated": sp.saturated,
+        }
+
+    def _row_px4(self) -> dict[str, Any]:
+        """PX4 flies its own cascade: log its attitude target as it reports it."""
+        nan = math.nan
+        row: dict[str, Any] = {k: nan for k in (
+            "an_cmd_m_s2", "ae_cmd_m_s2", "ad_cmd_m_s2", "roll_sp_rad", "pitch_sp_rad",
+            "yaw_sp_rad", "q_sp_w", "q_sp_x", "q_sp_y", "q_sp_z", "thrust_sp_norm",
+            "thrust_sp_n", "hover_thrust_norm", "s2_n", "s2_e", "s2_d", "chi_n", "chi_e",
+            "chi_d")}
+        row["saturated"] = False
+        row["hover_thrust_norm"] = self.hover_thrust_norm
+        tgt = self.state.attitude_target
+        if tgt is not None:
+            q = tgt.q_ned_frd
+            r, pch, y = quat_to_euler(q)
+            row.update({"q_sp_w": q[0], "q_sp_x": q[1], "q_sp_y": q[2], "q_sp_z": q[3],
+                        "roll_sp_rad": r, "pitch_sp_rad": pch, "yaw_sp_rad": y,
+                        "thrust_sp_norm": tgt.thrust_norm,
+                        "thrust_sp_n": tgt.thrust_norm / self.hover_thrust_norm
+                        * self.airframe.weight_n})
+        return row
+
+    def _airborne(self) -> bool:
+        st = self.state
+        pos = st.position
+        height = (self._ground_down_m - pos.p_ned[2]) if pos is not None else 0.0
+        if st.landed_state != MAV_LANDED_STATE_UNDEFINED:
+            air = st.landed_state >= MAV_LANDED_STATE_IN_AIR
+        else:
+            air = height > 0.15
+        if air:
+            self._seen_airborne = True
+        return air
+
+    def _touchdown_check(self, tv: float) -> None:
+        if self._mode == "descent" and self._seen_airborne:
+            st = self.state
+            if st.landed_state != MAV_LANDED_STATE_UNDEFINED:
+                down = st.on_ground
+            else:
+                pos = st.position
+                assert pos is not None
+                down = (abs(pos.p_ned[2] - self._ground_down_m) < 0.15
+                        and math.sqrt(sum(c * c for c in pos.v_ned)) < 0.2)
+            if not down:
+                self._on_ground_since = None
+            elif self._on_ground_since is None:
+                self._on_ground_since = tv
+            elif tv - self._on_ground_since >= TOUCHDOWN_DWELL_S:
+                self._mode = "ground"
+                self._ground_since = tv
+                pos = st.position
+                assert pos is not None
+                self._idle_p = pos.p_ned
+                self.report(f"touchdown at t={tv - self._t0:.1f} s "
+                            f"({pos.p_ned[0]:.2f}, {pos.p_ned[1]:.2f}, {pos.p_ned[2]:.2f}) m")
+        if self._mode == "trajectory" and self.trajectory is not None:
+            overrun = tv - self._t0 - float(self.trajectory.duration_s)
+            if overrun > 60.0:
+                self._trigger(Decision(Action.LAND, "touchdown not detected 60 s after the "
+                                       "reference ended: landing", "overrun", EXIT_ABORTED))
+
+    # ================================================================== the sequence
+
+    async def _connect(self) -> None:
+        cfg = self.config
+        self.report(f"waiting for a PX4 heartbeat on {cfg.connect}")
+        # send our heartbeat first: PX4 (and a udpout/tcp peer) learns where we are
+        self._send(self.codec.mav.heartbeat_encode(MAV_TYPE_GCS, MAV_AUTOPILOT_INVALID, 0, 0,
+                                                   MAV_STATE_ACTIVE))
+        try:
+            await self._until(lambda: self.state.heartbeat is not None, cfg.timeout_s,
+                              "a PX4 heartbeat")
+        except LinkTimeout:
+            raise LinkTimeout(f"no PX4 heartbeat on {cfg.connect} within "
+                              f"{cfg.timeout_s:.0f} s") from None
+        hb = self.state.heartbeat
+        assert hb is not None
+        self.report(f"PX4 autopilot {self.state.system_id}/{self.state.component_id}: "
+                    f"{mode_name(hb.custom_mode)}, {'armed' if hb.armed else 'disarmed'}")
+        if hb.armed:
+            raise FlightAborted("the vehicle is already armed: refusing to take over a "
+                                "flight in progress")
+
+    async def _set_intervals(self) -> None:
+        """The streams the flight needs at its rates, and the onboard-mode defaults it does
+        not use switched off: PX4's onboard link sends about 400 messages/s by default,
+        about 16 kB/s, more than a 57600-baud radio carries (SPEC 7) and a large share of
+        a companion computer's CPU; the flight needs about 120 messages/s."""
+        rate = self.config.rate_hz
+        wanted: list[tuple[int, float]] = [
+            (MSG_LOCAL_POSITION_NED, rate), (MSG_ATTITUDE_QUATERNION, rate),
+            (MSG_EXTENDED_SYS_STATE, 10.0)]
+        if self.config.controller == "px4":
+            wanted.append((MSG_ATTITUDE_TARGET, 10.0))
+        else:
+            wanted.append((MSG_ATTITUDE_TARGET, -1.0))
+        wanted += [(msg_id, -1.0) for msg_id in UNUSED_STREAMS]
+        for msg_id, hz in wanted:
+            interval_us = 1e6 / hz if hz > 0 else -1.0
+            what = f"SET_MESSAGE_INTERVAL {msg_id} " + (f"at {hz:.0f} Hz" if hz > 0 else "off")
+            try:
+                await self.command(MavCmd.SET_MESSAGE_INTERVAL, (float(msg_id), interval_us),
+                                   what)
+            except (CommandRejected, LinkTimeout) as exc:
+                if hz > 0:      # a stream we need; one we switch off may not exist at all
+                    self.report(f"warning: {what} not set: {exc}")
+
+    async def _read_params(self) -> None:
+        cfg = self.config
+        sysid, compid = self.state.system_id or 0, self.state.component_id or 0
+        for name in PARAMS:
+            got = False
+            for _ in range(cfg.command_retries + 1):
+                self._send(self.codec.mav.param_request_read_encode(
+                    sysid, compid, name.encode(), -1))
+                with contextlib.suppress(LinkTimeout):
+                    await self._until(lambda n=name: n in self.state.params,  # type: ignore[misc]
+                                      cfg.command_timeout_s, f"parameter {name}")
+                    got = True
+                    break
+            if got:
+                self.params[name] = self.state.params[name].value
+            elif name in PARAM_DEFAULTS:
+                self.params[name] = PARAM_DEFAULTS[name]
+                self.report(f"warning: {name} not read, using PX4's default "
+                            f"{PARAM_DEFAULTS[name]}")
+            else:
+                self.report(f"warning: {name} not read, using the airframe's hover thrust "
+                            f"{self.airframe.hover_thrust_norm:.3f}")
+        thr_min, thr_max = self.params["MPC_THR_MIN"], self.params["MPC_THR_MAX"]
+        hover = self.params.get("MPC_THR_HOVER", self.airframe.hover_thrust_norm)
+        if not (0.0 <= thr_min < hover < thr_max <= 1.0):
+            raise FlightAborted(f"vehicle parameters inconsistent: MPC_THR_MIN {thr_min}, "
+                                f"MPC_THR_HOVER {hover}, MPC_THR_MAX {thr_max}")
+        self.hover_thrust_norm = hover
+        loss_t = self.params["COM_OF_LOSS_T"]
+        if 1.0 / cfg.rate_hz > loss_t / 4:
+            raise FlightAborted(f"control rate {cfg.rate_hz} Hz too slow for COM_OF_LOSS_T "
+                                f"{loss_t} s")
+        self.report("parameters: " + ", ".join(f"{k} {v:g}" for k, v in self.params.items()))
+
+    async def _wait_estimate(self) -> None:
+        cfg = self.config
+        sysid, compid = self.state.system_id or 0, self.state.component_id or 0
+        deadline = time.monotonic() + cfg.timeout_s
+        last_request = -math.inf
+        while True:
+            now = time.monotonic()
+            problem = self.state.estimate_problem(now, max(cfg.telemetry_timeout_s, 0.5))
+            if problem is None:
+                break
+            if now > deadline:
+                raise LinkTimeout(f"no healthy estimate within {cfg.timeout_s:.0f} s: "
+                                  f"{problem}")
+            if self.state.origin is None and now - last_request > 1.0:
+                last_request = now
+                for msg_id in (MSG_GPS_GLOBAL_ORIGIN, MSG_HOME_POSITION):
+                    self._send(self.codec.mav.command_long_encode(
+                        sysid, compid, MavCmd.REQUEST_MESSAGE, 0, float(msg_id),
+                        0, 0, 0, 0, 0, 0))
+            with contextlib.suppress(LinkTimeout):
+                await self._until(lambda: False, 0.1, "estimate")
+        origin = self.state.origin
+        assert origin is not None
+        self.report(f"local origin ({origin.source}): {origin.lat_deg:.7f}, "
+                    f"{origin.lon_deg:.7f}, {origin.alt_m:.2f} m")
+
+    def _make_plan(self) -> None:
+        from .mission import plan as make_plan
+
+        origin = self.state.origin
+        pos = self.state.position
+        att = self.state.attitude
+        assert origin is not None and pos is not None and att is not None
+        self._ground_down_m = pos.p_ned[2]
+        self._idle_p = pos.p_ned
+        self._idle_yaw = att.yaw_rad
+        self.plan = make_plan(self.mission, origin.lat_deg, origin.lon_deg, origin.alt_m,
+                              start_ned=pos.p_ned, start_yaw_rad=att.yaw_rad)
+        self.trajectory = self.plan.trajectory
+        self._wp = [(str(w[0]), float(w[1]), float(w[2]), float(w[3]))
+                    for w in self.plan.waypoints_ned]
+        self._wp_min = [math.inf] * len(self._wp)
+        self._wp_radius = [float(getattr(w, "blend_radius_m", 0.0)) + self.config.waypoint_radius_m
+                           for w in self.mission.waypoints]
+        self.envelope = self._envelope()
+        self.supervisor.config = FailsafeConfig(
+            telemetry_timeout_s=self.config.telemetry_timeout_s,
+            stale_action=self.supervisor.config.stale_action,
+            geofence_radius_m=self.envelope.geofence_radius_m,
+            height_max_m=self.envelope.height_max_m,
+            battery_min_pct=self.config.battery_min_pct,
+            tracking_error_max_m=self.config.max_error_m)
+        if self.config.controller == "ibsmc":
+            self.controller = IbsmcOffboardController(
+                self.gains.translational, self.airframe, self.envelope,
+                self.hover_thrust_norm, estimate_hover=self.config.estimate_hover)
+        self.report(f"plan: {len(self._wp)} waypoints, {self.plan.duration_s:.1f} s, peak "
+                    f"{self.plan.peak_speed_m_s:.2f} m/s, {self.plan.peak_accel_m_s2:.2f} m/s^2, "
+                    f"{self.plan.peak_tilt_deg:.1f} deg")
+
+    def _envelope(self) -> Envelope:
+        lim = self.mission.limits
+        tilt_deg = min(float(lim.max_tilt_deg), self.params.get("MPC_TILTMAX_AIR", 45.0))
+        return Envelope(
+            tilt_max_rad=math.radians(tilt_deg),
+            thrust_min_norm=self.params.get("MPC_THR_MIN", 0.12),
+            thrust_max_norm=self.params.get("MPC_THR_MAX", 1.0),
+            speed_max_m_s=float(lim.max_speed_m_s) * 1.5 + 0.5,
+            accel_max_m_s2=max(10.0, 2.0 * float(lim.max_accel_m_s2)),
+            geofence_radius_m=float(lim.geofence_radius_m),
+            height_max_m=float(lim.max_height_m))
+
+    def _open_log(self) -> None:
+        if self.config.log_path is None:
+            return
+        origin = self.state.origin
+        meta = {
+            "type": "ibsmc-flight-log", "version": 1, "software": __version__,
+            "mission": str(self.config.mission),
+            "mission_name": getattr(self.mission, "name", None),
+            "origin": asdict(origin) if origin is not None else None,
+            "waypoints_ned": [{"name": n, "north_m": a, "east_m": b, "down_m": c}
+                              for n, a, b, c in self._wp],
+            "start_ned": list(self._idle_p),
+            "airframe": asdict(self.airframe), "gains": asdict(self.gains),
+            "controller": self.config.controller, "rate_hz": self.config.rate_hz,
+            "params": self.params, "vehicle_system_id": self.state.system_id,
+            "plan": {"duration_s": self.plan.duration_s,
+                     "peak_speed_m_s": self.plan.peak_speed_m_s,
+                     "peak_accel_m_s2": self.plan.peak_accel_m_s2,
+                     "peak_tilt_deg": self.plan.peak_tilt_deg},
+            "time_s": "vehicle time since boot, s (time_boot_ms / 1000)",
+        }
+        self.log = FlightLogWriter(self.config.log_path, meta).open()
+
+    def _start_stream(self) -> None:
+        pos = self.state.position
+        assert pos is not None
+        self._mode = "idle"
+        self._stream_start_s = pos.time_s
+        self._last_ctrl_s = None
+        self.streaming = True
+        self._watch = True
+
+    async def _sequence(self) -> FlightResult:
+        cfg = self.config
+        await self._connect()
+        await self._set_intervals()
+        await self._read_params()
+        await self._wait_estimate()
+        self._make_plan()
+        self._open_log()
+        self._start_stream()
+        await self._until(lambda: self.setpoints_sent >= 10 and self.state.position is not None
+                          and self.state.position.time_s - self._stream_start_s
+                          >= PREFLIGHT_STREAM_S, cfg.timeout_s, "the preflight setpoint stream")
+        if cfg.start_at_s is not None:
+            # a fixed vehicle time for the flight: two flights against a seeded simulator
+            # then meet the same noise and disturbances (the comparison of controllers)
+            start = cfg.start_at_s
+            self.report(f"waiting for vehicle time {start:.1f} s to start")
+            await self._until(lambda: self.state.position is not None
+                              and self.state.position.time_s >= start,
+                              cfg.timeout_s + 10.0 * start, f"vehicle time {start:.1f} s")
+        self.report(f"streaming {cfg.controller} setpoints; switching to OFFBOARD")
+        await self.set_mode(PX4Mode.OFFBOARD, "OFFBOARD")
+        await self._until(lambda: self.state.heartbeat is not None
+                          and self.state.heartbeat.custom_mode & 0xFFFF0000 == PX4Mode.OFFBOARD,
+                          5.0, "the heartbeat to show OFFBOARD")
+        self.supervisor.expect_mode(PX4Mode.OFFBOARD)
+        self.report("OFFBOARD; arming")
+        await self.command(MavCmd.COMPONENT_ARM_DISARM, (1.0, 0.0), "arm")
+        await self._until(lambda: self.state.armed, 5.0, "the heartbeat to show armed")
+        self.supervisor.in_flight = True
+        pos = self.state.position
+        assert pos is not None
+        self._t0 = pos.time_s + 1.0 / cfg.rate_hz
+        self._mode = "trajectory"
+        if self.controller is not None:
+            self.controller.reset_integral()
+        self.report(f"armed; taking off (reference {self.trajectory.duration_s:.1f} s)")
+        flight_wall = max(120.0, 3.0 * float(self.trajectory.duration_s) + 60.0)
+        await self._until(lambda: self._mode == "ground", flight_wall, "touchdown")
+        return await self._disarm_and_finish(0, "landed and disarmed")
+
+    async def _disarm_and_finish(self, exit_code: int, reason: str) -> FlightResult:
+        await self._until(lambda: self._ground_since is not None and self.state.position
+                          is not None and self.state.position.time_s - self._ground_since
+                          >= GROUND_IDLE_S, 10.0, "ground idle")
+        # on the ground from here: a disarm (ours, or PX4's auto-disarm) is the plan now
+        self.supervisor.in_flight = False
+        for attempt in range(5):
+            if not self.state.armed:
+                break
+            try:
+                await self.command(MavCmd.COMPONENT_ARM_DISARM, (0.0, 0.0), "disarm")
+                break
+            except CommandRejected as exc:
+                self.report(f"{exc}; retrying")
+                if attempt == 4:
+                    raise
+                await asyncio.sleep(0.5)
+        with contextlib.suppress(LinkTimeout):
+            await self._until(lambda: not self.state.armed, 5.0, "the heartbeat to show "
+                              "disarmed")
+        disarmed = not self.state.armed
+        self.streaming = False
+        self.supervisor.in_flight = False
+        self.supervisor.expected_mode = None
+        self._watch = False
+        self.report("disarmed" if disarmed else "warning: still armed")
+        return self._result(exit_code if disarmed else EXIT_ABORTED,
+                            reason if disarmed else "touched down but did not disarm",
+                            landed=True, disarmed=disarmed)
+
+    async def _controlled_landing(self, d: Decision) -> FlightResult:
+        pos = self.state.position
+        assert pos is not None
+        ref = HoldReference(pos.time_s, pos.p_ned, yaw=self._idle_yaw)
+        if self.last_setpoint is not None and self._mode == "trajectory":
+            ref = HoldReference(pos.time_s, pos.p_ned,
+                                yaw=getattr(self.last_setpoint, "yaw_rad", self._idle_yaw))
+        if self._mode in ("trajectory", "descent"):
+            self._start_descent(pos.time_s, ref, press=False)
+        self.report(d.reason)
+        await self._until(lambda: self._mode == "ground", 120.0, "touchdown")
+        return await self._disarm_and_finish(d.exit_code, d.reason + ": landed")
+
+    def _mark_failsafe(self) -> None:
+        """One ``failsafe`` row in the log (the latest estimate against the last reference,
+        no setpoint: none is sent any more) and the phase published to the GCS."""
+        pos, att = self.state.position, self.state.attitude
+        if pos is None or att is None or not math.isfinite(self._stream_start_s):
+            return
+        ref, _, _, _ = self._reference(pos.time_s) if self._mode != "off" else (
+            HoldReference(pos.time_s, pos.p_ned), "", False, True)
+        row: dict[str, Any] = {k: math.nan for k in (
+            "an_cmd_m_s2", "ae_cmd_m_s2", "ad_cmd_m_s2", "roll_sp_rad", "pitch_sp_rad",
+            "yaw_sp_rad", "q_sp_w", "q_sp_x", "q_sp_y", "q_sp_z", "thrust_sp_norm",
+            "thrust_sp_n", "s2_n", "s2_e", "s2_d", "chi_n", "chi_e", "chi_d")}
+        row.update({"saturated": False, "hover_thrust_norm": self.hover_thrust_norm})
+        self._last_status_s = -math.inf
+        self._after_send(pos.time_s, pos, att, ref, "failsafe", row)
+        if self.log is not None:
+            self.log.flush()
+
+    async def _failsafe(self, d: Decision) -> FlightResult:
+        self.streaming = False
+        self._mark_failsafe()
+        self.report(f"FAILSAFE: {d.reason}")
+        if d.action == Action.STOP:
+            return self._result(d.exit_code, d.reason)
+        mode = PX4Mode.AUTO_LOITER if d.action == Action.HOLD else PX4Mode.AUTO_LAND
+        what = "Hold" if d.action == Action.HOLD else "Land"
+        try:
+            await self.set_mode(mode, what)
+            self.report(f"{what} accepted by the vehicle")
+            note = f"{what} commanded and accepted"
+        except (CommandRejected, LinkTimeout) as exc:
+            note = f"{what} command failed ({exc}); PX4's own failsafe takes over"
+            self.report(note)
+        landed = disarmed = False
+        if d.action == Action.LAND and d.cause != "stale":
+            with contextlib.suppress(LinkTimeout):
+                await self._until(lambda: not self.state.armed
+                                  or self.state.age_s("heartbeat", time.monotonic()) > 3.0,
+                                  120.0, "the vehicle to land")
+            disarmed = not self.state.armed
+            landed = disarmed
+        return self._result(d.exit_code, f"{d.reason} ({note})", landed=landed,
+                            disarmed=disarmed)
+
+    async def _emergency_land(self, exc: BaseException | None) -> None:
+        """The sequence failed in the air: stop streaming and hand the vehicle to Land."""
+        self.streaming = False
+        self.report(f"FAILSAFE: {exc}: commanding Land")
+        with contextlib.suppress(IbsmcError):
+            await self.set_mode(PX4Mode.AUTO_LAND, "Land")
+
+    def _result(self, exit_code: int, reason: str, *, landed: bool = False,
+                disarmed: bool = False) -> FlightResult:
+        summary = summarize(self.rows) if len(self.rows) else None
+        wps = [{"name": name, "north_m": n, "east_m": e, "down_m": d,
+                "closest_m": self._wp_min[i], "radius_m": self._wp_radius[i],
+                "passed": self._wp_min[i] <= self._wp_radius[i]}
+               for i, (name, n, e, d) in enumerate(self._wp)]
+        return FlightResult(exit_code, reason, landed, disarmed, summary, wps,
+                            self.config.log_path, list(self.latency_s), list(self.period_s),
+                            self.setpoints_sent, self.setpoints_refused,
+                            f"{self.state.system_id}/{self.state.component_id}",
+                            self.config.rate_hz, self._link_stats())
+
+    def _link_stats(self) -> dict[str, int]:
+        st = getattr(self.link, "stats", None)
+        out = {k: int(v) for k, v in vars(st).items()} if st is not None else {}
+        out["telemetry_foreign"] = self.state.stats.foreign
+        out["telemetry_non_finite"] = self.state.stats.non_finite
+        out["telemetry_out_of_order"] = self.state.stats.out_of_order
+        return out
+
+    async def run(self) -> FlightResult:
+        """Fly; returns how it ended, or raises an :class:`IbsmcError` before takeoff."""
+        loop = asyncio.get_running_loop()
+        self._decision_fut = loop.create_future()
+        tasks = [asyncio.create_task(self._reader(), name="reader"),
+                 asyncio.create_task(self._heartbeat(), name="heartbeat"),
+                 asyncio.create_task(self._pump(), name="pump")]
+        sigint = False
+        if self.config.handle_sigint:
+            with contextlib.suppress(NotImplementedError, RuntimeError, ValueError):
+                loop.add_signal_handler(signal.SIGINT, self._on_sigint)
+                sigint = True
+        seq: asyncio.Task[Any] = asyncio.create_task(self._sequence(), name="flight")
+        try:
+            while True:
+                assert self._decision_fut is not None
+                decision_fut = self._decision_fut
+                waitset: set[asyncio.Future[Any]] = {seq, decision_fut, tasks[0]}
+                done, _ = await asyncio.wait(waitset, return_when=asyncio.FIRST_COMPLETED)
+                if seq in done:
+                    if seq.exception() is not None and self.supervisor.in_flight:
+                        await self._emergency_land(seq.exception())
+                    result: FlightResult = seq.result()
+                    return result
+                if tasks[0] in done:
+                    exc = tasks[0].exception()
+                    await _cancel_and_wait(seq)
+                    if isinstance(exc, IbsmcError):
+                        raise LinkError(f"link lost: {exc}") from exc
+                    raise LinkError(f"link lost: {exc!r}")
+                d = decision_fut.result()
+                self._decision_fut = loop.create_future()
+                await _cancel_and_wait(seq)
+                if d.action == Action.CONTROLLED_LAND:
+                    seq = asyncio.create_task(self._controlled_landing(d), name="landing")
+                    continue
+                return await self._failsafe(d)
+        finally:
+            self.streaming = False
+            if sigint:
+                loop.remove_signal_handler(signal.SIGINT)
+            for t in [*tasks, seq]:
+                await _cancel_and_wait(t, 2.0)
+            if self.log is not None:
+                self.log.close()
+
+
+# ------------------------------------------------------------------------ entry
+
+
+async def fly(config: FlightConfig, *, report: Callable[[str], None] | None = None
+              ) -> FlightResult:
+    """Load the mission and configs (all errors before any link opens), open the link, fly."""
+    from .mission import load_mission
+
+    mission = load_mission(config.mission)
+    airframe = load_airframe(config.airframe)
+    gains = load_gains(config.gains)
+    if config.log_path is not None:      # a log that cannot be written fails before any link
+        config.log_path.parent.mkdir(parents=True, exist_ok=True)
+        with open(config.log_path, "a", encoding="utf-8"):
+            pass
+    link = await open_link(config.connect)
+    try:
+        flight = Flight(config, link, mission, airframe, gains, report=report)
+        return await flight.run()
+    finally:
+        await link.close()
+
+
+def period_stats(values: list[float], rate_hz: float) -> dict[str, float]:
+    """Control-period statistics (ms): median/p99/max and the jitter about 1/rate."""
+    out = latency_stats(values)
+    if values and math.isfinite(rate_hz):
+        dev = np.abs(np.asarray(values) - 1.0 / rate_hz) * 1e3
+        out.update({"nominal_ms": 1e3 / rate_hz,
+                    "jitter_std_ms": float(np.std(np.asarray(values) * 1e3)),
+                    "jitter_p99_ms": float(np.percentile(dev, 99)),
+                    "jitter_max_ms": float(dev.max())})
+    return out
+
+
+def latency_stats(values: list[float]) -> dict[str, float]:
+    """Median, 99th percentile and worst of a list of seconds, in milliseconds."""
+    if not values:
+        return {"n": 0, "median_ms": math.nan, "p99_ms": math.nan, "max_ms": math.nan}
+    a = np.asarray(values) * 1e3
+    return {"n": int(a.size), "median_ms": float(np.median(a)),
+            "p99_ms": float(np.percentile(a, 99)), "max_ms": float(a.max())}

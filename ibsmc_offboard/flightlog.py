@@ -1,0 +1,356 @@
+"""The flight log: one CSV row per control update, and the summary metrics.
+
+The columns are fixed by ``docs/contracts.md`` (the report reads them). The first line is
+``#`` followed by one JSON object of metadata (mission, origin, airframe, gains, version).
+The writer flushes at least every second, so a crash leaves a readable log; a reader
+tolerates a last line cut short by such a crash.
+
+Errors are *desired minus estimated* (the vehicle's own position estimate, as PX4's
+tests measure tracking), in metres, NED.
+"""
+
+from __future__ import annotations
+
+import csv
+import io
+import json
+import math
+import time
+from collections.abc import Iterable, Mapping, Sequence
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+from typing import Any, TextIO
+
+from .errors import ConfigError
+
+COLUMNS: tuple[str, ...] = (
+    "time_s", "time_boot_ms", "phase", "waypoint_index",
+    "north_d_m", "east_d_m", "down_d_m", "north_m", "east_m", "down_m",
+    "vn_d_m_s", "ve_d_m_s", "vd_d_m_s", "vn_m_s", "ve_m_s", "vd_m_s",
+    "an_d_m_s2", "ae_d_m_s2", "ad_d_m_s2", "an_cmd_m_s2", "ae_cmd_m_s2", "ad_cmd_m_s2",
+    "roll_rad", "pitch_rad", "yaw_rad", "roll_sp_rad", "pitch_sp_rad", "yaw_sp_rad",
+    "q_sp_w", "q_sp_x", "q_sp_y", "q_sp_z", "thrust_sp_norm", "thrust_sp_n",
+    "hover_thrust_norm",
+    "s2_n", "s2_e", "s2_d", "chi_n", "chi_e", "chi_d", "saturated", "controller",
+)
+"""Column order of the flight log CSV (docs/contracts.md)."""
+
+PHASES: tuple[str, ...] = ("preflight", "takeoff", "track", "hold", "land", "landed",
+                           "failsafe")
+FLIGHT_PHASES: frozenset[str] = frozenset({"takeoff", "track", "hold", "land"})
+"""Phases in which the vehicle flies the reference ("overall" metrics)."""
+TRACK_PHASE = "track"
+
+_TEXT_COLUMNS = frozenset({"phase", "controller"})
+_INT_COLUMNS = frozenset({"time_boot_ms", "waypoint_index", "saturated"})
+
+FLUSH_PERIOD_S = 1.0
+
+
+class FlightLogError(ConfigError):
+    """A flight log that cannot be read (missing, not a flight log, bad values)."""
+
+
+def _format(value: object) -> str:
+    if value is None:
+        return ""
+    if isinstance(value, bool):
+        return "1" if value else "0"
+    if isinstance(value, float):
+        if math.isnan(value):
+            return "nan"
+        return repr(round(value, 6)) if abs(value) < 1e9 else repr(value)
+    return str(value)
+
+
+class FlightLogWriter:
+    """Writes the flight log CSV; use as a context manager.
+
+    ``write(row)`` takes a mapping from column name to value; missing columns are left
+    empty, unknown keys are an error (a typo would otherwise silently drop a column).
+    The file is flushed when more than :data:`FLUSH_PERIOD_S` of monotonic time has
+    passed since the last flush, and on close.
+    """
+
+    def __init__(self, path: str | Path, metadata: Mapping[str, Any],
+                 flush_period_s: float = FLUSH_PERIOD_S) -> None:
+        self.path = Path(path)
+        self._metadata = dict(metadata)
+        self._flush_period_s = flush_period_s
+        self._file: TextIO | None = None
+        self._writer: Any = None
+        self._last_flush = 0.0
+        self.rows_written = 0
+
+    def open(self) -> FlightLogWriter:
+        self.path.parent.mkdir(parents=True, exist_ok=True)
+        self._file = open(self.path, "w", newline="", encoding="utf-8")  # noqa: SIM115
+        self._file.write("# " + json.dumps(self._metadata, sort_keys=True,
+                                           default=_json_default) + "\n")
+        self._writer = csv.writer(self._file, lineterminator="\n")
+        self._writer.writerow(COLUMNS)
+        self._file.flush()
+        self._last_flush = time.monotonic()
+        return self
+
+    def __enter__(self) -> FlightLogWriter:
+        return self.open()
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+    def write(self, row: Mapping[str, object]) -> None:
+        if self._file is None:
+            raise RuntimeError("flight log is not open")
+        unknown = set(row) - set(COLUMNS)
+        if unknown:
+            raise KeyError(f"unknown flight log columns: {sorted(unknown)}")
+        self._writer.writerow([_format(row.get(c)) for c in COLUMNS])
+        self.rows_written += 1
+        now = time.monotonic()
+        if now - self._last_flush >= self._flush_period_s:
+            self._file.flush()
+            self._last_flush = now
+
+    def flush(self) -> None:
+        if self._file is not None:
+            self._file.flush()
+
+    def close(self) -> None:
+        if self._file is not None:
+            self._file.flush()
+            self._file.close()
+            self._file = None
+
+
+def _json_default(value: object) -> object:
+    if hasattr(value, "tolist"):
+        return value.tolist()
+    if isinstance(value, Path):
+        return str(value)
+    if hasattr(value, "__dataclass_fields__"):
+        return asdict(value)  # type: ignore[call-overload]
+    return str(value)
+
+
+@dataclass(frozen=True)
+class FlightLog:
+    """A flight log read back: its metadata and its rows (numbers as float, ints as int)."""
+
+    metadata: dict[str, Any]
+    rows: list[dict[str, Any]]
+
+
+def _parse_value(column: str, text: str) -> Any:
+    if column in _TEXT_COLUMNS:
+        return text
+    if text == "":
+        return math.nan if column not in _INT_COLUMNS else -1
+    if column in _INT_COLUMNS:
+        return int(float(text))
+    return float(text)
+
+
+def parse_flight_log(text: str, name: str = "<flight log>") -> FlightLog:
+    """Parse the text of a flight log; a cut-short last line (a crash) is dropped."""
+    lines = text.splitlines(keepends=True)
+    if not lines or not lines[0].startswith("#"):
+        raise FlightLogError("not a flight log: the first line must be '#' + JSON metadata",
+                             file=name, line=1)
+    try:
+        metadata = json.loads(lines[0][1:])
+    except json.JSONDecodeError as exc:
+        raise FlightLogError(f"metadata line is not JSON: {exc.msg}", file=name,
+                             line=1) from None
+    if not isinstance(metadata, dict):
+        raise FlightLogError("metadata line must hold a JSON object", file=name, line=1)
+    truncated = bool(lines) and not lines[-1].endswith("\n")
+    reader = csv.reader(io.StringIO("".join(lines[1:])))
+    try:
+        header = next(reader)
+    except StopIteration:
+        raise FlightLogError("no header row", file=name, line=2) from None
+    if tuple(header) != COLUMNS:
+        missing = [c for c in COLUMNS if c not in header]
+        raise FlightLogError(
+            "header does not match the flight log columns"
+            + (f" (missing {', '.join(missing[:4])})" if missing else " (order differs)"),
+            file=name, line=2)
+    rows: list[dict[str, Any]] = []
+    records = list(reader)
+    for i, record in enumerate(records):
+        lineno = i + 3
+        last = i == len(records) - 1
+        if len(record) != len(COLUMNS):
+            if last and truncated:
+                break
+            raise FlightLogError(f"row has {len(record)} fields, expected {len(COLUMNS)}",
+                                 file=name, line=lineno)
+        try:
+            rows.append({c: _parse_value(c, v) for c, v in zip(COLUMNS, record, strict=True)})
+        except ValueError as exc:
+            if last and truncated:
+                break
+            raise FlightLogError(f"bad value: {exc}", file=name, line=lineno) from None
+    return FlightLog(metadata=metadata, rows=rows)
+
+
+def read_flight_log(path: str | Path) -> FlightLog:
+    """Read a flight log CSV written by :class:`FlightLogWriter`."""
+    p = Path(path)
+    try:
+        text = p.read_text(encoding="utf-8")
+    except OSError as exc:
+        raise FlightLogError(f"cannot read: {exc.strerror}", file=str(p)) from None
+    except UnicodeDecodeError:
+        raise FlightLogError("not a text file", file=str(p)) from None
+    return parse_flight_log(text, str(p))
+
+
+# --------------------------------------------------------------------------- summary
+
+@dataclass(frozen=True)
+class ErrorStats:
+    """RMS and max of the tracking error (desired minus estimated), metres."""
+
+    samples: int
+    rms_n_m: float
+    rms_e_m: float
+    rms_d_m: float
+    rms_3d_m: float
+    max_n_m: float
+    max_e_m: float
+    max_d_m: float
+    max_3d_m: float
+
+    @staticmethod
+    def of(errors: Sequence[tuple[float, float, float]]) -> ErrorStats:
+        n = len(errors)
+        if n == 0:
+            nan = math.nan
+            return ErrorStats(0, nan, nan, nan, nan, nan, nan, nan, nan)
+        sn = se = sd = 0.0
+        mn = me = md = m3 = 0.0
+        for en, ee, ed in errors:
+            sn += en * en
+            se += ee * ee
+            sd += ed * ed
+            mn = max(mn, abs(en))
+            me = max(me, abs(ee))
+            md = max(md, abs(ed))
+            m3 = max(m3, math.sqrt(en * en + ee * ee + ed * ed))
+        return ErrorStats(n, math.sqrt(sn / n), math.sqrt(se / n), math.sqrt(sd / n),
+                          math.sqrt((sn + se + sd) / n), mn, me, md, m3)
+
+
+@dataclass(frozen=True)
+class FlightSummary:
+    """The flight's summary metrics (docs/contracts.md)."""
+
+    controller: str
+    tracking: ErrorStats          # phase == "track" only
+    overall: ErrorStats           # takeoff, track, hold, land
+    duration_s: float             # first to last row, vehicle time
+    flight_duration_s: float      # first to last in-flight row, vehicle time
+    peak_tilt_deg: float          # of the vehicle's attitude, in flight
+    thrust_min_norm: float        # of the setpoint, in flight
+    thrust_max_norm: float
+    thrust_min_n: float
+    thrust_max_n: float
+    saturated_fraction: float     # of in-flight rows
+    phases: dict[str, int] = field(default_factory=dict)   # rows per phase
+
+    def to_dict(self) -> dict[str, Any]:
+        return asdict(self)
+
+    def format(self) -> str:
+        """A short human-readable block (what ``ibsmc-fly`` prints)."""
+        t, o = self.tracking, self.overall
+        lines = [
+            f"controller {self.controller}: flight {self.flight_duration_s:.1f} s "
+            f"(log {self.duration_s:.1f} s), peak tilt {self.peak_tilt_deg:.1f} deg, "
+            f"thrust {self.thrust_min_norm:.3f}..{self.thrust_max_norm:.3f} "
+            f"({self.thrust_min_n:.2f}..{self.thrust_max_n:.2f} N), "
+            f"saturated {100 * self.saturated_fraction:.1f} %",
+            "error (desired - estimate) [m]     N       E       D      3-D",
+            f"  tracking RMS ({t.samples:5d} rows) {t.rms_n_m:7.3f} {t.rms_e_m:7.3f} "
+            f"{t.rms_d_m:7.3f} {t.rms_3d_m:7.3f}",
+            f"  tracking max                  {t.max_n_m:7.3f} {t.max_e_m:7.3f} "
+            f"{t.max_d_m:7.3f} {t.max_3d_m:7.3f}",
+            f"  overall  RMS ({o.samples:5d} rows) {o.rms_n_m:7.3f} {o.rms_e_m:7.3f} "
+            f"{o.rms_d_m:7.3f} {o.rms_3d_m:7.3f}",
+            f"  overall  max                  {o.max_n_m:7.3f} {o.max_e_m:7.3f} "
+            f"{o.max_d_m:7.3f} {o.max_3d_m:7.3f}",
+        ]
+        return "\n".join(lines)
+
+
+def _error(row: Mapping[str, Any]) -> tuple[float, float, float]:
+    return (float(row["north_d_m"]) - float(row["north_m"]),
+            float(row["east_d_m"]) - float(row["east_m"]),
+            float(row["down_d_m"]) - float(row["down_m"]))
+
+
+def _finite(*values: float) -> bool:
+    return all(math.isfinite(v) for v in values)
+
+
+def summarize(rows: Iterable[Mapping[str, Any]]) -> FlightSummary:
+    """Summary metrics of a flight log's rows (as read by :func:`read_flight_log`,
+    or as written: mappings from column name to value)."""
+    track: list[tuple[float, float, float]] = []
+    overall: list[tuple[float, float, float]] = []
+    phases: dict[str, int] = {}
+    t_first = t_last = math.nan
+    f_first = f_last = math.nan
+    peak_tilt = 0.0
+    thr_min = thr_max = thr_min_n = thr_max_n = math.nan
+    saturated = 0
+    controller = ""
+    for row in rows:
+        phase = str(row["phase"])
+        phases[phase] = phases.get(phase, 0) + 1
+        t = float(row["time_s"])
+        if math.isfinite(t):
+            t_first = t if math.isnan(t_first) else t_first
+            t_last = t
+        controller = controller or str(row.get("controller") or "")
+        if phase not in FLIGHT_PHASES:
+            continue
+        if math.isfinite(t):
+            f_first = t if math.isnan(f_first) else f_first
+            f_last = t
+        err = _error(row)
+        if _finite(*err):
+            overall.append(err)
+            if phase == TRACK_PHASE:
+                track.append(err)
+        roll, pitch = float(row["roll_rad"]), float(row["pitch_rad"])
+        if _finite(roll, pitch):
+            c = max(-1.0, min(1.0, math.cos(roll) * math.cos(pitch)))
+            peak_tilt = max(peak_tilt, math.degrees(math.acos(c)))
+        thr = float(row["thrust_sp_norm"])
+        if math.isfinite(thr):
+            thr_min = thr if math.isnan(thr_min) else min(thr_min, thr)
+            thr_max = thr if math.isnan(thr_max) else max(thr_max, thr)
+        thr_n = float(row["thrust_sp_n"])
+        if math.isfinite(thr_n):
+            thr_min_n = thr_n if math.isnan(thr_min_n) else min(thr_min_n, thr_n)
+            thr_max_n = thr_n if math.isnan(thr_max_n) else max(thr_max_n, thr_n)
+        if int(row.get("saturated") or 0) > 0:
+            saturated += 1
+    n_flight = len(overall)
+    return FlightSummary(
+        controller=controller,
+        tracking=ErrorStats.of(track),
+        overall=ErrorStats.of(overall),
+        duration_s=(t_last - t_first) if math.isfinite(t_first) else 0.0,
+        flight_duration_s=(f_last - f_first) if math.isfinite(f_first) else 0.0,
+        peak_tilt_deg=peak_tilt,
+        thrust_min_norm=thr_min,
+        thrust_max_norm=thr_max,
+        thrust_min_n=thr_min_n,
+        thrust_max_n=thr_max_n,
+        saturated_fraction=saturated / n_flight if n_flight else 0.0,
+        phases=phases,
+    )

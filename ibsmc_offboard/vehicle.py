@@ -1,0 +1,470 @@
+"""The vehicle as its telemetry describes it: ``VehicleState``.
+
+Sans-I/O: :meth:`VehicleState.update` takes one decoded MAVLink message and the
+monotonic time it arrived, and keeps the latest sample of each kind with both clocks:
+the vehicle's own timestamp (``time_boot_ms`` / ``time_usec``, which the controller uses
+for dt and trajectory time, so a mock running faster than real time flies the same) and
+the monotonic arrival time (which the watchdogs use for ages and health).
+
+Only messages from the pinned autopilot (system id found in its first PX4 heartbeat,
+component 1) are accepted; a sample with a non-finite value, or one older than the one
+held (UDP reordering), is rejected and counted.
+"""
+
+from __future__ import annotations
+
+import math
+from collections import deque
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+from typing import Any
+
+from .frames import euler_to_quat, quat_to_euler, quat_to_matrix
+from .mavlink.px4 import param_id_str, param_value_to_float
+
+MAV_AUTOPILOT_PX4 = 12
+MAV_TYPE_GCS = 6
+MAV_MODE_FLAG_SAFETY_ARMED = 128
+MAV_FRAME_LOCAL_NED = 1
+MAV_FRAME_BODY_FRD = 12
+MAV_FRAME_BODY_NED = 8
+MAV_LANDED_STATE_UNDEFINED = 0
+MAV_LANDED_STATE_ON_GROUND = 1
+MAV_LANDED_STATE_IN_AIR = 2
+AUTOPILOT_COMPONENT_ID = 1
+
+Vec3 = tuple[float, float, float]
+Quat = tuple[float, float, float, float]
+
+
+@dataclass(frozen=True)
+class PositionSample:
+    """Local position and velocity estimate (LOCAL_POSITION_NED or ODOMETRY), NED."""
+
+    time_s: float            # vehicle time since boot, s
+    p_ned: Vec3              # m, about the local origin
+    v_ned: Vec3              # m/s
+    arrival_s: float         # monotonic arrival time, s
+    source: str              # "LOCAL_POSITION_NED" or "ODOMETRY"
+    reset_counter: int = 0   # ODOMETRY.reset_counter (estimator resets), 0 if unknown
+
+    @property
+    def time_boot_ms(self) -> int:
+        return int(round(self.time_s * 1000.0))
+
+
+@dataclass(frozen=True)
+class AttitudeSample:
+    """Attitude estimate, body FRD to NED (ATTITUDE or ATTITUDE_QUATERNION)."""
+
+    time_s: float
+    q_ned_frd: Quat          # (w, x, y, z)
+    roll_rad: float
+    pitch_rad: float
+    yaw_rad: float
+    omega_frd: Vec3          # body rates, rad/s
+    arrival_s: float
+
+    def R_ned_frd(self) -> Any:
+        return quat_to_matrix(self.q_ned_frd)
+
+
+@dataclass(frozen=True)
+class AttitudeTargetSample:
+    """The attitude and thrust setpoint PX4 reports flying (ATTITUDE_TARGET)."""
+
+    time_s: float
+    q_ned_frd: Quat
+    thrust_norm: float
+    arrival_s: float
+
+
+@dataclass(frozen=True)
+class HeartbeatSample:
+    base_mode: int
+    custom_mode: int
+    system_status: int
+    vehicle_type: int
+    arrival_s: float
+
+    @property
+    def armed(self) -> bool:
+        return bool(self.base_mode & MAV_MODE_FLAG_SAFETY_ARMED)
+
+    @property
+    def main_mode(self) -> int:
+        return (self.custom_mode >> 16) & 0xFF
+
+    @property
+    def sub_mode(self) -> int:
+        return (self.custom_mode >> 24) & 0xFF
+
+
+@dataclass(frozen=True)
+class Origin:
+    """PX4's local origin: the reference of its local NED frame."""
+
+    lat_deg: float
+    lon_deg: float
+    alt_m: float             # AMSL
+    source: str              # "GPS_GLOBAL_ORIGIN" or "HOME_POSITION"
+    arrival_s: float
+
+
+@dataclass(frozen=True)
+class BatterySample:
+    remaining_pct: float     # 0..100, NaN if unknown
+    voltage_v: float         # NaN if unknown
+    source: str
+    arrival_s: float
+
+
+@dataclass(frozen=True)
+class StatusText:
+    severity: int
+    text: str
+    arrival_s: float
+
+
+@dataclass(frozen=True)
+class CommandAck:
+    command: int
+    result: int
+    progress: int
+    result_param2: int
+    target_system: int
+    target_component: int
+    arrival_s: float
+
+
+@dataclass(frozen=True)
+class ParamValue:
+    name: str
+    value: float             # decoded: ints as their integer value
+    param_type: int
+    arrival_s: float
+
+
+@dataclass
+class TelemetryStats:
+    accepted: int = 0
+    foreign: int = 0          # from a system/component other than the pinned autopilot
+    non_finite: int = 0       # rejected: a NaN or infinity in a field we use
+    out_of_order: int = 0     # rejected: older than the sample held
+    ignored: int = 0          # kinds this state does not keep
+    by_type: dict[str, int] = field(default_factory=dict)
+
+
+def _all_finite(values: Sequence[float]) -> bool:
+    return all(math.isfinite(v) for v in values)
+
+
+def _text(value: Any) -> str:
+    if isinstance(value, bytes):
+        value = value.decode("utf-8", errors="replace")
+    return str(value).split("\x00", 1)[0].strip()
+
+
+class VehicleState:
+    """The latest telemetry of one PX4 autopilot (sans-I/O; see the module docstring)."""
+
+    def __init__(self, statustext_history: int = 32) -> None:
+        self.system_id: int | None = None
+        self.component_id: int | None = None
+        self.position: PositionSample | None = None
+        self.odometry: PositionSample | None = None
+        self.attitude: AttitudeSample | None = None
+        self.attitude_target: AttitudeTargetSample | None = None
+        self.heartbeat: HeartbeatSample | None = None
+        self.landed_state: int = MAV_LANDED_STATE_UNDEFINED
+        self.landed_state_arrival_s: float = math.nan
+        self.gps_origin: Origin | None = None
+        self.home: Origin | None = None
+        self.battery: BatterySample | None = None
+        self.sensors_health: int | None = None
+        self.statustexts: deque[StatusText] = deque(maxlen=statustext_history)
+        self._chunks: dict[int, list[str]] = {}
+        self.params: dict[str, ParamValue] = {}
+        self.last_ack: CommandAck | None = None
+        self.last_arrival_s: float = math.nan
+        self.stats = TelemetryStats()
+
+    # ------------------------------------------------------------------ pinning
+
+    @property
+    def pinned(self) -> bool:
+        return self.system_id is not None
+
+    def pin(self, system_id: int, component_id: int = AUTOPILOT_COMPONENT_ID) -> None:
+        self.system_id = system_id
+        self.component_id = component_id
+
+    def _from_autopilot(self, msg: Any) -> bool:
+        src_sys, src_comp = msg.get_srcSystem(), msg.get_srcComponent()
+        if self.system_id is None:
+            hb_ok = (msg.get_type() == "HEARTBEAT" and msg.autopilot == MAV_AUTOPILOT_PX4
+                     and msg.type != MAV_TYPE_GCS and src_comp == AUTOPILOT_COMPONENT_ID)
+            if hb_ok:
+                self.pin(src_sys, src_comp)
+                return True
+            return False
+        return bool(src_sys == self.system_id and src_comp == self.component_id)
+
+    # ------------------------------------------------------------------ update
+
+    def update(self, msg: Any, arrival_s: float) -> str | None:
+        """Take one decoded message; return its type if it was accepted, else None."""
+        if not self._from_autopilot(msg):
+            self.stats.foreign += 1
+            return None
+        kind: str = msg.get_type()
+        handler = _HANDLERS.get(kind)
+        if handler is None:
+            self.stats.ignored += 1
+            self.last_arrival_s = arrival_s
+            return None
+        ok = handler(self, msg, arrival_s)
+        if not ok:
+            return None
+        self.last_arrival_s = arrival_s
+        self.stats.accepted += 1
+        self.stats.by_type[kind] = self.stats.by_type.get(kind, 0) + 1
+        return kind
+
+    def _reject_non_finite(self) -> bool:
+        self.stats.non_finite += 1
+        return False
+
+    def _on_heartbeat(self, msg: Any, t: float) -> bool:
+        if msg.autopilot != MAV_AUTOPILOT_PX4:
+            return False
+        self.heartbeat = HeartbeatSample(int(msg.base_mode), int(msg.custom_mode),
+                                         int(msg.system_status), int(msg.type), t)
+        return True
+
+    def _on_local_position(self, msg: Any, t: float) -> bool:
+        vals = (msg.x, msg.y, msg.z, msg.vx, msg.vy, msg.vz)
+        if not _all_finite(vals):
+            return self._reject_non_finite()
+        time_s = msg.time_boot_ms / 1000.0
+        if self.position is not None and self.position.source == "LOCAL_POSITION_NED" \
+                and time_s <= self.position.time_s:
+            self.stats.out_of_order += 1
+            return False
+        reset = self.odometry.reset_counter if self.odometry is not None else 0
+        self.position = PositionSample(time_s, (float(msg.x), float(msg.y), float(msg.z)),
+                                       (float(msg.vx), float(msg.vy), float(msg.vz)), t,
+                                       "LOCAL_POSITION_NED", reset)
+        return True
+
+    def _on_odometry(self, msg: Any, t: float) -> bool:
+        q = tuple(float(c) for c in msg.q)
+        vals = (msg.x, msg.y, msg.z, msg.vx, msg.vy, msg.vz, *q)
+        if not _all_finite(vals):
+            return self._reject_non_finite()
+        if msg.frame_id != MAV_FRAME_LOCAL_NED:
+            self.stats.ignored += 1
+            return False
+        time_s = msg.time_usec / 1e6
+        if self.odometry is not None and time_s <= self.odometry.time_s:
+            self.stats.out_of_order += 1
+            return False
+        v = (float(msg.vx), float(msg.vy), float(msg.vz))
+        if msg.child_frame_id in (MAV_FRAME_BODY_FRD, MAV_FRAME_BODY_NED):
+            if not any(q):
+                return self._reject_non_finite()
+            R = quat_to_matrix(q)
+            v = (float(R[0, 0] * v[0] + R[0, 1] * v[1] + R[0, 2] * v[2]),
+                 float(R[1, 0] * v[0] + R[1, 1] * v[1] + R[1, 2] * v[2]),
+                 float(R[2, 0] * v[0] + R[2, 1] * v[1] + R[2, 2] * v[2]))
+        self.odometry = PositionSample(time_s, (float(msg.x), float(msg.y), float(msg.z)),
+                                       v, t, "ODOMETRY", int(msg.reset_counter))
+        return True
+
+    def _on_attitude(self, msg: Any, t: float) -> bool:
+        vals = (msg.roll, msg.pitch, msg.yaw, msg.rollspeed, msg.pitchspeed, msg.yawspeed)
+        if not _all_finite(vals):
+            return self._reject_non_finite()
+        time_s = msg.time_boot_ms / 1000.0
+        if self.attitude is not None and time_s < self.attitude.time_s:
+            self.stats.out_of_order += 1
+            return False
+        roll, pitch, yaw = float(msg.roll), float(msg.pitch), float(msg.yaw)
+        self.attitude = AttitudeSample(time_s, euler_to_quat(roll, pitch, yaw), roll, pitch,
+                                       yaw, (float(msg.rollspeed), float(msg.pitchspeed),
+                                             float(msg.yawspeed)), t)
+        return True
+
+    def _on_attitude_quaternion(self, msg: Any, t: float) -> bool:
+        q = (float(msg.q1), float(msg.q2), float(msg.q3), float(msg.q4))
+        rates = (float(msg.rollspeed), float(msg.pitchspeed), float(msg.yawspeed))
+        if not _all_finite((*q, *rates)):
+            return self._reject_non_finite()
+        norm = math.sqrt(sum(c * c for c in q))
+        if not 0.5 < norm < 1.5:
+            return self._reject_non_finite()
+        time_s = msg.time_boot_ms / 1000.0
+        if self.attitude is not None and time_s < self.attitude.time_s:
+            self.stats.out_of_order += 1
+            return False
+        qn = (q[0] / norm, q[1] / norm, q[2] / norm, q[3] / norm)
+        roll, pitch, yaw = quat_to_euler(qn)
+        self.attitude = AttitudeSample(time_s, qn, roll, pitch, yaw, rates, t)
+        return True
+
+    def _on_attitude_target(self, msg: Any, t: float) -> bool:
+        q = tuple(float(c) for c in msg.q)
+        if not _all_finite((*q, float(msg.thrust))):
+            return self._reject_non_finite()
+        norm = math.sqrt(sum(c * c for c in q))
+        if not 0.5 < norm < 1.5:
+            return self._reject_non_finite()
+        qn = (q[0] / norm, q[1] / norm, q[2] / norm, q[3] / norm)
+        self.attitude_target = AttitudeTargetSample(msg.time_boot_ms / 1000.0, qn,
+                                                    float(msg.thrust), t)
+        return True
+
+    def _on_extended_sys_state(self, msg: Any, t: float) -> bool:
+        self.landed_state = int(msg.landed_state)
+        self.landed_state_arrival_s = t
+        return True
+
+    def _origin(self, msg: Any, source: str, t: float) -> Origin | None:
+        lat, lon, alt = msg.latitude / 1e7, msg.longitude / 1e7, msg.altitude / 1e3
+        if not (_all_finite((lat, lon, alt)) and abs(lat) <= 90 and abs(lon) <= 180):
+            self.stats.non_finite += 1
+            return None
+        if lat == 0 and lon == 0:
+            return None
+        return Origin(lat, lon, alt, source, t)
+
+    def _on_gps_global_origin(self, msg: Any, t: float) -> bool:
+        origin = self._origin(msg, "GPS_GLOBAL_ORIGIN", t)
+        if origin is None:
+            return False
+        self.gps_origin = origin
+        return True
+
+    def _on_home_position(self, msg: Any, t: float) -> bool:
+        origin = self._origin(msg, "HOME_POSITION", t)
+        if origin is None:
+            return False
+        self.home = origin
+        return True
+
+    def _on_sys_status(self, msg: Any, t: float) -> bool:
+        self.sensors_health = int(msg.onboard_control_sensors_health)
+        remaining = float(msg.battery_remaining)
+        volt = float(msg.voltage_battery)
+        self.battery = BatterySample(remaining if remaining >= 0 else math.nan,
+                                     volt / 1000.0 if volt != 0xFFFF else math.nan,
+                                     "SYS_STATUS", t)
+        return True
+
+    def _on_battery_status(self, msg: Any, t: float) -> bool:
+        remaining = float(msg.battery_remaining)
+        cells = [v for v in msg.voltages if v != 0xFFFF]
+        volt = sum(cells) / 1000.0 if cells else math.nan
+        self.battery = BatterySample(remaining if remaining >= 0 else math.nan, volt,
+                                     "BATTERY_STATUS", t)
+        return True
+
+    def _on_statustext(self, msg: Any, t: float) -> bool:
+        """MAVLink 2 splits texts over 50 characters into chunks sharing an ``id``
+        (``chunk_seq`` 0, 1, ...); the last chunk is shorter than 50 characters."""
+        raw = msg.text.decode("utf-8", "replace") if isinstance(msg.text, bytes) \
+            else str(msg.text)
+        raw = raw.split("\x00", 1)[0]
+        text_id = int(getattr(msg, "id", 0) or 0)
+        if text_id == 0:
+            self.statustexts.append(StatusText(int(msg.severity), raw.strip(), t))
+            return True
+        parts = self._chunks.setdefault(text_id, [])
+        parts.append(raw)
+        if len(raw) < 50 or len(parts) > 20:
+            del self._chunks[text_id]
+            self.statustexts.append(StatusText(int(msg.severity), "".join(parts).strip(), t))
+        return True
+
+    def _on_param_value(self, msg: Any, t: float) -> bool:
+        name = param_id_str(msg.param_id)
+        value = param_value_to_float(float(msg.param_value), int(msg.param_type))
+        if not math.isfinite(value):
+            return self._reject_non_finite()
+        self.params[name] = ParamValue(name, value, int(msg.param_type), t)
+        return True
+
+    def _on_command_ack(self, msg: Any, t: float) -> bool:
+        self.last_ack = CommandAck(int(msg.command), int(msg.result),
+                                   int(getattr(msg, "progress", 0) or 0),
+                                   int(getattr(msg, "result_param2", 0) or 0),
+                                   int(getattr(msg, "target_system", 0) or 0),
+                                   int(getattr(msg, "target_component", 0) or 0), t)
+        return True
+
+    # ------------------------------------------------------------------ queries
+
+    @property
+    def origin(self) -> Origin | None:
+        """PX4's local origin: GPS_GLOBAL_ORIGIN, else HOME_POSITION (SPEC 9)."""
+        return self.gps_origin if self.gps_origin is not None else self.home
+
+    @property
+    def armed(self) -> bool:
+        return self.heartbeat is not None and self.heartbeat.armed
+
+    @property
+    def on_ground(self) -> bool:
+        return self.landed_state == MAV_LANDED_STATE_ON_GROUND
+
+    def age_s(self, kind: str, now_s: float) -> float:
+        """Monotonic age of the latest sample of ``kind`` (inf if none yet)."""
+        sample: Any = {"position": self.position, "attitude": self.attitude,
+                       "heartbeat": self.heartbeat, "odometry": self.odometry,
+                       "battery": self.battery}.get(kind)
+        if kind == "landed_state":
+            t = self.landed_state_arrival_s
+            return now_s - t if math.isfinite(t) else math.inf
+        if sample is None:
+            return math.inf
+        return now_s - float(sample.arrival_s)
+
+    def estimate_problem(self, now_s: float, max_age_s: float) -> str | None:
+        """Why the estimate is not healthy enough to fly on, or None if it is."""
+        if self.heartbeat is None:
+            return "no heartbeat"
+        if self.position is None:
+            return "no local position estimate"
+        if self.attitude is None:
+            return "no attitude estimate"
+        if self.age_s("position", now_s) > max_age_s:
+            return f"local position is {self.age_s('position', now_s):.2f} s old"
+        if self.age_s("attitude", now_s) > max_age_s:
+            return f"attitude is {self.age_s('attitude', now_s):.2f} s old"
+        if self.origin is None:
+            return "no local origin (GPS_GLOBAL_ORIGIN / HOME_POSITION)"
+        return None
+
+    def recent_statustext(self, since_s: float, min_severity: int = 7) -> str:
+        """The texts received since ``since_s`` (monotonic), joined; severity <= given."""
+        texts = [s.text for s in self.statustexts
+                 if s.arrival_s >= since_s and s.severity <= min_severity and s.text]
+        return "; ".join(dict.fromkeys(texts))
+
+
+_HANDLERS: dict[str, Any] = {
+    "HEARTBEAT": VehicleState._on_heartbeat,
+    "LOCAL_POSITION_NED": VehicleState._on_local_position,
+    "ODOMETRY": VehicleState._on_odometry,
+    "ATTITUDE": VehicleState._on_attitude,
+    "ATTITUDE_QUATERNION": VehicleState._on_attitude_quaternion,
+    "ATTITUDE_TARGET": VehicleState._on_attitude_target,
+    "EXTENDED_SYS_STATE": VehicleState._on_extended_sys_state,
+    "GPS_GLOBAL_ORIGIN": VehicleState._on_gps_global_origin,
+    "HOME_POSITION": VehicleState._on_home_position,
+    "SYS_STATUS": VehicleState._on_sys_status,
+    "BATTERY_STATUS": VehicleState._on_battery_status,
+    "STATUSTEXT": VehicleState._on_statustext,
+    "PARAM_VALUE": VehicleState._on_param_value,
+    "COMMAND_ACK": VehicleState._on_command_ack,
+}

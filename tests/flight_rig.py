@@ -1,0 +1,187 @@
+"""Test rig for real-process flights: the mock, ``ibsmc-fly``, a UDP cut-able proxy, a GCS.
+
+Everything is real: processes, loopback UDP sockets, MAVLink bytes. Instances 0-4 of the
+mock belong to the flight tests (ports 14580+i / 14540+i / 18570+i), one per test.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import csv
+import json
+import os
+import select
+import socket
+import subprocess
+import sys
+import threading
+import time
+from collections.abc import Callable, Iterator, Sequence
+from pathlib import Path
+from typing import Any
+
+from ibsmc_offboard.demo import FLY_NICE, STADIUM_HOME, mock_command, stop_process
+from ibsmc_offboard.mavlink.codec import MavCodec
+
+ROOT = Path(__file__).resolve().parent.parent
+MISSIONS = ROOT / "missions"
+
+
+class UdpProxy:
+    """Sits between the mock (which sends to 14540+i) and ``ibsmc-fly`` (on ``client_port``).
+
+    ``cut_telemetry`` drops vehicle -> client datagrams, ``cut_setpoints`` client -> vehicle.
+    ``watch`` is called with each decoded vehicle message (in the proxy's thread).
+    """
+
+    def __init__(self, vehicle_side_port: int, client_port: int) -> None:
+        self.a = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        self.a.bind(("127.0.0.1", vehicle_side_port))
+        self.b = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        self.b.bind(("127.0.0.1", 0))
+        self.client = ("127.0.0.1", client_port)
+        self.vehicle: tuple[str, int] | None = None
+        self.cut_telemetry = False
+        self.cut_setpoints = False
+        self.drop_msgids: set[int] = set()     # client -> vehicle frames of these ids
+        self._rx = MavCodec(251, 251)
+        self.watch: Callable[[Any], None] | None = None
+        self._codec = MavCodec(250, 250)
+        self._stop = False
+        self.dropped = 0
+        self._thread = threading.Thread(target=self._run, daemon=True)
+
+    def __enter__(self) -> UdpProxy:
+        self._thread.start()
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self._stop = True
+        self._thread.join(2.0)
+        self.a.close()
+        self.b.close()
+
+    def _run(self) -> None:
+        while not self._stop:
+            ready, _, _ = select.select([self.a, self.b], [], [], 0.05)
+            for s in ready:
+                try:
+                    data, addr = s.recvfrom(65536)
+                except OSError:
+                    continue
+                if s is self.a:
+                    self.vehicle = addr
+                    if self.watch is not None:
+                        for m in self._codec.decode(data):
+                            self.watch(m)
+                    if self.cut_telemetry:
+                        self.dropped += 1
+                    else:
+                        self.b.sendto(data, self.client)
+                elif self.vehicle is not None:
+                    ids = {m.get_msgId() for m in self._rx.decode(data)} \
+                        if self.drop_msgids else set()
+                    if self.cut_setpoints or ids & self.drop_msgids:
+                        self.dropped += 1
+                    else:
+                        self.a.sendto(data, self.vehicle)
+
+
+def free_udp_port() -> int:
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
+        s.bind(("127.0.0.1", 0))
+        return int(s.getsockname()[1])
+
+
+@contextlib.contextmanager
+def mock(instance: int, tmp: Path, *, speed: float = 20.0, seed: int = 1,
+         extra: Sequence[str] = ()) -> Iterator[subprocess.Popen[str]]:
+    cmd = mock_command(instance, speed, tmp / f"truth{instance}.csv", seed=seed, extra=extra)
+    with open(tmp / f"mock{instance}.log", "w") as out:
+        proc = subprocess.Popen(cmd, stdout=out, stderr=subprocess.STDOUT, text=True,
+                                cwd=ROOT, env=dict(os.environ, PYTHONUNBUFFERED="1"))
+        try:
+            yield proc
+        finally:
+            stop_process(proc)
+
+
+def start_fly(mission: Path, port: int, tmp: Path, *args: str, name: str = "fly"
+              ) -> subprocess.Popen[str]:
+    connect = [] if "--connect" in args else ["--connect", f"udp://127.0.0.1:{port}"]
+    cmd = [sys.executable, "-m", "ibsmc_offboard.cli.fly", str(mission), *connect,
+           "--log", str(tmp / f"{name}.csv"),
+           "--summary-json", str(tmp / f"{name}.json"), "--nice", str(FLY_NICE), *args]
+    return subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                            cwd=ROOT, env=dict(os.environ, PYTHONUNBUFFERED="1"))
+
+
+def finish(proc: subprocess.Popen[str], timeout_s: float = 120.0) -> tuple[int, str, str]:
+    try:
+        out, err = proc.communicate(timeout=timeout_s)
+    except subprocess.TimeoutExpired:
+        stop_process(proc)
+        out, err = proc.communicate()
+        raise AssertionError(f"ibsmc-fly did not finish in {timeout_s} s:\n{err}") from None
+    return proc.returncode, out, err
+
+
+def summary(tmp: Path, name: str = "fly") -> dict[str, Any]:
+    return dict(json.loads((tmp / f"{name}.json").read_text()))
+
+
+def hover_mission(tmp: Path, hold_s: float = 20.0, height_m: float = 3.0) -> Path:
+    """A hover mission with a long hold: time for a failsafe to be provoked mid-flight."""
+    text = (MISSIONS / "hover.yaml").read_text()
+    text = text.replace("hold_s: 3.0", f"hold_s: {hold_s}")
+    text = text.replace("height_m: 2.0  ", f"height_m: {height_m}  ")
+    path = tmp / "hover_long.yaml"
+    path.write_text(text)
+    return path
+
+
+class Gcs:
+    """A ground station on the mock's GCS link (18570+i) with pymavlink's mavutil."""
+
+    def __init__(self, instance: int) -> None:
+        from pymavlink import mavutil
+
+        self.mav = mavutil.mavlink_connection(f"udpout:127.0.0.1:{18570 + instance}",
+                                              source_system=254, source_component=190)
+        self.sysid = instance + 1
+
+    def heartbeat(self) -> None:
+        self.mav.mav.heartbeat_send(6, 8, 0, 0, 4)
+
+    def wait(self, predicate: Callable[[Any], bool], timeout_s: float) -> Any:
+        deadline = time.monotonic() + timeout_s
+        last_hb = 0.0
+        while time.monotonic() < deadline:
+            if time.monotonic() - last_hb > 0.5:
+                self.heartbeat()
+                last_hb = time.monotonic()
+            m = self.mav.recv_match(blocking=True, timeout=0.1)
+            if m is not None and m.get_srcSystem() == self.sysid and predicate(m):
+                return m
+        raise AssertionError("GCS: condition not seen in time")
+
+    def set_mode(self, main: int, sub: int) -> int:
+        self.mav.mav.command_long_send(self.sysid, 1, 176, 0, 1, main, sub, 0, 0, 0, 0)
+        ack = self.wait(lambda m: m.get_type() == "COMMAND_ACK" and m.command == 176, 10.0)
+        return int(ack.result)
+
+    def close(self) -> None:
+        self.mav.close()
+
+
+def truth_modes(tmp: Path, instance: int) -> list[tuple[float, str, int]]:
+    """(time_s, mode, armed) rows of the mock's truth CSV."""
+    rows: list[tuple[float, str, int]] = []
+    with open(tmp / f"truth{instance}.csv", newline="") as f:
+        for rec in csv.DictReader(line for line in f if not line.startswith("#")):
+            rows.append((float(rec["time_s"]), str(rec["mode"]), int(float(rec["armed"]))))
+    return rows
+
+
+__all__ = ["STADIUM_HOME", "Gcs", "UdpProxy", "finish", "free_udp_port", "hover_mission",
+           "mock", "start_fly", "summary", "truth_modes"]

@@ -1,0 +1,211 @@
+"""Failsafes end to end: ``ibsmc-fly`` against the mock, each fault provoked mid-flight.
+
+* offboard loss (the setpoints stop reaching the vehicle): PX4 falls back to Position;
+  ``ibsmc-fly`` stops at once and exits 5; OFFBOARD never comes back, even when the link
+  is restored.
+* ground-station takeover (a mavutil GCS switches the vehicle to Hold): the same.
+* stale telemetry (nothing arrives from the vehicle): streaming stops, Hold is commanded,
+  exit 3.
+* Ctrl-C: a controlled landing, touchdown, disarm, exit 130.
+* a refusal (arming without an offboard signal): shown with PX4's reason, exit 4.
+
+Faults are triggered from the vehicle's own telemetry (height reached), not wall time.
+Mock instances 3 and 4, a fresh mock per test.
+"""
+
+from __future__ import annotations
+
+import signal
+import threading
+from pathlib import Path
+from typing import Any
+
+import pytest
+from flight_rig import (
+    Gcs,
+    UdpProxy,
+    finish,
+    free_udp_port,
+    hover_mission,
+    mock,
+    start_fly,
+    summary,
+    truth_modes,
+)
+
+from ibsmc_offboard.flightlog import read_flight_log
+
+pytestmark = pytest.mark.e2e
+
+SPEED = 5.0
+OFFBOARD, POSCTL, HOLD = "OFFBOARD", "POSCTL", "AUTO.LOITER"
+
+
+def climbed(height_m: float, event: threading.Event) -> Any:
+    def watch(m: Any) -> None:
+        if m.get_type() == "LOCAL_POSITION_NED" and -m.z > height_m:
+            event.set()
+    return watch
+
+
+def modes_after(rows: list[tuple[float, str, int]], t0: float) -> list[str]:
+    return [mode for t, mode, _ in rows if t >= t0]
+
+
+def first_time(rows: list[tuple[float, str, int]], mode: str, after: str = OFFBOARD
+               ) -> float:
+    """When the vehicle first shows ``mode`` after it first showed ``after``."""
+    t0 = next(t for t, m, _ in rows if m == after)
+    return next(t for t, m, _ in rows if m == mode and t >= t0)
+
+
+def test_offboard_loss_stops_and_never_re_engages(tmp_path: Path) -> None:
+    inst = 3
+    port = free_udp_port()
+    with mock(inst, tmp_path, speed=SPEED), UdpProxy(14540 + inst, port) as proxy:
+        up = threading.Event()
+        proxy.watch = climbed(2.5, up)
+        fly = start_fly(hover_mission(tmp_path), port, tmp_path)
+        assert up.wait(60), "never climbed"
+        proxy.cut_setpoints = True
+        code, out, err = finish(fly)
+        proxy.cut_setpoints = False          # the link is back: nothing may re-engage
+        restored = threading.Event()
+        proxy.watch = lambda m: restored.set() if m.get_type() == "HEARTBEAT" else None
+        for _ in range(3):                   # a few more heartbeats, simulated seconds
+            restored.clear()
+            assert restored.wait(10)
+    assert code == 5, err
+    assert "left OFFBOARD for POSCTL" in err and "not re-engaging" in err
+    log = read_flight_log(tmp_path / "fly.csv")
+    assert log.rows[-1]["phase"] == "failsafe"
+    assert sum(r["phase"] == "failsafe" for r in log.rows) == 1
+    rows = truth_modes(tmp_path, inst)
+    t_loss = first_time(rows, POSCTL)
+    after = modes_after(rows, t_loss)
+    assert OFFBOARD not in after
+    assert all(armed for t, _, armed in rows if t >= t_loss)     # PX4 holds it in the air
+
+
+def test_gcs_takeover_stops_at_once(tmp_path: Path) -> None:
+    inst = 3
+    with mock(inst, tmp_path, speed=SPEED):
+        gcs = Gcs(inst)
+        try:
+            fly = start_fly(hover_mission(tmp_path), 14540 + inst, tmp_path)
+            gcs.wait(lambda m: m.get_type() == "LOCAL_POSITION_NED" and -m.z > 2.5, 60)
+            assert gcs.set_mode(4, 3) == 0   # Hold, accepted
+            code, out, err = finish(fly)
+            gcs.wait(lambda m: m.get_type() == "HEARTBEAT" and m.custom_mode == 50593792, 10)
+        finally:
+            gcs.close()
+    assert code == 5, err
+    assert f"left OFFBOARD for {HOLD}" in err
+    rows = truth_modes(tmp_path, inst)
+    assert OFFBOARD not in modes_after(rows, first_time(rows, HOLD))
+    s = summary(tmp_path)
+    assert s["exit_code"] == 5 and not s["landed"]
+
+
+def test_stale_telemetry_stops_streaming_and_commands_hold(tmp_path: Path) -> None:
+    inst = 4
+    port = free_udp_port()
+    with mock(inst, tmp_path, speed=SPEED), UdpProxy(14540 + inst, port) as proxy:
+        up = threading.Event()
+        proxy.watch = climbed(2.5, up)
+        fly = start_fly(hover_mission(tmp_path), port, tmp_path, "--telemetry-timeout", "0.3")
+        assert up.wait(60), "never climbed"
+        proxy.cut_telemetry = True
+        code, out, err = finish(fly)
+    assert code == 3, err
+    assert "telemetry stale" in err
+    assert "Hold" in err
+    rows = truth_modes(tmp_path, inst)
+    t_cut = next(t for t, m, _ in rows if m == OFFBOARD)
+    after = [m for m in modes_after(rows, t_cut) if m != OFFBOARD]
+    # the client stopped streaming and commanded Hold (the command got through; its ack
+    # could not come back): the vehicle ends in Hold, or in Position first if PX4's own
+    # offboard-loss fallback was quicker, and never back in OFFBOARD
+    assert after and after[-1] == HOLD, after[-20:]
+    last_offboard = max(t for t, m, _ in rows if m == OFFBOARD)
+    assert all(m != OFFBOARD for t, m, _ in rows if t > last_offboard)
+
+
+def test_ctrl_c_lands_under_control(tmp_path: Path) -> None:
+    inst = 4
+    port = free_udp_port()
+    with mock(inst, tmp_path, speed=SPEED), UdpProxy(14540 + inst, port) as proxy:
+        up = threading.Event()
+        proxy.watch = climbed(2.5, up)
+        fly = start_fly(hover_mission(tmp_path), port, tmp_path)
+        assert up.wait(60), "never climbed"
+        fly.send_signal(signal.SIGINT)
+        code, out, err = finish(fly)
+    assert code == 130, err
+    assert "controlled landing" in err
+    s = summary(tmp_path)
+    assert s["landed"] and s["disarmed"]
+    rows = truth_modes(tmp_path, inst)
+    assert rows[-1][2] == 0                                  # disarmed on the ground
+    t_ob = next(t for t, m, _ in rows if m == OFFBOARD)
+    assert HOLD not in modes_after(rows, t_ob)                 # we landed it ourselves
+
+
+def test_a_refusal_is_shown_with_its_reason(tmp_path: Path) -> None:
+    inst = 3
+    port = free_udp_port()
+    with mock(inst, tmp_path, speed=SPEED), UdpProxy(14540 + inst, port) as proxy:
+        proxy.drop_msgids = {82}             # SET_ATTITUDE_TARGET never reaches PX4
+        code, out, err = finish(start_fly(hover_mission(tmp_path), port, tmp_path))
+    assert code == 4, err
+    line = [ln for ln in err.splitlines() if "error:" in ln]
+    assert len(line) == 1, err
+    assert "arm: MAV_CMD_COMPONENT_ARM_DISARM (400) refused: TEMPORARILY_REJECTED" in line[0]
+    assert "No offboard signal" in line[0]
+    assert "Resolve system health failures first" in line[0]    # chunks reassembled
+    assert "Traceback" not in err
+
+
+def test_link_lost_mid_flight_is_exit_3(tmp_path: Path) -> None:
+    """Over TCP: the vehicle's end closes (the mock is killed) while flying."""
+    inst = 4
+    tcp_port = free_udp_port()         # a free port number; TCP and UDP spaces coincide here
+    with mock(inst, tmp_path, speed=SPEED, extra=["--tcp", str(tcp_port)]) as sim:
+        gcs = Gcs(inst)
+        try:
+            gcs.wait(lambda m: m.get_type() == "HEARTBEAT", 30)     # the mock is up
+            fly = start_fly(hover_mission(tmp_path), 0, tmp_path, "--connect",
+                            f"tcp://127.0.0.1:{tcp_port}")
+            gcs.wait(lambda m: m.get_type() == "LOCAL_POSITION_NED" and -m.z > 2.0, 60)
+            sim.kill()                   # the process this test started, by its handle
+            code, out, err = finish(fly)
+        finally:
+            gcs.close()
+    assert code == 3, err
+    assert "cannot connect" not in err
+    assert "link lost" in err or "telemetry stale" in err
+    assert "Traceback" not in err
+
+
+def test_second_ctrl_c_holds_and_exits(tmp_path: Path) -> None:
+    inst = 4
+    port = free_udp_port()
+    with mock(inst, tmp_path, speed=SPEED), UdpProxy(14540 + inst, port) as proxy:
+        up = threading.Event()
+        proxy.watch = climbed(2.5, up)
+        fly = start_fly(hover_mission(tmp_path), port, tmp_path)
+        assert up.wait(60), "never climbed"
+        fly.send_signal(signal.SIGINT)
+        landing = threading.Event()
+
+        def descending(m: Any) -> None:      # the controlled landing is under way
+            if m.get_type() == "LOCAL_POSITION_NED" and m.vz > 0.2:
+                landing.set()
+        proxy.watch = descending
+        assert landing.wait(30)
+        fly.send_signal(signal.SIGINT)
+        code, out, err = finish(fly)
+    assert code == 130, err
+    assert "controlled landing" in err and "holding" in err
+    rows = truth_modes(tmp_path, inst)
+    assert rows[-1][1] == HOLD and rows[-1][2] == 1          # hovering in Hold, armed

@@ -1,0 +1,426 @@
+"""Pure logic of the flight: VehicleState, failsafe rules, controller, setpoint checks.
+
+Messages are real pymavlink messages: encoded by a codec with the vehicle's ids and
+decoded by another, as on the wire.
+"""
+
+from __future__ import annotations
+
+import math
+import struct
+from typing import Any
+
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from ibsmc_offboard.failsafe import Action, FailsafeConfig, Supervisor
+from ibsmc_offboard.flightcontrol import (
+    AttitudeSetpoint,
+    DescentPlan,
+    Envelope,
+    HoldReference,
+    HoverThrustEstimator,
+    IbsmcOffboardController,
+    PositionSetpoint,
+    check_attitude_setpoint,
+    check_position_setpoint,
+    tilt_of_quat,
+)
+from ibsmc_offboard.frames import euler_to_quat, quat_to_matrix
+from ibsmc_offboard.mavlink.codec import MavCodec
+from ibsmc_offboard.mavlink.px4 import PX4Mode
+from ibsmc_offboard.params import CONFIG_DIR, load_airframe, load_gains
+from ibsmc_offboard.vehicle import VehicleState
+
+OFFBOARD = int(PX4Mode.OFFBOARD)
+POSCTL = int(PX4Mode.POSCTL)
+
+
+class Vehicle:
+    """Encodes messages as a PX4 autopilot (sysid, compid) would send them."""
+
+    def __init__(self, sysid: int = 1, compid: int = 1) -> None:
+        self.tx = MavCodec(sysid, compid)
+        self.rx = MavCodec(255, 190)
+
+    def msg(self, name: str, *args: Any) -> Any:
+        m = getattr(self.tx.mav, f"{name}_encode")(*args)
+        (out,) = self.rx.decode(self.tx.encode(m))
+        return out
+
+    def heartbeat(self, custom_mode: int = POSCTL, armed: bool = False, autopilot: int = 12,
+                  mav_type: int = 2) -> Any:
+        return self.msg("heartbeat", mav_type, autopilot, 17 + (128 if armed else 0),
+                        custom_mode, 4 if armed else 3)
+
+    def position(self, t_ms: int, p: tuple[float, float, float] = (0.0, 0.0, 0.0),
+                 v: tuple[float, float, float] = (0.0, 0.0, 0.0)) -> Any:
+        return self.msg("local_position_ned", t_ms, *p, *v)
+
+
+def pinned_state(now: float = 0.0) -> tuple[VehicleState, Vehicle]:
+    s, veh = VehicleState(), Vehicle()
+    assert s.update(veh.heartbeat(), now) == "HEARTBEAT"
+    return s, veh
+
+
+# ---------------------------------------------------------------- VehicleState
+
+
+def test_pins_the_first_px4_autopilot_and_ignores_others() -> None:
+    s = VehicleState()
+    veh, other, gcs = Vehicle(1, 1), Vehicle(2, 1), Vehicle(255, 190)
+    assert s.update(veh.position(100), 0.0) is None          # nothing before a heartbeat
+    assert s.update(gcs.heartbeat(autopilot=8, mav_type=6), 0.0) is None
+    assert s.update(Vehicle(1, 100).heartbeat(), 0.0) is None   # camera-like component
+    assert s.update(veh.heartbeat(autopilot=3), 0.0) is None    # not PX4 (ArduPilot)
+    assert s.update(veh.heartbeat(), 0.1) == "HEARTBEAT"
+    assert (s.system_id, s.component_id) == (1, 1)
+    assert s.update(other.heartbeat(), 0.2) is None
+    assert s.update(other.position(200, (5.0, 5.0, 5.0)), 0.2) is None
+    assert s.update(veh.position(200, (1.0, 2.0, -3.0)), 0.3) == "LOCAL_POSITION_NED"
+    assert s.position is not None and s.position.p_ned == (1.0, 2.0, -3.0)
+    assert s.stats.foreign >= 3
+
+
+def test_non_finite_and_out_of_order_samples_are_rejected() -> None:
+    s, veh = pinned_state()
+    s.update(veh.position(1000, (1.0, 1.0, -1.0)), 1.0)
+    assert s.update(veh.position(1020, (math.nan, 1.0, -1.0)), 1.02) is None
+    assert s.update(veh.position(1040, (1.0, 1.0, -1.0), (math.inf, 0, 0)), 1.04) is None
+    assert s.stats.non_finite == 2
+    assert s.update(veh.position(990, (9.0, 9.0, 9.0)), 1.05) is None
+    assert s.stats.out_of_order == 1
+    assert s.position is not None and s.position.time_s == 1.0
+    assert s.update(veh.msg("attitude_quaternion", 1000, math.nan, 0, 0, 0, 0, 0, 0,
+                            [0, 0, 0, 0]), 1.0) is None
+    assert s.attitude is None
+
+
+def test_vehicle_time_and_arrival_time_are_both_kept() -> None:
+    s, veh = pinned_state()
+    s.update(veh.position(123456, (1.0, 2.0, 3.0), (0.1, 0.2, 0.3)), 50.0)
+    pos = s.position
+    assert pos is not None
+    assert pos.time_s == pytest.approx(123.456) and pos.time_boot_ms == 123456
+    assert pos.arrival_s == 50.0
+    assert s.age_s("position", 50.25) == pytest.approx(0.25)
+    assert s.age_s("attitude", 50.25) == math.inf
+
+
+def test_attitude_from_quaternion_and_euler() -> None:
+    s, veh = pinned_state()
+    q = euler_to_quat(0.1, -0.2, 2.5)
+    assert s.update(veh.msg("attitude_quaternion", 10, *[2 * c for c in q], 0.01, 0.02, 0.03,
+                            [0, 0, 0, 0]), 1.0) is None     # |q| = 2: not an attitude
+    s.update(veh.msg("attitude_quaternion", 10, *[1.001 * c for c in q], 0.01, 0.02, 0.03,
+                     [0, 0, 0, 0]), 1.0)
+    att = s.attitude
+    assert att is not None
+    assert (att.roll_rad, att.pitch_rad, att.yaw_rad) == pytest.approx((0.1, -0.2, 2.5))
+    assert math.sqrt(sum(c * c for c in att.q_ned_frd)) == pytest.approx(1.0)
+    s.update(veh.msg("attitude", 20, 0.3, 0.0, -1.0, 0, 0, 0), 1.1)
+    assert s.attitude is not None and s.attitude.q_ned_frd == pytest.approx(
+        euler_to_quat(0.3, 0.0, -1.0))
+
+
+def test_odometry_body_velocity_is_rotated_into_ned() -> None:
+    s, veh = pinned_state()
+    q = euler_to_quat(0.0, 0.0, math.pi / 2)      # facing east
+    nan9 = [math.nan] * 21
+    m = veh.msg("odometry", 5_000_000, 1, 12, 1.0, 2.0, -3.0, list(q), 1.0, 0.0, 0.0,
+                0, 0, 0, nan9, nan9, 7, 1, 100)
+    assert s.update(m, 1.0) == "ODOMETRY"
+    odo = s.odometry
+    assert odo is not None
+    assert odo.v_ned == pytest.approx((0.0, 1.0, 0.0), abs=1e-9)   # forward = east
+    assert odo.reset_counter == 7 and odo.time_s == pytest.approx(5.0)
+
+
+def test_origin_prefers_gps_global_origin_over_home() -> None:
+    s, veh = pinned_state()
+    home = veh.msg("home_position", 249682000, 1211900000, 100000, 0, 0, 0, [1, 0, 0, 0],
+                   0, 0, 0)
+    s.update(home, 1.0)
+    assert s.origin is not None and s.origin.source == "HOME_POSITION"
+    s.update(veh.msg("gps_global_origin", 249683055, 1211903333, 120500), 1.1)
+    assert s.origin is not None and s.origin.source == "GPS_GLOBAL_ORIGIN"
+    assert s.origin.lat_deg == pytest.approx(24.9683055)
+    assert s.origin.alt_m == pytest.approx(120.5)
+
+
+def test_param_value_integers_are_decoded_bytewise() -> None:
+    s, veh = pinned_state()
+    as_float = struct.unpack("<f", struct.pack("<i", 3))[0]
+    s.update(veh.msg("param_value", b"COM_OBL_RC_ACT", as_float, 6, 100, 1), 1.0)
+    s.update(veh.msg("param_value", b"MPC_THR_HOVER", 0.42, 9, 100, 2), 1.0)
+    assert s.params["COM_OBL_RC_ACT"].value == 3.0
+    assert s.params["MPC_THR_HOVER"].value == pytest.approx(0.42)
+
+
+def test_estimate_problem_names_what_is_missing() -> None:
+    s, veh = pinned_state(0.0)
+    assert "position" in (s.estimate_problem(0.0, 0.5) or "")
+    s.update(veh.position(100), 0.0)
+    assert "attitude" in (s.estimate_problem(0.0, 0.5) or "")
+    s.update(veh.msg("attitude", 100, 0, 0, 0, 0, 0, 0), 0.0)
+    assert "origin" in (s.estimate_problem(0.0, 0.5) or "")
+    s.update(veh.msg("gps_global_origin", 249683055, 1211903333, 120500), 0.0)
+    assert s.estimate_problem(0.1, 0.5) is None
+    assert "old" in (s.estimate_problem(1.0, 0.5) or "")
+
+
+def test_chunked_statustext_is_reassembled() -> None:
+    s, veh = pinned_state()
+    text = "Arming denied: Resolve system health failures first"       # 51 characters
+    s.update(veh.msg("statustext", 2, text[:50].encode(), 7, 0), 1.0)
+    assert not s.statustexts
+    s.update(veh.msg("statustext", 2, text[50:].encode(), 7, 1), 1.0)
+    assert s.statustexts[-1].text == text
+
+
+def test_statustext_reasons_since_a_time() -> None:
+    s, veh = pinned_state()
+    s.update(veh.msg("statustext", 6, b"old news"), 1.0)
+    s.update(veh.msg("statustext", 3, b"Arming denied: No offboard signal"), 2.0)
+    assert s.recent_statustext(1.5) == "Arming denied: No offboard signal"
+
+
+# ---------------------------------------------------------------- failsafe rules
+
+
+def flying_state(now: float, mode: int = OFFBOARD, p: tuple[float, float, float] = (0, 0, -5),
+                 armed: bool = True) -> VehicleState:
+    s, veh = pinned_state(now)
+    s.update(veh.heartbeat(mode, armed), now)
+    s.update(veh.position(int(now * 1000) + 1, p), now)
+    return s
+
+
+def supervisor(**kw: Any) -> Supervisor:
+    sup = Supervisor(FailsafeConfig(**kw))
+    sup.expect_mode(OFFBOARD)
+    sup.in_flight = True
+    return sup
+
+
+def test_healthy_flight_needs_no_decision() -> None:
+    assert supervisor(geofence_radius_m=50, height_max_m=10).check(flying_state(1.0), 1.1) \
+        is None
+
+
+@pytest.mark.parametrize("action", [Action.HOLD, Action.LAND])
+def test_stale_telemetry_stops_and_hands_over(action: Action) -> None:
+    sup = supervisor(telemetry_timeout_s=0.5, stale_action=action)
+    s = flying_state(1.0)
+    assert sup.check(s, 1.4) is None
+    d = sup.check(s, 1.6)
+    assert d is not None and d.action == action and d.cause == "stale" and d.exit_code == 3
+    assert "0.60 s" in d.reason
+
+
+def test_leaving_offboard_is_a_takeover_never_re_engaged() -> None:
+    sup = supervisor()
+    d = sup.check(flying_state(1.0, mode=POSCTL), 1.0)
+    assert d is not None and d.action == Action.STOP and d.exit_code == 5
+    assert "POSCTL" in d.reason and "not re-engaging" in d.reason
+    # final: nothing else is decided after it, even back in OFFBOARD
+    assert sup.check(flying_state(2.0, mode=OFFBOARD), 2.0) is None
+    assert sup.decision is d
+
+
+def test_disarmed_in_flight_stops() -> None:
+    d = supervisor().check(flying_state(1.0, armed=False), 1.0)
+    assert d is not None and d.action == Action.STOP and d.cause == "disarmed"
+
+
+@pytest.mark.parametrize("p, what", [((40.0, 31.0, -5.0), "geofence"),
+                                     ((1.0, 1.0, -12.5), "height")])
+def test_geofence_and_height_breach_land(p: tuple[float, float, float], what: str) -> None:
+    d = supervisor(geofence_radius_m=50, height_max_m=10).check(flying_state(1.0, p=p), 1.0)
+    assert d is not None and d.action == Action.LAND and d.cause == "geofence"
+    assert what in d.reason
+
+
+def test_low_battery_lands() -> None:
+    s, veh = pinned_state(1.0)
+    s.update(veh.heartbeat(OFFBOARD, True), 1.0)
+    s.update(veh.position(1001), 1.0)
+    s.update(veh.msg("sys_status", 0, 0, 0, 100, 11100, 500, 15, 0, 0, 0, 0, 0, 0), 1.0)
+    d = supervisor(battery_min_pct=20).check(s, 1.0)
+    assert d is not None and d.action == Action.LAND and d.cause == "battery"
+
+
+def test_losing_the_reference_holds() -> None:
+    sup = supervisor(tracking_error_max_m=5.0)
+    assert sup.check_tracking(4.9) is None
+    d = sup.check_tracking(5.1)
+    assert d is not None and d.action == Action.HOLD and d.cause == "tracking"
+    assert supervisor().check_tracking(math.nan) is not None      # NaN is not "small"
+    grounded = supervisor()
+    grounded.in_flight = False
+    assert grounded.check_tracking(50.0) is None
+
+
+def test_ctrl_c_lands_first_then_holds() -> None:
+    sup = supervisor()
+    d1 = sup.interrupt()
+    assert d1.action == Action.CONTROLLED_LAND and d1.exit_code == 130
+    # during the controlled landing a takeover still ends it at once
+    s = flying_state(1.0, mode=POSCTL)
+    d = sup.check(s, 1.0)
+    assert d is not None and d.action == Action.STOP
+    sup2 = supervisor()
+    sup2.interrupt()
+    assert sup2.check(flying_state(1.0), 1.0) is None     # geofence etc. not re-checked
+    d2 = sup2.interrupt()
+    assert d2.action == Action.HOLD and d2.exit_code == 130
+
+
+def test_ctrl_c_before_takeoff_just_stops() -> None:
+    sup = Supervisor(FailsafeConfig())
+    assert sup.interrupt().action == Action.STOP
+
+
+# ---------------------------------------------------------------- setpoint checks
+
+
+ENV = Envelope(tilt_max_rad=math.radians(30), thrust_min_norm=0.12, thrust_max_norm=0.9,
+               geofence_radius_m=50, height_max_m=10)
+
+
+def asp(q: tuple[float, float, float, float] = (1.0, 0.0, 0.0, 0.0), thrust: float = 0.5,
+        idle: bool = False) -> AttitudeSetpoint:
+    z3 = (0.0, 0.0, 0.0)
+    return AttitudeSetpoint(q, thrust, 0.0, 0.0, 0.0, 5.0, z3, False, z3, z3, 0.5, idle)
+
+
+@pytest.mark.parametrize("sp, why", [
+    (asp(q=(math.nan, 0, 0, 0)), "non-finite attitude"),
+    (asp(thrust=math.inf), "non-finite thrust"),
+    (asp(q=(0.9, 0.0, 0.0, 0.0)), "not unit"),
+    (asp(thrust=0.95), "outside"),
+    (asp(thrust=0.05), "outside"),
+    (asp(q=euler_to_quat(math.radians(40), 0, 0)), "tilt"),
+])
+def test_attitude_setpoints_out_of_the_envelope_are_refused(sp: AttitudeSetpoint,
+                                                            why: str) -> None:
+    assert why in (check_attitude_setpoint(sp, ENV) or "")
+
+
+def test_ground_idle_may_go_below_thrust_min() -> None:
+    assert check_attitude_setpoint(asp(thrust=0.0, idle=True), ENV) is None
+    assert check_attitude_setpoint(asp(thrust=0.5), ENV) is None
+
+
+@pytest.mark.parametrize("p, v, why", [
+    ((math.nan, 0, -5), (0, 0, 0), "non-finite"),
+    ((60, 0, -5), (0, 0, 0), "fence"),
+    ((0, 0, -11), (0, 0, 0), "height"),
+    ((0, 0, -5), (20, 0, 0), "speed"),
+])
+def test_position_setpoints_out_of_the_envelope_are_refused(p: Any, v: Any, why: str) -> None:
+    sp = PositionSetpoint(p, v, (0.0, 0.0, 0.0), 0.0)
+    assert why in (check_position_setpoint(sp, ENV) or "")
+
+
+# ---------------------------------------------------------------- controller
+
+AIRFRAME = load_airframe(CONFIG_DIR / "airframe_x.yaml")
+GAINS_PAPER = load_gains(CONFIG_DIR / "gains_paper.yaml")
+
+
+def controller(env: Envelope = ENV, hover: float = 0.5) -> IbsmcOffboardController:
+    return IbsmcOffboardController(GAINS_PAPER.translational, AIRFRAME, env, hover)
+
+
+def test_at_rest_on_the_reference_it_commands_hover() -> None:
+    c = controller()
+    ref = HoldReference(0.0, (1.0, 2.0, -5.0), yaw=0.7)
+    sp = c.update(ref, (1.0, 2.0, -5.0), (0.0, 0.0, 0.0),
+                  quat_to_matrix(euler_to_quat(0, 0, 0.7)), 0.0, 0.02, integrate=True,
+                  airborne=True)
+    assert sp.thrust_norm == pytest.approx(0.5)
+    assert tilt_of_quat(sp.q_ned_frd) == pytest.approx(0.0, abs=1e-9)
+    assert sp.yaw_rad == pytest.approx(0.7)
+    assert check_attitude_setpoint(sp, ENV) is None
+
+
+def test_north_error_pitches_nose_down() -> None:
+    c = controller()
+    sp = c.update(HoldReference(0.0, (1.0, 0.0, -5.0)), (0.0, 0.0, -5.0), (0.0, 0.0, 0.0),
+                  np.eye(3), 0.0, 0.02, integrate=True, airborne=True)
+    assert sp.pitch_rad < 0 and sp.a_cmd_ned[0] > 0
+
+
+vec = st.floats(-50, 50, allow_nan=False)
+
+
+@settings(max_examples=200, deadline=None)
+@given(st.tuples(vec, vec, vec), st.tuples(vec, vec, vec), st.floats(-3.2, 3.2),
+       st.floats(-0.6, 0.6), st.floats(-0.6, 0.6))
+def test_every_output_passes_its_own_envelope_check(err: Any, vel: Any, yaw: float,
+                                                    roll: float, pitch: float) -> None:
+    """Whatever the error, the controller's setpoint is finite and inside the envelope."""
+    c = controller()
+    ref = HoldReference(0.0, (0.0, 0.0, -5.0), yaw=yaw)
+    p = (err[0], err[1], -5.0 + err[2])
+    R = quat_to_matrix(euler_to_quat(roll, pitch, yaw))
+    for _ in range(3):
+        sp = c.update(ref, p, vel, R, abs(roll), 0.02, integrate=True, airborne=True)
+        assert check_attitude_setpoint(sp, ENV) is None
+
+
+def test_anti_windup_stops_the_integral_on_saturated_axes() -> None:
+    c = controller()
+    ref = HoldReference(0.0, (30.0, 0.0, -5.0))      # far away north: tilt-limited
+    chis = []
+    for _ in range(200):
+        sp = c.update(ref, (0.0, 0.0, -5.0), (0.0, 0.0, 0.0), np.eye(3), 0.0, 0.02,
+                      integrate=True, airborne=True)
+        assert sp.saturated
+        chis.append(sp.chi[0])
+    assert chis[-1] == pytest.approx(chis[0], abs=1e-9)   # frozen, not growing by 30 m/s
+
+
+def test_integral_frozen_on_the_ground() -> None:
+    c = controller()
+    for _ in range(50):
+        sp = c.update(HoldReference(0.0, (0.0, 0.0, -1.0)), (0.0, 0.0, 0.0), (0, 0, 0),
+                      np.eye(3), 0.0, 0.02, integrate=False, airborne=False)
+    assert sp.chi == (0.0, 0.0, 0.0)
+    assert c.hover_thrust_norm == 0.5                     # nor a hover update
+
+
+def test_hover_thrust_estimate_converges_and_stays_bounded() -> None:
+    h_true, g, dt = 0.62, 9.81, 0.02
+    est = HoverThrustEstimator.around(0.5, 0.12, 1.0)
+    rng = np.random.default_rng(1)
+    vd = 0.0
+    for _ in range(2000):             # 40 s of steady flight with noisy velocity
+        u = h_true * (1.0 + 0.02 * rng.standard_normal())
+        a_down = g - g * u / h_true    # what thrust u really does
+        vd += a_down * dt
+        est.update(u, 0.05, vd + 0.03 * rng.standard_normal(), dt, g, 0.0, False, True)
+    assert est.value == pytest.approx(h_true * math.cos(0.05), abs=0.02)
+    est2 = HoverThrustEstimator.around(0.5, 0.12, 1.0)
+    for i in range(2000):             # a nonsense measurement stream stays in bounds
+        est2.update(1.0, 0.0, 0.0 if i % 2 else 5.0, dt, g, 0.0, False, True)
+    assert 0.3 - 1e-9 <= est2.value <= 0.7 + 1e-9
+
+
+def test_descent_plan_is_smooth_and_ends_below_the_ground() -> None:
+    plan = DescentPlan(10.0, (1.0, 2.0, -3.0), 0.5, 0.0, speed_m_s=0.5, ramp_s=1.0,
+                       overshoot_m=0.6, v0_down_m_s=0.2)
+    s0 = plan.sample(10.0)
+    assert s0.p == pytest.approx((1.0, 2.0, -3.0)) and s0.v[2] == pytest.approx(0.2)
+    prev = s0
+    for i in range(1, 2000):
+        s = plan.sample(10.0 + i * 0.005)
+        assert 0.0 <= s.v[2] <= 0.5 + 1e-9
+        assert abs(s.p[2] - prev.p[2]) <= 0.5 * 0.005 + 1e-9     # no jump
+        assert (s.p[0], s.p[1]) == (1.0, 2.0)
+        prev = s
+    assert prev.p[2] == pytest.approx(0.6)
