@@ -23,7 +23,7 @@ replicate: $(STAMP)
 	$(BIN)/ibsmc-replicate --out out/replicate
 
 lint: $(STAMP)
-	$(BIN)/ruff check ibsmc_offboard sitl_mock tests bench
+	$(BIN)/ruff check ibsmc_offboard sitl_mock tests bench examples
 
 typecheck: $(STAMP)
 	$(BIN)/mypy ibsmc_offboard sitl_mock
