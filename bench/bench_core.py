@@ -28,18 +28,25 @@ from ibsmc_offboard.params import CONFIG_DIR, load_airframe, load_gains
 from ibsmc_offboard.replicate import default_config, run
 
 
-def _time_us(fn: Callable[[], object], n: int = 20000, batch: int = 20
-             ) -> tuple[float, float]:
-    """Median and p99 (microseconds) of ``fn``, timed in batches to beat clock resolution."""
-    for _ in range(200):
+def time_samples_us(fn: Callable[[], object], n: int = 20000, batch: int = 20,
+                    warmup: int = 200) -> np.ndarray:
+    """Time per call of ``fn`` (microseconds), one sample per batch of ``batch`` calls
+    (batches beat the clock's resolution); ``n`` calls in all after ``warmup``."""
+    for _ in range(warmup):
         fn()
     samples = []
-    for _ in range(n // batch):
+    for _ in range(max(1, n // batch)):
         t0 = time.perf_counter_ns()
         for _ in range(batch):
             fn()
         samples.append((time.perf_counter_ns() - t0) / batch / 1000.0)
-    a = np.array(samples)
+    return np.array(samples)
+
+
+def _time_us(fn: Callable[[], object], n: int = 20000, batch: int = 20
+             ) -> tuple[float, float]:
+    """Median and p99 (microseconds) of ``fn``, timed in batches to beat clock resolution."""
+    a = time_samples_us(fn, n, batch)
     return float(np.median(a)), float(np.percentile(a, 99))
 
 

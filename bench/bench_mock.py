@@ -29,8 +29,11 @@ ROOT = Path(__file__).resolve().parents[1]
 INSTANCE = 9
 
 
-async def _rtf(physics_rate_hz: float, hover_s: float = 20.0) -> tuple[float, int]:
-    cfg = SimConfig(speed=0.0, instance=INSTANCE, physics_rate_hz=physics_rate_hz,
+async def rtf_windows(physics_rate_hz: float, windows: int = 1, window_s: float = 20.0,
+                      instance: int = INSTANCE) -> tuple[list[float], int]:
+    """Real-time factors of ``windows`` consecutive ``window_s`` (vehicle time) of a hover
+    after a takeoff, flat out, every stream on, and the messages per vehicle second."""
+    cfg = SimConfig(speed=0.0, instance=instance, physics_rate_hz=physics_rate_hz,
                     gcs_remote_port=15549, stats_interval_s=1e9)
     sim = Simulator(cfg)
     await sim.start()
@@ -48,13 +51,21 @@ async def _rtf(physics_rate_hz: float, hover_s: float = 20.0) -> tuple[float, in
         await until(13.0)
         assert not v.landed
         frames0 = sum(ep.stats.frames_out for ep in sim.endpoints)
-        wall0, sim0 = time.perf_counter(), v.t
-        await until(13.0 + hover_s)
-        wall = time.perf_counter() - wall0
+        sim_start = v.t
+        rtfs = []
+        for k in range(windows):
+            wall0, sim0 = time.perf_counter(), v.t
+            await until(13.0 + (k + 1) * window_s)
+            rtfs.append((v.t - sim0) / (time.perf_counter() - wall0))
         frames = sum(ep.stats.frames_out for ep in sim.endpoints) - frames0
-        return (v.t - sim0) / wall, int(frames / (v.t - sim0))
+        return rtfs, int(frames / (v.t - sim_start))
     finally:
         await sim.close()
+
+
+async def _rtf(physics_rate_hz: float, hover_s: float = 20.0) -> tuple[float, int]:
+    rtfs, msgs = await rtf_windows(physics_rate_hz, 1, hover_s)
+    return rtfs[0], msgs
 
 
 async def _mavsdk_sequence() -> float:

@@ -108,6 +108,17 @@ class Supervisor:
                 cfg.stale_action,
                 f"telemetry stale: no position estimate for {pos_age:.2f} s "
                 f"(limit {cfg.telemetry_timeout_s:.2f} s)", "stale", EXIT_LINK))
+        # the position stopped while the attitude keeps coming (PX4 stops
+        # LOCAL_POSITION_NED when the estimate is invalid, e.g. GPS lost): judged in
+        # vehicle time, so at any simulation speed this fires before PX4's own
+        # COM_OF_LOSS_T failsafe would
+        pos, att = state.position, state.attitude
+        if pos is not None and att is not None \
+                and att.time_s - pos.time_s > cfg.telemetry_timeout_s:
+            return self._decide(Decision(
+                cfg.stale_action,
+                f"position estimate lost: none for {att.time_s - pos.time_s:.2f} s of vehicle "
+                "time while the attitude still arrives", "estimate_lost", EXIT_LINK))
         hb_age = state.age_s("heartbeat", now_s)
         if hb_age > max(HEARTBEAT_TIMEOUT_S, cfg.telemetry_timeout_s):
             return self._decide(Decision(

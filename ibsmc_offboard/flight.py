@@ -25,8 +25,8 @@ import math
 import signal
 import time
 from collections import deque
-from collections.abc import Callable, Iterator
-from dataclasses import asdict, dataclass, field
+from collections.abc import Callable
+from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
 from typing import Any, Literal
 
@@ -34,8 +34,11 @@ import numpy as np
 
 from . import __version__, publish
 from .errors import CommandRejected, FlightAborted, IbsmcError, LinkError, LinkTimeout
+from .estimate import EstimateGuard, GuardResult
 from .failsafe import (
     EXIT_ABORTED,
+    EXIT_LINK,
+    HEARTBEAT_TIMEOUT_S,
     Action,
     Decision,
     FailsafeConfig,
@@ -53,7 +56,7 @@ from .flightcontrol import (
     position_setpoint,
     tilt_of_quat,
 )
-from .flightlog import FlightLogWriter, FlightSummary, summarize
+from .flightlog import FlightLogWriter, FlightSummary, SummaryAccumulator
 from .frames import quat_to_euler, quat_to_matrix, wrap_pi
 from .mavlink.codec import MavCodec
 from .mavlink.px4 import (
@@ -67,9 +70,15 @@ from .mavlink.px4 import (
     do_set_mode_params,
     mode_name,
 )
+from .mavlink.signing import SigningConfig, load_signing_key
 from .mavlink.transport import Link, open_link
 from .params import CONFIG_DIR, Airframe, Gains, load_airframe, load_gains
-from .vehicle import MAV_LANDED_STATE_IN_AIR, MAV_LANDED_STATE_UNDEFINED, VehicleState
+from .vehicle import (
+    MAV_LANDED_STATE_IN_AIR,
+    MAV_LANDED_STATE_UNDEFINED,
+    PositionSample,
+    VehicleState,
+)
 
 log = logging.getLogger(__name__)
 
@@ -90,8 +99,16 @@ MSG_EXTENDED_SYS_STATE = 245
 #: Onboard-mode streams the flight does not use (px4_facts 4.2), switched off on the link:
 #: ATTITUDE (ATTITUDE_QUATERNION is used), HIGHRES_IMU, GLOBAL_POSITION_INT, ALTITUDE,
 #: VFR_HUD, TIMESYNC, POSITION_TARGET_LOCAL_NED, ESTIMATOR_STATUS, NAV_CONTROLLER_OUTPUT,
-#: SERVO_OUTPUT_RAW, GPS_RAW_INT, POSITION_TARGET_GLOBAL_INT.
+#: SERVO_OUTPUT_RAW, GPS_RAW_INT, POSITION_TARGET_GLOBAL_INT. ODOMETRY (30 Hz by
+#: default, a third of the datagrams the client woke for) is slowed to 5 Hz: only its
+#: reset_counter is used (estimator resets, :mod:`ibsmc_offboard.estimate`).
 UNUSED_STREAMS = (30, 105, 33, 141, 74, 111, 85, 230, 62, 36, 24, 87)
+MSG_ODOMETRY = 331
+ODOMETRY_RATE_HZ = 5.0
+#: A telemetry gap (vehicle time) this close to COM_OF_LOSS_T means PX4 may already have
+#: left OFFBOARD (the control runs on telemetry: no sample, no setpoint): the flight stops
+#: rather than resume, which would re-engage OFFBOARD by itself (reliability C4).
+GAP_MARGIN_S = 0.2
 
 PARAMS = ("MPC_THR_HOVER", "MPC_THR_MIN", "MPC_THR_MAX", "MPC_TILTMAX_AIR", "COM_OF_LOSS_T")
 PARAM_DEFAULTS = {"MPC_THR_MIN": 0.12, "MPC_THR_MAX": 1.0, "MPC_TILTMAX_AIR": 45.0,
@@ -102,6 +119,10 @@ TOUCHDOWN_DWELL_S = 0.3         # ON_GROUND this long (vehicle time) = touchdown
 GROUND_IDLE_S = 0.3             # idle thrust this long before the disarm command
 PRESS_DEPTH_M = 3.0             # the landing reference may go this far below the ground
 STATUS_PERIOD_S = 1.0 / publish.PUBLISH_RATE_HZ
+#: Longest sleep of the command/watchdog task: it wakes at the next command retry and at
+#: the moment the latest telemetry would go stale, and at least this often (a timer
+#: wake-up costs about 0.1 ms of CPU on a small VM: polling at 100 Hz was 1.3 % of a core).
+PUMP_MAX_SLEEP_S = 0.05
 
 ControllerName = Literal["ibsmc", "px4"]
 
@@ -117,7 +138,9 @@ class FlightConfig:
     rate_hz: float = 50.0
     log_path: Path | None = None
     controller: ControllerName = "ibsmc"
-    telemetry_timeout_s: float = 0.5
+    # 0.75 s (wall): a 0.5 s link drop rides through even at real time; PX4's own
+    # COM_OF_LOSS_T (1 s, vehicle time) is the backstop
+    telemetry_timeout_s: float = 0.75
     failsafe: Literal["hold", "land"] = "hold"
     timeout_s: float = 30.0            # wall: find the vehicle, preflight
     battery_min_pct: float = 20.0
@@ -128,6 +151,10 @@ class FlightConfig:
     command_timeout_s: float = 0.5
     command_retries: int = 5
     handle_sigint: bool = True
+    laps: int = 1                      # fly the mission's waypoints this many times
+    signing_key: Path | None = None    # MAVLink 2 signing key file (never printed)
+    signing_require: bool = True
+    signing_timestamp: Path | None = None   # default: the key file + ".ibsmc-fly.ts"
 
     def __post_init__(self) -> None:
         if not (math.isfinite(self.rate_hz) and 5.0 <= self.rate_hz <= 500.0):
@@ -142,6 +169,17 @@ class FlightConfig:
             raise ValueError(f"unknown controller {self.controller!r} (ibsmc or px4)")
         if self.failsafe not in ("hold", "land"):
             raise ValueError(f"unknown failsafe {self.failsafe!r} (hold or land)")
+        if not 1 <= self.laps <= 10_000:
+            raise ValueError(f"laps {self.laps} outside 1..10000")
+
+    def signing_config(self) -> SigningConfig | None:
+        """The codec's signing (ConfigError naming the key file if it is unusable)."""
+        if self.signing_key is None:
+            return None
+        ts = self.signing_timestamp or self.signing_key.with_name(
+            self.signing_key.name + ".ibsmc-fly.ts")
+        return SigningConfig(load_signing_key(self.signing_key), link_id=0,
+                             require=self.signing_require, timestamp_store=ts)
 
 
 @dataclass
@@ -162,6 +200,8 @@ class FlightResult:
     vehicle: str = ""
     rate_hz: float = math.nan
     link: dict[str, int] = field(default_factory=dict)   # the transport's counters
+    # estimator resets re-based in flight: time_s, north_m, east_m, down_m (the step)
+    resets: list[dict[str, float]] = field(default_factory=list)
 
     @property
     def all_waypoints_passed(self) -> bool:
@@ -172,30 +212,6 @@ class FlightResult:
         d["log_path"] = str(self.log_path) if self.log_path else None
         d["all_waypoints_passed"] = self.all_waypoints_passed
         return d
-
-
-# ------------------------------------------------------------------ summary rows
-
-_SUMMARY_KEYS = ("time_s", "phase", "north_d_m", "east_d_m", "down_d_m", "north_m",
-                 "east_m", "down_m", "roll_rad", "pitch_rad", "thrust_sp_norm",
-                 "thrust_sp_n", "saturated", "controller")
-
-
-class _SummaryRows:
-    """The few columns ``summarize`` needs, kept compactly for the whole flight."""
-
-    def __init__(self) -> None:
-        self._rows: list[tuple[Any, ...]] = []
-
-    def add(self, row: dict[str, Any]) -> None:
-        self._rows.append(tuple(row.get(k) for k in _SUMMARY_KEYS))
-
-    def __iter__(self) -> Iterator[dict[str, Any]]:
-        for r in self._rows:
-            yield dict(zip(_SUMMARY_KEYS, r, strict=True))
-
-    def __len__(self) -> int:
-        return len(self._rows)
 
 
 # ------------------------------------------------------------------------ flight
@@ -226,8 +242,14 @@ class Flight:
         self.airframe = airframe
         self.gains = gains
         self.report = report or (lambda text: log.info("%s", text))
-        self.codec = MavCodec(GCS_SYSTEM_ID, GCS_COMPONENT_ID)
+        self.codec = MavCodec(GCS_SYSTEM_ID, GCS_COMPONENT_ID, signing=config.signing_config())
         self.state = VehicleState()
+        # the estimate in the flight's own frame: estimator resets are re-based, not chased
+        self.guard = EstimateGuard()
+        self.resets: list[dict[str, float]] = []
+        self._pos_ok: PositionSample | None = None     # the last sample the guard passed
+        self._says: deque[tuple[float, str]] = deque()  # vehicle texts reported, last 1 s
+        self.texts_suppressed = 0
         self.tracker = CommandTracker(config.command_timeout_s, config.command_retries,
                                       own_system=GCS_SYSTEM_ID)
         self._cmd_futures: dict[tuple[int, int, int], asyncio.Future[CommandOutcome]] = {}
@@ -255,6 +277,7 @@ class Flight:
         self._last_status_s = -math.inf
         self._last_hb_wall = -math.inf
         self._last_hb_vehicle = -math.inf
+        self._pump_wake: asyncio.Future[None] | None = None
         self._reported_texts = 0
         # planning and control
         self.plan: Any = None
@@ -268,9 +291,11 @@ class Flight:
         self._wp_radius: list[float] = []
         # records
         self.log: FlightLogWriter | None = None
-        self.rows = _SummaryRows()
-        self.latency_s: deque[float] = deque(maxlen=500_000)
-        self.period_s: deque[float] = deque(maxlen=500_000)
+        # constant memory for a flight of any length (soak): the summary accumulates, the
+        # latency and period samples keep the latest 20,000 (400 s at 50 Hz)
+        self.rows = SummaryAccumulator()
+        self.latency_s: deque[float] = deque(maxlen=20_000)
+        self.period_s: deque[float] = deque(maxlen=20_000)
         self.setpoints_sent = 0
         self.setpoints_refused = 0
         self.last_setpoint: AttitudeSetpoint | PositionSetpoint | None = None
@@ -309,8 +334,15 @@ class Flight:
         state = self.state
         while True:
             data = await self.link.recv()
-            t = time.monotonic()
-            for msg in self.codec.decode(data):
+            # the arrival is when the event loop read the datagram: with a fleet the other
+            # vehicles' work since then counts in the latency (and in the telemetry age)
+            now = time.monotonic()
+            t = getattr(self.link, "last_arrival_s", now)
+            if not t <= now:            # NaN: a link that does not stamp its chunks
+                t = now
+            # datagram links: a frame cut off at a datagram's end is dropped at once, so it
+            # cannot swallow the next datagram's first frame
+            for msg in self.codec.decode(data, datagram=self.link.datagram):
                 kind = state.update(msg, t)
                 if kind is None:
                     continue
@@ -318,31 +350,68 @@ class Flight:
                     self._on_position(t)
                 elif kind == "COMMAND_ACK":
                     self._on_ack(msg, t)
-                elif kind == "HEARTBEAT":
+                elif kind in ("HEARTBEAT", "ATTITUDE_QUATERNION"):
                     self._supervise(t)
                 elif kind == "STATUSTEXT":
                     st = state.statustexts[-1]
                     if st.severity <= 4:
-                        self.report(f"vehicle says: {st.text}")
+                        self._vehicle_says(st.text, t)
             self._notify()
             # recv() does not suspend while datagrams are queued: yield, or a backlog
             # would starve the watchdogs, the command retries and the failsafe handling
             await asyncio.sleep(0)
 
+    def _vehicle_says(self, text: str, now: float) -> None:
+        """Report a vehicle's warning, at most 5 a second and each text once a second:
+        the report goes to a terminal or a pipe, whose writes block the event loop (a
+        flood of STATUSTEXT, genuine or forged, once stalled the control loop)."""
+        window = self._says
+        while window and now - window[0][0] > 1.0:
+            window.popleft()
+        if len(window) >= 5 or any(t == text for _, t in window):
+            self.texts_suppressed += 1
+            return
+        window.append((now, text))
+        self.report(f"vehicle says: {text}")
+
+    def _send_heartbeat(self, now: float, vehicle_s: float) -> None:
+        self._send(self.codec.mav.heartbeat_encode(
+            MAV_TYPE_GCS, MAV_AUTOPILOT_INVALID, 0, 0, MAV_STATE_ACTIVE))
+        self._last_hb_wall, self._last_hb_vehicle = now, vehicle_s
+
     async def _heartbeat(self) -> None:
-        """GCS heartbeat at 1 Hz (of wall time, or of vehicle time if that runs faster)."""
+        """GCS heartbeat at 1 Hz of wall time; at 1 Hz of vehicle time when that runs
+        faster (sent from the position handler, :meth:`_on_position`)."""
         while True:
             now = time.monotonic()
-            pos = self.state.position
-            vt = pos.time_s if pos is not None else -math.inf
-            if now - self._last_hb_wall >= 1.0 or vt - self._last_hb_vehicle >= 1.0:
-                self._send(self.codec.mav.heartbeat_encode(
-                    MAV_TYPE_GCS, MAV_AUTOPILOT_INVALID, 0, 0, MAV_STATE_ACTIVE))
-                self._last_hb_wall, self._last_hb_vehicle = now, vt
-            await asyncio.sleep(0.02)
+            if now - self._last_hb_wall >= 1.0:
+                pos = self.state.position
+                self._send_heartbeat(now, pos.time_s if pos is not None else -math.inf)
+            await asyncio.sleep(max(0.0, self._last_hb_wall + 1.0 - time.monotonic()))
+
+    def _wake_pump(self) -> None:
+        if self._pump_wake is not None and not self._pump_wake.done():
+            self._pump_wake.set_result(None)
+
+    def _pump_deadline(self, now: float) -> float:
+        """When :meth:`_pump` must run next: a command retry, or the moment the latest
+        position or heartbeat would be stale (the supervisor's clock-driven rules)."""
+        wake = now + PUMP_MAX_SLEEP_S
+        cmd = self.tracker.next_deadline()
+        if cmd is not None:
+            wake = min(wake, cmd)
+        if self._watch:
+            st, limit = self.state, self.config.telemetry_timeout_s
+            if st.position is not None:
+                wake = min(wake, st.position.arrival_s + limit)
+            if st.heartbeat is not None:
+                wake = min(wake, st.heartbeat.arrival_s + max(HEARTBEAT_TIMEOUT_S, limit))
+        return wake
 
     async def _pump(self) -> None:
-        """Command retries and the telemetry watchdog (monotonic clock)."""
+        """Command retries and the telemetry watchdog (monotonic clock), run at their
+        deadlines (:meth:`_pump_deadline`) rather than polled."""
+        loop = asyncio.get_running_loop()
         while True:
             now = time.monotonic()
             poll = self.tracker.poll(now)
@@ -355,7 +424,15 @@ class Flight:
                     fut.set_result(outcome)
             if self._watch:
                 self._supervise(now)
-            await asyncio.sleep(0.01)
+            # a plain future and a timer (see _until); a new command wakes it early
+            delay = max(0.0, self._pump_deadline(now) - time.monotonic()) + 1e-4
+            self._pump_wake = loop.create_future()
+            timer = loop.call_later(delay, _resolve, self._pump_wake)
+            try:
+                await self._pump_wake
+            finally:
+                timer.cancel()
+                self._pump_wake = None
 
     def _send_command(self, req: CommandRequest) -> None:
         p = req.params
@@ -394,6 +471,7 @@ class Flight:
         fut: asyncio.Future[CommandOutcome] = asyncio.get_running_loop().create_future()
         self._cmd_futures[key] = fut
         self._send_command(req)
+        self._wake_pump()          # its retry deadline may be earlier than the pump's
         outcome = await fut
         if outcome.timed_out:
             raise LinkTimeout(f"{what}: no COMMAND_ACK for {command_name(command)} after "
@@ -440,21 +518,68 @@ class Flight:
     def _on_sigint(self) -> None:
         self._trigger(self.supervisor.interrupt())
 
+    def interrupt(self) -> None:
+        """A Ctrl-C delivered by a caller that owns SIGINT (the fleet; ``handle_sigint``
+        False): the first asks for a controlled landing, the second for Hold."""
+        self._on_sigint()
+
     # ================================================================== control tick
 
     def _on_position(self, t_arrival: float) -> None:
-        self._supervise(t_arrival)
-        if not self.streaming:
-            return
         pos = self.state.position
         assert pos is not None
         tv = pos.time_s
-        period = 1.0 / self.config.rate_hz
-        if self._last_ctrl_s is not None and tv - self._last_ctrl_s < 0.75 * period:
+        if not self._guard(pos, tv):
+            # a held or refused sample is not an estimate: nothing downstream (the
+            # supervisor's geofence, the controller) sees it, and its age keeps running
+            self.state.position = self._pos_ok
+            self._supervise(t_arrival)
             return
-        dt = period if self._last_ctrl_s is None else min(max(tv - self._last_ctrl_s, 1e-3), 0.1)
-        self._last_ctrl_s = tv
-        self._tick(tv, dt, t_arrival)
+        pos = self.state.position
+        assert pos is not None
+        self._pos_ok = pos
+        self._supervise(t_arrival)
+        if self.streaming:
+            period = 1.0 / self.config.rate_hz
+            last = self._last_ctrl_s
+            if last is None or tv - last >= 0.75 * period:
+                dt = period if last is None else min(max(tv - last, 1e-3), 0.1)
+                self._last_ctrl_s = tv
+                self._tick(tv, dt, t_arrival)
+        if tv - self._last_hb_vehicle >= 1.0:   # vehicle time running faster than the wall
+            self._send_heartbeat(t_arrival, tv)
+
+    def _guard(self, pos: Any, tv: float) -> bool:
+        """The estimate guard and the telemetry-gap rule; False: do not control on this
+        sample. On success ``state.position`` holds the sample in the flight's frame."""
+        last = self._last_ctrl_s
+        if self.streaming and last is not None and self.supervisor.expected_mode is not None:
+            gap = tv - last
+            limit = self.params.get("COM_OF_LOSS_T", 1.0) - GAP_MARGIN_S
+            if gap >= limit:
+                self._trigger(Decision(
+                    Action.STOP, f"telemetry gap of {gap:.2f} s (vehicle time) >= "
+                    f"COM_OF_LOSS_T - {GAP_MARGIN_S:g} s: PX4's offboard-loss failsafe has "
+                    "taken over (or is about to): stopped, not re-engaging", "gap",
+                    EXIT_ABORTED))
+                return False
+        g: GuardResult = self.guard.update(tv, pos.p_ned, pos.v_ned, pos.reset_counter)
+        if g.failed and self._watch:
+            self._trigger(Decision(self.supervisor.config.stale_action,
+                                   f"position estimate unusable: {g.why}", "estimate",
+                                   EXIT_LINK))
+            return False
+        if not g.use:
+            return False
+        if g.step is not None:
+            st = g.step
+            self.resets.append({"time_s": tv, "north_m": st[0], "east_m": st[1],
+                                "down_m": st[2]})
+            self.report(f"estimator reset at t={tv:.2f} s ({g.why}): the estimate stepped "
+                        f"({st[0]:+.2f}, {st[1]:+.2f}, {st[2]:+.2f}) m; re-based, not chased")
+        if any(self.guard.offset):
+            self.state.position = replace(pos, p_ned=self.guard.corrected(pos.p_ned))
+        return True
 
     def _reference(self, tv: float) -> tuple[Any, str, bool, bool]:
         """(reference sample, log phase, integrate allowed, ground idle) at vehicle time."""
@@ -534,9 +659,12 @@ class Flight:
                 self.setpoints_refused += 1
                 self._trigger(self.supervisor.setpoint_rejected(why))
                 return
+            # PX4 flies it in its own (estimator) frame: the flight's frame + the offset
+            # the estimator resets have added (:mod:`ibsmc_offboard.estimate`)
+            p_px4 = tuple(a + b for a, b in zip(psp.p_ned, self.guard.offset, strict=True))
             self._send(self.codec.mav.set_position_target_local_ned_encode(
                 pos.time_boot_ms & 0xFFFFFFFF, sysid, compid, MAV_FRAME_LOCAL_NED,
-                POSITION_MASK_YAW_RATE_IGNORE, *psp.p_ned, *psp.v_ned, *psp.a_ned,
+                POSITION_MASK_YAW_RATE_IGNORE, *p_px4, *psp.v_ned, *psp.a_ned,
                 psp.yaw_rad, 0.0))
             sp = psp  # type: ignore[assignment]
             row = self._row_px4()
@@ -582,8 +710,9 @@ class Flight:
                 self._trigger(dec)
         if tv - self._last_status_s >= STATUS_PERIOD_S:
             self._last_status_s = tv
-            for m in publish.status_messages(self.codec.mav, pos.time_boot_ms, phase, err, pd):
-                self._send(m)
+            # one datagram for the lot: each send wakes the vehicle's process
+            msgs = publish.status_messages(self.codec.mav, pos.time_boot_ms, phase, err, pd)
+            self.link.send(b"".join(self.codec.encode(m) for m in msgs))
         if self.streaming:
             self._touchdown_check(tv)
 
@@ -683,6 +812,12 @@ class Flight:
         if hb.armed:
             raise FlightAborted("the vehicle is already armed: refusing to take over a "
                                 "flight in progress")
+        # a UDP listener replies to the peer last heard: from now on only the vehicle's
+        # address is heard, so a stranger on the port can neither feed the flight nor
+        # divert its setpoints (reliability A1, fuzzing from another address)
+        lock = getattr(self.link, "lock_peer", None)
+        if callable(lock):
+            lock()
 
     async def _set_intervals(self) -> None:
         """The streams the flight needs at its rates, and the onboard-mode defaults it does
@@ -692,7 +827,7 @@ class Flight:
         rate = self.config.rate_hz
         wanted: list[tuple[int, float]] = [
             (MSG_LOCAL_POSITION_NED, rate), (MSG_ATTITUDE_QUATERNION, rate),
-            (MSG_EXTENDED_SYS_STATE, 10.0)]
+            (MSG_EXTENDED_SYS_STATE, 10.0), (MSG_ODOMETRY, ODOMETRY_RATE_HZ)]
         if self.config.controller == "px4":
             wanted.append((MSG_ATTITUDE_TARGET, 10.0))
         else:
@@ -775,6 +910,14 @@ class Flight:
         pos = self.state.position
         att = self.state.attitude
         assert origin is not None and pos is not None and att is not None
+        if any(self.guard.offset):
+            # a step before the flight is not a frame change to fly in: the flight's frame
+            # is PX4's (the waypoints are projected about PX4's origin)
+            o = self.guard.offset
+            pos = replace(pos, p_ned=(pos.p_ned[0] + o[0], pos.p_ned[1] + o[1],
+                                      pos.p_ned[2] + o[2]))
+            self.state.position = pos
+            self.guard.offset = (0.0, 0.0, 0.0)
         self._ground_down_m = pos.p_ned[2]
         self._idle_p = pos.p_ned
         self._idle_yaw = att.yaw_rad
@@ -960,7 +1103,22 @@ class Flight:
             await self.set_mode(mode, what)
             self.report(f"{what} accepted by the vehicle")
             note = f"{what} commanded and accepted"
-        except (CommandRejected, LinkTimeout) as exc:
+        except CommandRejected as exc:
+            if mode != PX4Mode.AUTO_LOITER:
+                note = f"{what} command failed ({exc}); PX4's own failsafe takes over"
+                self.report(note)
+            else:
+                # Hold needs a position estimate; without one PX4 refuses it: Land
+                # needs only altitude (PX4's own fallback order, reliability D4)
+                self.report(f"{what} refused ({exc}): commanding Land")
+                try:
+                    await self.set_mode(PX4Mode.AUTO_LAND, "Land")
+                    self.report("Land accepted by the vehicle")
+                    note = "Hold refused; Land commanded and accepted"
+                except (CommandRejected, LinkTimeout) as exc2:
+                    note = f"Hold refused, Land failed ({exc2}); PX4's own failsafe takes over"
+                    self.report(note)
+        except LinkTimeout as exc:
             note = f"{what} command failed ({exc}); PX4's own failsafe takes over"
             self.report(note)
         landed = disarmed = False
@@ -983,7 +1141,7 @@ class Flight:
 
     def _result(self, exit_code: int, reason: str, *, landed: bool = False,
                 disarmed: bool = False) -> FlightResult:
-        summary = summarize(self.rows) if len(self.rows) else None
+        summary = self.rows.result() if len(self.rows) else None
         wps = [{"name": name, "north_m": n, "east_m": e, "down_m": d,
                 "closest_m": self._wp_min[i], "radius_m": self._wp_radius[i],
                 "passed": self._wp_min[i] <= self._wp_radius[i]}
@@ -992,7 +1150,7 @@ class Flight:
                             self.config.log_path, list(self.latency_s), list(self.period_s),
                             self.setpoints_sent, self.setpoints_refused,
                             f"{self.state.system_id}/{self.state.component_id}",
-                            self.config.rate_hz, self._link_stats())
+                            self.config.rate_hz, self._link_stats(), list(self.resets))
 
     def _link_stats(self) -> dict[str, int]:
         st = getattr(self.link, "stats", None)
@@ -1000,6 +1158,18 @@ class Flight:
         out["telemetry_foreign"] = self.state.stats.foreign
         out["telemetry_non_finite"] = self.state.stats.non_finite
         out["telemetry_out_of_order"] = self.state.stats.out_of_order
+        out["telemetry_implausible"] = self.state.stats.implausible + self.guard.implausible
+        out["estimate_resets"] = self.guard.resets
+        out["estimate_outliers"] = self.guard.outliers
+        out["estimate_held"] = self.guard.held
+        c = self.codec.stats
+        out["statustext_suppressed"] = self.texts_suppressed
+        out["codec_bad_data"] = c.bad_data
+        out["codec_unknown_id"] = c.unknown_id
+        if self.codec.signing is not None:
+            out["signing_sent_signed"] = c.sent_signed
+            out["signing_accepted"] = c.signed_ok
+            out["signing_rejected"] = c.rejected
         return out
 
     async def run(self) -> FlightResult:
@@ -1047,6 +1217,7 @@ class Flight:
                 await _cancel_and_wait(t, 2.0)
             if self.log is not None:
                 self.log.close()
+            self.codec.close()          # persists the signing timestamp
 
 
 # ------------------------------------------------------------------------ entry
@@ -1058,6 +1229,8 @@ async def fly(config: FlightConfig, *, report: Callable[[str], None] | None = No
     from .mission import load_mission
 
     mission = load_mission(config.mission)
+    if config.laps > 1:                  # the waypoints again and again (soak flights)
+        mission = replace(mission, waypoints=list(mission.waypoints) * config.laps)
     airframe = load_airframe(config.airframe)
     gains = load_gains(config.gains)
     if config.log_path is not None:      # a log that cannot be written fails before any link
@@ -1085,9 +1258,12 @@ def period_stats(values: list[float], rate_hz: float) -> dict[str, float]:
 
 
 def latency_stats(values: list[float]) -> dict[str, float]:
-    """Median, 99th percentile and worst of a list of seconds, in milliseconds."""
+    """Median, quartiles, 5th/95th/99th percentiles and worst of a list of seconds, in
+    milliseconds."""
     if not values:
         return {"n": 0, "median_ms": math.nan, "p99_ms": math.nan, "max_ms": math.nan}
     a = np.asarray(values) * 1e3
-    return {"n": int(a.size), "median_ms": float(np.median(a)),
-            "p99_ms": float(np.percentile(a, 99)), "max_ms": float(a.max())}
+    p5, p25, p75, p95, p99 = np.percentile(a, (5, 25, 75, 95, 99))
+    return {"n": int(a.size), "median_ms": float(np.median(a)), "p99_ms": float(p99),
+            "max_ms": float(a.max()), "p5_ms": float(p5), "p25_ms": float(p25),
+            "p75_ms": float(p75), "p95_ms": float(p95)}

@@ -23,7 +23,11 @@ from typing import Any, Protocol
 import numpy as np
 
 from .control.allocation import allocate_ned
-from .control.ibsmc import TranslationalState, next_state_conditional, translational_law
+from .control.ibsmc import (
+    TranslationalState,
+    conditional_integration_mask,
+    translational_law,
+)
 from .frames import euler_to_quat, quat_to_euler, wrap_pi
 from .params import Airframe, LoopGains
 
@@ -277,16 +281,23 @@ class IbsmcOffboardController:
                           thrust_min_norm=env.thrust_min_norm,
                           thrust_max_norm=env.thrust_max_norm)
         if integrate:
-            nxt = next_state_conditional(self.state, out, bool(at.saturated), at.a_achieved, dt)
+            # next_state_conditional, then the clamp, on plain floats (np.clip on a
+            # 3-vector costs as much as the law itself)
+            mask = conditional_integration_mask(bool(at.saturated), out.alpha4, at.a_achieved,
+                                                out.ep)
             lim = self.chi_max_m_s
-            self.state = TranslationalState(np.clip(nxt.chi, -lim, lim))
+            chi = [min(max(c + e * dt if keep else c, -lim), lim) for c, e, keep
+                   in zip(self.state.chi.tolist(), out.ep.tolist(), mask, strict=True)]
+            self.state = TranslationalState(np.array(chi))
         if self.estimate_hover:
-            a_ref = math.sqrt(sum(float(c) ** 2 for c in _v3(ref.a)))
+            ax, ay, az = _v3(ref.a)
             self.hover.update(float(at.thrust_norm), tilt_rad, float(v_ned[2]), dt,
-                              af.gravity_m_s2, a_ref, bool(at.saturated), airborne)
-        q = tuple(float(c) for c in at.q_d)
+                              af.gravity_m_s2, math.sqrt(ax * ax + ay * ay + az * az),
+                              bool(at.saturated), airborne)
+        q = at.q_d
         return AttitudeSetpoint(
-            q_ned_frd=(q[0], q[1], q[2], q[3]), thrust_norm=float(at.thrust_norm),
+            q_ned_frd=(float(q[0]), float(q[1]), float(q[2]), float(q[3])),
+            thrust_norm=float(at.thrust_norm),
             roll_rad=float(at.roll_d), pitch_rad=float(at.pitch_d), yaw_rad=float(at.yaw_d),
             thrust_n=float(at.thrust_n), a_cmd_ned=_v3(out.alpha4),
             saturated=bool(at.saturated), s2=_v3(out.S2), chi=_v3(self.state.chi),

@@ -63,13 +63,33 @@ def _format(value: object) -> str:
     return str(value)
 
 
+def _format_row(values: list[object]) -> list[str]:
+    """``[_format(v) for v in values]``, written out: the log's hot loop (43 columns a row)."""
+    out = []
+    for v in values:
+        if type(v) is float:
+            out.append("nan" if v != v else repr(round(v, 6)) if -1e9 < v < 1e9 else repr(v))
+        elif v is None:
+            out.append("")
+        elif type(v) is bool:
+            out.append("1" if v else "0")
+        else:
+            out.append(_format(v))
+    return out
+
+
+_COLUMN_SET = frozenset(COLUMNS)
+
+
 class FlightLogWriter:
     """Writes the flight log CSV; use as a context manager.
 
     ``write(row)`` takes a mapping from column name to value; missing columns are left
     empty, unknown keys are an error (a typo would otherwise silently drop a column).
     The file is flushed when more than :data:`FLUSH_PERIOD_S` of monotonic time has
-    passed since the last flush, and on close.
+    passed since the last flush, and on close. Rows are formatted at the flush, a second's
+    worth at a time (cheaper than one at a time between control ticks, and off the path
+    from telemetry to setpoint).
     """
 
     def __init__(self, path: str | Path, metadata: Mapping[str, Any],
@@ -80,6 +100,7 @@ class FlightLogWriter:
         self._file: TextIO | None = None
         self._writer: Any = None
         self._last_flush = 0.0
+        self._pending: list[list[object]] = []
         self.rows_written = 0
 
     def open(self) -> FlightLogWriter:
@@ -102,23 +123,26 @@ class FlightLogWriter:
     def write(self, row: Mapping[str, object]) -> None:
         if self._file is None:
             raise RuntimeError("flight log is not open")
-        unknown = set(row) - set(COLUMNS)
+        unknown = row.keys() - _COLUMN_SET
         if unknown:
             raise KeyError(f"unknown flight log columns: {sorted(unknown)}")
-        self._writer.writerow([_format(row.get(c)) for c in COLUMNS])
+        self._pending.append([row.get(c) for c in COLUMNS])
         self.rows_written += 1
         now = time.monotonic()
         if now - self._last_flush >= self._flush_period_s:
-            self._file.flush()
+            self.flush()
             self._last_flush = now
 
     def flush(self) -> None:
         if self._file is not None:
+            if self._pending:
+                self._writer.writerows([_format_row(v) for v in self._pending])
+                self._pending.clear()
             self._file.flush()
 
     def close(self) -> None:
         if self._file is not None:
-            self._file.flush()
+            self.flush()
             self._file.close()
             self._file = None
 
@@ -295,62 +319,110 @@ def _finite(*values: float) -> bool:
     return all(math.isfinite(v) for v in values)
 
 
-def summarize(rows: Iterable[Mapping[str, Any]]) -> FlightSummary:
-    """Summary metrics of a flight log's rows (as read by :func:`read_flight_log`,
-    or as written: mappings from column name to value)."""
-    track: list[tuple[float, float, float]] = []
-    overall: list[tuple[float, float, float]] = []
-    phases: dict[str, int] = {}
-    t_first = t_last = math.nan
-    f_first = f_last = math.nan
-    peak_tilt = 0.0
-    thr_min = thr_max = thr_min_n = thr_max_n = math.nan
-    saturated = 0
-    controller = ""
-    for row in rows:
+class _ErrorAcc:
+    """Running sums and maxima of errors: the same numbers as :meth:`ErrorStats.of`."""
+
+    __slots__ = ("n", "sn", "se", "sd", "mn", "me", "md", "m3")
+
+    def __init__(self) -> None:
+        self.n = 0
+        self.sn = self.se = self.sd = 0.0
+        self.mn = self.me = self.md = self.m3 = 0.0
+
+    def add(self, en: float, ee: float, ed: float) -> None:
+        self.n += 1
+        self.sn += en * en
+        self.se += ee * ee
+        self.sd += ed * ed
+        self.mn = max(self.mn, abs(en))
+        self.me = max(self.me, abs(ee))
+        self.md = max(self.md, abs(ed))
+        self.m3 = max(self.m3, math.sqrt(en * en + ee * ee + ed * ed))
+
+    def stats(self) -> ErrorStats:
+        n = self.n
+        if n == 0:
+            nan = math.nan
+            return ErrorStats(0, nan, nan, nan, nan, nan, nan, nan, nan)
+        return ErrorStats(n, math.sqrt(self.sn / n), math.sqrt(self.se / n),
+                          math.sqrt(self.sd / n), math.sqrt((self.sn + self.se + self.sd) / n),
+                          self.mn, self.me, self.md, self.m3)
+
+
+class SummaryAccumulator:
+    """:func:`summarize` one row at a time, in constant memory (a flight of any length
+    keeps no rows: ``ibsmc-fly`` feeds each row as it is written)."""
+
+    def __init__(self) -> None:
+        self.rows = 0
+        self._track = _ErrorAcc()
+        self._overall = _ErrorAcc()
+        self._phases: dict[str, int] = {}
+        self._t_first = self._t_last = math.nan
+        self._f_first = self._f_last = math.nan
+        self._peak_tilt = 0.0
+        self._thr = [math.nan, math.nan, math.nan, math.nan]   # min, max, min N, max N
+        self._saturated = 0
+        self._controller = ""
+
+    def __len__(self) -> int:
+        return self.rows
+
+    def add(self, row: Mapping[str, Any]) -> None:
+        self.rows += 1
         phase = str(row["phase"])
-        phases[phase] = phases.get(phase, 0) + 1
+        self._phases[phase] = self._phases.get(phase, 0) + 1
         t = float(row["time_s"])
         if math.isfinite(t):
-            t_first = t if math.isnan(t_first) else t_first
-            t_last = t
-        controller = controller or str(row.get("controller") or "")
+            self._t_first = t if math.isnan(self._t_first) else self._t_first
+            self._t_last = t
+        self._controller = self._controller or str(row.get("controller") or "")
         if phase not in FLIGHT_PHASES:
-            continue
+            return
         if math.isfinite(t):
-            f_first = t if math.isnan(f_first) else f_first
-            f_last = t
+            self._f_first = t if math.isnan(self._f_first) else self._f_first
+            self._f_last = t
         err = _error(row)
         if _finite(*err):
-            overall.append(err)
+            self._overall.add(*err)
             if phase == TRACK_PHASE:
-                track.append(err)
+                self._track.add(*err)
         roll, pitch = float(row["roll_rad"]), float(row["pitch_rad"])
         if _finite(roll, pitch):
             c = max(-1.0, min(1.0, math.cos(roll) * math.cos(pitch)))
-            peak_tilt = max(peak_tilt, math.degrees(math.acos(c)))
-        thr = float(row["thrust_sp_norm"])
-        if math.isfinite(thr):
-            thr_min = thr if math.isnan(thr_min) else min(thr_min, thr)
-            thr_max = thr if math.isnan(thr_max) else max(thr_max, thr)
-        thr_n = float(row["thrust_sp_n"])
-        if math.isfinite(thr_n):
-            thr_min_n = thr_n if math.isnan(thr_min_n) else min(thr_min_n, thr_n)
-            thr_max_n = thr_n if math.isnan(thr_max_n) else max(thr_max_n, thr_n)
+            self._peak_tilt = max(self._peak_tilt, math.degrees(math.acos(c)))
+        thr = self._thr
+        for k, key in ((0, "thrust_sp_norm"), (2, "thrust_sp_n")):
+            x = float(row[key])
+            if math.isfinite(x):
+                thr[k] = x if math.isnan(thr[k]) else min(thr[k], x)
+                thr[k + 1] = x if math.isnan(thr[k + 1]) else max(thr[k + 1], x)
         if int(row.get("saturated") or 0) > 0:
-            saturated += 1
-    n_flight = len(overall)
-    return FlightSummary(
-        controller=controller,
-        tracking=ErrorStats.of(track),
-        overall=ErrorStats.of(overall),
-        duration_s=(t_last - t_first) if math.isfinite(t_first) else 0.0,
-        flight_duration_s=(f_last - f_first) if math.isfinite(f_first) else 0.0,
-        peak_tilt_deg=peak_tilt,
-        thrust_min_norm=thr_min,
-        thrust_max_norm=thr_max,
-        thrust_min_n=thr_min_n,
-        thrust_max_n=thr_max_n,
-        saturated_fraction=saturated / n_flight if n_flight else 0.0,
-        phases=phases,
-    )
+            self._saturated += 1
+
+    def result(self) -> FlightSummary:
+        n_flight = self._overall.n
+        t_first, f_first = self._t_first, self._f_first
+        return FlightSummary(
+            controller=self._controller,
+            tracking=self._track.stats(),
+            overall=self._overall.stats(),
+            duration_s=(self._t_last - t_first) if math.isfinite(t_first) else 0.0,
+            flight_duration_s=(self._f_last - f_first) if math.isfinite(f_first) else 0.0,
+            peak_tilt_deg=self._peak_tilt,
+            thrust_min_norm=self._thr[0],
+            thrust_max_norm=self._thr[1],
+            thrust_min_n=self._thr[2],
+            thrust_max_n=self._thr[3],
+            saturated_fraction=self._saturated / n_flight if n_flight else 0.0,
+            phases=dict(self._phases),
+        )
+
+
+def summarize(rows: Iterable[Mapping[str, Any]]) -> FlightSummary:
+    """Summary metrics of a flight log's rows (as read by :func:`read_flight_log`,
+    or as written: mappings from column name to value)."""
+    acc = SummaryAccumulator()
+    for row in rows:
+        acc.add(row)
+    return acc.result()

@@ -8,7 +8,11 @@ the monotonic arrival time (which the watchdogs use for ages and health).
 
 Only messages from the pinned autopilot (system id found in its first PX4 heartbeat,
 component 1) are accepted; a sample with a non-finite value, or one older than the one
-held (UDP reordering), is rejected and counted.
+held (UDP reordering), is rejected and counted. So is one no PX4 sends (reliability.md
+A4/A5; a corrupted or forged frame with a valid CRC): a position beyond 1e4 m or a speed
+beyond 100 m/s (the ranges PX4 and the mock validate setpoints against), body rates
+beyond 50 rad/s, a heartbeat with a custom mode PX4 does not have; a battery charge
+outside 0..100 % is taken as unknown.
 """
 
 from __future__ import annotations
@@ -19,8 +23,9 @@ from collections.abc import Sequence
 from dataclasses import dataclass, field
 from typing import Any
 
+from .estimate import plausible
 from .frames import euler_to_quat, quat_to_euler, quat_to_matrix
-from .mavlink.px4 import param_id_str, param_value_to_float
+from .mavlink.px4 import decode_custom_mode, param_id_str, param_value_to_float
 
 MAV_AUTOPILOT_PX4 = 12
 MAV_TYPE_GCS = 6
@@ -32,6 +37,7 @@ MAV_LANDED_STATE_UNDEFINED = 0
 MAV_LANDED_STATE_ON_GROUND = 1
 MAV_LANDED_STATE_IN_AIR = 2
 AUTOPILOT_COMPONENT_ID = 1
+MAX_RATE_RAD_S = 50.0         # the mock's (PX4-like) limit on body rates
 
 Vec3 = tuple[float, float, float]
 Quat = tuple[float, float, float, float]
@@ -151,6 +157,7 @@ class TelemetryStats:
     foreign: int = 0          # from a system/component other than the pinned autopilot
     non_finite: int = 0       # rejected: a NaN or infinity in a field we use
     out_of_order: int = 0     # rejected: older than the sample held
+    implausible: int = 0      # rejected: a value no PX4 sends (huge, unknown mode, ...)
     ignored: int = 0          # kinds this state does not keep
     by_type: dict[str, int] = field(default_factory=dict)
 
@@ -235,9 +242,15 @@ class VehicleState:
         self.stats.non_finite += 1
         return False
 
+    def _reject_implausible(self) -> bool:
+        self.stats.implausible += 1
+        return False
+
     def _on_heartbeat(self, msg: Any, t: float) -> bool:
         if msg.autopilot != MAV_AUTOPILOT_PX4:
             return False
+        if decode_custom_mode(int(msg.custom_mode)) is None:
+            return self._reject_implausible()
         self.heartbeat = HeartbeatSample(int(msg.base_mode), int(msg.custom_mode),
                                          int(msg.system_status), int(msg.type), t)
         return True
@@ -246,6 +259,8 @@ class VehicleState:
         vals = (msg.x, msg.y, msg.z, msg.vx, msg.vy, msg.vz)
         if not _all_finite(vals):
             return self._reject_non_finite()
+        if not plausible((msg.x, msg.y, msg.z), (msg.vx, msg.vy, msg.vz)):
+            return self._reject_implausible()
         time_s = msg.time_boot_ms / 1000.0
         if self.position is not None and self.position.source == "LOCAL_POSITION_NED" \
                 and time_s <= self.position.time_s:
@@ -262,6 +277,8 @@ class VehicleState:
         vals = (msg.x, msg.y, msg.z, msg.vx, msg.vy, msg.vz, *q)
         if not _all_finite(vals):
             return self._reject_non_finite()
+        if not plausible((msg.x, msg.y, msg.z), (msg.vx, msg.vy, msg.vz)):
+            return self._reject_implausible()
         if msg.frame_id != MAV_FRAME_LOCAL_NED:
             self.stats.ignored += 1
             return False
@@ -285,6 +302,8 @@ class VehicleState:
         vals = (msg.roll, msg.pitch, msg.yaw, msg.rollspeed, msg.pitchspeed, msg.yawspeed)
         if not _all_finite(vals):
             return self._reject_non_finite()
+        if any(abs(x) > MAX_RATE_RAD_S for x in vals):
+            return self._reject_implausible()
         time_s = msg.time_boot_ms / 1000.0
         if self.attitude is not None and time_s < self.attitude.time_s:
             self.stats.out_of_order += 1
@@ -300,6 +319,8 @@ class VehicleState:
         rates = (float(msg.rollspeed), float(msg.pitchspeed), float(msg.yawspeed))
         if not _all_finite((*q, *rates)):
             return self._reject_non_finite()
+        if any(abs(x) > MAX_RATE_RAD_S for x in rates):
+            return self._reject_implausible()
         norm = math.sqrt(sum(c * c for c in q))
         if not 0.5 < norm < 1.5:
             return self._reject_non_finite()
@@ -356,7 +377,9 @@ class VehicleState:
         self.sensors_health = int(msg.onboard_control_sensors_health)
         remaining = float(msg.battery_remaining)
         volt = float(msg.voltage_battery)
-        self.battery = BatterySample(remaining if remaining >= 0 else math.nan,
+        if remaining > 100:
+            self.stats.implausible += 1
+        self.battery = BatterySample(remaining if 0 <= remaining <= 100 else math.nan,
                                      volt / 1000.0 if volt != 0xFFFF else math.nan,
                                      "SYS_STATUS", t)
         return True
@@ -365,7 +388,9 @@ class VehicleState:
         remaining = float(msg.battery_remaining)
         cells = [v for v in msg.voltages if v != 0xFFFF]
         volt = sum(cells) / 1000.0 if cells else math.nan
-        self.battery = BatterySample(remaining if remaining >= 0 else math.nan, volt,
+        if remaining > 100:
+            self.stats.implausible += 1
+        self.battery = BatterySample(remaining if 0 <= remaining <= 100 else math.nan, volt,
                                      "BATTERY_STATUS", t)
         return True
 

@@ -28,6 +28,7 @@ from .config import (
     parse_link_spec,
     parse_vector,
 )
+from .faults import KINDS, parse_fault
 
 _LINKS = ("offboard", "gcs", "tcp", "serial")
 T = TypeVar("T")
@@ -111,6 +112,27 @@ def build_parser() -> argparse.ArgumentParser:
                    help="set a parameter at boot (repeatable), e.g. COM_OF_LOSS_T=0.5")
     p.add_argument("--duration", type=float, metavar="S",
                    help="stop after S simulated seconds")
+    p.add_argument("--signing-key", type=Path, metavar="FILE",
+                   help="the vehicle's MAVLink 2 signing key file (32 raw bytes or 64 hex "
+                        "characters), PX4's mavlink-signing-key.bin: with a key every link "
+                        "signs and requires signatures; a missing FILE means signing off "
+                        "until SETUP_SIGNING provisions a key, which is then saved to FILE")
+    p.add_argument("--signing-require", action=argparse.BooleanOptionalAction, default=True,
+                   help="with a key, reject unsigned messages other than HEARTBEAT and "
+                        "RADIO_STATUS (default); --no-signing-require signs but accepts them")
+    p.add_argument("--signing-timestamp", type=Path, metavar="FILE",
+                   help="where the signing timestamp persists (default: the key file + "
+                        ".ibsmc-sim.ts)")
+    p.add_argument("--gen-key", type=Path, metavar="FILE",
+                   help="write a new random signing key to FILE (mode 0600, never "
+                        "overwrites), print its fingerprint and exit")
+    p.add_argument("--control-port", type=int, metavar="PORT",
+                   help="JSON-over-UDP control channel on --host for tests and scripts "
+                        "(faults, status); 0 picks a free port (shown in the ready line)")
+    p.add_argument("--fault", action="append", default=[], metavar="SPEC",
+                   help="inject a fault (repeatable), e.g. 't=20:link_drop=1.5s', "
+                        "'t=offboard+4:gps_glitch,n=10,for=10s', 't=arm+5:motor=0.7,index=2',"
+                        " 'link,latency=50ms,loss=5%%'; kinds: " + ", ".join(KINDS))
     p.add_argument("--log-level", default="warning",
                    choices=("debug", "info", "warning", "error"), help="stderr log level")
     return p
@@ -134,6 +156,8 @@ def config_from_args(args: argparse.Namespace) -> SimConfig:
             params[name.strip().upper()] = float(raw)
         except ValueError:
             raise UsageError(f"--param {item!r}: {raw!r} is not a number") from None
+    for text in args.fault:
+        parse_fault(text)                     # one clear line (exit 2) if a spec is bad
     return SimConfig(
         airframe=args.config, speed=args.speed, physics_rate_hz=args.physics_rate,
         control_rate_hz=min(args.control_rate, args.physics_rate), seed=args.seed,
@@ -145,7 +169,9 @@ def config_from_args(args: argparse.Namespace) -> SimConfig:
         paper_disturbances=args.paper_disturbances, truth_path=args.truth,
         truth_rate_hz=args.truth_rate, gps_noise=args.gps_noise == "on",
         gps_rate_hz=args.gps_rate, links=links,
-        duration_s=args.duration, params=params)
+        duration_s=args.duration, params=params, signing_key=args.signing_key,
+        signing_require=args.signing_require, signing_timestamp=args.signing_timestamp,
+        control_port=args.control_port, faults=tuple(args.fault))
 
 
 async def run(cfg: SimConfig, *, ready: bool = True) -> int:
@@ -172,6 +198,25 @@ async def run(cfg: SimConfig, *, ready: bool = True) -> int:
     return 0
 
 
+def _gen_key(path: Path) -> int:
+    from ibsmc_offboard.mavlink.signing import (
+        generate_signing_key,
+        key_fingerprint,
+        write_signing_key,
+    )
+
+    key = generate_signing_key()
+    try:
+        write_signing_key(path, key)
+    except FileExistsError:
+        raise UsageError(f"--gen-key {path}: the file exists (a key is never overwritten)") \
+            from None
+    except OSError as exc:
+        raise UsageError(f"--gen-key {path}: {exc.strerror or exc}") from None
+    print(f"ibsmc-sim: wrote a new signing key to {path} (fingerprint {key_fingerprint(key)})")
+    return 0
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     parser = build_parser()
     try:
@@ -179,6 +224,8 @@ def main(argv: Sequence[str] | None = None) -> int:
         logging.basicConfig(level=getattr(logging, args.log_level.upper()),
                             format="%(asctime)s %(name)s %(levelname)s: %(message)s",
                             stream=sys.stderr)
+        if args.gen_key is not None:
+            return _gen_key(args.gen_key)
         cfg = config_from_args(args)
         return asyncio.run(run(cfg))
     except IbsmcError as exc:

@@ -72,6 +72,11 @@ class SimConfig:
     duration_s: float | None = None
     params: dict[str, float] = field(default_factory=dict)     # initial parameter overrides
     stats_interval_s: float = 10.0      # wall seconds between log lines with the RTF
+    signing_key: Path | None = None     # PX4's key file (absent: signing off until provisioned)
+    signing_require: bool = True        # with a key: reject unsigned frames (but HEARTBEAT...)
+    signing_timestamp: Path | None = None   # default: the key file + ".ts"
+    control_port: int | None = None     # UDP JSON control channel on host (0: ephemeral)
+    faults: tuple[str, ...] = ()        # --fault specifications (sitl_mock.faults)
 
     def __post_init__(self) -> None:
         if not (math.isfinite(self.speed) and self.speed >= 0):
@@ -86,6 +91,8 @@ class SimConfig:
             raise UsageError("--gps-rate must be within 1..20 Hz")
         if self.duration_s is not None and not self.duration_s > 0:
             raise UsageError("--duration must be > 0")
+        if self.control_port is not None and not 0 <= self.control_port <= 65535:
+            raise UsageError("--control-port must be within 0..65535")
 
     @property
     def system_id(self) -> int:

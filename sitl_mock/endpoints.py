@@ -45,6 +45,8 @@ class EndpointStats:
     decode_errors: int = 0
     ignored: int = 0             # not for us (other system id / component)
     forwarded: int = 0
+    fault_dropped_out: int = 0   # frames a link_drop fault swallowed (vehicle -> peer)
+    fault_dropped_in: int = 0    # and (peer -> vehicle)
 
 
 class MavEndpoint:
@@ -62,6 +64,10 @@ class MavEndpoint:
         self.streams = StreamState(rates, datarate=datarate)
         self.tx = LinkModel(spec, rng) if spec is not None and spec.active else None
         self.rx = LinkModel(spec, rng) if spec is not None and spec.active else None
+        self.link_spec = spec
+        self._rng = rng
+        # link_drop faults: nothing passes either way while blocked_from <= t < blocked_until
+        self.blocked_from = self.blocked_until = -1.0
         self.datagram = datagram
         self.forwarding = forwarding
         self.stats = EndpointStats()
@@ -79,8 +85,30 @@ class MavEndpoint:
         frame = self.codec.encode(msg)
         self.send_frame(frame, t)
 
+    # ------------------------------------------------------------------- faults
+
+    def block(self, t0: float, t1: float) -> None:
+        """A link drop: nothing gets through, either way, in vehicle time [t0, t1)."""
+        self.blocked_from, self.blocked_until = t0, t1
+
+    def blocked(self, t: float) -> bool:
+        return self.blocked_from <= t < self.blocked_until
+
+    def set_link_spec(self, spec: LinkSpec) -> None:
+        """New impairments from now on (the link model is created on first use)."""
+        self.link_spec = spec
+        if self.tx is None or self.rx is None:
+            self.tx = LinkModel(spec, self._rng)
+            self.rx = LinkModel(spec, self._rng)
+        else:
+            self.tx.set_spec(spec)
+            self.rx.set_spec(spec)
+
     def send_frame(self, frame: bytes, t: float) -> None:
         self.stats.frames_out += 1
+        if t < self.blocked_until and self.blocked(t):
+            self.stats.fault_dropped_out += 1
+            return
         if self.tx is not None:
             self.tx.submit(t, frame)
         else:
@@ -90,7 +118,11 @@ class MavEndpoint:
         """Hand everything due to the transport (never blocks; the link drops if full)."""
         frames = self._out
         if self.tx is not None:
-            frames = frames + self.tx.due(t)
+            due = self.tx.due(t)
+            if due and self.blocked(t):      # in flight when the link went down: lost
+                self.stats.fault_dropped_out += len(due)
+                due = []
+            frames = frames + due
         if not frames:
             return
         self._out = []

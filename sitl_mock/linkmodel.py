@@ -38,6 +38,11 @@ class LinkModel:
         self.overflow = 0
         self.bytes = 0
 
+    def set_spec(self, spec: LinkSpec) -> None:
+        """New impairments from now on (fault injection); queued frames keep their times."""
+        self.spec = spec
+        self._byte_time = 10.0 / spec.baud if spec.baud > 0 else 0.0
+
     def _u(self) -> float:
         if not self._uniform:
             self._uniform = self._rng.random(1024).tolist()

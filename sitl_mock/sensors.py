@@ -14,6 +14,15 @@
   Kalman filter of about 0.3 rad/s bandwidth), so LOCAL_POSITION_NED is smooth and follows
   the GPS drift as EKF2 does. Attitude is the truth rotated by a slowly wandering error of
   about 0.1 deg (plus gyro noise on the rates). Without noise the estimate is the truth.
+* **Faults** (:mod:`sitl_mock.faults`): a GPS glitch adds an offset to the fixes (one fix,
+  or held); GPS loss stops them. As EKF2, a horizontal innovation beyond its gate
+  (``EKF2_GPS_P_GATE`` 5 x max(``EKF2_GPS_P_NOISE`` 0.5 m, eph)) is rejected; when no fix
+  has been fused for ``RESET_TIMEOUT_S`` the estimate resets to the GPS (a step, with
+  ``reset_counter`` + 1); after ``NOAID_TIMEOUT_S`` without any fix the horizontal
+  estimate is invalid (PX4 then stops LOCAL_POSITION_NED) until a fix resets it. The
+  height stays on the barometer, so a GPS altitude glitch moves only GPS_RAW_INT. An
+  injected estimator reset steps the published local position by a given vector and
+  bumps ``reset_counter`` (a frame change, as after EKF2 realigns).
 * **Battery**: 3S 5200 mAh Li-Po; current from the rotors' induced power (momentum
   theory, 10 inch props, figure of merit 0.6, drive efficiency 0.8) plus 0.3 A avionics;
   voltage from a linear open-circuit curve 4.2-3.5 V per cell and 15 mOhm per cell.
@@ -35,6 +44,13 @@ Quat = tuple[float, float, float, float]
 EARTH_MAG_NED_GAUSS: Vec3 = (0.35, -0.02, 0.27)  # Taoyuan, Taiwan (approx., WMM 2025)
 RHO_AIR = 1.225          # kg/m^3
 SEA_LEVEL_PA = 101325.0
+GPS_P_GATE_SD = 5.0      # EKF2_GPS_P_GATE
+GPS_P_NOISE_M = 0.5      # EKF2_GPS_P_NOISE
+# EKF2 resets to the GPS once horizontal fusion has failed this long (its
+# reset_timeout_max is 7 s; the mock resets earlier, before the estimate would be
+# declared invalid, so a held glitch gives one clean step)
+RESET_TIMEOUT_S = 5.0
+NOAID_TIMEOUT_S = 5.0    # EKF2_NOAID_TOUT: no fix this long -> horizontal estimate invalid
 
 
 @dataclass
@@ -50,6 +66,7 @@ class GpsFix:
     epv_m: float
     hdop: float
     vdop: float
+    glitch: Vec3 = (0.0, 0.0, 0.0)   # injected offset (m, NED) included in lat/lon/alt
 
 
 @dataclass
@@ -96,6 +113,49 @@ class Sensors:
         self.gyro: Vec3 = (0.0, 0.0, 0.0)
         self.accel_frd: Vec3 = (0.0, 0.0, -9.81)
         self.req_eph, self.req_epv, self.req_nsats = 3.0, 5.0, 6
+        # faults (sitl_mock.faults) and EKF2's gate / reset / aiding-loss logic
+        self.glitch: Vec3 = (0.0, 0.0, 0.0)
+        self._glitch_until = -1.0        # vehicle time; the glitch is on while t < this
+        self._glitch_fixes = 0           # or for this many more fixes (single sample)
+        self._gps_off_from = math.inf
+        self._gps_off_until = -1.0
+        self._shift: Vec3 = (0.0, 0.0, 0.0)    # injected estimator resets, accumulated
+        self._gbias = [0.0, 0.0]         # noise-free mode: estimate - truth (xy) after glitches
+        self._p_int: Vec3 = (0.0, 0.0, 0.0)    # noisy mode: the filter's own position
+        self._last_fused = 0.0           # vehicle time of the last fused GPS fix
+        self._last_fix = 0.0             # and of the last 3D fix at all
+        self.rejected_fixes = 0
+        self.gps_resets = 0
+
+    # -------------------------------------------------------------------------- faults
+
+    def set_glitch(self, offset: Vec3, t: float, duration_s: float | None) -> None:
+        """Add ``offset`` (m NED) to the next fix only (``duration_s`` None) or for a while."""
+        self.glitch = offset
+        if duration_s is None:
+            self._glitch_fixes, self._glitch_until = 1, -1.0
+        else:
+            self._glitch_fixes, self._glitch_until = 0, t + duration_s
+
+    def set_gps_loss(self, t: float, duration_s: float | None) -> None:
+        self._gps_off_from = t
+        self._gps_off_until = math.inf if duration_s is None else t + duration_s
+
+    def estimator_reset(self, step: Vec3) -> None:
+        """The local position estimate steps by ``step`` (m NED); reset_counter + 1."""
+        s = self._shift
+        self._shift = (s[0] + step[0], s[1] + step[1], s[2] + step[2])
+        o = self.out
+        o.p = (o.p[0] + step[0], o.p[1] + step[1], o.p[2] + step[2])
+        o.reset_counter += 1
+
+    def _glitch_now(self, t: float) -> Vec3:
+        if self._glitch_fixes > 0:
+            self._glitch_fixes -= 1
+            return self.glitch
+        if t < self._glitch_until:
+            return self.glitch
+        return (0.0, 0.0, 0.0)
 
     # --------------------------------------------------------------------------- GPS
 
@@ -103,6 +163,9 @@ class Sensors:
         n = self.noise
         if t < self.warmup_s:
             return GpsFix(t, 0.0, 0.0, 0.0, (0.0, 0.0, 0.0), 1, 3, 99.0, 99.0, 99.99, 99.99)
+        if self._gps_off_from <= t < self._gps_off_until:
+            return GpsFix(t, 0.0, 0.0, 0.0, (0.0, 0.0, 0.0), 0, 0, 99.0, 99.0, 99.99, 99.99)
+        gl = self._glitch_now(t)
         if self.gps_noise:
             a = math.exp(-self.gps_period / 30.0)
             b = math.sqrt(1.0 - a * a)
@@ -117,9 +180,9 @@ class Sensors:
             ex = ey = ez = 0.0
             vel = v
             eph, epv, hdop, vdop = 0.3, 0.5, 0.5, 0.7
-        lat, lon = reproject(p[0] + ex, p[1] + ey, self.home_lat, self.home_lon)
-        alt = self.home_alt - (p[2] + ez)
-        return GpsFix(t, lat, lon, alt, vel, 3, 12, eph, epv, hdop, vdop)
+        lat, lon = reproject(p[0] + ex + gl[0], p[1] + ey + gl[1], self.home_lat, self.home_lon)
+        alt = self.home_alt - (p[2] + ez + gl[2])
+        return GpsFix(t, lat, lon, alt, vel, 3, 12, eph, epv, hdop, vdop, gl)
 
     # --------------------------------------------------------------------- estimator
 
@@ -177,12 +240,35 @@ class Sensors:
             self._last_v_true = v_true
             return
         ox, oy, oz = self._offset
+        f = self.fix
+        meas: Vec3 | None = None        # this step's new 3D fix in the local frame
+        gate = GPS_P_GATE_SD * GPS_P_NOISE_M
+        if new_fix and f is not None and f.fix_type >= 3:
+            mx, my = project(f.lat_deg, f.lon_deg, self.origin[0], self.origin[1])
+            # the height is the barometer's: a GPS altitude glitch does not reach it
+            meas = (mx, my, -(f.alt_m - self.origin[2]) - f.glitch[2])
+            gate = GPS_P_GATE_SD * max(GPS_P_NOISE_M, f.eph_m)
+        fused = False
+        # EKF2: horizontal fusion timed out (or no estimate at all): the next fix resets
+        reset = meas is not None and self.origin_time_s < t and (
+            t - self._last_fused >= RESET_TIMEOUT_S or not out.xy_valid)
+        if meas is not None:
+            self._last_fix = t
+        meas_gate = None if reset else meas
         if not noisy:
-            out.p = (p_true[0] - ox, p_true[1] - oy, p_true[2] - oz)
-            out.v = v_true
+            bx, by = self._gbias
+            px, py, pz = p_true[0] - ox + bx, p_true[1] - oy + by, p_true[2] - oz
+            if meas_gate is not None:
+                ix, iy = meas_gate[0] - px, meas_gate[1] - py
+                if ix * ix + iy * iy <= gate * gate:
+                    fused = True
+                    if abs(ix) > 1e-3 or abs(iy) > 1e-3:   # only ever after a glitch
+                        self._gbias = [bx + 0.04 * ix, by + 0.04 * iy]
+                        px, py = px + 0.04 * ix, py + 0.04 * iy
+            vx, vy, vz = v_true
         else:
             # predict with the true velocity change (the IMU) plus accel noise
-            px, py, pz = out.p
+            px, py, pz = self._p_int
             vx, vy, vz = out.v
             lv = self._last_v_true
             s = 0.05 * dt
@@ -192,21 +278,41 @@ class Sensors:
             px += vx * dt
             py += vy * dt
             pz += vz * dt
-            if new_fix and self.fix is not None and self.fix.fix_type >= 3:
-                f = self.fix
-                mx, my = project(f.lat_deg, f.lon_deg, self.origin[0], self.origin[1])
-                mz = -(f.alt_m - self.origin[2])
+            if meas is not None and f is not None:
+                mx, my, mz = meas
                 k1, k2, k3 = 0.04, 0.008, 0.05   # position, velocity-from-position, velocity
                 ix, iy, iz = mx - px, my - py, mz - pz
-                px, py, pz = px + k1 * ix, py + k1 * iy, pz + k1 * iz
-                gv = f.vel_ned
-                vx += k2 * ix + k3 * (gv[0] - vx)
-                vy += k2 * iy + k3 * (gv[1] - vy)
-                vz += k2 * iz + k3 * (gv[2] - vz)
-            out.p = (px, py, pz)
-            out.v = (vx, vy, vz)
+                if not reset and ix * ix + iy * iy <= gate * gate:
+                    fused = True
+                    px, py = px + k1 * ix, py + k1 * iy
+                    gv = f.vel_ned
+                    vx += k2 * ix + k3 * (gv[0] - vx)
+                    vy += k2 * iy + k3 * (gv[1] - vy)
+                elif not reset:
+                    self.rejected_fixes += 1
+                pz += k1 * iz                    # height: barometer-like, always fused
+                vz += k2 * iz + k3 * (f.vel_ned[2] - vz)
+        if fused:
+            self._last_fused = t
+        elif reset and meas is not None:
+            if noisy:
+                px, py = meas[0], meas[1]
+            else:
+                self._gbias = [meas[0] - (p_true[0] - ox), meas[1] - (p_true[1] - oy)]
+                px, py = meas[0], meas[1]
+            self._last_fused = t
+            self.gps_resets += 1
+            out.reset_counter += 1
+        elif meas is not None and not noisy:
+            self.rejected_fixes += 1
+        self._p_int = (px, py, pz)
+        sx, sy, sz = self._shift
+        out.p = (px + sx, py + sy, pz + sz)
+        out.v = (vx, vy, vz)
         self._last_v_true = v_true
-        out.xy_valid = out.z_valid = out.v_xy_valid = out.global_valid = True
+        aided = t - self._last_fix <= NOAID_TIMEOUT_S
+        out.xy_valid = out.v_xy_valid = out.global_valid = aided
+        out.z_valid = True
 
     def _check_origin(self, t: float) -> None:
         f = self.fix
@@ -222,6 +328,7 @@ class Sensors:
         if t - self._gps_good_since + 1e-9 >= self.req_gps_h_s:
             self.origin = (f.lat_deg, f.lon_deg, f.alt_m)
             self.origin_time_s = t
+            self._last_fused = self._last_fix = t
             ox, oy = project(f.lat_deg, f.lon_deg, self.home_lat, self.home_lon)
             self._offset = (ox, oy, -(f.alt_m - self.home_alt))
             self.out.reset_counter += 1

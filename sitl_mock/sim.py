@@ -18,6 +18,13 @@ parameter protocol; TIMESYNC requests answered; MANUAL_CONTROL; an empty mission
 MISSION_REQUEST_LIST. Messages that are not addressed to us are forwarded between the
 offboard and GCS links as PX4's ``-f`` does (NAMED_VALUE_FLOAT, DEBUG_VECT, ...).
 Malformed, truncated, bad-CRC and unknown-id frames are dropped and counted.
+
+Signing (:mod:`sitl_mock.signing`): with a key every link signs and (by default) requires
+signatures; SETUP_SIGNING provisions, changes or removes the key as PX4 v1.18 does.
+Faults (:mod:`sitl_mock.faults`) come from ``--fault`` and from the JSON control channel
+(:mod:`sitl_mock.controlport`), which also reports the vehicle's state to tests.
+Everything a message made the vehicle do (a command accepted, a setpoint used, a
+parameter or the key changed) is counted per sending system id in ``acted``.
 """
 
 from __future__ import annotations
@@ -35,7 +42,7 @@ from typing import Any
 import numpy as np
 
 from ibsmc_offboard.control.ppid import setpoint_valid
-from ibsmc_offboard.errors import LinkError
+from ibsmc_offboard.errors import IbsmcError, LinkError
 from ibsmc_offboard.mavlink.codec import MavCodec
 from ibsmc_offboard.mavlink.codec import mavlink2 as mav
 from ibsmc_offboard.mavlink.px4 import (
@@ -47,6 +54,7 @@ from ibsmc_offboard.mavlink.px4 import (
     param_id_str,
     param_value_to_float,
 )
+from ibsmc_offboard.mavlink.signing import SigningState
 from ibsmc_offboard.mavlink.transport import (
     Link,
     PtyMasterLink,
@@ -58,9 +66,13 @@ from ibsmc_offboard.mavlink.transport import (
 )
 from ibsmc_offboard.params import load_airframe
 
+from .commander import Severity
 from .config import SimConfig
+from .controlport import ControlProtocol, finite, open_control_port
 from .endpoints import STATUSTEXT_MAX_AGE_S, MavEndpoint
+from .faults import FaultInjector, parse_fault
 from .params import INT32
+from .signing import VehicleSigning
 from .streams import NORMAL_RATES, ONBOARD_RATES, SILENT_STREAMS, STREAM_NAMES, Telemetry
 from .truth import TruthWriter
 from .vehicle import Vehicle
@@ -117,6 +129,17 @@ class Simulator:
         self._tasks: list[asyncio.Task[None]] = []
         self._stop = asyncio.Event()
         self.vehicle.commander.on_statustext = self._on_statustext
+        self.signing = VehicleSigning(cfg.signing_key, require=cfg.signing_require,
+                                      timestamp_path=cfg.signing_timestamp)
+        self.faults = FaultInjector(self)
+        for text in cfg.faults:
+            self.faults.add(parse_fault(text), 0.0)
+        #: sending system id -> what its messages made the vehicle do -> count
+        self.acted: dict[int, dict[str, int]] = {}
+        self._src = -1                    # the system id of the message being handled
+        self._last_signing_text = -1e9
+        self._control: asyncio.DatagramTransport | None = None
+        self._control_proto: ControlProtocol | None = None
         self._handlers: dict[str, Callable[[MavEndpoint, Any], None]] = {
             "HEARTBEAT": self._on_heartbeat, "COMMAND_LONG": self._on_command_long,
             "COMMAND_INT": self._on_command_int, "SET_MODE": self._on_set_mode,
@@ -127,6 +150,7 @@ class Simulator:
             "PARAM_REQUEST_READ": self._on_param_request_read, "PARAM_SET": self._on_param_set,
             "TIMESYNC": self._on_timesync, "MANUAL_CONTROL": self._on_manual_control,
             "MISSION_REQUEST_LIST": self._on_mission_request_list,
+            "SETUP_SIGNING": self._on_setup_signing,
         }
 
     # ------------------------------------------------------------------ set-up
@@ -144,6 +168,15 @@ class Simulator:
             self.pty = open_pty_pair()
             await self._add("serial", PtyMasterLink(self.pty.master_fd, "pty"),
                             ONBOARD_RATES, datagram=False, forwarding=False)
+        if cfg.control_port is not None:
+            try:
+                self._control, self._control_proto = await open_control_port(
+                    cfg.host, cfg.control_port, self.control_request)
+            except OSError as exc:
+                for ep in self.endpoints:
+                    await ep.link.close()
+                raise LinkError(f"control port {cfg.host}:{cfg.control_port}: "
+                                f"{exc.strerror or exc}") from exc
 
     async def _add(self, name: str, link: Link, rates: dict[str, float], *, datagram: bool,
                    forwarding: bool) -> None:
@@ -153,9 +186,10 @@ class Simulator:
             for ep in self.endpoints:
                 await ep.link.close()
             raise
-        ep = MavEndpoint(name, link, MavCodec(self.sysid, COMP_ID), rates,
-                         self.cfg.links.get(name), self._link_rng, datagram=datagram,
-                         forwarding=forwarding)
+        codec = MavCodec(self.sysid, COMP_ID, signing=self.signing.config_for(name))
+        self.signing.attach(name, codec.signing)
+        ep = MavEndpoint(name, link, codec, rates, self.cfg.links.get(name), self._link_rng,
+                         datagram=datagram, forwarding=forwarding)
         self.endpoints.append(ep)
         self._tasks.append(asyncio.create_task(self._receiver(ep), name=f"rx-{name}"))
 
@@ -172,6 +206,10 @@ class Simulator:
                 parts.append(f"tcp {addr[0]}:{addr[1]}" if addr else "tcp ?")
         if self.pty is not None:
             parts.append(f"serial {self.pty.slave_path}")
+        if self._control is not None:
+            addr = self._control.get_extra_info("sockname")
+            parts.append(f"control udp {addr[0]}:{addr[1]}")
+        parts.append(self.signing.describe())
         h = self.cfg.home
         speed = "max" if self.cfg.speed == 0 else f"{self.cfg.speed:g}x"
         parts.append(f"speed {speed}")
@@ -189,6 +227,10 @@ class Simulator:
             with contextlib.suppress(Exception):
                 ep.flush(self.vehicle.t)
                 await ep.link.close()
+        self.signing.close()
+        if self._control is not None:
+            self._control.close()
+            self._control = None
         if self.pty is not None:
             close_pty_pair(self.pty)
             self.pty = None
@@ -216,6 +258,7 @@ class Simulator:
         endpoints = self.endpoints
         truth = self.truth
         telemetry = self.telemetry
+        faults = self.faults
         while not self._stop.is_set():
             if speed > 0:
                 target = sim0 + (loop.time() - wall0) * speed
@@ -227,13 +270,20 @@ class Simulator:
                     n = max_chunk
             else:
                 n = max_chunk
+            faults.watch(v.t)
+            faults.poll(v.t)
             for ep in endpoints:
                 if ep.rx is not None:
                     for ep_msg in ep.rx.due(v.t):
-                        self._dispatch(ep, ep_msg)
+                        if ep.blocked(v.t):      # in flight when the link went down
+                            ep.stats.fault_dropped_in += 1
+                        else:
+                            self._dispatch(ep, ep_msg)
             for _ in range(n):
                 v.step()
                 t = v.t
+                if t + 1e-9 >= faults.next_t:
+                    faults.poll(t)
                 for ep in endpoints:
                     st = ep.streams
                     if t + 1e-9 >= st.next_any:
@@ -264,6 +314,7 @@ class Simulator:
     def _service(self, t: float, steps: int) -> None:
         """End of a chunk: STATUSTEXT, paced parameter lists, then flush every link."""
         self._texts_now(t)
+        self.signing.sync()
         for ep in self.endpoints:
             if ep.param_queue:
                 for _ in range(max(2, steps // 2)):
@@ -277,9 +328,15 @@ class Simulator:
         unk = sum(ep.stats.unknown_ids for ep in self.endpoints)
         err = sum(ep.stats.decode_errors for ep in self.endpoints)
         ign = sum(ep.stats.ignored for ep in self.endpoints)
-        return (f"frames bad {bad}, unknown id {unk}, decode errors {err}, ignored {ign}, "
+        text = (f"frames bad {bad}, unknown id {unk}, decode errors {err}, ignored {ign}, "
                 f"rejected setpoints {self.stats.rejected_setpoints}, handler errors "
                 f"{self.stats.handler_errors}, slips {self.stats.slips}")
+        if self.signing.enabled or self.signing.setups_applied:
+            rej = sum(ep.codec.stats.rejected for ep in self.endpoints)
+            text += f", signing rejected {rej}"
+        if self.faults.events:
+            text += f", faults {sum(1 for e in self.faults.events if e.what == 'start')}"
+        return text
 
     # ------------------------------------------------------------------ receive
 
@@ -290,9 +347,16 @@ class Simulator:
             except LinkError:
                 return
             self.on_data(ep, data)
+            # recv() does not suspend while datagrams are queued: yield after each one, or
+            # a flood on a port (a fuzzer, a broken radio) would stall the simulation
+            # itself (PX4's receiver is a thread of its own; its controllers keep running)
+            await asyncio.sleep(0)
 
     def on_data(self, ep: MavEndpoint, data: bytes) -> None:
         t = self.vehicle.t
+        if t < ep.blocked_until and ep.blocked(t):
+            ep.stats.fault_dropped_in += 1     # a link_drop fault: it never arrived
+            return
         for msg in ep.decode(data):
             if ep.rx is not None:
                 ep.rx.submit(t, msg.get_msgbuf(), msg)
@@ -303,6 +367,7 @@ class Simulator:
     def _dispatch(self, ep: MavEndpoint, msg: Any) -> None:
         kind = msg.get_type()
         handler = self._handlers.get(kind)
+        self._src = msg.get_srcSystem()
         try:
             if handler is not None:
                 handler(ep, msg)
@@ -325,6 +390,7 @@ class Simulator:
             if other is not ep and other.forwarding:
                 other.send_frame(frame, t)
                 ep.stats.forwarded += 1
+                self._acted("forwarded")
 
     def _for_us(self, ep: MavEndpoint, msg: Any, *, allow_broadcast: bool) -> bool:
         ts = getattr(msg, "target_system", 0)
@@ -389,6 +455,8 @@ class Simulator:
                 home = v.commander.home        # relative altitude -> AMSL
                 p[6] = p[6] + home.alt if home is not None and math.isfinite(p[6]) else p[6]
             result = v.commander.command(cmd, p, t, msg.get_srcComponent()).result
+        if result in (MavResult.ACCEPTED, MavResult.IN_PROGRESS):
+            self._acted("command")
         self._texts_now(t)
         self._ack(ep, msg, cmd, result)
 
@@ -442,6 +510,8 @@ class Simulator:
         res = v.commander.command(MavCmd.DO_SET_MODE,
                                   [float(msg.base_mode), float(main), float(sub), NAN, NAN,
                                    NAN, NAN], v.t, msg.get_srcComponent())
+        if res.result == MavResult.ACCEPTED:
+            self._acted("command")
         self._ack(ep, msg, MavCmd.DO_SET_MODE, res.result)
 
     def _reject(self, why: str) -> None:
@@ -486,6 +556,7 @@ class Simulator:
                 collective = thrust
             self.vehicle.offboard_attitude(self.vehicle.t, qn, min(1.0, max(0.0, collective)),
                                            yawspeed, rates if body_rates else None)
+            self._acted("setpoint")
             return
         r = tuple(NAN if mask & bit else x for bit, x in zip((1, 2, 4), rates, strict=True))
         if not all(x != x or (math.isfinite(x) and abs(x) <= MAX_RATE_RAD_S) for x in r):
@@ -498,6 +569,7 @@ class Simulator:
             collective = thrust             # thrust_body is ignored in the rate branch
         self.vehicle.offboard_rates(self.vehicle.t, (r[0], r[1], r[2]),
                                     min(1.0, max(0.0, collective)))
+        self._acted("setpoint")
 
     @staticmethod
     def _thrust_body(msg: Any) -> tuple[float, float, float]:
@@ -549,6 +621,7 @@ class Simulator:
         self.vehicle.offboard_trajectory(self.vehicle.t, (p[0], p[1], p[2]),
                                          (vel[0], vel[1], vel[2]), (acc[0], acc[1], acc[2]),
                                          yaw, yaw_rate)
+        self._acted("setpoint")
 
     def _on_set_position_target_local_ned(self, ep: MavEndpoint, msg: Any) -> None:
         if not self._setpoints_allowed(ep, msg):
@@ -663,7 +736,9 @@ class Simulator:
         if store.param(name).ptype == INT32 and msg.param_type != INT32 \
                 and not float(value).is_integer():
             log.info("PARAM_SET %s: %r is not an integer", name, value)
-        store.set(name, value)
+        before = store.get(name)
+        if store.set(name, value) and store.get(name) != before:
+            self._acted("param_set")
         index = store.index_of(name)
         t = self.vehicle.t
         for other in self.endpoints:           # PX4 announces a change on every link
@@ -684,6 +759,7 @@ class Simulator:
         if not all(math.isfinite(x) and -1.0 <= x <= 1.0 for x in vals):
             return self._reject(f"manual control {vals}")
         self.vehicle.manual_control(self.vehicle.t, *vals)
+        self._acted("manual_control")
 
     def _on_mission_request_list(self, ep: MavEndpoint, msg: Any) -> None:
         if not self._for_us(ep, msg, allow_broadcast=False):
@@ -692,6 +768,103 @@ class Simulator:
                                                       msg.get_srcComponent(), 0,
                                                       getattr(msg, "mission_type", 0)),
                 self.vehicle.t)
+
+    # ----------------------------------------------------------------- signing
+
+    def _on_setup_signing(self, ep: MavEndpoint, msg: Any) -> None:
+        """SETUP_SIGNING (PX4 v1.18 rules, :mod:`sitl_mock.signing`); never forwarded."""
+        res = self.signing.setup(
+            key=bytes(bytearray(msg.secret_key)), initial_timestamp=int(msg.initial_timestamp),
+            signed=bool(getattr(msg, "_signed", False)), armed=self.vehicle.commander.armed,
+            target_system=int(msg.target_system), target_component=int(msg.target_component),
+            own_system=self.sysid)
+        if res.applied:
+            self._acted("setup_signing")
+            self._rekey()
+        elif res.reason == "not addressed to this vehicle":
+            return                  # another vehicle's business: ignored, as PX4 does
+        # the reason names no key material, only its fingerprint; refusals are told at
+        # most once a second (vehicle time), so a flood cannot become a STATUSTEXT flood
+        t = self.vehicle.t
+        if res.applied or t - self._last_signing_text >= 1.0:
+            self._last_signing_text = t
+            self.vehicle.commander.text(Severity.INFO if res.applied else Severity.WARNING,
+                                        f"Signing: {res.reason}" if res.applied
+                                        else f"SETUP_SIGNING rejected: {res.reason}")
+
+    def _rekey(self) -> None:
+        for ep in self.endpoints:
+            config = self.signing.config_for(ep.name)
+            ep.codec.signing = SigningState(config) if config is not None else None
+            self.signing.attach(ep.name, ep.codec.signing)
+
+    def _acted(self, kind: str) -> None:
+        by = self.acted.setdefault(self._src, {})
+        by[kind] = by.get(kind, 0) + 1
+
+    # ----------------------------------------------------------- control port
+
+    def control_request(self, req: dict[str, Any]) -> dict[str, Any]:
+        """One control-channel request (:mod:`sitl_mock.controlport`)."""
+        t = self.vehicle.t
+        if "fault" in req:
+            text = req["fault"]
+            if not isinstance(text, str):
+                return {"ok": False, "error": "fault must be a string"}
+            try:
+                spec = parse_fault(text)
+            except IbsmcError as exc:
+                return {"ok": False, "error": str(exc)}
+            self.faults.add(spec, t)
+            self.faults.poll(t)
+            self._service(self.vehicle.t, 0)    # a fault due now acts before the reply
+            return {"ok": True, "t": t, "fault": spec.as_dict()}
+        cmd = req.get("cmd")
+        if cmd == "ping":
+            return {"ok": True, "t": t}
+        if cmd == "status":
+            return self.status()
+        return {"ok": False, "error": f"unknown request {sorted(req)!r} "
+                                      "(fault, cmd: status | ping)"}
+
+    def status(self) -> dict[str, Any]:
+        """The vehicle as a test wants to see it (JSON-safe: NaN goes out as null)."""
+        v = self.vehicle
+        c = v.commander
+        est = v.sensors.out
+        st = v.world.state
+        fix = v.sensors.fix
+        links = {}
+        for ep in self.endpoints:
+            links[ep.name] = {**vars(ep.stats), "codec": ep.codec.stats.as_dict(),
+                              "signing": ep.codec.signing is not None,
+                              "link_stats": {k: int(x) for k, x in vars(ep.link.stats).items()},
+                              "blocked_until": ep.blocked_until}
+        return {
+            "ok": True, "t": v.t, "mode": c.nav_state.px4_name, "user_mode": c.user_mode.px4_name,
+            "armed": c.armed, "failsafe": c.failsafe_active, "landed": v.landed,
+            "truth": {"p": [float(x) for x in st.p], "v": [float(x) for x in st.v]},
+            "estimate": {"p": list(est.p), "v": list(est.v), "reset_counter": est.reset_counter,
+                         "xy_valid": est.xy_valid},
+            "gps": {"fix_type": fix.fix_type if fix is not None else None,
+                    "rejected_fixes": v.sensors.rejected_fixes, "resets": v.sensors.gps_resets},
+            "offboard_setpoint_t": finite(c.offboard.t),
+            "com_of_loss_t": v.params.get("COM_OF_LOSS_T"),
+            "battery_pct": 100.0 * v.battery.remaining, "motor_eff": list(v.world.motor_eff),
+            "nav_events": [{"t": e[0], "mode": e[1], "failsafe": e[2],
+                            "last_setpoint_t": finite(e[3])} for e in v.nav_events],
+            "faults": [e.as_dict() for e in self.faults.events],
+            "pending_faults": len(self.faults.pending),
+            "acted": {str(k): dict(x) for k, x in self.acted.items()},
+            "stats": {"rejected_setpoints": self.stats.rejected_setpoints,
+                      "handler_errors": self.stats.handler_errors,
+                      "commands": self.stats.commands, "slips": self.stats.slips},
+            "links": links,
+            "signing": {"enabled": self.signing.enabled, "fingerprint": self.signing.fingerprint,
+                        "require": self.signing.require, "setups_applied":
+                        self.signing.setups_applied, "setups_refused":
+                        self.signing.setups_refused, "timestamp": self.signing.timestamp},
+        }
 
     # -------------------------------------------------------------- statustext
 

@@ -332,8 +332,12 @@ class Telemetry:
             _i32(rel * 1000.0), _i16(est.v[0] * 100.0), _i16(est.v[1] * 100.0),
             _i16(est.v[2] * 100.0), int(round(hdg * 100.0)) % 36000)
 
-    def local_position_ned(self, _: StreamState) -> Msg:
+    def local_position_ned(self, _: StreamState) -> Msg | None:
         est = self.v.sensors.out
+        if not est.xy_valid and self.v.sensors.origin is not None:
+            # PX4 sends it only while xy and v_xy are valid (LOCAL_POSITION_NED.hpp); the
+            # mock keeps sending zeros before the first fix, as it always has
+            return None
         p, v = est.p, est.v
         return self.m.local_position_ned_encode(self.time_boot_ms, p[0], p[1], p[2],
                                                 v[0], v[1], v[2])

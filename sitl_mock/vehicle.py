@@ -16,6 +16,7 @@ used by the controllers only while the active mode is OFFBOARD (px4_facts 1.1).
 from __future__ import annotations
 
 import math
+from collections import deque
 from dataclasses import dataclass, replace
 
 import numpy as np
@@ -132,6 +133,10 @@ class Vehicle:
         self.u = [0.0, 0.0, 0.0, 0.0]
         self.omega_cmd: tuple[float, float, float, float] = (0.0, 0.0, 0.0, 0.0)
         self.ever_offboard = False
+        self.first_offboard_t: float | None = None
+        # nav_state changes for the control channel's status: (t, mode, failsafe active,
+        # the last offboard setpoint's time) -- what the offboard-loss reaction is timed by
+        self.nav_events: deque[tuple[float, str, bool, float]] = deque(maxlen=256)
 
     # ------------------------------------------------------------------- params
 
@@ -206,8 +211,11 @@ class Vehicle:
     def on_nav_state(self, mode: PX4Mode, t: float) -> None:
         # setpoints reach the controllers only once in OFFBOARD: a new mode starts afresh
         self.ob_sp = None
+        self.nav_events.append((t, mode.px4_name, self.commander.failsafe_active,
+                                self.commander.offboard.t))
         if mode == PX4Mode.OFFBOARD and not self.ever_offboard:
             self.ever_offboard = True
+            self.first_offboard_t = t
             if self.world.paper is not None:
                 self.world.paper_t0 = t          # the paper's experiment clock starts
         if mode in (PX4Mode.STABILIZED, PX4Mode.MANUAL, PX4Mode.ACRO):

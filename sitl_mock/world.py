@@ -17,13 +17,18 @@ with ``k`` the airframe's translational drag (k1..k3) or, when those are zero (t
 simplified model), ``wind_drag_n_s_m``. The plant's own ``-k v`` drag acts as configured.
 The paper's disturbances d1 (force, world) and d2 (torque, body) of SPEC 6 can be added,
 their clock starting when the vehicle first enters OFFBOARD (the experiment's t = 0).
+
+Faults (:mod:`sitl_mock.faults`): a weakened motor (thrust efficiency ``eff`` of one rotor:
+its speed command is scaled by ``sqrt(eff)``, so its thrust and drag torque, both
+proportional to the speed squared, scale by ``eff``, at full throttle too); discrete
+1-cosine gusts added to the wind; the steady wind and the gust level changed at run time.
 """
 
 from __future__ import annotations
 
 import math
 from collections.abc import Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 
@@ -86,6 +91,49 @@ class World:
         self._kt = airframe.thrust_coeff_n_s2
         # the acceleration over the last step (world, m/s^2), for the IMU and estimator
         self.accel_ned: Vec3 = (0.0, 0.0, 0.0)
+        self.motor_eff = [1.0, 1.0, 1.0, 1.0]
+        self._motor_scale: list[float] | None = None
+        self.gusts: list[tuple[float, float, Vec3]] = []      # (start, length, peak NED)
+
+    # ------------------------------------------------------------------------ faults
+
+    def set_motor_efficiency(self, index: int, eff: float) -> None:
+        """Rotor ``index`` makes ``eff`` (0..1) of its thrust from now on."""
+        self.motor_eff[index] = min(1.0, max(0.0, float(eff)))
+        scale = [math.sqrt(e) for e in self.motor_eff]
+        self._motor_scale = None if all(x == 1.0 for x in scale) else scale
+
+    def add_gust(self, t0: float, length_s: float, peak_ned_m_s: Vec3) -> None:
+        """A discrete 1-cosine gust: ``peak/2 (1 - cos(2 pi (t - t0) / length))``."""
+        self.gusts.append((t0, max(length_s, 1e-3), peak_ned_m_s))
+        self._has_wind = True
+
+    def set_wind(self, *, wind_ned_m_s: Vec3 | None = None,
+                 gust_sigma_m_s: float | None = None) -> None:
+        w = self.wind
+        if wind_ned_m_s is not None:
+            w = replace(w, wind_ned_m_s=wind_ned_m_s)
+        if gust_sigma_m_s is not None:
+            w = replace(w, gust_sigma_m_s=gust_sigma_m_s)
+        self.wind = w
+        self._has_wind = any(w.wind_ned_m_s) or w.gust_sigma_m_s > 0.0 or bool(self.gusts)
+
+    def gust_now(self, t: float) -> Vec3:
+        gx = gy = gz = 0.0
+        keep = []
+        for t0, length, peak in self.gusts:
+            tau = t - t0
+            if tau > length:
+                continue
+            keep.append((t0, length, peak))
+            if tau >= 0.0:
+                f = 0.5 * (1.0 - math.cos(2.0 * math.pi * tau / length))
+                gx, gy, gz = gx + f * peak[0], gy + f * peak[1], gz + f * peak[2]
+        if len(keep) != len(self.gusts):
+            self.gusts = keep
+            if not keep:
+                self.set_wind()
+        return gx, gy, gz
 
     # ------------------------------------------------------------------ disturbances
 
@@ -102,9 +150,10 @@ class World:
                 g[1] = a * g[1] + b * self.noise.normal()
                 g[2] = a * g[2] + 0.5 * b * self.noise.normal()
             kx, ky, kz = self._k_wind
-            fx = kx * (w.wind_ned_m_s[0] + self._gust[0])
-            fy = ky * (w.wind_ned_m_s[1] + self._gust[1])
-            fz = kz * (w.wind_ned_m_s[2] + self._gust[2])
+            dx, dy, dz = self.gust_now(t) if self.gusts else (0.0, 0.0, 0.0)
+            fx = kx * (w.wind_ned_m_s[0] + self._gust[0] + dx)
+            fy = ky * (w.wind_ned_m_s[1] + self._gust[1] + dy)
+            fz = kz * (w.wind_ned_m_s[2] + self._gust[2] + dz)
         if self.paper is not None and self.paper_t0 is not None:
             tp = t - self.paper_t0
             d1 = self.paper.force(tp).tolist()
@@ -135,6 +184,8 @@ class World:
             if thrust < self.weight_n:
                 force = (0.0, 0.0, force[2])
         v0 = s.v.tolist()
+        if self._motor_scale is not None:
+            omega_cmd = [o * k for o, k in zip(omega_cmd, self._motor_scale, strict=True)]
         try:
             s = rk4_step(s, omega_cmd, self.dt, self.airframe, "ned", force, torque)
         except (FloatingPointError, ValueError, OverflowError):

@@ -26,6 +26,7 @@ from ..errors import IbsmcError, UsageError
 from ..flight import FlightConfig, FlightResult, fly, latency_stats, period_stats
 from ..geodesy import parse_angle
 from ..params import CONFIG_DIR
+from .fleet import add_fleet_arguments, fleet_config, run_fleet, wants_fleet
 
 PROG = "ibsmc-fly"
 
@@ -75,10 +76,13 @@ def _positive(name: str, lo: float, hi: float) -> Any:
 def build_parser() -> argparse.ArgumentParser:
     p = _Parser(prog=PROG, description="Fly a mission with the IB-SMC (or PX4's own "
                 "position controller) over MAVLink, PX4 offboard.")
-    p.add_argument("mission", type=Path, help="mission YAML (type: mission)")
-    p.add_argument("--connect", default="udp://:14540", metavar="URL",
+    p.add_argument("mission", type=Path, nargs="+",
+                   help="mission YAML (type: mission); several: one per vehicle (fleet)")
+    p.add_argument("--connect", action="append", default=None, metavar="URL",
                    help="MAVLink link: udp://:14540 (listen, default), udpout://host:port, "
-                        "tcp://host:port, serial:///dev/ttyACM0:57600")
+                        "tcp://host:port, serial:///dev/ttyACM0:57600; repeat it to fly "
+                        "one vehicle per link from this process")
+    add_fleet_arguments(p)
     p.add_argument("--airframe", type=Path, default=CONFIG_DIR / "airframe_x.yaml",
                    help="airframe YAML (mass for thrust in N; default configs/airframe_x.yaml)")
     p.add_argument("--gains", type=Path, default=CONFIG_DIR / "gains_flight.yaml",
@@ -93,8 +97,9 @@ def build_parser() -> argparse.ArgumentParser:
                    help="ibsmc (attitude + thrust setpoints) or px4 (position, velocity and "
                         "acceleration setpoints flown by PX4's P-PID: the baseline)")
     p.add_argument("--telemetry-timeout", type=_positive("--telemetry-timeout", 0.05, 10),
-                   default=0.5, metavar="S",
-                   help="failsafe when the position estimate is older than this (s, 0.5)")
+                   default=0.75, metavar="S",
+                   help="failsafe when the position estimate is older than this (wall s, "
+                        "default 0.75: a 0.5 s link drop rides through)")
     p.add_argument("--failsafe", choices=("hold", "land"), default="hold",
                    help="PX4 mode to hand over to on stale telemetry (default hold)")
     p.add_argument("--timeout", type=_positive("--timeout", 0.1, 3600), default=30.0,
@@ -118,6 +123,17 @@ def build_parser() -> argparse.ArgumentParser:
                         "as a control process on a busy companion computer should run; "
                         "needs the privilege to lower the nice value)")
     p.add_argument("--quiet", action="store_true", help="print only the summary")
+    p.add_argument("--laps", type=int, default=1, metavar="N",
+                   help="fly the mission's waypoints N times over (soak flights; default 1)")
+    p.add_argument("--signing-key", type=Path, default=None, metavar="FILE",
+                   help="MAVLink 2 signing key (32 raw bytes or 64 hex characters): sign "
+                        "everything sent, verify everything received (never printed)")
+    p.add_argument("--signing-require", action=argparse.BooleanOptionalAction, default=True,
+                   help="with a key, refuse unsigned messages other than HEARTBEAT and "
+                        "RADIO_STATUS, replays and MAVLink 1 (default)")
+    p.add_argument("--signing-timestamp", type=Path, default=None, metavar="FILE",
+                   help="where the signing timestamp persists (default: the key file + "
+                        ".ibsmc-fly.ts)")
     return p
 
 
@@ -187,26 +203,36 @@ def run(config: FlightConfig, *, out: TextIO | None = None, err: TextIO | None =
 
 def main(argv: Sequence[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
+    fleet = None
     try:
+        connects: list[str] = args.connect or ["udp://:14540"]
         if args.dry_run:
             if args.origin is None:
                 raise UsageError("--dry-run needs --origin lat,lon,alt")
+            if len(args.mission) > 1:
+                raise UsageError("--dry-run takes one mission")
             origin = parse_origin(args.origin)
-            print(json.dumps(dry_run(args.mission, origin), default=float))
+            print(json.dumps(dry_run(args.mission[0], origin), default=float))
             return 0
         if args.origin is not None:
             raise UsageError("--origin is only for --dry-run (in flight the vehicle's own "
                              "local origin is used)")
         from ..mavlink.transport import parse_url
 
-        parse_url(args.connect)          # a bad URL is a usage error before anything else
+        for url in connects:
+            parse_url(url)               # a bad URL is a usage error before anything else
         config = FlightConfig(
-            mission=args.mission, connect=args.connect, airframe=args.airframe,
+            mission=args.mission[0], connect=connects[0], airframe=args.airframe,
             gains=args.gains, rate_hz=args.rate, log_path=args.log,
             controller=args.controller, telemetry_timeout_s=args.telemetry_timeout,
             failsafe=args.failsafe, timeout_s=args.timeout, battery_min_pct=args.battery_min,
             max_error_m=args.max_error, start_at_s=args.start_at,
-            estimate_hover=not args.no_hover_estimate)
+            estimate_hover=not args.no_hover_estimate, laps=args.laps,
+            signing_key=args.signing_key, signing_require=args.signing_require,
+            signing_timestamp=args.signing_timestamp)
+        config.signing_config()          # an unusable key fails before any link opens
+        if wants_fleet(args):
+            fleet = fleet_config(config, args)
     except IbsmcError as exc:
         print(f"{PROG}: error: {exc}", file=sys.stderr)
         return exc.exit_code
@@ -223,6 +249,8 @@ def main(argv: Sequence[str] | None = None) -> int:
         except OSError as exc:
             print(f"{PROG}: warning: --nice {args.nice} not applied: {exc.strerror}",
                   file=sys.stderr)
+    if fleet is not None:
+        return run_fleet(fleet, summary_json=args.summary_json, quiet=args.quiet)
     return run(config, summary_json=args.summary_json, quiet=args.quiet)
 
 

@@ -36,10 +36,12 @@ import contextlib
 import errno
 import ipaddress
 import logging
+import math
 import os
 import re
 import socket
 import termios
+import time
 import tty
 from collections import deque
 from dataclasses import dataclass
@@ -239,11 +241,14 @@ class Transport(Protocol):
 
 
 class _Inbox:
-    """Received chunks waiting for recv(); a byte budget, a wake-up future, an end marker."""
+    """Received chunks waiting for recv(); a byte budget, a wake-up future, an end marker,
+    and each chunk's arrival (monotonic s, when the event loop handed it over)."""
 
     def __init__(self, limit_bytes: int) -> None:
         self.limit = limit_bytes
         self._chunks: deque[bytes] = deque()
+        self._arrivals: deque[float] = deque()
+        self.last_arrival_s = math.nan      # of the chunk get() returned last
         self.size = 0
         self._waiter: asyncio.Future[None] | None = None
         self._end: LinkError | None = None
@@ -253,6 +258,7 @@ class _Inbox:
 
     def put(self, data: bytes) -> None:
         self._chunks.append(data)
+        self._arrivals.append(time.monotonic())
         self.size += len(data)
         self._wake()
 
@@ -263,6 +269,7 @@ class _Inbox:
 
     def discard(self) -> None:
         self._chunks.clear()
+        self._arrivals.clear()
         self.size = 0
 
     def _wake(self) -> None:
@@ -279,6 +286,7 @@ class _Inbox:
             finally:
                 self._waiter = None
         data = self._chunks.popleft()
+        self.last_arrival_s = self._arrivals.popleft()
         self.size -= len(data)
         return data
 
@@ -324,6 +332,13 @@ class Link:
             self.stats.bytes_out += len(data)
         else:
             self.stats.drops_out += 1
+
+    @property
+    def last_arrival_s(self) -> float:
+        """When the chunk the last recv() returned arrived (monotonic s; NaN before one):
+        the moment the event loop read it from the socket, so that a client serving
+        several links counts the time a datagram waited behind the others."""
+        return self._inbox.last_arrival_s
 
     async def recv(self) -> bytes:
         if self._closed:
@@ -459,6 +474,7 @@ class UdpListenLink(_UdpLinkBase):
         super().__init__(f"udp://{host}:{port}", **kw)
         self.host = host
         self.port = port
+        self.peer_locked = False
 
     async def _open(self) -> None:
         loop = asyncio.get_running_loop()
@@ -471,7 +487,21 @@ class UdpListenLink(_UdpLinkBase):
             raise LinkError(f"{self.name}: cannot listen: {exc.strerror or exc}") from exc
         self._transport = transport
 
+    def lock_peer(self) -> None:
+        """Keep the current peer for good: datagrams from any other address are dropped
+        and counted in ``stats.foreign_in`` (a flight client calls this once it has pinned
+        its vehicle, so a stranger on the port can neither feed it nor divert its
+        setpoints -- "reply to the peer last heard" would let any datagram do both)."""
+        if self._peer is not None:
+            self.peer_locked = True
+
     def _datagram(self, data: bytes, addr: Address) -> None:
+        if self.peer_locked:
+            if addr != self._peer:
+                self.stats.foreign_in += 1
+                return
+            self._received(data, droppable=True)
+            return
         if self._received(data, droppable=True) and addr != self._peer:
             if self._peer is not None:
                 self.stats.peer_changes += 1

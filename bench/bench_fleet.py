@@ -1,0 +1,436 @@
+"""How many vehicles one ``ibsmc-fly`` flies at 50 Hz: ``python -m bench --only fleet``.
+
+For a fleet of N, on a machine with two cores or more:
+
+* **the vehicles**: N mock PX4 instances (:class:`sitl_mock.sim.Simulator`, the code
+  ``python -m sitl_mock --instance i`` runs, with its defaults: 500 Hz physics, sensor
+  noise, PX4's onboard streams) in one "farm" process at ``--speed 1`` (real time, so
+  that 50 Hz means 50 Hz of wall time), pinned to core 1. In one process they share warm
+  caches: ten real-time mocks cost about 30 % of a core there, against 15 % each as
+  separate processes on this kind of VM;
+* **a relay** (its own process, core 1) between every mock and ``ibsmc-fly``. It forwards
+  every datagram both ways and measures the *wire* latency: from the moment it hands a
+  LOCAL_POSITION_NED datagram to the kernel for ``ibsmc-fly`` (wall clock just before
+  ``sendto``) to the kernel's receive timestamp (SO_TIMESTAMPNS) of the setpoint that
+  answers it (SET_ATTITUDE_TARGET with the same ``time_boot_ms``). This counts what
+  ``ibsmc-fly``'s own figure cannot: the datagram's wait in the socket while the process
+  serves the other vehicles, its wake-up, and both loopback hops;
+* **ibsmc-fly**: one process, pinned to core 0 (``taskset -c 0``), ``--nice -10``, one
+  ``--connect`` per vehicle, the hover mission (hold ``hold_s``) for every vehicle.
+
+A fleet *holds 50 Hz* when every vehicle lands (exit 0) and sends its setpoints at 50 Hz
+of its own (vehicle) time, none lost: setpoints over the log's duration within 2 % of the
+rate, for every vehicle, and the pooled period median within 2 % of 20 ms. It *passes*
+when besides the 99th percentile of ``ibsmc-fly``'s telemetry-to-setpoint latency is under
+5 ms, all vehicles pooled. That latency runs from the moment the event loop read the
+LOCAL_POSITION_NED datagram (:attr:`Link.last_arrival_s`) to the setpoint's ``sendto``, so
+the time a datagram waits while the process serves the other vehicles counts; the wire
+latency (above) adds the wake-up and the kernel, and is reported beside it with the floor
+this machine sets for any process: the same path with a trivial UDP echo in place of
+``ibsmc-fly`` (:func:`echo_floor`). On a shared VM both are dominated by the host's
+scheduling of the virtual CPUs (tens of milliseconds a few times a second).
+"""
+
+from __future__ import annotations
+
+import argparse
+import asyncio
+import contextlib
+import json
+import math
+import os
+import select
+import signal
+import socket
+import struct
+import subprocess
+import sys
+import tempfile
+import threading
+import time
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from ibsmc_offboard.demo import FLY_NICE, stop_process
+from ibsmc_offboard.mavlink.framing import msgid_of, split_frames
+
+from .bench_flight import _pinned, hover_mission, wait_sampling
+from .table import Row, missing, row
+
+ROOT = Path(__file__).resolve().parent.parent
+SECTION = "fleet"
+BASE_INSTANCE = 100           # mock instances 100.. (ports 14680..), system ids 101..
+MSG_LOCAL_POSITION_NED = 32
+SETPOINT_IDS = (82, 84)       # SET_ATTITUDE_TARGET, SET_POSITION_TARGET_LOCAL_NED
+P99_MAX_MS = 5.0
+#: Linux's SO_TIMESTAMPNS (= SCM_TIMESTAMPNS; asm-generic/socket.h), not in Python's socket
+SO_TIMESTAMPNS = getattr(socket, "SO_TIMESTAMPNS", 35)
+FLY_CORE, SIM_CORE = 0, 1
+#: SCHED_FIFO priority of ibsmc-fly (``chrt -f``), as a companion computer runs its control
+#: process (PX4's own modules run at real-time priorities); None: the default scheduler
+FLY_FIFO: int | None = None
+
+
+def _time_boot_ms(frame: bytes) -> int:
+    """The first payload field (uint32 time_boot_ms in the messages used here)."""
+    head = 10 if frame[0] == 0xFD else 6
+    return int.from_bytes(frame[head:head + min(4, frame[1])].ljust(4, b"\0"), "little")
+
+
+# ------------------------------------------------------------------------- farm
+
+
+async def _farm(n: int, base: int, remote_ports: list[int], speed: float) -> dict[str, Any]:
+    from sitl_mock.config import SimConfig
+    from sitl_mock.sim import Simulator
+
+    sims = [Simulator(SimConfig(speed=speed, instance=base + i, gcs=False, seed=i + 1,
+                                offboard_remote_port=remote_ports[i], stats_interval_s=1e9))
+            for i in range(n)]
+    for s in sims:
+        await s.start()
+    stop = asyncio.Event()
+    loop = asyncio.get_running_loop()
+    for sig in (signal.SIGINT, signal.SIGTERM):
+        loop.add_signal_handler(sig, stop.set)
+    tasks = [asyncio.create_task(s.run()) for s in sims]
+    print(f"farm ready: {n} mocks, instances {base}..{base + n - 1}", flush=True)
+    c0, w0 = time.process_time(), time.perf_counter()
+    await stop.wait()
+    cpu = (time.process_time() - c0) / (time.perf_counter() - w0)
+    for s in sims:
+        s.stop()
+    await asyncio.gather(*tasks, return_exceptions=True)
+    out = {"slips": [s.stats.slips for s in sims], "cpu_share": cpu,
+           "rtf": [s.stats.rtf for s in sims]}
+    for s in sims:
+        await s.close()
+    return out
+
+
+# ------------------------------------------------------------------------ relay
+
+
+def _relay(pairs: list[tuple[int, int]], out: Path) -> None:
+    """Forward mock <-> ibsmc-fly for every (mock-side port, fly port); see the module doc."""
+    stop = threading.Event()
+    signal.signal(signal.SIGTERM, lambda *_: stop.set())
+    signal.signal(signal.SIGINT, lambda *_: stop.set())
+    ep = select.epoll()
+    to_mock: dict[int, tuple[socket.socket, socket.socket, tuple[str, int], int]] = {}
+    to_fly: dict[int, tuple[socket.socket, socket.socket, int]] = {}
+    mock_addr: dict[int, tuple[str, int]] = {}
+    sent: list[dict[int, float]] = [{} for _ in pairs]
+    lat: list[list[float]] = [[] for _ in pairs]
+    when: list[list[float]] = [[] for _ in pairs]
+    for i, (mport, fport) in enumerate(pairs):
+        m = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        m.bind(("127.0.0.1", mport))
+        f = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        f.bind(("127.0.0.1", 0))
+        f.setsockopt(socket.SOL_SOCKET, SO_TIMESTAMPNS, 1)
+        to_mock[m.fileno()] = (m, f, ("127.0.0.1", fport), i)
+        to_fly[f.fileno()] = (f, m, i)
+        ep.register(m.fileno(), select.EPOLLIN)
+        ep.register(f.fileno(), select.EPOLLIN)
+    print("relay ready", flush=True)
+    anc = socket.CMSG_SPACE(16)
+    purge = time.time() + 2.0
+    while not stop.is_set():
+        for fd, _ in ep.poll(0.2):
+            if fd in to_mock:
+                m, f, fly_addr, i = to_mock[fd]
+                data, addr = m.recvfrom(65536)
+                mock_addr[i] = addr
+                stamps = [_time_boot_ms(fr) for fr in split_frames(data)
+                          if msgid_of(fr) == MSG_LOCAL_POSITION_NED]
+                t = time.time()
+                f.sendto(data, fly_addr)
+                for tbm in stamps:
+                    sent[i][tbm] = t
+            else:
+                f, m, i = to_fly[fd]
+                data, cmsgs, _, _ = f.recvmsg(65536, anc)
+                ts = math.nan
+                for level, kind, raw in cmsgs:
+                    if level == socket.SOL_SOCKET and kind == SO_TIMESTAMPNS:
+                        sec, nsec = struct.unpack("qq", raw[:16])
+                        ts = sec + nsec * 1e-9
+                if i in mock_addr:
+                    m.sendto(data, mock_addr[i])
+                for fr in split_frames(data):
+                    if msgid_of(fr) in SETPOINT_IDS:
+                        t0 = sent[i].pop(_time_boot_ms(fr), None)
+                        if t0 is not None and math.isfinite(ts):
+                            lat[i].append(ts - t0)
+                            when[i].append(t0)
+        now = time.time()
+        if now > purge:
+            purge = now + 2.0
+            for d in sent:
+                for k in [k for k, t in d.items() if now - t > 2.0]:
+                    del d[k]
+    out.write_text(json.dumps({"latency_s": lat, "t_s": when}))
+
+
+# ---------------------------------------------------------------------- one run
+
+
+def _free_ports(n: int) -> list[int]:
+    socks = []
+    try:
+        for _ in range(n):
+            s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+            s.bind(("127.0.0.1", 0))
+            socks.append(s)
+        return [int(s.getsockname()[1]) for s in socks]
+    finally:
+        for s in socks:
+            s.close()
+
+
+def _start(cmd: list[str], core: int | None, log: Path, ready: str, timeout_s: float = 60.0
+           ) -> subprocess.Popen[str]:
+    with open(log, "w") as err:             # the child keeps its own copy of the file
+        proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=err, text=True, cwd=ROOT,
+                                env=dict(os.environ, PYTHONUNBUFFERED="1"),
+                                preexec_fn=_pinned(core))
+    assert proc.stdout is not None
+    got, _, _ = select.select([proc.stdout], [], [], timeout_s)
+    line = proc.stdout.readline() if got else ""
+    if ready not in line:
+        stop_process(proc)
+        raise RuntimeError(f"{cmd[2:4]} did not start: {line!r} {log.read_text()[-500:]}")
+    return proc
+
+
+def fly_fleet(n: int, *, hold_s: float = 10.0, rate_hz: float = 50.0,
+              fifo: int | None = FLY_FIFO) -> dict[str, Any]:
+    """One fleet flight of ``n`` vehicles (module doc); its figures."""
+    with tempfile.TemporaryDirectory() as tmpdir:
+        tmp = Path(tmpdir)
+        mission = hover_mission(tmp, hold_s)
+        ports = _free_ports(2 * n)
+        mock_side, fly_ports = ports[:n], ports[n:]
+        relay = _start([sys.executable, "-m", "bench.bench_fleet", "relay", "--pairs",
+                        ",".join(f"{a}:{b}" for a, b in zip(mock_side, fly_ports, strict=True)),
+                        "--out", str(tmp / "relay.json")], SIM_CORE, tmp / "relay.log",
+                       "relay ready")
+        farm = None
+        try:
+            farm = _start([sys.executable, "-m", "bench.bench_fleet", "farm", "--n", str(n),
+                           "--base", str(BASE_INSTANCE), "--remote-ports",
+                           ",".join(map(str, mock_side)), "--out", str(tmp / "farm.json")],
+                          SIM_CORE, tmp / "farm.log", "farm ready")
+            cmd = [sys.executable, "-m", "ibsmc_offboard.cli.fly", str(mission),
+                   *[a for p in fly_ports for a in ("--connect", f"udp://127.0.0.1:{p}")],
+                   "--rate", f"{rate_hz:g}", "--summary-json", str(tmp / "fleet.json"),
+                   "--nice", str(FLY_NICE), "--timeout", "60",
+                   *(["--fleet", "1"] if n == 1 else [])]     # the fleet's JSON, even for one
+            t0 = time.monotonic()
+            fly = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE,
+                                   text=True, cwd=ROOT, preexec_fn=_pinned(FLY_CORE, fifo),
+                                   env=dict(os.environ, PYTHONUNBUFFERED="1"))
+            marks = {"up": 0, "down": 0}
+            tail: list[str] = []
+
+            def watch() -> None:
+                assert fly.stderr is not None
+                for line in fly.stderr:
+                    tail.append(line)
+                    del tail[:-20]
+                    if "taking off" in line:
+                        marks["up"] += 1
+                    elif "touchdown" in line:
+                        marks["down"] += 1
+
+            reader = threading.Thread(target=watch, daemon=True)
+            reader.start()
+            samples: list[tuple[float, float, float]] = []
+            _, usage = wait_sampling(fly, 1.0, lambda: marks["up"] >= n and marks["down"] == 0,
+                                     samples)
+            code = fly.returncode
+            wall = time.monotonic() - t0
+            reader.join(2.0)
+        finally:
+            if farm is not None:
+                stop_process(farm)
+            stop_process(relay)
+        summary = json.loads((tmp / "fleet.json").read_text()) if (tmp / "fleet.json").exists() \
+            else {}
+        wire = json.loads((tmp / "relay.json").read_text()) if (tmp / "relay.json").exists() \
+            else {"latency_s": []}
+        farm_out = json.loads((tmp / "farm.json").read_text()) if (tmp / "farm.json").exists() \
+            else {}
+    vehicles = summary.get("vehicles", [])
+    rates = [v["setpoints_sent"] / v["summary"]["duration_s"] for v in vehicles
+             if v.get("summary") and v["summary"].get("duration_s")]
+    wire_ms = np.array([x for v in wire["latency_s"] for x in v]) * 1e3
+    period = summary.get("period", {})
+    shares = [(c1 - c0) / (t1 - t0) for (t0, c0, _), (t1, c1, _)
+              in zip(samples, samples[1:], strict=False)]
+    landed = sum(1 for v in vehicles if v.get("exit_code") == 0)
+    return {
+        "n": n, "exit_code": code, "landed": landed, "wall_s": wall, "tail": "".join(tail),
+        "latency": summary.get("latency", {}), "period": period,
+        "wire_ms": wire_ms, "wire_per_vehicle": [len(v) for v in wire["latency_s"]],
+        "wire_raw": wire,
+        "cpu_airborne": shares, "rss_mb": samples[-1][2] if samples else math.nan,
+        "cpu_s": usage.ru_utime + usage.ru_stime, "farm": farm_out, "rates_hz": rates,
+    }
+
+
+def verdict(r: dict[str, Any], rate_hz: float = 50.0) -> tuple[bool, bool, str]:
+    """(holds 50 Hz, passes, why not): see the module doc."""
+    nominal = 1e3 / rate_hz
+    med = r["period"].get("median_ms", math.nan)
+    if r["landed"] < r["n"]:
+        return False, False, f"{r['n'] - r['landed']} vehicles did not land (exit {r['exit_code']})"
+    rates = r["rates_hz"]
+    if len(rates) < r["n"] or not all(abs(x - rate_hz) <= 0.02 * rate_hz for x in rates):
+        return False, False, f"setpoint rates {min(rates, default=math.nan):.1f}.." \
+                             f"{max(rates, default=math.nan):.1f} Hz"
+    if not abs(med - nominal) <= 0.02 * nominal:
+        return False, False, f"period median {med:.2f} ms"
+    p99 = r["latency"].get("p99_ms", math.nan)
+    if not p99 < P99_MAX_MS:
+        return True, False, f"p99 {p99:.2f} ms"
+    return True, True, ""
+
+
+def echo_floor(seconds: float = 10.0, period_s: float = 0.02) -> np.ndarray:
+    """Round trips (ms) of a 60-byte datagram to a trivial UDP echo process pinned to the
+    fly's core (nice -10, as ``ibsmc-fly`` runs) from this process, timed as the relay
+    times ``ibsmc-fly`` (wall clock before sendto, kernel timestamp of the answer): the
+    latency floor of this machine, what the wire figure would be with no client at all."""
+    echo = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    echo.bind(("127.0.0.1", 0))
+    pid = os.fork()
+    if pid == 0:                                # the echo: nothing but recvfrom/sendto
+        try:
+            if (os.cpu_count() or 1) > FLY_CORE:
+                os.sched_setaffinity(0, {FLY_CORE})
+            with contextlib.suppress(OSError):
+                os.nice(FLY_NICE)
+            while True:
+                data, addr = echo.recvfrom(128)
+                if data == b"stop":
+                    break
+                echo.sendto(data, addr)
+        finally:
+            os._exit(0)
+    out: list[float] = []
+    probe = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    try:
+        probe.bind(("127.0.0.1", 0))
+        probe.setsockopt(socket.SOL_SOCKET, SO_TIMESTAMPNS, 1)
+        probe.settimeout(1.0)
+        end = time.monotonic() + seconds
+        while time.monotonic() < end:
+            t0 = time.time()
+            probe.sendto(b"x" * 60, echo.getsockname())
+            with contextlib.suppress(TimeoutError):
+                _, cmsgs, _, _ = probe.recvmsg(128, socket.CMSG_SPACE(16))
+                for level, kind, raw in cmsgs:
+                    if level == socket.SOL_SOCKET and kind == SO_TIMESTAMPNS:
+                        sec, nsec = struct.unpack("qq", raw[:16])
+                        out.append((sec + nsec * 1e-9 - t0) * 1e3)
+            time.sleep(period_s)
+    finally:
+        probe.sendto(b"stop", echo.getsockname())
+        os.waitpid(pid, 0)
+        probe.close()
+        echo.close()
+    return np.array(out)
+
+
+def run(quick: bool = False, sizes: list[int] | None = None, log: Any = None,
+        fifo: int | None = FLY_FIFO) -> list[Row]:
+    if (os.cpu_count() or 1) < 2 or not hasattr(os, "sched_setaffinity"):
+        return [missing(SECTION, "largest fleet at 50 Hz, p99 < 5 ms", "vehicles",
+                        "needs two cores and sched_setaffinity (Linux)")]
+    sizes = sizes or ([2, 10] if quick else [1, 2, 5, 10, 15, 20, 25, 30, 40])
+    hold = 5.0 if quick else 10.0
+    rows: list[Row] = []
+    best, tried = 0, []
+    for n in sizes:
+        tried.append(n)
+        try:
+            r = fly_fleet(n, hold_s=hold, fifo=fifo)
+        except (RuntimeError, OSError) as exc:
+            rows.append(missing(SECTION, f"fleet of {n}", "ms", str(exc)[:120]))
+            break
+        holds, passes, why = verdict(r)
+        slips = sum(r["farm"].get("slips", []))
+        wire = r["wire_ms"]
+        lat = r["latency"]
+        cpu = r["cpu_airborne"]
+        rates = r["rates_hz"]
+        detail = (f"p99 {lat.get('p99_ms', math.nan):.2f}, worst {lat.get('max_ms', math.nan):.1f}"
+                  f" ms; wire median {np.median(wire) if wire.size else math.nan:.2f}, p99 "
+                  f"{np.percentile(wire, 99) if wire.size else math.nan:.1f} ms; rate "
+                  f"{min(rates, default=math.nan):.1f}..{max(rates, default=math.nan):.1f} Hz; "
+                  f"CPU {100 * float(np.median(cpu)) if cpu else math.nan:.0f} % of core 0, "
+                  f"{r['rss_mb']:.0f} MB; mocks {100 * r['farm'].get('cpu_share', math.nan):.0f}"
+                  f" % of core 1, slips {slips}"
+                  + ("" if passes else f"; FAILS: {why}"))
+        if log is not None:
+            log(f"fleet of {n}: {'pass' if passes else 'FAIL'}: {detail}")
+        stats = [lat.get(k, math.nan) for k in ("median_ms", "p25_ms", "p75_ms")]
+        rows.append(Row(SECTION, f"fleet of {n}: telemetry->setpoint latency", stats[0],
+                        stats[1], stats[2], "IQR", "ms", int(lat.get("n", 0)), detail,
+                        "p99 < 5", passes))
+        if passes:
+            best = n
+        else:
+            break
+    floor = echo_floor(3.0 if quick else 10.0)
+    rows.append(row(SECTION, "floor: UDP echo on core 0, same path (no client)", floor, "ms",
+                    detail=f"p99 {np.percentile(floor, 99):.1f}, worst {floor.max():.1f} ms: "
+                           "this machine's scheduling" if floor.size else ""))
+    rows.insert(0, Row(SECTION, "largest fleet at 50 Hz with p99 < 5 ms, one core", best, best,
+                       best, "-", "vehicles", 1, f"sizes tried {', '.join(map(str, tried))}",
+                       ">= 10", best >= 10))
+    return rows
+
+
+# -------------------------------------------------------------------------- CLI
+
+
+def main(argv: list[str] | None = None) -> int:
+    p = argparse.ArgumentParser(prog="python -m bench.bench_fleet")
+    sub = p.add_subparsers(dest="cmd", required=True)
+    f = sub.add_parser("farm", help="N real-time mocks in this process")
+    f.add_argument("--n", type=int, required=True)
+    f.add_argument("--base", type=int, default=BASE_INSTANCE)
+    f.add_argument("--remote-ports", required=True)
+    f.add_argument("--speed", type=float, default=1.0)
+    f.add_argument("--out", type=Path, required=True)
+    r = sub.add_parser("relay", help="forward and time mock <-> ibsmc-fly")
+    r.add_argument("--pairs", required=True, help="mockport:flyport,...")
+    r.add_argument("--out", type=Path, required=True)
+    s = sub.add_parser("run", help="fly fleets of these sizes and print the rows")
+    s.add_argument("--sizes", default="2,10")
+    s.add_argument("--hold", type=float, default=10.0)
+    args = p.parse_args(argv)
+    if args.cmd == "farm":
+        ports = [int(x) for x in args.remote_ports.split(",")]
+        out = asyncio.run(_farm(args.n, args.base, ports, args.speed))
+        args.out.write_text(json.dumps(out))
+        return 0
+    if args.cmd == "relay":
+        pairs = [tuple(int(x) for x in pr.split(":")) for pr in args.pairs.split(",")]
+        _relay(pairs, args.out)  # type: ignore[arg-type]
+        return 0
+    from .table import format_table
+
+    with contextlib.suppress(KeyboardInterrupt):
+        print(format_table(run(sizes=[int(x) for x in args.sizes.split(",")],
+                               log=lambda t: print(t, file=sys.stderr))))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

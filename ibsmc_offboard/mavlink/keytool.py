@@ -1,0 +1,183 @@
+"""Signing keys: generate one, show its fingerprint, provision a vehicle with SETUP_SIGNING.
+
+    python -m ibsmc_offboard.mavlink.keytool gen FILE
+    python -m ibsmc_offboard.mavlink.keytool fingerprint FILE
+    python -m ibsmc_offboard.mavlink.keytool provision FILE --connect udpout://127.0.0.1:18570
+        [--current-key OLD] [--target-system N] [--timeout 10]
+    python -m ibsmc_offboard.mavlink.keytool disable --current-key OLD --connect URL
+
+``ibsmc-sim --gen-key FILE`` and ``ibsmc-gcs --setup-signing FILE`` run the same code.
+The key itself is never printed: only its fingerprint (a hash of it, 12 hex digits).
+
+Provisioning (the devguide's rule: over a secure channel, usually a wire): heartbeat as a
+ground station, find the autopilot, send it ``SETUP_SIGNING`` (signed with the current
+key if the vehicle has one; never broadcast), then wait until its HEARTBEAT arrives signed
+with the new key. Exit codes: 0 confirmed, 2 usage, 3 no vehicle / no confirmation, 4 the
+vehicle refused (its STATUSTEXT is shown).
+"""
+
+from __future__ import annotations
+
+import argparse
+import asyncio
+import sys
+import time
+from collections.abc import Sequence
+from dataclasses import dataclass
+from pathlib import Path
+
+from ..errors import IbsmcError, LinkError, UsageError
+from .codec import MavCodec
+from .signing import (
+    KEY_LEN,
+    SigningConfig,
+    generate_signing_key,
+    key_fingerprint,
+    load_signing_key,
+    unix_to_signing_timestamp,
+    write_signing_key,
+)
+from .transport import open_link
+
+TOOL_SYSTEM_ID = 245          # a ground station's id (MAVSDK's GROUND_STATION default)
+TOOL_COMPONENT_ID = 190
+MAV_TYPE_GCS = 6
+MAV_AUTOPILOT_INVALID = 8
+
+
+@dataclass(frozen=True)
+class ProvisionOutcome:
+    confirmed: bool
+    system_id: int | None
+    reason: str
+
+    @property
+    def exit_code(self) -> int:
+        if self.confirmed:
+            return 0
+        return 4 if self.reason.startswith("refused") else 3
+
+
+def gen_key(path: Path) -> str:
+    """Write a new key to ``path`` (0600, never overwrites); returns its fingerprint."""
+    key = generate_signing_key()
+    try:
+        write_signing_key(path, key)
+    except FileExistsError:
+        raise UsageError(f"{path}: the file exists (a key is never overwritten)") from None
+    except OSError as exc:
+        raise UsageError(f"{path}: {exc.strerror or exc}") from None
+    return key_fingerprint(key)
+
+
+async def provision(url: str, new_key: bytes | None, *, current_key: bytes | None = None,
+                    target_system: int | None = None, timeout_s: float = 10.0
+                    ) -> ProvisionOutcome:
+    """Send SETUP_SIGNING (``new_key`` None: disable) and wait for the vehicle to confirm.
+
+    Confirmation: a HEARTBEAT from the vehicle signed with the new key (for a disable, an
+    unsigned one). A STATUSTEXT "SETUP_SIGNING rejected: ..." ends it as refused.
+    """
+    disable = new_key is None
+    key = bytes(KEY_LEN) if new_key is None else new_key
+    old_cfg = SigningConfig(current_key, require=False) if current_key is not None else None
+    tx = MavCodec(TOOL_SYSTEM_ID, TOOL_COMPONENT_ID, signing=old_cfg)
+    # hears the vehicle before the change: unsigned or old-key frames
+    rx_old = MavCodec(TOOL_SYSTEM_ID, TOOL_COMPONENT_ID,
+                      signing=SigningConfig(current_key, require=False)
+                      if current_key is not None else None)
+    rx_new = MavCodec(TOOL_SYSTEM_ID, TOOL_COMPONENT_ID,
+                      signing=None if disable else SigningConfig(key, require=True))
+    link = await open_link(url)
+    sysid: int | None = target_system
+    deadline = time.monotonic() + timeout_s
+    last_beat = last_send = -1e9
+    refused = ""
+    try:
+        while time.monotonic() < deadline:
+            now = time.monotonic()
+            if now - last_beat >= 0.5:
+                link.send(tx.encode(tx.mav.heartbeat_encode(MAV_TYPE_GCS, MAV_AUTOPILOT_INVALID,
+                                                             0, 0, 4)))
+                last_beat = now
+            if sysid is not None and now - last_send >= 1.0:
+                ts = 0 if disable else unix_to_signing_timestamp(time.time())
+                link.send(tx.encode(tx.mav.setup_signing_encode(sysid, 1, list(key), ts)))
+                last_send = now
+            try:
+                data = await asyncio.wait_for(link.recv(), 0.1)
+            except asyncio.TimeoutError:
+                continue
+            for m in rx_new.decode(data, datagram=link.datagram):
+                if m.get_type() == "HEARTBEAT" and m.get_srcComponent() == 1 \
+                        and m.autopilot != MAV_AUTOPILOT_INVALID \
+                        and (sysid is None or m.get_srcSystem() == sysid) \
+                        and last_send > 0 and (disable or getattr(m, "_signed", False)):
+                    return ProvisionOutcome(True, m.get_srcSystem(),
+                                            "signing disabled" if disable else
+                                            f"vehicle signs with key {key_fingerprint(key)}")
+            for m in rx_old.decode(data, datagram=link.datagram):
+                kind = m.get_type()
+                if kind == "HEARTBEAT" and sysid is None and m.get_srcComponent() == 1 \
+                        and m.autopilot != MAV_AUTOPILOT_INVALID:
+                    sysid = m.get_srcSystem()
+                elif kind == "STATUSTEXT" and "SETUP_SIGNING rejected" in str(m.text):
+                    refused = str(m.text).rstrip("\x00")
+            if refused:
+                return ProvisionOutcome(False, sysid, f"refused: {refused}")
+        if sysid is None:
+            return ProvisionOutcome(False, None, f"no vehicle heard on {url} in {timeout_s:g} s")
+        return ProvisionOutcome(False, sysid, f"vehicle {sysid} did not confirm in "
+                                              f"{timeout_s:g} s")
+    finally:
+        await link.close()
+
+
+def build_parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(prog="python -m ibsmc_offboard.mavlink.keytool",
+                                description="MAVLink 2 signing keys (the key is never shown)")
+    sub = p.add_subparsers(dest="cmd", required=True)
+    g = sub.add_parser("gen", help="write a new random key (64 hex characters, mode 0600)")
+    g.add_argument("file", type=Path)
+    f = sub.add_parser("fingerprint", help="show a key file's fingerprint")
+    f.add_argument("file", type=Path)
+    for name, text in (("provision", "send SETUP_SIGNING with the key in FILE"),
+                       ("disable", "turn signing off (signed with --current-key)")):
+        s = sub.add_parser(name, help=text)
+        if name == "provision":
+            s.add_argument("file", type=Path)
+        s.add_argument("--connect", required=True, metavar="URL",
+                       help="the vehicle's link, e.g. udpout://127.0.0.1:18570")
+        s.add_argument("--current-key", type=Path, metavar="FILE", required=name == "disable",
+                       help="the vehicle's present key (to sign the change)")
+        s.add_argument("--target-system", type=int, metavar="N",
+                       help="the vehicle's system id (default: the first autopilot heard)")
+        s.add_argument("--timeout", type=float, default=10.0, metavar="S")
+    return p
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
+    try:
+        if args.cmd == "gen":
+            print(f"wrote a new signing key to {args.file} (fingerprint {gen_key(args.file)})")
+            return 0
+        if args.cmd == "fingerprint":
+            print(key_fingerprint(load_signing_key(args.file)))
+            return 0
+        current = load_signing_key(args.current_key) if args.current_key else None
+        new = load_signing_key(args.file) if args.cmd == "provision" else None
+        outcome = asyncio.run(provision(args.connect, new, current_key=current,
+                                        target_system=args.target_system,
+                                        timeout_s=args.timeout))
+        print(f"{args.cmd}: {outcome.reason}")
+        return outcome.exit_code
+    except (IbsmcError, LinkError) as exc:
+        print(f"keytool: {exc}", file=sys.stderr)
+        return exc.exit_code
+    except KeyboardInterrupt:
+        return 130
+
+
+if __name__ == "__main__":  # pragma: no cover
+    sys.exit(main())
