@@ -15,7 +15,8 @@ Times one call (microseconds, median of batches) of:
 The states: 64 points of the stadium mission's reference (position, velocity,
 acceleration, yaw), the vehicle off by a seeded random error (sigma 0.1 m, 0.1 m/s, 3
 deg). rotorpy gets the same states in its z-up frame (x north, y west, z up). Every
-controller is cycled through all 64 in the same order.
+controller is cycled through all 64 in the same order, the controllers' batches
+interleaved so that the ratios hold on a busy machine.
 """
 
 from __future__ import annotations
@@ -35,7 +36,7 @@ from ibsmc_offboard.flightcontrol import Envelope, IbsmcOffboardController, tilt
 from ibsmc_offboard.mission import load_mission, plan
 from ibsmc_offboard.params import CONFIG_DIR, load_airframe, load_gains
 
-from .bench_core import time_samples_us
+from .bench_core import time_interleaved_us
 from .table import Row, missing, row
 
 N_STATES = 64
@@ -148,13 +149,14 @@ def run(quick: bool = False) -> list[Row]:
     except ImportError as exc:
         cases.append(("rotorpy SE3Control.update",
                       f"rotorpy not importable ({exc.name or exc}): pip install '.[bench]'"))
-    samples: dict[str, np.ndarray] = {}
     rows: list[Row] = []
+    timed = [(name, step) for name, step in cases if not isinstance(step, str)]
     for name, step in cases:
         if isinstance(step, str):
             rows.append(missing(SECTION, name, "us/call", step))
-            continue
-        samples[name] = time_samples_us(_cycle(states, step), n=n, batch=N_STATES // 4)
+    got = time_interleaved_us([_cycle(states, step) for _, step in timed],  # type: ignore[arg-type]
+                              n=n, batch=N_STATES // 4)
+    samples: dict[str, np.ndarray] = {name: a for (name, _), a in zip(timed, got, strict=True)}
     base = float(np.median(samples[cases[0][0]]))
     step_base = float(np.median(samples[cases[2][0]]))
     for name, step in cases:

@@ -43,6 +43,23 @@ def time_samples_us(fn: Callable[[], object], n: int = 20000, batch: int = 20,
     return np.array(samples)
 
 
+def time_interleaved_us(fns: list[Callable[[], object]], n: int = 20000, batch: int = 20,
+                        warmup: int = 200) -> list[np.ndarray]:
+    """:func:`time_samples_us` of several functions, their batches interleaved (A B C A B
+    C ...) so that a machine busy for a moment slows them all alike: ratios hold."""
+    for fn in fns:
+        for _ in range(warmup):
+            fn()
+    out: list[list[float]] = [[] for _ in fns]
+    for _ in range(max(1, n // batch)):
+        for k, fn in enumerate(fns):
+            t0 = time.perf_counter_ns()
+            for _ in range(batch):
+                fn()
+            out[k].append((time.perf_counter_ns() - t0) / batch / 1000.0)
+    return [np.array(x) for x in out]
+
+
 def _time_us(fn: Callable[[], object], n: int = 20000, batch: int = 20
              ) -> tuple[float, float]:
     """Median and p99 (microseconds) of ``fn``, timed in batches to beat clock resolution."""

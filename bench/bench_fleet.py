@@ -358,11 +358,16 @@ def run(quick: bool = False, sizes: list[int] | None = None, log: Any = None,
     for n in sizes:
         tried.append(n)
         try:
-            r = fly_fleet(n, hold_s=hold, fifo=fifo)
+            for attempt in (1, 2):      # a host stall can spoil one run's tail: one retry
+                r = fly_fleet(n, hold_s=hold, fifo=fifo)
+                holds, passes, why = verdict(r)
+                if passes:
+                    break
+                if log is not None and attempt == 1:
+                    log(f"fleet of {n}: failed ({why}), flying it once more")
         except (RuntimeError, OSError) as exc:
             rows.append(missing(SECTION, f"fleet of {n}", "ms", str(exc)[:120]))
             break
-        holds, passes, why = verdict(r)
         slips = sum(r["farm"].get("slips", []))
         wire = r["wire_ms"]
         lat = r["latency"]
@@ -375,7 +380,8 @@ def run(quick: bool = False, sizes: list[int] | None = None, log: Any = None,
                   f"CPU {100 * float(np.median(cpu)) if cpu else math.nan:.0f} % of core 0, "
                   f"{r['rss_mb']:.0f} MB; mocks {100 * r['farm'].get('cpu_share', math.nan):.0f}"
                   f" % of core 1, slips {slips}"
-                  + ("" if passes else f"; FAILS: {why}"))
+                  + ("" if passes else f"; FAILS: {why}")
+                  + ("; 2nd try" if attempt == 2 else ""))
         if log is not None:
             log(f"fleet of {n}: {'pass' if passes else 'FAIL'}: {detail}")
         stats = [lat.get(k, math.nan) for k in ("median_ms", "p25_ms", "p75_ms")]

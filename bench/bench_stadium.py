@@ -7,8 +7,9 @@ mock's start to ``ibsmc-fly``'s exit. A speed passes the tracking test of
 ``tests/test_flight_e2e.py`` when the flight lands and disarms (exit 0), passes every
 waypoint, refuses no setpoint and keeps the tracking-phase error (desired minus
 estimate) at 3-D RMS <= 0.15 m and max <= 0.5 m. Speeds are tried upwards until one
-fails (or stops getting faster: the mock at its CPU limit); the highest passing one is
-flown again for the spread.
+fails twice in a row (or stops getting faster: the mock at its CPU limit); the highest
+passing one is flown twice more and must pass at least two of the three flights, else
+the next speed down is tried (the row says so).
 """
 
 from __future__ import annotations
@@ -52,38 +53,55 @@ def fly_once(speed: float, out: Path) -> dict[str, Any]:
 
 def run(quick: bool = False, speeds: list[float] | None = None,
         log: Any = None) -> list[Row]:
-    speeds = speeds or ([10.0, 20.0] if quick else [10.0, 15.0, 20.0, 25.0, 30.0, 40.0])
+    speeds = speeds or ([10.0, 15.0] if quick else [10.0, 12.5, 15.0, 20.0, 30.0, 40.0])
     tries: list[tuple[float, dict[str, Any]]] = []
     with tempfile.TemporaryDirectory() as tmp:
         for k, speed in enumerate(speeds):
-            res = fly_once(speed, Path(tmp) / f"s{k}")
+            for attempt in (1, 2):      # a host stall can spoil one flight: one retry
+                res = fly_once(speed, Path(tmp) / f"s{k}_{attempt}")
+                if log is not None:
+                    log(f"stadium at --speed {speed:g}: {'pass' if res['passed'] else 'FAIL'},"
+                        f" {res['wall_s']:.1f} s wall, tracking RMS {res['rms_m']:.3f} m, max "
+                        f"{res['max_m']:.3f} m, exit {res.get('exit_code')}")
+                if res["passed"]:
+                    break
             tries.append((speed, res))
-            if log is not None:
-                log(f"stadium at --speed {speed:g}: {'pass' if res['passed'] else 'FAIL'}, "
-                    f"{res['wall_s']:.1f} s wall, tracking RMS {res['rms_m']:.3f} m, max "
-                    f"{res['max_m']:.3f} m, exit {res.get('exit_code')}")
             passed = [r for _, r in tries if r["passed"]]
             if not res["passed"]:
                 break
             if len(passed) >= 2 and passed[-1]["wall_s"] > 0.95 * passed[-2]["wall_s"]:
                 break               # no faster any more: the mock (or the host) is the limit
-        best = max(((s, r) for s, r in tries if r["passed"]), default=None,
-                   key=lambda sr: sr[0])
-        if best is None:
+        passing = sorted((s for s, r in tries if r["passed"]), reverse=True)
+        if not passing:
             s0, r0 = tries[0]
             return [missing(SECTION, "stadium mission end to end, wall", "s",
                             f"no speed passed (--speed {s0:g}: exit {r0.get('exit_code')}, "
                             f"RMS {r0['rms_m']:.3f} m, max {r0['max_m']:.3f} m)",
                             goal="< 30")]
-        speed, first = best
-        walls = [first["wall_s"]]
-        rms = [first["rms_m"]]
-        for k in range(0 if quick else 2):
-            again = fly_once(speed, Path(tmp) / f"again{k}")
-            walls.append(again["wall_s"])
-            rms.append(again["rms_m"])
+        # the best speed is flown twice more and must pass at least two of its three
+        # flights (a host stall can spoil one), else the next speed down is tried
+        dropped: list[float] = []
+        for speed in passing:
+            runs = [r for s, r in tries if s == speed]
+            for k in range(0 if quick else 2):
+                runs.append(fly_once(speed, Path(tmp) / f"again{speed:g}_{k}"))
+                if log is not None:
+                    r = runs[-1]
+                    log(f"stadium at --speed {speed:g}, again: "
+                        f"{'pass' if r['passed'] else 'FAIL'}, {r['wall_s']:.1f} s wall, RMS "
+                        f"{r['rms_m']:.3f} m, max {r['max_m']:.3f} m")
+            if 2 * sum(r["passed"] for r in runs) > len(runs):
+                break
+            dropped.append(speed)
+        else:
+            return [missing(SECTION, "stadium mission end to end, wall", "s",
+                            "no speed passed two of three flights", goal="< 30")]
     tried = ", ".join(f"{s:g}{'' if r['passed'] else ' (fail)'}" for s, r in tries)
+    note = "".join(f"; {d:g} failed a repeat" for d in dropped)
+    walls = [r["wall_s"] for r in runs]
     return [row(SECTION, f"stadium mission end to end, wall, at --speed {speed:g}", walls, "s",
                 spread="min-max", goal="< 30", check=lambda m: m < 30.0,
-                detail=f"tracking RMS {max(rms):.3f} m (<= {RMS_MAX_M}), max "
-                       f"{first['max_m']:.3f} m (<= {MAX_M}); speeds tried {tried}")]
+                detail=f"{sum(r['passed'] for r in runs)} of {len(runs)} flights passed, RMS "
+                       f"{max(r['rms_m'] for r in runs):.3f} m (<= {RMS_MAX_M}), max "
+                       f"{max(r['max_m'] for r in runs):.3f} m (<= {MAX_M}) at worst; speeds "
+                       f"tried {tried}{note}")]

@@ -109,6 +109,9 @@ ODOMETRY_RATE_HZ = 5.0
 #: left OFFBOARD (the control runs on telemetry: no sample, no setpoint): the flight stops
 #: rather than resume, which would re-engage OFFBOARD by itself (reliability C4).
 GAP_MARGIN_S = 0.2
+#: While telemetry waits in the inbox, the control skips up to this many samples in a row
+#: to control on the newest (see Flight._behind).
+MAX_BEHIND = 25
 
 PARAMS = ("MPC_THR_HOVER", "MPC_THR_MIN", "MPC_THR_MAX", "MPC_TILTMAX_AIR", "COM_OF_LOSS_T")
 PARAM_DEFAULTS = {"MPC_THR_MIN": 0.12, "MPC_THR_MAX": 1.0, "MPC_TILTMAX_AIR": 45.0,
@@ -249,6 +252,8 @@ class Flight:
         self.resets: list[dict[str, float]] = []
         self._pos_ok: PositionSample | None = None     # the last sample the guard passed
         self._says: deque[tuple[float, str]] = deque()  # vehicle texts reported, last 1 s
+        self._skipped = 0                 # control ticks skipped in a row (a backlog)
+        self.ticks_skipped = 0
         self.texts_suppressed = 0
         self.tracker = CommandTracker(config.command_timeout_s, config.command_retries,
                                       own_system=GCS_SYSTEM_ID)
@@ -539,7 +544,7 @@ class Flight:
         assert pos is not None
         self._pos_ok = pos
         self._supervise(t_arrival)
-        if self.streaming:
+        if self.streaming and not self._behind():
             period = 1.0 / self.config.rate_hz
             last = self._last_ctrl_s
             if last is None or tv - last >= 0.75 * period:
@@ -548,6 +553,19 @@ class Flight:
                 self._tick(tv, dt, t_arrival)
         if tv - self._last_hb_vehicle >= 1.0:   # vehicle time running faster than the wall
             self._send_heartbeat(t_arrival, tv)
+
+    def _behind(self) -> bool:
+        """True while received datagrams wait in the link's inbox (this process fell
+        behind the telemetry, e.g. starved of CPU): the control then runs on the newest
+        sample only, instead of on each stale one in turn, which added the backlog to
+        the loop delay (2.5 s of vehicle time in a soak on a loaded machine, and the
+        vehicle diverged). At most MAX_BEHIND samples in a row are skipped."""
+        if getattr(self.link, "backlog", 0) > 0 and self._skipped < MAX_BEHIND:
+            self._skipped += 1
+            self.ticks_skipped += 1
+            return True
+        self._skipped = 0
+        return False
 
     def _guard(self, pos: Any, tv: float) -> bool:
         """The estimate guard and the telemetry-gap rule; False: do not control on this
@@ -1164,6 +1182,7 @@ class Flight:
         out["estimate_held"] = self.guard.held
         c = self.codec.stats
         out["statustext_suppressed"] = self.texts_suppressed
+        out["control_ticks_skipped_backlog"] = self.ticks_skipped
         out["codec_bad_data"] = c.bad_data
         out["codec_unknown_id"] = c.unknown_id
         if self.codec.signing is not None:

@@ -334,6 +334,12 @@ class Link:
             self.stats.drops_out += 1
 
     @property
+    def backlog(self) -> int:
+        """Chunks received and not yet returned by recv(): a reader that falls behind
+        sees it grow (a flight client then controls on the newest sample only)."""
+        return len(self._inbox._chunks)
+
+    @property
     def last_arrival_s(self) -> float:
         """When the chunk the last recv() returned arrived (monotonic s; NaN before one):
         the moment the event loop read it from the socket, so that a client serving
