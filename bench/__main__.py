@@ -126,12 +126,12 @@ def run_sections(names: list[str], quick: bool, fifo: int | None) -> list[Row]:
         "core": lambda: __import__("bench.bench_controllers", fromlist=["run"]).run(quick),
         "codec": lambda: __import__("bench.bench_codec", fromlist=["run"]).run(quick),
         "loop": lambda: __import__("bench.bench_loop", fromlist=["run"]).run(quick),
-        "flight": lambda: section_flight(quick, fifo),
+        "flight": lambda: section_flight(quick, fifo or None),
         "mock": lambda: section_mock(quick),
         "stadium": lambda: __import__("bench.bench_stadium", fromlist=["run"]).run(
             quick, log=_say),
         "fleet": lambda: __import__("bench.bench_fleet", fromlist=["run"]).run(
-            quick, log=_say, fifo=fifo),
+            quick, log=_say, **({} if fifo is None else {"fifo": fifo or None})),
     }
     for name in names:
         t0 = time.monotonic()
@@ -153,8 +153,10 @@ def main(argv: list[str] | None = None) -> int:
                    help=f"comma-separated sections ({', '.join(SECTIONS)}; default all)")
     p.add_argument("--quick", action="store_true", help="fewer samples, shorter flights")
     p.add_argument("--fifo", type=int, default=None, metavar="PRIO",
-                   help="run ibsmc-fly at this SCHED_FIFO priority (flight, fleet; needs "
-                        "root or CAP_SYS_NICE) instead of the default scheduler at nice -10")
+                   help="run ibsmc-fly at this SCHED_FIFO priority (needs root or "
+                        "CAP_SYS_NICE): in the flight section (default: the default "
+                        "scheduler at nice -10) and the fleet section (default 50; 0: the "
+                        "default scheduler)")
     p.add_argument("--markdown", action="store_true", help="also print a Markdown table")
     p.add_argument("--json", default=None, metavar="FILE", help="write the rows as JSON")
     args = p.parse_args(argv)

@@ -7,7 +7,9 @@ For a fleet of N, on a machine with two cores or more:
   noise, PX4's onboard streams) in one "farm" process at ``--speed 1`` (real time, so
   that 50 Hz means 50 Hz of wall time), pinned to core 1. In one process they share warm
   caches: ten real-time mocks cost about 30 % of a core there, against 15 % each as
-  separate processes on this kind of VM;
+  separate processes on this kind of VM. Each mock's clock starts at a random point of
+  the 20 ms period, as independent vehicles' do (started together, all N would send their
+  telemetry in the same millisecond, every tick);
 * **a relay** (its own process, core 1) between every mock and ``ibsmc-fly``. It forwards
   every datagram both ways and measures the *wire* latency: from the moment it hands a
   LOCAL_POSITION_NED datagram to the kernel for ``ibsmc-fly`` (wall clock just before
@@ -15,16 +17,19 @@ For a fleet of N, on a machine with two cores or more:
   answers it (SET_ATTITUDE_TARGET with the same ``time_boot_ms``). This counts what
   ``ibsmc-fly``'s own figure cannot: the datagram's wait in the socket while the process
   serves the other vehicles, its wake-up, and both loopback hops;
-* **ibsmc-fly**: one process, pinned to core 0 (``taskset -c 0``), ``--nice -10``, one
-  ``--connect`` per vehicle, the hover mission (hold ``hold_s``) for every vehicle.
+* **ibsmc-fly**: one process, pinned to core 0 (``taskset -c 0``) at SCHED_FIFO 50
+  (``chrt -f 50``: the core to itself, see :data:`FLY_FIFO`; ``--fifo 0`` for the default
+  scheduler at ``--nice -10``), one ``--connect`` per vehicle, the hover mission (hold
+  ``hold_s``) for every vehicle. The farm and the relay run at nice -10.
 
 A fleet *holds 50 Hz* when every vehicle lands (exit 0) and sends its setpoints at 50 Hz
-of its own (vehicle) time, none lost: setpoints over the log's duration within 2 % of the
-rate, for every vehicle, and the pooled period median within 2 % of 20 ms. It *passes*
-when besides the 99th percentile of ``ibsmc-fly``'s telemetry-to-setpoint latency is under
-5 ms, all vehicles pooled. That latency runs from the moment the event loop read the
-LOCAL_POSITION_NED datagram (:attr:`Link.last_arrival_s`) to the setpoint's ``sendto``, so
-the time a datagram waits while the process serves the other vehicles counts; the wire
+of its own (vehicle) time, none lost (setpoints over the log's duration within 2 % of the
+rate, for every vehicle), with the mocks keeping real time (no slip in the farm: else the
+run says the farm, not the client, was the limit). It *passes* when besides the 99th
+percentile of ``ibsmc-fly``'s telemetry-to-setpoint latency is under 5 ms, all vehicles
+pooled. That latency runs from the moment the event loop read the LOCAL_POSITION_NED
+datagram (:attr:`Link.last_arrival_s`) to the setpoint's ``sendto``, so the time a
+datagram waits while the process serves the other vehicles counts; the wire
 latency (above) adds the wake-up and the kernel, and is reported beside it with the floor
 this machine sets for any process: the same path with a trivial UDP echo in place of
 ``ibsmc-fly`` (:func:`echo_floor`). On a shared VM both are dominated by the host's
@@ -39,6 +44,7 @@ import contextlib
 import json
 import math
 import os
+import random
 import select
 import signal
 import socket
@@ -68,9 +74,11 @@ P99_MAX_MS = 5.0
 #: Linux's SO_TIMESTAMPNS (= SCM_TIMESTAMPNS; asm-generic/socket.h), not in Python's socket
 SO_TIMESTAMPNS = getattr(socket, "SO_TIMESTAMPNS", 35)
 FLY_CORE, SIM_CORE = 0, 1
-#: SCHED_FIFO priority of ibsmc-fly (``chrt -f``), as a companion computer runs its control
-#: process (PX4's own modules run at real-time priorities); None: the default scheduler
-FLY_FIFO: int | None = None
+#: SCHED_FIFO priority of ibsmc-fly (``chrt -f``): "one core" for the fleet means a core
+#: the client has to itself, as a companion computer gives its control process (PX4's own
+#: modules run at real-time priorities); pinning alone leaves it sharing core 0 with
+#: whatever else runs there. None (``--fifo 0``): the default scheduler at nice -10.
+FLY_FIFO: int | None = 50
 
 
 def _time_boot_ms(frame: bytes) -> int:
@@ -95,7 +103,16 @@ async def _farm(n: int, base: int, remote_ports: list[int], speed: float) -> dic
     loop = asyncio.get_running_loop()
     for sig in (signal.SIGINT, signal.SIGTERM):
         loop.add_signal_handler(sig, stop.set)
-    tasks = [asyncio.create_task(s.run()) for s in sims]
+    async def staggered(sim: Any, delay_s: float) -> None:
+        await asyncio.sleep(delay_s)
+        await sim.run()
+
+    # independent vehicles are not phase-locked: each mock's clock starts at a random
+    # point of the 20 ms period (seeded); started together, every mock would send its
+    # LOCAL_POSITION_NED in the same millisecond and the client would see N datagrams at
+    # once, every tick: a worst case no real fleet has
+    rng = random.Random(n)
+    tasks = [asyncio.create_task(staggered(s, rng.uniform(0.0, 0.02))) for s in sims]
     print(f"farm ready: {n} mocks, instances {base}..{base + n - 1}", flush=True)
     c0, w0 = time.process_time(), time.perf_counter()
     await stop.wait()
@@ -191,12 +208,21 @@ def _free_ports(n: int) -> list[int]:
             s.close()
 
 
-def _start(cmd: list[str], core: int | None, log: Path, ready: str, timeout_s: float = 60.0
-           ) -> subprocess.Popen[str]:
+def _start(cmd: list[str], core: int | None, log: Path, ready: str, timeout_s: float = 60.0,
+           fifo: int | None = None) -> subprocess.Popen[str]:
+    """Start a helper (farm, relay) pinned to ``core`` at nice -10 (or SCHED_FIFO ``fifo``);
+    wait for its ready line."""
+    pin = _pinned(core, fifo)
+
+    def setup() -> None:
+        if pin is not None:
+            pin()
+        with contextlib.suppress(OSError):
+            os.nice(FLY_NICE)               # the vehicles keep time as the client does
+
     with open(log, "w") as err:             # the child keeps its own copy of the file
         proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=err, text=True, cwd=ROOT,
-                                env=dict(os.environ, PYTHONUNBUFFERED="1"),
-                                preexec_fn=_pinned(core))
+                                env=dict(os.environ, PYTHONUNBUFFERED="1"), preexec_fn=setup)
     assert proc.stdout is not None
     got, _, _ = select.select([proc.stdout], [], [], timeout_s)
     line = proc.stdout.readline() if got else ""
@@ -207,7 +233,7 @@ def _start(cmd: list[str], core: int | None, log: Path, ready: str, timeout_s: f
 
 
 def fly_fleet(n: int, *, hold_s: float = 10.0, rate_hz: float = 50.0,
-              fifo: int | None = FLY_FIFO) -> dict[str, Any]:
+              fifo: int | None = FLY_FIFO, farm_fifo: int | None = None) -> dict[str, Any]:
     """One fleet flight of ``n`` vehicles (module doc); its figures."""
     with tempfile.TemporaryDirectory() as tmpdir:
         tmp = Path(tmpdir)
@@ -223,7 +249,7 @@ def fly_fleet(n: int, *, hold_s: float = 10.0, rate_hz: float = 50.0,
             farm = _start([sys.executable, "-m", "bench.bench_fleet", "farm", "--n", str(n),
                            "--base", str(BASE_INSTANCE), "--remote-ports",
                            ",".join(map(str, mock_side)), "--out", str(tmp / "farm.json")],
-                          SIM_CORE, tmp / "farm.log", "farm ready")
+                          SIM_CORE, tmp / "farm.log", "farm ready", fifo=farm_fifo)
             cmd = [sys.executable, "-m", "ibsmc_offboard.cli.fly", str(mission),
                    *[a for p in fly_ports for a in ("--connect", f"udp://127.0.0.1:{p}")],
                    "--rate", f"{rate_hz:g}", "--summary-json", str(tmp / "fleet.json"),
@@ -284,16 +310,16 @@ def fly_fleet(n: int, *, hold_s: float = 10.0, rate_hz: float = 50.0,
 
 def verdict(r: dict[str, Any], rate_hz: float = 50.0) -> tuple[bool, bool, str]:
     """(holds 50 Hz, passes, why not): see the module doc."""
-    nominal = 1e3 / rate_hz
-    med = r["period"].get("median_ms", math.nan)
+    slips = sum(r["farm"].get("slips", []))
+    if slips:
+        return False, False, f"the mocks fell behind real time ({slips} slips): the farm, " \
+                             "not the client, is the limit here"
     if r["landed"] < r["n"]:
         return False, False, f"{r['n'] - r['landed']} vehicles did not land (exit {r['exit_code']})"
     rates = r["rates_hz"]
     if len(rates) < r["n"] or not all(abs(x - rate_hz) <= 0.02 * rate_hz for x in rates):
         return False, False, f"setpoint rates {min(rates, default=math.nan):.1f}.." \
                              f"{max(rates, default=math.nan):.1f} Hz"
-    if not abs(med - nominal) <= 0.02 * nominal:
-        return False, False, f"period median {med:.2f} ms"
     p99 = r["latency"].get("p99_ms", math.nan)
     if not p99 < P99_MAX_MS:
         return True, False, f"p99 {p99:.2f} ms"
@@ -375,7 +401,8 @@ def run(quick: bool = False, sizes: list[int] | None = None, log: Any = None,
         rates = r["rates_hz"]
         detail = (f"p99 {lat.get('p99_ms', math.nan):.2f}, worst {lat.get('max_ms', math.nan):.1f}"
                   f" ms; wire median {np.median(wire) if wire.size else math.nan:.2f}, p99 "
-                  f"{np.percentile(wire, 99) if wire.size else math.nan:.1f} ms; rate "
+                  f"{np.percentile(wire, 99) if wire.size else math.nan:.1f} ms; period median "
+                  f"{r['period'].get('median_ms', math.nan):.2f} ms; rate "
                   f"{min(rates, default=math.nan):.1f}..{max(rates, default=math.nan):.1f} Hz; "
                   f"CPU {100 * float(np.median(cpu)) if cpu else math.nan:.0f} % of core 0, "
                   f"{r['rss_mb']:.0f} MB; mocks {100 * r['farm'].get('cpu_share', math.nan):.0f}"

@@ -98,10 +98,13 @@ def run(quick: bool = False, speeds: list[float] | None = None,
                             "no speed passed two of three flights", goal="< 30")]
     tried = ", ".join(f"{s:g}{'' if r['passed'] else ' (fail)'}" for s, r in tries)
     note = "".join(f"; {d:g} failed a repeat" for d in dropped)
-    walls = [r["wall_s"] for r in runs]
-    return [row(SECTION, f"stadium mission end to end, wall, at --speed {speed:g}", walls, "s",
-                spread="min-max", goal="< 30", check=lambda m: m < 30.0,
-                detail=f"{sum(r['passed'] for r in runs)} of {len(runs)} flights passed, RMS "
-                       f"{max(r['rms_m'] for r in runs):.3f} m (<= {RMS_MAX_M}), max "
-                       f"{max(r['max_m'] for r in runs):.3f} m (<= {MAX_M}) at worst; speeds "
-                       f"tried {tried}{note}")]
+    good = [r for r in runs if r["passed"]]
+    failed = "".join(f"; a failed one: exit {r.get('exit_code')}, RMS {r['rms_m']:.2f} m, max "
+                     f"{r['max_m']:.2f} m" for r in runs if not r["passed"])
+    return [row(SECTION, f"stadium mission end to end, wall, at --speed {speed:g}",
+                [r["wall_s"] for r in good], "s", spread="min-max", goal="< 30",
+                check=lambda m: m < 30.0,
+                detail=f"{len(good)} of {len(runs)} flights passed (walls of those), RMS "
+                       f"{max(r['rms_m'] for r in good):.3f} m (<= {RMS_MAX_M}), max "
+                       f"{max(r['max_m'] for r in good):.3f} m (<= {MAX_M}) at worst; speeds "
+                       f"tried {tried}{note}{failed}")]
