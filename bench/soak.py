@@ -1,7 +1,7 @@
 """Soak: a long flight over a lossy, slow link (reliability C7): ``python -m bench.soak``.
 
-The stadium mission flown ``--laps`` times over (default 40: about an hour of simulated
-flight) by ``ibsmc-fly`` against the mock at ``--speed`` (default 10) with both of the
+The stadium mission flown ``--laps`` times over (default 60: about an hour of simulated
+flight) by ``ibsmc-fly`` against the mock at ``--speed`` (default 5) with both of the
 mock's links impaired as a SiK radio is (default ``latency=20ms,jitter=130ms,loss=5%``:
 one way 20-150 ms, order kept, 5 % of frames lost each way), while a ground station on
 the GCS link sends a COMMAND_LONG every 0.5 s wall and resends it up to 5 times.
@@ -11,7 +11,10 @@ failsafe on either side), the commands acknowledged within their retries (goal 1
 and the resident memory of ibsmc-fly and the mock over the flight (peak, and the growth
 over the second half: goal none beyond noise). The default gains are the radio set
 (``configs/gains_radio.yaml``): the flight gains are unstable over 300 ms of loop delay
-(docs/reliability_results.md). Mock instance 37.
+(docs/reliability_results.md). Mock instance 37. Faster than about 5x on a loaded
+2-core machine, a scheduling hiccup of 0.15 s of wall time is 1.2 s of vehicle time at 8x
+(the mock measures the loop delay: up to 1.5 s seen), beyond what any controller behind
+a 300 ms radio absorbs: the soak then tests the host, not the link.
 """
 
 from __future__ import annotations
@@ -46,8 +49,8 @@ def growth_kb_per_h(samples: list[tuple[float, int | None]], sim_per_wall: float
 
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--laps", type=int, default=40)
-    ap.add_argument("--speed", type=float, default=10.0)
+    ap.add_argument("--laps", type=int, default=60)
+    ap.add_argument("--speed", type=float, default=5.0)
     ap.add_argument("--link", default="latency=20ms,jitter=130ms,loss=5%")
     ap.add_argument("--mission", type=Path, default=ROOT / "missions" / "stadium.yaml")
     ap.add_argument("--gains", type=Path, default=ROOT / "configs" / "gains_radio.yaml")
@@ -74,8 +77,13 @@ def main(argv: list[str] | None = None) -> int:
           f"'{args.link}', gains {args.gains.name}")
     print(f"  simulated flight {flight_s / 3600:.2f} h ({flight_s:.0f} s; vehicle up "
           f"{r['sim_s']:.0f} s) in {r['wall_s'] / 60:.1f} min wall")
+    ms = r["mock_stats"]
     print(f"  end: exit {r['exit_code']} ({r['reason']}); vehicle failsafes "
-          f"{len(r['failsafes'])}; mock slips {r['mock_stats']['slips']}")
+          f"{len(r['failsafes'])}; mock slips {ms['slips']}")
+    print(f"  loop delay (sample to setpoint arrival, vehicle time, measured by the mock): "
+          f"mean {ms.get('loop_delay_mean_s', float('nan')) * 1e3:.0f} ms, max "
+          f"{ms.get('loop_delay_max_s', float('nan')) * 1e3:.0f} ms, "
+          f"{ms.get('loop_delay_over_500ms', 0)} setpoints over 500 ms")
     print(f"  tracking RMS {tk.get('rms_3d_m', float('nan')):.3f} m, max "
           f"{tk.get('max_3d_m', float('nan')):.3f} m ({tk.get('samples', 0)} rows)")
     print(f"  GCS commands: {p['acked']} of {p['sent']} acknowledged within 5 retries; "

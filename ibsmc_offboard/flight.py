@@ -544,7 +544,11 @@ class Flight:
         assert pos is not None
         self._pos_ok = pos
         self._supervise(t_arrival)
-        if self.streaming and not self._behind():
+        # a sample that waited longer than the telemetry timeout (this process stalled) is
+        # not flown on: a setpoint from it would reach the vehicle late, perhaps after PX4
+        # had already failed over, and bring OFFBOARD back (the supervisor decides)
+        fresh = time.monotonic() - t_arrival <= self.config.telemetry_timeout_s
+        if self.streaming and fresh and not self._behind():
             period = 1.0 / self.config.rate_hz
             last = self._last_ctrl_s
             if last is None or tv - last >= 0.75 * period:

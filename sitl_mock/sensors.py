@@ -126,6 +126,8 @@ class Sensors:
         self._last_fix = 0.0             # and of the last 3D fix at all
         self.rejected_fixes = 0
         self.gps_resets = 0
+        self.last_reset_t = math.nan     # vehicle time of the last reset to the GPS
+        self.invalid_since = math.nan    # since when the horizontal estimate is invalid
 
     # -------------------------------------------------------------------------- faults
 
@@ -302,6 +304,7 @@ class Sensors:
                 px, py = meas[0], meas[1]
             self._last_fused = t
             self.gps_resets += 1
+            self.last_reset_t = t
             out.reset_counter += 1
         elif meas is not None and not noisy:
             self.rejected_fixes += 1
@@ -311,6 +314,8 @@ class Sensors:
         out.v = (vx, vy, vz)
         self._last_v_true = v_true
         aided = t - self._last_fix <= NOAID_TIMEOUT_S
+        if out.xy_valid and not aided:
+            self.invalid_since = t
         out.xy_valid = out.v_xy_valid = out.global_valid = aided
         out.z_valid = True
 

@@ -96,6 +96,10 @@ class SimStats:
     commands: int = 0
     slips: int = 0
     wall_s: float = 0.0
+    loop_delay_n: int = 0            # setpoints with a time_boot_ms (see _loop_delay)
+    loop_delay_sum: float = 0.0
+    loop_delay_max: float = 0.0
+    loop_delay_over_500ms: int = 0
     sim_s: float = 0.0
 
     @property
@@ -346,15 +350,24 @@ class Simulator:
                 data = await ep.link.recv()
             except LinkError:
                 return
-            self.on_data(ep, data)
+            # the vehicle time the datagram arrived at: when the loop was busy it waited in
+            # the inbox, and a link drop that began meanwhile must still have caught it
+            t_arr = self.vehicle.t
+            arr = getattr(ep.link, "last_arrival_s", math.nan)
+            if self.cfg.speed > 0 and arr == arr:
+                lag = max(0.0, time.monotonic() - arr)
+                t_arr = max(0.0, t_arr - lag * self.cfg.speed)
+            self.on_data(ep, data, t_arr)
             # recv() does not suspend while datagrams are queued: yield after each one, or
             # a flood on a port (a fuzzer, a broken radio) would stall the simulation
             # itself (PX4's receiver is a thread of its own; its controllers keep running)
             await asyncio.sleep(0)
 
-    def on_data(self, ep: MavEndpoint, data: bytes) -> None:
+    def on_data(self, ep: MavEndpoint, data: bytes, t_arrival: float | None = None) -> None:
         t = self.vehicle.t
-        if t < ep.blocked_until and ep.blocked(t):
+        ta = t if t_arrival is None else t_arrival
+        if (ta < ep.blocked_until and ep.blocked(ta)) or (t < ep.blocked_until
+                                                          and ep.blocked(t)):
             ep.stats.fault_dropped_in += 1     # a link_drop fault: it never arrived
             return
         for msg in ep.decode(data):
@@ -522,9 +535,26 @@ class Simulator:
         return self._for_us(ep, msg, allow_broadcast=True) \
             and self.vehicle.params.get_int("MAV_FWDEXTSP") == 1
 
+    def _loop_delay(self, msg: Any) -> None:
+        """Vehicle time from the telemetry sample a setpoint was computed from (its
+        time_boot_ms, as ibsmc-fly stamps it) to the setpoint's arrival: the whole loop
+        delay (downlink, client, uplink), for the status report."""
+        tb = getattr(msg, "time_boot_ms", 0)
+        if tb <= 0:
+            return
+        d = self.vehicle.t - tb / 1000.0
+        if -0.1 < d < 60.0:
+            st = self.stats
+            st.loop_delay_n += 1
+            st.loop_delay_sum += d
+            st.loop_delay_max = max(st.loop_delay_max, d)
+            if d > 0.5:
+                st.loop_delay_over_500ms += 1
+
     def _on_set_attitude_target(self, ep: MavEndpoint, msg: Any) -> None:
         if not self._setpoints_allowed(ep, msg):
             return
+        self._loop_delay(msg)
         mask = msg.type_mask
         attitude = not mask & 128
         body_rates = not mask & 1 and not mask & 2
@@ -626,6 +656,7 @@ class Simulator:
     def _on_set_position_target_local_ned(self, ep: MavEndpoint, msg: Any) -> None:
         if not self._setpoints_allowed(ep, msg):
             return
+        self._loop_delay(msg)
         mask = msg.type_mask
         if mask & 512 and not (mask & 64 and mask & 128 and mask & 256):
             return self._reject("FORCE_SET with acceleration is not supported")
@@ -847,7 +878,9 @@ class Simulator:
             "estimate": {"p": list(est.p), "v": list(est.v), "reset_counter": est.reset_counter,
                          "xy_valid": est.xy_valid},
             "gps": {"fix_type": fix.fix_type if fix is not None else None,
-                    "rejected_fixes": v.sensors.rejected_fixes, "resets": v.sensors.gps_resets},
+                    "rejected_fixes": v.sensors.rejected_fixes, "resets": v.sensors.gps_resets,
+                    "last_reset_t": finite(v.sensors.last_reset_t),
+                    "invalid_since": finite(v.sensors.invalid_since)},
             "offboard_setpoint_t": finite(c.offboard.t),
             "com_of_loss_t": v.params.get("COM_OF_LOSS_T"),
             "battery_pct": 100.0 * v.battery.remaining, "motor_eff": list(v.world.motor_eff),
@@ -858,7 +891,11 @@ class Simulator:
             "acted": {str(k): dict(x) for k, x in self.acted.items()},
             "stats": {"rejected_setpoints": self.stats.rejected_setpoints,
                       "handler_errors": self.stats.handler_errors,
-                      "commands": self.stats.commands, "slips": self.stats.slips},
+                      "commands": self.stats.commands, "slips": self.stats.slips,
+                      "loop_delay_mean_s": self.stats.loop_delay_sum
+                      / max(1, self.stats.loop_delay_n),
+                      "loop_delay_max_s": self.stats.loop_delay_max,
+                      "loop_delay_over_500ms": self.stats.loop_delay_over_500ms},
             "links": links,
             "signing": {"enabled": self.signing.enabled, "fingerprint": self.signing.fingerprint,
                         "require": self.signing.require, "setups_applied":

@@ -107,7 +107,8 @@ def test_gps_glitch_loss_estimator_reset_battery_mode_and_motor_faults(
         # a held glitch: rejected, then after 5 s EKF2-style reset to the GPS (a 10 m step)
         t0 = ctl.fault("gps_glitch,n=10,for=12s")["t"]
         st = ctl.wait(lambda s: s["gps"]["resets"] >= 1, what="reset to the glitched GPS")
-        assert 4.85 <= st["t"] - t0 <= 5.3       # 5 s after the last fused fix (10 Hz)
+        # 5 s after the last fused fix (10 Hz), by the mock's own clock
+        assert 4.85 <= st["gps"]["last_reset_t"] - t0 <= 5.15
         assert st["estimate"]["p"][0] == pytest.approx(12.0, abs=0.05)
         assert st["estimate"]["reset_counter"] == 3 and st["estimate"]["xy_valid"]
         # the glitch ends: rejected again, then reset back
@@ -118,9 +119,9 @@ def test_gps_glitch_loss_estimator_reset_battery_mode_and_motor_faults(
         # comes back (with a reset) when the fix does
         t1 = ctl.fault("gps_loss=6s")["t"]
         st = ctl.wait(lambda s: not s["estimate"]["xy_valid"], what="estimate invalid")
-        assert st["gps"]["fix_type"] == 0 and 4.85 <= st["t"] - t1 <= 5.3
+        assert st["gps"]["fix_type"] == 0 and 4.85 <= st["gps"]["invalid_since"] - t1 <= 5.15
         st = ctl.wait(lambda s: s["estimate"]["xy_valid"], what="estimate valid again")
-        assert st["t"] - t1 >= 6.0 and st["estimate"]["reset_counter"] == 5
+        assert st["gps"]["last_reset_t"] - t1 >= 6.0 and st["estimate"]["reset_counter"] == 5
         # battery, the pilot's mode switch (force: the RC switch), a weak motor
         ctl.fault("battery=12%")
         ctl.fault("mode=posctl")

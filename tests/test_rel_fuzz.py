@@ -33,7 +33,8 @@ def _acted(status: dict[str, Any], sysid: int) -> dict[str, int]:
 def test_fuzzing_the_mock_ports_during_a_flight_acts_on_nothing(tmp_path: Path) -> None:
     corpora = [corpus(name, N_PER_CORPUS, vehicle_sysid=34, seed=11, fuzz_sysid=60 + i)
                for i, name in enumerate(CORPORA)]
-    with rel_mock(tmp_path, 33, 10.0, "--seed", "5", gcs=True) as mock:
+    # 6x: a loaded machine's scheduling hiccups are seconds of vehicle time at 10x
+    with rel_mock(tmp_path, 33, 6.0, "--seed", "5", gcs=True) as mock:
         assert mock.sysid == 34
         fly = fly_hover(tmp_path, mock.client_port, hold_s=12.0)
         mock.ctl.wait(lambda s: s["mode"] == "OFFBOARD" and s["armed"] and not s["landed"],
@@ -44,7 +45,7 @@ def test_fuzzing_the_mock_ports_during_a_flight_acts_on_nothing(tmp_path: Path) 
 
         def run() -> None:
             for name, frames in zip(CORPORA, corpora, strict=True):
-                sent[name] = send_datagrams(frames, targets, rate_hz=3000.0)
+                sent[name] = send_datagrams(frames, targets, rate_hz=2000.0)
 
         th = threading.Thread(target=run, daemon=True)
         th.start()

@@ -6,7 +6,7 @@ vehicle's arming), and judges the outcome by the mock's ground truth (``--truth`
 own counters and events (control channel), and the flight's log and summary. GPS noise
 is off where a displacement is measured, so the truth is the estimate's frame and any
 motion is the controller's. Mock instances 34 and 30-32 (after the signing tests), at
-10x real time.
+6x real time.
 """
 
 from __future__ import annotations
@@ -35,7 +35,7 @@ from ibsmc_offboard.mavlink.signing import write_signing_key
 
 pytestmark = pytest.mark.e2e
 
-SPEED = 10.0
+SPEED = 6.0        # faster, a loaded machine's hiccups become seconds of vehicle time
 
 
 def _window(truth: dict[str, list[float]], t0: float, t1: float) -> list[int]:
@@ -162,8 +162,8 @@ def test_low_battery_lands_and_a_pilot_mode_switch_is_a_takeover(tmp_path: Path)
     assert rc == 5 and "left OFFBOARD for POSCTL" in err and "not re-engaging" in err
     t_sw = _fault_starts(st, "mode")[0]
     # ibsmc-fly learns of the switch from the next HEARTBEAT (1 Hz): it stops within
-    # about a second, 1.6 s at most here (MAVSDK allows 3 s); PX4 uses none of them
-    assert st["mode"] == "POSCTL" and st["offboard_setpoint_t"] <= t_sw + 1.6
+    # about a second (reliability F1 and MAVSDK: within 3 s); PX4 uses none of them
+    assert st["mode"] == "POSCTL" and st["offboard_setpoint_t"] <= t_sw + 3.0
     assert "OFFBOARD" not in [e["mode"] for e in st["nav_events"] if e["t"] > t_sw]
 
 

@@ -1,7 +1,8 @@
 """The soak, short (reliability C7; the long one is ``python -m bench.soak``): the paper's
-square flown twice over by ``ibsmc-fly`` with the radio gains, both of the mock's links
-at 5 % loss and 20-150 ms one way, a ground station sending a command every 0.5 s on the
-GCS link meanwhile. Pass: landed and disarmed, no failsafe on either side, no false
+square flown twice over by ``ibsmc-fly`` with the radio gains at 6x (faster, a loaded
+machine's scheduling hiccups become seconds of vehicle-time delay), both of the mock's
+links at 5 % loss and 20-150 ms one way, a ground station sending a command every 0.5 s
+on the GCS link meanwhile. Pass: landed and disarmed, no failsafe on either side, no false
 estimator reset or telemetry gap, every command acknowledged within 5 retries, and no
 memory growth beyond noise. Mock instance 37."""
 
@@ -18,7 +19,7 @@ ROOT = Path(__file__).resolve().parent.parent
 
 
 def test_short_soak_over_a_lossy_slow_link(tmp_path: Path) -> None:
-    r = soak(tmp_path, mission=ROOT / "missions" / "paper_square.yaml", laps=2, speed=10.0,
+    r = soak(tmp_path, mission=ROOT / "missions" / "paper_square.yaml", laps=2, speed=6.0,
              instance=37, gains=ROOT / "configs" / "gains_radio.yaml")
     assert r["exit_code"] == 0, r["err"][-2000:]
     assert r["failsafes"] == []
@@ -28,6 +29,8 @@ def test_short_soak_over_a_lossy_slow_link(tmp_path: Path) -> None:
     p = r["pings"]
     assert p["sent"] >= 5 and p["acked"] == p["sent"], p
     assert r["summary"]["tracking"]["max_3d_m"] < 2.0
+    # the loop delay the mock measured: the link's 2 x 20-150 ms and little more
+    assert 0.1 < r["mock_stats"]["loop_delay_mean_s"] < 0.5
     rss = [v for _, v, _ in r["rss"] if v]
     assert len(rss) >= 4
     # after start-up the client's memory stays flat (bounded buffers, no rows kept)
