@@ -10,6 +10,10 @@ no heartbeat for 2.5 s      as above                                   stale    
 vehicle leaves OFFBOARD     stop streaming at once, send nothing,      takeover   5
 (pilot, GCS, PX4 failsafe)  never re-request OFFBOARD
 disarmed in flight          stop at once                               disarmed   5
+vehicle rebooted (its       stop at once, send nothing more, never     reboot     5
+time_boot went back > 1 s,  re-request OFFBOARD or arming; overrides
+confirmed by a 2nd sample;  any decision being carried out
+also before arming)
 outside the geofence        stop streaming, command Land               geofence   5
 radius or above the
 height limit
@@ -24,7 +28,10 @@ second Ctrl-C               stop streaming, command Hold, exit         interrupt
 
 The supervisor is consulted on every fresh state sample and every heartbeat (and by a
 watchdog timer when samples stop); it returns at most one :class:`Decision`, which is
-final: once a decision is taken the flight never resumes its mission.
+final: once a decision is taken the flight never resumes its mission. The one exception
+is a reboot (:meth:`Supervisor.rebooted`, reliability E3): it replaces whatever decision
+was being carried out, since that was addressed to a vehicle that no longer exists; it
+only ever stops.
 """
 
 from __future__ import annotations
@@ -97,6 +104,18 @@ class Supervisor:
             self.decision = d
         return d
 
+    def rebooted(self, from_s: float, to_s: float, *, engaged: bool) -> Decision:
+        """The vehicle rebooted (:class:`~ibsmc_offboard.vehicle.RebootEvent`): stop for
+        good. ``engaged``: the flight had asked for OFFBOARD (else it was still in the
+        pre-flight handshake, whose streams, parameters and origin are all stale now)."""
+        went = f"vehicle rebooted (time_boot went from {from_s:.3f} s to {to_s:.3f} s)"
+        reason = (f"{went}: not re-engaging" if engaged else
+                  f"{went} during the pre-flight handshake: stopped (run ibsmc-fly again "
+                  "once the vehicle is ready)")
+        d = Decision(Action.STOP, reason, "reboot", EXIT_ABORTED)
+        self.decision = d                 # overrides any decision (module docstring)
+        return d
+
     def check(self, state: VehicleState, now_s: float) -> Decision | None:
         """The decision the state calls for at monotonic time ``now_s``, or None."""
         if self.decision is not None and self.decision.action != Action.CONTROLLED_LAND:
@@ -108,13 +127,15 @@ class Supervisor:
                 cfg.stale_action,
                 f"telemetry stale: no position estimate for {pos_age:.2f} s "
                 f"(limit {cfg.telemetry_timeout_s:.2f} s)", "stale", EXIT_LINK))
-        # the position stopped while the attitude keeps coming (PX4 stops
-        # LOCAL_POSITION_NED when the estimate is invalid, e.g. GPS lost): judged in
+        # the position stopped while the attitude kept coming, without a gap (PX4 stops
+        # LOCAL_POSITION_NED when the estimate is invalid, e.g. GPS lost; after a gap in
+        # the link the attitude may simply arrive first, and the gap rule decides): in
         # vehicle time, so at any simulation speed this fires before PX4's own
         # COM_OF_LOSS_T failsafe would
         pos, att = state.position, state.attitude
         if pos is not None and att is not None \
-                and att.time_s - pos.time_s > cfg.telemetry_timeout_s:
+                and att.time_s - pos.time_s > cfg.telemetry_timeout_s \
+                and state.attitude_since_s <= pos.time_s:
             return self._decide(Decision(
                 cfg.stale_action,
                 f"position estimate lost: none for {att.time_s - pos.time_s:.2f} s of vehicle "
@@ -179,6 +200,8 @@ class Supervisor:
     def interrupt(self) -> Decision:
         """Ctrl-C: the first asks for a controlled landing, the second for Hold and exit."""
         self.interrupts += 1
+        if self.decision is not None and self.decision.cause == "reboot":
+            return self.decision          # nothing to land or hold: the vehicle rebooted
         if self.interrupts == 1 and self.in_flight:
             d = Decision(Action.CONTROLLED_LAND,
                          "interrupted (Ctrl-C): controlled landing; Ctrl-C again to hold",

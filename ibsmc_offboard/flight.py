@@ -33,7 +33,14 @@ from typing import Any, Literal
 import numpy as np
 
 from . import __version__, publish
-from .errors import CommandRejected, FlightAborted, IbsmcError, LinkError, LinkTimeout
+from .errors import (
+    CommandRejected,
+    FlightAborted,
+    IbsmcError,
+    LinkError,
+    LinkTimeout,
+    UsageError,
+)
 from .estimate import EstimateGuard, GuardResult
 from .failsafe import (
     EXIT_ABORTED,
@@ -71,7 +78,7 @@ from .mavlink.px4 import (
     mode_name,
 )
 from .mavlink.signing import SigningConfig, load_signing_key
-from .mavlink.transport import Link, open_link
+from .mavlink.transport import Link, open_link, parse_url
 from .params import CONFIG_DIR, Airframe, Gains, load_airframe, load_gains
 from .vehicle import (
     MAV_LANDED_STATE_IN_AIR,
@@ -112,6 +119,22 @@ GAP_MARGIN_S = 0.2
 #: While telemetry waits in the inbox, the control skips up to this many samples in a row
 #: to control on the newest (see Flight._behind).
 MAX_BEHIND = 25
+#: Before a failsafe command, read what waits in the inbox for at most this long (wall):
+#: the newest heartbeat says whether PX4 has already left OFFBOARD by itself.
+CATCH_UP_S = 0.5
+#: A heartbeat is the vehicle's current mode while the telemetry is at most this much
+#: vehicle time newer than it (PX4 sends it at 1 Hz); older, the next one (waited for at
+#: most HEARTBEAT_WAIT_S, wall) decides whether to command a failsafe mode.
+HEARTBEAT_CURRENT_S = 1.3
+HEARTBEAT_WAIT_S = 1.5
+#: This many frames failing their signature with none passing: the vehicle signs with
+#: another key (a few: a corrupted frame or two on a radio must not decide it).
+WRONG_KEY_FRAMES = 20
+#: After a takeover or disarm decision, wait at most this long (wall) for the next
+#: timestamped sample before ending: a rebooted vehicle's first HEARTBEAT (Hold,
+#: disarmed) may come before its first sample on the new clock, and the flight should end
+#: saying what happened (reliability E3). Normally the next sample comes within 20 ms.
+REBOOT_SETTLE_S = 0.3
 
 PARAMS = ("MPC_THR_HOVER", "MPC_THR_MIN", "MPC_THR_MAX", "MPC_TILTMAX_AIR", "COM_OF_LOSS_T")
 PARAM_DEFAULTS = {"MPC_THR_MIN": 0.12, "MPC_THR_MAX": 1.0, "MPC_TILTMAX_AIR": 45.0,
@@ -158,6 +181,11 @@ class FlightConfig:
     signing_key: Path | None = None    # MAVLink 2 signing key file (never printed)
     signing_require: bool = True
     signing_timestamp: Path | None = None   # default: the key file + ".ibsmc-fly.ts"
+    #: the radio's baud rate when the link runs over one (serial URLs carry their own);
+    #: the uplink must fit half of it (:meth:`check_link_budget`). None: not a radio
+    link_baud: int | None = None
+    #: fly only this system id (None: the first PX4 autopilot heard on the link)
+    system_id: int | None = None
 
     def __post_init__(self) -> None:
         if not (math.isfinite(self.rate_hz) and 5.0 <= self.rate_hz <= 500.0):
@@ -174,6 +202,36 @@ class FlightConfig:
             raise ValueError(f"unknown failsafe {self.failsafe!r} (hold or land)")
         if not 1 <= self.laps <= 10_000:
             raise ValueError(f"laps {self.laps} outside 1..10000")
+        if self.system_id is not None and not 1 <= self.system_id <= 255:
+            raise ValueError(f"system id {self.system_id} outside 1..255")
+        if self.link_baud is not None and not 1200 <= self.link_baud <= 10_000_000:
+            raise ValueError(f"link baud {self.link_baud} outside 1200..10000000")
+
+    def radio_baud(self) -> int:
+        """The baud rate the uplink is budgeted against (0: none known)."""
+        if self.link_baud is not None:
+            return self.link_baud
+        endpoint = parse_url(self.connect)
+        return endpoint.baud if endpoint.scheme == "serial" else 0
+
+    def check_link_budget(self) -> float | None:
+        """The share of the radio's serial capacity the uplink needs (None: no radio);
+        UsageError if more than UPLINK_SHARE, naming the largest rate that fits."""
+        baud = self.radio_baud()
+        if baud <= 0:
+            return None
+        signed = self.signing_key is not None
+        capacity = baud / 10.0                          # bytes/s, 8N1
+        need = uplink_bytes_per_s(self.rate_hz, self.controller, signed)
+        if need > UPLINK_SHARE * capacity:
+            fits = max_rate_for(UPLINK_SHARE * capacity, self.controller, signed)
+            hint = (f"use --rate {math.floor(fits)} or less" if fits >= 5.0 else
+                    "this link is too slow for a setpoint stream of 5 Hz")
+            raise UsageError(
+                f"--rate {self.rate_hz:g} Hz needs {need:.0f} B/s of uplink"
+                f"{' (signed)' if signed else ''}, {100 * need / capacity:.0f} % of a "
+                f"{baud}-baud link; at most {100 * UPLINK_SHARE:.0f} % may be used: {hint}")
+        return need / capacity
 
     def signing_config(self) -> SigningConfig | None:
         """The codec's signing (ConfigError naming the key file if it is unusable)."""
@@ -183,6 +241,47 @@ class FlightConfig:
             self.signing_key.name + ".ibsmc-fly.ts")
         return SigningConfig(load_signing_key(self.signing_key), link_id=0,
                              require=self.signing_require, timestamp_store=ts)
+
+
+#: A serial radio carries baud / 10 bytes a second (8N1). ibsmc-fly's uplink may take at
+#: most half of it (reliability C8): the rest is for resends, commands and the ground
+#: station sharing a half-duplex radio.
+UPLINK_SHARE = 0.5
+SIGNATURE_LEN = 13              # bytes a MAVLink 2 signature adds to a frame
+GCS_HEARTBEAT_HZ = 1.0
+
+
+def _uplink_frames(controller: ControllerName) -> tuple[int, float, float]:
+    """(bytes per control tick; bytes and frames per second besides), unsigned, at their
+    longest (every field non-zero, so nothing is trimmed from a payload)."""
+    codec = MavCodec(255, 190)
+    mav = codec.mav
+    if controller == "ibsmc":
+        sp = mav.set_attitude_target_encode(1, 1, 1, 7, [0.9, 0.1, 0.1, 0.1], 0.1, 0.1, 0.1,
+                                            0.5)
+    else:
+        sp = mav.set_position_target_local_ned_encode(1, 1, 1, 1, 7, *([1.0] * 11))
+    hb = mav.heartbeat_encode(MAV_TYPE_GCS, MAV_AUTOPILOT_INVALID, 1, 1, 4)
+    status = publish.status_messages(mav, 1, "trajectory", (0.1, 0.1, 0.1), (1.0, 1.0, 1.0))
+    per_s = GCS_HEARTBEAT_HZ * len(codec.encode(hb)) + publish.PUBLISH_RATE_HZ * sum(
+        len(codec.encode(m)) for m in status)
+    frames_per_s = GCS_HEARTBEAT_HZ + publish.PUBLISH_RATE_HZ * len(status)
+    return len(codec.encode(sp)), per_s, frames_per_s
+
+
+def uplink_bytes_per_s(rate_hz: float, controller: ControllerName, signed: bool) -> float:
+    """What ibsmc-fly sends a second in flight: the setpoints at ``rate_hz``, its
+    heartbeat and the status it publishes for the ground station (commands are rare)."""
+    tick, rest, frames = _uplink_frames(controller)
+    sig = SIGNATURE_LEN if signed else 0
+    return rate_hz * (tick + sig) + rest + frames * sig
+
+
+def max_rate_for(budget_bytes_s: float, controller: ControllerName, signed: bool) -> float:
+    """The highest control rate whose uplink fits ``budget_bytes_s``."""
+    base = uplink_bytes_per_s(0.0, controller, signed)
+    per_tick = uplink_bytes_per_s(1.0, controller, signed) - base
+    return max(0.0, (budget_bytes_s - base) / per_tick)
 
 
 @dataclass
@@ -246,7 +345,7 @@ class Flight:
         self.gains = gains
         self.report = report or (lambda text: log.info("%s", text))
         self.codec = MavCodec(GCS_SYSTEM_ID, GCS_COMPONENT_ID, signing=config.signing_config())
-        self.state = VehicleState()
+        self.state = VehicleState(system_id=config.system_id)
         # the estimate in the flight's own frame: estimator resets are re-based, not chased
         self.guard = EstimateGuard()
         self.resets: list[dict[str, float]] = []
@@ -258,6 +357,9 @@ class Flight:
         self.tracker = CommandTracker(config.command_timeout_s, config.command_retries,
                                       own_system=GCS_SYSTEM_ID)
         self._cmd_futures: dict[tuple[int, int, int], asyncio.Future[CommandOutcome]] = {}
+        #: failsafe mode commands whose retries wait for news of the vehicle's mode:
+        #: key -> (the mode commanded, when it was last sent; monotonic)
+        self._gated: dict[tuple[int, int, int], tuple[int, float]] = {}
         self._waiters: list[asyncio.Future[None]] = []
         self.supervisor = Supervisor(FailsafeConfig(
             telemetry_timeout_s=config.telemetry_timeout_s,
@@ -265,6 +367,11 @@ class Flight:
             battery_min_pct=config.battery_min_pct, tracking_error_max_m=config.max_error_m))
         self._decision_fut: asyncio.Future[Decision] | None = None
         self._watch = False            # supervisor active (streaming has started)
+        # a vehicle reboot (reliability E3): the decision, set once, and its event
+        self._reboot: Decision | None = None
+        self._reboot_seen = asyncio.Event()
+        self._reboots_noted = 0
+        self._failsafe_rows = 0
         # streaming
         self.streaming = False
         self._mode = "off"             # off, idle, trajectory, descent, ground
@@ -349,8 +456,12 @@ class Flight:
             # cannot swallow the next datagram's first frame
             for msg in self.codec.decode(data, datagram=self.link.datagram):
                 kind = state.update(msg, t)
+                if state.stats.reboots != self._reboots_noted:
+                    self._on_reboot()
                 if kind is None:
                     continue
+                if self._reboot is not None and kind not in ("COMMAND_ACK", "STATUSTEXT"):
+                    continue    # the new boot's telemetry: nothing of it is flown on
                 if kind == "LOCAL_POSITION_NED":
                     self._on_position(t)
                 elif kind == "COMMAND_ACK":
@@ -421,7 +532,8 @@ class Flight:
             now = time.monotonic()
             poll = self.tracker.poll(now)
             for req in poll.resend:
-                self._send_command(req)
+                if self._retry_allowed(req):
+                    self._send_command(req)
             for outcome in poll.finished:
                 key = (outcome.command, outcome.target_system, outcome.target_component)
                 fut = self._cmd_futures.pop(key, None)
@@ -438,6 +550,22 @@ class Flight:
             finally:
                 timer.cancel()
                 self._pump_wake = None
+
+    def _retry_allowed(self, req: CommandRequest) -> bool:
+        """A failsafe mode command (:meth:`_failsafe_mode`) is resent only once a heartbeat
+        newer than its last transmission shows the vehicle still in the mode this flight
+        engaged: a retry from a stale picture of the vehicle could reach it after PX4 (or
+        the pilot) had chosen a mode of its own, and override it."""
+        key = (req.command, req.target_system, req.target_component)
+        gate = self._gated.get(key)
+        if gate is None:
+            return True
+        mode, sent = gate
+        hb = self.state.heartbeat
+        if hb is None or hb.arrival_s <= sent or self._px4_own_mode(mode) is not None:
+            return False
+        self._gated[key] = (mode, time.monotonic())
+        return True
 
     def _send_command(self, req: CommandRequest) -> None:
         p = req.params
@@ -522,6 +650,30 @@ class Flight:
 
     def _on_sigint(self) -> None:
         self._trigger(self.supervisor.interrupt())
+
+    def _on_reboot(self) -> None:
+        """The vehicle rebooted (``state.last_reboot``): stop for good at once, before or
+        during the flight, whatever was being done. Streaming stops, every command in
+        flight (a Hold being retried, a pre-flight SET_MESSAGE_INTERVAL) is withdrawn,
+        and nothing is sent to the vehicle again: no OFFBOARD, no arming (E3)."""
+        self._reboots_noted = self.state.stats.reboots
+        ev = self.state.last_reboot
+        if self._reboot is not None or ev is None:
+            return              # the first reboot ends the flight; a later one adds nothing
+        engaged = self.supervisor.expected_mode is not None or self.supervisor.in_flight
+        self._reboot = self.supervisor.rebooted(ev.from_s, ev.to_s, engaged=engaged)
+        self.streaming = False
+        self._withdraw_commands()
+        self._reboot_seen.set()
+        self._trigger(self._reboot)
+
+    def _withdraw_commands(self) -> None:
+        """Forget every command awaiting its ACK: no retry of it will ever be sent."""
+        for key, fut in list(self._cmd_futures.items()):
+            self.tracker.cancel(*key)
+            if not fut.done():
+                fut.cancel()
+        self._cmd_futures.clear()
 
     def interrupt(self) -> None:
         """A Ctrl-C delivered by a caller that owns SIGINT (the fleet; ``handle_sigint``
@@ -821,9 +973,18 @@ class Flight:
         # send our heartbeat first: PX4 (and a udpout/tcp peer) learns where we are
         self._send(self.codec.mav.heartbeat_encode(MAV_TYPE_GCS, MAV_AUTOPILOT_INVALID, 0, 0,
                                                    MAV_STATE_ACTIVE))
+        st = self.codec.stats
+        # frames keep failing their signature and none passes: the other key (said at
+        # once, not after the whole timeout)
+        def wrong_key() -> bool:
+            return (self.codec.signing is not None and st.signed_ok == 0
+                    and st.signature_failures >= WRONG_KEY_FRAMES)
+
         try:
-            await self._until(lambda: self.state.heartbeat is not None, cfg.timeout_s,
-                              "a PX4 heartbeat")
+            await self._until(lambda: self.state.heartbeat is not None or wrong_key(),
+                              cfg.timeout_s, "a PX4 heartbeat")
+            if self.state.heartbeat is None:
+                self._signing_mismatch()
         except LinkTimeout:
             raise LinkTimeout(f"no PX4 heartbeat on {cfg.connect} within "
                               f"{cfg.timeout_s:.0f} s") from None
@@ -862,8 +1023,25 @@ class Flight:
                 await self.command(MavCmd.SET_MESSAGE_INTERVAL, (float(msg_id), interval_us),
                                    what)
             except (CommandRejected, LinkTimeout) as exc:
+                if isinstance(exc, LinkTimeout):
+                    self._signing_mismatch()
                 if hz > 0:      # a stream we need; one we switch off may not exist at all
                     self.report(f"warning: {what} not set: {exc}")
+
+    def _signing_mismatch(self) -> None:
+        """A command went unanswered: when the two sides disagree on signing, say so at
+        once (LinkError) instead of waiting out every command of the preflight."""
+        st = self.codec.stats
+        if self.codec.signing is None and st.signed_unverified > 0:
+            raise LinkError("the vehicle signs its MAVLink messages and does not answer "
+                            "unsigned commands: give --signing-key with its key")
+        if self.codec.signing is not None and st.rejected_unsigned > 0 and st.signed_ok == 0:
+            raise LinkError("the vehicle's messages are unsigned and it does not answer: "
+                            "provision the key (ibsmc-gcs --setup-signing) or fly without "
+                            "--signing-key")
+        if self.codec.signing is not None and st.signature_failures > 0 and st.signed_ok == 0:
+            raise LinkError("the vehicle signs with another key (every signature failed): "
+                            "check --signing-key")
 
     async def _read_params(self) -> None:
         cfg = self.config
@@ -1095,10 +1273,13 @@ class Flight:
         await self._until(lambda: self._mode == "ground", 120.0, "touchdown")
         return await self._disarm_and_finish(d.exit_code, d.reason + ": landed")
 
-    def _mark_failsafe(self) -> None:
+    def _mark_failsafe(self, samples: tuple[Any, Any] | None = None) -> None:
         """One ``failsafe`` row in the log (the latest estimate against the last reference,
-        no setpoint: none is sent any more) and the phase published to the GCS."""
-        pos, att = self.state.position, self.state.attitude
+        no setpoint: none is sent any more) and the phase published to the GCS.
+        ``samples``: the (position, attitude) to use instead of the state's (a reboot's
+        last samples of the old boot)."""
+        pos, att = samples if samples is not None else (self.state.position,
+                                                        self.state.attitude)
         if pos is None or att is None or not math.isfinite(self._stream_start_s):
             return
         ref, _, _, _ = self._reference(pos.time_s) if self._mode != "off" else (
@@ -1110,6 +1291,7 @@ class Flight:
         row.update({"saturated": False, "hover_thrust_norm": self.hover_thrust_norm})
         self._last_status_s = -math.inf
         self._after_send(pos.time_s, pos, att, ref, "failsafe", row)
+        self._failsafe_rows += 1
         if self.log is not None:
             self.log.flush()
 
@@ -1121,10 +1303,13 @@ class Flight:
             return self._result(d.exit_code, d.reason)
         mode = PX4Mode.AUTO_LOITER if d.action == Action.HOLD else PX4Mode.AUTO_LAND
         what = "Hold" if d.action == Action.HOLD else "Land"
+        left = await self._already_left_offboard()
         try:
-            await self.set_mode(mode, what)
-            self.report(f"{what} accepted by the vehicle")
-            note = f"{what} commanded and accepted"
+            if left is None:
+                left = await self._failsafe_mode(mode, what)
+            if left is None:
+                self.report(f"{what} accepted by the vehicle")
+                note = f"{what} commanded and accepted"
         except CommandRejected as exc:
             if mode != PX4Mode.AUTO_LOITER:
                 note = f"{what} command failed ({exc}); PX4's own failsafe takes over"
@@ -1133,16 +1318,24 @@ class Flight:
                 # Hold needs a position estimate; without one PX4 refuses it: Land
                 # needs only altitude (PX4's own fallback order, reliability D4)
                 self.report(f"{what} refused ({exc}): commanding Land")
+                what = "Land"
                 try:
-                    await self.set_mode(PX4Mode.AUTO_LAND, "Land")
-                    self.report("Land accepted by the vehicle")
-                    note = "Hold refused; Land commanded and accepted"
+                    left = await self._failsafe_mode(PX4Mode.AUTO_LAND, "Land")
+                    if left is None:
+                        self.report("Land accepted by the vehicle")
+                        note = "Hold refused; Land commanded and accepted"
                 except (CommandRejected, LinkTimeout) as exc2:
                     note = f"Hold refused, Land failed ({exc2}); PX4's own failsafe takes over"
                     self.report(note)
         except LinkTimeout as exc:
             note = f"{what} command failed ({exc}); PX4's own failsafe takes over"
             self.report(note)
+        if left is not None:
+            # PX4's own failsafe or the pilot has the vehicle: a Hold or Land from here
+            # would override the one or take the vehicle from the other
+            note = f"PX4 had already left OFFBOARD for {left}: {what} not commanded"
+            self.report(note)
+            return self._result(d.exit_code, f"{d.reason} ({note})")
         landed = disarmed = False
         if d.action == Action.LAND and d.cause != "stale":
             with contextlib.suppress(LinkTimeout):
@@ -1153,6 +1346,73 @@ class Flight:
             landed = disarmed
         return self._result(d.exit_code, f"{d.reason} ({note})", landed=landed,
                             disarmed=disarmed)
+
+    async def _already_left_offboard(self) -> str | None:
+        """The mode PX4 has switched to by itself, or None while it is still in the mode
+        this flight engaged (or none was confirmed yet). What waits in the link's inbox is
+        read first: a process that stalled wakes to seconds of queued telemetry, and the
+        newest heartbeat in it is what the vehicle is doing now."""
+        if self.supervisor.expected_mode is None:
+            return None
+        with contextlib.suppress(LinkTimeout):
+            await self._until(lambda: getattr(self.link, "backlog", 0) == 0,
+                              CATCH_UP_S, "the link's inbox to be read")
+        hb = self.state.heartbeat
+        if hb is not None and self.state.newest_time_s() - hb.vehicle_time_s \
+                > HEARTBEAT_CURRENT_S:
+            # telemetry came back after a silence, the mode is from before it (PX4 may
+            # have failed over meanwhile): the next heartbeat tells
+            heard = hb.arrival_s
+            with contextlib.suppress(LinkTimeout):
+                await self._until(lambda: self.state.heartbeat is not None
+                                  and self.state.heartbeat.arrival_s > heard,
+                                  HEARTBEAT_WAIT_S, "a heartbeat")
+        return self._px4_own_mode()
+
+    def _px4_own_mode(self, commanded: int | None = None) -> str | None:
+        """The name of the vehicle's mode if it is neither the one this flight engaged nor
+        ``commanded`` (PX4's failsafe or the pilot chose it), else None."""
+        hb = self.state.heartbeat
+        if hb is None or self.supervisor.expected_mode is None:
+            return None
+        mode = hb.custom_mode & 0xFFFF0000
+        if mode == self.supervisor.expected_mode or (
+                commanded is not None and mode == commanded & 0xFFFF0000):
+            return None
+        return mode_name(hb.custom_mode)
+
+    async def _failsafe_mode(self, mode: PX4Mode, what: str) -> str | None:
+        """Command ``mode`` (with the retries of any command): None once accepted. If the
+        vehicle meanwhile switches to a mode of its own (a link drop: PX4 fails over while
+        the command waits for the link), the command is withdrawn, never to arrive late
+        and override that mode, and the mode's name is returned. Raises as
+        :meth:`command` does."""
+        sysid, compid = self.state.system_id, self.state.component_id
+        assert sysid is not None and compid is not None
+        key = (int(MavCmd.DO_SET_MODE), sysid, compid)
+        self._gated[key] = (int(mode), time.monotonic())
+        cmd = asyncio.ensure_future(self.set_mode(mode, what))
+        took = asyncio.ensure_future(self._until(
+            lambda: cmd.done() or self._px4_own_mode(int(mode)) is not None, 3600.0,
+            f"{what} or PX4's own mode"))
+        try:
+            await asyncio.wait({cmd, took}, return_when=asyncio.FIRST_COMPLETED)
+        finally:
+            took.cancel()
+            with contextlib.suppress(asyncio.CancelledError, LinkTimeout):
+                await took
+            if cmd.done():
+                self._gated.pop(key, None)
+        if cmd.done():
+            cmd.result()
+            return None
+        self._gated.pop(key, None)
+        self.tracker.cancel(*key)
+        self._cmd_futures.pop(key, None)
+        cmd.cancel()
+        with contextlib.suppress(asyncio.CancelledError):
+            await cmd
+        return self._px4_own_mode(int(mode))
 
     async def _emergency_land(self, exc: BaseException | None) -> None:
         """The sequence failed in the air: stop streaming and hand the vehicle to Land."""
@@ -1180,6 +1440,8 @@ class Flight:
         out["telemetry_foreign"] = self.state.stats.foreign
         out["telemetry_non_finite"] = self.state.stats.non_finite
         out["telemetry_out_of_order"] = self.state.stats.out_of_order
+        out["telemetry_reboots"] = self.state.stats.reboots
+        out["telemetry_stale_dropped"] = self.state.stats.stale_dropped
         out["telemetry_implausible"] = self.state.stats.implausible + self.guard.implausible
         out["estimate_resets"] = self.guard.resets
         out["estimate_outliers"] = self.guard.outliers
@@ -1194,6 +1456,51 @@ class Flight:
             out["signing_accepted"] = c.signed_ok
             out["signing_rejected"] = c.rejected
         return out
+
+    async def _conclude(self, d: Decision) -> FlightResult:
+        """Carry out the final decision ``d`` (:meth:`_failsafe`). A vehicle reboot seen
+        before that is done ends the flight as a reboot instead, at once. A takeover or
+        disarm decision (a stop: nothing is sent) first waits for the next sample, since
+        a rebooted vehicle's first heartbeat causes one by itself (:data:`REBOOT_SETTLE_S`).
+        """
+        if d.action == Action.STOP and d.cause in ("takeover", "disarmed"):
+            await self._settle_reboot()
+        if self._reboot is not None:
+            return self._reboot_result()
+        fs = asyncio.ensure_future(self._failsafe(d))
+        rb = asyncio.ensure_future(self._reboot_seen.wait())
+        try:
+            await asyncio.wait({fs, rb}, return_when=asyncio.FIRST_COMPLETED)
+        finally:
+            rb.cancel()
+        if self._reboot is None:
+            return fs.result()
+        await _cancel_and_wait(fs)
+        return self._reboot_result()
+
+    async def _settle_reboot(self) -> None:
+        """Wait for the next timestamped sample (it tells a reboot) or REBOOT_SETTLE_S."""
+        t0 = time.monotonic()
+        st = self.state
+
+        def told() -> bool:
+            return self._reboot is not None or any(
+                x is not None and x.arrival_s > t0 for x in (st.position, st.attitude))
+
+        with contextlib.suppress(LinkTimeout):
+            await self._until(told, REBOOT_SETTLE_S, "the next sample")
+
+    def _reboot_result(self) -> FlightResult:
+        """How a flight ends when its vehicle rebooted: nothing more is sent."""
+        d = self._reboot
+        assert d is not None
+        self.streaming = False
+        self._withdraw_commands()
+        ev = self.state.last_reboot
+        if self._failsafe_rows == 0 and ev is not None:
+            self._mark_failsafe((ev.position, ev.attitude))
+        self.report(f"FAILSAFE: {d.reason}")
+        return self._result(d.exit_code, d.reason)
 
     async def run(self) -> FlightResult:
         """Fly; returns how it ended, or raises an :class:`IbsmcError` before takeoff."""
@@ -1214,6 +1521,9 @@ class Flight:
                 decision_fut = self._decision_fut
                 waitset: set[asyncio.Future[Any]] = {seq, decision_fut, tasks[0]}
                 done, _ = await asyncio.wait(waitset, return_when=asyncio.FIRST_COMPLETED)
+                if self._reboot is not None:   # whatever else ended with it (E3)
+                    await _cancel_and_wait(seq)
+                    return self._reboot_result()
                 if seq in done:
                     if seq.exception() is not None and self.supervisor.in_flight:
                         await self._emergency_land(seq.exception())
@@ -1228,10 +1538,10 @@ class Flight:
                 d = decision_fut.result()
                 self._decision_fut = loop.create_future()
                 await _cancel_and_wait(seq)
-                if d.action == Action.CONTROLLED_LAND:
+                if d.action == Action.CONTROLLED_LAND and self._reboot is None:
                     seq = asyncio.create_task(self._controlled_landing(d), name="landing")
                     continue
-                return await self._failsafe(d)
+                return await self._conclude(d)
         finally:
             self.streaming = False
             if sigint:

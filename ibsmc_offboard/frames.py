@@ -89,6 +89,24 @@ def quat_to_matrix(q: Sequence[float]) -> FloatArray:
     ])
 
 
+def quat_rotate_inverse(q_ned_frd: Sequence[float], v_ned: Sequence[float]
+                        ) -> tuple[float, float, float]:
+    """``v_frd = R_ned_frd^T v_ned``: a world (NED) vector in the body frame of ``q_ned_frd``.
+
+    Floats in, a tuple out, and ``q`` is taken to be a unit quaternion (not normalised
+    here): the mock's sensors call this at the physics rate, where
+    ``quat_to_matrix(q).T @ v`` costs about five times as much.
+    """
+    qw, qx, qy, qz = q_ned_frd
+    vx, vy, vz = v_ned
+    return ((1 - 2 * (qy * qy + qz * qz)) * vx + 2 * (qx * qy + qw * qz) * vy
+            + 2 * (qx * qz - qw * qy) * vz,
+            2 * (qx * qy - qw * qz) * vx + (1 - 2 * (qx * qx + qz * qz)) * vy
+            + 2 * (qy * qz + qw * qx) * vz,
+            2 * (qx * qz + qw * qy) * vx + 2 * (qy * qz - qw * qx) * vy
+            + (1 - 2 * (qx * qx + qy * qy)) * vz)
+
+
 def matrix_to_quat(R: FloatArray) -> tuple[float, float, float, float]:
     """Quaternion (w, x, y, z) with w >= 0 of a rotation matrix (Shepperd's method)."""
     m = np.asarray(R, dtype=float)

@@ -13,6 +13,16 @@ A4/A5; a corrupted or forged frame with a valid CRC): a position beyond 1e4 m or
 beyond 100 m/s (the ranges PX4 and the mock validate setpoints against), body rates
 beyond 50 rad/s, a heartbeat with a custom mode PX4 does not have; a battery charge
 outside 0..100 % is taken as unknown.
+
+A vehicle reboot (reliability E3) is told by its clock: a timestamped sample
+(LOCAL_POSITION_NED, ATTITUDE, ATTITUDE_QUATERNION, ODOMETRY) more than
+:data:`REBOOT_TOLERANCE_S` older than the newest one held, confirmed by the next such
+sample on the same new clock (one corrupt or forged frame is not a reboot: it is refused
+as out of order). Then everything from the old boot that a new boot replaces is dropped
+(position, odometry, attitude, attitude target, landed state, local origin and home:
+EKF2 picks a new origin), counted in ``stats.reboots`` and ``stats.stale_dropped``,
+described in :attr:`VehicleState.last_reboot`, and the confirming sample starts the new
+boot's state.
 """
 
 from __future__ import annotations
@@ -38,9 +48,21 @@ MAV_LANDED_STATE_ON_GROUND = 1
 MAV_LANDED_STATE_IN_AIR = 2
 AUTOPILOT_COMPONENT_ID = 1
 MAX_RATE_RAD_S = 50.0         # the mock's (PX4-like) limit on body rates
+#: A vehicle timestamp this much older than the newest held (s) is a reboot, not UDP
+#: reordering. Reordering is bounded by a link's jitter (the worst radio bursts the
+#: reliability battery uses are 131 ms; loopback and serial links keep order) and a
+#: sample that waited anywhere near this long would already have tripped the telemetry
+#: timeout (0.75 s) and PX4's COM_OF_LOSS_T (1 s); a rebooted PX4 restarts time_boot_ms
+#: at 0 and has flown for minutes, so the step back is far larger.
+REBOOT_TOLERANCE_S = 1.0
 
 Vec3 = tuple[float, float, float]
 Quat = tuple[float, float, float, float]
+
+
+#: A gap this long (vehicle time) in the attitude stream is a gap in the link, not in
+#: the estimate (the position-loss rule asks for an attitude that kept coming).
+ATTITUDE_GAP_S = 0.3
 
 
 @dataclass(frozen=True)
@@ -92,6 +114,9 @@ class HeartbeatSample:
     system_status: int
     vehicle_type: int
     arrival_s: float
+    #: the vehicle time of the newest telemetry sample when it arrived (heartbeats carry
+    #: no time of their own): how current the mode is against the rest of the telemetry
+    vehicle_time_s: float = math.nan
 
     @property
     def armed(self) -> bool:
@@ -144,6 +169,18 @@ class CommandAck:
 
 
 @dataclass(frozen=True)
+class RebootEvent:
+    """A vehicle reboot told by its clock going back (see the module docstring)."""
+
+    from_s: float            # the old boot's newest vehicle time held, s
+    to_s: float              # the first vehicle time of the new boot seen, s
+    source: str              # the message type that confirmed it
+    arrival_s: float         # monotonic arrival of the confirming sample
+    position: PositionSample | None      # the old boot's last samples (dropped)
+    attitude: AttitudeSample | None
+
+
+@dataclass(frozen=True)
 class ParamValue:
     name: str
     value: float             # decoded: ints as their integer value
@@ -157,6 +194,8 @@ class TelemetryStats:
     foreign: int = 0          # from a system/component other than the pinned autopilot
     non_finite: int = 0       # rejected: a NaN or infinity in a field we use
     out_of_order: int = 0     # rejected: older than the sample held
+    reboots: int = 0          # vehicle reboots told by its clock (REBOOT_TOLERANCE_S)
+    stale_dropped: int = 0    # samples of an old boot dropped on a reboot
     implausible: int = 0      # rejected: a value no PX4 sends (huge, unknown mode, ...)
     ignored: int = 0          # kinds this state does not keep
     by_type: dict[str, int] = field(default_factory=dict)
@@ -175,12 +214,17 @@ def _text(value: Any) -> str:
 class VehicleState:
     """The latest telemetry of one PX4 autopilot (sans-I/O; see the module docstring)."""
 
-    def __init__(self, statustext_history: int = 32) -> None:
+    def __init__(self, statustext_history: int = 32, *, system_id: int | None = None
+                 ) -> None:
+        #: pin only this system id (``--system-id``); None: the first PX4 autopilot heard
+        self.expect_system_id = system_id
         self.system_id: int | None = None
         self.component_id: int | None = None
         self.position: PositionSample | None = None
         self.odometry: PositionSample | None = None
         self.attitude: AttitudeSample | None = None
+        #: vehicle time since which the attitude has come without a gap of ATTITUDE_GAP_S
+        self.attitude_since_s: float = math.nan
         self.attitude_target: AttitudeTargetSample | None = None
         self.heartbeat: HeartbeatSample | None = None
         self.landed_state: int = MAV_LANDED_STATE_UNDEFINED
@@ -195,6 +239,11 @@ class VehicleState:
         self.last_ack: CommandAck | None = None
         self.last_arrival_s: float = math.nan
         self.stats = TelemetryStats()
+        self.last_reboot: RebootEvent | None = None
+        self._newest_s = -math.inf          # the newest vehicle time held (any kind)
+        # a sample far behind the newest, waiting for a second to confirm a reboot:
+        # (vehicle time, arrival)
+        self._reboot_candidate: tuple[float, float] | None = None
 
     # ------------------------------------------------------------------ pinning
 
@@ -210,7 +259,8 @@ class VehicleState:
         src_sys, src_comp = msg.get_srcSystem(), msg.get_srcComponent()
         if self.system_id is None:
             hb_ok = (msg.get_type() == "HEARTBEAT" and msg.autopilot == MAV_AUTOPILOT_PX4
-                     and msg.type != MAV_TYPE_GCS and src_comp == AUTOPILOT_COMPONENT_ID)
+                     and msg.type != MAV_TYPE_GCS and src_comp == AUTOPILOT_COMPONENT_ID
+                     and self.expect_system_id in (None, src_sys))
             if hb_ok:
                 self.pin(src_sys, src_comp)
                 return True
@@ -238,6 +288,17 @@ class VehicleState:
         self.stats.by_type[kind] = self.stats.by_type.get(kind, 0) + 1
         return kind
 
+    def _attitude_flow(self, time_s: float) -> None:
+        """Track since when (vehicle time) the attitude has arrived without a gap."""
+        if self.attitude is None or time_s - self.attitude.time_s > ATTITUDE_GAP_S:
+            self.attitude_since_s = time_s
+
+    def newest_time_s(self) -> float:
+        """Vehicle time (s since boot) of the newest position or attitude sample (NaN
+        before any)."""
+        times = [x.time_s for x in (self.position, self.attitude) if x is not None]
+        return max(times) if times else math.nan
+
     def _reject_non_finite(self) -> bool:
         self.stats.non_finite += 1
         return False
@@ -246,13 +307,54 @@ class VehicleState:
         self.stats.implausible += 1
         return False
 
+    # ------------------------------------------------------------------ the clock
+
+    def _clock(self, time_s: float, source: str, t: float) -> bool:
+        """The reboot check of a timestamped sample at vehicle time ``time_s``; False:
+        refuse it (counted as out of order; it may be the first of a new boot)."""
+        newest = self._newest_s
+        if not time_s < newest - REBOOT_TOLERANCE_S:
+            self._reboot_candidate = None
+            return True
+        cand = self._reboot_candidate
+        if cand is None or abs(time_s - cand[0]) > REBOOT_TOLERANCE_S:
+            self._reboot_candidate = (time_s, t)
+            self.stats.out_of_order += 1
+            return False
+        self._rebooted(newest, cand[0], source, t)
+        return True
+
+    def _rebooted(self, from_s: float, to_s: float, source: str, t: float) -> None:
+        """Drop what the old boot said that the new one will say anew."""
+        self.last_reboot = RebootEvent(from_s, to_s, source, t, self.position, self.attitude)
+        self.stats.reboots += 1
+        self.stats.stale_dropped += sum(x is not None for x in (
+            self.position, self.odometry, self.attitude, self.attitude_target,
+            self.gps_origin, self.home))
+        self.position = self.odometry = None
+        self.attitude = None
+        self.attitude_target = None
+        self.landed_state = MAV_LANDED_STATE_UNDEFINED
+        self.landed_state_arrival_s = math.nan
+        self.gps_origin = self.home = None
+        self._newest_s = -math.inf
+        self._reboot_candidate = None
+
+    def _accepted_time(self, time_s: float) -> None:
+        if time_s > self._newest_s:
+            self._newest_s = time_s
+
     def _on_heartbeat(self, msg: Any, t: float) -> bool:
-        if msg.autopilot != MAV_AUTOPILOT_PX4:
+        if msg.autopilot != MAV_AUTOPILOT_PX4 or msg.type == MAV_TYPE_GCS:
+            # not the autopilot's own, even from its ids (a GCS never is the autopilot):
+            # the flight's mode and arming are read from the autopilot's alone (F2)
+            self.stats.ignored += 1
             return False
         if decode_custom_mode(int(msg.custom_mode)) is None:
             return self._reject_implausible()
         self.heartbeat = HeartbeatSample(int(msg.base_mode), int(msg.custom_mode),
-                                         int(msg.system_status), int(msg.type), t)
+                                         int(msg.system_status), int(msg.type), t,
+                                         self.newest_time_s())
         return True
 
     def _on_local_position(self, msg: Any, t: float) -> bool:
@@ -262,6 +364,8 @@ class VehicleState:
         if not plausible((msg.x, msg.y, msg.z), (msg.vx, msg.vy, msg.vz)):
             return self._reject_implausible()
         time_s = msg.time_boot_ms / 1000.0
+        if not self._clock(time_s, "LOCAL_POSITION_NED", t):
+            return False
         if self.position is not None and self.position.source == "LOCAL_POSITION_NED" \
                 and time_s <= self.position.time_s:
             self.stats.out_of_order += 1
@@ -270,6 +374,7 @@ class VehicleState:
         self.position = PositionSample(time_s, (float(msg.x), float(msg.y), float(msg.z)),
                                        (float(msg.vx), float(msg.vy), float(msg.vz)), t,
                                        "LOCAL_POSITION_NED", reset)
+        self._accepted_time(time_s)
         return True
 
     def _on_odometry(self, msg: Any, t: float) -> bool:
@@ -283,19 +388,23 @@ class VehicleState:
             self.stats.ignored += 1
             return False
         time_s = msg.time_usec / 1e6
+        body = msg.child_frame_id in (MAV_FRAME_BODY_FRD, MAV_FRAME_BODY_NED)
+        if body and not any(q):
+            return self._reject_non_finite()
+        if not self._clock(time_s, "ODOMETRY", t):
+            return False
         if self.odometry is not None and time_s <= self.odometry.time_s:
             self.stats.out_of_order += 1
             return False
         v = (float(msg.vx), float(msg.vy), float(msg.vz))
-        if msg.child_frame_id in (MAV_FRAME_BODY_FRD, MAV_FRAME_BODY_NED):
-            if not any(q):
-                return self._reject_non_finite()
+        if body:
             R = quat_to_matrix(q)
             v = (float(R[0, 0] * v[0] + R[0, 1] * v[1] + R[0, 2] * v[2]),
                  float(R[1, 0] * v[0] + R[1, 1] * v[1] + R[1, 2] * v[2]),
                  float(R[2, 0] * v[0] + R[2, 1] * v[1] + R[2, 2] * v[2]))
         self.odometry = PositionSample(time_s, (float(msg.x), float(msg.y), float(msg.z)),
                                        v, t, "ODOMETRY", int(msg.reset_counter))
+        self._accepted_time(time_s)
         return True
 
     def _on_attitude(self, msg: Any, t: float) -> bool:
@@ -305,13 +414,17 @@ class VehicleState:
         if any(abs(x) > MAX_RATE_RAD_S for x in vals):
             return self._reject_implausible()
         time_s = msg.time_boot_ms / 1000.0
+        if not self._clock(time_s, "ATTITUDE", t):
+            return False
         if self.attitude is not None and time_s < self.attitude.time_s:
             self.stats.out_of_order += 1
             return False
         roll, pitch, yaw = float(msg.roll), float(msg.pitch), float(msg.yaw)
+        self._attitude_flow(time_s)
         self.attitude = AttitudeSample(time_s, euler_to_quat(roll, pitch, yaw), roll, pitch,
                                        yaw, (float(msg.rollspeed), float(msg.pitchspeed),
                                              float(msg.yawspeed)), t)
+        self._accepted_time(time_s)
         return True
 
     def _on_attitude_quaternion(self, msg: Any, t: float) -> bool:
@@ -325,12 +438,16 @@ class VehicleState:
         if not 0.5 < norm < 1.5:
             return self._reject_non_finite()
         time_s = msg.time_boot_ms / 1000.0
+        if not self._clock(time_s, "ATTITUDE_QUATERNION", t):
+            return False
         if self.attitude is not None and time_s < self.attitude.time_s:
             self.stats.out_of_order += 1
             return False
         qn = (q[0] / norm, q[1] / norm, q[2] / norm, q[3] / norm)
         roll, pitch, yaw = quat_to_euler(qn)
+        self._attitude_flow(time_s)
         self.attitude = AttitudeSample(time_s, qn, roll, pitch, yaw, rates, t)
+        self._accepted_time(time_s)
         return True
 
     def _on_attitude_target(self, msg: Any, t: float) -> bool:

@@ -17,6 +17,7 @@ from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import NoReturn, TypeVar
 
+from ibsmc_offboard.cli import add_signing_arguments
 from ibsmc_offboard.errors import IbsmcError, UsageError
 
 from .config import (
@@ -112,17 +113,14 @@ def build_parser() -> argparse.ArgumentParser:
                    help="set a parameter at boot (repeatable), e.g. COM_OF_LOSS_T=0.5")
     p.add_argument("--duration", type=float, metavar="S",
                    help="stop after S simulated seconds")
-    p.add_argument("--signing-key", type=Path, metavar="FILE",
-                   help="the vehicle's MAVLink 2 signing key file (32 raw bytes or 64 hex "
-                        "characters), PX4's mavlink-signing-key.bin: with a key every link "
-                        "signs and requires signatures; a missing FILE means signing off "
-                        "until SETUP_SIGNING provisions a key, which is then saved to FILE")
-    p.add_argument("--signing-require", action=argparse.BooleanOptionalAction, default=True,
-                   help="with a key, reject unsigned messages other than HEARTBEAT and "
-                        "RADIO_STATUS (default); --no-signing-require signs but accepts them")
-    p.add_argument("--signing-timestamp", type=Path, metavar="FILE",
-                   help="where the signing timestamp persists (default: the key file + "
-                        ".ibsmc-sim.ts)")
+    add_signing_arguments(
+        p, prog="ibsmc-sim",
+        key_help="the vehicle's MAVLink 2 signing key file (32 raw bytes or 64 hex "
+                 "characters), PX4's mavlink-signing-key.bin: with a key every link signs "
+                 "and requires signatures; a missing FILE means signing off until "
+                 "SETUP_SIGNING provisions a key, which is then saved to FILE",
+        require_help="with a key, reject unsigned messages other than HEARTBEAT and "
+                     "RADIO_STATUS (default); --no-signing-require signs but accepts them")
     p.add_argument("--gen-key", type=Path, metavar="FILE",
                    help="write a new random signing key to FILE (mode 0600, never "
                         "overwrites), print its fingerprint and exit")

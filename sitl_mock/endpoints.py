@@ -47,6 +47,8 @@ class EndpointStats:
     forwarded: int = 0
     fault_dropped_out: int = 0   # frames a link_drop fault swallowed (vehicle -> peer)
     fault_dropped_in: int = 0    # and (peer -> vehicle)
+    bytes_in: int = 0            # as received (a radio's serial bytes, reliability C8)
+    bytes_out: int = 0           # as queued to send
 
 
 class MavEndpoint:
@@ -106,6 +108,7 @@ class MavEndpoint:
 
     def send_frame(self, frame: bytes, t: float) -> None:
         self.stats.frames_out += 1
+        self.stats.bytes_out += len(frame)
         if t < self.blocked_until and self.blocked(t):
             self.stats.fault_dropped_out += 1
             return
@@ -149,6 +152,7 @@ class MavEndpoint:
         (UDP never splits a frame), so it cannot swallow the next datagram.
         """
         stats = self.codec.stats
+        self.stats.bytes_in += len(data)
         bad0, unk0 = stats.bad_data, stats.unknown_id
         try:
             msgs = self.codec.decode(data, datagram=self.datagram)

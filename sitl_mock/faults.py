@@ -31,11 +31,17 @@ gust               ``n``, ``e``, ``d`` (m/s, peak of a 1-cosine gust); ``for`` (
                    gust's length, default 2)
 turbulence         ``sigma`` (m/s): the Gauss-Markov gust level from now on
 wind               ``n``, ``e``, ``d`` (m/s): the steady wind from now on
+reboot             ``down`` (s, default 2: about a Pixhawk's reset to its first MAVLink
+                   message): the autopilot resets at once, armed or not (watchdog,
+                   brown-out): motors stop, the airframe falls under the plant's
+                   dynamics, nothing is sent or heard for ``down``, then it boots as
+                   at power-up (time_boot_ms from 0, sequence numbers from 0, default
+                   streams, disarmed in Hold; same ports; see ``Simulator.reboot``)
 =================  =====================================================================
 
 Examples: ``t=20:link_drop=1.5s``, ``t=offboard+4:gps_glitch,n=10,for=10s``,
 ``t=arm+6:estimator_reset,n=2,e=-1``, ``t=arm+3:motor=0.7,index=2``,
-``link,latency=20ms,jitter=130ms,loss=5%``.
+``link,latency=20ms,jitter=130ms,loss=5%``, ``t=offboard+5:reboot=1s``.
 
 Parsing is pure (:func:`parse_fault`); :class:`FaultInjector` schedules and applies them
 to a :class:`~sitl_mock.sim.Simulator` in vehicle time.
@@ -74,7 +80,11 @@ KINDS: dict[str, tuple[str | None, tuple[str, ...]]] = {
     "gust": (None, ("n", "e", "d", "for")),
     "turbulence": ("sigma", ("sigma",)),
     "wind": (None, ("n", "e", "d")),
+    "reboot": ("down", ("down",)),
 }
+#: A reset's time from power-off to the first MAVLink message of the new boot, s: about
+#: what a Pixhawk takes (bootloader, NuttX, PX4's start-up; 1-5 s on real hardware)
+DEFAULT_BOOT_S = 2.0
 _LINK_KEYS = ("latency", "jitter", "buffer", "loss", "baud")
 
 
@@ -182,7 +192,7 @@ def parse_fault(text: str) -> FaultSpec:
         raw[k] = v
     values: dict[str, Any] = {}
     for k, v in raw.items():
-        if k == "for":
+        if k in ("for", "down"):
             values[k] = _seconds(v, k, spec)
         elif k == "link":
             name = v.lower()
@@ -230,6 +240,8 @@ def _check(kind: str, values: dict[str, Any], spec: str) -> None:
             raise UsageError(f"fault {spec!r}: {k} beyond {limit:g}")
     if kind == "gust" and values.get("for", 2.0) <= 0:
         raise UsageError(f"fault {spec!r}: a gust needs a length > 0")
+    if kind == "reboot" and not 0.0 <= values.get("down", DEFAULT_BOOT_S) <= 600.0:
+        raise UsageError(f"fault {spec!r}: reboot down time must be within 0..600 s")
 
 
 # ---------------------------------------------------------------------------- injector
@@ -380,6 +392,11 @@ class FaultInjector:
             v.world.set_wind(wind_ned_m_s=(float(spec.get("n", 0.0)),
                                            float(spec.get("e", 0.0)),
                                            float(spec.get("d", 0.0))))
+        elif kind == "reboot":
+            down = float(spec.get("down", DEFAULT_BOOT_S))
+            detail["armed"] = v.commander.armed and v.powered
+            detail["accepted"] = sim.reboot(t, "fault", down_s=down)
+            detail["boot_at"] = t + down
         log.warning("t=%.2f fault %s", t, spec.text)
         self._event(t, spec, "start", detail)
         if dur is not None and dur > 0 and math.isfinite(dur):
@@ -403,4 +420,5 @@ class FaultInjector:
             del self.events[:100]
 
 
-__all__ = ["KINDS", "FaultEvent", "FaultInjector", "FaultSpec", "parse_fault"]
+__all__ = ["DEFAULT_BOOT_S", "KINDS", "FaultEvent", "FaultInjector", "FaultSpec",
+           "parse_fault"]

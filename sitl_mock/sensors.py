@@ -34,6 +34,7 @@ import math
 import time
 from dataclasses import dataclass
 
+from ibsmc_offboard.frames import quat_rotate_inverse
 from ibsmc_offboard.geodesy import project, reproject
 
 from .world import Noise
@@ -202,7 +203,8 @@ class Sensors:
             self.gyro = w_true
         qw, qx, qy, qz = q_true
         # specific force in the body frame
-        self.accel_frd = world_to_body(q_true, (accel_ned[0], accel_ned[1], accel_ned[2] - g))
+        self.accel_frd = quat_rotate_inverse(q_true,
+                                             (accel_ned[0], accel_ned[1], accel_ned[2] - g))
         # attitude estimate
         out.w = self.gyro
         if noisy:
@@ -355,19 +357,7 @@ class Sensors:
 
     def magnetometer(self, q: Quat) -> Vec3:
         """Earth field in body FRD (gauss)."""
-        return world_to_body(q, EARTH_MAG_NED_GAUSS)
-
-
-def world_to_body(q: Quat, v: Vec3) -> Vec3:
-    """``R(q)^T v``: a world (NED) vector in the body frame of attitude ``q``."""
-    qw, qx, qy, qz = q
-    vx, vy, vz = v
-    return ((1 - 2 * (qy * qy + qz * qz)) * vx + 2 * (qx * qy + qw * qz) * vy
-            + 2 * (qx * qz - qw * qy) * vz,
-            2 * (qx * qy - qw * qz) * vx + (1 - 2 * (qx * qx + qz * qz)) * vy
-            + 2 * (qy * qz + qw * qx) * vz,
-            2 * (qx * qz + qw * qy) * vx + 2 * (qy * qz - qw * qx) * vy
-            + (1 - 2 * (qx * qx + qy * qy)) * vz)
+        return quat_rotate_inverse(q, EARTH_MAG_NED_GAUSS)
 
 
 def pressure_pa(alt_amsl_m: float) -> float:

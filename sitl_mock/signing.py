@@ -20,8 +20,10 @@ As PX4 v1.18 (``docs/en/mavlink/message_signing.md``; reliability.md 1.3):
   appears in a log line, a parameter or an error: only its fingerprint does.
 
 Each link keeps its own :class:`~ibsmc_offboard.mavlink.signing.SigningState` (its own
-``link_id`` and stream table); this class keeps their outgoing timestamps in step with the
-one persisted value.
+outgoing ``link_id``); this class keeps their outgoing timestamps in step with the one
+persisted value, and gives them one incoming stream table, keyed by (link_id, system,
+component) as the signing spec's streams are: a signed frame heard on one link and
+replayed onto another is a replay (reliability B11), not a new stream.
 """
 
 from __future__ import annotations
@@ -86,6 +88,8 @@ class VehicleSigning:
         self._saved: int | None = None
         self.store_errors = 0
         self.states: dict[str, SigningState] = {}
+        #: the incoming streams of every link: (link_id, sysid, compid) -> last timestamp
+        self.streams: dict[tuple[int, int, int], int] = {}
         self.setups_applied = 0
         self.setups_refused = 0
         if self.store is not None:
@@ -131,6 +135,7 @@ class VehicleSigning:
             self.states.pop(link, None)
             return
         state.timestamp = max(state.timestamp, self.timestamp)
+        state.streams = self.streams         # one table for all links (B11)
         self.states[link] = state
 
     def sync(self) -> None:

@@ -25,6 +25,12 @@ Faults (:mod:`sitl_mock.faults`) come from ``--fault`` and from the JSON control
 (:mod:`sitl_mock.controlport`), which also reports the vehicle's state to tests.
 Everything a message made the vehicle do (a command accepted, a setpoint used, a
 parameter or the key changed) is counted per sending system id in ``acted``.
+
+Reboots (reliability E3; :meth:`Simulator.reboot`): MAV_CMD_PREFLIGHT_REBOOT_SHUTDOWN
+(246) as PX4's Commander answers it, and the ``reboot`` fault (a reset even in flight).
+While the autopilot is off nothing is sent and everything received is dropped; at boot
+time_boot restarts at 0, every link's sequence numbers at 0 and its streams at their
+defaults, on the same sockets (PX4 SITL comes back on the same ports).
 """
 
 from __future__ import annotations
@@ -35,6 +41,7 @@ import logging
 import math
 import struct
 import time
+from collections import deque
 from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any
@@ -70,10 +77,17 @@ from .commander import Severity
 from .config import SimConfig
 from .controlport import ControlProtocol, finite, open_control_port
 from .endpoints import STATUSTEXT_MAX_AGE_S, MavEndpoint
-from .faults import FaultInjector, parse_fault
+from .faults import DEFAULT_BOOT_S, FaultInjector, parse_fault
 from .params import INT32
 from .signing import VehicleSigning
-from .streams import NORMAL_RATES, ONBOARD_RATES, SILENT_STREAMS, STREAM_NAMES, Telemetry
+from .streams import (
+    NORMAL_RATES,
+    ONBOARD_RATES,
+    SILENT_STREAMS,
+    STREAM_NAMES,
+    StreamState,
+    Telemetry,
+)
 from .truth import TruthWriter
 from .vehicle import Vehicle
 
@@ -87,6 +101,9 @@ MAX_ACC_M_S2 = 100.0
 MAX_RATE_RAD_S = 50.0
 _GLOBAL_FRAMES = (0, 3, 5, 6, 10, 11)
 _SET_ATT_BASE_LEN = 39      # SET_ATTITUDE_TARGET payload before the thrust_body extension
+#: PX4 Commander answers an accepted reboot and resets 400 ms later
+#: (``px4_reboot_request(REBOOT_REQUEST, 400_ms)``, Commander.cpp)
+REBOOT_DELAY_S = 0.4
 
 
 @dataclass
@@ -101,6 +118,7 @@ class SimStats:
     loop_delay_max: float = 0.0
     loop_delay_over_500ms: int = 0
     sim_s: float = 0.0
+    dropped_powered_off: int = 0     # messages that arrived while the autopilot was off
 
     @property
     def rtf(self) -> float:
@@ -141,6 +159,14 @@ class Simulator:
         #: sending system id -> what its messages made the vehicle do -> count
         self.acted: dict[int, dict[str, int]] = {}
         self._src = -1                    # the system id of the message being handled
+        # reboots (reliability E3): pending power-off / boot times and a record per reboot
+        self._power_off_at = math.inf
+        self._boot_at = math.inf
+        self._power_next = math.inf
+        self._reboot_down_s = DEFAULT_BOOT_S
+        self.reboots: list[dict[str, Any]] = []
+        #: commands received since the current boot (any result): what a client asked
+        self.boot_commands: deque[dict[str, Any]] = deque(maxlen=64)
         self._last_signing_text = -1e9
         self._control: asyncio.DatagramTransport | None = None
         self._control_proto: ControlProtocol | None = None
@@ -288,13 +314,16 @@ class Simulator:
                 t = v.t
                 if t + 1e-9 >= faults.next_t:
                     faults.poll(t)
-                for ep in endpoints:
-                    st = ep.streams
-                    if t + 1e-9 >= st.next_any:
-                        for name in st.due(t):
-                            msg = telemetry.build(name, st)
-                            if msg is not None:
-                                ep.send(msg, t)
+                if t + 1e-9 >= self._power_next:
+                    self._power_events(t)
+                if v.powered:       # while the autopilot is off it sends nothing
+                    for ep in endpoints:
+                        st = ep.streams
+                        if t + 1e-9 >= st.next_any:
+                            for name in st.due(t):
+                                msg = telemetry.build(name, st)
+                                if msg is not None:
+                                    ep.send(msg, t)
                 if truth is not None and t + 1e-9 >= truth.next_t:
                     truth.write(v)
                 if duration is not None and t >= duration - 1e-9:
@@ -378,6 +407,9 @@ class Simulator:
         ep.flush(t)
 
     def _dispatch(self, ep: MavEndpoint, msg: Any) -> None:
+        if not self.vehicle.powered:
+            self.stats.dropped_powered_off += 1    # nobody home: the autopilot is off
+            return
         kind = msg.get_type()
         handler = self._handlers.get(kind)
         self._src = msg.get_srcSystem()
@@ -463,6 +495,13 @@ class Simulator:
             if home is not None:
                 ep.send(home, t)
             result = MavResult.ACCEPTED if home is not None else MavResult.FAILED
+        elif self._power_off_at < math.inf:
+            # an accepted reboot is pending: PX4's Commander spins in its reboot loop and
+            # answers nothing more (the mavlink module, above, still does)
+            self._note_command(msg, cmd, p, None)
+            return
+        elif cmd == MavCmd.PREFLIGHT_REBOOT_SHUTDOWN:
+            result = self._reboot_command(p, t)
         else:
             if cmd == MavCmd.DO_REPOSITION and frame in (3, 6):
                 home = v.commander.home        # relative altitude -> AMSL
@@ -470,8 +509,90 @@ class Simulator:
             result = v.commander.command(cmd, p, t, msg.get_srcComponent()).result
         if result in (MavResult.ACCEPTED, MavResult.IN_PROGRESS):
             self._acted("command")
+        self._note_command(msg, cmd, p, int(result))
         self._texts_now(t)
         self._ack(ep, msg, cmd, result)
+
+    def _note_command(self, msg: Any, cmd: int, p: list[float], result: int | None) -> None:
+        self.boot_commands.append({"t": self.vehicle.t, "src": msg.get_srcSystem(),
+                                   "command": int(cmd), "params": [finite(x) for x in p[:3]],
+                                   "result": result})
+
+    def _reboot_command(self, p: list[float], t: float) -> int:
+        """MAV_CMD_PREFLIGHT_REBOOT_SHUTDOWN as PX4's Commander handles it (Commander.cpp,
+        ``handle_command``; v1.14-v1.16 ``!isArmed()``, older ``shutdown_if_allowed()``,
+        which also refuses while armed): param1 0 (nothing for the autopilot) ACCEPTED;
+        1 (reboot) ACCEPTED only while disarmed, the reset following 400 ms after the
+        ACK; everything else DENIED: while armed, 2 (shutdown: SITL has no power
+        control), 3 (bootloader: the mock has none), non-numbers. Param 2 (the companion
+        computer) is other modules' business and ignored, as in Commander."""
+        if not math.isfinite(p[0]):
+            return MavResult.DENIED
+        action = int(p[0])             # C's float -> int conversion truncates
+        if action == 0:
+            return MavResult.ACCEPTED
+        if action == 1 and not self.vehicle.commander.armed:
+            self.reboot(t, "command", down_s=DEFAULT_BOOT_S, delay_s=REBOOT_DELAY_S)
+            return MavResult.ACCEPTED
+        return MavResult.DENIED
+
+    # ------------------------------------------------------------------- reboot
+
+    def reboot(self, t: float, cause: str, *, down_s: float = DEFAULT_BOOT_S,
+               delay_s: float = 0.0) -> bool:
+        """Reset the autopilot at ``t + delay_s`` and boot it ``down_s`` later (simulation
+        time); False if one is already under way. The vehicle (the world) is untouched."""
+        if self._power_off_at < math.inf or not self.vehicle.powered:
+            return False
+        self._power_off_at = t + delay_s
+        self._reboot_down_s = down_s
+        self.reboots.append({"cause": cause, "t_request": t, "t_down": None, "t_boot": None,
+                             "armed": bool(self.vehicle.commander.armed),
+                             "acted_at_boot": None})
+        self._power_next = self._power_off_at
+        if delay_s <= 0:
+            self._power_events(t)
+        return True
+
+    def _power_events(self, t: float) -> None:
+        if t + 1e-9 >= self._power_off_at:
+            self._power_off(t)
+        if t + 1e-9 >= self._boot_at:
+            self._boot(t)
+        self._power_next = min(self._power_off_at, self._boot_at)
+
+    def _power_off(self, t: float) -> None:
+        v = self.vehicle
+        log.warning("t=%.2f autopilot reset (%s, %s)", t, self.reboots[-1]["cause"],
+                    "armed" if v.commander.armed else "disarmed")
+        v.power_off()
+        self.reboots[-1]["t_down"] = t
+        self._power_off_at = math.inf
+        self._boot_at = t + self._reboot_down_s
+        for ep in self.endpoints:
+            ep.param_queue.clear()
+            ep.texts.clear()
+
+    def _boot(self, t: float) -> None:
+        """The autopilot is back: a new boot on the same sockets."""
+        v = self.vehicle
+        v.boot()
+        self.telemetry.reboot()
+        self._boot_at = math.inf
+        for ep in self.endpoints:
+            ep.codec.mav.seq = 0                     # MAVLink sequence numbers restart
+            st = ep.streams
+            ep.streams = StreamState(st.defaults, t0=t, datarate=st.datarate)
+            ep.param_queue.clear()
+            ep.texts.clear()
+            ep.gcs_heartbeat_wall = -1e9             # no GCS heard yet in this boot
+        # the signing key and timestamp are stored; the table of incoming streams is RAM
+        self.signing.streams.clear()
+        self.boot_commands.clear()
+        rec = self.reboots[-1]
+        rec["t_boot"] = t
+        rec["acted_at_boot"] = {str(k): dict(x) for k, x in self.acted.items()}
+        log.warning("t=%.2f autopilot booted (boot %d)", t, v.boots)
 
     def _set_message_interval(self, ep: MavEndpoint, p: list[float]) -> int:
         if not _finite(p[0], p[1]):
@@ -520,9 +641,12 @@ class Simulator:
         main = (msg.custom_mode >> 16) & 0xFF
         sub = (msg.custom_mode >> 24) & 0xFF
         v = self.vehicle
-        res = v.commander.command(MavCmd.DO_SET_MODE,
-                                  [float(msg.base_mode), float(main), float(sub), NAN, NAN,
-                                   NAN, NAN], v.t, msg.get_srcComponent())
+        params = [float(msg.base_mode), float(main), float(sub), NAN, NAN, NAN, NAN]
+        if self._power_off_at < math.inf:
+            self._note_command(msg, MavCmd.DO_SET_MODE, params, None)
+            return                       # Commander in its reboot loop (see _command)
+        res = v.commander.command(MavCmd.DO_SET_MODE, params, v.t, msg.get_srcComponent())
+        self._note_command(msg, MavCmd.DO_SET_MODE, params, int(res.result))
         if res.result == MavResult.ACCEPTED:
             self._acted("command")
         self._ack(ep, msg, MavCmd.DO_SET_MODE, res.result)
@@ -542,7 +666,7 @@ class Simulator:
         tb = getattr(msg, "time_boot_ms", 0)
         if tb <= 0:
             return
-        d = self.vehicle.t - tb / 1000.0
+        d = self.vehicle.time_boot - tb / 1000.0
         if -0.1 < d < 60.0:
             st = self.stats
             st.loop_delay_n += 1
@@ -779,7 +903,7 @@ class Simulator:
 
     def _on_timesync(self, ep: MavEndpoint, msg: Any) -> None:
         if msg.tc1 == 0:
-            ep.send(self.telemetry.m.timesync_encode(int(self.vehicle.t * 1e9), msg.ts1),
+            ep.send(self.telemetry.m.timesync_encode(int(self.vehicle.time_boot * 1e9), msg.ts1),
                     self.vehicle.t)
 
     def _on_manual_control(self, ep: MavEndpoint, msg: Any) -> None:
@@ -872,7 +996,10 @@ class Simulator:
                               "link_stats": {k: int(x) for k, x in vars(ep.link.stats).items()},
                               "blocked_until": ep.blocked_until}
         return {
-            "ok": True, "t": v.t, "mode": c.nav_state.px4_name, "user_mode": c.user_mode.px4_name,
+            "ok": True, "t": v.t, "time_boot_s": v.time_boot, "powered": v.powered,
+            "boots": v.boots, "boot_t": v.boot_t, "reboots": [dict(r) for r in self.reboots],
+            "commands_since_boot": list(self.boot_commands),
+            "mode": c.nav_state.px4_name, "user_mode": c.user_mode.px4_name,
             "armed": c.armed, "failsafe": c.failsafe_active, "landed": v.landed,
             "truth": {"p": [float(x) for x in st.p], "v": [float(x) for x in st.v]},
             "estimate": {"p": list(est.p), "v": list(est.v), "reset_counter": est.reset_counter,
@@ -895,7 +1022,8 @@ class Simulator:
                       "loop_delay_mean_s": self.stats.loop_delay_sum
                       / max(1, self.stats.loop_delay_n),
                       "loop_delay_max_s": self.stats.loop_delay_max,
-                      "loop_delay_over_500ms": self.stats.loop_delay_over_500ms},
+                      "loop_delay_over_500ms": self.stats.loop_delay_over_500ms,
+                      "dropped_powered_off": self.stats.dropped_powered_off},
             "links": links,
             "signing": {"enabled": self.signing.enabled, "fingerprint": self.signing.fingerprint,
                         "require": self.signing.require, "setups_applied":

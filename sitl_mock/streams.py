@@ -9,7 +9,9 @@ ATTITUDE_TARGET and POSITION_TARGET_LOCAL_NED when their setpoints were publishe
 link with a baud rate (``--link-* baud=``) the rates are scaled down to fit half of it,
 as PX4 does for a telemetry radio.
 Every timestamp is vehicle time (``time_boot_ms``, ``time_usec``), so the streams keep
-their rates in simulated time at any ``--speed``.
+their rates in simulated time at any ``--speed``: the autopilot's clock
+(:attr:`~sitl_mock.vehicle.Vehicle.time_boot`), back to 0 after a reboot; SYSTEM_TIME's
+unix time runs on.
 """
 
 from __future__ import annotations
@@ -200,7 +202,7 @@ class Telemetry:
     def __init__(self, vehicle: Vehicle, mavlink: Any) -> None:
         self.v = vehicle
         self.m = mavlink        # a pymavlink MAVLink object (its *_encode constructors)
-        self.unix_at_boot_us = int(time.time() * 1e6)
+        self.unix_at_boot_us = int(time.time() * 1e6)   # at the mock's start (t = 0)
         self._builders: dict[str, Callable[[StreamState], Msg | None]] = {
             "HEARTBEAT": self.heartbeat, "SYS_STATUS": self.sys_status,
             "SYSTEM_TIME": self.system_time, "ATTITUDE": self.attitude,
@@ -253,11 +255,17 @@ class Telemetry:
 
     @property
     def time_boot_ms(self) -> int:
-        return int(self.v.t * 1000.0)
+        return int(self.v.time_boot * 1000.0)
 
     @property
     def time_usec(self) -> int:
-        return int(self.v.t * 1e6)
+        return int(self.v.time_boot * 1e6)
+
+    def reboot(self) -> None:
+        """The autopilot booted again: nothing cached, STATUSTEXT ids from 0."""
+        self._cache_t = -1.0
+        self._cache = {}
+        self._text_id = 0
 
     # ----------------------------------------------------------------- builders
 
@@ -294,7 +302,7 @@ class Telemetry:
                                         int(b.remaining * 100), 0, 0, 0, 0, 0, 0)
 
     def system_time(self, _: StreamState) -> Msg:
-        return self.m.system_time_encode(self.unix_at_boot_us + self.time_usec,
+        return self.m.system_time_encode(self.unix_at_boot_us + int(self.v.t * 1e6),
                                          self.time_boot_ms)
 
     def attitude(self, _: StreamState) -> Msg:
@@ -400,7 +408,8 @@ class Telemetry:
         if pt.yawspeed != pt.yawspeed:
             mask |= 2048
         return self.m.position_target_local_ned_encode(
-            int(pt.t * 1000), mav.MAV_FRAME_LOCAL_NED, mask, *vals, pt.yaw, pt.yawspeed)
+            int((pt.t - self.v.boot_t) * 1000), mav.MAV_FRAME_LOCAL_NED, mask, *vals, pt.yaw,
+            pt.yawspeed)
 
     def position_target_local_ned(self, state: StreamState) -> Msg | None:
         pt = self.v.pos_target
@@ -424,8 +433,8 @@ class Telemetry:
         if pt.yawspeed != pt.yawspeed:
             mask |= 2048
         return self.m.position_target_global_int_encode(
-            int(pt.t * 1000), mav.MAV_FRAME_GLOBAL_INT, mask, _i32(lat * 1e7), _i32(lon * 1e7),
-            alt, *pt.v, *pt.a, pt.yaw, pt.yawspeed)
+            int((pt.t - self.v.boot_t) * 1000), mav.MAV_FRAME_GLOBAL_INT, mask, _i32(lat * 1e7),
+            _i32(lon * 1e7), alt, *pt.v, *pt.a, pt.yaw, pt.yawspeed)
 
     def position_target_global_int(self, state: StreamState) -> Msg | None:
         pt = self.v.pos_target
@@ -441,7 +450,7 @@ class Telemetry:
         return self.m.servo_output_raw_encode(self.time_usec & 0xFFFFFFFF, 0, *pwm, 0, 0, 0, 0)
 
     def timesync(self, _: StreamState) -> Msg:
-        return self.m.timesync_encode(0, int(self.v.t * 1e9))
+        return self.m.timesync_encode(0, int(self.v.time_boot * 1e9))
 
     def landed_state(self) -> int:
         v = self.v
@@ -494,8 +503,8 @@ class Telemetry:
         vel = math.hypot(vn, ve)
         cog = (math.degrees(math.atan2(ve, vn)) % 360.0) * 100 if vel > 0.1 else UINT16_MAX
         return self.m.gps_raw_int_encode(
-            int(f.t * 1e6), f.fix_type, _i32(f.lat_deg * 1e7), _i32(f.lon_deg * 1e7),
-            _i32(f.alt_m * 1000), int(min(UINT16_MAX, f.hdop * 100)),
+            int((f.t - self.v.boot_t) * 1e6), f.fix_type, _i32(f.lat_deg * 1e7),
+            _i32(f.lon_deg * 1e7), _i32(f.alt_m * 1000), int(min(UINT16_MAX, f.hdop * 100)),
             int(min(UINT16_MAX, f.vdop * 100)), int(min(UINT16_MAX, vel * 100)),
             int(cog) % 36000 if cog != UINT16_MAX else UINT16_MAX, f.satellites,
             _i32(f.alt_m * 1000), int(f.eph_m * 1000), int(f.epv_m * 1000), 100, 0, 0)
@@ -513,7 +522,8 @@ class Telemetry:
             return None
         return self.m.gps_global_origin_encode(_i32(o[0] * 1e7), _i32(o[1] * 1e7),
                                                _i32(o[2] * 1000),
-                                               int(self.v.sensors.origin_time_s * 1e6))
+                                               int((self.v.sensors.origin_time_s
+                                                    - self.v.boot_t) * 1e6))
 
     def gps_global_origin(self, state: StreamState) -> Msg | None:
         s = self.v.sensors

@@ -11,6 +11,14 @@
 Offboard setpoints enter through :meth:`offboard_attitude`, :meth:`offboard_rates` and
 :meth:`offboard_trajectory`; as in PX4 they always count as the offboard signal but are
 used by the controllers only while the active mode is OFFBOARD (px4_facts 1.1).
+
+Reboots (reliability E3): :meth:`power_off` stops the autopilot (its outputs go to zero at
+once; the airframe flies on under the plant's dynamics alone, rotors spinning down) and
+:meth:`boot` starts it again as at power-up: Commander, navigator, estimator and
+controllers new (disarmed, Hold, no origin), parameters kept (PX4 stores them). ``t``
+stays the simulation's clock (continuous, what faults, the truth CSV and the control
+channel use); the autopilot's own clock, which its messages carry, is :attr:`time_boot`
+(``t - boot_t``: back to 0 at every boot).
 """
 
 from __future__ import annotations
@@ -137,6 +145,88 @@ class Vehicle:
         # nav_state changes for the control channel's status: (t, mode, failsafe active,
         # the last offboard setpoint's time) -- what the offboard-loss reaction is timed by
         self.nav_events: deque[tuple[float, str, bool, float]] = deque(maxlen=256)
+        # the autopilot's power: off between a reset and the next boot (reliability E3)
+        self.powered = True
+        self.boot_t = 0.0              # simulation time of the current boot
+        self.boots = 1                 # boots so far, this one included
+
+    @property
+    def time_boot(self) -> float:
+        """The autopilot's clock (s since its current boot): ``time_boot_ms / 1000``."""
+        return self.t - self.boot_t
+
+    # ------------------------------------------------------------------- reboot
+
+    def power_off(self) -> None:
+        """The autopilot stops (reset, brown-out, commanded reboot): no more control
+        outputs from now on; the airframe is left to the plant's dynamics. Nothing is
+        armed any more (the truth CSV and the status say so); the rest of the dead
+        autopilot's state is replaced at :meth:`boot`."""
+        self.powered = False
+        self.commander.armed = False
+        self.control = "off"
+        self.thrust_sp = 0.0
+        self.u = [0.0, 0.0, 0.0, 0.0]
+        self.omega_cmd = (0.0, 0.0, 0.0, 0.0)
+
+    def boot(self) -> None:
+        """The autopilot starts again at simulation time ``t``, as at power-up.
+
+        New: Commander (disarmed, Hold, no home, not terminated), navigator, estimator (no
+        attitude for 0.5 s, no GPS fix for 2 s, then a new local origin where the vehicle
+        now is), controllers and every setpoint. Kept: the parameters (PX4 stores them),
+        and what is not the autopilot: the airframe and its state (the world), the
+        battery, the pilot's sticks, the GPS receiver's errors and sky (glitch, loss,
+        drift), and the mock's own bookkeeping (nav_events, the first arming and OFFBOARD
+        the fault anchors use).
+        """
+        t = self.t
+        cfg = self.cfg
+        old_sensors, old_commander = self.sensors, self.commander
+        s = Sensors(cfg.home[0], cfg.home[1], cfg.home[2], self.world.noise,
+                    gps_noise=cfg.gps_noise, gps_rate_hz=cfg.gps_rate_hz,
+                    warmup_s=t + 2.0, attitude_init_s=t + 0.5)
+        # the GPS receiver and the sky it sees are not the autopilot's: a glitch or an
+        # outage in progress, and the receiver's slowly drifting error, go on
+        for name in ("glitch", "_glitch_until", "_glitch_fixes", "_gps_off_from",
+                     "_gps_off_until", "_gm"):
+            if hasattr(old_sensors, name):
+                setattr(s, name, getattr(old_sensors, name))
+        s._next_fix = t
+        self.sensors = s
+        self.att = AttitudeControl()
+        self.rate = RateControl()
+        self.alloc = Allocator(self.airframe)
+        self.pos = PX4PositionControl(PX4PosParams())
+        self.nav = Navigator(self.params)
+        self.nav._z_from_amsl_fn = self._z_from_amsl  # type: ignore[assignment]
+        self.commander = Commander(self)
+        self.commander.on_statustext = old_commander.on_statustext
+        self._apply_params()
+        self.boot_t = t
+        self.boots += 1
+        self.powered = True
+        self._slow_ticks = 0
+        self.landed = True
+        self.ground_contact = self.world.on_ground
+        self._contact_since = t if self.world.on_ground else None
+        self.takeoff_state = "disarmed"
+        self._ramp = 0.0
+        self.control = "off"
+        self.att_q_sp = (1.0, 0.0, 0.0, 0.0)
+        self.thrust_sp = 0.0
+        self.yawrate_ff = NAN
+        self.rate_sp_ob = NAN3
+        self.rate_sp = (0.0, 0.0, 0.0)
+        self.att_sp_t = -1.0
+        self.ob_sp = None
+        self.pos_target = None
+        q = self.world.state.q.tolist()
+        self._stab_yaw = yaw_of((q[0], q[1], q[2], q[3]))
+        self.u = [0.0, 0.0, 0.0, 0.0]
+        self.omega_cmd = (0.0, 0.0, 0.0, 0.0)
+        c = self.commander
+        self.nav_events.append((t, c.nav_state.px4_name, False, c.offboard.t))
 
     # ------------------------------------------------------------------- params
 
@@ -260,10 +350,11 @@ class Vehicle:
     def step(self) -> None:
         """One physics step."""
         k = self.steps
-        if k % self.k_pos == 0:
-            self._slow(self.t)
-        if k % self.k_ctrl == 0:
-            self._inner()
+        if self.powered:
+            if k % self.k_pos == 0:
+                self._slow(self.t)
+            if k % self.k_ctrl == 0:
+                self._inner()
         self.world.step(self.omega_cmd, self.t)
         self.steps = k + 1
         self.t = self.steps * self.dt

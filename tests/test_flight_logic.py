@@ -32,7 +32,7 @@ from ibsmc_offboard.frames import euler_to_quat, quat_to_matrix
 from ibsmc_offboard.mavlink.codec import MavCodec
 from ibsmc_offboard.mavlink.px4 import PX4Mode
 from ibsmc_offboard.params import CONFIG_DIR, load_airframe, load_gains
-from ibsmc_offboard.vehicle import VehicleState
+from ibsmc_offboard.vehicle import REBOOT_TOLERANCE_S, VehicleState
 
 OFFBOARD = int(PX4Mode.OFFBOARD)
 POSCTL = int(PX4Mode.POSCTL)
@@ -219,6 +219,27 @@ def test_stale_telemetry_stops_and_hands_over(action: Action) -> None:
     d = sup.check(s, 1.6)
     assert d is not None and d.action == action and d.cause == "stale" and d.exit_code == 3
     assert "0.60 s" in d.reason
+
+
+def test_position_loss_needs_an_attitude_that_kept_coming() -> None:
+    """The position stopping while the attitude flows is an estimate lost (GPS); the
+    attitude arriving first after a gap in the whole link is not (the gap rule's)."""
+    def att(veh: Vehicle, t_ms: int) -> Any:
+        return veh.msg("attitude_quaternion", t_ms, 1.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0,
+                       (0.0, 0.0, 0.0, 0.0))
+
+    s = flying_state(1.0)                         # position at 1.001 s
+    veh = Vehicle()
+    for k in range(0, 30):                        # attitude flows on for 1.5 s
+        s.update(att(veh, 1000 + 50 * k), 1.0)
+    d = supervisor(telemetry_timeout_s=0.75).check(s, 1.0)
+    assert d is not None and "position estimate lost" in d.reason
+    gap = flying_state(1.0)
+    gap.update(att(veh, 1000), 1.0)
+    gap.update(att(veh, 2500), 1.0)               # the first attitude after a 1.5 s gap
+    assert supervisor(telemetry_timeout_s=0.75).check(gap, 1.0) is None
+    gap.update(att(veh, 2550), 1.0)               # and the next one
+    assert supervisor(telemetry_timeout_s=0.75).check(gap, 1.0) is None
 
 
 def test_leaving_offboard_is_a_takeover_never_re_engaged() -> None:
@@ -424,3 +445,87 @@ def test_descent_plan_is_smooth_and_ends_below_the_ground() -> None:
         assert (s.p[0], s.p[1]) == (1.0, 2.0)
         prev = s
     assert prev.p[2] == pytest.approx(0.6)
+
+
+# ---------------------------------------------------------------- reboots (E3)
+
+
+def _quat(veh: Vehicle, t_ms: int) -> Any:
+    return veh.msg("attitude_quaternion", t_ms, 1.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0,
+                   [0, 0, 0, 0])
+
+
+def _flying_state() -> tuple[VehicleState, Vehicle]:
+    """A state holding a position, an attitude, odometry and an origin at about 60 s."""
+    s, veh = pinned_state()
+    assert s.update(veh.position(60_000, (1.0, 2.0, -3.0)), 10.0) == "LOCAL_POSITION_NED"
+    assert s.update(_quat(veh, 60_010), 10.01) == "ATTITUDE_QUATERNION"
+    assert s.update(veh.msg("odometry", 60_005_000, 1, 1, 1.0, 2.0, -3.0, [1, 0, 0, 0], 0, 0,
+                            0, 0, 0, 0, [math.nan] * 21, [math.nan] * 21, 3, 1, 0),
+                    10.01) == "ODOMETRY"
+    assert s.update(veh.msg("gps_global_origin", 249680000, 1211900000, 30000, 0),
+                    10.02) == "GPS_GLOBAL_ORIGIN"
+    return s, veh
+
+
+def test_a_clock_back_by_more_than_the_tolerance_twice_is_a_reboot() -> None:
+    s, veh = _flying_state()
+    # the new boot's first sample: held back, not yet believed
+    assert s.update(_quat(veh, 420), 11.0) is None
+    assert s.stats.reboots == 0 and s.stats.out_of_order == 1
+    assert s.attitude is not None and s.attitude.time_s == pytest.approx(60.01)
+    # a second sample on the same new clock confirms it: the old boot is dropped
+    assert s.update(veh.position(440, (0.0, 0.0, 0.0)), 11.02) == "LOCAL_POSITION_NED"
+    assert s.stats.reboots == 1 and s.stats.stale_dropped == 4
+    ev = s.last_reboot
+    assert ev is not None and ev.from_s == pytest.approx(60.01) and ev.to_s == pytest.approx(0.42)
+    assert ev.source == "LOCAL_POSITION_NED" and ev.position is not None
+    assert ev.position.p_ned == (1.0, 2.0, -3.0)           # the old boot's, for the log
+    assert s.position is not None and s.position.time_s == pytest.approx(0.44)
+    assert s.attitude is None and s.odometry is None and s.origin is None
+    # the new boot goes on normally, and its own small reorders are still refused
+    assert s.update(_quat(veh, 450), 11.03) == "ATTITUDE_QUATERNION"
+    assert s.update(veh.position(430, (0.0, 0.0, 0.0)), 11.04) is None
+    assert s.stats.reboots == 1 and s.stats.out_of_order == 2
+
+
+@pytest.mark.parametrize("back_ms", [1, 500, int(REBOOT_TOLERANCE_S * 1000)])
+def test_a_reorder_within_the_tolerance_is_not_a_reboot(back_ms: int) -> None:
+    s, veh = _flying_state()            # newest sample: the attitude at 60.010 s
+    for _ in range(3):
+        assert s.update(veh.position(min(60_000, 60_010 - back_ms)), 11.0) is None
+        assert s.update(_quat(veh, 60_010 - back_ms), 11.0) is None
+    assert s.stats.reboots == 0 and s.last_reboot is None
+    assert s.position is not None and s.position.time_s == pytest.approx(60.0)
+    assert s.origin is not None
+
+
+def test_one_bad_timestamp_is_not_a_reboot() -> None:
+    """A single sample far back (a corrupt or forged frame) is refused; so are two that
+    disagree with each other; the old clock going on clears the suspicion."""
+    s, veh = _flying_state()
+    assert s.update(veh.position(3_000), 11.0) is None
+    assert s.update(_quat(veh, 60_030), 11.01) == "ATTITUDE_QUATERNION"
+    assert s.update(veh.position(3_100), 11.02) is None     # not confirmed by the last one
+    assert s.update(_quat(veh, 20_000), 11.03) is None      # 17 s apart: not one clock
+    assert s.update(veh.position(60_050, (1.0, 2.0, -3.0)), 11.04) == "LOCAL_POSITION_NED"
+    assert s.stats.reboots == 0 and s.stats.out_of_order == 3
+    assert s.origin is not None and s.attitude is not None
+
+
+def test_a_reboot_stops_the_flight_and_overrides_any_decision() -> None:
+    sup = Supervisor(FailsafeConfig())
+    s, veh = pinned_state(0.0)
+    sup.expect_mode(OFFBOARD)
+    s.update(veh.position(41_250), 0.1)
+    s.update(veh.heartbeat(POSCTL, armed=True), 0.1)
+    taken = sup.check(s, 0.1)                     # the new boot's Hold looks like a takeover
+    assert taken is not None and taken.cause == "takeover"
+    d = sup.rebooted(41.25, 0.004, engaged=True)
+    assert d.action == Action.STOP and d.cause == "reboot" and d.exit_code == 5
+    assert d.reason == ("vehicle rebooted (time_boot went from 41.250 s to 0.004 s): "
+                        "not re-engaging")
+    assert sup.decision is d and sup.check(s, 0.2) is None
+    assert sup.interrupt() is d                   # nothing to land: Ctrl-C changes nothing
+    pre = Supervisor(FailsafeConfig()).rebooted(12.0, 0.5, engaged=False)
+    assert "during the pre-flight handshake" in pre.reason and pre.exit_code == 5

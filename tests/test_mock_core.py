@@ -7,6 +7,7 @@ from __future__ import annotations
 
 import math
 import struct
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -420,3 +421,57 @@ def test_paper_disturbances_start_with_offboard() -> None:
     assert f == pytest.approx((0.25, -0.25, -0.25), abs=0.06)   # d1, z-up mapped to NED
     f, tq = v.world._external(v.t + 6.0)
     assert f == pytest.approx((0, 0, 0)) and tq == pytest.approx((0.1, -0.1, -0.1), abs=0.06)
+
+
+def test_reboot_fault_in_flight_drops_the_vehicle_and_boots_afresh(tmp_path: Path) -> None:
+    """reliability E3, the mock's side: a reset in the air (the ``reboot`` fault) stops the
+    motors at once; the airframe falls under the plant's dynamics alone; after ``down``
+    the autopilot boots as at power-up (disarmed, Hold, a new estimator and origin, its
+    clock from 0), its parameters kept."""
+    import asyncio
+
+    from ibsmc_offboard.demo import read_truth
+    from sitl_mock.sim import Simulator
+
+    truth_path = tmp_path / "truth.csv"
+    cfg = SimConfig(speed=0, gps_noise=False, duration_s=30.0, truth_path=truth_path,
+                    truth_rate_hz=100.0, faults=("t=arm+14:reboot=1.5s",),
+                    params={"MPC_XY_P": 0.9})
+    sim = Simulator(cfg)                       # no sockets: the run loop only
+    v = sim.vehicle
+    airborne(v)                                # armed at 3.5 s, hovering at 2.5 m
+    assert v.powered and v.boots == 1
+    sim.faults.watch(v.t)
+    asyncio.run(sim.run())
+    assert sim.truth is not None
+    sim.truth.close()
+    (rb,) = sim.reboots
+    assert rb["cause"] == "fault" and rb["armed"] is True
+    assert rb["t_down"] == pytest.approx(3.5 + 14.0, abs=0.06)
+    assert rb["t_boot"] - rb["t_down"] == pytest.approx(1.5, abs=0.01)
+    assert v.boots == 2 and v.powered and v.boot_t == rb["t_boot"]
+    assert v.time_boot == pytest.approx(v.t - rb["t_boot"])
+    assert sim.telemetry.time_boot_ms == int(v.time_boot * 1000)
+    # the fall: hovering before; motors off at once, then free fall (less the rotors'
+    # spin-down and drag) to the ground in under a second; on the ground after the boot
+    tr = read_truth(truth_path)
+    t, z, vd = tr["time_s"], tr["down_m"], tr["vd_m_s"]
+    before = [z[i] for i in range(len(t)) if rb["t_down"] - 1.0 <= t[i] < rb["t_down"]]
+    assert before and all(abs(x + 2.5) < 0.3 for x in before)
+    i_fall = next(i for i in range(len(t)) if t[i] >= rb["t_down"] + 0.3)
+    assert vd[i_fall] > 1.5                    # falling (free fall: 2.9 m/s by now)
+    i_down = next(i for i in range(len(t)) if z[i] > -0.02)
+    assert t[i_down] - rb["t_down"] < 1.0
+    assert all(abs(z[i]) < 0.05 for i in range(len(t)) if t[i] >= rb["t_boot"])
+    assert tr["armed"][i_fall] == 0
+    c = v.commander
+    assert not c.armed and c.nav_state == PX4Mode.AUTO_LOITER and not c.terminated
+    assert v.landed and v.params.get("MPC_XY_P") == pytest.approx(0.9)  # stored params kept
+    # a new estimator: aligned again, a new origin (set after the boot, where it now is)
+    assert v.sensors.out.attitude_valid and v.sensors.origin is not None
+    assert v.sensors.origin_time_s > rb["t_boot"]
+    assert v.nav_events[-1][0] == rb["t_boot"] and v.nav_events[-1][1] == "AUTO.LOITER"
+    st = sim.status()
+    assert st["boots"] == 2 and st["boot_t"] == rb["t_boot"] and st["powered"]
+    assert st["reboots"][0]["t_boot"] == rb["t_boot"]
+    assert st["time_boot_s"] == pytest.approx(st["t"] - rb["t_boot"])

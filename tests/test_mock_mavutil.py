@@ -8,6 +8,7 @@ parameters, TIMESYNC, forwarding, and 10 000 malformed frames survived.
 from __future__ import annotations
 
 import csv
+import json
 import math
 import random
 import socket
@@ -15,6 +16,7 @@ import struct
 import time
 from collections.abc import Iterator
 from pathlib import Path
+from typing import Any
 
 import pytest
 from _mockproc import Client, MockProc, mock_process
@@ -222,6 +224,15 @@ def test_arming_refused_then_accepted_for_the_right_reasons(tmp_path: Path) -> N
 # -------------------------------------------------------------- offboard and loss
 
 
+def _control(mock: MockProc, req: dict[str, str]) -> dict[str, Any]:
+    """One request on the mock's JSON control channel (``--control-port``)."""
+    port = int(mock.ready.split("control udp ")[1].split(",")[0].rsplit(":", 1)[1])
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
+        s.settimeout(3.0)
+        s.sendto(json.dumps(req).encode(), ("127.0.0.1", port))
+        return dict(json.loads(s.recv(65536)))
+
+
 def _truth(path: Path) -> list[dict[str, str]]:
     with open(path, newline="") as f:
         return list(csv.DictReader(f))
@@ -229,7 +240,8 @@ def _truth(path: Path) -> list[dict[str, str]]:
 
 def test_offboard_only_with_a_signal_and_loss_falls_back_to_position(tmp_path: Path) -> None:
     truth = tmp_path / "truth.csv"
-    with mock_process(tmp_path, 7, 10.0, "--truth", str(truth), "--truth-rate", "100") as mock:
+    with mock_process(tmp_path, 7, 10.0, "--truth", str(truth), "--truth-rate", "100",
+                      "--control-port", "0") as mock:
         c = Client(f"udpin:127.0.0.1:{mock.offboard_port}", mock.sysid)
         c.wait_type("HOME_POSITION", timeout_s=15)
         c.quiet()
@@ -257,11 +269,16 @@ def test_offboard_only_with_a_signal_and_loss_falls_back_to_position(tmp_path: P
         c.wait_sim(3.0)
         assert "Failsafe activated" in c.texts
         c.close()
+        nav = _control(mock, {"cmd": "status"})["nav_events"]
     rows = _truth(truth)
     t_switch = next(float(r["time_s"]) for r in rows
                     if r["mode"] == "POSCTL" and float(r["time_s"]) > t_stop)
-    # COM_OF_LOSS_T = 1 s; the 10 Hz check and the client's view of the clock add < 0.2 s
-    assert 1.0 - 0.05 <= t_switch - t_stop <= 1.0 + 0.2
+    # never before COM_OF_LOSS_T (1 s) after the last setpoint the client sent (its view
+    # of the clock lags when it is starved of CPU, which only makes this larger)
+    assert t_switch - t_stop >= 1.0 - 0.05
+    # and, by the mock's own clock, at most 0.1 s after it (the 10 Hz check)
+    fs = next(e for e in nav if e["failsafe"])
+    assert fs["mode"] == "POSCTL" and 1.0 <= fs["t"] - fs["last_setpoint_t"] <= 1.1 + 1e-6
     after = [r for r in rows if float(r["time_s"]) > t_switch + 1.0]
     assert after and all(-float(r["down_m"]) > 1.5 for r in after)   # Position holds it up
     assert all(float(r["down_m"]) <= 0.0 for r in rows)             # never below the ground

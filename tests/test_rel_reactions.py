@@ -140,6 +140,8 @@ def test_long_drop_leaves_it_to_px4_and_never_re_engages(tmp_path: Path,
     assert 1.0 <= reaction <= 1.1 + 1e-6
     after = [e["mode"] for e in end["nav_events"] if e["t"] >= fs[0]["t"]]
     assert "OFFBOARD" not in after, after
+    # PX4's choice stands: a Hold still waiting for the link is withdrawn, not delivered
+    assert set(after) == {fs[0]["mode"]}, (after, end["nav_events"], err[-1500:])
     # no setpoint arrived after the failsafe: the offboard signal never came back
     assert end["offboard_setpoint_t"] <= fs[0]["t"]
     truth = read_truth(truth_path)

@@ -14,8 +14,10 @@ import sys
 import time
 from pathlib import Path
 
+import pytest
 from _mockproc import ROOT
-from _relrig import LOCAL, RawClient, rel_mock
+from _relrig import LOCAL, RawClient, fly_hover, rel_mock
+from flight_rig import finish
 
 from ibsmc_offboard.mavlink.codec import MavCodec, crc_extra_of
 from ibsmc_offboard.mavlink.signing import (
@@ -141,6 +143,73 @@ def test_signing_required_mock_accepts_no_unsigned_command_and_survives_forgery(
             assert frame_signature_fields(bytes(hb.get_msgbuf()))[1] > stored
         finally:
             c.close()
+
+
+def test_a_signed_frame_replayed_onto_another_link_is_a_replay(tmp_path: Path) -> None:
+    """B11: distinct link ids per link, and one stream table for all of them."""
+    key_path = _key_file(tmp_path, "vehicle.key", KEY_A)
+    with rel_mock(tmp_path, 30, 5.0, "--signing-key", str(key_path), gcs=True) as mock:
+        assert mock.gcs_remote is not None
+        off = RawClient(mock.client_port, (LOCAL, mock.offboard_port), sysid=205, key=KEY_A,
+                        link_id=7)
+        gcs = RawClient(mock.gcs_remote, (LOCAL, mock.gcs_port), sysid=206, key=KEY_A,
+                        link_id=8)
+        try:
+            ids = set()
+            for c in (off, gcs):
+                hb = c.wait(lambda m: m.get_type() == "HEARTBEAT"
+                            and m.get_srcSystem() == mock.sysid, what="signed heartbeat")
+                assert hb._signed
+                ids.add(frame_signature_fields(bytes(hb.get_msgbuf()))[0])
+            assert len(ids) == 2                       # the vehicle's links: distinct ids
+
+            def commands(st: dict[str, object]) -> int:
+                acted = st["acted"]
+                assert isinstance(acted, dict)
+                return int(acted.get("205", {}).get("command", 0))
+
+            frame = off.codec.encode(off.mav.command_long_encode(
+                mock.sysid, 1, 512, 0, 148, 0, 0, 0, 0, 0, 0))
+            off.send_bytes(frame)
+            mock.ctl.wait(lambda s: commands(s) == 1, what="the genuine command")
+            gcs.send_bytes(frame)                      # heard on one link, replayed on another
+            st = mock.ctl.wait(lambda s: s["links"]["gcs"]["codec"]["replayed"] >= 1,
+                               what="the cross-link replay counted")
+            # the same sender's next frame on the other link continues its stream
+            gcs.send_bytes(off.codec.encode(off.mav.command_long_encode(
+                mock.sysid, 1, 512, 0, 148, 0, 0, 0, 0, 0, 0)))
+            st = mock.ctl.wait(lambda s: commands(s) >= 2, what="the next genuine frame")
+            assert commands(st) == 2                   # the replay was not acted on
+            assert st["links"]["gcs"]["codec"]["replayed"] == 1
+        finally:
+            off.close()
+            gcs.close()
+
+
+@pytest.mark.parametrize("case", ["vehicle signs, we do not", "we sign, vehicle does not",
+                                  "another key"])
+def test_a_signing_mismatch_is_named_at_the_first_unanswered_command(
+        tmp_path: Path, case: str) -> None:
+    vehicle_key = _key_file(tmp_path, "vehicle.key", KEY_A)
+    ours = {"vehicle signs, we do not": None, "we sign, vehicle does not": KEY_A,
+            "another key": KEY_B}[case]
+    mock_args = [] if case == "we sign, vehicle does not" else ["--signing-key",
+                                                                 str(vehicle_key)]
+    fly_args = [] if ours is None else ["--signing-key",
+                                        str(_key_file(tmp_path, "ours.key", ours))]
+    expect = {"vehicle signs, we do not": "give --signing-key with its key",
+              "we sign, vehicle does not": "the vehicle's messages are unsigned",
+              "another key": "signs with another key"}[case]
+    with rel_mock(tmp_path, 30, 5.0, *mock_args) as mock:
+        t0 = time.monotonic()
+        rc, out, err = finish(fly_hover(tmp_path, mock.client_port, *fly_args), 60)
+        took = time.monotonic() - t0
+        st = mock.ctl.status()
+    assert rc == 3 and expect in err, err[-2000:]
+    assert err.strip().splitlines()[-1].startswith("ibsmc-fly: error:")
+    assert "Traceback" not in err and took < 20.0, took
+    assert not st["armed"] and not any(st["acted"].get(k, {}).get("setpoint")
+                                       for k in st["acted"])
 
 
 def _cmds(codec: MavCodec, target: int, i: int) -> list[object]:

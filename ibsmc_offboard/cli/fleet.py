@@ -33,6 +33,7 @@ from ..fleet import (
     vehicle_path,
 )
 from ..flight import FlightConfig, latency_stats, period_stats
+from . import error_exit, progress_printer
 
 PROG = "ibsmc-fly"
 
@@ -62,6 +63,9 @@ def fleet_config(template: FlightConfig, args: argparse.Namespace) -> FleetConfi
                              "--fleet or several --connect")
         connects = fleet_urls(connects[0], args.fleet)
     n = len(connects)
+    if template.system_id is not None:
+        raise UsageError("--system-id names one vehicle: a fleet pins each link's own "
+                         "autopilot")
     if len(missions) not in (1, n):
         raise UsageError(f"{len(missions)} missions for {n} vehicles: give one mission, "
                          "or one per vehicle")
@@ -94,23 +98,10 @@ def run_fleet(config: FleetConfig, *, out: TextIO | None = None, err: TextIO | N
 
     out = out or sys.stdout
     err = err or sys.stderr
-
-    def report(text: str) -> None:
-        if not quiet:
-            print(f"{PROG}: {text}", file=err, flush=True)
-
     try:
-        result = asyncio.run(fly_fleet(config, report=report))
-    except IbsmcError as exc:
-        print(f"{PROG}: error: {exc}", file=err, flush=True)
-        return exc.exit_code
-    except KeyboardInterrupt:
-        print(f"{PROG}: interrupted", file=err, flush=True)
-        return 130
-    except OSError as exc:
-        print(f"{PROG}: error: {exc.strerror or exc}"
-              + (f": {exc.filename}" if exc.filename else ""), file=err, flush=True)
-        return 2
+        result = asyncio.run(fly_fleet(config, report=progress_printer(PROG, err, quiet=quiet)))
+    except (IbsmcError, KeyboardInterrupt, OSError) as exc:
+        return error_exit(PROG, exc, err)
     for i, (url, r) in enumerate(zip(result.connects, result.results, strict=True)):
         print(f"== vehicle {i} ({url})", file=out)
         print(format_result(r), file=out, flush=True)

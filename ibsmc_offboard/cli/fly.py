@@ -26,6 +26,7 @@ from ..errors import IbsmcError, UsageError
 from ..flight import FlightConfig, FlightResult, fly, latency_stats, period_stats
 from ..geodesy import parse_angle
 from ..params import CONFIG_DIR
+from . import add_signing_arguments, error_exit, progress_printer
 from .fleet import add_fleet_arguments, fleet_config, run_fleet, wants_fleet
 
 PROG = "ibsmc-fly"
@@ -125,15 +126,19 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--quiet", action="store_true", help="print only the summary")
     p.add_argument("--laps", type=int, default=1, metavar="N",
                    help="fly the mission's waypoints N times over (soak flights; default 1)")
-    p.add_argument("--signing-key", type=Path, default=None, metavar="FILE",
-                   help="MAVLink 2 signing key (32 raw bytes or 64 hex characters): sign "
-                        "everything sent, verify everything received (never printed)")
-    p.add_argument("--signing-require", action=argparse.BooleanOptionalAction, default=True,
-                   help="with a key, refuse unsigned messages other than HEARTBEAT and "
-                        "RADIO_STATUS, replays and MAVLink 1 (default)")
-    p.add_argument("--signing-timestamp", type=Path, default=None, metavar="FILE",
-                   help="where the signing timestamp persists (default: the key file + "
-                        ".ibsmc-fly.ts)")
+    p.add_argument("--system-id", type=int, default=None, metavar="N",
+                   help="fly the autopilot of system N only (default: the first PX4 "
+                        "autopilot heard: another system heard first would be pinned)")
+    p.add_argument("--link-baud", type=int, default=None, metavar="BAUD",
+                   help="the link runs over a radio at BAUD (e.g. a SiK radio behind a UDP "
+                        "bridge; serial URLs carry their own): refuse a --rate whose "
+                        "uplink needs more than half of it")
+    add_signing_arguments(
+        p, prog=PROG,
+        key_help="MAVLink 2 signing key (32 raw bytes or 64 hex characters): sign "
+                 "everything sent, verify everything received (never printed)",
+        require_help="with a key, refuse unsigned messages other than HEARTBEAT and "
+                     "RADIO_STATUS, replays and MAVLink 1 (default)")
     return p
 
 
@@ -174,23 +179,10 @@ def run(config: FlightConfig, *, out: TextIO | None = None, err: TextIO | None =
     """Fly ``config``; print progress to ``err`` and the summary to ``out``; exit code."""
     out = out or sys.stdout
     err = err or sys.stderr
-
-    def report(text: str) -> None:
-        if not quiet:
-            print(f"{PROG}: {text}", file=err, flush=True)
-
     try:
-        result = asyncio.run(fly(config, report=report))
-    except IbsmcError as exc:
-        print(f"{PROG}: error: {exc}", file=err, flush=True)
-        return exc.exit_code
-    except KeyboardInterrupt:
-        print(f"{PROG}: interrupted", file=err, flush=True)
-        return 130
-    except OSError as exc:
-        print(f"{PROG}: error: {exc.strerror or exc}"
-              + (f": {exc.filename}" if exc.filename else ""), file=err, flush=True)
-        return 2
+        result = asyncio.run(fly(config, report=progress_printer(PROG, err, quiet=quiet)))
+    except (IbsmcError, KeyboardInterrupt, OSError) as exc:
+        return error_exit(PROG, exc, err)
     print(format_result(result), file=out, flush=True)
     if summary_json is not None:
         summary_json.parent.mkdir(parents=True, exist_ok=True)
@@ -229,20 +221,14 @@ def main(argv: Sequence[str] | None = None) -> int:
             max_error_m=args.max_error, start_at_s=args.start_at,
             estimate_hover=not args.no_hover_estimate, laps=args.laps,
             signing_key=args.signing_key, signing_require=args.signing_require,
-            signing_timestamp=args.signing_timestamp)
+            signing_timestamp=args.signing_timestamp, link_baud=args.link_baud,
+            system_id=args.system_id)
         config.signing_config()          # an unusable key fails before any link opens
+        config.check_link_budget()       # and so does a rate the radio cannot carry
         if wants_fleet(args):
             fleet = fleet_config(config, args)
-    except IbsmcError as exc:
-        print(f"{PROG}: error: {exc}", file=sys.stderr)
-        return exc.exit_code
-    except ValueError as exc:
-        print(f"{PROG}: error: {exc}", file=sys.stderr)
-        return 2
-    except OSError as exc:
-        print(f"{PROG}: error: {exc.strerror or exc}"
-              + (f": {exc.filename}" if exc.filename else ""), file=sys.stderr)
-        return 2
+    except (IbsmcError, ValueError, OSError) as exc:
+        return error_exit(PROG, exc, sys.stderr)
     if args.nice is not None:
         try:
             os.nice(args.nice)

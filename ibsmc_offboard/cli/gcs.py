@@ -19,6 +19,7 @@ from pathlib import Path
 from typing import Any
 
 from ..errors import IbsmcError, UsageError
+from . import add_signing_arguments
 
 log = logging.getLogger("ibsmc_offboard.gcs")
 
@@ -55,16 +56,13 @@ def build_parser() -> argparse.ArgumentParser:
                    help="critical-battery threshold (default 15 %%)")
     p.add_argument("--log", type=Path, metavar="FILE",
                    help="write diagnostics (MAVSDK's messages included) to FILE")
-    p.add_argument("--signing-key", type=Path, metavar="FILE",
-                   help="MAVLink 2 signing key (32 raw bytes or 64 hex characters): sign "
-                        "everything sent, verify everything received (the key is never "
-                        "shown; its fingerprint is)")
-    p.add_argument("--signing-require", action=argparse.BooleanOptionalAction, default=True,
-                   help="with a key, refuse unsigned messages other than HEARTBEAT and "
-                        "RADIO_STATUS (default)")
-    p.add_argument("--signing-timestamp", type=Path, metavar="FILE",
-                   help="where the signing timestamp persists (default: the key file + "
-                        ".ibsmc-gcs.ts)")
+    add_signing_arguments(
+        p, prog="ibsmc-gcs",
+        key_help="MAVLink 2 signing key (32 raw bytes or 64 hex characters): sign everything "
+                 "sent, verify everything received (the key is never shown; its fingerprint "
+                 "is)",
+        require_help="with a key, refuse unsigned messages other than HEARTBEAT and "
+                     "RADIO_STATUS (default)")
     p.add_argument("--setup-signing", type=Path, metavar="KEYFILE",
                    help="one shot: provision the vehicle with the key in KEYFILE by "
                         "SETUP_SIGNING (signed with --signing-key if the vehicle has one), "

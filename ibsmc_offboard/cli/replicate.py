@@ -15,6 +15,7 @@ from typing import Any, NoReturn
 
 from ..errors import IbsmcError, UsageError
 from ..params import CONFIG_DIR, load_airframe, load_gains
+from . import error_exit
 
 
 class _Parser(argparse.ArgumentParser):
@@ -129,12 +130,8 @@ def format_table(s: dict[str, Any]) -> str:
 def main(argv: Sequence[str] | None = None) -> int:
     try:
         return _main(argv)
-    except IbsmcError as exc:
-        print(f"ibsmc-replicate: error: {exc}", file=sys.stderr)
-        return exc.exit_code
-    except KeyboardInterrupt:
-        print("ibsmc-replicate: interrupted", file=sys.stderr)
-        return 130
+    except (IbsmcError, KeyboardInterrupt) as exc:
+        return error_exit("ibsmc-replicate", exc, sys.stderr)
 
 
 def _main(argv: Sequence[str] | None) -> int:
