@@ -11,6 +11,9 @@
 type: gains
 version: 1
 name: flight-px4-cascade
+# the longest loop delay these gains fly with (sample to setpoint taking effect):
+# 20 ms modelled latency + 153 ms delay margin (xy; z 154 ms); ibsmc-fly measures it before OFFBOARD
+loop_delay_max_s: 0.17            # s
 translational:                    # position loop, eqs 43-53, NED axes [north, east, down]
   A: [2.25, 2.25, 2.75]           # A2 (1/s); horizontal limited by the attitude loop
   J: [0.3, 0.3, 0.5]              # J2 (1/s), integral pole

@@ -11,6 +11,9 @@
 type: gains
 version: 1
 name: radio-300ms
+# the longest loop delay these gains fly with (sample to setpoint taking effect):
+# 300 ms modelled latency + 255 ms delay margin (z; xy 338 ms); ibsmc-fly measures it before OFFBOARD
+loop_delay_max_s: 0.55            # s
 translational:                    # position loop, eqs 43-53, NED axes [north, east, down]
   A: [0.375, 0.375, 0.75]         # A2 (1/s)
   J: [0.3, 0.3, 0.3]              # J2 (1/s), integral pole

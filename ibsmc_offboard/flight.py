@@ -127,6 +127,8 @@ CATCH_UP_S = 0.5
 #: most HEARTBEAT_WAIT_S, wall) decides whether to command a failsafe mode.
 HEARTBEAT_CURRENT_S = 1.3
 HEARTBEAT_WAIT_S = 1.5
+#: Clean command round trips needed to judge the loop delay before OFFBOARD.
+MIN_RTT_SAMPLES = 3
 #: This many frames failing their signature with none passing: the vehicle signs with
 #: another key (a few: a corrupted frame or two on a radio must not decide it).
 WRONG_KEY_FRAMES = 20
@@ -186,6 +188,8 @@ class FlightConfig:
     link_baud: int | None = None
     #: fly only this system id (None: the first PX4 autopilot heard on the link)
     system_id: int | None = None
+    #: refuse to fly when the measured loop delay exceeds the gains' loop_delay_max_s
+    delay_check: bool = True
 
     def __post_init__(self) -> None:
         if not (math.isfinite(self.rate_hz) and 5.0 <= self.rate_hz <= 500.0):
@@ -357,6 +361,9 @@ class Flight:
         self.tracker = CommandTracker(config.command_timeout_s, config.command_retries,
                                       own_system=GCS_SYSTEM_ID)
         self._cmd_futures: dict[tuple[int, int, int], asyncio.Future[CommandOutcome]] = {}
+        self._rtt_wall: deque[float] = deque(maxlen=64)   # command round trips, wall s
+        self._clock0: tuple[float, float] | None = None    # (vehicle s, wall s) of a sample
+        self.loop_delay_s = math.nan                       # measured before OFFBOARD
         #: failsafe mode commands whose retries wait for news of the vehicle's mode:
         #: key -> (the mode commanded, when it was last sent; monotonic)
         self._gated: dict[tuple[int, int, int], tuple[int, float]] = {}
@@ -606,6 +613,8 @@ class Flight:
         self._send_command(req)
         self._wake_pump()          # its retry deadline may be earlier than the pump's
         outcome = await fut
+        if outcome.attempts == 1 and outcome.result is not None:
+            self._rtt_wall.append(outcome.elapsed_s)      # a clean round trip
         if outcome.timed_out:
             raise LinkTimeout(f"{what}: no COMMAND_ACK for {command_name(command)} after "
                               f"{outcome.attempts} attempts")
@@ -1180,6 +1189,43 @@ class Flight:
         }
         self.log = FlightLogWriter(self.config.log_path, meta).open()
 
+    def _check_loop_delay(self) -> None:
+        """The loop delay, measured before OFFBOARD, against what the gains tolerate.
+
+        Measured as the median round trip of the preflight's commands (first attempts
+        only) in vehicle time: the wall round trip times the vehicle's clock rate over
+        the preflight, so that a mock running faster than real time is judged as the
+        controller will see it. FlightAborted (nothing armed yet) when it exceeds the
+        gains' ``loop_delay_max_s`` unless ``delay_check`` is off; a warning above half.
+        """
+        rtts = sorted(self._rtt_wall)
+        att, c0 = self.state.attitude, self._clock0
+        if len(rtts) < MIN_RTT_SAMPLES or att is None or c0 is None \
+                or att.arrival_s - c0[1] < 0.1 or att.time_s <= c0[0]:
+            self.report(f"loop delay: not measured ({len(rtts)} clean command round trips)")
+            return
+        ratio = (att.time_s - c0[0]) / (att.arrival_s - c0[1])
+        median = rtts[len(rtts) // 2]
+        delay = median * ratio
+        self.loop_delay_s = delay
+        limit = self.gains.loop_delay_max_s
+        tolerated = f"; the gains tolerate {limit * 1e3:.0f} ms" if limit is not None else ""
+        self.report(f"loop delay: command round trip {delay * 1e3:.0f} ms of vehicle time "
+                    f"(median of {len(rtts)}: {median * 1e3:.1f} ms wall x {ratio:.2f})"
+                    f"{tolerated}")
+        if limit is None:
+            return
+        if delay > limit:
+            msg = (f"loop delay {delay * 1e3:.0f} ms exceeds the {limit * 1e3:.0f} ms the "
+                   f"gains {self.gains.name!r} tolerate (their loop_delay_max_s): over a "
+                   "slow radio fly --gains configs/gains_radio.yaml")
+            if self.config.delay_check:
+                raise FlightAborted(msg + " (--no-delay-check flies anyway)")
+            self.report(f"warning: {msg} (--no-delay-check: flying anyway)")
+        elif delay > 0.5 * limit:
+            self.report(f"warning: loop delay {delay * 1e3:.0f} ms is over half of the "
+                        f"{limit * 1e3:.0f} ms the gains {self.gains.name!r} tolerate")
+
     def _start_stream(self) -> None:
         pos = self.state.position
         assert pos is not None
@@ -1194,6 +1240,8 @@ class Flight:
         await self._connect()
         await self._set_intervals()
         await self._read_params()
+        att = self.state.attitude
+        self._clock0 = (att.time_s, att.arrival_s) if att is not None else None
         await self._wait_estimate()
         self._make_plan()
         self._open_log()
@@ -1209,6 +1257,7 @@ class Flight:
             await self._until(lambda: self.state.position is not None
                               and self.state.position.time_s >= start,
                               cfg.timeout_s + 10.0 * start, f"vehicle time {start:.1f} s")
+        self._check_loop_delay()
         self.report(f"streaming {cfg.controller} setpoints; switching to OFFBOARD")
         await self.set_mode(PX4Mode.OFFBOARD, "OFFBOARD")
         await self._until(lambda: self.state.heartbeat is not None
@@ -1449,6 +1498,8 @@ class Flight:
         c = self.codec.stats
         out["statustext_suppressed"] = self.texts_suppressed
         out["control_ticks_skipped_backlog"] = self.ticks_skipped
+        if math.isfinite(self.loop_delay_s):
+            out["loop_delay_ms"] = round(self.loop_delay_s * 1e3)   # measured before OFFBOARD
         out["codec_bad_data"] = c.bad_data
         out["codec_unknown_id"] = c.unknown_id
         if self.codec.signing is not None:

@@ -112,6 +112,10 @@ class Gains:
     translational: LoopGains
     rotational: LoopGains
     notes: dict[str, str] = field(default_factory=dict)
+    #: the longest loop delay (s: from a position sample to its setpoint taking effect,
+    #: vehicle time) these gains are designed to fly with: the modelled delay plus the
+    #: delay margin (docs/flight_gains.md). None: not stated, not checked.
+    loop_delay_max_s: float | None = None
 
 
 _AIRFRAME_KEYS = {
@@ -195,7 +199,8 @@ def _loop_from(doc: Document, mapping: Any, key: str) -> LoopGains:
 
 def gains_from_document(doc: Document) -> Gains:
     d = doc.data
-    reject_unknown(doc, d, {"type", "version", "name", "translational", "rotational", "notes"})
+    reject_unknown(doc, d, {"type", "version", "name", "translational", "rotational", "notes",
+                            "loop_delay_max_s"})
     for key in ("translational", "rotational"):
         if key not in d:
             raise doc.error((key,), "missing required section")
@@ -207,6 +212,9 @@ def gains_from_document(doc: Document) -> Gains:
         translational=_loop_from(doc, d["translational"], "translational"),
         rotational=_loop_from(doc, d["rotational"], "rotational"),
         notes={str(k): str(v) for k, v in notes.items()},
+        loop_delay_max_s=(get_number(doc, d, "loop_delay_max_s", minimum=0, maximum=10,
+                                     strict_min=True)
+                          if "loop_delay_max_s" in d else None),
     )
 
 

@@ -129,6 +129,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--system-id", type=int, default=None, metavar="N",
                    help="fly the autopilot of system N only (default: the first PX4 "
                         "autopilot heard: another system heard first would be pinned)")
+    p.add_argument("--no-delay-check", action="store_true",
+                   help="fly even when the loop delay measured before OFFBOARD exceeds the "
+                        "gains' loop_delay_max_s (refused by default)")
     p.add_argument("--link-baud", type=int, default=None, metavar="BAUD",
                    help="the link runs over a radio at BAUD (e.g. a SiK radio behind a UDP "
                         "bridge; serial URLs carry their own): refuse a --rate whose "
@@ -222,7 +225,7 @@ def main(argv: Sequence[str] | None = None) -> int:
             estimate_hover=not args.no_hover_estimate, laps=args.laps,
             signing_key=args.signing_key, signing_require=args.signing_require,
             signing_timestamp=args.signing_timestamp, link_baud=args.link_baud,
-            system_id=args.system_id)
+            system_id=args.system_id, delay_check=not args.no_delay_check)
         config.signing_config()          # an unusable key fails before any link opens
         config.check_link_budget()       # and so does a rate the radio cannot carry
         if wants_fleet(args):
