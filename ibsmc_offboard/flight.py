@@ -364,6 +364,7 @@ class Flight:
         self._rtt_wall: deque[float] = deque(maxlen=64)   # command round trips, wall s
         self._clock0: tuple[float, float] | None = None    # (vehicle s, wall s) of a sample
         self.loop_delay_s = math.nan                       # measured before OFFBOARD
+        self.preflight_rate_hz = math.nan                 # setpoints/s before OFFBOARD
         #: failsafe mode commands whose retries wait for news of the vehicle's mode:
         #: key -> (the mode commanded, when it was last sent; monotonic)
         self._gated: dict[tuple[int, int, int], tuple[int, float]] = {}
@@ -1226,6 +1227,23 @@ class Flight:
             self.report(f"warning: loop delay {delay * 1e3:.0f} ms is over half of the "
                         f"{limit * 1e3:.0f} ms the gains {self.gains.name!r} tolerate")
 
+    def _check_control_rate(self) -> None:
+        """A warning when the preflight stream ran well below ``--rate``: the control runs
+        on each position sample, and PX4 slows its streams on a slow link (half the baud,
+        ``Mavlink::update_rate_mult``) or a busy one."""
+        pos = self.state.position
+        if pos is None or not math.isfinite(self._stream_start_s):
+            return
+        span = pos.time_s - self._stream_start_s
+        if span <= 0.0:
+            return
+        hz = self.setpoints_sent / span
+        self.preflight_rate_hz = hz
+        if hz < 0.8 * self.config.rate_hz:
+            self.report(f"warning: the control runs at {hz:.1f} Hz, not the {self.config.rate_hz:g}"
+                        " Hz asked for: the vehicle sends its position no faster (a slow or "
+                        "busy link)")
+
     def _start_stream(self) -> None:
         pos = self.state.position
         assert pos is not None
@@ -1258,6 +1276,7 @@ class Flight:
                               and self.state.position.time_s >= start,
                               cfg.timeout_s + 10.0 * start, f"vehicle time {start:.1f} s")
         self._check_loop_delay()
+        self._check_control_rate()
         self.report(f"streaming {cfg.controller} setpoints; switching to OFFBOARD")
         await self.set_mode(PX4Mode.OFFBOARD, "OFFBOARD")
         await self._until(lambda: self.state.heartbeat is not None
@@ -1498,6 +1517,8 @@ class Flight:
         c = self.codec.stats
         out["statustext_suppressed"] = self.texts_suppressed
         out["control_ticks_skipped_backlog"] = self.ticks_skipped
+        if math.isfinite(self.preflight_rate_hz):
+            out["preflight_rate_hz"] = round(self.preflight_rate_hz)
         if math.isfinite(self.loop_delay_s):
             out["loop_delay_ms"] = round(self.loop_delay_s * 1e3)   # measured before OFFBOARD
         out["codec_bad_data"] = c.bad_data

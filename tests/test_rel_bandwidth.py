@@ -70,6 +70,8 @@ def test_a_signed_flight_fits_half_a_57600_baud_radio(tmp_path: Path) -> None:
         finally:
             rc, out, err = finish(fly, 90)
     assert rc == 0, err[-2000:]
+    # the position stream slowed to fit the radio: the operator is told the real rate
+    assert "warning: the control runs at 1" in err and "not the 20 Hz asked for" in err
     up = (b["links"]["offboard"]["bytes_in"] - a["links"]["offboard"]["bytes_in"]) \
         / (b["t"] - a["t"])
     log = read_flight_log(tmp_path / "fly.csv")

@@ -56,7 +56,9 @@ def test_gains_that_cannot_fly_the_measured_delay_are_refused_before_offboard(
         assert "exceeds the 170 ms the gains 'flight-px4-cascade' tolerate" in err
         assert "gains_radio.yaml" in err.strip().splitlines()[-1]
         assert "Traceback" not in err
-        assert 2 * ONE_WAY_S * 1e3 <= _measured_ms(err) <= 2 * ONE_WAY_S * 1e3 + 60
+        # the link's 2 x 150 ms, and what the host adds (x 6 at 6x: a loaded machine's
+        # milliseconds of wall time are tens of milliseconds of vehicle time)
+        assert 2 * ONE_WAY_S * 1e3 <= _measured_ms(err) <= 2 * ONE_WAY_S * 1e3 + 150
         # nothing was armed or engaged
         assert not st["armed"] and "OFFBOARD" not in [e["mode"] for e in st["nav_events"]]
         # the radio gains (designed for 300 ms) take the same link
@@ -65,4 +67,5 @@ def test_gains_that_cannot_fly_the_measured_delay_are_refused_before_offboard(
                                         hold_s=3.0, name="radio"), 120)
     assert rc == 0, err[-2000:]
     assert "the gains tolerate 550 ms" in err and "warning: loop delay" in err
+    assert "warning: the control runs at" not in err     # a slow link, not a thin one
     assert summary(tmp_path, "radio")["link"]["loop_delay_ms"] >= 2 * ONE_WAY_S * 1e3
