@@ -30,14 +30,11 @@ from __future__ import annotations
 
 import contextlib
 import logging
-import os
-import tempfile
 import time
 from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 
-from ibsmc_offboard.errors import ConfigError
 from ibsmc_offboard.mavlink.signing import (
     KEY_LEN,
     MAX_TIMESTAMP,
@@ -45,6 +42,7 @@ from ibsmc_offboard.mavlink.signing import (
     SigningConfig,
     SigningState,
     TimestampStore,
+    atomic_write_text,
     key_fingerprint,
     load_signing_key,
     unix_to_signing_timestamp,
@@ -81,23 +79,17 @@ class VehicleSigning:
         if ts_path is None and key_path is not None:
             ts_path = key_path.with_name(key_path.name + ".ibsmc-sim.ts")
         self.store = TimestampStore(ts_path) if ts_path is not None else None
-        stored = self.store.load() if self.store is not None else None
         now = self.clock_timestamp()
-        start = now if stored is None else max(now, min(stored + PERSIST_INTERVAL, MAX_TIMESTAMP))
-        self.timestamp = max(start - 1, 0)      # the last timestamp used (or reserved)
-        self._saved: int | None = None
+        # the last timestamp used (or reserved)
+        self.timestamp = self.store.resume(now) if self.store is not None \
+            else max(now - 1, 0)
+        self._saved: int | None = self.timestamp if self.store is not None else None
         self.store_errors = 0
         self.states: dict[str, SigningState] = {}
         #: the incoming streams of every link: (link_id, sysid, compid) -> last timestamp
         self.streams: dict[tuple[int, int, int], int] = {}
         self.setups_applied = 0
         self.setups_refused = 0
-        if self.store is not None:
-            try:
-                self._save(self.timestamp)
-            except OSError as exc:
-                raise ConfigError(f"cannot write signing timestamp: {exc.strerror or exc}",
-                                  file=str(self.store.path)) from None
 
     # ------------------------------------------------------------------ queries
 
@@ -216,20 +208,8 @@ class VehicleSigning:
     def _write_key_file(self) -> None:
         if self.key_path is None or self.key is None:
             return
-        directory = self.key_path.parent
         try:
-            fd, tmp = tempfile.mkstemp(prefix=".key-", dir=directory)
-            try:
-                os.fchmod(fd, 0o600)
-                with os.fdopen(fd, "w") as f:
-                    f.write(self.key.hex() + "\n")
-                    f.flush()
-                    os.fsync(f.fileno())
-                os.replace(tmp, self.key_path)
-            except BaseException:
-                with contextlib.suppress(OSError):
-                    os.unlink(tmp)
-                raise
+            atomic_write_text(self.key_path, self.key.hex() + "\n", mode=0o600)
         except OSError as exc:
             log.warning("cannot store the provisioned key in %s: %s", self.key_path,
                         exc.strerror or exc)

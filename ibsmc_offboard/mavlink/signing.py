@@ -115,6 +115,27 @@ def key_fingerprint(key: bytes) -> str:
 # ---------------------------------------------------------------------- timestamps
 
 
+def atomic_write_text(path: str | os.PathLike[str], text: str, *, mode: int | None = None
+                      ) -> None:
+    """Replace ``path`` with ``text`` atomically (temporary file in the same folder,
+    fsync, rename): a power cut leaves the old or the new content, never a torn one.
+    ``mode``: the new file's permissions (set before any byte is written)."""
+    target = Path(path)
+    fd, tmp = tempfile.mkstemp(prefix=".tmp-", dir=target.parent)
+    try:
+        if mode is not None:
+            os.fchmod(fd, mode)
+        with os.fdopen(fd, "w", encoding="ascii") as f:
+            f.write(text)
+            f.flush()
+            os.fsync(f.fileno())
+        os.replace(tmp, target)
+    except BaseException:
+        with contextlib.suppress(OSError):
+            os.unlink(tmp)
+        raise
+
+
 class TimestampStore:
     """The last signing timestamp, kept in a small text file (one decimal integer).
 
@@ -139,18 +160,22 @@ class TimestampStore:
         return int(text)
 
     def save(self, timestamp: int) -> None:
-        directory = self.path.parent
-        fd, tmp = tempfile.mkstemp(prefix=".ts-", dir=directory)
+        atomic_write_text(self.path, f"{int(timestamp)}\n")
+
+    def resume(self, now: int) -> int:
+        """The last timestamp to count as used after a restart, written back at once:
+        ``max(now, stored + 60 s) - 1`` (a clock at 1970 never goes back), ConfigError
+        naming the file if it cannot be read or written."""
+        stored = self.load()
+        start = now if stored is None else max(now, min(stored + PERSIST_INTERVAL,
+                                                        MAX_TIMESTAMP))
+        ts = max(start - 1, 0)
         try:
-            with os.fdopen(fd, "w", encoding="ascii") as f:
-                f.write(f"{int(timestamp)}\n")
-                f.flush()
-                os.fsync(f.fileno())
-            os.replace(tmp, self.path)
-        except BaseException:
-            with contextlib.suppress(OSError):
-                os.unlink(tmp)
-            raise
+            self.save(ts)
+        except OSError as exc:
+            raise ConfigError(f"cannot write signing timestamp: {exc.strerror or exc}",
+                              file=str(self.path)) from None
+        return ts
 
 
 # --------------------------------------------------------------------------- config
@@ -268,17 +293,10 @@ class SigningState:
             if config.timestamp_store is not None else None
         self.store_errors = 0
         now = self.clock_timestamp()
-        self._saved: int | None = None
-        stored = self.store.load() if self.store is not None else None
-        start = now if stored is None else max(now, min(stored + PERSIST_INTERVAL, MAX_TIMESTAMP))
         #: the last timestamp used or accepted (the next frame gets at least this + 1)
-        self.timestamp = max(start - 1, 0)
-        if self.store is not None:
-            try:
-                self._save(self.timestamp)
-            except OSError as exc:
-                raise ConfigError(f"cannot write signing timestamp: {exc.strerror or exc}",
-                                  file=str(self.store.path)) from None
+        self.timestamp = self.store.resume(now) if self.store is not None \
+            else max(now - 1, 0)
+        self._saved: int | None = self.timestamp if self.store is not None else None
 
     def __repr__(self) -> str:
         return (f"<SigningState link_id={self.config.link_id} timestamp={self.timestamp} "
