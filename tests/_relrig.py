@@ -17,17 +17,12 @@ from pathlib import Path
 from typing import Any
 
 from _mockproc import MockProc, mock_process
+from flight_rig import UdpRelay, free_udp_port
 
 from ibsmc_offboard.mavlink.codec import MavCodec
 from ibsmc_offboard.mavlink.signing import SigningConfig
 
 LOCAL = "127.0.0.1"
-
-
-def free_udp_port() -> int:
-    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
-        s.bind((LOCAL, 0))
-        return int(s.getsockname()[1])
 
 
 class Control:
@@ -223,7 +218,7 @@ def fly_hover(tmp: Path, port: int, *args: str, hold_s: float = 15.0, height_m: 
     return start_fly(mission, port, tmp, *args, name=name)
 
 
-class FuzzProxy:
+class FuzzProxy(UdpRelay):
     """Between the mock (which sends to ``vehicle_side_port``) and ``ibsmc-fly`` (listening
     on ``client_port``): forwards both ways, injects datagrams into the vehicle -> client
     direction from the proxy's own socket (so they come from the vehicle's address, as
@@ -233,18 +228,15 @@ class FuzzProxy:
     infinite float field (the goal is 0), ``out_types`` per message type.
     """
 
+    POLL_S = 0.005
+
     def __init__(self, vehicle_side_port: int, client_port: int) -> None:
         import threading
 
         from fuzz_corpora import all_finite
 
+        super().__init__(vehicle_side_port, client_port)
         self._all_finite = all_finite
-        self.a = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-        self.a.bind((LOCAL, vehicle_side_port))
-        self.b = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-        self.b.bind((LOCAL, 0))
-        self.client = (LOCAL, client_port)
-        self.vehicle: tuple[str, int] | None = None
         self._rx = MavCodec(253, 253)
         self._lock = threading.Lock()
         self._inject: list[bytes] = []
@@ -253,18 +245,6 @@ class FuzzProxy:
         self.out_non_finite = 0
         self.out_types: dict[str, int] = {}
         self.bad_out: list[str] = []
-        self._stop = False
-        self._thread = threading.Thread(target=self._run, daemon=True)
-
-    def __enter__(self) -> FuzzProxy:
-        self._thread.start()
-        return self
-
-    def __exit__(self, *exc: object) -> None:
-        self._stop = True
-        self._thread.join(2.0)
-        self.a.close()
-        self.b.close()
 
     def inject(self, datagrams: list[bytes]) -> None:
         with self._lock:
@@ -275,31 +255,21 @@ class FuzzProxy:
         with self._lock:
             return len(self._inject)
 
-    def _run(self) -> None:
-        import select
+    def after_telemetry(self) -> None:
+        self._pace_injection(3)
 
-        while not self._stop:
-            ready, _, _ = select.select([self.a, self.b], [], [], 0.005)
-            for s in ready:
-                try:
-                    data, addr = s.recvfrom(65536)
-                except OSError:
-                    continue
-                if s is self.a:
-                    self.vehicle = addr
-                    self.b.sendto(data, self.client)
-                    self._pace_injection(3)
-                elif self.vehicle is not None:
-                    for m in self._rx.decode(data, datagram=True):
-                        self.out_frames += 1
-                        kind = m.get_type()
-                        self.out_types[kind] = self.out_types.get(kind, 0) + 1
-                        if not self._all_finite(m):
-                            self.out_non_finite += 1
-                            self.bad_out.append(str(m))
-                    self.a.sendto(data, self.vehicle)
-            if not ready:
-                self._pace_injection(8)
+    def on_idle(self) -> None:
+        self._pace_injection(8)
+
+    def on_uplink(self, data: bytes) -> bool:
+        for m in self._rx.decode(data, datagram=True):
+            self.out_frames += 1
+            kind = m.get_type()
+            self.out_types[kind] = self.out_types.get(kind, 0) + 1
+            if not self._all_finite(m):
+                self.out_non_finite += 1
+                self.bad_out.append(str(m))
+        return True
 
     def _pace_injection(self, k: int) -> None:
         with self._lock:

@@ -27,12 +27,12 @@ ROOT = Path(__file__).resolve().parent.parent
 MISSIONS = ROOT / "missions"
 
 
-class UdpProxy:
-    """Sits between the mock (which sends to 14540+i) and ``ibsmc-fly`` (on ``client_port``).
+class UdpRelay:
+    """Two UDP sockets and a thread between the mock (which sends to ``vehicle_side_port``)
+    and a client listening on ``client_port``: each datagram is forwarded unless a hook
+    says otherwise. Subclasses override the hooks (run in the relay's thread)."""
 
-    ``cut_telemetry`` drops vehicle -> client datagrams, ``cut_setpoints`` client -> vehicle.
-    ``watch`` is called with each decoded vehicle message (in the proxy's thread).
-    """
+    POLL_S = 0.05
 
     def __init__(self, vehicle_side_port: int, client_port: int) -> None:
         self.a = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
@@ -41,17 +41,10 @@ class UdpProxy:
         self.b.bind(("127.0.0.1", 0))
         self.client = ("127.0.0.1", client_port)
         self.vehicle: tuple[str, int] | None = None
-        self.cut_telemetry = False
-        self.cut_setpoints = False
-        self.drop_msgids: set[int] = set()     # client -> vehicle frames of these ids
-        self._rx = MavCodec(251, 251)
-        self.watch: Callable[[Any], None] | None = None
-        self._codec = MavCodec(250, 250)
         self._stop = False
-        self.dropped = 0
         self._thread = threading.Thread(target=self._run, daemon=True)
 
-    def __enter__(self) -> UdpProxy:
+    def __enter__(self) -> Any:
         self._thread.start()
         return self
 
@@ -61,9 +54,23 @@ class UdpProxy:
         self.a.close()
         self.b.close()
 
+    def on_telemetry(self, data: bytes) -> bool:
+        """A vehicle -> client datagram; False: do not forward it."""
+        return True
+
+    def after_telemetry(self) -> None:
+        """Called after each vehicle -> client datagram."""
+
+    def on_uplink(self, data: bytes) -> bool:
+        """A client -> vehicle datagram; False: do not forward it."""
+        return True
+
+    def on_idle(self) -> None:
+        """Called when nothing arrived for POLL_S."""
+
     def _run(self) -> None:
         while not self._stop:
-            ready, _, _ = select.select([self.a, self.b], [], [], 0.05)
+            ready, _, _ = select.select([self.a, self.b], [], [], self.POLL_S)
             for s in ready:
                 try:
                     data, addr = s.recvfrom(65536)
@@ -71,20 +78,46 @@ class UdpProxy:
                     continue
                 if s is self.a:
                     self.vehicle = addr
-                    if self.watch is not None:
-                        for m in self._codec.decode(data):
-                            self.watch(m)
-                    if self.cut_telemetry:
-                        self.dropped += 1
-                    else:
+                    if self.on_telemetry(data):
                         self.b.sendto(data, self.client)
-                elif self.vehicle is not None:
-                    ids = {m.get_msgId() for m in self._rx.decode(data)} \
-                        if self.drop_msgids else set()
-                    if self.cut_setpoints or ids & self.drop_msgids:
-                        self.dropped += 1
-                    else:
-                        self.a.sendto(data, self.vehicle)
+                    self.after_telemetry()
+                elif self.vehicle is not None and self.on_uplink(data):
+                    self.a.sendto(data, self.vehicle)
+            if not ready:
+                self.on_idle()
+
+
+class UdpProxy(UdpRelay):
+    """A relay that can cut the link: ``cut_telemetry`` drops vehicle -> client datagrams,
+    ``cut_setpoints`` client -> vehicle, ``drop_msgids`` client -> vehicle datagrams with
+    frames of these ids. ``watch`` is called with each decoded vehicle message (in the
+    relay's thread)."""
+
+    def __init__(self, vehicle_side_port: int, client_port: int) -> None:
+        super().__init__(vehicle_side_port, client_port)
+        self.cut_telemetry = False
+        self.cut_setpoints = False
+        self.drop_msgids: set[int] = set()
+        self._rx = MavCodec(251, 251)
+        self.watch: Callable[[Any], None] | None = None
+        self._codec = MavCodec(250, 250)
+        self.dropped = 0
+
+    def on_telemetry(self, data: bytes) -> bool:
+        if self.watch is not None:
+            for m in self._codec.decode(data):
+                self.watch(m)
+        if self.cut_telemetry:
+            self.dropped += 1
+            return False
+        return True
+
+    def on_uplink(self, data: bytes) -> bool:
+        ids = {m.get_msgId() for m in self._rx.decode(data)} if self.drop_msgids else set()
+        if self.cut_setpoints or ids & self.drop_msgids:
+            self.dropped += 1
+            return False
+        return True
 
 
 def free_udp_port() -> int:

@@ -15,8 +15,11 @@ Mock instances 3 and 4, a fresh mock per test.
 
 from __future__ import annotations
 
+import contextlib
 import signal
+import subprocess
 import threading
+from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
 
@@ -59,14 +62,22 @@ def first_time(rows: list[tuple[float, str, int]], mode: str, after: str = OFFBO
     return next(t for t, m, _ in rows if m == mode and t >= t0)
 
 
-def test_offboard_loss_stops_and_never_re_engages(tmp_path: Path) -> None:
-    inst = 3
+@contextlib.contextmanager
+def airborne(tmp_path: Path, inst: int, *fly_args: str
+             ) -> Iterator[tuple[UdpProxy, subprocess.Popen[str]]]:
+    """Mock ``inst`` behind a proxy, and ibsmc-fly on a hover climbed past 2.5 m."""
     port = free_udp_port()
     with mock(inst, tmp_path, speed=SPEED), UdpProxy(14540 + inst, port) as proxy:
         up = threading.Event()
         proxy.watch = climbed(2.5, up)
-        fly = start_fly(hover_mission(tmp_path), port, tmp_path)
+        fly = start_fly(hover_mission(tmp_path), port, tmp_path, *fly_args)
         assert up.wait(60), "never climbed"
+        yield proxy, fly
+
+
+def test_offboard_loss_stops_and_never_re_engages(tmp_path: Path) -> None:
+    inst = 3
+    with airborne(tmp_path, inst) as (proxy, fly):
         proxy.cut_setpoints = True
         code, out, err = finish(fly)
         proxy.cut_setpoints = False          # the link is back: nothing may re-engage
@@ -109,12 +120,7 @@ def test_gcs_takeover_stops_at_once(tmp_path: Path) -> None:
 
 def test_stale_telemetry_stops_streaming_and_commands_hold(tmp_path: Path) -> None:
     inst = 4
-    port = free_udp_port()
-    with mock(inst, tmp_path, speed=SPEED), UdpProxy(14540 + inst, port) as proxy:
-        up = threading.Event()
-        proxy.watch = climbed(2.5, up)
-        fly = start_fly(hover_mission(tmp_path), port, tmp_path, "--telemetry-timeout", "0.3")
-        assert up.wait(60), "never climbed"
+    with airborne(tmp_path, inst, "--telemetry-timeout", "0.3") as (proxy, fly):
         proxy.cut_telemetry = True
         code, out, err = finish(fly)
     assert code == 3, err
@@ -133,12 +139,7 @@ def test_stale_telemetry_stops_streaming_and_commands_hold(tmp_path: Path) -> No
 
 def test_ctrl_c_lands_under_control(tmp_path: Path) -> None:
     inst = 4
-    port = free_udp_port()
-    with mock(inst, tmp_path, speed=SPEED), UdpProxy(14540 + inst, port) as proxy:
-        up = threading.Event()
-        proxy.watch = climbed(2.5, up)
-        fly = start_fly(hover_mission(tmp_path), port, tmp_path)
-        assert up.wait(60), "never climbed"
+    with airborne(tmp_path, inst) as (proxy, fly):
         fly.send_signal(signal.SIGINT)
         code, out, err = finish(fly)
     assert code == 130, err
@@ -189,12 +190,7 @@ def test_link_lost_mid_flight_is_exit_3(tmp_path: Path) -> None:
 
 def test_second_ctrl_c_holds_and_exits(tmp_path: Path) -> None:
     inst = 4
-    port = free_udp_port()
-    with mock(inst, tmp_path, speed=SPEED), UdpProxy(14540 + inst, port) as proxy:
-        up = threading.Event()
-        proxy.watch = climbed(2.5, up)
-        fly = start_fly(hover_mission(tmp_path), port, tmp_path)
-        assert up.wait(60), "never climbed"
+    with airborne(tmp_path, inst) as (proxy, fly):
         fly.send_signal(signal.SIGINT)
         landing = threading.Event()
 
