@@ -102,6 +102,21 @@ CAPABILITIES = (
     | _S.MAV_PROTOCOL_CAPABILITY_MISSION_RALLY)
 
 
+def _ignore_mask(values: tuple[float, ...], first_bit: int, yaw: float, yawspeed: float
+                 ) -> int:
+    """POSITION_TARGET_TYPEMASK of a setpoint: a NaN field is an ignored one (bit
+    ``first_bit`` + its index; yaw 1024, yaw rate 2048), as PX4's streams report it."""
+    mask = 0
+    for k, x in enumerate(values):
+        if x != x:
+            mask |= 1 << (first_bit + k)
+    if yaw != yaw:
+        mask |= 1024
+    if yawspeed != yawspeed:
+        mask |= 2048
+    return mask
+
+
 def _i32(x: float) -> int:
     return int(max(-2147483648, min(2147483647, round(x))))
 
@@ -398,15 +413,8 @@ class Telemetry:
         pt = self.v.pos_target
         if pt is None:
             return None
-        mask = 0
         vals = (*pt.p, *pt.v, *pt.a)
-        for k, x in enumerate(vals):
-            if x != x:
-                mask |= 1 << k
-        if pt.yaw != pt.yaw:
-            mask |= 1024
-        if pt.yawspeed != pt.yawspeed:
-            mask |= 2048
+        mask = _ignore_mask(vals, 0, pt.yaw, pt.yawspeed)
         return self.m.position_target_local_ned_encode(
             int((pt.t - self.v.boot_t) * 1000), mav.MAV_FRAME_LOCAL_NED, mask, *vals, pt.yaw,
             pt.yawspeed)
@@ -424,14 +432,7 @@ class Telemetry:
         if pt is None or s.origin is None or pt.p[0] != pt.p[0] or pt.p[2] != pt.p[2]:
             return None
         lat, lon, alt = s.local_to_global(pt.p)
-        mask = 0
-        for k, x in enumerate((*pt.v, *pt.a)):
-            if x != x:
-                mask |= 8 << k
-        if pt.yaw != pt.yaw:
-            mask |= 1024
-        if pt.yawspeed != pt.yawspeed:
-            mask |= 2048
+        mask = _ignore_mask((*pt.v, *pt.a), 3, pt.yaw, pt.yawspeed)
         return self.m.position_target_global_int_encode(
             int((pt.t - self.v.boot_t) * 1000), mav.MAV_FRAME_GLOBAL_INT, mask, _i32(lat * 1e7),
             _i32(lon * 1e7), alt, *pt.v, *pt.a, pt.yaw, pt.yawspeed)
