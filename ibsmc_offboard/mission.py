@@ -85,6 +85,7 @@ from .yamlio import (
     format_keypath,
     get_number,
     parse_text,
+    read_text_file,
     reject_unknown,
 )
 
@@ -234,14 +235,7 @@ class Plan:
 
 def load_mission(path: str | Path) -> Mission:
     """Read and validate a mission file; every fault is one :class:`MissionError`."""
-    p = str(path)
-    try:
-        text = Path(path).read_text(encoding="utf-8")
-    except FileNotFoundError:
-        raise MissionError("file not found", file=p) from None
-    except (OSError, UnicodeDecodeError) as exc:
-        raise MissionError(f"cannot read file: {exc}", file=p) from None
-    return parse_mission(text, p)
+    return parse_mission(read_text_file(path, MissionError), str(path))
 
 
 def parse_mission(text: str, path: str = "<mission>") -> Mission:

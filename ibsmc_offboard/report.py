@@ -482,11 +482,15 @@ def figure_track_3d(flights: Sequence[Flight]) -> Figure:
     return fig
 
 
+#: (estimate column, desired column, sign, label) per plotted axis: height is up
+POSITION_AXES = (("north_m", "north_d_m", 1.0, "north (m)"),
+                 ("east_m", "east_d_m", 1.0, "east (m)"),
+                 ("down_m", "down_d_m", -1.0, "height (m)"))
+
 def figure_position_error(flights: Sequence[Flight]) -> Figure:
     fig = _new_figure(11.0, 7.5)
     axes = fig.subplots(3, 2, sharex=True)
-    pos = (("north_m", "north_d_m", 1.0, "north (m)"), ("east_m", "east_d_m", 1.0, "east (m)"),
-           ("down_m", "down_d_m", -1.0, "height (m)"))
+    pos = POSITION_AXES
     err_labels = ("error N (m)", "error E (m)", "error D (m)")
     for k, f in enumerate(flights):
         t = f.time_since_start()
@@ -564,8 +568,7 @@ def figure_thrust(flights: Sequence[Flight]) -> Figure:
 def figure_position_response(flights: Sequence[Flight]) -> Figure:
     fig = _new_figure(10.0, 7.0)
     axes = fig.subplots(3, 1, sharex=True)
-    pos = (("north_m", "north_d_m", 1.0, "north (m)"), ("east_m", "east_d_m", 1.0, "east (m)"),
-           ("down_m", "down_d_m", -1.0, "height (m)"))
+    pos = POSITION_AXES
     for k, f in enumerate(flights):
         t = f.time_since_start()
         for i, (col, dcol, sign, _label) in enumerate(pos):

@@ -85,17 +85,21 @@ def parse_text(text: str, path: str, *, error_type: type[ConfigError] = ConfigEr
     return Document(path=path, data=data, lines=lines, error_type=error_type)
 
 
+def read_text_file(path: str | Path, error_type: type[ConfigError] = ConfigError) -> str:
+    """A UTF-8 text file's content; ``error_type`` naming the file if it cannot be read."""
+    try:
+        return Path(path).read_text(encoding="utf-8")
+    except FileNotFoundError:
+        raise error_type("file not found", file=str(path)) from None
+    except (OSError, UnicodeDecodeError) as exc:
+        raise error_type(f"cannot read file: {exc}", file=str(path)) from None
+
+
 def load_document(path: str | Path, expected_type: str, versions: Iterable[int] = (1,), *,
                   error_type: type[ConfigError] = ConfigError) -> Document:
     """Read ``path`` and check its ``type:`` and ``version:`` header."""
     p = str(path)
-    try:
-        text = Path(path).read_text(encoding="utf-8")
-    except FileNotFoundError:
-        raise error_type("file not found", file=p) from None
-    except (OSError, UnicodeDecodeError) as exc:
-        raise error_type(f"cannot read file: {exc}", file=p) from None
-    doc = parse_text(text, p, error_type=error_type)
+    doc = parse_text(read_text_file(path, error_type), p, error_type=error_type)
     check_header(doc, expected_type, versions)
     return doc
 
