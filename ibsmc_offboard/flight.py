@@ -460,6 +460,12 @@ class Flight:
             t = getattr(self.link, "last_arrival_s", now)
             if not t <= now:            # NaN: a link that does not stamp its chunks
                 t = now
+            # the watchdog first, on the telemetry held so far: when this process was
+            # stalled (starved, suspended) the datagrams waiting for it are old, and the
+            # verdict the watchdog would have reached meanwhile (telemetry stale) must come
+            # before any of them is flown on: a setpoint from one would reach a vehicle
+            # that has failed over and bring OFFBOARD back
+            self._supervise(now)
             # datagram links: a frame cut off at a datagram's end is dropped at once, so it
             # cannot swallow the next datagram's first frame
             for msg in self.codec.decode(data, datagram=self.link.datagram):
@@ -706,11 +712,7 @@ class Flight:
         assert pos is not None
         self._pos_ok = pos
         self._supervise(t_arrival)
-        # a sample that waited longer than the telemetry timeout (this process stalled) is
-        # not flown on: a setpoint from it would reach the vehicle late, perhaps after PX4
-        # had already failed over, and bring OFFBOARD back (the supervisor decides)
-        fresh = time.monotonic() - t_arrival <= self.config.telemetry_timeout_s
-        if self.streaming and fresh and not self._behind():
+        if self.streaming and not self._behind():
             period = 1.0 / self.config.rate_hz
             last = self._last_ctrl_s
             if last is None or tv - last >= 0.75 * period:
