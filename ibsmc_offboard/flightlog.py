@@ -22,6 +22,7 @@ from pathlib import Path
 from typing import Any, TextIO
 
 from .errors import ConfigError
+from .fileio import MAX_FLIGHT_LOG_BYTES, read_text
 
 COLUMNS: tuple[str, ...] = (
     "time_s", "time_boot_ms", "phase", "waypoint_index",
@@ -222,12 +223,8 @@ def parse_flight_log(text: str, name: str = "<flight log>") -> FlightLog:
 def read_flight_log(path: str | Path) -> FlightLog:
     """Read a flight log CSV written by :class:`FlightLogWriter`."""
     p = Path(path)
-    try:
-        text = p.read_text(encoding="utf-8")
-    except OSError as exc:
-        raise FlightLogError(f"cannot read: {exc.strerror}", file=str(p)) from None
-    except UnicodeDecodeError:
-        raise FlightLogError("not a text file", file=str(p)) from None
+    text = read_text(p, max_bytes=MAX_FLIGHT_LOG_BYTES, what="flight log",
+                     error_type=FlightLogError)
     return parse_flight_log(text, str(p))
 
 

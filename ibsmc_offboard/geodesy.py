@@ -87,7 +87,10 @@ def parse_angle(value: object, axis: str) -> float:
     if isinstance(value, bool):
         raise ValueError(f"{axis} must be a number or a DMS string, got {value!r}")
     if isinstance(value, (int, float)):
-        deg = float(value)
+        try:
+            deg = float(value)
+        except OverflowError:           # an integer of hundreds of digits
+            raise ValueError(f"{axis} must be finite") from None
     elif isinstance(value, str):
         text = value.strip()
         try:

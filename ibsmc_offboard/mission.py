@@ -62,7 +62,6 @@ from pathlib import Path
 from typing import Any, Literal
 
 import numpy as np
-import yaml
 
 from .errors import MissionError
 from .geodesy import parse_angle, project
@@ -114,6 +113,38 @@ _LIMIT_KEYS = {"max_speed_m_s", "max_climb_m_s", "max_descent_m_s", "max_accel_m
                "max_height_m", "min_height_m"}
 _WAYPOINT_KEYS = {"name", "lat_deg", "lon_deg", "north_m", "east_m", "down_m", "height_m",
                   "speed_m_s", "hold_s", "blend_radius_m", "yaw_deg"}
+
+#: Every number a mission may hold, by key: (lowest, highest, unit). A value outside is
+#: refused naming the key (a 1e-300 m/s speed would plan a flight of 1e300 s, a 1e300 s
+#: hold overflow the planner). The PX4 parameter whose range a bound follows is named;
+#: docs/inputs.md lists the same table (a test holds the two together).
+RANGES: dict[str, tuple[float, float, str]] = {
+    "speed_m_s": (0.1, 20.0, "m/s"),            # MPC_XY_VEL_MAX max 20
+    "blend_radius_m": (0.0, 1000.0, "m"),
+    "yaw_deg": (-360.0, 360.0, "deg"),
+    "north_m": (-10000.0, 10000.0, "m"),        # the positions ibsmc-fly takes as plausible
+    "east_m": (-10000.0, 10000.0, "m"),
+    "down_m": (-10000.0, 10000.0, "m"),
+    "height_m": (-10000.0, 10000.0, "m"),
+    "hold_s": (0.0, 3600.0, "s"),
+    "climb_speed_m_s": (0.1, 8.0, "m/s"),       # MPC_Z_VEL_MAX_UP max 8
+    "descent_speed_m_s": (0.1, 4.0, "m/s"),     # MPC_Z_VEL_MAX_DN max 4
+    "geofence_radius_m": (1.0, 10000.0, "m"),
+    "max_height_m": (0.5, 10000.0, "m"),
+    "min_height_m": (0.0, 10000.0, "m"),
+    "max_speed_m_s": (0.1, 20.0, "m/s"),        # MPC_XY_VEL_MAX 0..20
+    "max_climb_m_s": (0.1, 8.0, "m/s"),         # MPC_Z_VEL_MAX_UP 0.5..8
+    "max_descent_m_s": (0.1, 4.0, "m/s"),       # MPC_Z_VEL_MAX_DN 0.5..4
+    "max_accel_m_s2": (0.1, 15.0, "m/s^2"),     # MPC_ACC_HOR 2..15 (and below g)
+    "max_jerk_m_s3": (0.1, 80.0, "m/s^3"),      # MPC_JERK_AUTO 1..80 (slower allowed)
+    "max_tilt_deg": (1.0, 89.0, "deg"),         # MPC_TILTMAX_AIR 20..89
+    "max_yaw_rate_deg_s": (5.0, 360.0, "deg/s"),  # MPC_YAWRAUTO_MAX 5..360
+}
+#: A mission holds at most this many waypoints (the stadium has 5).
+MAX_WAYPOINTS = 1000
+#: A plan (takeoff to touchdown, holds included) lasts at most this long (4 h; a soak of
+#: 60 stadium laps plans 1.35 h).
+MAX_PLAN_DURATION_S = 4 * 3600.0
 
 _FENCE_TOL_M = 1e-6
 _LOOKS_NUMERIC = re.compile(r"^[-+]?(\d+\.?\d*|\.\d+)[eE][-+]?\d+$")
@@ -240,8 +271,7 @@ def load_mission(path: str | Path) -> Mission:
 
 def parse_mission(text: str, path: str = "<mission>") -> Mission:
     """Validate mission YAML given as text (``path`` names it in errors)."""
-    doc = parse_text(text, path, error_type=MissionError)
-    _reject_duplicate_keys(text, path)
+    doc = parse_text(text, path, error_type=MissionError)   # duplicate keys refused there
     version = doc.data.get("version")
     if isinstance(version, bool):
         raise doc.error(("version",), f"must be an integer, got {version!r}")
@@ -249,30 +279,6 @@ def parse_mission(text: str, path: str = "<mission>") -> Mission:
     mission = _mission_from_document(doc)
     _preflight(mission)
     return mission
-
-
-def _reject_duplicate_keys(text: str, path: str) -> None:
-    """PyYAML keeps the last of two equal keys silently; a mission must not."""
-    root = yaml.compose(text, Loader=yaml.SafeLoader)
-
-    def walk(node: yaml.Node, prefix: KeyPath) -> None:
-        if isinstance(node, yaml.MappingNode):
-            seen: dict[Any, int] = {}
-            for knode, vnode in node.value:
-                key = knode.value
-                line = knode.start_mark.line + 1
-                if key in seen:
-                    raise MissionError(f"duplicate key (first at line {seen[key]})",
-                                       file=path, line=line,
-                                       key=format_keypath((*prefix, str(key))))
-                seen[key] = line
-                walk(vnode, (*prefix, str(key)))
-        elif isinstance(node, yaml.SequenceNode):
-            for i, item in enumerate(node.value):
-                walk(item, (*prefix, i))
-
-    if root is not None:
-        walk(root, ())
 
 
 def _err(doc: Document, keypath: KeyPath, message: str) -> MissionError:
@@ -303,12 +309,17 @@ def _number(doc: Document, mapping: dict[str, Any], key: str, keypath: KeyPath =
     if key not in mapping and default is None:
         raise _err(doc, (*keypath, key), "missing required value")
     value = mapping.get(key)
-    if isinstance(value, str) and _LOOKS_NUMERIC.match(value.strip()):
+    if isinstance(value, str) and len(value) < 64 and _LOOKS_NUMERIC.match(value.strip()):
         # YAML 1.1 (PyYAML) reads 1e-3 as text: say so rather than "not a number".
         raise _err(doc, (*keypath, key), f"must be a number, got the text {value!r} (YAML "
                    "reads exponents without a decimal point as text: write e.g. 1.0e-3)")
-    return get_number(doc, mapping, key, keypath, default=default, minimum=minimum,
-                      maximum=maximum, strict_min=strict_min)
+    v = get_number(doc, mapping, key, keypath, default=default, minimum=minimum,
+                   maximum=maximum, strict_min=strict_min)
+    lo, hi, unit = RANGES[key]
+    if not lo <= v <= hi:
+        raise _err(doc, (*keypath, key), f"{v:g} {unit} is outside the range "
+                   f"{lo:g}..{hi:g} {unit} of {key}")
+    return v
 
 
 def _text(doc: Document, mapping: dict[str, Any], key: str, keypath: KeyPath,
@@ -440,9 +451,13 @@ def _waypoints(doc: Document, limits: MissionLimits, cruise: float, blend: float
         raise _err(doc, ("waypoints",), "must be a list of waypoints (lines starting '- ')")
     if not items:
         raise _err(doc, ("waypoints",), "the mission has no waypoints")
+    if len(items) > MAX_WAYPOINTS:
+        raise _err(doc, ("waypoints",), f"{len(items)} waypoints, above the bound of "
+                   f"{MAX_WAYPOINTS} for one mission")
     out: list[Waypoint] = []
     names: dict[str, int] = {}
     first_kind: WaypointKind | None = None
+    holds = 0.0
     for i, item in enumerate(items):
         kp: KeyPath = ("waypoints", i)
         if not isinstance(item, dict):
@@ -501,6 +516,10 @@ def _waypoints(doc: Document, limits: MissionLimits, cruise: float, blend: float
         speed = _speed(doc, item, "speed_m_s", kp, cruise, limits.max_speed_m_s,
                        "max_speed_m_s")
         hold = _number(doc, item, "hold_s", kp, default=0.0, minimum=0)
+        holds += hold
+        if holds > MAX_PLAN_DURATION_S:
+            raise _err(doc, (*kp, "hold_s"), f"the holds add up to {holds:g} s, above the "
+                       f"bound of {MAX_PLAN_DURATION_S:g} s for one flight")
         radius = _number(doc, item, "blend_radius_m", kp, default=blend, minimum=0)
         yaw: float | None = None
         if "yaw_deg" in item:
@@ -695,6 +714,10 @@ def _plan_points(mission: Mission, points: list[tuple[str, float, float, float]]
         land_down_m=start[2],
         descent_speed_m_s=mission.descent_speed_m_s,
     )
+    if not traj.duration_s <= MAX_PLAN_DURATION_S:
+        raise mission.error(("waypoints",), f"the plan lasts {traj.duration_s:.0f} s, above "
+                            f"the bound of {MAX_PLAN_DURATION_S:g} s for one flight (fewer "
+                            "waypoints or laps, shorter holds, faster legs)")
     # The planned path itself (blends included) against the geofence.
     max_dist, max_height = _check_path(mission, traj, horizontal_fence)
     peak_tilt = traj.peak_tilt_deg(gravity_m_s2)

@@ -118,6 +118,51 @@ class Gains:
     loop_delay_max_s: float | None = None
 
 
+#: Every number an airframe file may hold: key -> (lowest, highest, unit); a value outside
+#: is refused naming the key (docs/inputs.md lists the same table). Wide enough for any
+#: multicopter from a 30 g micro to a 100 kg lifter; the paper's Table 1 sits inside.
+AIRFRAME_RANGES: dict[str, tuple[float, float, str]] = {
+    "mass_kg": (0.01, 1000.0, "kg"),
+    "arm_length_m": (0.01, 10.0, "m"),
+    "inertia_kg_m2": (1e-7, 1000.0, "kg m^2"),
+    "gravity_m_s2": (1.0, 30.0, "m/s^2"),
+    "thrust_coeff_n_s2": (1e-10, 1.0, "N s^2"),
+    "drag_coeff_n_m_s2": (1e-12, 1.0, "N m s^2"),
+    "rotor_speed_min_rad_s": (0.0, 1e5, "rad/s"),
+    "rotor_speed_max_rad_s": (1.0, 1e5, "rad/s"),
+    "thrust_to_weight": (1.0, 20.0, "(ratio)"),
+    "translational_drag_n_s_m": (0.0, 100.0, "N s/m"),
+    "rotational_drag_n_m_s": (0.0, 100.0, "N m s"),
+    "rotor_inertia_kg_m2": (0.0, 1.0, "kg m^2"),
+    "motor_time_constant_s": (0.0, 1.0, "s"),
+}
+#: Every number a gains file may hold (per loop; A, J, Q, eps per axis).
+GAINS_RANGES: dict[str, tuple[float, float, str]] = {
+    "A": (1e-3, 1000.0, "1/s"),
+    "J": (0.0, 1000.0, "1/s"),
+    "Q": (0.0, 1000.0, "1/s"),
+    "eps": (0.0, 1000.0, "(per loop)"),
+    "delta": (1e-3, 1000.0, "(per loop)"),
+    "loop_delay_max_s": (0.001, 10.0, "s"),
+}
+
+
+def _num(doc: Document, d: Any, key: str, ranges: dict[str, tuple[float, float, str]],
+         keypath: tuple[str, ...] = (), *, default: float | None = None,
+         strict_min: bool = False) -> float:
+    lo, hi, _ = ranges[key]
+    return get_number(doc, d, key, keypath, default=default, minimum=lo, maximum=hi,
+                      strict_min=strict_min)
+
+
+def _vec(doc: Document, d: Any, key: str, ranges: dict[str, tuple[float, float, str]],
+         keypath: tuple[str, ...] = (), *, default: tuple[float, ...] | None = None,
+         scalar_ok: bool = True) -> Vec3:
+    lo, hi, _ = ranges[key]
+    return _vec3(get_vector(doc, d, key, keypath, default=default, minimum=lo, maximum=hi,
+                            scalar_ok=scalar_ok))
+
+
 _AIRFRAME_KEYS = {
     "type", "version", "name", "geometry", "mass_kg", "arm_length_m", "inertia_kg_m2",
     "gravity_m_s2", "thrust_coeff_n_s2", "drag_coeff_n_m_s2", "rotor_speed_min_rad_s",
@@ -132,18 +177,19 @@ def airframe_from_document(doc: Document) -> Airframe:
     geometry = d.get("geometry", "plus")
     if geometry not in ("plus", "x"):
         raise doc.error(("geometry",), f"must be 'plus' or 'x', got {geometry!r}")
-    mass = get_number(doc, d, "mass_kg", minimum=0, strict_min=True)
-    g = get_number(doc, d, "gravity_m_s2", minimum=0, strict_min=True)
-    kt = get_number(doc, d, "thrust_coeff_n_s2", minimum=0, strict_min=True)
+    R = AIRFRAME_RANGES
+    mass = _num(doc, d, "mass_kg", R)
+    g = _num(doc, d, "gravity_m_s2", R)
+    kt = _num(doc, d, "thrust_coeff_n_s2", R)
     if "rotor_speed_max_rad_s" in d and "thrust_to_weight" in d:
         raise doc.error(("thrust_to_weight",),
                         "give rotor_speed_max_rad_s or thrust_to_weight, not both")
     if "rotor_speed_max_rad_s" in d:
-        omax = get_number(doc, d, "rotor_speed_max_rad_s", minimum=0, strict_min=True)
+        omax = _num(doc, d, "rotor_speed_max_rad_s", R)
     else:
-        tw = get_number(doc, d, "thrust_to_weight", default=2.0, minimum=1.0, strict_min=True)
+        tw = _num(doc, d, "thrust_to_weight", R, default=2.0, strict_min=True)
         omax = math.sqrt(tw * mass * g / (4.0 * kt))
-    omin = get_number(doc, d, "rotor_speed_min_rad_s", default=0.0, minimum=0)
+    omin = _num(doc, d, "rotor_speed_min_rad_s", R, default=0.0)
     if omin >= omax:
         raise doc.error(("rotor_speed_min_rad_s",), "must be below the maximum rotor speed")
     if 4 * kt * omax**2 <= mass * g:
@@ -155,21 +201,18 @@ def airframe_from_document(doc: Document) -> Airframe:
         name=name,
         geometry=geometry,
         mass_kg=mass,
-        arm_length_m=get_number(doc, d, "arm_length_m", minimum=0, strict_min=True),
-        inertia_kg_m2=_vec3(get_vector(doc, d, "inertia_kg_m2", minimum=0, strict_min=True,
-                                       scalar_ok=False)),
+        arm_length_m=_num(doc, d, "arm_length_m", R),
+        inertia_kg_m2=_vec(doc, d, "inertia_kg_m2", R, scalar_ok=False),
         gravity_m_s2=g,
         thrust_coeff_n_s2=kt,
-        drag_coeff_n_m_s2=get_number(doc, d, "drag_coeff_n_m_s2", minimum=0, strict_min=True),
+        drag_coeff_n_m_s2=_num(doc, d, "drag_coeff_n_m_s2", R),
         rotor_speed_min_rad_s=omin,
         rotor_speed_max_rad_s=omax,
-        translational_drag_n_s_m=_vec3(get_vector(doc, d, "translational_drag_n_s_m",
-                                                  default=(0, 0, 0), minimum=0)),
-        rotational_drag_n_m_s=_vec3(get_vector(doc, d, "rotational_drag_n_m_s",
-                                               default=(0, 0, 0), minimum=0)),
-        rotor_inertia_kg_m2=get_number(doc, d, "rotor_inertia_kg_m2", default=0.0, minimum=0),
-        motor_time_constant_s=get_number(doc, d, "motor_time_constant_s", default=0.0,
-                                         minimum=0, maximum=1.0),
+        translational_drag_n_s_m=_vec(doc, d, "translational_drag_n_s_m", R,
+                                      default=(0, 0, 0)),
+        rotational_drag_n_m_s=_vec(doc, d, "rotational_drag_n_m_s", R, default=(0, 0, 0)),
+        rotor_inertia_kg_m2=_num(doc, d, "rotor_inertia_kg_m2", R, default=0.0),
+        motor_time_constant_s=_num(doc, d, "motor_time_constant_s", R, default=0.0),
     )
 
 
@@ -186,12 +229,13 @@ def _loop_from(doc: Document, mapping: Any, key: str) -> LoopGains:
     cross = mapping.get("textbook_cross_term", False)
     if not isinstance(cross, bool):
         raise doc.error((key, "textbook_cross_term"), "must be true or false")
+    R = GAINS_RANGES
     return LoopGains(
-        A=_vec3(get_vector(doc, mapping, "A", (key,), minimum=0, strict_min=True)),
-        J=_vec3(get_vector(doc, mapping, "J", (key,), minimum=0)),
-        Q=_vec3(get_vector(doc, mapping, "Q", (key,), minimum=0)),
-        eps=_vec3(get_vector(doc, mapping, "eps", (key,), minimum=0)),
-        delta=get_number(doc, mapping, "delta", (key,), minimum=0, strict_min=True),
+        A=_vec(doc, mapping, "A", R, (key,)),
+        J=_vec(doc, mapping, "J", R, (key,)),
+        Q=_vec(doc, mapping, "Q", R, (key,)),
+        eps=_vec(doc, mapping, "eps", R, (key,)),
+        delta=_num(doc, mapping, "delta", R, (key,)),
         sat_mode=sat_mode,
         textbook_cross_term=cross,
     )
@@ -212,8 +256,7 @@ def gains_from_document(doc: Document) -> Gains:
         translational=_loop_from(doc, d["translational"], "translational"),
         rotational=_loop_from(doc, d["rotational"], "rotational"),
         notes={str(k): str(v) for k, v in notes.items()},
-        loop_delay_max_s=(get_number(doc, d, "loop_delay_max_s", minimum=0, maximum=10,
-                                     strict_min=True)
+        loop_delay_max_s=(_num(doc, d, "loop_delay_max_s", GAINS_RANGES)
                           if "loop_delay_max_s" in d else None),
     )
 

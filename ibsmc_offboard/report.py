@@ -46,6 +46,7 @@ from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.figure import Figure
 
 from . import __version__
+from .fileio import MAX_FLIGHT_LOG_BYTES, MAX_ULOG_BYTES, read_bytes
 from .flightlog import (
     COLUMNS,
     FLIGHT_PHASES,
@@ -125,16 +126,15 @@ def load_flight(path: str | Path) -> Flight:
     """Read a flight log CSV or a PX4 ULog; :class:`FlightLogError` if it is unusable."""
     p = Path(path)
     name = str(p)
-    try:
-        data = p.read_bytes()
-    except IsADirectoryError:
-        raise FlightLogError("is a directory, not a flight log", file=name) from None
-    except OSError as exc:
-        raise FlightLogError(f"cannot read: {exc.strerror or exc}", file=name) from None
+    data = read_bytes(p, max_bytes=MAX_ULOG_BYTES, what="flight log or ULog",
+                      error_type=FlightLogError)
     if not data:
         raise FlightLogError("empty file", file=name)
     if _is_ulog(p, data[:8]):
         return _load_ulog(p, data)
+    if len(data) > MAX_FLIGHT_LOG_BYTES:
+        raise FlightLogError(f"{len(data)} bytes, above the {MAX_FLIGHT_LOG_BYTES} cap for a "
+                             "flight log CSV", file=name)
     return _load_csv(p, data)
 
 

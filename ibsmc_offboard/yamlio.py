@@ -1,11 +1,23 @@
 """YAML documents that describe themselves (``type:`` and ``version:``), with line numbers.
 
-``load_document`` reads a file with ``yaml.safe_load`` semantics and keeps, for every key
-path, the line it stands on, so that a bad value is reported as ``file:line: key: why``.
+``load_document`` reads a file (:func:`ibsmc_offboard.fileio.read_text`: a regular file
+of at most :data:`~ibsmc_offboard.fileio.MAX_YAML_BYTES`) and parses it once, with
+``yaml.safe_load`` semantics and three rules more, the same for missions and configs:
+
+* **no aliases** (``*name``): a 475-byte "billion laughs" document expands to gigabytes;
+  none of the project's files needs one;
+* **nesting at most** :data:`MAX_DEPTH` **levels** (PyYAML composes recursively: 50,000
+  levels would end in a ``RecursionError``);
+* **no duplicate keys** in any mapping (PyYAML keeps the last one silently).
+
+It keeps, for every key path, the line it stands on, so that a bad value is reported as
+``file:line: key: why``. Numbers are taken by :func:`get_number`: finite, of a sane size
+(a 400-digit integer is refused, not an ``OverflowError``) and within the key's range.
 """
 
 from __future__ import annotations
 
+import contextlib
 from collections.abc import Iterable, Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -14,6 +26,10 @@ from typing import Any
 import yaml
 
 from .errors import ConfigError
+from .fileio import MAX_YAML_BYTES, read_text
+
+#: Deepest nesting of mappings and lists accepted (the project's files use 4).
+MAX_DEPTH = 32
 
 KeyPath = tuple[str | int, ...]
 
@@ -52,47 +68,89 @@ def format_keypath(keypath: Iterable[str | int]) -> str:
     return out
 
 
-def _walk(node: yaml.Node, prefix: KeyPath, lines: dict[KeyPath, int]) -> None:
+class _BoundedLoader(yaml.SafeLoader):
+    """SafeLoader that refuses aliases and nesting deeper than :data:`MAX_DEPTH`."""
+
+    def __init__(self, stream: str) -> None:
+        super().__init__(stream)
+        self._depth = 0
+
+    def compose_node(self, parent: yaml.Node | None, index: Any) -> yaml.Node | None:
+        if self.check_event(yaml.AliasEvent):
+            event = self.peek_event()
+            raise yaml.composer.ComposerError(
+                None, None, "aliases (*name) are not accepted: write the value out",
+                event.start_mark)
+        self._depth += 1
+        try:
+            if self._depth > MAX_DEPTH:
+                event = self.peek_event()
+                raise yaml.composer.ComposerError(
+                    None, None, f"nested more than {MAX_DEPTH} levels deep",
+                    event.start_mark)
+            return super().compose_node(parent, index)  # type: ignore[no-any-return]
+        finally:
+            self._depth -= 1
+
+
+def _walk(loader: _BoundedLoader, node: yaml.Node, prefix: KeyPath,
+          lines: dict[KeyPath, int], path: str, error_type: type[ConfigError]) -> None:
+    """Record each key path's line; refuse a key given twice in one mapping."""
     if isinstance(node, yaml.MappingNode):
+        seen: dict[Any, int] = {}
         for knode, vnode in node.value:
             key = knode.value
+            line = knode.start_mark.line + 1
             kp = (*prefix, key)
-            lines[kp] = knode.start_mark.line + 1
-            _walk(vnode, kp, lines)
+            ident = loader.construct_object(knode, deep=True) \
+                if isinstance(knode, yaml.ScalarNode) else repr(key)
+            try:
+                first = seen.get(ident)
+            except TypeError:           # an unhashable key: the constructor says so
+                first = None
+            if first is not None:
+                raise error_type(f"duplicate key (first at line {first})", file=path,
+                                 line=line, key=format_keypath(kp))
+            with contextlib.suppress(TypeError):
+                seen[ident] = line
+            lines[kp] = line
+            _walk(loader, vnode, kp, lines, path, error_type)
     elif isinstance(node, yaml.SequenceNode):
         for i, item in enumerate(node.value):
             kp = (*prefix, i)
             lines[kp] = item.start_mark.line + 1
-            _walk(item, kp, lines)
+            _walk(loader, item, kp, lines, path, error_type)
 
 
 def parse_text(text: str, path: str, *, error_type: type[ConfigError] = ConfigError) -> Document:
-    """Parse YAML text into a :class:`Document` (a mapping at the top is required)."""
+    """Parse YAML text once into a :class:`Document` (a mapping at the top is required);
+    aliases, deep nesting and duplicate keys refused (module docstring)."""
+    loader = _BoundedLoader(text)
+    lines: dict[KeyPath, int] = {}
     try:
-        node = yaml.compose(text, Loader=yaml.SafeLoader)
-        data = yaml.safe_load(text)
+        node = loader.get_single_node()
+        if node is not None:
+            _walk(loader, node, (), lines, path, error_type)
+        data = loader.construct_document(node) if node is not None else None
     except yaml.MarkedYAMLError as exc:
         mark = exc.problem_mark
         line = mark.line + 1 if mark is not None else None
         raise error_type(f"not valid YAML: {exc.problem}", file=path, line=line) from None
     except yaml.YAMLError as exc:
         raise error_type(f"not valid YAML: {exc}", file=path) from None
+    except RecursionError:
+        raise error_type("not valid YAML: nested too deeply", file=path) from None
+    finally:
+        loader.dispose()
     if not isinstance(data, dict):
         raise error_type("the file must hold a YAML mapping (key: value lines)", file=path)
-    lines: dict[KeyPath, int] = {}
-    if node is not None:
-        _walk(node, (), lines)
     return Document(path=path, data=data, lines=lines, error_type=error_type)
 
 
 def read_text_file(path: str | Path, error_type: type[ConfigError] = ConfigError) -> str:
-    """A UTF-8 text file's content; ``error_type`` naming the file if it cannot be read."""
-    try:
-        return Path(path).read_text(encoding="utf-8")
-    except FileNotFoundError:
-        raise error_type("file not found", file=str(path)) from None
-    except (OSError, UnicodeDecodeError) as exc:
-        raise error_type(f"cannot read file: {exc}", file=str(path)) from None
+    """A YAML file's text, read by the project's one file rule (regular file, at most
+    :data:`~ibsmc_offboard.fileio.MAX_YAML_BYTES`, UTF-8); ``error_type`` naming it."""
+    return read_text(path, max_bytes=MAX_YAML_BYTES, what="YAML file", error_type=error_type)
 
 
 def load_document(path: str | Path, expected_type: str, versions: Iterable[int] = (1,), *,
@@ -141,8 +199,12 @@ def get_number(doc: Document, mapping: Mapping[str, Any], key: str, keypath: Key
         return float(default)
     value = mapping[key]
     if isinstance(value, bool) or not isinstance(value, (int, float)):
-        raise doc.error(kp, f"must be a number, got {value!r}")
-    v = float(value)
+        raise doc.error(kp, f"must be a number, got {_short(value)}")
+    try:
+        v = float(value)
+    except OverflowError:               # an integer of hundreds of digits
+        raise doc.error(kp, f"must be a number of sane size, got an integer of "
+                        f"{len(str(abs(value)))} digits") from None
     if v != v or v in (float("inf"), float("-inf")):
         raise doc.error(kp, "must be finite")
     if minimum is not None and (v <= minimum if strict_min else v < minimum):
@@ -153,10 +215,15 @@ def get_number(doc: Document, mapping: Mapping[str, Any], key: str, keypath: Key
     return v
 
 
+def _short(value: Any) -> str:
+    text = repr(value)
+    return text if len(text) <= 40 else text[:37] + "..."
+
+
 def get_vector(doc: Document, mapping: Mapping[str, Any], key: str, keypath: KeyPath = (), *,
                length: int = 3, default: Iterable[float] | None = None,
-               minimum: float | None = None, strict_min: bool = False,
-               scalar_ok: bool = True) -> tuple[float, ...]:
+               minimum: float | None = None, maximum: float | None = None,
+               strict_min: bool = False, scalar_ok: bool = True) -> tuple[float, ...]:
     """A list of ``length`` finite numbers (or one number repeated, if ``scalar_ok``)."""
     kp = (*keypath, key)
     if key not in mapping:
@@ -172,5 +239,5 @@ def get_vector(doc: Document, mapping: Mapping[str, Any], key: str, keypath: Key
     out = []
     for i, item in enumerate(value):
         out.append(get_number(doc, {str(i): item}, str(i), kp, minimum=minimum,
-                              strict_min=strict_min))
+                              maximum=maximum, strict_min=strict_min))
     return tuple(out)

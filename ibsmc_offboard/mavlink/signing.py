@@ -30,6 +30,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 from ibsmc_offboard.errors import ConfigError
+from ibsmc_offboard.fileio import MAX_KEY_BYTES, MAX_TIMESTAMP_BYTES, read_bytes
 
 log = logging.getLogger(__name__)
 
@@ -82,11 +83,7 @@ def load_signing_key(path: str | os.PathLike[str]) -> bytes:
     One :class:`ConfigError` naming the file otherwise; the message never shows the key.
     """
     p = Path(path)
-    try:
-        data = p.read_bytes()
-    except OSError as exc:
-        raise ConfigError(f"cannot read signing key: {exc.strerror or exc}", file=str(p)) \
-            from None
+    data = read_bytes(p, max_bytes=MAX_KEY_BYTES, what="signing key")
     if len(data) == KEY_LEN:
         return data
     text = b"".join(data.split())
@@ -147,14 +144,12 @@ class TimestampStore:
         self.path = Path(path)
 
     def load(self) -> int | None:
-        try:
-            text = self.path.read_text(encoding="ascii").strip()
-        except FileNotFoundError:
+        if not os.path.lexists(self.path):
             return None
-        except (OSError, UnicodeDecodeError) as exc:
-            raise ConfigError(f"cannot read signing timestamp: {exc}", file=str(self.path)) \
-                from None
-        if not text.isdigit() or int(text) > MAX_TIMESTAMP:
+        raw = read_bytes(self.path, max_bytes=MAX_TIMESTAMP_BYTES, what="signing timestamp")
+        text = raw.decode("ascii", errors="replace").strip()
+        if not (text.isascii() and text.isdigit()) or len(text) > 16 \
+                or int(text) > MAX_TIMESTAMP:
             raise ConfigError("signing timestamp file must hold one integer "
                               f"0..{MAX_TIMESTAMP}", file=str(self.path))
         return int(text)
