@@ -11,13 +11,22 @@ import argparse
 import asyncio
 import contextlib
 import logging
+import math
 import signal
 import sys
 from collections.abc import Callable, Sequence
 from pathlib import Path
-from typing import NoReturn, TypeVar
+from typing import TypeVar
 
-from ibsmc_offboard.cli import add_signing_arguments
+from ibsmc_offboard.cli import (
+    OneLineParser,
+    add_signing_arguments,
+    error_exit,
+    integer,
+    number,
+    output_path,
+    port,
+)
 from ibsmc_offboard.errors import IbsmcError, UsageError
 
 from .config import (
@@ -35,13 +44,6 @@ _LINKS = ("offboard", "gcs", "tcp", "serial")
 T = TypeVar("T")
 
 
-class _Parser(argparse.ArgumentParser):
-    """argparse, but a usage error is one line (and exit code 2)."""
-
-    def error(self, message: str) -> NoReturn:
-        self.exit(2, f"{self.prog}: {message} (see --help)\n")
-
-
 def _arg(fn: Callable[[str], T]) -> Callable[[str], T]:
     """Let a parser's own one-line message through argparse."""
     def parse(text: str) -> T:
@@ -54,54 +56,62 @@ def _arg(fn: Callable[[str], T]) -> Callable[[str], T]:
 
 
 def build_parser() -> argparse.ArgumentParser:
-    p = _Parser(
+    p = OneLineParser(
         prog="ibsmc-sim",
         description="Mock PX4 autopilot (v1.14-v1.16 as a MAVLink client sees it) flying the "
                     "paper's quadrotor plant. Ports as PX4 SITL: offboard link binds "
                     "14580+i and sends to 14540+i, GCS link binds 18570+i and sends to 14550.")
-    p.add_argument("--speed", type=float, default=1.0,
+    p.add_argument("--speed", type=number("--speed", 0.0, 1000.0), default=1.0,
                    help="simulated seconds per wall second (default 1; 0 = as fast as possible)")
-    p.add_argument("--physics-rate", type=float, default=500.0, metavar="HZ",
+    p.add_argument("--physics-rate", type=number("--physics-rate", 50.0, 20000.0),
+                   default=500.0, metavar="HZ",
                    help="plant integration rate (default 500 Hz)")
-    p.add_argument("--control-rate", type=float, default=250.0, metavar="HZ",
+    p.add_argument("--control-rate", type=number("--control-rate", 10.0, 20000.0),
+                   default=250.0, metavar="HZ",
                    help="attitude/rate controller rate (default 250 Hz, PX4 SITL's gyro rate)")
-    p.add_argument("--seed", type=int, default=0, help="seed for every noise source")
+    p.add_argument("--seed", type=integer("--seed", 0, 2**32 - 1), default=0,
+                   help="seed for every noise source")
     p.add_argument("--config", type=Path, default=DEFAULT_AIRFRAME, metavar="YAML",
                    help=f"airframe file (default {DEFAULT_AIRFRAME.name})")
     p.add_argument("--home", type=_arg(parse_home), default=HOME_P1, metavar="LAT,LON,ALT",
                    help="home (degrees or DMS, m AMSL); default the stadium's P1 "
                         "24°58'05.9\"N 121°11'25.2\"E at 30 m AMSL (assumed)")
-    p.add_argument("--yaw", type=float, default=0.0, metavar="DEG",
+    p.add_argument("--yaw", type=number("--yaw", -360.0, 360.0), default=0.0, metavar="DEG",
                    help="initial heading (default 0, north)")
-    p.add_argument("--instance", type=int, default=0, metavar="I",
+    p.add_argument("--instance", type=integer("--instance", 0, 254), default=0, metavar="I",
                    help="PX4 SITL instance: ports +I, system id I+1 (default 0)")
     p.add_argument("--host", default="127.0.0.1",
                    help="address the endpoints bind (default 127.0.0.1; 0.0.0.0 for all)")
     p.add_argument("--remote-host", default="127.0.0.1",
                    help="where the UDP links send before a peer is heard (default 127.0.0.1)")
-    p.add_argument("--offboard-port", type=int, help="offboard link local port (14580+I)")
-    p.add_argument("--offboard-remote-port", type=int,
+    p.add_argument("--offboard-port", type=port("--offboard-port"),
+                   help="offboard link local port (14580+I)")
+    p.add_argument("--offboard-remote-port", type=port("--offboard-remote-port"),
                    help="offboard link remote port (14540+I)")
-    p.add_argument("--gcs-port", type=int, help="GCS link local port (18570+I)")
-    p.add_argument("--gcs-remote-port", type=int, default=14550,
+    p.add_argument("--gcs-port", type=port("--gcs-port"), help="GCS link local port (18570+I)")
+    p.add_argument("--gcs-remote-port", type=port("--gcs-remote-port"), default=14550,
                    help="GCS link remote port (14550)")
     p.add_argument("--no-gcs", action="store_true", help="do not open the GCS link")
-    p.add_argument("--tcp", type=int, metavar="PORT", help="also serve MAVLink on TCP PORT")
+    p.add_argument("--tcp", type=port("--tcp"), metavar="PORT",
+                   help="also serve MAVLink on TCP PORT")
     p.add_argument("--serial", action="store_true",
                    help="also offer a serial-like link on a pty (its path is printed)")
     p.add_argument("--wind", type=_arg(lambda s: parse_vector(s, "--wind")),
                    default=(0.0, 0.0, 0.0),
                    metavar="N,E,D", help="steady wind, m/s NED (default 0,0,0)")
-    p.add_argument("--gust", type=float, default=0.0, metavar="SIGMA",
+    p.add_argument("--gust", type=number("--gust", 0.0, 50.0), default=0.0, metavar="SIGMA",
                    help="gust standard deviation, m/s (Gauss-Markov, 2 s; default 0)")
     p.add_argument("--paper-disturbances", action="store_true",
                    help="add the paper's d1 (0-5 s) and d2 (5-10 s) from the first OFFBOARD")
-    p.add_argument("--truth", type=Path, metavar="FILE", help="write ground truth CSV to FILE")
-    p.add_argument("--truth-rate", type=float, default=50.0, metavar="HZ",
+    p.add_argument("--truth", type=output_path("--truth"), metavar="FILE",
+                   help="write ground truth CSV to FILE")
+    p.add_argument("--truth-rate", type=number("--truth-rate", 0.1, 20000.0), default=50.0,
+                   metavar="HZ",
                    help="ground truth rows per simulated second (default 50)")
     p.add_argument("--gps-noise", choices=("on", "off"), default="on",
                    help="GPS and sensor noise (default on); off: the estimate is the truth")
-    p.add_argument("--gps-rate", type=float, default=10.0, metavar="HZ",
+    p.add_argument("--gps-rate", type=number("--gps-rate", 0.1, 100.0), default=10.0,
+                   metavar="HZ",
                    help="GPS fix rate (default 10 Hz; a NEO-M8N does 5-10)")
     p.add_argument("--link", metavar="SPEC", type=str,
                    help="impairments for every link, e.g. latency=20ms,jitter=5ms,loss=1%%,"
@@ -111,7 +121,7 @@ def build_parser() -> argparse.ArgumentParser:
                        help=f"impairments of the {name} link (overrides --link)")
     p.add_argument("--param", action="append", default=[], metavar="NAME=VALUE",
                    help="set a parameter at boot (repeatable), e.g. COM_OF_LOSS_T=0.5")
-    p.add_argument("--duration", type=float, metavar="S",
+    p.add_argument("--duration", type=number("--duration", 0.0, 1e7), metavar="S",
                    help="stop after S simulated seconds")
     add_signing_arguments(
         p, prog="ibsmc-sim",
@@ -124,7 +134,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--gen-key", type=Path, metavar="FILE",
                    help="write a new random signing key to FILE (mode 0600, never "
                         "overwrites), print its fingerprint and exit")
-    p.add_argument("--control-port", type=int, metavar="PORT",
+    p.add_argument("--control-port", type=port("--control-port", zero_ok=True), metavar="PORT",
                    help="JSON-over-UDP control channel on --host for tests and scripts "
                         "(faults, status); 0 picks a free port (shown in the ready line)")
     p.add_argument("--fault", action="append", default=[], metavar="SPEC",
@@ -136,6 +146,28 @@ def build_parser() -> argparse.ArgumentParser:
     return p
 
 
+def parse_param(item: str) -> tuple[str, float]:
+    """``NAME=VALUE`` of ``--param``: a parameter the mock has, a finite value within the
+    range PX4 gives it (``sitl_mock.params.default_params``)."""
+    from .params import default_params
+
+    if "=" not in item:
+        raise UsageError(f"--param {item[:60]!r}: expected NAME=VALUE")
+    name, raw = item.split("=", 1)
+    name = name.strip().upper()
+    known = {p.name: p for p in default_params(1, 0.5)}
+    if name not in known:
+        raise UsageError(f"--param {name[:40]}: no such parameter in the mock")
+    try:
+        value = float(raw)
+    except (ValueError, OverflowError):
+        raise UsageError(f"--param {name}: {raw[:40]!r} is not a number") from None
+    p = known[name]
+    if not (math.isfinite(value) and p.minimum <= value <= p.maximum):
+        raise UsageError(f"--param {name}: {raw[:40]} is outside {p.minimum:g}..{p.maximum:g}")
+    return name, value
+
+
 def config_from_args(args: argparse.Namespace) -> SimConfig:
     base = parse_link_spec(args.link) if args.link else None
     links: dict[str, LinkSpec] = {}
@@ -145,15 +177,7 @@ def config_from_args(args: argparse.Namespace) -> SimConfig:
             links[name] = parse_link_spec(spec, base)
         elif base is not None:
             links[name] = base
-    params: dict[str, float] = {}
-    for item in args.param:
-        if "=" not in item:
-            raise UsageError(f"--param {item!r}: expected NAME=VALUE")
-        name, raw = item.split("=", 1)
-        try:
-            params[name.strip().upper()] = float(raw)
-        except ValueError:
-            raise UsageError(f"--param {item!r}: {raw!r} is not a number") from None
+    params = {name: value for name, value in map(parse_param, args.param)}
     for text in args.fault:
         parse_fault(text)                     # one clear line (exit 2) if a spec is bad
     return SimConfig(
@@ -226,9 +250,8 @@ def main(argv: Sequence[str] | None = None) -> int:
             return _gen_key(args.gen_key)
         cfg = config_from_args(args)
         return asyncio.run(run(cfg))
-    except IbsmcError as exc:
-        print(f"ibsmc-sim: {exc}", file=sys.stderr)
-        return exc.exit_code
+    except (IbsmcError, ValueError, OSError) as exc:
+        return error_exit("ibsmc-sim", exc, sys.stderr)
     except KeyboardInterrupt:
         return 130
 

@@ -94,7 +94,7 @@ def test_truth_csv_and_duration(tmp_path: Path) -> None:
     (["--link", "foo=1"], "unknown key 'foo'"),
     (["--config", "/nonexistent.yaml"], "file not found"),
     (["--param", "NO_SUCH=1"], "no such parameter"),
-    (["--speed", "-2"], "--speed must be >= 0"),
+    (["--speed", "-2"], "--speed must be in 0..1000"),
 ])
 def test_bad_input_gives_one_clear_line(args: list[str], message: str) -> None:
     done = subprocess.run([sys.executable, "-m", "sitl_mock", *args, "--duration", "1"],

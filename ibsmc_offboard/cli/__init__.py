@@ -9,11 +9,13 @@ of heavy imports: every CLI imports this before it parses its options.
 from __future__ import annotations
 
 import argparse
+import math
+import os
 from collections.abc import Callable
 from pathlib import Path
-from typing import TextIO
+from typing import NoReturn, TextIO
 
-from ..errors import IbsmcError
+from ..errors import IbsmcError, UsageError
 
 
 def error_exit(prog: str, exc: BaseException, err: TextIO) -> int:
@@ -44,6 +46,14 @@ def error_exit(prog: str, exc: BaseException, err: TextIO) -> int:
     return code
 
 
+class OneLineParser(argparse.ArgumentParser):
+    """argparse that reports a usage error as one line (``prog: error: why (see
+    --help)``) and exit code 2, instead of the usage block and the message."""
+
+    def error(self, message: str) -> NoReturn:
+        self.exit(2, f"{self.prog}: error: {message} (see --help)\n")
+
+
 def progress_printer(prog: str, err: TextIO, *, quiet: bool = False) -> Callable[[str], None]:
     """A ``report(text)`` callback printing ``prog: text`` lines on ``err`` (none if quiet)."""
     def report(text: str) -> None:
@@ -65,3 +75,78 @@ def add_signing_arguments(p: argparse.ArgumentParser, *, prog: str, key_help: st
     p.add_argument("--signing-timestamp", type=Path, default=None, metavar="FILE",
                    help=f"where the signing timestamp persists (default: the key file + "
                         f".{prog}.ts)")
+
+
+# ------------------------------------------------------------------ option types
+# argparse ``type=`` callables shared by every command: a value outside its range, NaN,
+# an infinity or a number too long to hold is refused by argparse as one line naming the
+# option (exit 2), before anything runs. New options take one of these.
+
+
+def number(option: str, lo: float, hi: float) -> Callable[[str], float]:
+    """A finite float in ``lo..hi`` (inclusive)."""
+    def conv(text: str) -> float:
+        try:
+            v = float(text)
+        except (ValueError, OverflowError):
+            raise argparse.ArgumentTypeError(f"{option} must be a number, got {text!r}") \
+                from None
+        if not (math.isfinite(v) and lo <= v <= hi):
+            raise argparse.ArgumentTypeError(f"{option} must be in {lo:g}..{hi:g}, got "
+                                             f"{text}")
+        return v
+    conv.__name__ = "number"
+    return conv
+
+
+def integer(option: str, lo: int, hi: int) -> Callable[[str], int]:
+    """An integer in ``lo..hi`` (inclusive); at most 12 digits read."""
+    def conv(text: str) -> int:
+        t = text.strip()
+        digits = t.lstrip("+-")
+        if not digits.isdigit() or not digits.isascii() or len(digits) > 12:
+            raise argparse.ArgumentTypeError(f"{option} must be an integer in {lo}..{hi}, "
+                                             f"got {text[:40]!r}")
+        v = int(t)
+        if not lo <= v <= hi:
+            raise argparse.ArgumentTypeError(f"{option} must be in {lo}..{hi}, got {v}")
+        return v
+    conv.__name__ = "integer"
+    return conv
+
+
+def port(option: str, *, zero_ok: bool = False) -> Callable[[str], int]:
+    """A UDP/TCP port, 1..65535 (0 too with ``zero_ok``: the OS picks one)."""
+    return integer(option, 0 if zero_ok else 1, 65535)
+
+
+def output_path(option: str) -> Callable[[str], Path]:
+    """A file the command will write: checked now, before any link opens
+    (:func:`ibsmc_offboard.fileio.check_writable`: devices such as /dev/full refused)."""
+    def conv(text: str) -> Path:
+        from ..fileio import check_writable
+
+        try:
+            check_writable(text, option)
+        except UsageError as exc:
+            raise argparse.ArgumentTypeError(str(exc)) from None
+        return Path(text)
+    conv.__name__ = "path"
+    return conv
+
+
+def output_dir(option: str) -> Callable[[str], Path]:
+    """A folder the command will write into: an existing writable folder, or one that
+    can be created (it is created now, before anything runs)."""
+    def conv(text: str) -> Path:
+        p = Path(text)
+        try:
+            p.mkdir(parents=True, exist_ok=True)
+        except OSError as exc:
+            raise argparse.ArgumentTypeError(f"{option} {text}: cannot create the folder: "
+                                             f"{exc.strerror or exc}") from None
+        if not os.access(p, os.W_OK | os.X_OK):
+            raise argparse.ArgumentTypeError(f"{option} {text}: folder is not writable")
+        return p
+    conv.__name__ = "folder"
+    return conv

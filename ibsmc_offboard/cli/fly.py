@@ -20,23 +20,24 @@ import os
 import sys
 from collections.abc import Sequence
 from pathlib import Path
-from typing import Any, NoReturn, TextIO
+from typing import Any, TextIO
 
 from ..errors import IbsmcError, UsageError
 from ..flight import FlightConfig, FlightResult, fly, latency_stats, period_stats
 from ..geodesy import parse_angle
 from ..params import CONFIG_DIR
-from . import add_signing_arguments, error_exit, progress_printer
+from . import (
+    OneLineParser,
+    add_signing_arguments,
+    error_exit,
+    integer,
+    number,
+    output_path,
+    progress_printer,
+)
 from .fleet import add_fleet_arguments, fleet_config, run_fleet, wants_fleet
 
 PROG = "ibsmc-fly"
-
-
-class _Parser(argparse.ArgumentParser):
-    """argparse that reports a usage error as one line and exit code 2."""
-
-    def error(self, message: str) -> NoReturn:
-        self.exit(2, f"{self.prog}: error: {message} (see --help)\n")
 
 
 def parse_origin(text: str) -> tuple[float, float, float]:
@@ -62,20 +63,8 @@ def _number_or_text(s: str) -> float | str:
         return s
 
 
-def _positive(name: str, lo: float, hi: float) -> Any:
-    def conv(text: str) -> float:
-        try:
-            v = float(text)
-        except ValueError:
-            raise argparse.ArgumentTypeError(f"{name} must be a number, got {text!r}") from None
-        if not (math.isfinite(v) and lo <= v <= hi):
-            raise argparse.ArgumentTypeError(f"{name} must be in {lo:g}..{hi:g}, got {text}")
-        return v
-    return conv
-
-
 def build_parser() -> argparse.ArgumentParser:
-    p = _Parser(prog=PROG, description="Fly a mission with the IB-SMC (or PX4's own "
+    p = OneLineParser(prog=PROG, description="Fly a mission with the IB-SMC (or PX4's own "
                 "position controller) over MAVLink, PX4 offboard.")
     p.add_argument("mission", type=Path, nargs="+",
                    help="mission YAML (type: mission); several: one per vehicle (fleet)")
@@ -89,28 +78,30 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--gains", type=Path, default=CONFIG_DIR / "gains_flight.yaml",
                    help="IB-SMC gains YAML (default configs/gains_flight.yaml; "
                         "configs/gains_paper.yaml is Table 2)")
-    p.add_argument("--rate", type=_positive("--rate", 5, 500), default=50.0, metavar="HZ",
+    p.add_argument("--rate", type=number("--rate", 5, 500), default=50.0, metavar="HZ",
                    help="control rate, Hz (default 50)")
-    p.add_argument("--log", type=Path, default=None, metavar="CSV", help="flight log CSV")
-    p.add_argument("--summary-json", type=Path, default=None, metavar="FILE",
+    p.add_argument("--log", type=output_path("--log"), default=None, metavar="CSV",
+                   help="flight log CSV")
+    p.add_argument("--summary-json", type=output_path("--summary-json"), default=None,
+                   metavar="FILE",
                    help="write the result (summary, waypoints, latency) as JSON")
     p.add_argument("--controller", choices=("ibsmc", "px4"), default="ibsmc",
                    help="ibsmc (attitude + thrust setpoints) or px4 (position, velocity and "
                         "acceleration setpoints flown by PX4's P-PID: the baseline)")
-    p.add_argument("--telemetry-timeout", type=_positive("--telemetry-timeout", 0.05, 10),
+    p.add_argument("--telemetry-timeout", type=number("--telemetry-timeout", 0.05, 10),
                    default=0.75, metavar="S",
                    help="failsafe when the position estimate is older than this (wall s, "
                         "default 0.75: a 0.5 s link drop rides through)")
     p.add_argument("--failsafe", choices=("hold", "land"), default="hold",
                    help="PX4 mode to hand over to on stale telemetry (default hold)")
-    p.add_argument("--timeout", type=_positive("--timeout", 0.1, 3600), default=30.0,
+    p.add_argument("--timeout", type=number("--timeout", 0.1, 3600), default=30.0,
                    metavar="S", help="wall seconds to find the vehicle and finish preflight")
-    p.add_argument("--battery-min", type=_positive("--battery-min", 0, 100), default=20.0,
+    p.add_argument("--battery-min", type=number("--battery-min", 0, 100), default=20.0,
                    metavar="PCT", help="land below this battery charge (default 20 %%)")
-    p.add_argument("--max-error", type=_positive("--max-error", 0.1, 1000), default=5.0,
+    p.add_argument("--max-error", type=number("--max-error", 0.1, 1000), default=5.0,
                    metavar="M", help="hold when the 3-D tracking error (desired - estimate) "
                                      "exceeds this in flight (default 5 m)")
-    p.add_argument("--start-at", type=_positive("--start-at", 0, 1e6), default=None,
+    p.add_argument("--start-at", type=number("--start-at", 0, 1e6), default=None,
                    metavar="S", help="switch to OFFBOARD at this vehicle time (s since boot): "
                    "flights compared against a seeded simulator then see the same noise")
     p.add_argument("--no-hover-estimate", action="store_true",
@@ -119,20 +110,22 @@ def build_parser() -> argparse.ArgumentParser:
                    help="print the plan as one JSON object and exit; needs --origin")
     p.add_argument("--origin", default=None, metavar="LAT,LON,ALT",
                    help="local origin for --dry-run (decimal degrees or DMS, m AMSL)")
-    p.add_argument("--nice", type=int, default=None, metavar="N",
+    p.add_argument("--nice", type=integer("--nice", -20, 19), default=None, metavar="N",
                    help="scheduling priority change for this process (e.g. -10 raises it, "
                         "as a control process on a busy companion computer should run; "
                         "needs the privilege to lower the nice value)")
     p.add_argument("--quiet", action="store_true", help="print only the summary")
-    p.add_argument("--laps", type=int, default=1, metavar="N",
+    p.add_argument("--laps", type=integer("--laps", 1, 1000), default=1, metavar="N",
                    help="fly the mission's waypoints N times over (soak flights; default 1)")
-    p.add_argument("--system-id", type=int, default=None, metavar="N",
+    p.add_argument("--system-id", type=integer("--system-id", 1, 255), default=None,
+                   metavar="N",
                    help="fly the autopilot of system N only (default: the first PX4 "
                         "autopilot heard: another system heard first would be pinned)")
     p.add_argument("--no-delay-check", action="store_true",
                    help="fly even when the loop delay measured before OFFBOARD exceeds the "
                         "gains' loop_delay_max_s (refused by default)")
-    p.add_argument("--link-baud", type=int, default=None, metavar="BAUD",
+    p.add_argument("--link-baud", type=integer("--link-baud", 300, 100_000_000), default=None,
+                   metavar="BAUD",
                    help="the link runs over a radio at BAUD (e.g. a SiK radio behind a UDP "
                         "bridge; serial URLs carry their own): refuse a --rate whose "
                         "uplink needs more than half of it")

@@ -19,13 +19,13 @@ from pathlib import Path
 from typing import Any
 
 from ..errors import IbsmcError, UsageError
-from . import add_signing_arguments
+from . import OneLineParser, add_signing_arguments, error_exit, number, output_path
 
 log = logging.getLogger("ibsmc_offboard.gcs")
 
 
 def build_parser() -> argparse.ArgumentParser:
-    p = argparse.ArgumentParser(
+    p = OneLineParser(
         prog="ibsmc-gcs",
         description="Ground-station companion for ibsmc-fly, built on MAVSDK: a live view "
                     "of the vehicle and of the IB-SMC's tracking (keys: h hold, l land, "
@@ -38,23 +38,28 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--abort", choices=("hold", "land", "rtl"),
                    help="one shot: put the vehicle in Hold / Land / Return, confirm the "
                         "acknowledgement and exit (0 accepted, 4 refused, 3 no answer)")
-    p.add_argument("--record", type=Path, metavar="FILE.csv",
+    p.add_argument("--record", type=output_path("--record"), metavar="FILE.csv",
                    help="write the ground station's own telemetry CSV (flushed every second)")
-    p.add_argument("--record-rate", type=float, default=5.0, metavar="HZ",
+    p.add_argument("--record-rate", type=number("--record-rate", 0.1, 1000.0), default=5.0,
+                   metavar="HZ",
                    help="rows per second in the record (default 5)")
-    p.add_argument("--refresh", type=float, default=4.0, metavar="HZ",
+    p.add_argument("--refresh", type=number("--refresh", 2.0, 100.0), default=4.0,
+                   metavar="HZ",
                    help="screen refresh rate, at least 2 (default 4)")
-    p.add_argument("--timeout", type=float, default=10.0, metavar="S",
+    p.add_argument("--timeout", type=number("--timeout", 0.1, 3600.0), default=10.0,
+                   metavar="S",
                    help="--abort: how long to wait for the vehicle (default 10 s)")
-    p.add_argument("--duration", type=float, metavar="S",
+    p.add_argument("--duration", type=number("--duration", 0.0, 1e7), metavar="S",
                    help="live view: quit after this many seconds")
-    p.add_argument("--stale", type=float, default=2.0, metavar="S",
+    p.add_argument("--stale", type=number("--stale", 0.1, 3600.0), default=2.0, metavar="S",
                    help="warn when nothing arrived from the vehicle for this long (default 2)")
-    p.add_argument("--battery-warn", type=float, default=25.0, metavar="PCT",
+    p.add_argument("--battery-warn", type=number("--battery-warn", 0.0, 100.0), default=25.0,
+                   metavar="PCT",
                    help="low-battery warning threshold (default 25 %%)")
-    p.add_argument("--battery-critical", type=float, default=15.0, metavar="PCT",
+    p.add_argument("--battery-critical", type=number("--battery-critical", 0.0, 100.0),
+                   default=15.0, metavar="PCT",
                    help="critical-battery threshold (default 15 %%)")
-    p.add_argument("--log", type=Path, metavar="FILE",
+    p.add_argument("--log", type=output_path("--log"), metavar="FILE",
                    help="write diagnostics (MAVSDK's messages included) to FILE")
     add_signing_arguments(
         p, prog="ibsmc-gcs",
@@ -125,7 +130,9 @@ def main(argv: Sequence[str] | None = None) -> int:
                 return 0
             return 3 if outcome.result is None else 4
         return asyncio.run(run_live(cfg, sys.stdout, sys.stdin))
-    except IbsmcError as exc:
+    except (ValueError, OSError) as exc:
+        if not isinstance(exc, IbsmcError):
+            return error_exit("ibsmc-gcs", exc, sys.stderr)
         hint = ""
         if "cannot listen" in str(exc) and "in use" in str(exc):
             hint = (" (another ground station holds this port: use its keys h/l/r, or "

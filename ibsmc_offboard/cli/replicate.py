@@ -15,7 +15,7 @@ from typing import Any, NoReturn
 
 from ..errors import IbsmcError, UsageError
 from ..params import CONFIG_DIR, load_airframe, load_gains
-from . import error_exit
+from . import error_exit, integer, number, output_dir
 
 
 class _Parser(argparse.ArgumentParser):
@@ -41,8 +41,9 @@ def build_parser() -> argparse.ArgumentParser:
                    help="airframe YAML (default: configs/airframe_paper.yaml, Table 1)")
     p.add_argument("--gains", default=str(CONFIG_DIR / "gains_paper.yaml"),
                    help="gains YAML (default: configs/gains_paper.yaml, Table 2)")
-    p.add_argument("--seed", type=int, default=0, help="seed of the disturbance noise")
-    p.add_argument("--out", default="out/replicate",
+    p.add_argument("--seed", type=integer("--seed", 0, 2**32 - 1), default=0,
+                   help="seed of the disturbance noise")
+    p.add_argument("--out", type=output_dir("--out"), default="out/replicate",
                    help="directory for summary.json, timeseries.csv and the figures")
     p.add_argument("--no-figures", action="store_true", help="do not write the PNG figures")
     p.add_argument("--json", action="store_true",
@@ -51,7 +52,8 @@ def build_parser() -> argparse.ArgumentParser:
                    help="control rate of both loops (default 1000 Hz)")
     p.add_argument("--physics-substeps", type=int, default=4, metavar="N",
                    help="RK4 steps per control period (default 4: physics at 4 kHz)")
-    p.add_argument("--duration", type=float, default=10.0, metavar="S",
+    p.add_argument("--duration", type=number("--duration", 0.001, 600.0), default=10.0,
+                   metavar="S",
                    help="simulated time (default 10 s, the paper's)")
     p.add_argument("--rotor-limits", type=_on_off, default=False, metavar="on|off",
                    help="pass T and M through eq 30 and clamp rotor speeds to the "

@@ -11,24 +11,26 @@ from collections.abc import Sequence
 from pathlib import Path
 
 from ..errors import IbsmcError
+from . import OneLineParser, error_exit, integer, output_dir
 
 
 def build_parser() -> argparse.ArgumentParser:
-    p = argparse.ArgumentParser(
+    p = OneLineParser(
         prog="ibsmc-report",
         description="Figures (paper Figures 4-7 and 11) and metrics of one flight, or of "
                     "two overlaid (e.g. IB-SMC against the --controller px4 baseline). "
                     "Reads ibsmc-fly flight logs (CSV) and PX4 ULogs (.ulg).")
     p.add_argument("flights", nargs="+", metavar="FLIGHT",
                    help="flight log CSV or PX4 ULog; give two to compare")
-    p.add_argument("--out", default="report", metavar="DIR",
+    p.add_argument("--out", type=output_dir("--out"), default="report", metavar="DIR",
                    help="output directory for the PNGs, metrics.json and report.html "
                         "(default: ./report)")
     p.add_argument("--label", action="append", default=[], metavar="TEXT",
                    help="label of a flight in figures and tables (repeat for the second); "
                         "default: from the log's controller column")
     p.add_argument("--title", default="", help="page title")
-    p.add_argument("--dpi", type=int, default=110, help="PNG resolution (default 110)")
+    p.add_argument("--dpi", type=integer("--dpi", 20, 600), default=110,
+                   help="PNG resolution (default 110)")
     p.add_argument("-q", "--quiet", action="store_true", help="do not print the metrics")
     return p
 
@@ -37,9 +39,6 @@ def main(argv: Sequence[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     if len(args.flights) > 2:
         print("ibsmc-report: error: give one flight, or two to compare", file=sys.stderr)
-        return 2
-    if not 20 <= args.dpi <= 600:
-        print("ibsmc-report: error: --dpi must be within 20..600", file=sys.stderr)
         return 2
     # Imported here so that --help is quick and needs no matplotlib.
     from ..report import ReportConfig, format_metrics, run
@@ -51,6 +50,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     except IbsmcError as exc:
         print(f"ibsmc-report: {exc}", file=sys.stderr)
         return exc.exit_code
+    except OSError as exc:              # an output that cannot be written (a full disk)
+        return error_exit("ibsmc-report", exc, sys.stderr)
     for note in result.notes:
         print(f"ibsmc-report: note: {note}", file=sys.stderr)
     if not args.quiet:

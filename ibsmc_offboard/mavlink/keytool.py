@@ -134,7 +134,9 @@ async def provision(url: str, new_key: bytes | None, *, current_key: bytes | Non
 
 
 def build_parser() -> argparse.ArgumentParser:
-    p = argparse.ArgumentParser(prog="python -m ibsmc_offboard.mavlink.keytool",
+    from ..cli import OneLineParser, integer, number
+
+    p = OneLineParser(prog="python -m ibsmc_offboard.mavlink.keytool",
                                 description="MAVLink 2 signing keys (the key is never shown)")
     sub = p.add_subparsers(dest="cmd", required=True)
     g = sub.add_parser("gen", help="write a new random key (64 hex characters, mode 0600)")
@@ -150,9 +152,10 @@ def build_parser() -> argparse.ArgumentParser:
                        help="the vehicle's link, e.g. udpout://127.0.0.1:18570")
         s.add_argument("--current-key", type=Path, metavar="FILE", required=name == "disable",
                        help="the vehicle's present key (to sign the change)")
-        s.add_argument("--target-system", type=int, metavar="N",
+        s.add_argument("--target-system", type=integer("--target-system", 1, 255), metavar="N",
                        help="the vehicle's system id (default: the first autopilot heard)")
-        s.add_argument("--timeout", type=float, default=10.0, metavar="S")
+        s.add_argument("--timeout", type=number("--timeout", 0.1, 3600.0), default=10.0,
+                       metavar="S")
     return p
 
 
@@ -172,9 +175,10 @@ def main(argv: Sequence[str] | None = None) -> int:
                                         timeout_s=args.timeout))
         print(f"{args.cmd}: {outcome.reason}")
         return outcome.exit_code
-    except (IbsmcError, LinkError) as exc:
-        print(f"keytool: {exc}", file=sys.stderr)
-        return exc.exit_code
+    except (IbsmcError, LinkError, ValueError, OSError) as exc:
+        from ..cli import error_exit
+
+        return error_exit("keytool", exc, sys.stderr)
     except KeyboardInterrupt:
         return 130
 

@@ -152,6 +152,14 @@ def _parse_host(url: str, text: str, *, listening: bool) -> str:
         pass
     if not _HOST_RE.match(text):
         _raise(_bad(url, f"{text!r} is not a host name or IP address"))
+    # what the resolver will be handed: labels of 1..63 characters, 253 in all (RFC 1035;
+    # "a..b" would end in a UnicodeError from the IDNA codec)
+    try:
+        encoded = text.encode("idna")
+    except UnicodeError:
+        encoded = b""
+    if not encoded or len(encoded) > 253:
+        _raise(_bad(url, f"{text!r} is not a host name (empty or over-long label)"))
     return text
 
 
