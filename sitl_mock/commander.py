@@ -28,6 +28,14 @@ Rules (px4_facts 1-2; v1.16 behaviour where versions differ):
   Offboard: when the signal returns, so does Offboard. STATUSTEXT "Failsafe activated".
 * **Auto-disarm**: ``COM_SPOOLUP_TIME + COM_DISARM_PRFLT`` after arming if it never took
   off, ``COM_DISARM_LAND`` after landing.
+* **Status texts** (INFO, ``mavlink_log_info``): "Armed by external command", "Disarmed by
+  external command | landing | auto preflight disarming | failsafe" (Commander::arm /
+  disarm, ``arm_disarm_reason_str``), "Takeoff detected" and "Landing detected" when the
+  land detector changes while armed.
+* **Mission mode** needs a valid mission (``auto_mission_missing``: the stored mission has
+  items); while disarmed a mode change is always accepted, as in PX4
+  (``UserModeIntention::change``), and arming in Mission without one is then refused
+  with "No valid mission available".
 * **Home**: set when the position first becomes valid (disarmed, landed) and on arming.
 """
 
@@ -173,6 +181,7 @@ class Commander:
         self.mode_changes = 0
         self.gcs_last_heartbeat = -1e9
         self._dl_lost_since: float | None = None
+        self._was_landed = True
 
     # ------------------------------------------------------------------ messaging
 
@@ -203,7 +212,9 @@ class Commander:
             return self.offboard_available(t)
         if req == "m":
             return self.v.manual_present(t)
-        return req not in ("M", "X")   # the mock holds no mission; X: not a multicopter mode
+        if req == "M":     # auto_mission_missing: the navigator's mission_result.valid
+            return self.v.missions.valid
+        return req != "X"  # X: not a multicopter mode
 
     def failed_requirement(self, mode: PX4Mode, t: float, *, manual: bool = True
                            ) -> str | None:
@@ -338,7 +349,7 @@ class Commander:
         self._failsafe_kind = kind
         self.failsafe_active = bool(kind)
         if kind == "disarm":
-            self.disarm(t, forced=True)
+            self.disarm(t, forced=True, reason="failsafe")
             return
         if kind == "terminate":
             self.terminate(t)
@@ -353,7 +364,8 @@ class Commander:
 
     # ------------------------------------------------------------------- arming
 
-    def arm(self, t: float) -> CommandResult:
+    def arm(self, t: float, reason: str = "external command") -> CommandResult:
+        """Commander::arm; ``reason`` as arm_disarm_reason_str words it."""
         if self.armed:
             return CommandResult(MavResult.ACCEPTED)
         fail = self.arming_failure(t)
@@ -367,10 +379,13 @@ class Commander:
         self._landed_since = None
         self.set_home_here(t)
         self.v.on_arm(t)
+        self.text(Severity.INFO, f"Armed by {reason}")
+        self._was_landed = True
         self.update_nav_state(t)
         return CommandResult(MavResult.ACCEPTED)
 
-    def disarm(self, t: float, *, forced: bool = False) -> CommandResult:
+    def disarm(self, t: float, *, forced: bool = False, reason: str = "external command"
+               ) -> CommandResult:
         if not self.armed:
             return CommandResult(MavResult.ACCEPTED)
         if not forced and not self.v.landed:
@@ -379,6 +394,7 @@ class Commander:
         self.armed = False
         self._clear_failsafe()
         self.v.on_disarm(t)
+        self.text(Severity.INFO, f"Disarmed by {reason}")
         if self.nav_state != PX4Mode.TERMINATION:
             self.user_mode = self.mode_after_disarm
         self.update_nav_state(t)
@@ -416,6 +432,12 @@ class Commander:
             self.set_home_here(t)
         if self.armed:
             landed = self.v.landed
+            # Commander::run, land detector updates while armed
+            if landed and not self._was_landed:
+                self.text(Severity.INFO, "Landing detected")
+            elif self._was_landed and not landed:
+                self.text(Severity.INFO, "Takeoff detected")
+            self._was_landed = landed
             if not landed:
                 self.have_taken_off = True
             p = self.v.params
@@ -425,14 +447,14 @@ class Commander:
                         self._landed_since = t
                     d = p.get("COM_DISARM_LAND")
                     if d > 0 and t - self._landed_since + 1e-6 >= d:
-                        self.disarm(t, forced=True)
+                        self.disarm(t, forced=True, reason="landing")
                         return
                 else:
                     self._landed_since = None
             else:
                 d = p.get("COM_DISARM_PRFLT")
                 if d > 0 and t - self.armed_at + 1e-6 >= d + p.get("COM_SPOOLUP_TIME"):
-                    self.disarm(t, forced=True)
+                    self.disarm(t, forced=True, reason="auto preflight disarming")
                     return
         if self.nav_state == PX4Mode.AUTO_TAKEOFF and self.v.nav.takeoff_done \
                 and self.user_mode == PX4Mode.AUTO_TAKEOFF:

@@ -65,6 +65,12 @@ def default_params(system_id: int, hover_thrust: float) -> list[Param]:
         ("MPC_Z_V_AUTO_UP", 3.0, f, 0.5, 8.0),
         ("MPC_Z_V_AUTO_DN", 1.5, f, 0.5, 4.0),
         ("MPC_VEL_MANUAL", 10.0, f, 3.0, 20.0),
+        # auto trajectories (FlightTaskAuto, PositionSmoothing)
+        ("MPC_JERK_AUTO", 4.0, f, 1.0, 80.0),
+        ("MPC_XY_TRAJ_P", 0.5, f, 0.1, 1.0),
+        ("MPC_XY_ERR_MAX", 2.0, f, 0.1, 10.0),
+        ("MPC_YAW_MODE", 0, i, 0, 4),
+        ("MPC_YAWRAUTO_MAX", 45.0, f, 0.0, 360.0),
         ("MPC_MAN_TILT_MAX", 35.0, f, 0.0, 90.0),
         ("MPC_MAN_Y_MAX", 150.0, f, 0.0, 400.0),
         # multicopter attitude and rate control (px4_facts 7.1, 7.2)
@@ -109,8 +115,9 @@ def default_params(system_id: int, hover_thrust: float) -> list[Param]:
         ("NAV_DLL_ACT", 0, i, 0, 6),
         ("NAV_RCL_ACT", 2, i, 0, 6),
         ("NAV_MC_ALT_RAD", 0.8, f, 0.05, 200.0),
-        # navigator
+        # navigator (NAV_ACC_RAD: rc.mc_defaults sets 2 m for multicopters)
         ("MIS_TAKEOFF_ALT", 2.5, f, 0.0, 1000.0),
+        ("NAV_ACC_RAD", 2.0, f, 0.05, 200.0),
         ("RTL_RETURN_ALT", 60.0, f, 0.0, 1000.0),
         ("RTL_DESCEND_ALT", 30.0, f, 0.0, 1000.0),
         ("RTL_LAND_DELAY", 0.0, f, -1.0, 300.0),

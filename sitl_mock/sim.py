@@ -14,9 +14,10 @@ on (unsupported ones: 3); SET_ATTITUDE_TARGET / SET_POSITION_TARGET_* are parsed
 PX4's type_mask rules, and setpoints that are non-finite or out of range (|position| >
 1e4 m, |velocity| > 100 m/s, |acceleration| > 100 m/s^2, |rate| > 50 rad/s, thrust
 outside [-1, 1], a quaternion of norm outside [0.5, 2]) are rejected and counted; the
-parameter protocol; TIMESYNC requests answered; MANUAL_CONTROL; an empty mission for
-MISSION_REQUEST_LIST. Messages that are not addressed to us are forwarded between the
-offboard and GCS links as PX4's ``-f`` does (NAMED_VALUE_FLOAT, DEBUG_VECT, ...).
+parameter protocol; TIMESYNC requests answered; MANUAL_CONTROL; PX4's mission protocol
+on every link (:mod:`sitl_mock.mission`). Messages that are not addressed to us are
+forwarded between the offboard and GCS links as PX4's ``-f`` does (NAMED_VALUE_FLOAT,
+DEBUG_VECT, ...).
 Malformed, truncated, bad-CRC and unknown-id frames are dropped and counted.
 
 Signing (:mod:`sitl_mock.signing`): with a key every link signs and (by default) requires
@@ -37,6 +38,7 @@ from __future__ import annotations
 
 import asyncio
 import contextlib
+import functools
 import logging
 import math
 import struct
@@ -78,6 +80,7 @@ from .config import SimConfig
 from .controlport import ControlProtocol, finite, open_control_port
 from .endpoints import STATUSTEXT_MAX_AGE_S, MavEndpoint
 from .faults import DEFAULT_BOOT_S, FaultInjector, parse_fault
+from .mission import MISSION_MESSAGES, MissionProtocol
 from .params import INT32
 from .signing import VehicleSigning
 from .streams import (
@@ -179,9 +182,14 @@ class Simulator:
             "PARAM_REQUEST_LIST": self._on_param_request_list,
             "PARAM_REQUEST_READ": self._on_param_request_read, "PARAM_SET": self._on_param_set,
             "TIMESYNC": self._on_timesync, "MANUAL_CONTROL": self._on_manual_control,
-            "MISSION_REQUEST_LIST": self._on_mission_request_list,
             "SETUP_SIGNING": self._on_setup_signing,
         }
+        self.missions = MissionProtocol(
+            self.vehicle.missions, self.telemetry.m, self.sysid, COMP_ID,
+            lambda sev, text: self.vehicle.commander.text(sev, text),
+            lambda: self.vehicle.commander.nav_state.px4_name)
+        for kind in MISSION_MESSAGES:
+            self._handlers[kind] = self._on_mission
 
     # ------------------------------------------------------------------ set-up
 
@@ -348,7 +356,10 @@ class Simulator:
         """End of a chunk: STATUSTEXT, paced parameter lists, then flush every link."""
         self._texts_now(t)
         self.signing.sync()
+        powered = self.vehicle.powered
         for ep in self.endpoints:
+            if powered:
+                self.missions.service(ep.name, functools.partial(ep.send, t=t), t)
             if ep.param_queue:
                 for _ in range(max(2, steps // 2)):
                     if not ep.param_queue:
@@ -578,6 +589,7 @@ class Simulator:
         v = self.vehicle
         v.boot()
         self.telemetry.reboot()
+        self.missions.reboot()
         self._boot_at = math.inf
         for ep in self.endpoints:
             ep.codec.mav.seq = 0                     # MAVLink sequence numbers restart
@@ -916,13 +928,14 @@ class Simulator:
         self.vehicle.manual_control(self.vehicle.t, *vals)
         self._acted("manual_control")
 
-    def _on_mission_request_list(self, ep: MavEndpoint, msg: Any) -> None:
-        if not self._for_us(ep, msg, allow_broadcast=False):
-            return
-        ep.send(self.telemetry.m.mission_count_encode(msg.get_srcSystem(),
-                                                      msg.get_srcComponent(), 0,
-                                                      getattr(msg, "mission_type", 0)),
-                self.vehicle.t)
+    def _on_mission(self, ep: MavEndpoint, msg: Any) -> None:
+        """The mission protocol (:class:`sitl_mock.mission.MissionProtocol`), per link."""
+        t = self.vehicle.t
+        gen = self.vehicle.missions.generation
+        self.missions.handle(ep.name, msg.get_type(), msg, lambda m: ep.send(m, t), t)
+        if self.vehicle.missions.generation != gen:
+            self._acted("mission")
+        self._texts_now(t)
 
     # ----------------------------------------------------------------- signing
 

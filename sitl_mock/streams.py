@@ -90,16 +90,16 @@ INT16_MAX = 32767
 
 #: flight_sw_version of v1.16.0 release: (major << 24) | (minor << 16) | (patch << 8) | 255
 FLIGHT_SW_VERSION = (1 << 24) | (16 << 16) | (0 << 8) | 255
-#: PX4's capabilities (Mavlink::send_autopilot_capabilities) minus FTP, which the mock
-#: does not implement (a client would wait for FTP replies that never come).
+#: PX4's capabilities (Mavlink::send_autopilot_capabilities) minus what the mock does not
+#: implement, so no client waits for replies that never come: FTP, and MISSION_FENCE and
+#: MISSION_RALLY (the mock stores no geofence or rally points; sitl_mock.mission).
 CAPABILITIES = (
     _S.MAV_PROTOCOL_CAPABILITY_MISSION_FLOAT | _S.MAV_PROTOCOL_CAPABILITY_PARAM_ENCODE_BYTEWISE
     | _S.MAV_PROTOCOL_CAPABILITY_MISSION_INT | _S.MAV_PROTOCOL_CAPABILITY_COMMAND_INT
     | _S.MAV_PROTOCOL_CAPABILITY_SET_ATTITUDE_TARGET
     | _S.MAV_PROTOCOL_CAPABILITY_SET_POSITION_TARGET_LOCAL_NED
     | _S.MAV_PROTOCOL_CAPABILITY_SET_POSITION_TARGET_GLOBAL_INT
-    | _S.MAV_PROTOCOL_CAPABILITY_MAVLINK2 | _S.MAV_PROTOCOL_CAPABILITY_MISSION_FENCE
-    | _S.MAV_PROTOCOL_CAPABILITY_MISSION_RALLY)
+    | _S.MAV_PROTOCOL_CAPABILITY_MAVLINK2)
 
 
 def _ignore_mask(values: tuple[float, ...], first_bit: int, yaw: float, yawspeed: float

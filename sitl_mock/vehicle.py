@@ -38,7 +38,8 @@ from ibsmc_offboard.params import Airframe
 from .commander import Commander
 from .config import SimConfig
 from .control import Allocator, AttitudeControl, RateControl
-from .navigator import NAN, ManualInput, Navigator, TrajectorySetpoint
+from .mission import MissionStore, StoredItem
+from .navigator import NAN, ManualInput, MissionFlight, Navigator, TrajectorySetpoint
 from .params import ParamStore, default_params
 from .sensors import Battery, Sensors
 from .world import WindConfig, World
@@ -112,8 +113,10 @@ class Vehicle:
         self.rate = RateControl()
         self.alloc = Allocator(airframe)
         self.pos = PX4PositionControl(PX4PosParams())
+        #: the stored mission (PX4's dataman: kept across reboots)
+        self.missions = MissionStore()
         self.nav = Navigator(self.params)
-        self.nav._z_from_amsl_fn = self._z_from_amsl  # type: ignore[assignment]
+        self._attach_nav()
         self.commander = Commander(self)
         self.params.on_change(self._param_changed)
         self._apply_params()
@@ -199,7 +202,7 @@ class Vehicle:
         self.alloc = Allocator(self.airframe)
         self.pos = PX4PositionControl(PX4PosParams())
         self.nav = Navigator(self.params)
-        self.nav._z_from_amsl_fn = self._z_from_amsl  # type: ignore[assignment]
+        self._attach_nav()
         self.commander = Commander(self)
         self.commander.on_statustext = old_commander.on_statustext
         self._apply_params()
@@ -265,6 +268,40 @@ class Vehicle:
         s.req_eph, s.req_epv = p("EKF2_REQ_EPH"), p("EKF2_REQ_EPV")
         s.req_nsats = self.params.get_int("EKF2_REQ_NSATS")
         s.req_gps_h_s = p("EKF2_REQ_GPS_H")
+
+    def _attach_nav(self) -> None:
+        nav = self.nav
+        nav._z_from_amsl_fn = self._z_from_amsl  # type: ignore[assignment]
+        nav.say = lambda sev, text: self.commander.text(sev, text)
+        nav.mission = MissionFlight(nav, self.missions)
+        nav.mission.item_local = self._item_local   # type: ignore[assignment]
+        nav.mission.event = self._mission_event     # type: ignore[assignment]
+
+    def _item_local(self, it: StoredItem) -> Vec3 | None:
+        """A stored mission item in local NED (NaN where the item leaves it open)."""
+        origin = self.sensors.origin
+        if origin is None:
+            return None
+        alt = it.altitude
+        if it.altitude_is_relative:
+            home = self.commander.home
+            if home is None:
+                return None
+            alt = alt + home.alt
+        if math.isfinite(it.lat) and math.isfinite(it.lon) and (it.lat, it.lon) != (0, 0):
+            x, y, _ = self.sensors.global_to_local(it.lat, it.lon, 0.0)
+        else:
+            x = y = NAN
+        return (x, y, -(alt - origin[2]) if math.isfinite(alt) else NAN)
+
+    def _mission_event(self, what: str) -> None:
+        """The mission hands over: to Return (an RTL item; MissionBlock::issue_command), or
+        to Hold when it is finished in the air (Commander: mission_result.finished)."""
+        c = self.commander
+        if what == "rtl":
+            c.request_mode(PX4Mode.AUTO_RTL, self.t, force=True)
+        elif what == "finished" and c.user_mode == PX4Mode.AUTO_MISSION:
+            c.request_mode(PX4Mode.AUTO_LOITER, self.t, force=True)
 
     def _z_from_amsl(self, alt_amsl: float) -> float:
         origin = self.sensors.origin
