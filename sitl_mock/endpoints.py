@@ -3,8 +3,10 @@
 Transports come from :mod:`ibsmc_offboard.mavlink.transport` (the project's one
 implementation): :class:`UdpPeerEndpoint` behaves as PX4 SITL's UDP instances (bind
 ``14580+i``/``18570+i``, send to ``14540+i``/``14550`` until the first peer is heard, then
-to it), :class:`TcpServerEndpoint` accepts one client at a time, and a pseudo-terminal
-(:func:`open_pty_pair`) stands in for a serial port.
+to it), :class:`TcpServerEndpoint` accepts one client at a time (a second one is refused while
+the first is connected and talking), and a pseudo-terminal (:func:`open_pty_pair`) stands
+in for a serial port (made exclusive, TIOCEXCL, once its client has spoken: a second
+opener gets EBUSY).
 
 Outgoing frames collect during a chunk of simulation and leave together, packed into
 datagrams of at most ``MTU`` bytes (PX4 also sends several messages per datagram). With

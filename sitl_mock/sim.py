@@ -204,7 +204,8 @@ class Simulator:
                             ONBOARD_RATES, datagram=False, forwarding=False)
         if cfg.serial:
             self.pty = open_pty_pair()
-            await self._add("serial", PtyMasterLink(self.pty.master_fd, "pty"),
+            await self._add("serial", PtyMasterLink(self.pty.master_fd, "pty",
+                                                    exclusive_fd=self.pty.keeper_fd),
                             ONBOARD_RATES, datagram=False, forwarding=False)
         if cfg.control_port is not None:
             try:

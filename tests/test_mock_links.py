@@ -40,6 +40,28 @@ def test_tcp_and_serial_links_speak_mavlink(tmp_path: Path) -> None:
         ser.close()
 
 
+def test_a_second_tcp_client_is_refused_and_the_first_keeps_the_link(tmp_path: Path) -> None:
+    port = _free_port()
+    with mock_process(tmp_path, 7, 4.0, "--tcp", str(port)) as mock:
+        first = Client(f"tcp:127.0.0.1:{port}", mock.sysid)
+        first.wait_type("HEARTBEAT", timeout_s=10)
+        assert first.command(512, 148) == 0               # talking: it has the link
+        with socket.create_connection(("127.0.0.1", port), timeout=5) as stranger:
+            stranger.sendall(b"\xfd\x09\x00\x00\x00\xc8\xbe" + bytes(14))
+            stranger.settimeout(5)
+            got = b""
+            try:
+                while chunk := stranger.recv(4096):       # refused: closed at once
+                    got += chunk
+            except ConnectionResetError:
+                pass
+            assert got == b""                             # it never saw the vehicle
+        t0 = first.t
+        first.wait_sim(2.0)                               # the first still hears it
+        assert first.t > t0 and first.command(512, 148) == 0
+        first.close()
+
+
 def test_streams_fit_a_57600_baud_radio(tmp_path: Path) -> None:
     with mock_process(tmp_path, 8, 5.0, "--link-offboard",
                       "baud=57600,latency=100ms") as mock:

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import asyncio
+import errno
 import os
 import socket
 import time
@@ -419,6 +420,85 @@ def test_tcpserver_endpoint_with_our_tcp_client() -> None:
                 client2.send(b"again")
                 assert await server.recv() == b"again"
                 assert server.clients_accepted == 2
+
+    run(body)
+
+
+def test_tcpserver_keeps_its_client_and_refuses_a_second() -> None:
+    """A stranger connecting while the client talks is refused; the client keeps the
+    link. Once the client has been silent for ``takeover_after_s`` a newcomer gets it."""
+
+    async def body() -> None:
+        async with TcpServerEndpoint(0, takeover_after_s=0.5) as server:
+            port = server.local_address[1]  # type: ignore[index]
+            async with await open_link(f"tcp://{LOCAL}:{port}") as first:
+                first.send(b"one")
+                assert await server.recv() == b"one"
+                async with await open_link(f"tcp://{LOCAL}:{port}") as second:
+                    second.send(b"take over")
+                    with pytest.raises(LinkError):         # closed by the server
+                        await asyncio.wait_for(second.recv(), 2.0)
+                    assert server.clients_refused == 1
+                    server.send(b"still yours")
+                    assert await first.recv() == b"still yours"
+                    first.send(b"two")
+                    assert await server.recv() == b"two"
+                await asyncio.sleep(0.7)          # the first client goes quiet
+                async with await open_link(f"tcp://{LOCAL}:{port}") as third:
+                    third.send(b"three")
+                    assert await server.recv() == b"three"
+                    assert server.clients_accepted == 2
+
+    run(body)
+
+
+def test_pty_made_exclusive_once_its_client_spoke() -> None:
+    """TIOCEXCL on the slave after the first byte from the client: a second opener (not
+    root: the kernel lets CAP_SYS_ADMIN through) gets EBUSY; after the client's silence
+    the next one may open it."""
+
+    def open_as_nobody(path: str) -> int:
+        pid = os.fork()
+        if pid == 0:                      # child: drop root, try to open the tty
+            code = 0
+            try:
+                os.setgid(65534)
+                os.setuid(65534)
+                os.close(os.open(path, os.O_RDWR | os.O_NOCTTY | os.O_NONBLOCK))
+            except OSError as exc:
+                code = exc.errno or 1
+            os._exit(code)
+        _, status = os.waitpid(pid, 0)
+        return os.waitstatus_to_exitcode(status)
+
+    async def body() -> None:
+        pair = open_pty_pair()
+        try:
+            os.chmod(pair.slave_path, 0o666)      # let an unprivileged opener try
+            async with PtyMasterLink(pair.master_fd, exclusive_fd=pair.keeper_fd,
+                                     release_after_s=0.5) as master:
+                if os.geteuid() == 0:
+                    assert open_as_nobody(pair.slave_path) == 0     # free before
+                fd = os.open(pair.slave_path, os.O_RDWR | os.O_NOCTTY)
+                try:
+                    os.write(fd, b"hello")
+                    assert await master.recv() == b"hello"
+                    assert master.exclusive
+                    if os.geteuid() == 0:
+                        assert open_as_nobody(pair.slave_path) == errno.EBUSY
+                    else:
+                        with pytest.raises(OSError) as err:
+                            os.open(pair.slave_path, os.O_RDWR | os.O_NOCTTY)
+                        assert err.value.errno == errno.EBUSY
+                    await asyncio.sleep(0.7)
+                    master.send(b"x")          # the link notices the silence
+                    assert not master.exclusive
+                    if os.geteuid() == 0:
+                        assert open_as_nobody(pair.slave_path) == 0
+                finally:
+                    os.close(fd)
+        finally:
+            close_pty_pair(pair)
 
     run(body)
 

@@ -34,6 +34,7 @@ from __future__ import annotations
 import asyncio
 import contextlib
 import errno
+import fcntl
 import ipaddress
 import logging
 import math
@@ -755,17 +756,26 @@ class TcpClientLink(_StreamLink):
 class TcpServerEndpoint(_StreamLink):
     """``tcpserver://[host]:port``: accept TCP clients, one at a time.
 
-    A new client replaces the current one (its connection is closed): interleaving two
-    byte streams into one would corrupt frames. ``recv()`` does not end when a client
-    leaves; it waits for the next one. ``send()`` drops while no client is connected.
+    The client that has the link keeps it: a second client that connects while the first
+    is connected and has sent something within ``takeover_after_s`` (wall clock) is
+    refused (its connection is closed at once and counted in ``clients_refused``), so a
+    stranger cannot take a flying client's link; interleaving two byte streams into one
+    would corrupt frames anyway. A client that has been silent that long (a half-open
+    connection after a crash, a cable pulled) is replaced by the newcomer. ``recv()``
+    does not end when a client leaves; it waits for the next one. ``send()`` drops while
+    no client is connected.
     """
 
-    def __init__(self, port: int, host: str = "127.0.0.1", **kw: Any) -> None:
+    def __init__(self, port: int, host: str = "127.0.0.1", *, takeover_after_s: float = 5.0,
+                 **kw: Any) -> None:
         super().__init__(f"tcpserver://{host}:{port}", **kw)
         self.host = host
         self.port = port
+        self.takeover_after_s = takeover_after_s
         self._server: asyncio.Server | None = None
         self.clients_accepted = 0
+        self.clients_refused = 0
+        self._last_rx_wall = 0.0
 
     @property
     def local_address(self) -> Address | None:
@@ -785,8 +795,18 @@ class TcpServerEndpoint(_StreamLink):
 
     def _connected(self, proto: _StreamProtocol) -> None:
         old = self._proto
+        now = time.monotonic()
+        if old is not None and old.transport is not None and not old.transport.is_closing() \
+                and now - self._last_rx_wall < self.takeover_after_s:
+            self.clients_refused += 1            # the current client keeps its link
+            if proto.transport is not None:
+                proto.transport.close()
+            log.info("%s: second client refused; the connected one keeps the link",
+                     self.name)
+            return
         self._proto = proto
         self._paused = False
+        self._last_rx_wall = now
         self.clients_accepted += 1
         self.stats.peer_changes += 1
         if old is not None and old.transport is not None:
@@ -796,6 +816,11 @@ class TcpServerEndpoint(_StreamLink):
             if sock is not None:
                 with contextlib.suppress(OSError):
                     sock.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
+
+    def _stream_data(self, proto: _StreamProtocol, data: bytes) -> None:
+        if proto is self._proto:
+            self._last_rx_wall = time.monotonic()
+        super()._stream_data(proto, data)
 
     def _disconnected(self, proto: _StreamProtocol, exc: Exception | None) -> None:
         if proto is self._proto:
@@ -881,13 +906,26 @@ class PtyMasterLink(Link):
     Non-blocking reads with ``loop.add_reader``; writes that do not fit are buffered up to
     ``send_limit`` bytes and flushed with ``add_writer``; beyond that send() drops.
     The link does not own the fd unless ``owns_fd`` is set (then close() closes it).
+
+    With ``exclusive_fd`` (a descriptor of the slave side, e.g. :class:`PtyPair`'s
+    ``keeper_fd``) the slave is put in exclusive mode (``TIOCEXCL``) as soon as a client
+    has spoken on it, so a second opener gets EBUSY instead of sharing (and splitting) the
+    client's byte stream, as a serial port opened exclusively does; after
+    ``release_after_s`` without a byte from the client the mode is lifted (``TIOCNXCL``)
+    so that the next client can open it. (The kernel lets a process with CAP_SYS_ADMIN,
+    such as root, open an exclusive tty all the same.)
     """
 
     def __init__(self, master_fd: int, name: str = "pty", *, owns_fd: bool = False,
+                 exclusive_fd: int | None = None, release_after_s: float = 5.0,
                  **kw: Any) -> None:
         super().__init__(name, **kw)
         self.fd = master_fd
         self.owns_fd = owns_fd
+        self.exclusive_fd = exclusive_fd
+        self.release_after_s = release_after_s
+        self.exclusive = False
+        self._last_rx_wall = 0.0
         self._out = bytearray()
         self._loop: asyncio.AbstractEventLoop | None = None
         self._writing = False
@@ -921,6 +959,9 @@ class PtyMasterLink(Link):
             self._stop_reading()
             self._lost("pty closed")
             return
+        self._last_rx_wall = time.monotonic()
+        if self.exclusive_fd is not None and not self.exclusive:
+            self._set_exclusive(True)
         self._received(data, droppable=False)
         if self._inbox.full():
             self._stop_reading()
@@ -936,7 +977,18 @@ class PtyMasterLink(Link):
             self._loop.add_reader(self.fd, self._readable)
             self._reading = True
 
+    def _set_exclusive(self, on: bool) -> None:
+        assert self.exclusive_fd is not None
+        try:
+            fcntl.ioctl(self.exclusive_fd, termios.TIOCEXCL if on else termios.TIOCNXCL)
+        except OSError:
+            self.stats.errors += 1
+            return
+        self.exclusive = on
+
     def _send(self, data: bytes) -> bool:
+        if self.exclusive and time.monotonic() - self._last_rx_wall > self.release_after_s:
+            self._set_exclusive(False)          # the client has gone quiet: let the next in
         if len(self._out) + len(data) > self.send_limit:
             return False
         if not self._out:
