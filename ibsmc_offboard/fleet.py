@@ -34,6 +34,7 @@ from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
+from .autogains import setup as auto_gains_setup
 from .errors import IbsmcError, UsageError
 from .flight import Flight, FlightConfig, FlightResult
 from .geodesy import reproject
@@ -207,8 +208,11 @@ async def fly_fleet(config: FleetConfig, *, report: Callable[[str], None] | None
             cfg.log_path.parent.mkdir(parents=True, exist_ok=True)
             with open(cfg.log_path, "a", encoding="utf-8"):
                 pass
+        gains = load_gains(cfg.gains)
+        if cfg.auto_gains:
+            mission, gains = auto_gains_setup(mission, gains)
         prepared.append((i, replace(cfg, handle_sigint=False), mission,
-                         load_airframe(cfg.airframe), load_gains(cfg.gains)))
+                         load_airframe(cfg.airframe), gains))
     links: list[Link] = []
     flights: list[Flight] = []
     sigint = False

@@ -28,11 +28,13 @@ from collections import deque
 from collections.abc import Callable
 from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
-from typing import Any, Literal
+from typing import Any, Literal, cast
 
 import numpy as np
 
 from . import __version__, publish
+from .autogains import AUTO_PARAM_DEFAULTS, AUTO_PARAMS, AutoGains, IdentifyingController
+from .autogains import setup as auto_gains_setup
 from .errors import (
     CommandRejected,
     FlightAborted,
@@ -190,6 +192,9 @@ class FlightConfig:
     system_id: int | None = None
     #: refuse to fly when the measured loop delay exceeds the gains' loop_delay_max_s
     delay_check: bool = True
+    #: design the position gains for this vehicle and link (``--gains auto``,
+    #: :mod:`ibsmc_offboard.autogains`); ``gains`` then only gives the rotational set
+    auto_gains: bool = False
 
     def __post_init__(self) -> None:
         if not (math.isfinite(self.rate_hz) and 5.0 <= self.rate_hz <= 500.0):
@@ -308,6 +313,8 @@ class FlightResult:
     link: dict[str, int] = field(default_factory=dict)   # the transport's counters
     # estimator resets re-based in flight: time_s, north_m, east_m, down_m (the step)
     resets: list[dict[str, float]] = field(default_factory=list)
+    # --gains auto: the loop identified, the gains designed and their margins
+    gain_design: dict[str, Any] = field(default_factory=dict)
 
     @property
     def all_waypoints_passed(self) -> bool:
@@ -419,6 +426,10 @@ class Flight:
         self.setpoints_sent = 0
         self.setpoints_refused = 0
         self.last_setpoint: AttitudeSetpoint | PositionSetpoint | None = None
+        self.autogains: AutoGains | None = None
+        if config.auto_gains and config.controller == "ibsmc":
+            self.autogains = AutoGains(airframe.motor_time_constant_s, config.rate_hz,
+                                       report=self.report)
 
     # ================================================================== I/O plumbing
 
@@ -1025,6 +1036,8 @@ class Flight:
             (MSG_EXTENDED_SYS_STATE, 10.0), (MSG_ODOMETRY, ODOMETRY_RATE_HZ)]
         if self.config.controller == "px4":
             wanted.append((MSG_ATTITUDE_TARGET, 10.0))
+        elif self.autogains is not None:     # what PX4 flies, for the identification
+            wanted.append((MSG_ATTITUDE_TARGET, rate))
         else:
             wanted.append((MSG_ATTITUDE_TARGET, -1.0))
         wanted += [(msg_id, -1.0) for msg_id in UNUSED_STREAMS]
@@ -1058,7 +1071,8 @@ class Flight:
     async def _read_params(self) -> None:
         cfg = self.config
         sysid, compid = self.state.system_id or 0, self.state.component_id or 0
-        for name in PARAMS:
+        names = PARAMS + (AUTO_PARAMS if self.autogains is not None else ())
+        for name in names:
             got = False
             for _ in range(cfg.command_retries + 1):
                 self._send(self.codec.mav.param_request_read_encode(
@@ -1070,8 +1084,8 @@ class Flight:
                     break
             if got:
                 self.params[name] = self.state.params[name].value
-            elif name in PARAM_DEFAULTS:
-                self.params[name] = PARAM_DEFAULTS[name]
+            elif name in PARAM_DEFAULTS or name in AUTO_PARAMS:
+                self.params[name] = PARAM_DEFAULTS.get(name) or AUTO_PARAM_DEFAULTS[name]
                 self.report(f"warning: {name} not read, using PX4's default "
                             f"{PARAM_DEFAULTS[name]}")
             else:
@@ -1088,6 +1102,8 @@ class Flight:
             raise FlightAborted(f"control rate {cfg.rate_hz} Hz too slow for COM_OF_LOSS_T "
                                 f"{loss_t} s")
         self.report("parameters: " + ", ".join(f"{k} {v:g}" for k, v in self.params.items()))
+        if self.autogains is not None:
+            self.autogains.take_params(self.params)
 
     async def _wait_estimate(self) -> None:
         cfg = self.config
@@ -1153,6 +1169,10 @@ class Flight:
             self.controller = IbsmcOffboardController(
                 self.gains.translational, self.airframe, self.envelope,
                 self.hover_thrust_norm, estimate_hover=self.config.estimate_hover)
+            if self.autogains is not None:
+                self.controller = cast(IbsmcOffboardController, IdentifyingController(
+                    self.controller, self.autogains, lambda: (
+                        self.state.attitude_target, self.state.attitude), self._auto_done))
         self.report(f"plan: {len(self._wp)} waypoints, {self.plan.duration_s:.1f} s, peak "
                     f"{self.plan.peak_speed_m_s:.2f} m/s, {self.plan.peak_accel_m_s2:.2f} m/s^2, "
                     f"{self.plan.peak_tilt_deg:.1f} deg")
@@ -1279,6 +1299,10 @@ class Flight:
                               cfg.timeout_s + 10.0 * start, f"vehicle time {start:.1f} s")
         self._check_loop_delay()
         self._check_control_rate()
+        if self.autogains is not None and self.controller is not None:
+            # a few hundred ms of numpy: in a worker thread, the stream keeps going
+            self.controller.gains = await asyncio.get_running_loop().run_in_executor(
+                None, self.autogains.prior, self.loop_delay_s, self.gains.translational)
         self.report(f"streaming {cfg.controller} setpoints; switching to OFFBOARD")
         await self.set_mode(PX4Mode.OFFBOARD, "OFFBOARD")
         await self._until(lambda: self.state.heartbeat is not None
@@ -1502,7 +1526,18 @@ class Flight:
                             self.config.log_path, list(self.latency_s), list(self.period_s),
                             self.setpoints_sent, self.setpoints_refused,
                             f"{self.state.system_id}/{self.state.component_id}",
-                            self.config.rate_hz, self._link_stats(), list(self.resets))
+                            self.config.rate_hz, self._link_stats(), list(self.resets),
+                            self.autogains.result() if self.autogains is not None else {})
+
+    def _auto_done(self, why: str) -> None:
+        """--gains auto has designed (``why`` empty) or cannot: PX4 lands the vehicle."""
+        assert self.autogains is not None
+        with contextlib.suppress(OSError):
+            self.autogains.write(self.config.log_path)
+        if why:
+            self._trigger(Decision(Action.LAND, why, "gains", EXIT_ABORTED))
+        else:
+            self.report("gains auto: flying the designed gains")
 
     def _link_stats(self) -> dict[str, int]:
         st = getattr(self.link, "stats", None)
@@ -1640,6 +1675,8 @@ async def fly(config: FlightConfig, *, report: Callable[[str], None] | None = No
         mission = replace(mission, waypoints=list(mission.waypoints) * config.laps)
     airframe = load_airframe(config.airframe)
     gains = load_gains(config.gains)
+    if config.auto_gains:
+        mission, gains = auto_gains_setup(mission, gains)
     if config.log_path is not None:      # a log that cannot be written fails before any link
         config.log_path.parent.mkdir(parents=True, exist_ok=True)
         with open(config.log_path, "a", encoding="utf-8"):

@@ -399,8 +399,12 @@ class Telemetry:
         v = self.v
         q = v.att_q_sp
         r = v.rate_sp
-        return self.m.attitude_target_encode(self.time_boot_ms, 0, q, r[0], r[1], r[2],
-                                             v.thrust_sp)
+        # stamped when the setpoint was taken, as PX4 does (MavlinkStreamAttitudeTarget::
+        # send, src/modules/mavlink/streams/ATTITUDE_TARGET.hpp: time_boot_ms =
+        # att_sp.timestamp / 1000), not when the stream sends it
+        t_ms = int((v.att_sp_t - v.boot_t) * 1000) if v.att_sp_t >= v.boot_t else \
+            self.time_boot_ms
+        return self.m.attitude_target_encode(t_ms, 0, q, r[0], r[1], r[2], v.thrust_sp)
 
     def attitude_target(self, state: StreamState) -> Msg | None:
         v = self.v

@@ -77,7 +77,9 @@ def build_parser() -> argparse.ArgumentParser:
                    help="airframe YAML (mass for thrust in N; default configs/airframe_x.yaml)")
     p.add_argument("--gains", type=Path, default=CONFIG_DIR / "gains_flight.yaml",
                    help="IB-SMC gains YAML (default configs/gains_flight.yaml; "
-                        "configs/gains_paper.yaml is Table 2)")
+                        "configs/gains_paper.yaml is Table 2), or 'auto': design them for "
+                        "this vehicle's attitude loop (identified in a short hover after "
+                        "take-off) and the loop delay measured before OFFBOARD")
     p.add_argument("--rate", type=number("--rate", 5, 500), default=50.0, metavar="HZ",
                    help="control rate, Hz (default 50)")
     p.add_argument("--log", type=output_path("--log"), default=None, metavar="CSV",
@@ -154,6 +156,19 @@ def format_result(result: FlightResult) -> str:
     for w in result.waypoints:
         mark = "passed" if w["passed"] else "MISSED"
         lines.append(f"  waypoint {w['name']}: closest {w['closest_m']:.2f} m, {mark}")
+    design = result.gain_design.get("design") if result.gain_design else None
+    if design:
+        loop = design["loop"]
+        lines.append(f"gains auto: loop delay {design['delay_s'] * 1e3:.0f} ms, rate loop "
+                     f"{loop['rate_bw_rad_s']:.0f} rad/s (attitude P {loop['attitude_p']:g})")
+        for axis in ("xy", "z"):
+            a = design.get(axis)
+            if a:
+                lines.append(
+                    f"  {axis:2s} A {a['A']:g} J {a['J']:g} Q {a['Q']:g}: crossover "
+                    f"{a['crossover_rad_s']:.2f} rad/s, PM {a['phase_margin_deg']:.0f} deg, "
+                    f"GM {a['gain_margin']:.2f}, DM {a['delay_margin_s'] * 1e3:.0f} ms, "
+                    f"Ms {a['peak_sensitivity']:.2f}")
     lat = latency_stats(result.latency_s)
     if lat["n"]:
         lines.append(f"telemetry->setpoint latency: median {lat['median_ms']:.3f} ms, "
@@ -209,9 +224,13 @@ def main(argv: Sequence[str] | None = None) -> int:
 
         for url in connects:
             parse_url(url)               # a bad URL is a usage error before anything else
+        auto = str(args.gains) == "auto"
+        if auto and args.controller != "ibsmc":
+            raise UsageError("--gains auto designs IB-SMC gains: not with --controller px4")
         config = FlightConfig(
             mission=args.mission[0], connect=connects[0], airframe=args.airframe,
-            gains=args.gains, rate_hz=args.rate, log_path=args.log,
+            gains=CONFIG_DIR / "gains_flight.yaml" if auto else args.gains,
+            auto_gains=auto, rate_hz=args.rate, log_path=args.log,
             controller=args.controller, telemetry_timeout_s=args.telemetry_timeout,
             failsafe=args.failsafe, timeout_s=args.timeout, battery_min_pct=args.battery_min,
             max_error_m=args.max_error, start_at_s=args.start_at,

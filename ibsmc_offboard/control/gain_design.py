@@ -1,0 +1,352 @@
+"""IB-SMC position gains designed for the inner loop and the delay they fly behind.
+
+Pure functions of plain data (no file, clock or socket): ``design_gains(loop, delay_s)``
+returns the stiffest translational gains per axis whose margins hold, with those margins,
+or the reason none does. ``ibsmc-fly --gains auto`` calls it with the loop it identified
+(:mod:`ibsmc_offboard.identify`) and the loop delay it measured; ``bench/flight_gains.py``
+and the rotorpy bench call it offline. The method is docs/flight_gains.md's.
+
+**The law as a linear controller.** Inside the boundary layer (|S2| < Delta) eq 52 is
+linear. With ``S2 = ev + (A+J) ep + A J chi`` it reduces, per axis, to
+
+    a_cmd = a_d + (A+J+Q') ev + (A J + Q'(A+J)) ep + Q' A J chi,   Q' = Q + eps/Delta
+
+so with a perfect inner loop the error obeys ``(s+A)(s+J)(s+Q') e = 0``: the closed-loop
+poles sit at -A, -J and -Q'.
+
+**The inner loop.** Horizontally the commanded acceleration becomes a tilt that PX4's
+attitude loop tracks: the attitude P (``MC_ROLL_P``/``MC_PITCH_P``,
+``AttitudeControl::update`` in PX4's src/modules/mc_att_control/AttitudeControl) around the
+rate loop (``RateControl``, src/lib/rate_control), modelled as a first order at
+``rate_bw_rad_s``; then the motor lag and a pure delay. Vertically thrust acts at once:
+the motor lag and the delay only. The delay is half a control period (zero-order hold)
+plus the loop delay (a position sample to its setpoint taking effect). The open loop
+broken at the acceleration command is
+
+    L(s) = (Kd s^2 + Kp s + Ki) / s^3 * H(s) e^{-s tau}
+
+**The rule** (:class:`MarginRule`): per axis, the largest position gain Kp on a grid over
+(A, J, Q) whose phase margin, gain margin, peak sensitivity Ms = max |1/(1+L)| and delay
+margin hold. The delay margin asked for is ``max(delay_margin_min_s, delay_safety *
+delay)``: a loop designed for the measured delay stays stable for 150 ms more and for
+1.5 times the delay (a radio's delay jitters in proportion to it; a mock running 10x
+faster than real time turns each millisecond of host stall into 10 ms of vehicle time).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from ..params import LoopGains
+
+__all__ = [
+    "AxisDesign",
+    "GainDesign",
+    "InnerLoop",
+    "MarginRule",
+    "Margins",
+    "design_axis",
+    "design_gains",
+    "margins",
+    "margins_many",
+    "pid_of",
+]
+
+#: PX4's attitude P default (MC_ROLL_P = MC_PITCH_P = 6.5, mc_att_control_params.c).
+MC_ROLL_P_DEFAULT = 6.5
+
+
+@dataclass(frozen=True)
+class InnerLoop:
+    """What the position loop drives (rad/s, s).
+
+    ``attitude_p`` is the attitude P gain (PX4 ``MC_ROLL_P``/``MC_PITCH_P``, 1/s); the
+    rate loop is a first order at ``rate_bw_rad_s``; ``motor_tau_s`` the rotor lag;
+    ``attitude_delay_s`` any further pure delay in the attitude response (identified).
+    """
+
+    attitude_p: float = MC_ROLL_P_DEFAULT
+    rate_bw_rad_s: float = 76.0
+    motor_tau_s: float = 0.02
+    attitude_delay_s: float = 0.0
+    source: str = "model"
+
+    def __post_init__(self) -> None:
+        for name in ("attitude_p", "rate_bw_rad_s"):
+            v = getattr(self, name)
+            if not (math.isfinite(v) and v > 0):
+                raise ValueError(f"{name} must be > 0, got {v}")
+        for name in ("motor_tau_s", "attitude_delay_s"):
+            v = getattr(self, name)
+            if not (math.isfinite(v) and v >= 0):
+                raise ValueError(f"{name} must be >= 0, got {v}")
+
+    def attitude_response(self, s: np.ndarray) -> np.ndarray:
+        """Tilt / tilt setpoint at Laplace points ``s`` (attitude P around the rate loop)."""
+        kp = self.attitude_p
+        return kp / (s * (s / self.rate_bw_rad_s + 1.0) + kp) * np.exp(
+            -s * self.attitude_delay_s)
+
+
+@dataclass(frozen=True)
+class MarginRule:
+    """The margins every designed axis keeps (README, docs/flight_gains.md)."""
+
+    phase_margin_deg: float = 30.0
+    gain_margin: float = 2.0                 # factor (6 dB)
+    peak_sensitivity: float = 2.5            # Ms
+    delay_margin_min_s: float = 0.15         # at least this much more delay
+    delay_safety: float = 0.5                # and at least this fraction of the delay
+
+    def delay_margin_s(self, delay_s: float) -> float:
+        """The delay margin asked for over a modelled delay of ``delay_s``."""
+        return max(self.delay_margin_min_s, self.delay_safety * delay_s)
+
+    def describe(self) -> str:
+        return (f"PM >= {self.phase_margin_deg:g} deg, GM >= {self.gain_margin:g}, "
+                f"Ms <= {self.peak_sensitivity:g}, DM >= max({self.delay_margin_min_s * 1e3:.0f}"
+                f" ms, {self.delay_safety:g} x delay)")
+
+
+@dataclass(frozen=True)
+class Margins:
+    crossover_rad_s: float
+    phase_margin_deg: float
+    gain_margin: float            # factor at the phase crossover above wc (inf if none)
+    delay_margin_s: float
+    peak_sensitivity: float       # Ms = max |1 / (1 + L)|
+
+    def meets(self, rule: MarginRule, delay_s: float) -> bool:
+        return (self.phase_margin_deg >= rule.phase_margin_deg
+                and self.gain_margin >= rule.gain_margin
+                and self.peak_sensitivity <= rule.peak_sensitivity
+                and self.delay_margin_s >= rule.delay_margin_s(delay_s))
+
+    def shortfalls(self, rule: MarginRule, delay_s: float) -> list[str]:
+        """What this set misses, one phrase each (empty: it meets the rule)."""
+        out = []
+        if not self.phase_margin_deg >= rule.phase_margin_deg:
+            out.append(f"phase margin {self.phase_margin_deg:.0f} < "
+                       f"{rule.phase_margin_deg:g} deg")
+        if not self.gain_margin >= rule.gain_margin:
+            out.append(f"gain margin {self.gain_margin:.2f} < {rule.gain_margin:g}")
+        if not self.peak_sensitivity <= rule.peak_sensitivity:
+            out.append(f"Ms {self.peak_sensitivity:.2f} > {rule.peak_sensitivity:g}")
+        need = rule.delay_margin_s(delay_s)
+        if not self.delay_margin_s >= need:
+            out.append(f"delay margin {self.delay_margin_s * 1e3:.0f} < {need * 1e3:.0f} ms")
+        return out
+
+    def format(self) -> str:
+        return (f"wc {self.crossover_rad_s:.2f} rad/s, PM {self.phase_margin_deg:.0f} deg, "
+                f"GM {self.gain_margin:.2f}, DM {self.delay_margin_s * 1e3:.0f} ms, "
+                f"Ms {self.peak_sensitivity:.2f}")
+
+
+def pid_of(A: float, J: float, Q: float, eps: float, delta: float
+           ) -> tuple[float, float, float]:
+    """(Kd, Kp, Ki) of eq 52 inside the boundary layer (see the module docstring)."""
+    Qe = Q + eps / delta
+    return A + J + Qe, A * J + Qe * (A + J), Qe * A * J
+
+
+#: Frequencies (rad/s) the margins are read on: the crossovers sit at 1-20 rad/s; up to
+#: 100 rad/s the phase of a 0.6 s delay turns by under 0.6 rad between two points, so the
+#: unwrapped phase is right (a wider grid wraps it wrongly for long delays).
+_W = np.logspace(-2, 2, 1000)
+
+
+def _plant(loop: InnerLoop | None, motor_tau_s: float, tau_s: float) -> np.ndarray:
+    s = 1j * _W
+    H = 1.0 / (motor_tau_s * s + 1.0) * np.exp(-s * tau_s)
+    if loop is not None:
+        H = H * loop.attitude_response(s)
+    return np.asarray(H)
+
+
+def margins_many(Kd: np.ndarray, Kp: np.ndarray, Ki: np.ndarray, *,
+                 loop: InnerLoop | None, motor_tau_s: float, tau_s: float
+                 ) -> tuple[np.ndarray, ...]:
+    """Margins of many (Kd, Kp, Ki) at once: (wc, pm_deg, gm, dm_s, ms) arrays.
+
+    ``loop`` None is the vertical axis (thrust acts at once). ``tau_s``: the modelled
+    pure delay (zero-order hold + loop delay).
+    """
+    s = 1j * _W
+    H = _plant(loop, motor_tau_s, tau_s)
+    kd, kp, ki = (np.asarray(x, dtype=float).reshape(-1, 1) for x in (Kd, Kp, Ki))
+    L = (kd * s**2 + kp * s + ki) / s**3 * H
+    mag = np.abs(L)
+    phase = np.unwrap(np.angle(L), axis=1)
+    # a type-3 loop (1/s^3) starts at -270 deg: pin the unwrapped phase to that branch
+    phase -= 2 * math.pi * np.round((phase[:, :1] + 1.5 * math.pi) / (2 * math.pi))
+    ms = np.max(1.0 / np.abs(1.0 + L), axis=1)
+    n = _W.size
+    cross = (mag[:, :-1] >= 1.0) & (mag[:, 1:] < 1.0)
+    has = cross.any(axis=1)
+    last = (n - 2) - np.argmax(cross[:, ::-1], axis=1)
+    rows = np.arange(L.shape[0])
+    wc = np.where(has, _W[last], math.nan)
+    # on the pinned branch the phase margin is read as it is: a phase below -180 deg at
+    # the crossover (a long delay) is a negative margin, not one wrapped to positive
+    pm = np.degrees(phase[rows, last]) + 180.0
+    pm = np.where(has, pm, -math.inf)
+    above = ((_W[None, :-1] > wc[:, None]) & (phase[:, :-1] > -math.pi)
+             & (phase[:, 1:] <= -math.pi))
+    has_gm = above.any(axis=1)
+    first = np.argmax(above, axis=1)
+    gm = np.where(has_gm, 1.0 / mag[rows, first], math.inf)
+    gm = np.where(has, gm, 0.0)
+    with np.errstate(invalid="ignore"):
+        dm = np.where(has & (pm > 0), np.radians(pm) / wc, 0.0)
+    return wc, pm, gm, dm, ms
+
+
+def margins(A: float, J: float, Q: float, eps: float, delta: float, *,
+            loop: InnerLoop | None, motor_tau_s: float, tau_s: float) -> Margins:
+    """Margins of one axis (``loop`` None: vertical)."""
+    kd, kp, ki = pid_of(A, J, Q, eps, delta)
+    wc, pm, gm, dm, ms = margins_many(np.array([kd]), np.array([kp]), np.array([ki]),
+                                      loop=loop, motor_tau_s=motor_tau_s, tau_s=tau_s)
+    return Margins(float(wc[0]), float(pm[0]), float(gm[0]), float(dm[0]), float(ms[0]))
+
+
+@dataclass(frozen=True)
+class AxisDesign:
+    A: float
+    J: float
+    Q: float
+    margins: Margins
+    kp: float                     # position gain (1/s^2)
+
+
+#: The grid the design searches (the one the flight set came from).
+GRID_A = tuple(float(a) for a in np.arange(0.25, 8.01, 0.25))
+GRID_Q = tuple(float(q) for q in np.arange(0.5, 16.01, 0.5))
+GRID_J = (0.1, 0.2, 0.3, 0.5)
+
+
+def design_axis(loop: InnerLoop | None, *, motor_tau_s: float, tau_s: float,
+                rule: MarginRule, delay_s: float, eps: float = 0.5, delta: float = 1.0
+                ) -> tuple[AxisDesign | None, str]:
+    """The stiffest (largest Kp) grid point meeting ``rule``; (None, why) if none does."""
+    A, Q, J = np.meshgrid(np.array(GRID_A), np.array(GRID_Q), np.array(GRID_J),
+                          indexing="ij")
+    A, Q, J = A.ravel(), Q.ravel(), J.ravel()
+    Qe = Q + eps / delta
+    Kd, Kp, Ki = A + J + Qe, A * J + Qe * (A + J), Qe * A * J
+    wc, pm, gm, dm, ms = margins_many(Kd, Kp, Ki, loop=loop, motor_tau_s=motor_tau_s,
+                                      tau_s=tau_s)
+    ok = ((pm >= rule.phase_margin_deg) & (gm >= rule.gain_margin)
+          & (ms <= rule.peak_sensitivity) & (dm >= rule.delay_margin_s(delay_s)))
+    if not ok.any():
+        # the softest point's shortfalls say why (the largest delay margin on the grid)
+        i = int(np.argmax(dm))
+        best = Margins(float(wc[i]), float(pm[i]), float(gm[i]), float(dm[i]), float(ms[i]))
+        return None, (f"no gains on the grid keep {rule.describe()} over a {tau_s * 1e3:.0f}"
+                      f" ms delay; the most delay-tolerant set misses: "
+                      + "; ".join(best.shortfalls(rule, delay_s) or ["(none)"]))
+    i = int(np.argmax(np.where(ok, Kp, -np.inf)))
+    m = Margins(float(wc[i]), float(pm[i]), float(gm[i]), float(dm[i]), float(ms[i]))
+    return AxisDesign(float(A[i]), float(J[i]), float(Q[i]), m, float(Kp[i])), ""
+
+
+@dataclass(frozen=True)
+class GainDesign:
+    """The outcome of :func:`design_gains`: the gains and their margins, or why not."""
+
+    loop: InnerLoop
+    delay_s: float                 # the loop delay designed for (measured), s
+    tau_s: float                   # modelled pure delay: zero-order hold + delay_s
+    rate_hz: float
+    rule: MarginRule
+    xy: AxisDesign | None
+    z: AxisDesign | None
+    eps: float
+    delta: float
+    why: str = ""                  # empty when both axes met the rule
+    notes: dict[str, str] = field(default_factory=dict)
+
+    @property
+    def ok(self) -> bool:
+        return self.xy is not None and self.z is not None
+
+    def translational(self) -> LoopGains:
+        """The designed position-loop gains (NED: north, east from xy; down from z)."""
+        if self.xy is None or self.z is None:
+            raise ValueError(f"no design: {self.why}")
+        xy, z = self.xy, self.z
+        e = self.eps
+        return LoopGains(A=(xy.A, xy.A, z.A), J=(xy.J, xy.J, z.J), Q=(xy.Q, xy.Q, z.Q),
+                         eps=(e, e, e), delta=self.delta)
+
+    @property
+    def loop_delay_max_s(self) -> float:
+        """The longest loop delay the design flies with (delay + the smaller margin)."""
+        assert self.xy is not None and self.z is not None
+        return self.delay_s + min(self.xy.margins.delay_margin_s,
+                                  self.z.margins.delay_margin_s)
+
+    def format(self) -> str:
+        """Several lines: the loop, the delay, the gains and the margins per axis."""
+        lp = self.loop
+        lines = [f"inner loop ({lp.source}): attitude P {lp.attitude_p:.2f} 1/s, rate loop "
+                 f"{lp.rate_bw_rad_s:.0f} rad/s, attitude delay "
+                 f"{lp.attitude_delay_s * 1e3:.0f} ms, motor lag {lp.motor_tau_s * 1e3:.0f} ms",
+                 f"delay: loop {self.delay_s * 1e3:.0f} ms + zero-order hold "
+                 f"{0.5e3 / self.rate_hz:.0f} ms = {self.tau_s * 1e3:.0f} ms; rule "
+                 f"{self.rule.describe()} (DM >= {self.rule.delay_margin_s(self.tau_s) * 1e3:.0f}"
+                 " ms)"]
+        for name, ax in (("xy", self.xy), ("z", self.z)):
+            if ax is None:
+                continue
+            lines.append(f"{name:2s} A {ax.A:g} J {ax.J:g} Q {ax.Q:g} eps {self.eps:g} "
+                         f"Delta {self.delta:g} (Kp {ax.kp:.2f}): {ax.margins.format()}")
+        if self.why:
+            lines.append(f"no design: {self.why}")
+        return "\n".join(lines)
+
+    def to_dict(self) -> dict[str, object]:
+        def ax(a: AxisDesign | None) -> object:
+            if a is None:
+                return None
+            m = a.margins
+            return {"A": a.A, "J": a.J, "Q": a.Q, "kp": a.kp,
+                    "crossover_rad_s": m.crossover_rad_s,
+                    "phase_margin_deg": m.phase_margin_deg, "gain_margin": m.gain_margin,
+                    "delay_margin_s": m.delay_margin_s, "peak_sensitivity": m.peak_sensitivity}
+        lp = self.loop
+        return {"loop": {"attitude_p": lp.attitude_p, "rate_bw_rad_s": lp.rate_bw_rad_s,
+                         "motor_tau_s": lp.motor_tau_s,
+                         "attitude_delay_s": lp.attitude_delay_s, "source": lp.source},
+                "delay_s": self.delay_s, "tau_s": self.tau_s, "rate_hz": self.rate_hz,
+                "rule": self.rule.describe(), "eps": self.eps, "delta": self.delta,
+                "xy": ax(self.xy), "z": ax(self.z), "ok": self.ok, "why": self.why}
+
+
+def design_gains(loop: InnerLoop, delay_s: float, *, rate_hz: float = 50.0,
+                 rule: MarginRule | None = None, eps: float = 0.5, delta: float = 1.0
+                 ) -> GainDesign:
+    """Design the translational gains for ``loop`` behind a loop delay of ``delay_s``.
+
+    ``delay_s``: from a position sample to its setpoint taking effect (s, vehicle time;
+    ``ibsmc-fly`` measures it before OFFBOARD); half a control period at ``rate_hz`` is
+    added for the zero-order hold. Never raises for an impossible loop: the result's
+    ``ok`` is False and ``why`` says what the most delay-tolerant set misses.
+    """
+    if not (math.isfinite(delay_s) and delay_s >= 0):
+        raise ValueError(f"delay must be >= 0 s, got {delay_s}")
+    if not (math.isfinite(rate_hz) and rate_hz > 0):
+        raise ValueError(f"rate must be > 0 Hz, got {rate_hz}")
+    rule = rule or MarginRule()
+    tau = delay_s + 0.5 / rate_hz
+    xy, why_xy = design_axis(loop, motor_tau_s=loop.motor_tau_s, tau_s=tau, rule=rule,
+                             delay_s=tau, eps=eps, delta=delta)
+    z, why_z = design_axis(None, motor_tau_s=loop.motor_tau_s, tau_s=tau, rule=rule,
+                           delay_s=tau, eps=eps, delta=delta)
+    why = "; ".join(f"{n}: {w}" for n, w in (("horizontal", why_xy), ("vertical", why_z))
+                    if w)
+    return GainDesign(loop, delay_s, tau, rate_hz, rule, xy, z, eps, delta, why)

@@ -1,0 +1,231 @@
+"""The gain design (control/gain_design.py), the attitude-loop identification
+(identify.py) and ``ibsmc-fly --gains auto`` flying the stadium against the mock."""
+
+from __future__ import annotations
+
+import json
+import math
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from ibsmc_offboard.autogains import softer
+from ibsmc_offboard.control.gain_design import (
+    InnerLoop,
+    MarginRule,
+    design_gains,
+    margins,
+    pid_of,
+)
+from ibsmc_offboard.identify import excitation, fit_attitude_loop, loop_from_params
+from ibsmc_offboard.params import CONFIG_DIR, load_gains
+
+MOCK_LOOP = InnerLoop(attitude_p=6.5, rate_bw_rad_s=76.0, motor_tau_s=0.02)
+FLIGHT = load_gains(CONFIG_DIR / "gains_flight.yaml").translational
+
+
+def _axis(g, i):  # type: ignore[no-untyped-def]
+    return g.A[i], g.J[i], g.Q[i], g.eps[i], g.delta
+
+
+def test_margins_of_the_flight_set_are_the_ones_docs_state() -> None:
+    # docs/flight_gains.md: xy GM 3.45, PM 32 deg, DM 153 ms, Ms 2.13, wc 3.7 rad/s;
+    # z GM 6.0, PM 56 deg, DM 154 ms, Ms 1.34 (modelled delay 10 ms ZOH + 20 ms)
+    xy = margins(*_axis(FLIGHT, 0), loop=MOCK_LOOP, motor_tau_s=0.02, tau_s=0.03)
+    assert xy.gain_margin == pytest.approx(3.45, abs=0.1)
+    assert xy.phase_margin_deg == pytest.approx(32.2, abs=1.0)
+    assert xy.delay_margin_s == pytest.approx(0.153, abs=0.005)
+    assert xy.peak_sensitivity == pytest.approx(2.13, abs=0.03)
+    assert xy.crossover_rad_s == pytest.approx(3.7, abs=0.1)
+    z = margins(*_axis(FLIGHT, 2), loop=None, motor_tau_s=0.02, tau_s=0.03)
+    assert z.gain_margin == pytest.approx(6.0, abs=0.1)
+    assert z.phase_margin_deg == pytest.approx(56.0, abs=1.0)
+    assert z.delay_margin_s == pytest.approx(0.154, abs=0.005)
+
+
+def test_table2_is_unstable_behind_px4() -> None:
+    t2 = load_gains(CONFIG_DIR / "gains_paper.yaml").translational
+    xy = margins(*_axis(t2, 0), loop=MOCK_LOOP, motor_tau_s=0.02, tau_s=0.03)
+    z = margins(*_axis(t2, 2), loop=None, motor_tau_s=0.02, tau_s=0.03)
+    assert xy.phase_margin_deg == pytest.approx(-75, abs=3)
+    assert z.phase_margin_deg == pytest.approx(-41, abs=3)
+    assert not xy.meets(MarginRule(), 0.03)
+
+
+def test_pid_of_is_the_law_inside_the_boundary_layer() -> None:
+    # eq 52 with S2 = ev + (A+J) ep + A J chi; Q' = Q + eps/Delta
+    assert pid_of(2.0, 0.5, 1.0, 0.5, 1.0) == pytest.approx((4.0, 1.0 + 1.5 * 2.5, 1.5))
+
+
+def test_design_for_the_mocks_loop_lands_near_the_flight_set() -> None:
+    d = design_gains(MOCK_LOOP, 0.02, rate_hz=50.0)
+    assert d.ok, d.why
+    rule = d.rule
+    for ax in (d.xy, d.z):
+        assert ax is not None
+        assert ax.margins.meets(rule, d.tau_s)
+        assert ax.margins.delay_margin_s >= 0.15
+    kp_flight_xy = pid_of(*_axis(FLIGHT, 0))[1]
+    kp_flight_z = pid_of(*_axis(FLIGHT, 2))[1]
+    assert d.xy is not None and d.z is not None
+    assert 0.7 < d.xy.kp / kp_flight_xy < 1.4
+    assert 0.7 < d.z.kp / kp_flight_z < 1.4
+    g = d.translational()
+    assert g.A[0] == g.A[1] == d.xy.A and g.A[2] == d.z.A
+
+
+def test_longer_delay_softer_gains_and_then_a_refusal() -> None:
+    kps = []
+    for delay in (0.02, 0.15, 0.3):
+        d = design_gains(MOCK_LOOP, delay)
+        assert d.ok, (delay, d.why)
+        assert d.xy is not None
+        kps.append(d.xy.kp)
+    assert kps[0] > kps[1] > kps[2]
+    d = design_gains(MOCK_LOOP, 0.8)
+    assert not d.ok
+    assert "horizontal" in d.why and "misses" in d.why
+    with pytest.raises(ValueError, match="no design"):
+        d.translational()
+
+
+def test_faster_inner_loop_stiffer_horizontal_gains() -> None:
+    slow = design_gains(InnerLoop(rate_bw_rad_s=20.0), 0.02)
+    fast = design_gains(InnerLoop(attitude_p=15.0, rate_bw_rad_s=150.0), 0.02)
+    assert slow.xy is not None and fast.xy is not None
+    assert fast.xy.kp > 1.5 * slow.xy.kp
+    # the vertical axis does not depend on the attitude loop
+    assert slow.z == fast.z
+
+
+def test_bad_inputs_are_refused() -> None:
+    with pytest.raises(ValueError):
+        InnerLoop(rate_bw_rad_s=0.0)
+    with pytest.raises(ValueError):
+        design_gains(MOCK_LOOP, -0.1)
+    with pytest.raises(ValueError):
+        design_gains(MOCK_LOOP, math.nan)
+
+
+def test_softer_takes_the_smaller_position_gain_per_axis() -> None:
+    stiff = design_gains(InnerLoop(attitude_p=15.0, rate_bw_rad_s=150.0), 0.0).translational()
+    mixed = softer(stiff, FLIGHT)
+    for i in range(3):
+        k = pid_of(*_axis(mixed, i))[1]
+        assert k == pytest.approx(min(pid_of(*_axis(stiff, i))[1], pid_of(*_axis(FLIGHT, i))[1]))
+
+
+def _simulate_mock_inner_loop(seed: int) -> tuple[list[float], list[tuple[float, float]],
+                                                  list[float], list[tuple[float, float]]]:
+    """The mock's own PX4-like attitude and rate loops (sitl_mock.control) on airframe_x,
+    flying the identification's doublets; target and attitude sampled at 50 Hz."""
+    from ibsmc_offboard.frames import euler_to_quat, quat_to_euler
+    from ibsmc_offboard.model import hover_state, rk4_step
+    from ibsmc_offboard.params import load_airframe
+    from sitl_mock.control import Allocator, AttitudeControl, RateControl
+
+    af = load_airframe(CONFIG_DIR / "airframe_x.yaml")
+    alloc, att, rc = Allocator(af), AttitudeControl(), RateControl()
+    hover = af.weight_n / alloc.max_thrust_n
+    st = hover_state(af, frame="ned")
+    dt = 1 / 500
+    rate_sp = (0.0, 0.0, 0.0)
+    rng = np.random.default_rng(seed)
+    tt: list[float] = []
+    tg: list[tuple[float, float]] = []
+    ya: list[tuple[float, float]] = []
+    for k in range(1300):
+        t = k * dt
+        r, p = excitation(t - 0.3, math.radians(3), 0.4)
+        q = st.q.tolist()
+        if k % 2 == 0:
+            rate_sp = att.update((q[0], q[1], q[2], q[3]), euler_to_quat(r, p, 0.0))
+        w = st.w.tolist()
+        u = alloc.allocate(rc.update((w[0], w[1], w[2]), rate_sp, dt, landed=False), hover)
+        rc.sat_pos, rc.sat_neg = alloc.saturation_flags()
+        st = rk4_step(st, alloc.rotor_speeds(u), dt, af, "ned")
+        if k % 10 == 0:
+            e = quat_to_euler(st.q.tolist())
+            tt.append(t)
+            tg.append((r, p))
+            ya.append((e[0] + rng.normal(0, 0.002), e[1] + rng.normal(0, 0.002)))
+    return tt, tg, tt, ya
+
+
+def test_identification_of_the_mocks_attitude_loop() -> None:
+    tt, tg, ta, ya = _simulate_mock_inner_loop(1)
+    fit = fit_attitude_loop(tt, tg, ta, ya, attitude_p=6.5, motor_tau_s=0.02)
+    assert fit.trusted
+    assert fit.r2 > 0.9
+    # the rate loop of the mock's PX4 gains on airframe_x: a step fit gives 76 rad/s,
+    # this doublet fit 50-60; far from the slow prior (20) and the grid's ends
+    assert 40.0 < fit.loop.rate_bw_rad_s < 100.0
+    assert fit.loop.attitude_delay_s <= 0.01
+
+
+def test_identification_recovers_a_known_loop() -> None:
+    true = InnerLoop(attitude_p=5.0, rate_bw_rad_s=25.0, motor_tau_s=0.03,
+                     attitude_delay_s=0.02)
+    dt = 0.001
+    t = np.arange(0.0, 2.6, dt)
+    r = np.array([excitation(x - 0.2, 0.05, 0.5) for x in t])
+    # the model's own dynamics, finely integrated: rate first order, motor lag, delay
+    ang = np.zeros(2)
+    rate = np.zeros(2)
+    out = np.zeros(2)
+    y = []
+    lag = int(true.attitude_delay_s / dt)
+    for k in range(t.size):
+        u = r[max(0, k - lag)]
+        rate += dt * true.rate_bw_rad_s * (true.attitude_p * (u - ang) - rate)
+        ang += dt * rate
+        out += dt / true.motor_tau_s * (ang - out)
+        y.append(out.copy())
+    idx = np.arange(0, t.size, 20)
+    fit = fit_attitude_loop(t[idx], r[idx], t[idx], np.array(y)[idx], attitude_p=5.0,
+                            motor_tau_s=0.03)
+    assert fit.r2 > 0.98
+    assert fit.loop.rate_bw_rad_s == pytest.approx(25.0, rel=0.2)
+    assert fit.loop.attitude_delay_s == pytest.approx(0.02, abs=0.011)
+
+
+def test_identification_refuses_a_record_too_short() -> None:
+    with pytest.raises(ValueError, match="too few"):
+        fit_attitude_loop([0.0, 0.1], [(0, 0), (0, 0)], [0.0, 0.1], [(0, 0), (0, 0)],
+                          attitude_p=6.5, motor_tau_s=0.02)
+
+
+def test_loop_from_params_takes_the_slower_axis() -> None:
+    loop = loop_from_params({"MC_ROLL_P": 7.0, "MC_PITCH_P": 5.5}, 0.02)
+    assert loop.attitude_p == 5.5
+    assert loop.motor_tau_s == 0.02
+
+
+@pytest.mark.e2e
+def test_gains_auto_flies_the_stadium_against_the_mock(tmp_path: Path) -> None:
+    from ibsmc_offboard.demo import run_flight
+
+    res = run_flight(Path(__file__).resolve().parent.parent / "missions" / "stadium.yaml",
+                     tmp_path, instance=46, speed=5.0, fly_args=["--gains", "auto"],
+                     seed=7, quiet=True, timeout_s=240.0, remote_port=24546)
+    fly_log = Path(res["paths"]["fly_log"]).read_text()
+    assert res["exit_code"] == 0, (res.get("reason"), fly_log[-3000:])
+    tk = res["summary"]["tracking"]
+    print(f"\n[gains auto] tracking RMS 3-D {tk['rms_3d_m']:.3f} m, max {tk['max_3d_m']:.3f} m")
+    assert tk["rms_3d_m"] <= 0.15
+    assert tk["max_3d_m"] <= 0.5
+    # the identified loop, the designed gains and their margins are printed and logged
+    assert "attitude loop identified" in fly_log
+    assert "gains auto (designed): xy A" in fly_log and "PM" in fly_log
+    assert "flying the designed gains" in fly_log
+    gd = res["gain_design"]
+    design = gd["design"]
+    assert design["ok"] and gd["fit"]["r2"] >= 0.6
+    assert 30.0 < design["loop"]["rate_bw_rad_s"] < 150.0
+    for axis in ("xy", "z"):
+        a = design[axis]
+        assert a["phase_margin_deg"] >= 30 and a["gain_margin"] >= 2
+        assert a["delay_margin_s"] >= 0.15 and a["peak_sensitivity"] <= 2.5
+    side = json.loads((tmp_path / "flight.gains.json").read_text())
+    assert side["design"]["xy"]["A"] == design["xy"]["A"]
