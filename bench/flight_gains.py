@@ -1,40 +1,26 @@
 """How the flight gains (configs/gains_flight.yaml) were chosen: cascade analysis + mock sweep.
 
     python -m bench.flight_gains analyse           # margins of Table 2 and the flight set
-    python -m bench.flight_gains analyse --grid    # and the grid the flight set came from
+    python -m bench.flight_gains analyse --grid    # and the design the library makes
+    python -m bench.flight_gains analyse --identify   # re-identify the mock's inner loop
     python -m bench.flight_gains sweep             # fly candidates against the mock
 
-**The law as a linear controller.** Inside the boundary layer (|S2| < Delta) eq 52 is
-linear. With ``S2 = ev + (A+J) ep + A J chi`` it reduces, per axis, to
+The design math (the law as a linear controller, the cascade model, the margins and the
+grid search) is the library's: :mod:`ibsmc_offboard.control.gain_design`, which
+``ibsmc-fly --gains auto`` runs in flight with the loop it identifies. This script runs it
+offline on the mock's loop: attitude P (MC_ROLL_P 6.5) around the rate loop, identified
+from the mock's own PX4 attitude + rate loops and allocation on airframe_x (``identify``,
+a 5 deg roll step: 76 rad/s), the motor lag of airframe_x (20 ms), a 50 Hz zero-order
+hold and 20 ms of telemetry/estimator latency (``--latency``).
 
-    a_cmd = a_d + (A+J+Q') ev + (A J + Q'(A+J)) ep + Q' A J chi,   Q' = Q + eps/Delta
-
-so with a perfect inner loop the error obeys ``(s+A)(s+J)(s+Q') e = 0``: the IB-SMC
-places the closed-loop poles at -A, -J and -Q'. Table 2 (A2 9, J2 0.9, Q2 50, eps2 2,
-Delta 5) puts one at -50.4 rad/s.
-
-**The inner loop it drives.** Horizontally, the commanded acceleration becomes a tilt
-that PX4's attitude loop tracks: attitude P (MC_ROLL_P 6.5) around a rate loop, modelled
-as first order at ``omega_rate`` (identified by ``identify`` from a 5 deg roll step of the
-mock's own PX4 attitude + rate loops and allocation on airframe_x: 76 rad/s; the attitude
-loop's 63 % rise is then 0.154 s = 1 / 6.5), then the motor lag (airframe_x: 0.02 s),
-then a pure delay: half a control period (zero-order hold at the control rate) + the
-telemetry/estimator latency (``--latency``, default 20 ms).
-Vertically, thrust acts at once: only the motor lag and the delay. The open loop broken
-at the acceleration command is
-
-    L(s) = (Kd s^2 + Kp s + Ki) / s^3 * H(s) e^{-s tau}
-
-and the script reports its crossover, phase margin, gain margin and delay margin.
-
-**Choice.** From a grid over (A, J, Q) the flight set is the fastest (largest crossover)
-whose margins hold: phase margin >= 45 deg, gain margin >= 2 (6 dB), peak sensitivity
-<= 2 and delay margin >= 150 ms beyond the modelled delay, on each axis. (A 60 ms delay
-margin was tried first: the vertical loop then limit-cycled against the mock at 20x,
-where every millisecond of wall-clock latency is 20 ms of simulated delay; an RFD900
-radio adds 30-70 ms of its own.) The ``sweep``
-then flies the candidates against the mock (sensor noise on) and prints the tracking
-error, which confirms the choice (and shows what Table 2 does).
+**Rule** (the library's :class:`~ibsmc_offboard.control.gain_design.MarginRule`): per axis
+the stiffest grid point (largest position gain Kp) with phase margin >= 30 deg, gain
+margin >= 2, peak sensitivity <= 2.5 and a delay margin of at least 150 ms (and half the
+modelled delay) beyond the modelled delay. (A 60 ms delay margin was tried first: the
+vertical loop then limit-cycled against the mock at 20x, where every millisecond of
+wall-clock latency is 20 ms of simulated delay; an RFD900 radio adds 30-70 ms of its own.)
+The ``sweep`` then flies the candidates against the mock (sensor noise on) and prints the
+tracking error, which confirms the choice (and shows what Table 2 does).
 """
 
 from __future__ import annotations
@@ -46,97 +32,51 @@ import os
 import sys
 import tempfile
 import time
-from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 
+from ibsmc_offboard.control.gain_design import (
+    InnerLoop,
+    MarginRule,
+    Margins,
+    design_gains,
+    pid_of,
+)
+from ibsmc_offboard.control.gain_design import margins as loop_margins
+
 ROOT = Path(__file__).resolve().parent.parent
 
-MC_ROLL_P = 6.5              # PX4 attitude P (px4_facts 7.1)
+MC_ROLL_P = 6.5              # PX4 attitude P, MC_ROLL_P default (mc_att_control_params.c)
 OMEGA_RATE = 76.0            # rad/s, rate loop bandwidth identified on the mock's inner
                              # loops (``identify``: PX4 default gains on airframe_x)
 MOTOR_TAU_S = 0.02           # configs/airframe_x.yaml motor_time_constant_s
 
 
-@dataclass(frozen=True)
-class Margins:
-    crossover_rad_s: float
-    phase_margin_deg: float
-    gain_margin: float            # factor at the phase crossover above wc (inf if none)
-    delay_margin_s: float
-    peak_sensitivity: float       # Ms = max |1 / (1 + L)|
-
-    def ok(self, pm_deg: float = 30.0, dm_s: float = 0.15, ms: float = 2.5) -> bool:
-        return (self.phase_margin_deg >= pm_deg and self.delay_margin_s >= dm_s
-                and self.peak_sensitivity <= ms and self.gain_margin >= 2.0)
-
-
-def pid_of(A: float, J: float, Q: float, eps: float, delta: float) -> tuple[float, float, float]:
-    """(Kd, Kp, Ki) of eq 52 inside the boundary layer (see the module docstring)."""
-    Qe = Q + eps / delta
-    return A + J + Qe, A * J + Qe * (A + J), Qe * A * J
-
-
-_W = np.logspace(-2, 3, 4000)
+def mock_loop(omega_rate: float = OMEGA_RATE) -> InnerLoop:
+    return InnerLoop(attitude_p=MC_ROLL_P, rate_bw_rad_s=omega_rate, motor_tau_s=MOTOR_TAU_S,
+                     source="the mock's PX4 loops (bench.flight_gains identify)")
 
 
 def margins(A: float, J: float, Q: float, eps: float, delta: float, *, axis: str,
             rate_hz: float = 50.0, latency_s: float = 0.02,
             omega_rate: float = OMEGA_RATE) -> Margins:
-    Kd, Kp, Ki = pid_of(A, J, Q, eps, delta)
-    tau = 0.5 / rate_hz + latency_s
-    w = _W
-    s = 1j * w
-    H = 1.0 / (MOTOR_TAU_S * s + 1.0)
-    if axis == "xy":
-        H = H * MC_ROLL_P / (s * (s / omega_rate + 1.0) + MC_ROLL_P)
-    L = (Kd * s**2 + Kp * s + Ki) / s**3 * H * np.exp(-s * tau)
-    mag = np.abs(L)
-    phase = np.unwrap(np.angle(L))
-    # a type-3 loop (1/s^3) starts at -270 deg: pin the unwrapped phase to that branch
-    phase -= 2 * math.pi * round((float(phase[0]) + 1.5 * math.pi) / (2 * math.pi))
-    ms = float(np.max(1.0 / np.abs(1.0 + L)))
-    idx = np.where((mag[:-1] >= 1.0) & (mag[1:] < 1.0))[0]
-    if idx.size == 0:
-        return Margins(math.nan, -math.inf, 0.0, 0.0, ms)
-    i = int(idx[-1])
-    wc = float(w[i])
-    pm = math.degrees(float(phase[i])) + 180.0
-    pm = (pm + 180.0) % 360.0 - 180.0
-    above = np.where((w[:-1] > wc) & (phase[:-1] > -math.pi) & (phase[1:] <= -math.pi))[0]
-    gm = float(1.0 / mag[int(above[0])]) if above.size else math.inf
-    dm = math.radians(pm) / wc if pm > 0 else 0.0
-    return Margins(wc, pm, gm, dm, ms)
+    """One axis's margins behind the mock's loop (``axis`` "xy" or "z")."""
+    return loop_margins(A, J, Q, eps, delta, loop=mock_loop(omega_rate) if axis == "xy"
+                        else None, motor_tau_s=MOTOR_TAU_S, tau_s=0.5 / rate_hz + latency_s)
 
 
 def describe(name: str, A: float, J: float, Q: float, eps: float, delta: float,
              axis: str, rate_hz: float, latency_s: float) -> str:
     m = margins(A, J, Q, eps, delta, axis=axis, rate_hz=rate_hz, latency_s=latency_s)
     Kd, Kp, Ki = pid_of(A, J, Q, eps, delta)
-    verdict = "OK" if m.ok() else ("UNSTABLE" if m.phase_margin_deg <= 0 or m.gain_margin < 1
-                                   else "thin margins")
+    ok = m.meets(MarginRule(), 0.5 / rate_hz + latency_s)
+    verdict = "OK" if ok else ("UNSTABLE" if m.phase_margin_deg <= 0 or m.gain_margin < 1
+                               else "thin margins")
     A, J, Q = (float(x) for x in (A, J, Q))
     return (f"{name:14s} {axis:2s} A={A:<5g} J={J:<5g} Q={Q:<5g} eps/D={eps / delta:<5.2g} "
             f"poles -{A:g},-{J:g},-{Q + eps / delta:.3g}  Kd={Kd:6.2f} Kp={Kp:7.2f} "
-            f"Ki={Ki:7.2f} | wc={m.crossover_rad_s:6.2f} rad/s PM={m.phase_margin_deg:6.1f} "
-            f"deg GM={m.gain_margin:5.2f} DM={1e3 * m.delay_margin_s:4.0f} ms "
-            f"Ms={m.peak_sensitivity:5.2f}  {verdict}")
-
-
-def grid(axis: str, rate_hz: float, latency_s: float, eps: float, delta: float
-         ) -> tuple[tuple[float, float, float], Margins] | None:
-    """The (A, J, Q) with the largest position stiffness Kp whose margins hold."""
-    best: tuple[tuple[float, float, float], Margins, float] | None = None
-    for A in np.arange(0.5, 8.01, 0.25):
-        for Q in np.arange(0.5, 16.01, 0.5):
-            for J in (0.1, 0.2, 0.3, 0.5):
-                m = margins(A, J, Q, eps, delta, axis=axis, rate_hz=rate_hz,
-                            latency_s=latency_s)
-                kp = pid_of(A, J, Q, eps, delta)[1]
-                if m.ok() and (best is None or kp > best[2]):
-                    best = ((float(A), float(J), float(Q)), m, kp)
-    return None if best is None else (best[0], best[1])
+            f"Ki={Ki:7.2f} | {m.format()}  {verdict}")
 
 
 def identify() -> tuple[float, float]:
@@ -185,14 +125,14 @@ def load_loop(path: Path) -> list[tuple[float, float, float, float, float]]:
 
 
 def analyse(args: argparse.Namespace) -> None:
-    print(f"model: attitude P {MC_ROLL_P}, rate loop {OMEGA_RATE} rad/s, motor lag "
-          f"{MOTOR_TAU_S * 1e3:.0f} ms, ZOH {0.5e3 / args.rate:.0f} ms + latency "
-          f"{args.latency * 1e3:.0f} ms; rule PM>=30 deg, GM>=2, DM>=150 ms, Ms<=2.5")
+    omega = OMEGA_RATE
     if args.identify:
-        wr, rise = identify()
-        print(f"identified on the mock's inner loops: omega_rate {wr:.0f} rad/s, attitude "
+        omega, rise = identify()
+        print(f"identified on the mock's inner loops: omega_rate {omega:.0f} rad/s, attitude "
               f"63 % rise {rise * 1e3:.0f} ms")
-        globals()["OMEGA_RATE"] = wr
+    print(f"model: attitude P {MC_ROLL_P}, rate loop {omega:.0f} rad/s, motor lag "
+          f"{MOTOR_TAU_S * 1e3:.0f} ms, ZOH {0.5e3 / args.rate:.0f} ms + latency "
+          f"{args.latency * 1e3:.0f} ms; rule {MarginRule().describe()}")
     for name, path in (("Table 2", ROOT / "configs" / "gains_paper.yaml"),
                        ("flight", ROOT / "configs" / "gains_flight.yaml")):
         if not path.exists():
@@ -202,16 +142,10 @@ def analyse(args: argparse.Namespace) -> None:
             print(describe(name, *loops[i], axis=axis, rate_hz=args.rate,
                            latency_s=args.latency))
     if args.grid:
-        for axis in ("xy", "z"):
-            best = grid(axis, args.rate, args.latency, args.eps, args.delta)
-            if best is None:
-                print(f"grid {axis}: nothing meets the margins")
-                continue
-            (A, J, Q), m = best
-            print(f"grid {axis}: stiffest meeting the margins: A={A} J={J} Q={Q} Kp="
-                  f"{pid_of(A, J, Q, args.eps, args.delta)[1]:.2f} (wc {m.crossover_rad_s:.2f}"
-                  f" rad/s, PM {m.phase_margin_deg:.1f} deg, GM {m.gain_margin:.2f}, "
-                  f"DM {m.delay_margin_s * 1e3:.0f} ms, Ms {m.peak_sensitivity:.2f})")
+        d = design_gains(mock_loop(omega), args.latency, rate_hz=args.rate, eps=args.eps,
+                         delta=args.delta)
+        print("design (ibsmc_offboard.control.gain_design.design_gains):")
+        print("  " + d.format().replace("\n", "\n  "))
 
 
 # ----------------------------------------------------------------------- sweep
@@ -278,7 +212,7 @@ def main(argv: list[str] | None = None) -> int:
     a = sub.add_parser("analyse")
     a.add_argument("--rate", type=float, default=50.0)
     a.add_argument("--latency", type=float, default=0.02)
-    a.add_argument("--grid", action="store_true")
+    a.add_argument("--grid", action="store_true", help="and the library's design for it")
     a.add_argument("--identify", action="store_true",
                    help="re-identify omega_rate from the mock's inner loops first")
     a.add_argument("--eps", type=float, default=0.5)

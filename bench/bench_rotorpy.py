@@ -1,0 +1,291 @@
+"""The project's law on a simulator nobody here wrote: ``python -m bench --only rotorpy``.
+
+rotorpy's AscTec Hummingbird (0.5 kg, rotor drag, parasitic drag, translational lift,
+motor lag 5 ms) with its own attitude loop (``control_abstraction='cmd_ctatt'``:
+``Multirotor.get_cmd_motor_speeds``, a PD on the attitude error, kp_att 544, kd_att
+46.6), commanded collective thrust + attitude at 50 Hz, against rotorpy's own SE3
+controller (``SE3Control``, its default gains) commanding the same at the same rate.
+
+The IB-SMC side goes through the project's public library as a user would:
+``translational_law`` + ``allocate_ned`` (NED/FRD, converted from rotorpy's z-up frame),
+the hover thrust from the vehicle's thrust model, and gains from ``design_gains`` for
+rotorpy's attitude loop as :func:`ibsmc_offboard.identify.fit_attitude_loop` identifies
+it from a hover with the doublets ``ibsmc-fly --gains auto`` flies, and the case's delay.
+
+Cases (3-D RMS against the reference after the first second): a circle of radius 3 m at
+0.1 Hz; a lemniscate (Gerono) of half-width 3 m at 0.1 Hz; the stadium mission's plan
+(P1-P4, 2 m/s); the circle in a steady 3 m/s wind; the circle with the state reaching
+the controllers 150 ms late (both designed for it: the IB-SMC's gains by the same design
+with a 150 ms delay). "steady" when the error's oscillation (its RMS about a 2 s moving
+mean over the last half) stays under 5 cm.
+
+The dynamics are rotorpy's own (``Multirotor._s_dot_fn``: its wrench, drag, motor lag and
+attitude loop), integrated at 2 ms with a fixed-step midpoint rule: rotorpy's own
+``step`` (an adaptive RK45 per call) costs 5 ms per 2 ms step on this machine.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from collections import deque
+from collections.abc import Callable
+from typing import Any
+
+import numpy as np
+
+from ibsmc_offboard.control.allocation import allocate_ned
+from ibsmc_offboard.control.gain_design import GainDesign, design_gains
+from ibsmc_offboard.control.ibsmc import TranslationalState, translational_law
+from ibsmc_offboard.identify import excitation, fit_attitude_loop
+
+from .table import Row, missing, row
+
+SECTION = "rotorpy"
+CONTROL_HZ = 50.0
+PHYS_DT = 0.002
+T_FLIP = np.diag([1.0, -1.0, -1.0])     # rotorpy (x fwd/north, y left/west, z up) <-> NED/FRD
+
+
+def _flat(x: np.ndarray, v: np.ndarray, a: np.ndarray, yaw: float = 0.0) -> dict[str, Any]:
+    z = np.zeros(3)
+    return {"x": x, "x_dot": v, "x_ddot": a, "x_dddot": z, "x_ddddot": z, "yaw": yaw,
+            "yaw_dot": 0.0, "yaw_ddot": 0.0}
+
+
+def circle(r: float = 3.0, f: float = 0.1) -> Callable[[float], dict[str, Any]]:
+    w = 2 * math.pi * f
+
+    def ref(t: float) -> dict[str, Any]:
+        c, s = math.cos(w * t), math.sin(w * t)
+        return _flat(np.array([r * c, r * s, 2.0]), np.array([-r * w * s, r * w * c, 0.0]),
+                     np.array([-r * w * w * c, -r * w * w * s, 0.0]))
+    return ref
+
+
+def lemniscate(r: float = 3.0, f: float = 0.1) -> Callable[[float], dict[str, Any]]:
+    w = 2 * math.pi * f
+
+    def ref(t: float) -> dict[str, Any]:
+        # Gerono: x = r sin(wt), y = r sin(wt) cos(wt) = r/2 sin(2wt)
+        s, c = math.sin(w * t), math.cos(w * t)
+        s2, c2 = math.sin(2 * w * t), math.cos(2 * w * t)
+        return _flat(np.array([r * s, 0.5 * r * s2, 2.0]),
+                     np.array([r * w * c, r * w * c2, 0.0]),
+                     np.array([-r * w * w * s, -2 * r * w * w * s2, 0.0]))
+    return ref
+
+
+def stadium() -> tuple[Callable[[float], dict[str, Any]], float]:
+    from ibsmc_offboard.demo import STADIUM, STADIUM_HOME
+    from ibsmc_offboard.mission import load_mission, plan
+
+    tr = plan(load_mission(STADIUM), *STADIUM_HOME, start_ned=(0.0, 0.0, 0.0),
+              start_yaw_rad=0.0).trajectory
+
+    def ref(t: float) -> dict[str, Any]:
+        s = tr.sample(t)
+        # rotorpy's yaw is about z up: NED yaw negated
+        return _flat(T_FLIP @ np.asarray(s.p, float), T_FLIP @ np.asarray(s.v, float),
+                     T_FLIP @ np.asarray(s.a, float), -float(s.yaw))
+    return ref, float(tr.duration_s)
+
+
+class _Sim:
+    """rotorpy's Hummingbird with its cmd_ctatt attitude loop, fixed-step midpoint."""
+
+    def __init__(self, x0: np.ndarray, v0: np.ndarray, wind: np.ndarray) -> None:
+        from rotorpy.vehicles.hummingbird_params import quad_params
+        from rotorpy.vehicles.multirotor import Multirotor
+
+        self.params = quad_params
+        hover_w = math.sqrt(quad_params["mass"] * 9.81 / (4 * quad_params["k_eta"]))
+        self.state = {"x": x0.astype(float), "v": v0.astype(float),
+                      "q": np.array([0.0, 0.0, 0.0, 1.0]), "w": np.zeros(3),
+                      "wind": wind.astype(float), "rotor_speeds": np.full(4, hover_w)}
+        self.v = Multirotor(quad_params, initial_state=self.state,
+                            control_abstraction="cmd_ctatt")
+        self.pack, self.unpack = Multirotor._pack_state, Multirotor._unpack_state
+
+    def step(self, control: dict[str, Any], dt: float) -> None:
+        v = self.v
+        cmd = np.clip(v.get_cmd_motor_speeds(self.state, control), v.rotor_speed_min,
+                      v.rotor_speed_max)
+        s = self.pack(self.state)
+        k1 = v._s_dot_fn(0.0, s, cmd)
+        s = s + dt * v._s_dot_fn(0.0, s + 0.5 * dt * k1, cmd)
+        st = self.unpack(s)
+        st["q"] = st["q"] / np.linalg.norm(st["q"])
+        st["wind"] = self.state["wind"]
+        self.state = st
+
+    @property
+    def max_thrust_n(self) -> float:
+        p = self.params
+        return 4.0 * p["k_eta"] * p["rotor_speed_max"] ** 2
+
+
+def identify_loop() -> Any:
+    """rotorpy's attitude loop as ``ibsmc-fly --gains auto`` would identify it: a hover
+    with the identification's doublets, the target and the attitude sampled at 50 Hz."""
+    from scipy.spatial.transform import Rotation
+
+    sim = _Sim(np.zeros(3), np.zeros(3), np.zeros(3))
+    mg = sim.params["mass"] * 9.81
+    tt, tg, ya = [], [], []
+    n_ctrl = int(round(1.0 / CONTROL_HZ / PHYS_DT))
+    control: dict[str, Any] = {"cmd_thrust": mg, "cmd_q": np.array([0.0, 0.0, 0.0, 1.0])}
+    for k in range(int(2.6 / PHYS_DT)):
+        t = k * PHYS_DT
+        if k % n_ctrl == 0:
+            r, p = excitation(t - 0.3, math.radians(3.0), 0.4)
+            # the doublet in FRD (roll right, pitch up) as rotorpy's FLU attitude
+            control = {"cmd_thrust": mg, "cmd_q": Rotation.from_euler(
+                "xyz", [r, -p, 0.0]).as_quat()}
+            e = Rotation.from_quat(sim.state["q"]).as_euler("xyz")
+            tt.append(t)
+            tg.append((r, p))
+            ya.append((float(e[0]), float(-e[1])))
+        sim.step(control, PHYS_DT)
+    return _fit(tt, tg, ya, sim.params["tau_m"])
+
+
+def _fit(tt: list[float], tg: list[tuple[float, float]], ya: list[tuple[float, float]],
+         tau_m: float) -> Any:
+    """The attitude P is not a parameter rotorpy publishes as PX4 does (its loop is a PD):
+    fit it too, the best of a few values, each with its best bandwidth and delay."""
+    best = None
+    for kp in (4.0, 6.0, 8.0, 10.0, 12.0, 15.0, 20.0):
+        f = fit_attitude_loop(tt, tg, tt, ya, attitude_p=kp, motor_tau_s=tau_m)
+        if best is None or f.rms_rad < best.rms_rad:
+            best = f
+    return best
+
+
+def fly(ctrl: str, ref: Callable[[float], dict[str, Any]], duration_s: float, *,
+        design: GainDesign | None = None, delay_s: float = 0.0,
+        wind: tuple[float, float, float] = (0.0, 0.0, 0.0)) -> dict[str, float]:
+    """One flight; 3-D RMS after the first second, its oscillation, peak tilt."""
+    from rotorpy.controllers.quadrotor_control import SE3Control
+    from scipy.spatial.transform import Rotation
+
+    r0 = ref(0.0)
+    sim = _Sim(r0["x"], r0["x_dot"], np.array(wind, dtype=float))
+    p = sim.params
+    mg = p["mass"] * 9.81
+    hover_norm = mg / sim.max_thrust_n
+    n_ctrl = int(round(1.0 / CONTROL_HZ / PHYS_DT))
+    lag = int(round(delay_s / PHYS_DT))
+    past: deque[dict[str, Any]] = deque(maxlen=lag + 1)
+    se3 = SE3Control(p) if ctrl == "se3" else None
+    gains = design.translational() if design is not None else None
+    ist = TranslationalState.zero()
+    control: dict[str, Any] = {"cmd_thrust": mg, "cmd_q": np.array([0.0, 0.0, 0.0, 1.0])}
+    errs, tilts = [], []
+    dt_c = 1.0 / CONTROL_HZ
+    for k in range(int(duration_s / PHYS_DT)):
+        t = k * PHYS_DT
+        past.append(sim.state)
+        if k % n_ctrl == 0:
+            seen = past[0]                       # the state delay_s ago (or the oldest)
+            fo = ref(t)
+            if se3 is not None:
+                out = se3.update(t, seen, fo)
+                control = {"cmd_thrust": out["cmd_thrust"], "cmd_q": out["cmd_q"]}
+            else:
+                assert gains is not None
+                R = T_FLIP @ Rotation.from_quat(seen["q"]).as_matrix() @ T_FLIP
+                o = translational_law(gains, ist, T_FLIP @ fo["x"], T_FLIP @ fo["x_dot"],
+                                      T_FLIP @ fo["x_ddot"], T_FLIP @ seen["x"],
+                                      T_FLIP @ seen["v"], dt_c)
+                cmd = allocate_ned(o.alpha4, -float(fo["yaw"]), R, p["mass"], 9.81,
+                                   hover_norm, tilt_max_rad=math.radians(35.0))
+                ist = o.next_state()
+                qw, qx, qy, qz = (float(c) for c in cmd.q_d)
+                R_des = T_FLIP @ Rotation.from_quat([qx, qy, qz, qw]).as_matrix() @ T_FLIP
+                control = {"cmd_thrust": float(cmd.thrust_n),
+                           "cmd_q": Rotation.from_matrix(R_des).as_quat()}
+            if t >= 1.0:
+                errs.append(np.linalg.norm(fo["x"] - sim.state["x"]))
+                zb = Rotation.from_quat(sim.state["q"]).as_matrix()[:, 2]
+                tilts.append(math.degrees(math.acos(max(-1.0, min(1.0, float(zb[2]))))))
+        sim.step(control, PHYS_DT)
+        if not np.all(np.isfinite(sim.state["x"])) or np.linalg.norm(sim.state["x"]) > 1e3:
+            return {"rms_m": math.inf, "osc_m": math.inf, "tilt_deg": math.inf}
+    e = np.asarray(errs)
+    half = e[e.size // 2:]
+    win = int(2.0 * CONTROL_HZ)
+    mean = np.convolve(half, np.ones(win) / win, mode="same")
+    core = slice(win // 2, max(win // 2 + 1, half.size - win // 2))
+    return {"rms_m": float(np.sqrt(np.mean(e**2))),
+            "osc_m": float(np.sqrt(np.mean((half - mean)[core] ** 2))),
+            "tilt_deg": float(max(tilts))}
+
+
+def run(quick: bool = False) -> list[Row]:
+    try:
+        import rotorpy  # noqa: F401
+    except ImportError as exc:
+        return [missing(SECTION, "IB-SMC (auto gains) vs rotorpy SE3", "x",
+                        f"rotorpy not importable ({exc.name or exc}): pip install '.[bench]'")]
+    t0 = time.monotonic()
+    fit = identify_loop()
+    loop = fit.loop
+    d0 = design_gains(loop, 0.0, rate_hz=CONTROL_HZ)
+    d150 = design_gains(loop, 0.150, rate_hz=CONTROL_HZ)
+    out = [row(SECTION, "rotorpy attitude loop identified (hover doublets)",
+               [loop.rate_bw_rad_s], "rad/s", spread="min-max", detail=(
+                   f"attitude P {loop.attitude_p:g}, delay {loop.attitude_delay_s * 1e3:.0f} "
+                   f"ms, R^2 {fit.r2:.2f}; rotorpy's own PD: kd_att 46.6 (bandwidth), "
+                   "kp_att/kd_att 11.7 (P)"))]
+    for name, d in (("no delay", d0), ("150 ms", d150)):
+        xy, z = d.xy, d.z
+        text = (f"xy A {xy.A:g} J {xy.J:g} Q {xy.Q:g}: {xy.margins.format()}; z A {z.A:g} "
+                f"J {z.J:g} Q {z.Q:g}: {z.margins.format()}" if xy and z else d.why)
+        out.append(row(SECTION, f"auto gains for rotorpy's loop, {name}: position gain xy",
+                       [xy.kp if xy else math.nan], "1/s^2", spread="min-max", detail=text))
+    dur = 13.0 if not quick else 11.0
+    cases: list[tuple[str, Callable[[float], dict[str, Any]], float, float,
+                      tuple[float, float, float]]] = [
+        ("circle r 3 m, 0.1 Hz", circle(), dur, 0.0, (0.0, 0.0, 0.0)),
+        ("lemniscate r 3 m, 0.1 Hz", lemniscate(), dur, 0.0, (0.0, 0.0, 0.0)),
+        ("circle + 3 m/s wind", circle(), dur, 0.0, (3.0, 0.0, 0.0)),
+        ("circle, 150 ms state delay", circle(), dur, 0.150, (0.0, 0.0, 0.0)),
+    ]
+    if not quick:
+        ref, duration = stadium()
+        cases.insert(2, ("stadium (the project's plan)", ref, duration, 0.0, (0.0, 0.0, 0.0)))
+    for name, ref, duration, delay, wind in cases:
+        se3 = fly("se3", ref, duration, delay_s=delay, wind=wind)
+        ib = fly("ibsmc", ref, duration, design=d150 if delay > 0 else d0, delay_s=delay,
+                 wind=wind)
+        ratio = ib["rms_m"] / se3["rms_m"]
+        goal, check = "", None
+        if name.startswith("circle r"):
+            goal, check = "< 0.7", (lambda r: r < 0.7)
+        elif "delay" in name:
+            goal, check = "IB-SMC steady", (lambda r, ib=ib: ib["osc_m"] < OSC_STEADY_M)
+        out.append(row(SECTION, f"{name}: IB-SMC (auto gains) / rotorpy SE3, 3-D RMS",
+                       [ratio], "x", spread="min-max", goal=goal, check=check,
+                       detail=(f"IB-SMC {ib['rms_m']:.3f} m {_steady(ib)}, tilt "
+                               f"{ib['tilt_deg']:.0f} deg; SE3 {se3['rms_m']:.3f} m "
+                               f"{_steady(se3)}, tilt {se3['tilt_deg']:.0f} deg")))
+    first = out[0]
+    out[0] = Row(**{**first.__dict__, "detail": first.detail
+                    + f"; section {time.monotonic() - t0:.0f} s"})
+    return out
+
+
+OSC_STEADY_M = 0.05
+
+
+def _steady(r: dict[str, float]) -> str:
+    return "steady" if r["osc_m"] < OSC_STEADY_M else f"oscillating ({r['osc_m']:.2f} m)"
+
+
+if __name__ == "__main__":
+    import sys
+
+    from .table import format_table
+
+    print(format_table(run("--quick" in sys.argv)))
