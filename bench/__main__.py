@@ -3,6 +3,7 @@
     python -m bench                      everything (about 10 minutes on 2 cores)
     python -m bench --quick              fewer samples, shorter flights (about 3 minutes)
     python -m bench --only core,codec    a subset: core codec loop flight mock stadium fleet
+                                         rotorpy peers
     python -m bench --markdown           the table as Markdown too (docs/performance.md)
     python -m bench --json out.json      the rows as JSON
 
@@ -17,6 +18,10 @@ Sections (each row is a median with its spread, measured side by side in this ru
     mock     the mock's real-time factor, default physics rate, every stream on
     stadium  the stadium mission end to end at the highest --speed that still tracks
     fleet    the largest fleet one ibsmc-fly process holds at 50 Hz (p99 < 5 ms)
+    rotorpy  the IB-SMC with gains designed for rotorpy's loop against rotorpy's SE3 on
+             rotorpy's Hummingbird: circle, lemniscate, stadium, wind, 150 ms delay
+    peers    the same loop written with MAVSDK-Python, and ibsmc-fly on uvloop, each
+             against ibsmc-fly on the default event loop, same mock, same mission
 
 Goals (issue 7; benchmarks, not tests): translational update < 20 us; p99 latency
 < 2 ms; ibsmc-fly < 10 % of one core at 50 Hz; mock >= 20x real time; stadium end to end
@@ -41,7 +46,8 @@ import numpy as np
 
 from .table import Row, format_table, missing, row
 
-SECTIONS = ("core", "codec", "loop", "flight", "mock", "stadium", "fleet")
+SECTIONS = ("core", "codec", "loop", "flight", "mock", "stadium", "fleet", "rotorpy",
+            "peers")
 MOCK_INSTANCE = 55
 FLIGHT_INSTANCE = 56
 
@@ -132,6 +138,9 @@ def run_sections(names: list[str], quick: bool, fifo: int | None) -> list[Row]:
             quick, log=_say),
         "fleet": lambda: __import__("bench.bench_fleet", fromlist=["run"]).run(
             quick, log=_say, **({} if fifo is None else {"fifo": fifo or None})),
+        "rotorpy": lambda: __import__("bench.bench_rotorpy", fromlist=["run"]).run(quick),
+        "peers": lambda: __import__("bench.bench_peers", fromlist=["run"]).run(
+            quick, log=_say),
     }
     for name in names:
         t0 = time.monotonic()

@@ -54,6 +54,7 @@ import sys
 import tempfile
 import threading
 import time
+from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
@@ -233,7 +234,8 @@ def _start(cmd: list[str], core: int | None, log: Path, ready: str, timeout_s: f
 
 
 def fly_fleet(n: int, *, hold_s: float = 10.0, rate_hz: float = 50.0,
-              fifo: int | None = FLY_FIFO, farm_fifo: int | None = None) -> dict[str, Any]:
+              fifo: int | None = FLY_FIFO, farm_fifo: int | None = None,
+              fly_args: Sequence[str] = ()) -> dict[str, Any]:
     """One fleet flight of ``n`` vehicles (module doc); its figures."""
     with tempfile.TemporaryDirectory() as tmpdir:
         tmp = Path(tmpdir)
@@ -254,7 +256,8 @@ def fly_fleet(n: int, *, hold_s: float = 10.0, rate_hz: float = 50.0,
                    *[a for p in fly_ports for a in ("--connect", f"udp://127.0.0.1:{p}")],
                    "--rate", f"{rate_hz:g}", "--summary-json", str(tmp / "fleet.json"),
                    "--nice", str(FLY_NICE), "--timeout", "60",
-                   *(["--fleet", "1"] if n == 1 else [])]     # the fleet's JSON, even for one
+                   *(["--fleet", "1"] if n == 1 else []),     # the fleet's JSON, even for one
+                   *fly_args]
             t0 = time.monotonic()
             fly = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE,
                                    text=True, cwd=ROOT, preexec_fn=_pinned(FLY_CORE, fifo),
