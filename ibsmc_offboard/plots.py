@@ -7,10 +7,12 @@ and returns its path as a string; the flight report reuses them with its own lab
 
 from __future__ import annotations
 
+import math
 from collections.abc import Sequence
 from pathlib import Path
 
 import numpy as np
+from matplotlib.axes import Axes
 from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.figure import Figure
 from numpy.typing import ArrayLike
@@ -79,30 +81,71 @@ def plot_position_error(t: ArrayLike, p_d: ArrayLike, p: ArrayLike, path: str | 
     return _save(fig, path)
 
 
-def plot_attitude(t: ArrayLike, eta_d: ArrayLike, eta: ArrayLike, path: str | Path,
-                  title: str = "Euler angles and their error (Figure 6)") -> str:
-    """Per angle (deg): reference and actual (left), error wrapped to +-180 (right)."""
+def gap_at_wraps(t: ArrayLike, angle_rad: ArrayLike, jump_rad: float = math.pi / 2
+                 ) -> tuple[np.ndarray, np.ndarray]:
+    """``t`` and one angle with a NaN inserted wherever it jumps by more than ``jump_rad``
+    between samples (a wrap at +-pi, or roll and yaw flipping as pitch passes +-90 deg),
+    so a line plot breaks there instead of drawing a vertical stroke."""
     tt = np.asarray(t, dtype=float)
-    ed = np.degrees(np.asarray(eta_d, dtype=float))
-    ee = np.degrees(np.asarray(eta, dtype=float))
-    err = (ed - ee + 180.0) % 360.0 - 180.0
+    yy = np.asarray(angle_rad, dtype=float)
+    cut = np.flatnonzero(np.abs(np.diff(yy)) > jump_rad) + 1
+    return (np.insert(tt, cut, np.nan), np.insert(yy, cut, np.nan))
+
+
+def _wrap_pi(x: np.ndarray) -> np.ndarray:
+    out: np.ndarray = (x + np.pi) % (2.0 * np.pi) - np.pi
+    return out
+
+
+def plot_attitude(t: ArrayLike, eta_d: ArrayLike, eta: ArrayLike, path: str | Path,
+                  title: str = "Euler angles and their error (Figure 6)",
+                  eta_ref: ArrayLike | None = None) -> str:
+    """Per angle: commanded and actual (a, c, e), error commanded - actual wrapped to
+    +-pi (b, d, f); rad on the left axis, degrees on the right. Lines break where an angle
+    wraps. ``eta_ref``, if given, is a second reference (what the attitude law tracked)."""
+    tt = np.asarray(t, dtype=float)
+    ed = np.asarray(eta_d, dtype=float)
+    ee = np.asarray(eta, dtype=float)
+    er = None if eta_ref is None else np.asarray(eta_ref, dtype=float)
+    err = _wrap_pi(ed - ee)
     fig = Figure(figsize=(11, 8))
     grid = fig.subplots(3, 2, sharex=True)
     for i, name in enumerate(AXES_RPY):
         a, b = grid[i][0], grid[i][1]
-        a.plot(tt, ed[:, i], "k--", lw=1.0, label="reference")
-        a.plot(tt, ee[:, i], "b-", lw=0.8, label="IB-SMC")
-        a.set_ylabel(f"{name} (deg)")
-        a.grid(True, alpha=0.3)
-        b.plot(tt, err[:, i], "r-", lw=0.8)
-        b.set_ylabel(f"error {name} (deg)")
-        b.grid(True, alpha=0.3)
-    grid[0][0].legend(loc="best")
+        a.plot(*gap_at_wraps(tt, ed[:, i]), "k--", lw=1.0, label="commanded")
+        if er is not None:
+            a.plot(*gap_at_wraps(tt, er[:, i]), "-", color="0.55", lw=1.0,
+                   label="tracked (command filter)")
+        a.plot(*gap_at_wraps(tt, ee[:, i]), "b-", lw=0.8, label="IB-SMC")
+        a.set_ylabel(f"{name} (rad)")
+        b.plot(*gap_at_wraps(tt, err[:, i]), "r-", lw=0.8)
+        b.set_ylabel(f"error {name} (rad)")
+        for ax in (a, b):
+            ax.grid(True, alpha=0.3)
+            ax.secondary_yaxis("right", functions=(np.degrees, np.radians)).set_ylabel("deg")
+    grid[0][0].legend(loc="best", fontsize="small")
     grid[2][0].set_xlabel("time (s)")
     grid[2][1].set_xlabel("time (s)")
-    fig.suptitle(title)
+    fig.suptitle(title + " (lines broken where an angle wraps)")
     fig.tight_layout()
     return _save(fig, path)
+
+
+def _bulk_limits(ax: Axes, tt: np.ndarray, series: Sequence[np.ndarray], unit: str) -> None:
+    """Scale ``ax`` to the 1-99 % range of all ``series``; name the peak left off-scale."""
+    both = np.concatenate([s[np.isfinite(s)] for s in series])
+    if both.size == 0:
+        return
+    lo, hi = np.percentile(both, [1, 99])
+    span = max(hi - lo, 1e-6)
+    lo, hi = lo - 0.2 * span, hi + 0.2 * span
+    ax.set_ylim(lo, hi)
+    peak_s = max(series, key=lambda s: float(np.nanmax(np.abs(s))))
+    k = int(np.nanargmax(np.abs(peak_s)))
+    if not lo <= peak_s[k] <= hi:
+        ax.text(0.99, 0.95, f"off scale: peak {peak_s[k]:.4g} {unit} at t = {tt[k]:.3f} s",
+                transform=ax.transAxes, ha="right", va="top", fontsize="small",
+                bbox={"facecolor": "white", "alpha": 0.8, "lw": 0})
 
 
 def plot_thrust_torques(t: ArrayLike, thrust: ArrayLike, torques: ArrayLike,
@@ -110,33 +153,33 @@ def plot_thrust_torques(t: ArrayLike, thrust: ArrayLike, torques: ArrayLike,
                         torques_applied: ArrayLike | None = None,
                         title: str = "Thrust and torques (Figure 7)",
                         thrust_label: str = "T (N)") -> str:
-    """Collective thrust and the three body torques, commanded (and applied if given)."""
+    """Collective thrust (a) and the three body torques (b-d), commanded (a wide pale line)
+    and, if given, applied (a thin line on top, so both show where they coincide). Each axis is
+    scaled to the 1-99 % range of its data and names any peak left off the scale."""
     tt = np.asarray(t, dtype=float)
     th = np.asarray(thrust, dtype=float)
     tq = np.asarray(torques, dtype=float)
+    tha = None if thrust_applied is None else np.asarray(thrust_applied, dtype=float)
+    tqa = None if torques_applied is None else np.asarray(torques_applied, dtype=float)
     fig = Figure(figsize=(10, 9))
     grid = fig.subplots(4, 1, sharex=True)
-    grid[0].plot(tt, th, "b-", lw=0.8, label="commanded")
-    if thrust_applied is not None:
-        grid[0].plot(tt, np.asarray(thrust_applied, dtype=float), "g-", lw=0.8,
-                     label="applied")
-    grid[0].set_ylabel(thrust_label)
-    grid[0].legend(loc="best")
-    names = ("M_phi (N m)", "M_theta (N m)", "M_psi (N m)")
-    tqa = None if torques_applied is None else np.asarray(torques_applied, dtype=float)
-    for i in range(3):
-        ax = grid[i + 1]
-        ax.plot(tt, tq[:, i], "b-", lw=0.6)
-        if tqa is not None:
-            ax.plot(tt, tqa[:, i], "g-", lw=0.6)
-        ax.set_ylabel(names[i])
-        # Corner impulses can be many orders above the rest: scale to the bulk, say so.
-        lo, hi = np.percentile(tq[:, i], [1, 99]) if len(tq) else (0.0, 0.0)
-        span = max(hi - lo, 1e-6)
-        ax.set_ylim(lo - 0.2 * span, hi + 0.2 * span)
-    for ax in grid:
+    panels = [(th, tha, thrust_label, "N")]
+    panels += [(tq[:, i], None if tqa is None else tqa[:, i], name, "N m")
+               for i, name in enumerate(("M_phi (N m)", "M_theta (N m)", "M_psi (N m)"))]
+    for ax, (cmd, app, label, unit) in zip(grid, panels, strict=True):
+        ax.plot(tt, cmd, "-", color="tab:blue", lw=2.6, alpha=0.45, label="commanded")
+        series = [cmd]
+        if app is not None:
+            same = bool(np.array_equal(app, cmd))
+            ax.plot(tt, app, "-", color="tab:red", lw=0.7,
+                    label="applied (= commanded)" if same else "applied")
+            series.append(app)
+        ax.set_ylabel(label)
         ax.grid(True, alpha=0.3)
+        if len(tt):
+            _bulk_limits(ax, tt, series, unit)
+    grid[0].legend(loc="upper left", fontsize="small")
     grid[3].set_xlabel("time (s)")
-    fig.suptitle(title + " (torque axes clipped to the 1-99 % range)")
+    fig.suptitle(title + " (axes scaled to the 1-99 % range of the data)")
     fig.tight_layout()
     return _save(fig, path)

@@ -12,7 +12,12 @@ from hypothesis import strategies as st
 
 from ibsmc_offboard import frames
 from ibsmc_offboard.control.allocation import allocate_ned, allocate_zup
-from ibsmc_offboard.control.differentiator import DiffState, differentiate
+from ibsmc_offboard.control.differentiator import (
+    CommandFilterState,
+    DiffState,
+    command_filter,
+    differentiate,
+)
 from ibsmc_offboard.control.ibsmc import (
     RotationalState,
     TranslationalState,
@@ -353,6 +358,52 @@ def test_differentiator_filter_is_a_first_order_lag() -> None:
     assert rates[-1] == pytest.approx(1.0, rel=1e-6)
     with pytest.raises(ValueError):
         differentiate(DiffState(), (0, 0, 0), 0.0)
+
+
+def test_command_filter_step_is_the_critically_damped_response() -> None:
+    # y(t) = u (1 - (1 + wn t) exp(-wn t)) for a step u from rest at 0: exact at the samples
+    dt, wn, u = 0.001, 50.0, 0.3
+    st = CommandFilterState()
+    _, _, _, st = command_filter(st, (0.0, 0.0, 0.0), dt, wn)     # at rest on 0
+    for k in range(300):
+        y, yd, ydd, st = command_filter(st, (u, -u, 0.0), dt, wn)
+        t = k * dt
+        e = math.exp(-wn * t)
+        assert y[0] == pytest.approx(u * (1 - (1 + wn * t) * e), abs=1e-12)
+        assert yd[0] == pytest.approx(u * wn * wn * t * e, abs=1e-10)
+        t1 = t + dt                            # y'' is the mean over the step ahead
+        assert ydd[0] == pytest.approx(u * wn * wn * (t1 * math.exp(-wn * t1) - t * e) / dt,
+                                       abs=1e-8)
+        assert y[1] == pytest.approx(-y[0], abs=1e-15) and y[2] == 0.0
+    assert 0.0 < y[0] <= u                     # zeta = 1: no overshoot
+
+
+def test_command_filter_on_a_ramp_lags_2_over_wn_with_consistent_derivatives() -> None:
+    dt, wn, slope = 0.001, 50.0, 0.5
+    st = CommandFilterState()
+    ys, yds, ydds = [], [], []
+    for k in range(1000):
+        y, yd, ydd, st = command_filter(st, (slope * k * dt, 0.0, 0.0), dt, wn)
+        ys.append(y[0]), yds.append(yd[0]), ydds.append(ydd[0])
+    assert ys[0] == 0.0 and yds[0] == 0.0        # starts at rest on the first command
+    assert yds[-1] == pytest.approx(slope, rel=1e-3)   # the input is a staircase (ZOH)
+    assert ydds[-1] == pytest.approx(0.0, abs=1e-9)
+    assert slope * 0.999 - ys[-1] == pytest.approx(slope * 2.0 / wn, rel=0.02)
+    # y' is the derivative of y (trapezoid over one step), y'' the mean slope of y'
+    y_a, yd_a, ydd_a = np.array(ys), np.array(yds), np.array(ydds)
+    assert np.allclose(np.diff(y_a) / dt, (yd_a[1:] + yd_a[:-1]) / 2, atol=2e-3)
+    assert np.allclose(np.diff(yd_a) / dt, ydd_a[:-1], atol=1e-9)
+
+
+def test_command_filter_takes_the_short_way_round_at_yaw_wrap() -> None:
+    st = CommandFilterState()
+    _, _, _, st = command_filter(st, (0.0, 0.0, math.pi - 0.01), 0.001, 50.0)
+    for _ in range(400):
+        y, yd, _, st = command_filter(st, (0.0, 0.0, -math.pi + 0.01), 0.001, 50.0)
+    assert abs(frames.wrap_pi(y[2] - (-math.pi + 0.01))) < 1e-6   # went +0.02, not -6.26
+    assert max(abs(y[2]), math.pi) <= math.pi and yd[2] >= 0.0
+    with pytest.raises(ValueError):
+        command_filter(CommandFilterState(), (0, 0, 0), 0.001, 0.0)
 
 
 # --- closed loops -----------------------------------------------------------------------

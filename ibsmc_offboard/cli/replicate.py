@@ -1,7 +1,9 @@
 """``ibsmc-replicate``: the paper's simulation (section 4.1) offline, with its figures.
 
-A thin argparse layer over ``ibsmc_offboard.replicate.run``. Bad options or config files
-give one line on stderr and exit 2; no traceback.
+A thin argparse layer over ``ibsmc_offboard.replicate.run`` (one reading, ``--reading``)
+and ``ibsmc_offboard.replicate_page.all_readings`` (``--all-readings``: every reading, one
+table, one HTML page). Bad options or config files give one line on stderr and exit 2; no
+traceback.
 """
 
 from __future__ import annotations
@@ -11,6 +13,7 @@ import json
 import math
 import sys
 from collections.abc import Sequence
+from pathlib import Path
 from typing import Any, NoReturn
 
 from ..errors import IbsmcError, UsageError
@@ -32,6 +35,12 @@ def _on_off(text: str) -> bool:
     raise argparse.ArgumentTypeError(f"expected on or off, got {text!r}")
 
 
+# The readings, by name (kept in step with replicate.READINGS by a test; listed here so
+# that building the parser does not import the simulation).
+READING_CHOICES = ("literal", "d2-acceleration", "command-filter", "combined",
+                   "command-filter-output", "rotor-limited")
+
+
 def build_parser() -> argparse.ArgumentParser:
     p = _Parser(prog="ibsmc-replicate",
                 description="Reproduce the simulation of Tsai et al. (Processes 2021, "
@@ -41,10 +50,20 @@ def build_parser() -> argparse.ArgumentParser:
                    help="airframe YAML (default: configs/airframe_paper.yaml, Table 1)")
     p.add_argument("--gains", default=str(CONFIG_DIR / "gains_paper.yaml"),
                    help="gains YAML (default: configs/gains_paper.yaml, Table 2)")
+    p.add_argument("--reading", choices=READING_CHOICES, default="literal",
+                   help="which reading of what the paper leaves open (default literal; "
+                        "--list-readings says what each is)")
+    p.add_argument("--all-readings", action="store_true",
+                   help="run every reading: one table beside the paper's figures and "
+                        "Figures 4-7 of each, in OUT/index.html")
+    p.add_argument("--list-readings", action="store_true",
+                   help="print each reading in one line and exit")
     p.add_argument("--seed", type=integer("--seed", 0, 2**32 - 1), default=0,
                    help="seed of the disturbance noise")
     p.add_argument("--out", type=output_dir("--out"), default="out/replicate",
-                   help="directory for summary.json, timeseries.csv and the figures")
+                   help="directory for summary.json, timeseries.csv and the figures "
+                        "(with --all-readings: one directory per reading, the table and "
+                        "index.html)")
     p.add_argument("--no-figures", action="store_true", help="do not write the PNG figures")
     p.add_argument("--json", action="store_true",
                    help="print one JSON object on stdout instead of the table")
@@ -55,9 +74,10 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--duration", type=number("--duration", 0.001, 600.0), default=10.0,
                    metavar="S",
                    help="simulated time (default 10 s, the paper's)")
-    p.add_argument("--rotor-limits", type=_on_off, default=False, metavar="on|off",
+    p.add_argument("--rotor-limits", type=_on_off, default=None, metavar="on|off",
                    help="pass T and M through eq 30 and clamp rotor speeds to the "
-                        "airframe's range (default off: ideal actuators)")
+                        "airframe's range (default: the reading's; off but for "
+                        "rotor-limited)")
     p.add_argument("--disturbance", type=_on_off, default=True, metavar="on|off",
                    help="the paper's force and torque disturbances (default on)")
     p.add_argument("--diff-tau", type=float, default=0.0, metavar="S",
@@ -83,6 +103,7 @@ def format_table(s: dict[str, Any]) -> str:
     """The summary as a readable table, the paper's figures beside ours."""
     lines = ["IB-SMC replication of Tsai et al. 2021, section 4.1 (paper z-up frame)", ""]
     o = s["options"]
+    lines.append(f"reading: {o['reading']}; d2 as {o['d2']}")
     lines.append(f"options: control {o['control_rate_hz']:g} Hz, physics "
                  f"{o['physics_rate_hz']:g} Hz RK4, seed {o['seed']}, rotor limits "
                  f"{'on' if o['rotor_limits'] else 'off'}, disturbance "
@@ -137,16 +158,24 @@ def main(argv: Sequence[str] | None = None) -> int:
 
 
 def _main(argv: Sequence[str] | None) -> int:
-    from ..replicate import ReplicationConfig, run, write_outputs
+    from ..replicate import READINGS, config_for_reading, run, write_outputs
 
     args = build_parser().parse_args(argv)
-    airframe = load_airframe(args.airframe)
-    gains = load_gains(args.gains)
-    config = ReplicationConfig(
-        airframe=airframe, gains=gains, duration_s=args.duration,
-        control_rate_hz=args.control_rate, physics_substeps=args.physics_substeps,
-        seed=args.seed, rotor_limits=args.rotor_limits, disturbance=args.disturbance,
-        diff_tau_s=args.diff_tau, eta_dot=args.eta_dot)
+    if args.list_readings:
+        for r in READINGS.values():
+            print(f"{r.name}: {r.statement}")
+        return 0
+    common: dict[str, Any] = {
+        "airframe": load_airframe(args.airframe), "gains": load_gains(args.gains),
+        "duration_s": args.duration, "control_rate_hz": args.control_rate,
+        "physics_substeps": args.physics_substeps, "seed": args.seed,
+        "disturbance": args.disturbance}
+    if args.all_readings:
+        return _all_readings(args, common)
+    extra: dict[str, Any] = {"diff_tau_s": args.diff_tau, "eta_dot": args.eta_dot}
+    if args.rotor_limits is not None:
+        extra["rotor_limits"] = args.rotor_limits
+    config = config_for_reading(args.reading, **common, **extra)
     result = run(config)
     try:
         files = write_outputs(result, args.out, figures=not args.no_figures)
@@ -159,6 +188,28 @@ def _main(argv: Sequence[str] | None) -> int:
     else:
         print(format_table(summary))
         print(f"wrote {', '.join(files)}")
+    return 0
+
+
+def _all_readings(args: argparse.Namespace, common: dict[str, Any]) -> int:
+    from ..replicate_page import all_readings, markdown_table
+
+    given = [opt for opt, on in (("--reading", args.reading != "literal"),
+                                 ("--rotor-limits", args.rotor_limits is not None),
+                                 ("--diff-tau", args.diff_tau != 0.0),
+                                 ("--eta-dot", args.eta_dot != "body")) if on]
+    if given:
+        raise UsageError(f"--all-readings runs each reading with its own options; "
+                         f"{', '.join(given)} does not apply")
+    summaries, files, wall = all_readings(args.out, figures=not args.no_figures,
+                                          **common)
+    if args.json:
+        print(json.dumps({"readings": {s["reading"]: s for s in summaries},
+                          "files": files, "wall_time_s": wall}))
+    else:
+        print(markdown_table(summaries), end="")
+        print(f"{len(summaries)} readings, runs and figures in {wall:.1f} s wall time; "
+              f"wrote {Path(args.out) / 'index.html'} and {len(files) - 1} other files")
     return 0
 
 
