@@ -189,9 +189,10 @@ def write_page(summaries: Sequence[dict[str, Any]], files: Sequence[str],
 
 
 def all_readings(out_dir: str | Path, figures: bool = True, jobs: int | None = None,
-                 **overrides: Any) -> tuple[list[dict[str, Any]], list[str], float]:
-    """Run every reading with ``overrides``, write its directory, the table and the page;
-    (summaries in ``READING_NAMES`` order, files, wall time in s).
+                 names: Sequence[str] = READING_NAMES, **overrides: Any
+                 ) -> tuple[list[dict[str, Any]], list[str], float]:
+    """Run every reading (or those in ``names``) with ``overrides``, write its directory,
+    the table and the page; (summaries in ``names`` order, files, wall time in s).
 
     ``jobs`` worker processes (default: up to two, the machine's cores permitting) run
     the readings side by side; each run is deterministic for its seed, so the outputs do
@@ -204,7 +205,7 @@ def all_readings(out_dir: str | Path, figures: bool = True, jobs: int | None = N
     except OSError as exc:
         raise UsageError(f"cannot write to {out}: {exc.strerror or exc}") from None
     n_jobs = min(2, os.cpu_count() or 1) if jobs is None else jobs
-    args = [(n, overrides, str(out), figures) for n in READING_NAMES]
+    args = [(n, overrides, str(out), figures) for n in names]
     if n_jobs <= 1:
         done = [_run_and_write(*a) for a in args]
     else:
