@@ -21,7 +21,7 @@ demo: $(STAMP)
 	$(BIN)/python -m ibsmc_offboard.demo --out out/demo
 
 replicate: $(STAMP)
-	$(BIN)/ibsmc-replicate --out out/replicate
+	$(BIN)/ibsmc-replicate --all-readings --out out/replicate
 
 lint: $(STAMP)
 	$(BIN)/ruff check ibsmc_offboard sitl_mock tests bench examples

@@ -85,7 +85,7 @@ PAPER_ERROR_AT_5S_M = {"x": -0.0009372, "y": -0.001187, "z": -0.001044}
 PAPER_TORQUE_RANGE_N_M = (0.05, 0.15)
 # Paper section 4.1 (Figure 7a): "the value of the thrust T was 3.142 x 10 4" as
 # extracted; the sign of the exponent may have been lost with the other minus signs.
-PAPER_THRUST_AS_PRINTED = "3.142 x 10^4 (exponent's sign lost in the text?)"
+PAPER_THRUST_AS_PRINTED = "3.142 x 10^4 as printed (the exponent's sign may be lost)"
 
 ETA_DOT_SOURCES = ("body", "euler")
 D2_READINGS = ("torque", "acceleration")
@@ -431,7 +431,10 @@ def summarize(res: ReplicationResult) -> dict[str, Any]:
                 "rms_error_m": _axes(np.sqrt(np.mean(err[sel] ** 2, axis=0)), xyz),
                 "max_abs_error_m": _axes(np.max(np.abs(err[sel]), axis=0), xyz),
                 "peak_attitude_deg": _axes(np.degrees(np.max(np.abs(res.eta[sel]), axis=0)),
-                                           rpy)}
+                                           rpy),
+                "torque_cmd_percentiles_n_m": _percentiles(res.torque_cmd[sel]),
+                "torque_cmd_median_abs_n_m": _axes(np.median(np.abs(res.torque_cmd[sel]),
+                                                             axis=0), rpy)}
     # tilt: the angle between body z and world z, cos = cos(roll) cos(pitch) (R33)
     cos_tilt = np.clip(np.cos(res.eta[:, 0]) * np.cos(res.eta[:, 1]), -1.0, 1.0)
     peak_tilt = float(np.degrees(np.arccos(cos_tilt).max()))

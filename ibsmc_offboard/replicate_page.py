@@ -40,7 +40,9 @@ from .replicate import (
 
 COLUMNS = ("reading", "error at 5 s, x / y / z", "max error 0-5 s", "max error 5-10 s",
            "peak roll / pitch / yaw (deg)", "M 5th..95th percentile, roll; pitch; yaw (N m)",
-           "T peak, commanded / applied (N)", "diverged / tumbled")
+           "median size of M 5-10 s, roll / pitch / yaw (N m)",
+           "T peak, commanded / applied (N)",
+           "diverged / tumbled")
 NOT_STATED = "not stated"
 
 
@@ -62,6 +64,7 @@ def table_row(summary: dict[str, Any]) -> list[str]:
     w = summary.get("windows", {})
     before = w.get("0-5s", {}).get("max_abs_error_m")
     after = w.get("5-10s", {}).get("max_abs_error_m")
+    med = w.get("5-10s", {}).get("torque_cmd_median_abs_n_m")
     tp = summary["torque_percentiles_n_m"]["commanded"]
     th = summary["thrust_peak_n"]
     div = summary["diverged_at_s"]
@@ -72,6 +75,7 @@ def table_row(summary: dict[str, Any]) -> list[str]:
         _length([max(after.values())]) if after else "n/a",
         " / ".join(f"{summary['peak_attitude_deg'][a]:.3g}" for a in rpy),
         "; ".join(f"{tp[a]['p05']:.2g}..{tp[a]['p95']:.2g}" for a in rpy),
+        (" / ".join(f"{med[a]:.2g}" for a in rpy) if med else "n/a"),
         f"{th['commanded']:.4g} / {th['applied']:.4g}",
         ("diverged at " + f"{div:.2f} s" if div is not None else "no")
         + " / " + (f"tumbled (tilt {summary['peak_tilt_deg']:.0f} deg)"
@@ -87,7 +91,8 @@ def paper_row() -> list[str]:
         _length([PAPER_ERROR_AT_5S_M[a] for a in ("x", "y", "z")], signed=True),
         NOT_STATED, NOT_STATED, NOT_STATED,
         f"{lo:g}..{hi:g} (axis and statistic not stated)",
-        f"{PAPER_THRUST_AS_PRINTED}; applied less (rotor speed limited)",
+        NOT_STATED,
+        f"{PAPER_THRUST_AS_PRINTED} commanded; applied less (rotor speed limited)",
         "no (\"robust against disturbance\")",
     ]
 

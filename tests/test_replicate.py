@@ -250,6 +250,7 @@ def test_table_rows_say_what_each_run_did(short_runs: dict[str, ReplicationResul
     lines = md.strip().splitlines()
     assert len(lines) == 2 + 1 + len(READING_NAMES)          # header, rule, paper, runs
     assert lines[2].startswith("| paper (section 4.1) | -0.937 / -1.19 / -1.04 mm |")
+    assert all(line.count("|") == len(COLUMNS) + 1 for line in lines)   # no stray pipes
     for name, res in short_runs.items():
         row = table_row(res.summary())
         assert len(row) == len(COLUMNS) and row[0] == name
