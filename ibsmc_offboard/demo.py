@@ -232,7 +232,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     p.add_argument("--mission", type=Path, default=STADIUM)
     p.add_argument("--instance", type=int, default=7, help="mock instance (ports +i)")
     p.add_argument("--speed", type=float, default=5.0, help="mock speed-up factor")
-    p.add_argument("--controller", choices=("ibsmc", "px4"), default="ibsmc")
+    p.add_argument("--controller", choices=("ibsmc", "px4", "px4-mission"), default="ibsmc")
     p.add_argument("--disturbance", action="store_true", help="the paper's d1/d2 (SPEC 6)")
     p.add_argument("--seed", type=int, default=1)
     args = p.parse_args(argv)

@@ -154,7 +154,7 @@ STATUS_PERIOD_S = 1.0 / publish.PUBLISH_RATE_HZ
 #: wake-up costs about 0.1 ms of CPU on a small VM: polling at 100 Hz was 1.3 % of a core).
 PUMP_MAX_SLEEP_S = 0.05
 
-ControllerName = Literal["ibsmc", "px4"]
+ControllerName = Literal["ibsmc", "px4", "px4-mission"]
 
 
 @dataclass(frozen=True)
@@ -205,8 +205,9 @@ class FlightConfig:
             raise ValueError("timeout must be > 0 s")
         if not self.max_error_m > 0:
             raise ValueError("max error must be > 0 m")
-        if self.controller not in ("ibsmc", "px4"):
-            raise ValueError(f"unknown controller {self.controller!r} (ibsmc or px4)")
+        if self.controller not in ("ibsmc", "px4", "px4-mission"):
+            raise ValueError(f"unknown controller {self.controller!r} "
+                             "(ibsmc, px4 or px4-mission)")
         if self.failsafe not in ("hold", "land"):
             raise ValueError(f"unknown failsafe {self.failsafe!r} (hold or land)")
         if not 1 <= self.laps <= 10_000:
@@ -1683,6 +1684,9 @@ async def fly(config: FlightConfig, *, report: Callable[[str], None] | None = No
             pass
     link = await open_link(config.connect)
     try:
+        if config.controller == "px4-mission":   # PX4's own mission mode flies it
+            from .px4mission import fly_px4_mission
+            return await fly_px4_mission(config, link, mission, airframe, report)
         flight = Flight(config, link, mission, airframe, gains, report=report)
         return await flight.run()
     finally:

@@ -289,6 +289,21 @@ def test_two_flights_overlaid_and_side_by_side(flight_csv: Path, baseline_csv: P
           summarize(read_flight_log(baseline_csv).rows).to_dict())
 
 
+def test_three_flights_ibsmc_p_pid_and_px4_mission(flight_csv: Path, baseline_csv: Path,
+                                                    tmp_path: Path) -> None:
+    mission = write_log(tmp_path / "mission.csv", synthetic_rows("px4-mission", lag=0.4))
+    out = tmp_path / "three"
+    result = run(ReportConfig(paths=(flight_csv, baseline_csv, mission), out_dir=out, dpi=60))
+    metrics = _assert_report(out, 3)
+    assert list(metrics) == ["IB-SMC", "PX4 P-PID", "PX4 mission"]
+    assert "<th>IB-SMC</th><th>PX4 P-PID</th><th>PX4 mission</th>" in result.html.read_text()
+    r = [metrics[k]["tracking"]["rms_3d_m"] for k in metrics]
+    assert r[0] < r[2] < r[1]                    # lags 0.2, 0.4 and 0.6 s
+    flights = [load_flight(flight_csv) for _ in range(3)]
+    label_flights(flights)
+    assert [f.label for f in flights] == ["IB-SMC (A)", "IB-SMC (B)", "IB-SMC (C)"]
+
+
 def test_same_controller_twice_gets_distinct_labels(flight_csv: Path, tmp_path: Path) -> None:
     other = write_log(tmp_path / "again.csv", synthetic_rows(lag=0.3))
     flights = [load_flight(flight_csv), load_flight(other)]

@@ -88,9 +88,11 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--summary-json", type=output_path("--summary-json"), default=None,
                    metavar="FILE",
                    help="write the result (summary, waypoints, latency) as JSON")
-    p.add_argument("--controller", choices=("ibsmc", "px4"), default="ibsmc",
-                   help="ibsmc (attitude + thrust setpoints) or px4 (position, velocity and "
-                        "acceleration setpoints flown by PX4's P-PID: the baseline)")
+    p.add_argument("--controller", choices=("ibsmc", "px4", "px4-mission"), default="ibsmc",
+                   help="ibsmc (attitude + thrust setpoints), px4 (position, velocity and "
+                        "acceleration setpoints flown by PX4's P-PID: the baseline) or "
+                        "px4-mission (the waypoints uploaded as a PX4 mission, flown by "
+                        "PX4 in AUTO.MISSION)")
     p.add_argument("--telemetry-timeout", type=number("--telemetry-timeout", 0.05, 10),
                    default=0.75, metavar="S",
                    help="failsafe when the position estimate is older than this (wall s, "

@@ -18,15 +18,16 @@ def build_parser() -> argparse.ArgumentParser:
     p = OneLineParser(
         prog="ibsmc-report",
         description="Figures (paper Figures 4-7 and 11) and metrics of one flight, or of "
-                    "two overlaid (e.g. IB-SMC against the --controller px4 baseline). "
+                    "two or three overlaid (e.g. IB-SMC, the --controller px4 baseline "
+                    "and PX4's own mission, --controller px4-mission). "
                     "Reads ibsmc-fly flight logs (CSV) and PX4 ULogs (.ulg).")
     p.add_argument("flights", nargs="+", metavar="FLIGHT",
-                   help="flight log CSV or PX4 ULog; give two to compare")
+                   help="flight log CSV or PX4 ULog; give two or three to compare")
     p.add_argument("--out", type=output_dir("--out"), default="report", metavar="DIR",
                    help="output directory for the PNGs, metrics.json and report.html "
                         "(default: ./report)")
     p.add_argument("--label", action="append", default=[], metavar="TEXT",
-                   help="label of a flight in figures and tables (repeat for the second); "
+                   help="label of a flight in figures and tables (repeat for the others); "
                         "default: from the log's controller column")
     p.add_argument("--title", default="", help="page title")
     p.add_argument("--dpi", type=integer("--dpi", 20, 600), default=110,
@@ -37,8 +38,9 @@ def build_parser() -> argparse.ArgumentParser:
 
 def main(argv: Sequence[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
-    if len(args.flights) > 2:
-        print("ibsmc-report: error: give one flight, or two to compare", file=sys.stderr)
+    if len(args.flights) > 3:
+        print("ibsmc-report: error: give one flight, or two or three to compare",
+              file=sys.stderr)
         return 2
     # Imported here so that --help is quick and needs no matplotlib.
     from ..report import ReportConfig, format_metrics, run
