@@ -18,6 +18,7 @@ from __future__ import annotations
 
 import html
 import json
+import multiprocessing
 import os
 import time
 from collections.abc import Sequence
@@ -214,7 +215,10 @@ def all_readings(out_dir: str | Path, figures: bool = True, jobs: int | None = N
     if n_jobs <= 1:
         done = [_run_and_write(*a) for a in args]
     else:
-        with ProcessPoolExecutor(max_workers=n_jobs) as pool:
+        # spawn, not fork: a caller with threads (a test runner, an application) cannot
+        # hand a worker a lock some other thread held at the fork
+        with ProcessPoolExecutor(max_workers=n_jobs,
+                                 mp_context=multiprocessing.get_context("spawn")) as pool:
             done = list(pool.map(_run_and_write, *zip(*args, strict=True)))
     summaries = [d[0] for d in done]
     files = [f for d in done for f in d[1]]
