@@ -225,3 +225,31 @@ def test_param_set_changes_the_controller() -> None:
     assert [r.param_id for r in h.replies()] == ["MC_ROLL_P"]
     h.feed(h.m.param_set_encode(1, 1, b"NOT_A_PARAM", 4.0, 9))
     assert not h.replies()
+
+
+def test_takeoff_below_the_minimum_is_raised_with_px4s_warning() -> None:
+    """takeoff.cpp: 5 m AMSL (below the 30 m home) becomes MIS_TAKEOFF_ALT above the
+    vehicle, with PX4's critical warning; it climbs there and holds."""
+    h = Harness()
+    h.run(3.5)
+    c = h.v.commander
+    assert c.arm(h.v.t).result == 0
+    h.feed(h.m.command_long_encode(1, 1, 22, 0, 0, 0, 0, NAN, NAN, NAN, 5.0))
+    acks = [r for r in h.replies() if r.get_type() == "COMMAND_ACK"]
+    assert acks and acks[0].result == 0
+    h.run(0.2)
+    assert (2, "Using minimum takeoff altitude: 2.50 m") in [(s, x) for _, s, x in
+                                                              c.statustexts]
+    z0 = h.v.sensors.out.p[2]
+    h.run(8.0)
+    assert "Takeoff detected" in [x for _, _, x in c.statustexts]
+    assert c.nav_state == PX4Mode.AUTO_LOITER          # done: Hold at the target
+    assert h.v.sensors.out.p[2] == pytest.approx(z0 - 2.5, abs=0.4)
+    # armed in the air, no mission: Mission mode is refused with PX4's words
+    n = len(c.statustexts)
+    h.feed(h.m.command_long_encode(1, 1, 176, 0, 1, 4, 4, 0, 0, 0, 0))
+    acks = [r for r in h.replies() if r.get_type() == "COMMAND_ACK"]
+    assert acks and acks[-1].result == 1                # TEMPORARILY_REJECTED
+    assert [x for _, _, x in list(c.statustexts)[n:]] == [
+        "Switching to Mission is currently not available"]
+    assert c.nav_state == PX4Mode.AUTO_LOITER
