@@ -54,7 +54,6 @@ import sys
 import tempfile
 import threading
 import time
-from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
@@ -235,8 +234,9 @@ def _start(cmd: list[str], core: int | None, log: Path, ready: str, timeout_s: f
 
 def fly_fleet(n: int, *, hold_s: float = 10.0, rate_hz: float = 50.0,
               fifo: int | None = FLY_FIFO, farm_fifo: int | None = None,
-              fly_args: Sequence[str] = ()) -> dict[str, Any]:
-    """One fleet flight of ``n`` vehicles (module doc); its figures."""
+              fly_module: str = "ibsmc_offboard.cli.fly") -> dict[str, Any]:
+    """One fleet flight of ``n`` vehicles (module doc); its figures. ``fly_module``: the
+    client's entry point (``bench.uvloop_fly``: the same on uvloop)."""
     with tempfile.TemporaryDirectory() as tmpdir:
         tmp = Path(tmpdir)
         mission = hover_mission(tmp, hold_s)
@@ -252,12 +252,11 @@ def fly_fleet(n: int, *, hold_s: float = 10.0, rate_hz: float = 50.0,
                            "--base", str(BASE_INSTANCE), "--remote-ports",
                            ",".join(map(str, mock_side)), "--out", str(tmp / "farm.json")],
                           SIM_CORE, tmp / "farm.log", "farm ready", fifo=farm_fifo)
-            cmd = [sys.executable, "-m", "ibsmc_offboard.cli.fly", str(mission),
+            cmd = [sys.executable, "-m", fly_module, str(mission),
                    *[a for p in fly_ports for a in ("--connect", f"udp://127.0.0.1:{p}")],
                    "--rate", f"{rate_hz:g}", "--summary-json", str(tmp / "fleet.json"),
                    "--nice", str(FLY_NICE), "--timeout", "60",
-                   *(["--fleet", "1"] if n == 1 else []),     # the fleet's JSON, even for one
-                   *fly_args]
+                   *(["--fleet", "1"] if n == 1 else [])]     # the fleet's JSON, even for one
             t0 = time.monotonic()
             fly = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE,
                                    text=True, cwd=ROOT, preexec_fn=_pinned(FLY_CORE, fifo),
@@ -308,6 +307,8 @@ def fly_fleet(n: int, *, hold_s: float = 10.0, rate_hz: float = 50.0,
         "wire_raw": wire,
         "cpu_airborne": shares, "rss_mb": samples[-1][2] if samples else math.nan,
         "cpu_s": usage.ru_utime + usage.ru_stime, "farm": farm_out, "rates_hz": rates,
+        "vehicles": [{"exit_code": v.get("exit_code"), "reason": v.get("reason")}
+                     for v in vehicles],
     }
 
 
@@ -318,7 +319,16 @@ def verdict(r: dict[str, Any], rate_hz: float = 50.0) -> tuple[bool, bool, str]:
         return False, False, f"the mocks fell behind real time ({slips} slips): the farm, " \
                              "not the client, is the limit here"
     if r["landed"] < r["n"]:
-        return False, False, f"{r['n'] - r['landed']} vehicles did not land (exit {r['exit_code']})"
+        # say why: the client's own reasons, most common first (a farm that stalls shows
+        # as telemetry gaps and stale telemetry on the client's side)
+        why: dict[str, int] = {}
+        for v in r.get("vehicles", []):
+            if v.get("exit_code") != 0:
+                k = str(v.get("reason", "?")).split(":")[0][:60]
+                why[k] = why.get(k, 0) + 1
+        top = "; ".join(f"{n} x {k}" for k, n in sorted(why.items(), key=lambda kv: -kv[1])[:2])
+        return False, False, (f"{r['n'] - r['landed']} vehicles did not land (exit "
+                              f"{r['exit_code']}{': ' + top if top else ''})")
     rates = r["rates_hz"]
     if len(rates) < r["n"] or not all(abs(x - rate_hz) <= 0.02 * rate_hz for x in rates):
         return False, False, f"setpoint rates {min(rates, default=math.nan):.1f}.." \

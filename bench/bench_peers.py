@@ -5,7 +5,8 @@ at ``--speed 1``, pinned to core 1) through the same relay, one after another, e
 50, 100 and 200 Hz of telemetry:
 
 * ``ibsmc-fly`` on the default asyncio event loop;
-* ``ibsmc-fly --event-loop uvloop`` (the ``uvloop`` extra);
+* ``ibsmc-fly`` on uvloop (``bench/uvloop_fly.py``: the same entry point with uvloop's
+  event-loop policy installed);
 * the same IB-SMC loop written with MAVSDK-Python (``bench/mavsdk_peer.py``: telemetry
   subscriptions, ``Offboard.set_attitude``), the law and allocation from the library.
 
@@ -129,11 +130,11 @@ def fly_one(client: str, rate_hz: float, *, hold_s: float) -> dict[str, Any]:
                        f"udpin://127.0.0.1:{client_port}", "--mission", str(mission),
                        "--rate", f"{rate_hz:g}", "--out", str(tmp / "peer.json")]
             else:
-                cmd = [sys.executable, "-m", "ibsmc_offboard.cli.fly", str(mission),
+                module = "bench.uvloop_fly" if client == "uvloop" else "ibsmc_offboard.cli.fly"
+                cmd = [sys.executable, "-m", module, str(mission),
                        "--connect", f"udp://127.0.0.1:{client_port}", "--rate",
                        f"{rate_hz:g}", "--summary-json", str(tmp / "s.json"), "--nice",
-                       str(FLY_NICE), *(["--event-loop", "uvloop"] if client == "uvloop"
-                                        else [])]
+                       str(FLY_NICE)]
             t0 = time.monotonic()
             proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
                                     text=True, env=env, cwd=ROOT, preexec_fn=_pinned(0))
@@ -221,7 +222,7 @@ def run(quick: bool = False, log: Callable[[str], None] | None = None) -> list[R
                 f"{100 * r['answered']:.0f} %, wire median {_p(r['wire_ms'], 50):.2f} ms")
     out: list[Row] = []
     base = got[("ibsmc", 50.0)]
-    names = {"ibsmc": "ibsmc-fly (asyncio)", "uvloop": "ibsmc-fly --event-loop uvloop",
+    names = {"ibsmc": "ibsmc-fly (asyncio)", "uvloop": "ibsmc-fly on uvloop",
              "mavsdk": "MAVSDK-Python peer (same law)"}
     for c in clients:
         r = got[(c, 50.0)]
@@ -255,9 +256,10 @@ def run(quick: bool = False, log: Callable[[str], None] | None = None) -> list[R
                            got[("ibsmc", rate)]["wire_ms"], "ms", detail="; ".join(parts)))
     if uv:
         n = 5 if quick else 10
-        for name, args in (("asyncio", ()), ("uvloop", ("--event-loop", "uvloop"))):
+        for name, module in (("asyncio", "ibsmc_offboard.cli.fly"),
+                             ("uvloop", "bench.uvloop_fly")):
             say(f"  fleet of {n} on {name}")
-            f = fly_fleet(n, hold_s=6.0 if quick else 10.0, fly_args=args)
+            f = fly_fleet(n, hold_s=6.0 if quick else 10.0, fly_module=module)
             holds, passes, why = verdict(f)
             cpu = 100 * float(np.median(f["cpu_airborne"])) if f["cpu_airborne"] else math.nan
             lat = f["latency"]

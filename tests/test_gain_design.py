@@ -229,3 +229,10 @@ def test_gains_auto_flies_the_stadium_against_the_mock(tmp_path: Path) -> None:
         assert a["delay_margin_s"] >= 0.15 and a["peak_sensitivity"] <= 2.5
     side = json.loads((tmp_path / "flight.gains.json").read_text())
     assert side["design"]["xy"]["A"] == design["xy"]["A"]
+
+
+def test_cli_refuses_gains_auto_with_px4(capsys: pytest.CaptureFixture[str]) -> None:
+    from ibsmc_offboard.cli.fly import main
+
+    assert main(["missions/hover.yaml", "--gains", "auto", "--controller", "px4"]) == 2
+    assert "--gains auto" in capsys.readouterr().err

@@ -9,31 +9,13 @@ of heavy imports: every CLI imports this before it parses its options.
 from __future__ import annotations
 
 import argparse
-import asyncio
 import math
 import os
-from collections.abc import Callable, Coroutine
+from collections.abc import Callable
 from pathlib import Path
-from typing import Any, NoReturn, TextIO, TypeVar
+from typing import NoReturn, TextIO
 
 from ..errors import IbsmcError, UsageError
-
-T = TypeVar("T")
-EVENT_LOOPS = ("asyncio", "uvloop")
-
-
-def run_event_loop(coro: Coroutine[Any, Any, T], event_loop: str = "asyncio") -> T:
-    """Run ``coro`` on the standard asyncio loop or on uvloop (the ``uvloop`` extra:
-    libuv's loop, measured in docs/performance.md)."""
-    if event_loop == "uvloop":
-        try:
-            import uvloop
-        except ImportError:
-            coro.close()
-            raise UsageError("--event-loop uvloop needs the uvloop extra: pip install "
-                             "'ibsmc-offboard[uvloop]'") from None
-        return uvloop.run(coro)  # type: ignore[no-any-return]
-    return asyncio.run(coro)
 
 
 def error_exit(prog: str, exc: BaseException, err: TextIO) -> int:

@@ -14,6 +14,7 @@ else the first failing vehicle's code.
 from __future__ import annotations
 
 import argparse
+import asyncio
 import json
 import math
 import sys
@@ -32,7 +33,7 @@ from ..fleet import (
     vehicle_path,
 )
 from ..flight import FlightConfig, latency_stats, period_stats
-from . import error_exit, progress_printer, run_event_loop
+from . import error_exit, progress_printer
 
 PROG = "ibsmc-fly"
 
@@ -91,16 +92,14 @@ def fleet_json(result: FleetResult) -> dict[str, Any]:
 
 
 def run_fleet(config: FleetConfig, *, out: TextIO | None = None, err: TextIO | None = None,
-              summary_json: Path | None = None, quiet: bool = False,
-              event_loop: str = "asyncio") -> int:
+              summary_json: Path | None = None, quiet: bool = False) -> int:
     """Fly a fleet; every vehicle's summary on ``out``, progress on ``err``; exit code."""
     from .fly import format_result
 
     out = out or sys.stdout
     err = err or sys.stderr
     try:
-        result = run_event_loop(fly_fleet(config, report=progress_printer(
-            PROG, err, quiet=quiet)), event_loop)
+        result = asyncio.run(fly_fleet(config, report=progress_printer(PROG, err, quiet=quiet)))
     except (IbsmcError, KeyboardInterrupt, OSError) as exc:
         return error_exit(PROG, exc, err)
     for i, (url, r) in enumerate(zip(result.connects, result.results, strict=True)):

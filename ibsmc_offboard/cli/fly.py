@@ -13,6 +13,7 @@ come from :mod:`ibsmc_offboard.errors` and :mod:`ibsmc_offboard.failsafe`:
 from __future__ import annotations
 
 import argparse
+import asyncio
 import json
 import math
 import os
@@ -26,7 +27,6 @@ from ..flight import FlightConfig, FlightResult, fly, latency_stats, period_stat
 from ..geodesy import parse_angle
 from ..params import CONFIG_DIR
 from . import (
-    EVENT_LOOPS,
     OneLineParser,
     add_signing_arguments,
     error_exit,
@@ -34,7 +34,6 @@ from . import (
     number,
     output_path,
     progress_printer,
-    run_event_loop,
 )
 from .fleet import add_fleet_arguments, fleet_config, run_fleet, wants_fleet
 
@@ -120,8 +119,6 @@ def build_parser() -> argparse.ArgumentParser:
                         "as a control process on a busy companion computer should run; "
                         "needs the privilege to lower the nice value)")
     p.add_argument("--quiet", action="store_true", help="print only the summary")
-    p.add_argument("--event-loop", choices=EVENT_LOOPS, default="asyncio",
-                   help="the event loop: asyncio (default) or uvloop (the uvloop extra)")
     p.add_argument("--laps", type=integer("--laps", 1, 1000), default=1, metavar="N",
                    help="fly the mission's waypoints N times over (soak flights; default 1)")
     p.add_argument("--system-id", type=integer("--system-id", 1, 255), default=None,
@@ -191,14 +188,12 @@ def result_json(result: FlightResult) -> dict[str, Any]:
 
 
 def run(config: FlightConfig, *, out: TextIO | None = None, err: TextIO | None = None,
-        summary_json: Path | None = None, quiet: bool = False,
-        event_loop: str = "asyncio") -> int:
+        summary_json: Path | None = None, quiet: bool = False) -> int:
     """Fly ``config``; print progress to ``err`` and the summary to ``out``; exit code."""
     out = out or sys.stdout
     err = err or sys.stderr
     try:
-        result = run_event_loop(fly(config, report=progress_printer(PROG, err, quiet=quiet)),
-                                event_loop)
+        result = asyncio.run(fly(config, report=progress_printer(PROG, err, quiet=quiet)))
     except (IbsmcError, KeyboardInterrupt, OSError) as exc:
         return error_exit(PROG, exc, err)
     print(format_result(result), file=out, flush=True)
@@ -258,10 +253,8 @@ def main(argv: Sequence[str] | None = None) -> int:
             print(f"{PROG}: warning: --nice {args.nice} not applied: {exc.strerror}",
                   file=sys.stderr)
     if fleet is not None:
-        return run_fleet(fleet, summary_json=args.summary_json, quiet=args.quiet,
-                         event_loop=args.event_loop)
-    return run(config, summary_json=args.summary_json, quiet=args.quiet,
-               event_loop=args.event_loop)
+        return run_fleet(fleet, summary_json=args.summary_json, quiet=args.quiet)
+    return run(config, summary_json=args.summary_json, quiet=args.quiet)
 
 
 if __name__ == "__main__":
