@@ -66,6 +66,7 @@ if TYPE_CHECKING:
 log = logging.getLogger(__name__)
 
 NAN = float("nan")
+MAV_CMD_DO_SET_MISSION_CURRENT = 224
 
 
 class Severity(IntEnum):
@@ -502,6 +503,13 @@ class Commander:
                 return CommandResult(MavResult.ACCEPTED if self.home else MavResult.DENIED)
             ok = self.set_home_global(p[4], p[5], p[6])
             return CommandResult(MavResult.ACCEPTED if ok else MavResult.DENIED)
+        if cmd == MavCmd.MISSION_START:
+            return self._cmd_mission_start(p, t, src_comp)
+        if cmd == MAV_CMD_DO_SET_MISSION_CURRENT:
+            # navigator_main.cpp, VEHICLE_CMD_DO_SET_MISSION_CURRENT: a valid index moves
+            # the mission's current item
+            ok = math.isfinite(p[0]) and self.v.missions.set_current(int(p[0]))
+            return CommandResult(MavResult.ACCEPTED if ok else MavResult.DENIED)
         if cmd == MavCmd.DO_FLIGHTTERMINATION:
             if p[0] > 0.5:
                 self.terminate(t)
@@ -526,6 +534,23 @@ class Commander:
         force = mode == PX4Mode.AUTO_LAND
         ok = self.request_mode(mode, t, force=force, src_comp=src_comp)
         return CommandResult(MavResult.ACCEPTED if ok else MavResult.TEMPORARILY_REJECTED)
+
+    def _cmd_mission_start(self, p: list[float], t: float, src_comp: int) -> CommandResult:
+        """Commander.cpp, VEHICLE_CMD_MISSION_START: with a valid mission and a first item
+        in range (param1, -1 for the current one), Mission mode and arm ("Armed by
+        mission start"); without a mission "Mission start denied! No valid mission"."""
+        missions = self.v.missions
+        if not missions.valid:
+            self.text(Severity.CRITICAL, "Mission start denied! No valid mission")
+            return CommandResult(MavResult.DENIED)
+        if not (math.isfinite(p[0]) and -1 <= p[0] < missions.count):
+            return CommandResult(MavResult.DENIED)
+        if int(p[0]) >= 0:
+            missions.set_current(int(p[0]))
+        if self.request_mode(PX4Mode.AUTO_MISSION, t, src_comp=src_comp) \
+                and self.arm(t, "mission start").result == MavResult.ACCEPTED:
+            return CommandResult(MavResult.ACCEPTED)
+        return CommandResult(MavResult.TEMPORARILY_REJECTED)
 
     def _cmd_reposition(self, p: list[float], t: float, src_comp: int) -> CommandResult:
         if math.isfinite(p[1]) and int(p[1]) & 1 and self.nav_state != PX4Mode.AUTO_LOITER \

@@ -253,3 +253,34 @@ def test_takeoff_below_the_minimum_is_raised_with_px4s_warning() -> None:
     assert [x for _, _, x in list(c.statustexts)[n:]] == [
         "Switching to Mission is currently not available"]
     assert c.nav_state == PX4Mode.AUTO_LOITER
+
+
+def test_mission_start_and_set_mission_current_commands() -> None:
+    """MAV_CMD_MISSION_START (Commander.cpp) and MAV_CMD_DO_SET_MISSION_CURRENT
+    (navigator_main.cpp), after an upload through the mission protocol."""
+    h = Harness()
+    h.run(3.5)
+    c = h.v.commander
+    h.feed(h.m.command_long_encode(1, 1, 300, 0, 0, 0, 0, 0, 0, 0, 0))
+    assert [r.result for r in h.replies() if r.get_type() == "COMMAND_ACK"] == [2]
+    assert (2, "Mission start denied! No valid mission") in [(s, x) for _, s, x in
+                                                              c.statustexts]
+    lat, lon = 24.9683056, 121.1903333
+    items = [h.m.mission_item_int_encode(1, 1, k, 6, cmd, 0, 1, 0, 0, 0, NAN,
+                                         int(lat * 1e7), int((lon + 1e-4 * k) * 1e7), 4.0, 0)
+             for k, cmd in enumerate((22, 16, 16))]
+    h.feed(h.m.mission_count_encode(1, 1, 3, 0))
+    for _ in range(3):
+        req = [r for r in h.replies() if r.get_type().startswith("MISSION_REQUEST")]
+        assert len(req) == 1
+        h.feed(items[req[0].seq])
+    assert [r.type for r in h.replies() if r.get_type() == "MISSION_ACK"] == [0]
+    h.feed(h.m.command_long_encode(1, 1, 224, 0, 2, 0, 0, 0, 0, 0, 0))
+    h.feed(h.m.command_long_encode(1, 1, 224, 0, 7, 0, 0, 0, 0, 0, 0))
+    assert [r.result for r in h.replies() if r.get_type() == "COMMAND_ACK"] == [0, 2]
+    assert h.v.missions.current_seq == 2
+    h.feed(h.m.command_long_encode(1, 1, 300, 0, 0, 0, 0, 0, 0, 0, 0))
+    assert [r.result for r in h.replies() if r.get_type() == "COMMAND_ACK"] == [0]
+    assert c.armed and c.nav_state == PX4Mode.AUTO_MISSION
+    assert h.v.missions.current_seq == 0
+    assert "Armed by mission start" in [x for _, _, x in c.statustexts]
