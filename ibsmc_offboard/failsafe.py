@@ -197,19 +197,20 @@ class Supervisor:
         return self._decide(Decision(Action.HOLD, f"setpoint not sent ({why}): holding",
                                      "setpoint", EXIT_ABORTED))
 
-    def interrupt(self) -> Decision:
-        """Ctrl-C: the first asks for a controlled landing, the second for Hold and exit."""
+    def interrupt(self, what: str = "Ctrl-C") -> Decision:
+        """Ctrl-C, SIGTERM or SIGHUP (``what``), counted together: the first asks for a
+        controlled landing, the second for Hold and exit."""
         self.interrupts += 1
         if self.decision is not None and self.decision.cause == "reboot":
             return self.decision          # nothing to land or hold: the vehicle rebooted
         if self.interrupts == 1 and self.in_flight:
             d = Decision(Action.CONTROLLED_LAND,
-                         "interrupted (Ctrl-C): controlled landing; Ctrl-C again to hold",
-                         "interrupt", EXIT_INTERRUPTED)
+                         f"interrupted ({what}): controlled landing; Ctrl-C (or SIGTERM) "
+                         "again to hold", "interrupt", EXIT_INTERRUPTED)
             self.decision = d
             return d
         d = Decision(Action.HOLD if self.in_flight else Action.STOP,
-                     "interrupted (Ctrl-C)" + (": holding" if self.in_flight else ""),
+                     f"interrupted ({what})" + (": holding" if self.in_flight else ""),
                      "interrupt", EXIT_INTERRUPTED)
         self.decision = d
         return d

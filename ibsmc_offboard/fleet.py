@@ -36,7 +36,7 @@ from typing import Any
 
 from .autogains import setup as auto_gains_setup
 from .errors import IbsmcError, UsageError
-from .flight import Flight, FlightConfig, FlightResult
+from .flight import INTERRUPT_SIGNALS, SIGNAL_NAMES, Flight, FlightConfig, FlightResult
 from .geodesy import reproject
 from .mavlink.transport import Link, open_link, parse_url
 from .mission import Mission, load_mission
@@ -215,23 +215,24 @@ async def fly_fleet(config: FleetConfig, *, report: Callable[[str], None] | None
                          load_airframe(cfg.airframe), gains))
     links: list[Link] = []
     flights: list[Flight] = []
-    sigint = False
+    handled: list[signal.Signals] = []
     try:
         for i, cfg, mission, airframe, gains in prepared:
             links.append(await open_link(cfg.connect))
             flights.append(Flight(cfg, links[-1], mission, airframe, gains,
                                   report=lambda text, i=i: say(f"[{i}] {text}")))  # type: ignore[misc]
-        def interrupt_all() -> None:
+        def interrupt_all(what: str) -> None:
             for f in flights:
-                f.interrupt()
+                f.interrupt(what)
 
-        with contextlib.suppress(NotImplementedError, RuntimeError, ValueError):
-            loop.add_signal_handler(signal.SIGINT, interrupt_all)
-            sigint = True
+        for sig in INTERRUPT_SIGNALS:
+            with contextlib.suppress(NotImplementedError, RuntimeError, ValueError):
+                loop.add_signal_handler(sig, interrupt_all, SIGNAL_NAMES[sig])
+                handled.append(sig)
         outcomes = await asyncio.gather(*(f.run() for f in flights), return_exceptions=True)
     finally:
-        if sigint:
-            loop.remove_signal_handler(signal.SIGINT)
+        for sig in handled:
+            loop.remove_signal_handler(sig)
         for link in links:
             with contextlib.suppress(Exception):
                 await link.close()

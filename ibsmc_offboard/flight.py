@@ -140,6 +140,15 @@ WRONG_KEY_FRAMES = 20
 #: saying what happened (reliability E3). Normally the next sample comes within 20 ms.
 REBOOT_SETTLE_S = 0.3
 
+#: Signals that mean "stop": SIGINT (Ctrl-C), SIGTERM (systemd, a container stop, a
+#: supervisor) and SIGHUP (the terminal went away) all do what Ctrl-C does, counted
+#: together: the first a controlled landing, the second Hold and exit (130).
+INTERRUPT_SIGNALS = (signal.SIGINT, signal.SIGTERM, signal.SIGHUP)
+SIGNAL_NAMES = {signal.SIGINT: "Ctrl-C", signal.SIGTERM: "SIGTERM", signal.SIGHUP: "SIGHUP"}
+#: Exit code of a flight that landed and disarmed but whose flight log or summary could
+#: not be written in full (a full disk): the flight itself was not cut short for it.
+EXIT_LOG_INCOMPLETE = 6
+
 PARAMS = ("MPC_THR_HOVER", "MPC_THR_MIN", "MPC_THR_MAX", "MPC_TILTMAX_AIR", "COM_OF_LOSS_T")
 PARAM_DEFAULTS = {"MPC_THR_MIN": 0.12, "MPC_THR_MAX": 1.0, "MPC_TILTMAX_AIR": 45.0,
                   "COM_OF_LOSS_T": 1.0}          # PX4 defaults (px4_facts 1.3, 6.1)
@@ -676,8 +685,8 @@ class Flight:
             self._decision_fut = loop.create_future()
             self._decision_fut.set_result(d)
 
-    def _on_sigint(self) -> None:
-        self._trigger(self.supervisor.interrupt())
+    def _on_sigint(self, what: str = "Ctrl-C") -> None:
+        self._trigger(self.supervisor.interrupt(what))
 
     def _on_reboot(self) -> None:
         """The vehicle rebooted (``state.last_reboot``): stop for good at once, before or
@@ -703,10 +712,11 @@ class Flight:
                 fut.cancel()
         self._cmd_futures.clear()
 
-    def interrupt(self) -> None:
-        """A Ctrl-C delivered by a caller that owns SIGINT (the fleet; ``handle_sigint``
-        False): the first asks for a controlled landing, the second for Hold."""
-        self._on_sigint()
+    def interrupt(self, what: str = "Ctrl-C") -> None:
+        """A Ctrl-C (or SIGTERM, SIGHUP) delivered by a caller that owns the signals (the
+        fleet; ``handle_sigint`` False): the first asks for a controlled landing, the
+        second for Hold."""
+        self._on_sigint(what)
 
     # ================================================================== control tick
 
@@ -1211,7 +1221,14 @@ class Flight:
                      "peak_tilt_deg": self.plan.peak_tilt_deg},
             "time_s": "vehicle time since boot, s (time_boot_ms / 1000)",
         }
-        self.log = FlightLogWriter(self.config.log_path, meta).open()
+        self.log = FlightLogWriter(self.config.log_path, meta,
+                                   on_error=self._log_failed).open()
+
+    def _log_failed(self, exc: OSError) -> None:
+        """A flight-log write failed (a full disk): said once; the flight goes on, rows
+        wait in a bounded buffer (:class:`FlightLogWriter`) and the exit code tells."""
+        self.report(f"warning: the flight log cannot be written ({exc.strerror or exc}): "
+                    "flying on, rows kept in memory for the end of the flight")
 
     def _check_loop_delay(self) -> None:
         """The loop delay, measured before OFFBOARD, against what the gains tolerate.
@@ -1613,17 +1630,36 @@ class Flight:
         return self._result(d.exit_code, d.reason)
 
     async def run(self) -> FlightResult:
-        """Fly; returns how it ended, or raises an :class:`IbsmcError` before takeoff."""
+        """Fly; returns how it ended, or raises an :class:`IbsmcError` before takeoff.
+
+        A flight log that could not be written in full never ends the flight; a flight
+        that landed and disarmed then ends with :data:`EXIT_LOG_INCOMPLETE`."""
+        result = await self._run()
+        log_ = self.log
+        if log_ is not None and log_.error is not None:
+            where = (f"; the rows after it are in {log_.rest_path}" if log_.rest_written
+                     else "")
+            lost = f"; {log_.rows_lost} rows lost" if log_.rows_lost else ""
+            note = (f"flight log {log_.path} incomplete ({log_.error.strerror or log_.error})"
+                    f"{where}{lost}")
+            self.report(f"warning: {note}")
+            if not log_.complete and result.exit_code == 0:
+                result.exit_code = EXIT_LOG_INCOMPLETE
+                result.reason = f"{result.reason}, but {note}"
+        return result
+
+    async def _run(self) -> FlightResult:
         loop = asyncio.get_running_loop()
         self._decision_fut = loop.create_future()
         tasks = [asyncio.create_task(self._reader(), name="reader"),
                  asyncio.create_task(self._heartbeat(), name="heartbeat"),
                  asyncio.create_task(self._pump(), name="pump")]
-        sigint = False
+        handled: list[signal.Signals] = []
         if self.config.handle_sigint:
-            with contextlib.suppress(NotImplementedError, RuntimeError, ValueError):
-                loop.add_signal_handler(signal.SIGINT, self._on_sigint)
-                sigint = True
+            for sig in INTERRUPT_SIGNALS:
+                with contextlib.suppress(NotImplementedError, RuntimeError, ValueError):
+                    loop.add_signal_handler(sig, self._on_sigint, SIGNAL_NAMES[sig])
+                    handled.append(sig)
         seq: asyncio.Task[Any] = asyncio.create_task(self._sequence(), name="flight")
         try:
             while True:
@@ -1654,8 +1690,8 @@ class Flight:
                 return await self._conclude(d)
         finally:
             self.streaming = False
-            if sigint:
-                loop.remove_signal_handler(signal.SIGINT)
+            for sig in handled:
+                loop.remove_signal_handler(sig)
             for t in [*tasks, seq]:
                 await _cancel_and_wait(t, 2.0)
             if self.log is not None:

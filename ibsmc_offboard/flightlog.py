@@ -16,7 +16,8 @@ import io
 import json
 import math
 import time
-from collections.abc import Iterable, Mapping, Sequence
+from collections import deque
+from collections.abc import Callable, Iterable, Mapping, Sequence
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Any, TextIO
@@ -46,6 +47,9 @@ _TEXT_COLUMNS = frozenset({"phase", "controller"})
 _INT_COLUMNS = frozenset({"time_boot_ms", "waypoint_index", "saturated"})
 
 FLUSH_PERIOD_S = 1.0
+#: After a write fails (a full disk), at most this many rows wait in memory for the end of
+#: the flight (about 17 minutes at 50 Hz, some 20 MB); older ones are dropped and counted.
+MAX_BUFFERED_ROWS = 50_000
 
 
 class FlightLogError(ConfigError):
@@ -94,7 +98,9 @@ class FlightLogWriter:
     """
 
     def __init__(self, path: str | Path, metadata: Mapping[str, Any],
-                 flush_period_s: float = FLUSH_PERIOD_S) -> None:
+                 flush_period_s: float = FLUSH_PERIOD_S, *,
+                 on_error: Callable[[OSError], None] | None = None,
+                 max_buffered_rows: int = MAX_BUFFERED_ROWS) -> None:
         self.path = Path(path)
         self._metadata = dict(metadata)
         self._flush_period_s = flush_period_s
@@ -103,6 +109,15 @@ class FlightLogWriter:
         self._last_flush = 0.0
         self._pending: list[list[object]] = []
         self.rows_written = 0
+        #: the first write error (a full disk); from then on nothing more is written to
+        #: ``path`` (its last line may be cut short: readers tolerate that), rows wait in
+        #: a bounded buffer and go to :attr:`rest_path` on close, if that can be written
+        self.error: OSError | None = None
+        self.rows_lost = 0
+        self.rest_path = self.path.with_name(self.path.stem + ".rest" + self.path.suffix)
+        self.rest_written = False
+        self._on_error = on_error
+        self._backlog: deque[list[str]] = deque(maxlen=max_buffered_rows)
 
     def open(self) -> FlightLogWriter:
         self.path.parent.mkdir(parents=True, exist_ok=True)
@@ -134,18 +149,67 @@ class FlightLogWriter:
             self.flush()
             self._last_flush = now
 
+    @property
+    def complete(self) -> bool:
+        """Every row reached a file (``path``, or ``rest_path`` after a write error)."""
+        return self.error is None or (self.rest_written and self.rows_lost == 0)
+
+    def _hold(self, rows: list[list[object]]) -> None:
+        for v in rows:
+            if len(self._backlog) == self._backlog.maxlen:
+                self.rows_lost += 1
+            self._backlog.append(_format_row(v))
+
     def flush(self) -> None:
-        if self._file is not None:
+        """Write the pending rows. A write error never escapes: it is kept in
+        :attr:`error`, reported once to ``on_error``, and the flight goes on."""
+        if self._file is None:
+            return
+        if self.error is not None:
+            self._hold(self._pending)
+            self._pending.clear()
+            return
+        try:
             if self._pending:
                 self._writer.writerows([_format_row(v) for v in self._pending])
                 self._pending.clear()
             self._file.flush()
+        except OSError as exc:
+            self.error = exc
+            self._hold(self._pending)
+            self._pending.clear()
+            if self._on_error is not None:
+                self._on_error(exc)
 
     def close(self) -> None:
-        if self._file is not None:
-            self.flush()
-            self._file.close()
-            self._file = None
+        if self._file is None:
+            return
+        self.flush()
+        f, self._file = self._file, None
+        try:
+            f.close()
+        except OSError as exc:            # the last buffered bytes could not be written
+            if self.error is None:
+                self.error = exc
+                if self._on_error is not None:
+                    self._on_error(exc)
+        if self.error is not None and self._backlog:
+            self._write_rest()
+
+    def _write_rest(self) -> None:
+        """What could not go to ``path``: one more flight log (same metadata, same
+        columns) at :attr:`rest_path`, if the disk takes it now."""
+        try:
+            with open(self.rest_path, "w", newline="", encoding="utf-8") as f:
+                f.write("# " + json.dumps(self._metadata, sort_keys=True,
+                                          default=_json_default) + "\n")
+                w = csv.writer(f, lineterminator="\n")
+                w.writerow(COLUMNS)
+                w.writerows(self._backlog)
+            self.rest_written = True
+        except OSError:
+            self.rows_lost += len(self._backlog)
+        self._backlog.clear()
 
 
 def _json_default(value: object) -> object:

@@ -139,14 +139,24 @@ def mock(instance: int, tmp: Path, *, speed: float = 20.0, seed: int = 1,
             stop_process(proc)
 
 
-def start_fly(mission: Path, port: int, tmp: Path, *args: str, name: str = "fly"
-              ) -> subprocess.Popen[str]:
+def start_fly(mission: Path, port: int, tmp: Path, *args: str, name: str = "fly",
+              file_size_limit: int | None = None) -> subprocess.Popen[str]:
+    """``ibsmc-fly`` on ``mission``; ``file_size_limit`` (bytes): no file it writes may
+    grow past it (RLIMIT_FSIZE: a write beyond fails with EFBIG, as on a disk that is
+    full, for that process alone)."""
     connect = [] if "--connect" in args else ["--connect", f"udp://127.0.0.1:{port}"]
     cmd = [sys.executable, "-m", "ibsmc_offboard.cli.fly", str(mission), *connect,
            "--log", str(tmp / f"{name}.csv"),
            "--summary-json", str(tmp / f"{name}.json"), "--nice", str(FLY_NICE), *args]
+    def limit() -> None:
+        import resource
+
+        if file_size_limit is not None:
+            resource.setrlimit(resource.RLIMIT_FSIZE, (file_size_limit, file_size_limit))
+
     return subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
-                            cwd=ROOT, env=dict(os.environ, PYTHONUNBUFFERED="1"))
+                            cwd=ROOT, env=dict(os.environ, PYTHONUNBUFFERED="1"),
+                            preexec_fn=limit if file_size_limit is not None else None)
 
 
 def finish(proc: subprocess.Popen[str], timeout_s: float = 120.0) -> tuple[int, str, str]:

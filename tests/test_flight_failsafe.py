@@ -137,13 +137,18 @@ def test_stale_telemetry_stops_streaming_and_commands_hold(tmp_path: Path) -> No
     assert all(m != OFFBOARD for t, m, _ in rows if t > last_offboard)
 
 
-def test_ctrl_c_lands_under_control(tmp_path: Path) -> None:
+@pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGTERM, signal.SIGHUP],
+                         ids=["SIGINT", "SIGTERM", "SIGHUP"])
+def test_ctrl_c_lands_under_control(tmp_path: Path, sig: signal.Signals) -> None:
+    """SIGTERM (systemd, a container stop) and SIGHUP (the terminal closed) do what the
+    first Ctrl-C does: a controlled landing, not a process gone mid-air."""
     inst = 4
     with airborne(tmp_path, inst) as (proxy, fly):
-        fly.send_signal(signal.SIGINT)
+        fly.send_signal(sig)
         code, out, err = finish(fly)
     assert code == 130, err
     assert "controlled landing" in err
+    assert "Traceback" not in err
     s = summary(tmp_path)
     assert s["landed"] and s["disarmed"]
     rows = truth_modes(tmp_path, inst)
@@ -188,10 +193,14 @@ def test_link_lost_mid_flight_is_exit_3(tmp_path: Path) -> None:
     assert "Traceback" not in err
 
 
-def test_second_ctrl_c_holds_and_exits(tmp_path: Path) -> None:
+@pytest.mark.parametrize("first,second", [(signal.SIGINT, signal.SIGINT),
+                                          (signal.SIGTERM, signal.SIGHUP)],
+                         ids=["SIGINT-SIGINT", "SIGTERM-SIGHUP"])
+def test_second_ctrl_c_holds_and_exits(tmp_path: Path, first: signal.Signals,
+                                       second: signal.Signals) -> None:
     inst = 4
     with airborne(tmp_path, inst) as (proxy, fly):
-        fly.send_signal(signal.SIGINT)
+        fly.send_signal(first)
         landing = threading.Event()
 
         def descending(m: Any) -> None:      # the controlled landing is under way
@@ -199,9 +208,35 @@ def test_second_ctrl_c_holds_and_exits(tmp_path: Path) -> None:
                 landing.set()
         proxy.watch = descending
         assert landing.wait(30)
-        fly.send_signal(signal.SIGINT)
+        fly.send_signal(second)
         code, out, err = finish(fly)
     assert code == 130, err
     assert "controlled landing" in err and "holding" in err
     rows = truth_modes(tmp_path, inst)
     assert rows[-1][1] == HOLD and rows[-1][2] == 1          # hovering in Hold, armed
+
+
+def test_a_disk_that_fills_mid_flight_never_ends_the_flight(tmp_path: Path) -> None:
+    """The flight log stops growing at 60 kB (RLIMIT_FSIZE on ibsmc-fly: every write past
+    it fails, as on a full disk) a few seconds into the flight: ibsmc-fly says so once,
+    flies the mission to its landing and disarm, commands no Hold or Land, and exits 6."""
+    inst = 3
+    port = free_udp_port()
+    limit = 60_000
+    with mock(inst, tmp_path, speed=SPEED), UdpProxy(14540 + inst, port):
+        fly = start_fly(hover_mission(tmp_path, hold_s=4.0), port, tmp_path,
+                        file_size_limit=limit)
+        code, out, err = finish(fly)
+    assert code == 6, err
+    assert err.count("the flight log cannot be written") == 1, err
+    assert "landed and disarmed, but flight log" in err and "incomplete" in err
+    assert "Traceback" not in err
+    log_path = tmp_path / "fly.csv"
+    assert log_path.stat().st_size <= limit
+    log = read_flight_log(log_path)            # readable: only its last line is cut
+    assert log.rows and log.rows[-1]["phase"] in ("takeoff", "track", "hold")
+    rows = truth_modes(tmp_path, inst)
+    assert rows[-1][2] == 0                      # landed and disarmed
+    t_ob = next(t for t, m, _ in rows if m == OFFBOARD)
+    assert set(modes_after(rows, t_ob)) <= {OFFBOARD}   # no Hold, no Land: ours to the end
+    assert "landed" in out and "exit 6" in out

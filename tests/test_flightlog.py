@@ -155,3 +155,32 @@ def test_summary_of_read_rows_equals_summary_of_written(tmp_path: Path) -> None:
     b = summarize(read_flight_log(path).rows)
     assert b.tracking.rms_3d_m == pytest.approx(a.tracking.rms_3d_m, abs=1e-6)
     assert b.tracking.max_3d_m == pytest.approx(a.tracking.max_3d_m, abs=1e-6)
+
+
+def test_a_write_error_is_kept_not_raised_and_the_rest_goes_to_a_second_log(tmp_path):
+    """A full disk mid-flight: no exception reaches the flight; the error is told once;
+    the rows wait (bounded) and go to LOG.rest.csv at close if the disk takes them."""
+    import errno
+
+    from ibsmc_offboard.flightlog import FlightLogWriter
+
+    errors: list[OSError] = []
+    path = tmp_path / "f.csv"
+    w = FlightLogWriter(path, {"type": "ibsmc-flight-log"}, flush_period_s=0.0,
+                        on_error=errors.append, max_buffered_rows=5).open()
+    w.write({"time_s": 0.0, "phase": "track"})
+    real = w._writer
+
+    class FullDisk:
+        def writerows(self, rows):
+            raise OSError(errno.ENOSPC, "No space left on device")
+    w._writer = FullDisk()
+    for i in range(1, 8):
+        w.write({"time_s": float(i), "phase": "track"})   # never raises
+    assert len(errors) == 1 and w.error is not None
+    w._writer = real
+    w.close()
+    assert w.rows_lost == 2 and not w.complete           # 7 rows after the error, 5 kept
+    rest = read_flight_log(w.rest_path)
+    assert [r["time_s"] for r in rest.rows] == [3.0, 4.0, 5.0, 6.0, 7.0]
+    assert [r["time_s"] for r in read_flight_log(path).rows] == [0.0]

@@ -15,7 +15,6 @@ from __future__ import annotations
 
 import argparse
 import asyncio
-import json
 import math
 import sys
 from dataclasses import replace
@@ -94,7 +93,8 @@ def fleet_json(result: FleetResult) -> dict[str, Any]:
 def run_fleet(config: FleetConfig, *, out: TextIO | None = None, err: TextIO | None = None,
               summary_json: Path | None = None, quiet: bool = False) -> int:
     """Fly a fleet; every vehicle's summary on ``out``, progress on ``err``; exit code."""
-    from .fly import format_result
+    from ..flight import EXIT_LOG_INCOMPLETE
+    from .fly import format_result, write_summary
 
     out = out or sys.stdout
     err = err or sys.stderr
@@ -112,11 +112,15 @@ def run_fleet(config: FleetConfig, *, out: TextIO | None = None, err: TextIO | N
         line += (f"; telemetry->setpoint latency median {lat['median_ms']:.3f} ms, p99 "
                  f"{lat['p99_ms']:.3f} ms, max {lat['max_ms']:.3f} ms")
     print(f"{line} (exit {result.exit_code})", file=out, flush=True)
+    code = result.exit_code
     if summary_json is not None:
-        summary_json.parent.mkdir(parents=True, exist_ok=True)
-        summary_json.write_text(json.dumps(fleet_json(result), indent=2, default=str,
-                                           allow_nan=True) + "\n")
+        try:
+            write_summary(summary_json, fleet_json(result))
+        except OSError as exc:          # a full disk: the flights are over and told
+            print(f"{PROG}: warning: the summary cannot be written: "
+                  f"{exc.strerror or exc}: {summary_json}", file=err, flush=True)
+            code = EXIT_LOG_INCOMPLETE if code == 0 else code
     for i, r in enumerate(result.results):
         if r.exit_code != 0:
             print(f"{PROG}: [{i}] {r.reason}", file=err, flush=True)
-    return result.exit_code
+    return code

@@ -8,6 +8,9 @@ come from :mod:`ibsmc_offboard.errors` and :mod:`ibsmc_offboard.failsafe`:
     1  internal error                      5  flight aborted (failsafe, takeover)
     2  usage / mission / config error      130 interrupted (Ctrl-C)
     3  link lost / no vehicle / stale telemetry
+    6  landed and disarmed, but the flight log or summary is incomplete (a full disk)
+
+SIGTERM and SIGHUP do what Ctrl-C does (the first a controlled landing, the second Hold).
 """
 
 from __future__ import annotations
@@ -23,7 +26,14 @@ from pathlib import Path
 from typing import Any, TextIO
 
 from ..errors import IbsmcError, UsageError
-from ..flight import FlightConfig, FlightResult, fly, latency_stats, period_stats
+from ..flight import (
+    EXIT_LOG_INCOMPLETE,
+    FlightConfig,
+    FlightResult,
+    fly,
+    latency_stats,
+    period_stats,
+)
 from ..geodesy import parse_angle
 from ..params import CONFIG_DIR
 from . import (
@@ -187,6 +197,15 @@ def result_json(result: FlightResult) -> dict[str, Any]:
     return d
 
 
+def write_summary(path: Path, data: dict[str, Any]) -> None:
+    """The result as JSON, replacing ``path`` whole (a temporary file renamed over it):
+    a disk that fills leaves the old file or none, never a cut one."""
+    from ..mavlink.signing import atomic_write_text
+
+    path.parent.mkdir(parents=True, exist_ok=True)
+    atomic_write_text(path, json.dumps(data, indent=2, default=str, allow_nan=True) + "\n")
+
+
 def run(config: FlightConfig, *, out: TextIO | None = None, err: TextIO | None = None,
         summary_json: Path | None = None, quiet: bool = False) -> int:
     """Fly ``config``; print progress to ``err`` and the summary to ``out``; exit code."""
@@ -198,9 +217,14 @@ def run(config: FlightConfig, *, out: TextIO | None = None, err: TextIO | None =
         return error_exit(PROG, exc, err)
     print(format_result(result), file=out, flush=True)
     if summary_json is not None:
-        summary_json.parent.mkdir(parents=True, exist_ok=True)
-        summary_json.write_text(json.dumps(result_json(result), indent=2, default=str,
-                                           allow_nan=True) + "\n")
+        try:
+            write_summary(summary_json, result_json(result))
+        except OSError as exc:          # a full disk: the flight itself is over and told
+            print(f"{PROG}: warning: the summary cannot be written: "
+                  f"{exc.strerror or exc}: {summary_json}", file=err, flush=True)
+            if result.exit_code == 0:
+                result.exit_code = EXIT_LOG_INCOMPLETE
+                result.reason += ", but the summary was not written"
     if result.exit_code != 0:
         print(f"{PROG}: {result.reason}", file=err, flush=True)
     return result.exit_code
