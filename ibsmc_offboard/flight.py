@@ -366,7 +366,9 @@ class Flight:
         self.gains = gains
         self.report = report or (lambda text: log.info("%s", text))
         self.codec = MavCodec(GCS_SYSTEM_ID, GCS_COMPONENT_ID, signing=config.signing_config())
-        self.state = VehicleState(system_id=config.system_id)
+        self.state = VehicleState(system_id=config.system_id,
+                                  signed_state=self.codec.signing is not None)
+        self._unsigned_hb_warned = False
         # the estimate in the flight's own frame: estimator resets are re-based, not chased
         self.guard = EstimateGuard()
         self.resets: list[dict[str, float]] = []
@@ -493,6 +495,11 @@ class Flight:
                 kind = state.update(msg, t)
                 if state.stats.reboots != self._reboots_noted:
                     self._on_reboot()
+                if state.stats.unsigned_heartbeats and not self._unsigned_hb_warned:
+                    self._unsigned_hb_warned = True
+                    self.report("warning: an unsigned HEARTBEAT with the vehicle's ids "
+                                "(the vehicle signs): ignored, as every unsigned frame "
+                                "from now on (counted in telemetry_unsigned_ignored)")
                 if kind is None:
                     continue
                 if self._reboot is not None and kind not in ("COMMAND_ACK", "STATUSTEXT"):
@@ -1565,6 +1572,10 @@ class Flight:
         out["telemetry_out_of_order"] = self.state.stats.out_of_order
         out["telemetry_reboots"] = self.state.stats.reboots
         out["telemetry_stale_dropped"] = self.state.stats.stale_dropped
+        out["telemetry_ahead_held"] = self.state.stats.ahead_held
+        out["telemetry_clock_jumps"] = self.state.stats.clock_jumps
+        out["telemetry_unsigned_ignored"] = self.state.stats.unsigned_ignored
+        out["telemetry_unsigned_heartbeats"] = self.state.stats.unsigned_heartbeats
         out["telemetry_implausible"] = self.state.stats.implausible + self.guard.implausible
         out["estimate_resets"] = self.guard.resets
         out["estimate_outliers"] = self.guard.outliers
@@ -1582,6 +1593,7 @@ class Flight:
             out["signing_sent_signed"] = c.sent_signed
             out["signing_accepted"] = c.signed_ok
             out["signing_rejected"] = c.rejected
+            out["signing_previous_run"] = c.previous_run
         return out
 
     async def _conclude(self, d: Decision) -> FlightResult:

@@ -55,6 +55,17 @@ MAX_RATE_RAD_S = 50.0         # the mock's (PX4-like) limit on body rates
 #: timeout (0.75 s) and PX4's COM_OF_LOSS_T (1 s); a rebooted PX4 restarts time_boot_ms
 #: at 0 and has flown for minutes, so the step back is far larger.
 REBOOT_TOLERANCE_S = 1.0
+#: A timestamped sample may lead the newest one held by what the arrival clock explains
+#: plus this (vehicle s); more is held back until a second sample confirms it. Below the
+#: telemetry-gap rule of ibsmc-fly (COM_OF_LOSS_T - 0.2 s = 0.8 s), above the mock's
+#: chunking and a radio's bursts (131 ms at worst in the reliability battery).
+FORWARD_TOLERANCE_S = 0.3
+#: Vehicle seconds per arrival second assumed before the rate is measured (the mock runs
+#: flat out at about 35x), and the least bound once it is (a real vehicle: 1x).
+MAX_CLOCK_RATE = 100.0
+MIN_CLOCK_RATE_BOUND = 1.5
+#: The vehicle clock's rate is measured over this much arrival time.
+CLOCK_RATE_WINDOW_S = 2.0
 
 Vec3 = tuple[float, float, float]
 Quat = tuple[float, float, float, float]
@@ -198,6 +209,10 @@ class TelemetryStats:
     stale_dropped: int = 0    # samples of an old boot dropped on a reboot
     implausible: int = 0      # rejected: a value no PX4 sends (huge, unknown mode, ...)
     ignored: int = 0          # kinds this state does not keep
+    ahead_held: int = 0       # held back: ahead of what the arrival clock allows
+    clock_jumps: int = 0      # forward jumps confirmed by a second sample
+    unsigned_ignored: int = 0     # unsigned frames with the vehicle's ids, the vehicle signing
+    unsigned_heartbeats: int = 0  # ... of them HEARTBEATs (mode, armed: never taken)
     by_type: dict[str, int] = field(default_factory=dict)
 
 
@@ -214,8 +229,8 @@ def _text(value: Any) -> str:
 class VehicleState:
     """The latest telemetry of one PX4 autopilot (sans-I/O; see the module docstring)."""
 
-    def __init__(self, statustext_history: int = 32, *, system_id: int | None = None
-                 ) -> None:
+    def __init__(self, statustext_history: int = 32, *, system_id: int | None = None,
+                 signed_state: bool = False) -> None:
         #: pin only this system id (``--system-id``); None: the first PX4 autopilot heard
         self.expect_system_id = system_id
         self.system_id: int | None = None
@@ -241,9 +256,21 @@ class VehicleState:
         self.stats = TelemetryStats()
         self.last_reboot: RebootEvent | None = None
         self._newest_s = -math.inf          # the newest vehicle time held (any kind)
+        self._newest_arrival_s = -math.inf  # ... and when it arrived (monotonic)
         # a sample far behind the newest, waiting for a second to confirm a reboot:
         # (vehicle time, arrival)
         self._reboot_candidate: tuple[float, float] | None = None
+        # a sample far ahead of what the arrival clock allows, waiting for a second
+        self._ahead_candidate: tuple[float, float] | None = None
+        #: vehicle seconds per arrival second, measured over CLOCK_RATE_WINDOW_S (NaN
+        #: before): the mock runs faster than real time
+        self.clock_rate = math.nan
+        self._rate_anchor: tuple[float, float] | None = None
+        #: with a signing key: state is taken from signed frames only once the vehicle has
+        #: been seen signing (an unsigned HEARTBEAT passes the codec: PX4 and the signing
+        #: spec exempt it)
+        self.signed_state = signed_state
+        self.seen_signing = False
 
     # ------------------------------------------------------------------ pinning
 
@@ -275,6 +302,15 @@ class VehicleState:
             self.stats.foreign += 1
             return None
         kind: str = msg.get_type()
+        if self.signed_state:
+            if getattr(msg, "_signed", False):
+                self.seen_signing = True
+            elif self.seen_signing:
+                # the vehicle signs: an unsigned frame with its ids is someone else's
+                self.stats.unsigned_ignored += 1
+                if kind == "HEARTBEAT":
+                    self.stats.unsigned_heartbeats += 1
+                return None
         handler = _HANDLERS.get(kind)
         if handler is None:
             self.stats.ignored += 1
@@ -310,9 +346,25 @@ class VehicleState:
     # ------------------------------------------------------------------ the clock
 
     def _clock(self, time_s: float, source: str, t: float) -> bool:
-        """The reboot check of a timestamped sample at vehicle time ``time_s``; False:
-        refuse it (counted as out of order; it may be the first of a new boot)."""
+        """The clock checks of a timestamped sample at vehicle time ``time_s``; False:
+        refuse it. Far behind the newest: counted as out of order (it may be the first of
+        a new boot). Ahead of the newest by more than the arrival clock explains
+        (:meth:`_lead_allowed_s`): held back until the next timestamped sample confirms the
+        jump, counted in ``stats.ahead_held`` (one forged frame stamped seconds ahead is
+        not a telemetry gap, reliability A4)."""
         newest = self._newest_s
+        if time_s > newest + self._lead_allowed_s(t):
+            ahead = self._ahead_candidate
+            if ahead is not None and ahead[0] <= time_s \
+                    <= ahead[0] + FORWARD_TOLERANCE_S + (t - ahead[1]) * MAX_CLOCK_RATE:
+                self._ahead_candidate = None
+                self.stats.clock_jumps += 1     # two in a row on the new clock: real
+                self._reboot_candidate = None
+                return True
+            self._ahead_candidate = (time_s, t)
+            self.stats.ahead_held += 1
+            return False
+        self._ahead_candidate = None
         if not time_s < newest - REBOOT_TOLERANCE_S:
             self._reboot_candidate = None
             return True
@@ -339,10 +391,27 @@ class VehicleState:
         self.gps_origin = self.home = None
         self._newest_s = -math.inf
         self._reboot_candidate = None
+        self._ahead_candidate = None
+        self._rate_anchor = None
 
-    def _accepted_time(self, time_s: float) -> None:
+    def _accepted_time(self, time_s: float, t: float) -> None:
         if time_s > self._newest_s:
             self._newest_s = time_s
+            self._newest_arrival_s = t
+        anchor = self._rate_anchor
+        if anchor is None:
+            self._rate_anchor = (time_s, t)
+        elif t - anchor[1] >= CLOCK_RATE_WINDOW_S:
+            self.clock_rate = max(0.0, (self._newest_s - anchor[0]) / (t - anchor[1]))
+            self._rate_anchor = (self._newest_s, t)
+
+    def _lead_allowed_s(self, t: float) -> float:
+        """How far (vehicle s) a sample arriving at ``t`` may lead the newest one held: what
+        the arrival clock explains at the vehicle clock's rate (twice the rate measured,
+        MAX_CLOCK_RATE before one is), plus FORWARD_TOLERANCE_S."""
+        rate = MAX_CLOCK_RATE if math.isnan(self.clock_rate) \
+            else max(2.0 * self.clock_rate, MIN_CLOCK_RATE_BOUND)
+        return FORWARD_TOLERANCE_S + max(0.0, t - self._newest_arrival_s) * rate
 
     def _on_heartbeat(self, msg: Any, t: float) -> bool:
         if msg.autopilot != MAV_AUTOPILOT_PX4 or msg.type == MAV_TYPE_GCS:
@@ -374,7 +443,7 @@ class VehicleState:
         self.position = PositionSample(time_s, (float(msg.x), float(msg.y), float(msg.z)),
                                        (float(msg.vx), float(msg.vy), float(msg.vz)), t,
                                        "LOCAL_POSITION_NED", reset)
-        self._accepted_time(time_s)
+        self._accepted_time(time_s, t)
         return True
 
     def _on_odometry(self, msg: Any, t: float) -> bool:
@@ -404,7 +473,7 @@ class VehicleState:
                  float(R[2, 0] * v[0] + R[2, 1] * v[1] + R[2, 2] * v[2]))
         self.odometry = PositionSample(time_s, (float(msg.x), float(msg.y), float(msg.z)),
                                        v, t, "ODOMETRY", int(msg.reset_counter))
-        self._accepted_time(time_s)
+        self._accepted_time(time_s, t)
         return True
 
     def _on_attitude(self, msg: Any, t: float) -> bool:
@@ -424,7 +493,7 @@ class VehicleState:
         self.attitude = AttitudeSample(time_s, euler_to_quat(roll, pitch, yaw), roll, pitch,
                                        yaw, (float(msg.rollspeed), float(msg.pitchspeed),
                                              float(msg.yawspeed)), t)
-        self._accepted_time(time_s)
+        self._accepted_time(time_s, t)
         return True
 
     def _on_attitude_quaternion(self, msg: Any, t: float) -> bool:
@@ -447,7 +516,7 @@ class VehicleState:
         roll, pitch, yaw = quat_to_euler(qn)
         self._attitude_flow(time_s)
         self.attitude = AttitudeSample(time_s, qn, roll, pitch, yaw, rates, t)
-        self._accepted_time(time_s)
+        self._accepted_time(time_s, t)
         return True
 
     def _on_attitude_target(self, msg: Any, t: float) -> bool:

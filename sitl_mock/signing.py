@@ -10,9 +10,11 @@ As PX4 v1.18 (``docs/en/mavlink/message_signing.md``; reliability.md 1.3):
   ``SETUP_SIGNING`` provisions a key, which is then written to FILE (mode 0600).
 * **Timestamp**: one for the vehicle, kept in ``FILE.ibsmc-sim.ts`` (or
   ``--signing-timestamp``): loaded as ``max(clock, stored + 60 s)`` at start, rewritten
-  well before any link uses a timestamp 60 s past the stored value, and on shutdown, so a
-  restart never goes back in time even with the clock at 1970 (PX4 writes it only on
-  provisioning and on a graceful shutdown; this is stricter).
+  every 2 s of use and on shutdown, so a restart never goes back in time even with the
+  clock at 1970, and no new stream may start at or below the loaded value: a frame of a
+  previous run, replayed after a crash, is refused (PX4 writes the timestamp only on
+  provisioning and on a graceful shutdown; ArduPilot every 30 s, loading it + 60 s, which
+  with the spec's one-minute new-stream window still takes the last 30 s of frames).
 * **SETUP_SIGNING** (msg 256): applied only if broadcast or addressed to this system
   (component 0 or 1); refused while armed; with a key in place it must be signed with
   that key (an all-zero key and zero timestamp, signed, turns signing off); with no key it
@@ -38,7 +40,7 @@ from pathlib import Path
 from ibsmc_offboard.mavlink.signing import (
     KEY_LEN,
     MAX_TIMESTAMP,
-    PERSIST_INTERVAL,
+    PERSIST_PERIOD,
     SigningConfig,
     SigningState,
     TimestampStore,
@@ -84,6 +86,9 @@ class VehicleSigning:
         self.timestamp = self.store.resume(now) if self.store is not None \
             else max(now - 1, 0)
         self._saved: int | None = self.timestamp if self.store is not None else None
+        #: no new stream may start at or below this: the resumed timestamp (see
+        #: SigningState.floor), so no frame of a previous run is taken after a restart
+        self.floor = self.timestamp if self.store is not None else 0
         self.store_errors = 0
         self.states: dict[str, SigningState] = {}
         #: the incoming streams of every link: (link_id, sysid, compid) -> last timestamp
@@ -127,15 +132,17 @@ class VehicleSigning:
             self.states.pop(link, None)
             return
         state.timestamp = max(state.timestamp, self.timestamp)
+        state.floor = max(state.floor, self.floor)
         state.streams = self.streams         # one table for all links (B11)
         self.states[link] = state
 
     def sync(self) -> None:
         """Keep every link at or above the newest timestamp, and persist ahead of use.
 
-        Called often (every simulation chunk): the store is rewritten once any link comes
-        within 30 s of the 60 s margin, so the loaded value (stored + 60 s) is always above
-        every timestamp already sent.
+        Called often (every simulation chunk): the store is rewritten once the newest
+        timestamp is PERSIST_PERIOD (2 s) past the stored one, so the value loaded after
+        any stop, a SIGKILL included (stored + RESUME_MARGIN, 60 s), is above every
+        timestamp already sent or accepted.
         """
         newest = max([self.timestamp, *(s.timestamp for s in self.states.values())])
         self.timestamp = newest
@@ -143,7 +150,7 @@ class VehicleSigning:
             if s.timestamp < newest:
                 s.timestamp = newest
         if self.store is not None and self._saved is not None \
-                and newest >= self._saved + PERSIST_INTERVAL // 2:
+                and newest >= self._saved + PERSIST_PERIOD:
             try:
                 self._save(newest)
             except OSError as exc:

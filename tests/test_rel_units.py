@@ -19,7 +19,8 @@ from ibsmc_offboard.flightlog import ErrorStats, SummaryAccumulator, summarize
 from ibsmc_offboard.mavlink.codec import MavCodec
 from ibsmc_offboard.mavlink.framing import sign_raw, split_frames, strip_signature
 from ibsmc_offboard.mavlink.signing import (
-    PERSIST_INTERVAL,
+    PERSIST_PERIOD,
+    RESUME_MARGIN,
     SigningConfig,
     SigningState,
     frame_signature_fields,
@@ -238,7 +239,8 @@ def test_vehicle_signing_keeps_every_link_above_the_persisted_timestamp(
         used = max(used, frame_signature_fields(s.sign(frame, 50))[1])
         vs.sync()
     stored = int((tmp_path / "k.bin.ibsmc-sim.ts").read_text())
-    assert used < stored + PERSIST_INTERVAL     # a restart (stored + 60 s) is above all
+    assert used < stored + PERSIST_PERIOD + 60_000    # stored every 2 s (+ one step)
+    assert used < stored + RESUME_MARGIN        # a restart (stored + 60 s) is above all
     clock[0] = 0.0                              # restart with the clock at 1970
     vs2 = VehicleSigning(key_file, clock=lambda: clock[0])
     assert vs2.timestamp >= used

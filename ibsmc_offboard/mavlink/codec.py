@@ -69,6 +69,7 @@ class CodecStats:
     bad_signature: int = 0
     replayed: int = 0
     old_stream: int = 0           # new stream more than 60 s behind our timestamp
+    previous_run: int = 0         # new stream from before this run (a replay after a restart)
     rejected_unsigned: int = 0
     rejected_v1: int = 0
     rejected_unknown: int = 0     # unknown-id frames while signing is required
@@ -81,8 +82,8 @@ class CodecStats:
     @property
     def rejected(self) -> int:
         """Frames with a good CRC refused by the signing policy."""
-        return (self.signature_failures + self.rejected_unsigned + self.rejected_v1
-                + self.rejected_unknown)
+        return (self.signature_failures + self.previous_run + self.rejected_unsigned
+                + self.rejected_v1 + self.rejected_unknown)
 
     def as_dict(self) -> dict[str, int]:
         return {f.name: getattr(self, f.name) for f in fields(self)}
@@ -247,6 +248,9 @@ class MavCodec:
                     stats.bad_signature += 1
                 elif verdict == Verdict.REPLAY:
                     stats.replayed += 1
+                elif verdict == Verdict.PREVIOUS_RUN:
+                    # not a signature failure: the peer catches up once it hears ours
+                    stats.previous_run += 1
                 else:
                     stats.old_stream += 1
                 return None, True

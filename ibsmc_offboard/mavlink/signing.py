@@ -43,8 +43,13 @@ UNITS_PER_S = 100_000           # 10 us units
 MAX_TIMESTAMP = (1 << 48) - 1
 #: A new stream may lag our newest timestamp by at most one minute (spec replay rules).
 NEW_STREAM_WINDOW = 60 * UNITS_PER_S   # 6,000,000
-#: Persist at least this often (in timestamp units), and load as stored + this.
-PERSIST_INTERVAL = 60 * UNITS_PER_S
+#: Rewrite the stored timestamp once it lags the one in use by this much (2 s)...
+PERSIST_PERIOD = 2 * UNITS_PER_S
+#: ... and start a new run at the stored value + this (60 s, as ArduPilot's
+#: ``GCS_MAVLINK::load_signing_key`` in libraries/GCS_MAVLink/GCS_Signing.cpp; it stores
+#: every 30 s), which must be larger than the period: the first timestamp of a run is then
+#: above every timestamp the last run can have sent or accepted, even after a crash.
+RESUME_MARGIN = 60 * UNITS_PER_S
 
 #: Unsigned messages always accepted while signing is required: HEARTBEAT, RADIO_STATUS
 #: (PX4 v1.18 also lets ADSB_VEHICLE 246 and COLLISION 247 through).
@@ -162,7 +167,7 @@ class TimestampStore:
         ``max(now, stored + 60 s) - 1`` (a clock at 1970 never goes back), ConfigError
         naming the file if it cannot be read or written."""
         stored = self.load()
-        start = now if stored is None else max(now, min(stored + PERSIST_INTERVAL,
+        start = now if stored is None else max(now, min(stored + RESUME_MARGIN,
                                                         MAX_TIMESTAMP))
         ts = max(start - 1, 0)
         try:
@@ -267,6 +272,7 @@ class Verdict:
     BAD_SIGNATURE = "bad_signature"
     REPLAY = "replay"
     OLD_STREAM = "old_stream"
+    PREVIOUS_RUN = "previous_run"   # a new stream at or below the resumed timestamp
     UNSIGNED = "unsigned_rejected"
 
 
@@ -275,9 +281,11 @@ class SigningState:
 
     Outgoing timestamps are ``max(last + 1, clock)``, so they follow the clock and never
     repeat. With a store, the first timestamp is ``max(clock, stored + 60 s)`` and the store
-    is rewritten *before* a timestamp more than 60 s (6,000,000 units) past the stored value
-    is used, so after any restart, even with the clock at 1970, the loaded value is above
-    every timestamp already sent; it is also written on :meth:`close`.
+    is rewritten whenever the timestamp in use is 2 s past the stored value, so after any
+    restart (a crash, SIGKILL, a power cut), even with the clock at 1970, the loaded value
+    is above every timestamp already sent or accepted; it is also written on
+    :meth:`close`. New streams must start above that value (:attr:`floor`): frames
+    captured from a previous run and replayed are refused.
     """
 
     def __init__(self, config: SigningConfig) -> None:
@@ -292,6 +300,11 @@ class SigningState:
         self.timestamp = self.store.resume(now) if self.store is not None \
             else max(now - 1, 0)
         self._saved: int | None = self.timestamp if self.store is not None else None
+        #: a new stream's first frame must be newer than this: with a store, the resumed
+        #: timestamp, above anything the previous run sent or accepted (so no frame of a
+        #: previous run, replayed after a crash, is taken as a new stream); 0 without
+        self.floor = self.timestamp if self.store is not None else 0
+        self.previous_run_rejected = 0
 
     def __repr__(self) -> str:
         return (f"<SigningState link_id={self.config.link_id} timestamp={self.timestamp} "
@@ -309,7 +322,7 @@ class SigningState:
         ts = max(self.timestamp + 1, self.clock_timestamp())
         ts = min(ts, MAX_TIMESTAMP)
         if self.store is not None and self._saved is not None \
-                and ts >= self._saved + PERSIST_INTERVAL:
+                and ts >= self._saved + PERSIST_PERIOD:
             try:
                 self._save(ts)
             except OSError as exc:
@@ -333,6 +346,11 @@ class SigningState:
         if last is not None:
             if ts <= last:
                 return Verdict.REPLAY
+        elif ts <= self.floor:
+            # from before this run started: a replay of a previous run's frame (the spec's
+            # one-minute window for new streams would let the last minute's through)
+            self.previous_run_rejected += 1
+            return Verdict.PREVIOUS_RUN
         elif ts + NEW_STREAM_WINDOW < max(self.timestamp, self.clock_timestamp()):
             return Verdict.OLD_STREAM
         self.streams[stream] = ts
