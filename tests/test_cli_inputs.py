@@ -115,7 +115,7 @@ CASES: list[tuple[str, str, list[str]]] = [
                         "--timeout", "nan"]),
     ("keytool", "device", ["fingerprint", "/dev/zero"]),
     ("keytool", "fifo", ["fingerprint", "{fifo}"]),
-    ("keytool", "unwritable", ["gen", "/nonexistent/folder/key"]),
+    ("keytool", "unwritable", ["gen", "{key}/key"]),           # a file as a folder
 ]
 
 

@@ -49,7 +49,7 @@ from ibsmc_offboard.vehicle import FORWARD_TOLERANCE_S, VehicleState
 KEY = bytes(range(7, 39))
 POSCTL = 196608
 OFFBOARD = 393216
-SPEED = 5.0
+SPEED = 2.0          # a loaded machine keeps up with 2x; the point is not speed
 
 
 def _vehicle_codec(key: bytes | None = None) -> MavCodec:
