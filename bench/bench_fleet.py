@@ -312,6 +312,15 @@ def fly_fleet(n: int, *, hold_s: float = 10.0, rate_hz: float = 50.0,
     }
 
 
+def client_alone(n: int, seconds: float, fifo: int | None) -> dict[str, Any]:
+    """:func:`bench.bench_loop.client_capacity` in a process pinned as ``ibsmc-fly`` is."""
+    proc = subprocess.run([sys.executable, "-m", "bench.bench_loop", "capacity", str(n),
+                           str(seconds)], capture_output=True, text=True, cwd=ROOT,
+                          preexec_fn=_pinned(FLY_CORE, fifo), timeout=120 + 3 * seconds)
+    lines = [ln for ln in proc.stdout.splitlines() if ln.startswith("{")]
+    return dict(json.loads(lines[-1])) if lines else {}
+
+
 def verdict(r: dict[str, Any], rate_hz: float = 50.0) -> tuple[bool, bool, str]:
     """(holds 50 Hz, passes, why not): see the module doc."""
     slips = sum(r["farm"].get("slips", []))
@@ -432,12 +441,34 @@ def run(quick: bool = False, sizes: list[int] | None = None, log: Any = None,
             best = n
         else:
             break
+    # the client alone: the same flights fed canned telemetry at 50 Hz in one process
+    # pinned as the client is, no mocks: which side limits the fleet
+    client_best, last_why = 0, ""
+    for n in ([10, 30] if quick else [10, 20, 30, 40]):
+        c = client_alone(n, 5.0 if quick else 10.0, fifo)
+        if not c:
+            break
+        ok = c["p99_ms"] < P99_MAX_MS and c["min_rate_hz"] >= 0.98 * 50.0
+        rows.append(row(SECTION, f"client alone (canned telemetry, no mocks): fleet of {n}",
+                        [c["median_ms"]], "ms", spread="min-max", goal="p99 < 5",
+                        check=lambda _m, ok=ok: ok, detail=(
+                            f"p99 {c['p99_ms']:.2f} ms; CPU {100 * c['cpu_share']:.0f} % of "
+                            f"core 0 ({100 * c['cpu_share'] / n:.1f} % per vehicle); slowest "
+                            f"vehicle {c['min_rate_hz']:.1f} Hz")))
+        if ok:
+            client_best = n
+        else:
+            last_why = f"p99 {c['p99_ms']:.1f} ms, slowest {c['min_rate_hz']:.0f} Hz"
+            break
+    side = ("the mocks (the client alone holds more)" if client_best > best else
+            "the client" + (f" ({last_why})" if last_why else ""))
     floor = echo_floor(3.0 if quick else 10.0)
     rows.append(row(SECTION, "floor: UDP echo on core 0, same path (no client)", floor, "ms",
                     detail=f"p99 {np.percentile(floor, 99):.1f}, worst {floor.max():.1f} ms: "
                            "this machine's scheduling" if floor.size else ""))
     rows.insert(0, Row(SECTION, "largest fleet at 50 Hz with p99 < 5 ms, one core", best, best,
-                       best, "-", "vehicles", 1, f"sizes tried {', '.join(map(str, tried))}",
+                       best, "-", "vehicles", 1, f"sizes tried {', '.join(map(str, tried))}; "
+                       f"the client alone holds {client_best}: limited by {side}",
                        ">= 10", best >= 10))
     return rows
 

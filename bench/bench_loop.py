@@ -17,6 +17,7 @@ import contextlib
 import math
 import tempfile
 import time
+from dataclasses import replace
 from pathlib import Path
 from typing import Any
 
@@ -128,3 +129,83 @@ def run(quick: bool = False) -> list[Row]:
                 detail=f"{f.setpoints_sent} setpoints, log on, p99 "
                        f"{np.percentile(times, 99):.0f} us"
                        + ("" if ok else "; SETPOINTS MISSING"))]
+
+
+# ------------------------------------------------------------------ client capacity
+
+
+class _TimedLink(_CannedLink):
+    """Canned datagrams handed out at their own times (50 Hz from ``t0``, monotonic), as
+    a vehicle's link would: ``recv`` sleeps until the next one is due; the latency is
+    from that moment to the setpoint's ``send``."""
+
+    def __init__(self, datagrams: list[bytes], t0: float) -> None:
+        super().__init__(datagrams)
+        self._due = t0
+        self.last_arrival_s = math.nan
+        self.latency: list[float] = []
+        self.backlog = 0
+
+    def send(self, data: bytes) -> None:
+        self.sent += 1
+        if data[:1] == b"\xfd" and len(data) > 9 and data[7] == 82:   # SET_ATTITUDE_TARGET
+            self.latency.append(time.monotonic() - self.last_arrival_s)
+
+    async def recv(self) -> bytes:
+        if not self._queue:
+            raise LinkError("end of the canned datagrams")
+        wait = self._due - time.monotonic()
+        if wait > 0:
+            await asyncio.sleep(wait)
+        self.last_arrival_s = self._due
+        self._due += 1.0 / RATE_HZ
+        return self._queue.pop()
+
+
+def client_capacity(n: int, seconds: float = 10.0) -> dict[str, float]:
+    """``n`` flights in one process and one event loop, each fed its vehicle's telemetry
+    at 50 Hz of wall time (staggered over the period, as independent vehicles are), no
+    mocks and no sockets: what the client alone costs. CPU share of one core, latency
+    (from a datagram being due to its setpoint's send: the wait behind the other
+    vehicles included) median and p99 in ms, setpoint rate per vehicle."""
+    k = int(seconds * RATE_HZ)
+    with tempfile.TemporaryDirectory() as tmp:
+        made = [make_flight(k, Path(tmp) / f"flight_{i}.csv") for i in range(n)]
+        t0 = time.monotonic() + 0.2
+        for f, _ in made:       # the set-up took a while: its samples are fresh again
+            st = f.state
+            for name in ("position", "attitude", "heartbeat"):
+                if getattr(st, name) is not None:
+                    setattr(st, name, replace(getattr(st, name), arrival_s=t0 - 0.1))
+        rng = np.random.default_rng(n)
+        flights = []
+        for f, canned in made:
+            link = _TimedLink(canned._queue[::-1], t0 + float(rng.uniform(0, 1 / RATE_HZ)))
+            f.link = link
+            flights.append((f, link))
+
+        async def all_of() -> float:
+            c0 = time.process_time()
+            await asyncio.gather(*(_drain(f) for f, _ in flights))
+            return time.process_time() - c0
+
+        w0 = time.monotonic()
+        cpu = asyncio.run(all_of())
+        wall = time.monotonic() - max(w0, t0)
+        for f, _ in flights:
+            if f.log is not None:
+                f.log.close()
+    lat = np.array([x for _, link in flights for x in link.latency]) * 1e3
+    rates = [len(link.latency) / seconds for _, link in flights]
+    return {"n": n, "cpu_share": cpu / wall, "median_ms": float(np.median(lat)),
+            "p99_ms": float(np.percentile(lat, 99)), "min_rate_hz": min(rates),
+            "setpoints": int(sum(f.setpoints_sent for f, _ in flights))}
+
+
+if __name__ == "__main__":
+    import json
+    import sys
+
+    if len(sys.argv) >= 3 and sys.argv[1] == "capacity":
+        secs = float(sys.argv[3]) if len(sys.argv) > 3 else 10.0
+        print(json.dumps(client_capacity(int(sys.argv[2]), secs)), flush=True)
