@@ -236,3 +236,36 @@ def test_cli_refuses_gains_auto_with_px4(capsys: pytest.CaptureFixture[str]) -> 
 
     assert main(["missions/hover.yaml", "--gains", "auto", "--controller", "px4"]) == 2
     assert "--gains auto" in capsys.readouterr().err
+
+
+def test_autogains_prior_refuses_a_delay_no_gains_can_fly() -> None:
+    from ibsmc_offboard.autogains import AutoGains
+    from ibsmc_offboard.errors import FlightAborted
+
+    said: list[str] = []
+    auto = AutoGains(0.02, 50.0, report=said.append)
+    auto.take_params({})                        # PX4's defaults
+    assert auto.params["MC_ROLL_P"] == 6.5
+    with pytest.raises(FlightAborted, match="no gains keep the margins.*misses"):
+        auto.prior(0.8, FLIGHT)
+    assert any("gains auto (take-off)" in s for s in said)
+    # a short delay: the take-off flies, per axis, the softer of the design and the file
+    flown = auto.prior(0.01, FLIGHT)
+    for i in range(3):
+        assert pid_of(*_axis(flown, i))[1] <= pid_of(*_axis(FLIGHT, i))[1] + 1e-9
+
+
+@pytest.mark.e2e
+def test_gains_auto_refuses_a_link_too_slow_before_offboard(tmp_path: Path) -> None:
+    from _relrig import fly_hover, rel_mock
+    from flight_rig import finish
+
+    with rel_mock(tmp_path, 38, 6.0, "--link-offboard", "latency=400ms") as mock:
+        rc, out, err = finish(fly_hover(tmp_path, mock.client_port, "--gains", "auto",
+                                        hold_s=2.0), 90)
+        st = mock.ctl.status()
+    assert rc == 5, err[-2000:]
+    last = err.strip().splitlines()[-1]
+    assert "gains auto: no gains keep the margins" in last and "delay margin" in last
+    assert "Traceback" not in err
+    assert not st["armed"] and "OFFBOARD" not in [e["mode"] for e in st["nav_events"]]
