@@ -154,8 +154,15 @@ def fit_attitude_loop(t_target_s: Sequence[float], target_rad: Sequence[Sequence
     best = int(np.argmin(sse))
     sst = float((y**2).sum())
     r2 = 1.0 - float(sse[best]) / sst if sst > 0 else 0.0
-    loop = InnerLoop(attitude_p=attitude_p, rate_bw_rad_s=float(wr[best]),
+    bw = float(wr[best])
+    # a time constant under half the sample spacing is not resolved by the samples: a
+    # faster fit (a host stall bunching the samples gives one) is taken at that bound
+    cap = 2.0 * (ta.size - 1) / float(ta[-1] - ta[0])
+    source = "identified in the hover"
+    if bw > cap:
+        bw, source = cap, f"identified in the hover, capped at {cap:.0f} rad/s (unresolved)"
+    loop = InnerLoop(attitude_p=attitude_p, rate_bw_rad_s=bw,
                      motor_tau_s=motor_tau_s, attitude_delay_s=float(dly[best]),
-                     source="identified in the hover")
+                     source=source)
     return AttitudeFit(loop, r2, math.sqrt(float(sse[best]) / (2 * ta.size)), int(ta.size),
                        float(t1 - t0), float(np.sqrt((r**2).mean())))
