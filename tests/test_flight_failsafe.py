@@ -144,11 +144,19 @@ def test_ctrl_c_lands_under_control(tmp_path: Path, sig: signal.Signals) -> None
     first Ctrl-C does: a controlled landing, not a process gone mid-air."""
     inst = 4
     with airborne(tmp_path, inst) as (proxy, fly):
+        if sig == signal.SIGHUP:
+            # the terminal went away: what ibsmc-fly writes to it from now fails (EPIPE)
+            assert fly.stderr is not None
+            fly.stderr.close()
+            fly.stderr = None
         fly.send_signal(sig)
         code, out, err = finish(fly)
+    err = err or ""
     assert code == 130, err
-    assert "controlled landing" in err
     assert "Traceback" not in err
+    if sig != signal.SIGHUP:
+        assert "controlled landing" in err
+    assert "interrupted" in summary(tmp_path)["reason"]
     s = summary(tmp_path)
     assert s["landed"] and s["disarmed"]
     rows = truth_modes(tmp_path, inst)

@@ -55,10 +55,20 @@ class OneLineParser(argparse.ArgumentParser):
 
 
 def progress_printer(prog: str, err: TextIO, *, quiet: bool = False) -> Callable[[str], None]:
-    """A ``report(text)`` callback printing ``prog: text`` lines on ``err`` (none if quiet)."""
+    """A ``report(text)`` callback printing ``prog: text`` lines on ``err`` (none if quiet).
+
+    A stream that cannot be written any more (the terminal hung up, SIGHUP: EIO; a closed
+    pipe) silences it instead of raising into the flight, which goes on (and lands)."""
+    dead = False
+
     def report(text: str) -> None:
-        if not quiet:
+        nonlocal dead
+        if quiet or dead:
+            return
+        try:
             print(f"{prog}: {text}", file=err, flush=True)
+        except (OSError, ValueError):     # EIO, EPIPE; ValueError: the stream was closed
+            dead = True
     return report
 
 

@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import argparse
 import asyncio
+import contextlib
 import json
 import math
 import os
@@ -215,18 +216,20 @@ def run(config: FlightConfig, *, out: TextIO | None = None, err: TextIO | None =
         result = asyncio.run(fly(config, report=progress_printer(PROG, err, quiet=quiet)))
     except (IbsmcError, KeyboardInterrupt, OSError) as exc:
         return error_exit(PROG, exc, err)
-    print(format_result(result), file=out, flush=True)
-    if summary_json is not None:
+    say = progress_printer(PROG, err)   # silent, not raising, once err is gone (SIGHUP)
+    if summary_json is not None:        # first: the terminal may be gone (SIGHUP)
         try:
             write_summary(summary_json, result_json(result))
         except OSError as exc:          # a full disk: the flight itself is over and told
-            print(f"{PROG}: warning: the summary cannot be written: "
-                  f"{exc.strerror or exc}: {summary_json}", file=err, flush=True)
+            say(f"warning: the summary cannot be written: {exc.strerror or exc}: "
+                f"{summary_json}")
             if result.exit_code == 0:
                 result.exit_code = EXIT_LOG_INCOMPLETE
                 result.reason += ", but the summary was not written"
+    with contextlib.suppress(OSError, ValueError):
+        print(format_result(result), file=out, flush=True)
     if result.exit_code != 0:
-        print(f"{PROG}: {result.reason}", file=err, flush=True)
+        say(result.reason)
     return result.exit_code
 
 
