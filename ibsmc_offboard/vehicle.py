@@ -353,7 +353,7 @@ class VehicleState:
         jump, counted in ``stats.ahead_held`` (one forged frame stamped seconds ahead is
         not a telemetry gap, reliability A4)."""
         newest = self._newest_s
-        if time_s > newest + self._lead_allowed_s(t):
+        if newest > -math.inf and time_s > newest + self._lead_allowed_s(t):
             ahead = self._ahead_candidate
             if ahead is not None and ahead[0] <= time_s \
                     <= ahead[0] + FORWARD_TOLERANCE_S + (t - ahead[1]) * MAX_CLOCK_RATE:
