@@ -29,6 +29,7 @@ from ibsmc_offboard.cli import (
 )
 from ibsmc_offboard.errors import IbsmcError, UsageError
 
+from .clock import DEFAULT_LOCKSTEP_DELAY_S, DEFAULT_LOCKSTEP_GRACE_S, LockstepConfig
 from .config import (
     DEFAULT_AIRFRAME,
     HOME_P1,
@@ -121,6 +122,21 @@ def build_parser() -> argparse.ArgumentParser:
                        help=f"impairments of the {name} link (overrides --link)")
     p.add_argument("--param", action="append", default=[], metavar="NAME=VALUE",
                    help="set a parameter at boot (repeatable), e.g. COM_OF_LOSS_T=0.5")
+    p.add_argument("--lockstep", action="store_true",
+                   help="lockstep with an offboard client that stamps its setpoints with the "
+                        "time_boot_ms of their LOCAL_POSITION_NED sample (ibsmc-fly does): "
+                        "vehicle time waits at each sample for the client's answer, so what "
+                        "it flies does not depend on how fast the host is; --speed stays the "
+                        "ceiling (0: as fast as both allow)")
+    p.add_argument("--lockstep-delay", type=number("--lockstep-delay", 0.0, 1000.0),
+                   default=DEFAULT_LOCKSTEP_DELAY_S * 1e3,
+                   metavar="MS", help="vehicle time from a sample to its answer taking "
+                   "effect in lockstep: the modelled compute delay (default "
+                   f"{DEFAULT_LOCKSTEP_DELAY_S * 1e3:g} ms; a --link latency adds to it)")
+    p.add_argument("--lockstep-grace", type=number("--lockstep-grace", 0.1, 600.0),
+                   default=DEFAULT_LOCKSTEP_GRACE_S,
+                   metavar="S", help="wall seconds a lockstep client may leave a sample "
+                   f"unanswered before the mock free-runs (default {DEFAULT_LOCKSTEP_GRACE_S:g})")
     p.add_argument("--duration", type=number("--duration", 0.0, 1e7), metavar="S",
                    help="stop after S simulated seconds")
     add_signing_arguments(
@@ -193,7 +209,9 @@ def config_from_args(args: argparse.Namespace) -> SimConfig:
         gps_rate_hz=args.gps_rate, links=links,
         duration_s=args.duration, params=params, signing_key=args.signing_key,
         signing_require=args.signing_require, signing_timestamp=args.signing_timestamp,
-        control_port=args.control_port, faults=tuple(args.fault))
+        control_port=args.control_port, faults=tuple(args.fault),
+        lockstep=LockstepConfig(args.lockstep_delay / 1e3, args.lockstep_grace)
+        if args.lockstep else None)
 
 
 async def run(cfg: SimConfig, *, ready: bool = True) -> int:
@@ -215,8 +233,8 @@ async def run(cfg: SimConfig, *, ready: bool = True) -> int:
     finally:
         await sim.close()
         if started:   # one closing line with the counters (stderr; stdout had "ready")
-            print(f"ibsmc-sim: stopped at t={sim.vehicle.t:.2f} s (real-time factor "
-                  f"{sim.stats.rtf:.1f}), {sim.summary()}", file=sys.stderr, flush=True)
+            print(f"ibsmc-sim: stopped at t={sim.vehicle.t:.2f} s, {sim.summary()}",
+                  file=sys.stderr, flush=True)
     return 0
 
 

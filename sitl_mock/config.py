@@ -10,6 +10,8 @@ from ibsmc_offboard.errors import UsageError
 from ibsmc_offboard.geodesy import parse_angle
 from ibsmc_offboard.params import CONFIG_DIR
 
+from .clock import LockstepConfig
+
 #: The stadium's P1 (SPEC 7: 24 58'05.9"N 121 11'25.2"E). The paper gives no altitude;
 #: 30 m AMSL is assumed (the campus lies on the Taoyuan tableland, roughly 20-40 m).
 HOME_P1: tuple[float, float, float] = (
@@ -77,6 +79,7 @@ class SimConfig:
     signing_timestamp: Path | None = None   # default: the key file + ".ts"
     control_port: int | None = None     # UDP JSON control channel on host (0: ephemeral)
     faults: tuple[str, ...] = ()        # --fault specifications (sitl_mock.faults)
+    lockstep: LockstepConfig | None = None   # --lockstep (sitl_mock.clock); None: free-run
 
     def __post_init__(self) -> None:
         if not (math.isfinite(self.speed) and self.speed >= 0):
@@ -93,6 +96,12 @@ class SimConfig:
             raise UsageError("--duration must be > 0")
         if self.control_port is not None and not 0 <= self.control_port <= 65535:
             raise UsageError("--control-port must be within 0..65535")
+        ls = self.lockstep
+        if ls is not None:
+            if not (math.isfinite(ls.delay_s) and 0.0 <= ls.delay_s <= 1.0):
+                raise UsageError("--lockstep-delay must be within 0..1000 ms")
+            if not (math.isfinite(ls.grace_s) and 0.1 <= ls.grace_s <= 600.0):
+                raise UsageError("--lockstep-grace must be within 0.1..600 s")
 
     @property
     def system_id(self) -> int:

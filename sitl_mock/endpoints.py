@@ -84,10 +84,11 @@ class MavEndpoint:
 
     # ------------------------------------------------------------------ sending
 
-    def send(self, msg: Any, t: float) -> None:
-        """Encode with this link's sequence and queue it (through the link model)."""
+    def send(self, msg: Any, t: float) -> float | None:
+        """Encode with this link's sequence and queue it (through the link model); the
+        vehicle time it reaches the peer, or None when it is lost on the way."""
         frame = self.codec.encode(msg)
-        self.send_frame(frame, t)
+        return self.send_frame(frame, t)
 
     # ------------------------------------------------------------------- faults
 
@@ -108,16 +109,16 @@ class MavEndpoint:
             self.tx.set_spec(spec)
             self.rx.set_spec(spec)
 
-    def send_frame(self, frame: bytes, t: float) -> None:
+    def send_frame(self, frame: bytes, t: float) -> float | None:
         self.stats.frames_out += 1
         self.stats.bytes_out += len(frame)
         if t < self.blocked_until and self.blocked(t):
             self.stats.fault_dropped_out += 1
-            return
+            return None
         if self.tx is not None:
-            self.tx.submit(t, frame)
-        else:
-            self._out.append(frame)
+            return self.tx.submit(t, frame)
+        self._out.append(frame)
+        return t
 
     def flush(self, t: float) -> None:
         """Hand everything due to the transport (never blocks; the link drops if full)."""

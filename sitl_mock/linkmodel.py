@@ -48,17 +48,18 @@ class LinkModel:
             self._uniform = self._rng.random(1024).tolist()
         return self._uniform.pop()
 
-    def submit(self, t: float, frame: bytes, item: Any = None) -> None:
-        """Offer one frame at time ``t``; ``item`` (default: the frame) is what ``due`` yields."""
+    def submit(self, t: float, frame: bytes, item: Any = None) -> float | None:
+        """Offer one frame at time ``t``; ``item`` (default: the frame) is what ``due``
+        yields. Returns the frame's arrival time, or None when it is lost."""
         spec = self.spec
         if spec.loss > 0.0 and self._u() < spec.loss:
             self.lost += 1
-            return
+            return None
         start = max(t, self._busy_until)
         if self._byte_time > 0.0:
             if start - t > spec.buffer_s:
                 self.overflow += 1
-                return
+                return None
             done = start + len(frame) * self._byte_time
             self._busy_until = done
         else:
@@ -71,6 +72,7 @@ class LinkModel:
         self._queue.append((arrival, frame if item is None else item))
         self.sent += 1
         self.bytes += len(frame)
+        return arrival
 
     def due(self, t: float) -> list[Any]:
         """Frames (or their items) whose arrival time has come, in order."""

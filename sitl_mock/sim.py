@@ -39,6 +39,7 @@ from __future__ import annotations
 import asyncio
 import contextlib
 import functools
+import heapq
 import logging
 import math
 import struct
@@ -59,6 +60,7 @@ from ibsmc_offboard.mavlink.px4 import (
     MAV_TYPE_ONBOARD_CONTROLLER,
     MavCmd,
     MavResult,
+    PX4Mode,
     float_to_param_value,
     param_id_str,
     param_value_to_float,
@@ -75,6 +77,7 @@ from ibsmc_offboard.mavlink.transport import (
 )
 from ibsmc_offboard.params import load_airframe
 
+from .clock import SLEEP_MIN_S, Lockstep, Pacer
 from .commander import Severity
 from .config import SimConfig
 from .controlport import ControlProtocol, finite, open_control_port
@@ -107,6 +110,15 @@ _SET_ATT_BASE_LEN = 39      # SET_ATTITUDE_TARGET payload before the thrust_body
 #: PX4 Commander answers an accepted reboot and resets 400 ms later
 #: (``px4_reboot_request(REBOOT_REQUEST, 400_ms)``, Commander.cpp)
 REBOOT_DELAY_S = 0.4
+#: STATUSTEXT, signing state and paced parameter lists are served this often (vehicle s)
+SERVICE_PERIOD_S = 0.01
+#: the run loop lets the event loop run (control port, TCP and pty links) this often (wall s)
+YIELD_EVERY_S = 0.002
+#: datagrams read from one UDP link before one physics step, at most (a flood beyond it
+#: waits in the socket; its buffer, not the mock, drops the excess)
+POLL_LIMIT = 512
+_SETPOINT_KINDS = frozenset(("SET_ATTITUDE_TARGET", "SET_POSITION_TARGET_LOCAL_NED",
+                             "SET_POSITION_TARGET_GLOBAL_INT"))
 
 
 @dataclass
@@ -122,6 +134,10 @@ class SimStats:
     loop_delay_over_500ms: int = 0
     sim_s: float = 0.0
     dropped_powered_off: int = 0     # messages that arrived while the autopilot was off
+    #: the largest vehicle time from a setpoint's arrival (or the time a link model or the
+    #: lockstep delivers it at) to the first physics step that uses it
+    input_age_max_s: float = 0.0
+    setpoints_superseded: int = 0    # setpoints replaced by a newer one before any step
 
     @property
     def rtf(self) -> float:
@@ -153,6 +169,16 @@ class Simulator:
         self.pty: PtyPair | None = None
         self._tasks: list[asyncio.Task[None]] = []
         self._stop = asyncio.Event()
+        # honest time (sitl_mock.clock): pacing, lockstep, answers held to their time
+        self.pacer = Pacer(cfg.speed, time.monotonic(), 0.0)
+        self.lockstep = Lockstep(cfg.lockstep) if cfg.lockstep is not None else None
+        self._held: list[tuple[float, int, MavEndpoint, Any]] = []
+        self._held_seq = 0
+        self._rx_event = asyncio.Event()
+        self._arrival_t = NAN       # vehicle time the bytes being handled arrived at
+        self._ref_t = NAN           # ... the message being handled (or its held time)
+        self._sp_ref_t = NAN        # ... the setpoint acted on since the last step
+        self._step_walls: deque[float] = deque(maxlen=256)   # when the last steps ended
         self.vehicle.commander.on_statustext = self._on_statustext
         self.signing = VehicleSigning(cfg.signing_key, require=cfg.signing_require,
                                       timestamp_path=cfg.signing_timestamp)
@@ -230,7 +256,7 @@ class Simulator:
         ep = MavEndpoint(name, link, codec, rates, self.cfg.links.get(name), self._link_rng,
                          datagram=datagram, forwarding=forwarding)
         self.endpoints.append(ep)
-        self._tasks.append(asyncio.create_task(self._receiver(ep), name=f"rx-{name}"))
+        link.on_received(self._rx_event.set)     # wakes a lockstep wait
 
     def ready_line(self) -> str:
         parts = [f"ibsmc-sim ready: sysid {self.sysid}"]
@@ -239,7 +265,9 @@ class Simulator:
             if isinstance(link, UdpPeerEndpoint):
                 remote = link.default_remote
                 r = f"{remote[0]}:{remote[1]}" if remote else "-"
-                parts.append(f"{ep.name} udp {link.host}:{link.bind_port} -> {r}")
+                bound = link.local_address         # the port really bound (--x-port 0)
+                port = bound[1] if bound else link.bind_port
+                parts.append(f"{ep.name} udp {link.host}:{port} -> {r}")
             elif isinstance(link, TcpServerEndpoint):
                 addr = link.local_address
                 parts.append(f"tcp {addr[0]}:{addr[1]}" if addr else "tcp ?")
@@ -252,6 +280,8 @@ class Simulator:
         h = self.cfg.home
         speed = "max" if self.cfg.speed == 0 else f"{self.cfg.speed:g}x"
         parts.append(f"speed {speed}")
+        if self.lockstep is not None:
+            parts.append(f"lockstep delay {self.lockstep.cfg.delay_s * 1e3:g} ms")
         parts.append(f"home {h[0]:.7f},{h[1]:.7f},{h[2]:.1f}")
         return ", ".join(parts)
 
@@ -282,76 +312,154 @@ class Simulator:
     # -------------------------------------------------------------------- loop
 
     async def run(self) -> None:
-        """Advance the world until stopped or ``duration`` of vehicle time has passed."""
-        loop = asyncio.get_running_loop()
+        """Advance the world until stopped or ``duration`` of vehicle time has passed.
+
+        One physics step at a time: every link is read before each step (what the vehicle
+        acts on at vehicle time t is what had arrived by then), what the step sends leaves
+        at once, and the step runs no earlier than the pacing (``--speed``, a ceiling) and,
+        in lockstep, the client's answer allow (:mod:`sitl_mock.clock`)."""
         v = self.vehicle
         cfg = self.cfg
-        speed = cfg.speed
         dt = v.dt
-        max_chunk = max(1, int(round(0.05 / dt)))
-        wall0 = loop.time()
-        sim0 = v.t
-        start_wall, start_sim = time.perf_counter(), v.t
+        mono = time.monotonic
+        pacer = self.pacer = Pacer(cfg.speed, mono(), v.t)
+        ls = self.lockstep
+        start_wall, start_sim = mono(), v.t
         stats_wall, stats_sim = start_wall, v.t
+        last_yield = start_wall
+        service_every = max(1, int(round(SERVICE_PERIOD_S / dt)))
+        k = 0
         duration = cfg.duration_s
         endpoints = self.endpoints
         truth = self.truth
         telemetry = self.telemetry
         faults = self.faults
+        c = v.commander
+        was_offboard, was_armed = False, False
+        step_walls = self._step_walls
         while not self._stop.is_set():
-            if speed > 0:
-                target = sim0 + (loop.time() - wall0) * speed
-                n = int((target - v.t) / dt + 1e-9)
-                if n > max_chunk:
-                    if target - v.t > 0.25 + max_chunk * dt:
-                        self.stats.slips += 1
-                        wall0, sim0 = loop.time(), v.t + max_chunk * dt
-                    n = max_chunk
+            t = v.t
+            self._inputs(t)
+            if ls is not None and ls.engaged:
+                offboard = c.nav_state == PX4Mode.OFFBOARD
+                if was_offboard and not offboard:
+                    self._release("left OFFBOARD", t)
+                elif was_armed and not c.armed:
+                    self._release("disarmed", t)
+                elif ls.gate(t):
+                    await self._lockstep_wait(t)
+                    pacer.hold(mono(), t)       # vehicle time stood still meanwhile
+                    continue
+                elif ls.is_waiting:
+                    ls.wait_ended(mono())
+            was_offboard, was_armed = c.nav_state == PX4Mode.OFFBOARD, c.armed
+            wait = pacer.wait_s(t + dt, mono())
+            if wait >= SLEEP_MIN_S:
+                self._flush(t)
+                await asyncio.sleep(min(wait, 0.02))
+                last_yield = mono()
+                continue
+            # ---- one physics step
+            if t + 1e-9 >= faults.next_t:
+                faults.poll(t)
+            v.step()
+            t = v.t
+            step_walls.append(mono())
+            if self._sp_ref_t == self._sp_ref_t:      # a setpoint acted on in this step
+                age = t - dt - self._sp_ref_t
+                if age > self.stats.input_age_max_s:
+                    self.stats.input_age_max_s = age
+                self._sp_ref_t = NAN
+            if t + 1e-9 >= faults.next_t:
+                faults.poll(t)
+            if t + 1e-9 >= self._power_next:
+                self._power_events(t)
+            if v.powered:       # while the autopilot is off it sends nothing
+                for ep in endpoints:
+                    st = ep.streams
+                    if t + 1e-9 >= st.next_any:
+                        for name in st.due(t):
+                            msg = telemetry.build(name, st)
+                            if msg is not None:
+                                arrives = ep.send(msg, t)
+                                if ls is not None and name == "LOCAL_POSITION_NED" \
+                                        and arrives is not None:
+                                    ls.note_sample(ep.name, msg.time_boot_ms, arrives)
+            if truth is not None and t + 1e-9 >= truth.next_t:
+                truth.write(v)
+            k += 1
+            if k % service_every == 0:
+                faults.watch(t)
+                self._service(t, service_every)
             else:
-                n = max_chunk
-            faults.watch(v.t)
-            faults.poll(v.t)
-            for ep in endpoints:
-                if ep.rx is not None:
-                    for ep_msg in ep.rx.due(v.t):
-                        if ep.blocked(v.t):      # in flight when the link went down
-                            ep.stats.fault_dropped_in += 1
-                        else:
-                            self._dispatch(ep, ep_msg)
-            for _ in range(n):
-                v.step()
-                t = v.t
-                if t + 1e-9 >= faults.next_t:
-                    faults.poll(t)
-                if t + 1e-9 >= self._power_next:
-                    self._power_events(t)
-                if v.powered:       # while the autopilot is off it sends nothing
-                    for ep in endpoints:
-                        st = ep.streams
-                        if t + 1e-9 >= st.next_any:
-                            for name in st.due(t):
-                                msg = telemetry.build(name, st)
-                                if msg is not None:
-                                    ep.send(msg, t)
-                if truth is not None and t + 1e-9 >= truth.next_t:
-                    truth.write(v)
-                if duration is not None and t >= duration - 1e-9:
-                    self._stop.set()
-                    break
-            self._service(v.t, n)
-            now = time.perf_counter()
-            if now - stats_wall >= cfg.stats_interval_s:
-                log.info("t=%.1f s, real-time factor %.1f (last %.0f s), %s", v.t,
-                         (v.t - stats_sim) / (now - stats_wall), now - stats_wall,
-                         self.summary())
-                stats_wall, stats_sim = now, v.t
+                self._flush(t)
+            if duration is not None and t >= duration - 1e-9:
+                self._stop.set()
+            now = mono()
             self.stats.wall_s = now - start_wall
-            self.stats.sim_s = v.t - start_sim
-            if speed > 0:
-                delay = wall0 + (v.t + dt - sim0) / speed - loop.time()
-                await asyncio.sleep(min(delay, 0.02) if delay > 0 else 0)
-            else:
-                await asyncio.sleep(0)
+            self.stats.sim_s = t - start_sim
+            if now - stats_wall >= cfg.stats_interval_s:
+                log.info("t=%.1f s, real-time factor %.1f (last %.0f s), %s", t,
+                         (t - stats_sim) / (now - stats_wall), now - stats_wall,
+                         self.summary())
+                stats_wall, stats_sim = now, t
+            if now - last_yield >= YIELD_EVERY_S:
+                await asyncio.sleep(0)          # the control port, TCP and pty links
+                last_yield = mono()
+        self._flush(v.t)
+
+    def _inputs(self, t: float) -> None:
+        """Read every link now and act on what is due at vehicle time ``t``."""
+        for ep in self.endpoints:
+            link = ep.link
+            if isinstance(link, UdpPeerEndpoint):
+                link.poll(POLL_LIMIT)
+            for data, arrival in link.take_all():
+                self.on_data(ep, data, t, arrival)
+            if ep.rx is not None:
+                for ep_msg in ep.rx.due(t):
+                    if ep.blocked(t):      # in flight when the link went down
+                        ep.stats.fault_dropped_in += 1
+                    else:
+                        self._dispatch(ep, ep_msg)
+        held = self._held
+        while held and held[0][0] <= t + 1e-9:
+            _, _, ep, msg = heapq.heappop(held)
+            self._dispatch(ep, msg, held_to=t)
+
+    def _flush(self, t: float) -> None:
+        for ep in self.endpoints:
+            ep.flush(t)
+
+    async def _lockstep_wait(self, t: float) -> None:
+        """Vehicle time stands at ``t`` until the lockstep client answers the sample it
+        was sent, or the wall-clock grace runs out and the lockstep is released."""
+        ls = self.lockstep
+        assert ls is not None
+        self._flush(t)
+        self._texts_now(t)
+        now = time.monotonic()
+        ls.wait_began(now)
+        left = ls.cfg.grace_s - ls.waited(now)
+        if left <= 0:
+            ls.wait_ended(now)
+            self._release(f"no answer within {ls.cfg.grace_s:g} s", t)
+            return
+        self._rx_event.clear()
+        self._inputs(t)                      # anything that came while we were busy
+        if not ls.gate(t):
+            return
+        with contextlib.suppress(asyncio.TimeoutError):
+            await asyncio.wait_for(self._rx_event.wait(), min(left, 0.05))
+
+    def _release(self, why: str, t: float) -> None:
+        ls = self.lockstep
+        if ls is None or not ls.engaged:
+            return
+        ls.release(why)
+        self.pacer.hold(time.monotonic(), t)
+        level = logging.WARNING if why.startswith("no answer") else logging.DEBUG
+        log.log(level, "t=%.2f lockstep released (%s): free-running", t, why)
 
     def _service(self, t: float, steps: int) -> None:
         """End of a chunk: STATUSTEXT, paced parameter lists, then flush every link."""
@@ -368,6 +476,38 @@ class Simulator:
                     self._send_param(ep, ep.param_queue.popleft(), t)
             ep.flush(t)
 
+    def clock_summary(self) -> str:
+        """The clock as it was held: achieved real-time factor against the ceiling, the
+        times it gave way, the largest input age, superseded setpoints, the lockstep."""
+        ceiling = "max" if self.cfg.speed == 0 else f"{self.cfg.speed:g}"
+        p = self.pacer
+        text = (f"real-time factor {self.stats.rtf:.2f} (ceiling {ceiling}), clock gave way "
+                f"{p.slips} times ({p.yielded_s:.2f} s), input age max "
+                f"{self.stats.input_age_max_s * 1e3:.1f} ms, setpoints superseded "
+                f"{self.stats.setpoints_superseded}")
+        ls = self.lockstep
+        if ls is not None:
+            st = ls.stats
+            rel = ", ".join(f"{k} {n}" for k, n in sorted(st.released.items())) or "none"
+            text += (f", lockstep {'engaged' if ls.engaged else 'free'} (engaged "
+                     f"{st.engaged}, answered {st.answered}, waits {st.waits}, "
+                     f"released: {rel})")
+        return text
+
+    def clock_status(self) -> dict[str, Any]:
+        p = self.pacer
+        out: dict[str, Any] = {
+            "speed_ceiling": self.cfg.speed, "rtf": self.stats.rtf, "wall_s": self.stats.wall_s,
+            "sim_s": self.stats.sim_s, "gave_way": p.slips, "yielded_s": p.yielded_s,
+            "input_age_max_s": self.stats.input_age_max_s,
+            "setpoints_superseded": self.stats.setpoints_superseded, "lockstep": None}
+        ls = self.lockstep
+        if ls is not None:
+            out["lockstep"] = {"engaged": ls.engaged, "link": ls.link,
+                               "delay_s": ls.cfg.delay_s, "grace_s": ls.cfg.grace_s,
+                               **ls.stats.as_dict()}
+        return out
+
     def summary(self) -> str:
         bad = sum(ep.stats.bad_frames for ep in self.endpoints)
         unk = sum(ep.stats.unknown_ids for ep in self.endpoints)
@@ -375,7 +515,7 @@ class Simulator:
         ign = sum(ep.stats.ignored for ep in self.endpoints)
         text = (f"frames bad {bad}, unknown id {unk}, decode errors {err}, ignored {ign}, "
                 f"rejected setpoints {self.stats.rejected_setpoints}, handler errors "
-                f"{self.stats.handler_errors}, slips {self.stats.slips}")
+                f"{self.stats.handler_errors}, {self.clock_summary()}")
         if self.signing.enabled or self.signing.setups_applied:
             rej = sum(ep.codec.stats.rejected for ep in self.endpoints)
             text += f", signing rejected {rej}"
@@ -385,46 +525,56 @@ class Simulator:
 
     # ------------------------------------------------------------------ receive
 
-    async def _receiver(self, ep: MavEndpoint) -> None:
-        while True:
-            try:
-                data = await ep.link.recv()
-            except LinkError:
-                return
-            # the vehicle time the datagram arrived at: when the loop was busy it waited in
-            # the inbox, and a link drop that began meanwhile must still have caught it
-            t_arr = self.vehicle.t
-            arr = getattr(ep.link, "last_arrival_s", math.nan)
-            if self.cfg.speed > 0 and arr == arr:
-                lag = max(0.0, time.monotonic() - arr)
-                t_arr = max(0.0, t_arr - lag * self.cfg.speed)
-            self.on_data(ep, data, t_arr)
-            # recv() does not suspend while datagrams are queued: yield after each one, or
-            # a flood on a port (a fuzzer, a broken radio) would stall the simulation
-            # itself (PX4's receiver is a thread of its own; its controllers keep running)
-            await asyncio.sleep(0)
-
-    def on_data(self, ep: MavEndpoint, data: bytes, t_arrival: float | None = None) -> None:
+    def on_data(self, ep: MavEndpoint, data: bytes, t_arrival: float | None = None,
+                arrival_wall: float | None = None) -> None:
+        """Bytes from a link, read at vehicle time ``t_arrival`` (default now);
+        ``arrival_wall`` (monotonic s) is when they reached the socket, for input ages."""
         t = self.vehicle.t
         ta = t if t_arrival is None else t_arrival
         if (ta < ep.blocked_until and ep.blocked(ta)) or (t < ep.blocked_until
                                                           and ep.blocked(t)):
             ep.stats.fault_dropped_in += 1     # a link_drop fault: it never arrived
             return
+        # the vehicle time the bytes arrived at: the steps run since they reached the
+        # socket (the kernel's receive time) had them waiting; the links are read before
+        # every step, so that is at most one, unless reading fell behind
+        self._arrival_t = ta
+        if arrival_wall is not None:
+            late = 0
+            for w in reversed(self._step_walls):
+                if w <= arrival_wall:
+                    break
+                late += 1
+            self._arrival_t = ta - late * self.vehicle.dt
         for msg in ep.decode(data):
             if ep.rx is not None:
                 ep.rx.submit(t, msg.get_msgbuf(), msg)
             else:
                 self._dispatch(ep, msg)
+        self._arrival_t = NAN
         ep.flush(t)
 
-    def _dispatch(self, ep: MavEndpoint, msg: Any) -> None:
+    def _dispatch(self, ep: MavEndpoint, msg: Any, held_to: float | None = None) -> None:
         if not self.vehicle.powered:
             self.stats.dropped_powered_off += 1    # nobody home: the autopilot is off
             return
         kind = msg.get_type()
         handler = self._handlers.get(kind)
         self._src = msg.get_srcSystem()
+        t = self.vehicle.t
+        ls = self.lockstep
+        if held_to is not None:
+            self._ref_t = held_to
+        else:
+            arr = self._arrival_t
+            self._ref_t = arr if arr == arr else t
+            if ls is not None and kind in _SETPOINT_KINDS \
+                    and self._for_us(ep, msg, allow_broadcast=True):
+                due = ls.answer(ep.name, int(getattr(msg, "time_boot_ms", 0)), t)
+                if due is not None and due > t + 1e-9:
+                    self._held_seq += 1
+                    heapq.heappush(self._held, (due, self._held_seq, ep, msg))
+                    return
         try:
             if handler is not None:
                 handler(ep, msg)
@@ -578,6 +728,9 @@ class Simulator:
         log.warning("t=%.2f autopilot reset (%s, %s)", t, self.reboots[-1]["cause"],
                     "armed" if v.commander.armed else "disarmed")
         v.power_off()
+        if self.lockstep is not None:
+            self.lockstep.reset()
+        self._held.clear()
         self.reboots[-1]["t_down"] = t
         self._power_off_at = math.inf
         self._boot_at = t + self._reboot_down_s
@@ -970,6 +1123,10 @@ class Simulator:
     def _acted(self, kind: str) -> None:
         by = self.acted.setdefault(self._src, {})
         by[kind] = by.get(kind, 0) + 1
+        if kind == "setpoint":
+            if self._sp_ref_t == self._sp_ref_t:
+                self.stats.setpoints_superseded += 1   # replaced before a step used it
+            self._sp_ref_t = self._ref_t
 
     # ----------------------------------------------------------- control port
 
@@ -1039,6 +1196,7 @@ class Simulator:
                       "loop_delay_over_500ms": self.stats.loop_delay_over_500ms,
                       "dropped_powered_off": self.stats.dropped_powered_off},
             "links": links,
+            "clock": self.clock_status(),
             "signing": {"enabled": self.signing.enabled, "fingerprint": self.signing.fingerprint,
                         "require": self.signing.require, "setups_applied":
                         self.signing.setups_applied, "setups_refused":

@@ -41,10 +41,12 @@ import math
 import os
 import re
 import socket
+import struct
 import termios
 import time
 import tty
 from collections import deque
+from collections.abc import Callable
 from dataclasses import dataclass
 from types import TracebackType
 from typing import Any, Literal, NamedTuple, Protocol, cast, runtime_checkable
@@ -65,6 +67,10 @@ DEFAULT_SEND_LIMIT = 64 * 1024
 DEFAULT_RECV_LIMIT = 1024 * 1024
 #: PX4 waits this long before adopting a non-localhost partner (MavlinkReceiver::run).
 PX4_PARTNER_DELAY_S = 3.0
+#: Linux's SO_TIMESTAMPNS (asm-generic/socket.h; Python's socket module does not name it)
+#: and room for its struct timespec in recvmsg's ancillary data
+_SO_TIMESTAMPNS = 35
+_CMSG_TIMESPEC = socket.CMSG_SPACE(16)
 
 
 # --------------------------------------------------------------------------- URLs
@@ -261,15 +267,30 @@ class _Inbox:
         self.size = 0
         self._waiter: asyncio.Future[None] | None = None
         self._end: LinkError | None = None
+        #: called after each chunk is queued (the mock's run loop waits on it in lockstep)
+        self.notify: Callable[[], None] | None = None
 
     def full(self) -> bool:
         return self.size >= self.limit
 
-    def put(self, data: bytes) -> None:
+    def put(self, data: bytes, arrival: float | None = None) -> None:
         self._chunks.append(data)
-        self._arrivals.append(time.monotonic())
+        self._arrivals.append(time.monotonic() if arrival is None else arrival)
         self.size += len(data)
         self._wake()
+        if self.notify is not None:
+            self.notify()
+
+    def take_all(self) -> list[tuple[bytes, float]]:
+        """Everything queued with its arrival, oldest first, without waiting."""
+        if not self._chunks:
+            return []
+        out = list(zip(self._chunks, self._arrivals, strict=True))
+        self.last_arrival_s = self._arrivals[-1]
+        self._chunks.clear()
+        self._arrivals.clear()
+        self.size = 0
+        return out
 
     def end(self, err: LinkError) -> None:
         if self._end is None:
@@ -355,6 +376,20 @@ class Link:
         several links counts the time a datagram waited behind the others."""
         return self._inbox.last_arrival_s
 
+    def take_all(self) -> list[tuple[bytes, float]]:
+        """Every chunk received and not yet returned, oldest first, with its arrival
+        (monotonic s), without waiting: a loop that must act on all of its inputs before
+        its next step (the mock) reads so. Stream links then resume reading (their reading
+        pauses while the inbox is full)."""
+        chunks = self._inbox.take_all()
+        if chunks:
+            self._after_get()
+        return chunks
+
+    def on_received(self, callback: Callable[[], None] | None) -> None:
+        """Call ``callback`` (no arguments) each time a chunk is queued for recv()."""
+        self._inbox.notify = callback
+
     async def recv(self) -> bytes:
         if self._closed:
             raise LinkError(f"{self.name}: link is closed")
@@ -392,7 +427,7 @@ class Link:
         return f"<{type(self).__name__} {self.name} {state} peer={self.peer}>"
 
     # -- for subclasses
-    def _received(self, data: bytes, *, droppable: bool) -> bool:
+    def _received(self, data: bytes, *, droppable: bool, arrival: float | None = None) -> bool:
         """Queue received bytes; a datagram is dropped when the inbox is full."""
         if self._closed:
             return False
@@ -401,7 +436,7 @@ class Link:
             return False
         self.stats.datagrams_in += 1
         self.stats.bytes_in += len(data)
-        self._inbox.put(data)
+        self._inbox.put(data, arrival)
         return True
 
     def _lost(self, why: str) -> None:
@@ -603,19 +638,64 @@ class UdpPeerEndpoint(_UdpLinkBase):
         self._peer = default_remote
         self.partner_initialized = False
         self._opened_at = 0.0
+        self._sock: socket.socket | None = None
+        self._stamped = False
 
     async def _open(self) -> None:
         loop = asyncio.get_running_loop()
+        sock = socket.socket(_family_for(self.host), socket.SOCK_DGRAM)
         try:
+            sock.setblocking(False)
+            sock.bind((self.host, self.bind_port))
             transport, _ = await loop.create_datagram_endpoint(
-                lambda: _DatagramProtocol(self), local_addr=(self.host, self.bind_port),
-                family=_family_for(self.host))
+                lambda: _DatagramProtocol(self), sock=sock)
         except OSError as exc:
+            sock.close()
             raise LinkError(f"{self.name}: cannot bind: {exc.strerror or exc}") from exc
+        self._sock = sock
         self._transport = transport
         self._opened_at = loop.time()
+        # the kernel's receive time of each datagram (Linux): how long it waited for us
+        try:
+            sock.setsockopt(socket.SOL_SOCKET, _SO_TIMESTAMPNS, 1)
+            self._stamped = True
+        except OSError:
+            self._stamped = False
 
-    def _datagram(self, data: bytes, addr: Address) -> None:
+    def poll(self, limit: int = 256) -> int:
+        """Read up to ``limit`` datagrams waiting in the socket now, without the event
+        loop (queued for :meth:`take_all` as if the loop had read them, with the kernel's
+        receive time as their arrival where the kernel gives it). The mock reads its
+        sockets so before every physics step: what it acts on at a vehicle time is what
+        had arrived by then, however busy the host or its event loop."""
+        sock = self._sock
+        if sock is None or self._closed:
+            return 0
+        n = 0
+        while n < limit:
+            try:
+                if self._stamped:
+                    data, anc, _, addr = sock.recvmsg(65536, _CMSG_TIMESPEC)
+                else:
+                    data, addr = sock.recvfrom(65536)
+                    anc = []
+            except (BlockingIOError, InterruptedError):
+                break
+            except OSError:              # e.g. ECONNREFUSED from an earlier send's ICMP
+                self.stats.errors += 1
+                n += 1
+                continue
+            n += 1
+            arrival = None
+            for level, kind, raw in anc:
+                if level == socket.SOL_SOCKET and kind == _SO_TIMESTAMPNS and len(raw) >= 16:
+                    sec, nsec = struct.unpack_from("qq", raw)
+                    waited = time.time() - (sec + nsec * 1e-9)
+                    arrival = time.monotonic() - max(0.0, waited)
+            self._datagram(data, (str(addr[0]), int(addr[1])), arrival)
+        return n
+
+    def _datagram(self, data: bytes, addr: Address, arrival: float | None = None) -> None:
         if not self.partner_initialized:
             current = self._peer
             waited = asyncio.get_running_loop().time() - self._opened_at
@@ -630,7 +710,7 @@ class UdpPeerEndpoint(_UdpLinkBase):
                 return
         elif addr != self._peer:
             self.stats.foreign_in += 1
-        self._received(data, droppable=True)
+        self._received(data, droppable=True, arrival=arrival)
 
     def _send(self, data: bytes) -> bool:
         if self._peer is None or not self._buffer_ok():
