@@ -21,7 +21,6 @@ import csv
 import json
 import math
 import os
-import signal
 import subprocess
 import sys
 import time
@@ -30,6 +29,7 @@ from pathlib import Path
 from typing import Any
 
 from .geodesy import project, reproject
+from .simproc import launch_mock, stop_process
 
 ROOT = Path(__file__).resolve().parent.parent
 STADIUM = ROOT / "missions" / "stadium.yaml"
@@ -75,23 +75,6 @@ def fly_command(mission: Path, instance: int, log: Path, summary: Path, *,
     if gains is not None:
         cmd += ["--gains", str(gains)]
     return cmd + list(extra)
-
-
-def stop_process(proc: subprocess.Popen[Any], timeout_s: float = 5.0) -> None:
-    """SIGINT, then SIGTERM, then SIGKILL: ends only the process we started."""
-    if proc.poll() is not None:
-        return
-    for sig in (signal.SIGINT, signal.SIGTERM):
-        with contextlib.suppress(ProcessLookupError):
-            proc.send_signal(sig)
-        try:
-            proc.wait(timeout_s)
-            return
-        except subprocess.TimeoutExpired:
-            continue
-    with contextlib.suppress(ProcessLookupError):
-        proc.kill()
-    proc.wait(timeout_s)
 
 
 def read_truth(path: Path) -> dict[str, list[float]]:
@@ -159,17 +142,24 @@ def truth_errors(log_path: Path, truth_path: Path, home: tuple[float, float, flo
             "estimate_minus_truth": ErrorStats.of(est).__dict__}
 
 
-def run_flight(mission: Path, out: Path, *, instance: int, speed: float = 20.0,
-               gains: Path | None = None, controller: str = "ibsmc",
+def run_flight(mission: Path, out: Path, *, instance: int = 0, speed: float = 20.0,
+               lockstep: bool = True, gains: Path | None = None, controller: str = "ibsmc",
                mock_args: Sequence[str] = (), fly_args: Sequence[str] = (), seed: int = 1,
                quiet: bool = False, timeout_s: float = 300.0,
-               home: tuple[float, float, float] = STADIUM_HOME,
-               remote_port: int | None = None) -> dict[str, Any]:
-    """Start the mock, fly ``mission`` with ``ibsmc-fly``, stop the mock; the result dict.
+               home: tuple[float, float, float] = STADIUM_HOME, gcs: bool = False
+               ) -> dict[str, Any]:
+    """Start the mock on free ports, fly ``mission`` with ``ibsmc-fly``, stop the mock;
+    the result dict.
+
+    ``lockstep`` (default): the mock waits at each position sample for ``ibsmc-fly``'s
+    answer (``ibsmc-sim --lockstep``), so the flight does not depend on how fast the host
+    is; ``speed`` is then a ceiling (0: as fast as both processes go). ``instance`` sets
+    the mock's system id (instance + 1); its ports are always free ones.
 
     The dict is ``ibsmc-fly``'s ``--summary-json`` plus ``exit_code``, the error against
-    the truth (``truth``) and the paths written. Both processes' output go to files in
-    ``out`` (``mock.log``, ``fly.log``).
+    the truth (``truth``), the mock's clock as it ran (``mock_clock``: its closing line)
+    and the paths written. Both processes' output go to files in ``out`` (``mock.log``,
+    ``fly.log``).
     """
     out.mkdir(parents=True, exist_ok=True)
     log, summary, truth = out / "flight.csv", out / "summary.json", out / "truth.csv"
@@ -177,31 +167,32 @@ def run_flight(mission: Path, out: Path, *, instance: int, speed: float = 20.0,
         with contextlib.suppress(FileNotFoundError):
             p.unlink()
     env = dict(os.environ, PYTHONUNBUFFERED="1")
-    with open(out / "mock.log", "w") as mock_out, open(out / "fly.log", "w") as fly_out:
-        mock = subprocess.Popen(mock_command(instance, speed, truth, seed=seed, home=home,
-                                             extra=mock_args, remote_port=remote_port),
-                                stdout=mock_out, stderr=subprocess.STDOUT, env=env, cwd=ROOT)
+    with launch_mock(out, name="mock", speed=speed, seed=seed, instance=instance,
+                     lockstep=lockstep, gcs=gcs, truth=truth, home=home, extra=mock_args,
+                     cwd=ROOT) as mock, open(out / "fly.log", "w") as fly_out:
+        fly = subprocess.Popen(fly_command(mission, instance, log, summary, gains=gains,
+                                           controller=controller, extra=fly_args,
+                                           remote_port=mock.client_port),
+                               stdout=subprocess.PIPE, stderr=fly_out, text=True, env=env,
+                               cwd=ROOT)
         try:
-            fly = subprocess.Popen(fly_command(mission, instance, log, summary, gains=gains,
-                                               controller=controller, extra=fly_args,
-                                               remote_port=remote_port),
-                                   stdout=subprocess.PIPE, stderr=fly_out, text=True, env=env,
-                                   cwd=ROOT)
-            try:
-                stdout, _ = fly.communicate(timeout=timeout_s)
-            except subprocess.TimeoutExpired:
-                stop_process(fly)
-                stdout = ""
-            code = fly.returncode
-        finally:
-            stop_process(mock)
+            stdout, _ = fly.communicate(timeout=timeout_s)
+        except subprocess.TimeoutExpired:
+            stop_process(fly)
+            stdout = ""
+        code = fly.returncode
     result: dict[str, Any] = {}
     if summary.exists():
         result = json.loads(summary.read_text())
     result["exit_code"] = code
     result["stdout"] = stdout
+    result["mock_clock"] = mock_closing_line(out / "mock.log")
     result["paths"] = {"log": str(log), "truth": str(truth), "summary": str(summary),
                        "fly_log": str(out / "fly.log"), "mock_log": str(out / "mock.log")}
+    if truth.exists():
+        with contextlib.suppress(KeyError, ValueError, OSError):
+            cols = read_truth(truth)
+            result["true_height_max_m"] = -min(cols["down_m"]) if cols["down_m"] else None
     if log.exists() and truth.exists():
         try:
             result["truth"] = truth_errors(log, truth, home)
@@ -210,6 +201,16 @@ def run_flight(mission: Path, out: Path, *, instance: int, speed: float = 20.0,
     if not quiet:
         print(stdout, end="")
     return result
+
+
+def mock_closing_line(path: Path) -> str:
+    """The mock's last line ("ibsmc-sim: stopped at ...": its clock and counters)."""
+    try:
+        lines = [ln for ln in path.read_text(errors="replace").splitlines()
+                 if ln.startswith("ibsmc-sim: stopped")]
+    except OSError:
+        return ""
+    return lines[-1] if lines else ""
 
 
 def plot(out: Path) -> list[Path]:
@@ -230,16 +231,23 @@ def main(argv: Sequence[str] | None = None) -> int:
                                 description="Fly the stadium mission against the mock PX4.")
     p.add_argument("--out", type=Path, default=Path("out/demo"))
     p.add_argument("--mission", type=Path, default=STADIUM)
-    p.add_argument("--instance", type=int, default=7, help="mock instance (ports +i)")
-    p.add_argument("--speed", type=float, default=5.0, help="mock speed-up factor")
-    p.add_argument("--controller", choices=("ibsmc", "px4", "px4-mission"), default="ibsmc")
+    p.add_argument("--instance", type=int, default=0,
+                   help="mock instance: its system id is I+1 (ports are free ones)")
+    p.add_argument("--speed", type=float, default=5.0,
+                   help="the mock's speed-up ceiling (default 5; 0: as fast as the host goes)")
+    p.add_argument("--free-run", action="store_true",
+                   help="no lockstep: the mock runs on the wall clock and the client keeps up "
+                        "as it can (what a client that does not stamp its setpoints gets)")
+    p.add_argument("--controller", choices=("ibsmc", "px4", "px4-mission"),
+                   default="ibsmc")
     p.add_argument("--disturbance", action="store_true", help="the paper's d1/d2 (SPEC 6)")
     p.add_argument("--seed", type=int, default=1)
     args = p.parse_args(argv)
     t0 = time.monotonic()
     mock_args = ["--paper-disturbance"] if args.disturbance else []
     res = run_flight(args.mission, args.out, instance=args.instance, speed=args.speed,
-                     controller=args.controller, mock_args=mock_args, seed=args.seed)
+                     lockstep=not args.free_run, controller=args.controller,
+                     mock_args=mock_args, seed=args.seed)
     wall = time.monotonic() - t0
     truth = res.get("truth", {})
     if "tracking_vs_truth" in truth:
@@ -248,6 +256,10 @@ def main(argv: Sequence[str] | None = None) -> int:
         print(f"against the mock's truth: tracking RMS 3-D {t['rms_3d_m']:.3f} m, max "
               f"{t['max_3d_m']:.3f} m (the estimate itself is off by {e['rms_3d_m']:.3f} m "
               "RMS: GPS)")
+    if res.get("true_height_max_m") is not None:
+        print(f"true height max {res['true_height_max_m']:.2f} m above home")
+    if res.get("mock_clock"):
+        print(f"mock: {res['mock_clock'].removeprefix('ibsmc-sim: ')}")
     if (args.out / "flight.csv").exists():
         try:
             for path in plot(args.out):

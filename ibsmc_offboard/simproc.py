@@ -1,0 +1,195 @@
+"""Start ``ibsmc-sim`` (the mock PX4) as a real process on free ports, and read back where
+it listens. Only its command line and ready line are relied on: nothing of ``sitl_mock``
+is imported, so the flight side keeps no arrow to the mock.
+
+One launcher for the demo, the benchmarks, the campaign and the tests: the mock binds
+ephemeral ports (``--offboard-port 0``, ``--gcs-port 0``, ``--control-port 0``) and says in
+its ready line which ones it got; the client's port (where the mock's offboard link sends
+first, as PX4 SITL sends to 14540+i) is a free port picked here. So two mocks, two test
+runs or a test run beside a demo never share a port, whatever their instance.
+
+Example::
+
+    with launch_mock(Path("out"), speed=0, lockstep=True) as m:
+        fly(..., connect=f"udp://127.0.0.1:{m.client_port}")
+"""
+
+from __future__ import annotations
+
+import contextlib
+import os
+import re
+import select
+import signal
+import socket
+import subprocess
+import sys
+import time
+from collections.abc import Iterator, Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+
+from .errors import LinkError
+
+#: what the ready line says of each UDP link: "offboard udp 127.0.0.1:40123 -> 127.0.0.1:5"
+_LINK_RE = re.compile(r"(\w+) udp ([^\s:]+|\[[^\]]+\]):(\d+) -> ([^\s:]+|\[[^\]]+\]):(\d+)")
+_CONTROL_RE = re.compile(r"control udp ([^\s:]+):(\d+)")
+_TCP_RE = re.compile(r"tcp ([^\s:]+):(\d+)")
+_SERIAL_RE = re.compile(r"serial (\S+?)(?:,|$)")
+
+
+def free_udp_port(host: str = "127.0.0.1") -> int:
+    """A UDP port nobody holds now (the kernel's pick; free until someone binds it)."""
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
+        s.bind((host, 0))
+        return int(s.getsockname()[1])
+
+
+@dataclass
+class MockLaunch:
+    """A running mock process and its addresses (from its ready line)."""
+
+    proc: subprocess.Popen[str]
+    ready: str
+    instance: int
+    log_path: Path
+    #: link name -> (port the mock bound, port it sends to until a peer is heard)
+    links: dict[str, tuple[int, int]] = field(default_factory=dict)
+    control_port: int | None = None
+    tcp_port: int | None = None
+    serial_path: str | None = None
+
+    @property
+    def sysid(self) -> int:
+        return self.instance + 1
+
+    @property
+    def offboard_port(self) -> int:
+        """The mock's own offboard port (send here to reach it)."""
+        return self.links["offboard"][0]
+
+    @property
+    def client_port(self) -> int:
+        """Where the mock's offboard link sends first: an offboard client listens here."""
+        return self.links["offboard"][1]
+
+    @property
+    def gcs_port(self) -> int:
+        return self.links["gcs"][0]
+
+    @property
+    def gcs_client_port(self) -> int:
+        return self.links["gcs"][1]
+
+    def log(self) -> str:
+        return self.log_path.read_text(errors="replace") if self.log_path.exists() else ""
+
+
+def parse_ready(line: str) -> dict[str, object]:
+    """The addresses in ``ibsmc-sim``'s ready line."""
+    out: dict[str, object] = {"links": {m.group(1): (int(m.group(3)), int(m.group(5)))
+                                        for m in _LINK_RE.finditer(line)}}
+    m = _CONTROL_RE.search(line)
+    out["control_port"] = int(m.group(2)) if m else None
+    m = _TCP_RE.search(line)
+    out["tcp_port"] = int(m.group(2)) if m else None
+    m = _SERIAL_RE.search(line)
+    out["serial_path"] = m.group(1) if m else None
+    return out
+
+
+def mock_args(*, speed: float, seed: int = 1, instance: int = 0, client_port: int,
+              gcs_client_port: int | None = None, lockstep: bool = False,
+              truth: Path | None = None, control: bool = False,
+              home: tuple[float, float, float] | None = None,
+              extra: Sequence[str] = ()) -> list[str]:
+    """The command line of a mock on ephemeral ports (``gcs_client_port`` None: no GCS
+    link)."""
+    cmd = [sys.executable, "-m", "sitl_mock", "--instance", str(instance),
+           "--speed", f"{speed:g}", "--seed", str(seed),
+           "--offboard-port", "0", "--offboard-remote-port", str(client_port)]
+    if gcs_client_port is None:
+        cmd.append("--no-gcs")
+    else:
+        cmd += ["--gcs-port", "0", "--gcs-remote-port", str(gcs_client_port)]
+    if lockstep:
+        cmd.append("--lockstep")
+    if control:
+        cmd += ["--control-port", "0"]
+    if truth is not None:
+        cmd += ["--truth", str(truth), "--truth-rate", "50"]
+    if home is not None:
+        cmd += ["--home", f"{home[0]!r},{home[1]!r},{home[2]!r}"]
+    return cmd + list(extra)
+
+
+def stop_process(proc: subprocess.Popen[str], timeout_s: float = 5.0) -> None:
+    """SIGINT, then SIGTERM, then SIGKILL: ends only the process we started."""
+    if proc.poll() is not None:
+        return
+    for sig in (signal.SIGINT, signal.SIGTERM):
+        with contextlib.suppress(ProcessLookupError):
+            proc.send_signal(sig)
+        try:
+            proc.wait(timeout_s)
+            return
+        except subprocess.TimeoutExpired:
+            continue
+    with contextlib.suppress(ProcessLookupError):
+        proc.kill()
+    proc.wait(timeout_s)
+
+
+@contextlib.contextmanager
+def launch_mock(out_dir: Path, *, name: str = "mock", speed: float = 0.0, seed: int = 1,
+                instance: int = 0, lockstep: bool = False, gcs: bool = False,
+                client_port: int | None = None, gcs_client_port: int | None = None,
+                truth: Path | None = None, control: bool = False,
+                home: tuple[float, float, float] | None = None, extra: Sequence[str] = (),
+                log_level: str = "warning", startup_timeout_s: float = 30.0,
+                cwd: Path | None = None) -> Iterator[MockLaunch]:
+    """Start ``python -m sitl_mock`` on free ports; its output goes to ``out_dir/name.log``.
+
+    The mock is stopped (SIGINT, then harder) when the block ends. ``gcs``: open the GCS
+    link too (sending to ``gcs_client_port``, a free port when None). Raises LinkError if
+    the mock does not say it is ready in ``startup_timeout_s``."""
+    out_dir.mkdir(parents=True, exist_ok=True)
+    cport = client_port if client_port is not None else free_udp_port()
+    gport = None
+    if gcs:
+        gport = gcs_client_port if gcs_client_port is not None else free_udp_port()
+    cmd = mock_args(speed=speed, seed=seed, instance=instance, client_port=cport,
+                    gcs_client_port=gport, lockstep=lockstep, truth=truth, control=control,
+                    home=home, extra=extra) + ["--log-level", log_level]
+    log_path = out_dir / f"{name}.log"
+    env = dict(os.environ, PYTHONUNBUFFERED="1")
+    with open(log_path, "w") as log:
+        proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=log, text=True, env=env,
+                                cwd=cwd)
+    try:
+        assert proc.stdout is not None
+        line = ""
+        end = time.monotonic() + startup_timeout_s
+        while "ready" not in line:
+            left = end - time.monotonic()
+            ready, _, _ = select.select([proc.stdout], [], [], max(0.0, left))
+            if not ready:
+                break
+            line = proc.stdout.readline()
+            if not line:
+                break
+        if "ready" not in line:
+            stop_process(proc)
+            raise LinkError(f"the mock did not start ({line.strip()!r}): "
+                            f"{log_path.read_text(errors='replace')[-2000:]}")
+        info = parse_ready(line)
+        links = info["links"]
+        assert isinstance(links, dict)
+        launch = MockLaunch(proc, line.strip(), instance, log_path, links,
+                            info["control_port"], info["tcp_port"],  # type: ignore[arg-type]
+                            info["serial_path"])  # type: ignore[arg-type]
+        yield launch
+    finally:
+        stop_process(proc)
+        if proc.stdout is not None:
+            proc.stdout.close()
