@@ -31,6 +31,7 @@ from pathlib import Path
 from typing import Any
 
 from ibsmc_offboard.demo import FLY_NICE, mock_command, stop_process
+from ibsmc_offboard.simproc import free_udp_port
 
 ROOT = Path(__file__).resolve().parent.parent
 
@@ -105,7 +106,7 @@ def run(rate_hz: float, *, instance: int, hold_s: float, speed: float,
         mission = hover_mission(tmp, hold_s)
         env = dict(os.environ, PYTHONUNBUFFERED="1")
         with open(tmp / "mock.log", "w") as mlog:
-            port = 24500 + instance
+            port = free_udp_port()
             mock = subprocess.Popen(mock_command(instance, speed, None, remote_port=port,
                                                  gcs=False), stdout=mlog,
                                     stderr=subprocess.STDOUT, env=env, cwd=ROOT,

@@ -39,7 +39,7 @@ def _free_port() -> int:
 def fly_once(speed: float, out: Path) -> dict[str, Any]:
     t0 = time.monotonic()
     res = run_flight(STADIUM, out, instance=INSTANCE, speed=speed, seed=7, quiet=True,
-                     timeout_s=240.0, remote_port=_free_port())
+                     timeout_s=240.0)
     res["wall_s"] = time.monotonic() - t0
     tk = (res.get("summary") or {}).get("tracking") or {}
     res["rms_m"], res["max_m"] = tk.get("rms_3d_m", float("nan")), tk.get("max_3d_m",

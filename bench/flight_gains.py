@@ -167,7 +167,7 @@ def fly_once(gains: Path, instance: int, speed: float, extra: list[str], seed: i
     with tempfile.TemporaryDirectory() as tmp:
         res = run_flight(ROOT / "missions" / "stadium.yaml", Path(tmp), instance=instance,
                          speed=speed, gains=gains, mock_args=extra, quiet=True,
-                         timeout_s=240.0, seed=seed, remote_port=24500 + instance)
+                         timeout_s=240.0, seed=seed)
     summ = res.get("summary") or {}
     tk = summ.get("tracking", {})
     return {"exit": res["exit_code"], "reason": res.get("reason"),

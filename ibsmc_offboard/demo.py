@@ -29,47 +29,35 @@ from pathlib import Path
 from typing import Any
 
 from .geodesy import project, reproject
-from .simproc import launch_mock, stop_process
+from .simproc import launch_mock, mock_args, stop_process
 
 ROOT = Path(__file__).resolve().parent.parent
 STADIUM = ROOT / "missions" / "stadium.yaml"
 # The stadium's P1 (paper section 4.2) at the mock's assumed 30 m AMSL (sitl_mock.config).
 STADIUM_HOME = (24.0 + 58 / 60 + 5.9 / 3600, 121.0 + 11 / 60 + 25.2 / 3600, 30.0)
-OFFBOARD_LOCAL_PORT = 14540      # the client listens on 14540 + instance (px4_facts 4.1)
 #: The flight client runs at a raised priority: on a busy machine a starved client leaves
 #: a faster-than-real-time vehicle on stale setpoints (the mock, if starved, just slows).
 FLY_NICE = -10
 
 
-def client_port(instance: int, remote_port: int | None = None) -> int:
-    """The UDP port ``ibsmc-fly`` listens on for a mock instance (PX4 SITL: 14540+i, and
-    14549 for every instance above 9; px4_facts 4.1)."""
-    if remote_port is not None:
-        return remote_port
-    return OFFBOARD_LOCAL_PORT + instance if instance <= 9 else OFFBOARD_LOCAL_PORT + 9
-
-
 def mock_command(instance: int, speed: float, truth: Path | None, *, seed: int = 1,
                  home: tuple[float, float, float] = STADIUM_HOME,
-                 extra: Sequence[str] = (), remote_port: int | None = None,
-                 gcs: bool = True) -> list[str]:
-    cmd = [sys.executable, "-m", "sitl_mock", "--instance", str(instance),
-           "--speed", f"{speed:g}", "--seed", str(seed),
-           "--home", f"{home[0]!r},{home[1]!r},{home[2]!r}"]
-    if remote_port is not None:
-        cmd += ["--offboard-remote-port", str(remote_port)]
-    if not gcs:
-        cmd += ["--no-gcs"]
-    if truth is not None:
-        cmd += ["--truth", str(truth), "--truth-rate", "50"]
-    return cmd + list(extra)
+                 extra: Sequence[str] = (), remote_port: int, gcs: bool = True,
+                 lockstep: bool = False) -> list[str]:
+    """The mock's command line on ephemeral ports, its offboard link sending to
+    ``remote_port`` (:func:`ibsmc_offboard.simproc.launch_mock` starts it and reads the
+    ports back; this is for callers that start the process themselves)."""
+    return mock_args(speed=speed, seed=seed, instance=instance, client_port=remote_port,
+                     gcs_client_port=14550 if gcs else None, lockstep=lockstep, truth=truth,
+                     home=home, extra=extra)
 
 
-def fly_command(mission: Path, instance: int, log: Path, summary: Path, *,
+def fly_command(mission: Path, log: Path, summary: Path, *, port: int,
                 gains: Path | None = None, controller: str = "ibsmc",
-                extra: Sequence[str] = (), remote_port: int | None = None) -> list[str]:
+                extra: Sequence[str] = ()) -> list[str]:
+    """``ibsmc-fly`` listening on ``port`` (where the mock's offboard link sends)."""
     cmd = [sys.executable, "-m", "ibsmc_offboard.cli.fly", str(mission),
-           "--connect", f"udp://127.0.0.1:{client_port(instance, remote_port)}",
+           "--connect", f"udp://127.0.0.1:{port}",
            "--log", str(log), "--summary-json", str(summary), "--controller", controller,
            "--nice", str(FLY_NICE)]
     if gains is not None:
@@ -170,9 +158,9 @@ def run_flight(mission: Path, out: Path, *, instance: int = 0, speed: float = 20
     with launch_mock(out, name="mock", speed=speed, seed=seed, instance=instance,
                      lockstep=lockstep, gcs=gcs, truth=truth, home=home, extra=mock_args,
                      cwd=ROOT) as mock, open(out / "fly.log", "w") as fly_out:
-        fly = subprocess.Popen(fly_command(mission, instance, log, summary, gains=gains,
-                                           controller=controller, extra=fly_args,
-                                           remote_port=mock.client_port),
+        fly = subprocess.Popen(fly_command(mission, log, summary, port=mock.client_port,
+                                           gains=gains, controller=controller,
+                                           extra=fly_args),
                                stdout=subprocess.PIPE, stderr=fly_out, text=True, env=env,
                                cwd=ROOT)
         try:

@@ -158,9 +158,10 @@ def launch_mock(out_dir: Path, *, name: str = "mock", speed: float = 0.0, seed: 
     gport = None
     if gcs:
         gport = gcs_client_port if gcs_client_port is not None else free_udp_port()
+    # the caller's own options come last, so that they win (argparse keeps the last)
     cmd = mock_args(speed=speed, seed=seed, instance=instance, client_port=cport,
                     gcs_client_port=gport, lockstep=lockstep, truth=truth, control=control,
-                    home=home, extra=extra) + ["--log-level", log_level]
+                    home=home, extra=["--log-level", log_level, *extra])
     log_path = out_dir / f"{name}.log"
     env = dict(os.environ, PYTHONUNBUFFERED="1")
     with open(log_path, "w") as log:

@@ -1,22 +1,19 @@
 """Test helpers: the mock in a real subprocess, and a pymavlink mavutil client for it.
 
 The mock runs as ``python -m sitl_mock`` (as a user runs it) and prints one ready line;
-clients talk to it over real UDP/TCP sockets or its pty. Instances 5-9 are this suite's
-(ports 14545-14549, 14585-14589, 18575-18579), so colleagues' tests on other instances
-do not collide. Waiting is bounded in wall time; what a test measures is vehicle time
-(``time_boot_ms`` of the mock's own messages, or its ground-truth CSV).
+clients talk to it over real UDP/TCP sockets or its pty. Every port is a free one (the
+mock binds ephemeral ports and says which; the client ports are picked free), so tests,
+other test runs and a demo on the same machine never collide. Waiting is bounded in wall
+time; what a test measures is vehicle time (``time_boot_ms`` of the mock's own messages,
+its control channel or its ground-truth CSV).
 """
 
 from __future__ import annotations
 
 import os
-import select
-import subprocess
-import sys
 import time
 from collections.abc import Callable, Iterator
 from contextlib import contextmanager
-from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
@@ -24,59 +21,84 @@ os.environ.setdefault("MAVLINK20", "1")
 
 from pymavlink import mavutil  # noqa: E402
 
+from ibsmc_offboard.simproc import MockLaunch, launch_mock  # noqa: E402
+
 ROOT = Path(__file__).resolve().parents[1]
 CLIENT_SYSID = 250
 CLIENT_COMPID = 190          # MAV_COMP_ID_MISSIONPLANNER, as QGC and MAVSDK use
 
 
-@dataclass
 class MockProc:
-    proc: subprocess.Popen[str]
-    ready: str
-    instance: int
-    stderr_path: Path
+    """A running mock (:class:`ibsmc_offboard.simproc.MockLaunch`) as the tests use it."""
+
+    def __init__(self, launch: MockLaunch) -> None:
+        self.launch = launch
+        self.proc = launch.proc
+        self.ready = launch.ready
+        self.instance = launch.instance
+        self.stderr_path = launch.log_path
 
     @property
     def sysid(self) -> int:
-        return self.instance + 1
+        return self.launch.sysid
+
+    @property
+    def client_port(self) -> int:
+        """Where the mock's offboard link sends (an offboard client listens here)."""
+        return self.launch.client_port
 
     @property
     def offboard_port(self) -> int:
-        """The port the mock sends its offboard link to (clients listen here)."""
-        return 14540 + self.instance
+        """The mock's own offboard port (send here to reach it)."""
+        return self.launch.offboard_port
+
+    @property
+    def gcs_port(self) -> int:
+        """The mock's own GCS-link port."""
+        return self.launch.gcs_port
+
+    @property
+    def gcs_client_port(self) -> int:
+        """Where the mock's GCS link sends (a ground station listens here)."""
+        return self.launch.gcs_client_port
+
+    @property
+    def control_port(self) -> int | None:
+        return self.launch.control_port
 
     def stderr(self) -> str:
-        return self.stderr_path.read_text(errors="replace")
+        return self.launch.log()
+
+
+def _take(args: list[str], name: str) -> str | None:
+    """Remove ``name VALUE`` from ``args``; the value (None if absent)."""
+    if name not in args:
+        return None
+    i = args.index(name)
+    value = args[i + 1]
+    del args[i:i + 2]
+    return value
 
 
 @contextmanager
 def mock_process(tmp_path: Path, instance: int, speed: float, *args: str,
+                 lockstep: bool = False, control: bool = False, name: str | None = None,
                  startup_timeout_s: float = 30.0) -> Iterator[MockProc]:
-    """Start ``python -m sitl_mock --instance I --speed S args...``; stop it afterwards."""
-    err = tmp_path / f"mock{instance}.stderr"
-    cmd = [sys.executable, "-m", "sitl_mock", "--instance", str(instance), "--speed",
-           str(speed), "--log-level", "warning", *args]
-    if "--gcs-remote-port" not in args:
-        cmd.append("--no-gcs")           # keep clear of a GCS on 14550
-    with open(err, "w") as ferr:
-        proc = subprocess.Popen(cmd, cwd=ROOT, stdout=subprocess.PIPE, stderr=ferr, text=True)
-    try:
-        assert proc.stdout is not None
-        ready, _, _ = select.select([proc.stdout], [], [], startup_timeout_s)
-        line = proc.stdout.readline() if ready else ""
-        if "ready" not in line:
-            proc.kill()
-            proc.wait()
-            raise AssertionError(f"mock did not start: {line!r}\n{err.read_text()}")
-        yield MockProc(proc, line.strip(), instance, err)
-    finally:
-        if proc.poll() is None:
-            proc.terminate()
-            try:
-                proc.wait(10)
-            except subprocess.TimeoutExpired:
-                proc.kill()
-                proc.wait()
+    """The suite's one way to start the mock: ``python -m sitl_mock`` as a real process
+    on free ports (:func:`ibsmc_offboard.simproc.launch_mock`); ``instance`` only sets its
+    system id (instance + 1). ``--offboard-remote-port`` / ``--gcs-remote-port`` in
+    ``args`` name the client ports (a GCS link is opened only with the latter); every
+    port the mock binds is ephemeral and read back from its ready line."""
+    rest = list(args)
+    cport = _take(rest, "--offboard-remote-port")
+    gport = _take(rest, "--gcs-remote-port")
+    with launch_mock(tmp_path, name=name or f"mock{instance}", speed=speed, instance=instance,
+                     lockstep=lockstep, control=control,
+                     client_port=int(cport) if cport is not None else None,
+                     gcs=gport is not None,
+                     gcs_client_port=int(gport) if gport is not None else None,
+                     extra=rest, startup_timeout_s=startup_timeout_s, cwd=ROOT) as launch:
+        yield MockProc(launch)
 
 
 class Client:

@@ -1,8 +1,8 @@
 """Test rig of the reliability tests: the mock with its control channel, a raw client.
 
-Mock instances 30-39 belong to these tests (offboard 14610-14619, GCS 18600-18609); every
-port the mock sends to is a free one chosen at run time, so nothing collides with the
-other suites. Waiting is bounded in wall time; what is measured is vehicle time (the
+Every port is a free one chosen at run time (tests/_mockproc.py), so nothing collides
+with the other suites or another run on the machine; the instance sets the system id.
+Waiting is bounded in wall time; what is measured is vehicle time (the
 mock's own clock, read through its control channel or its messages).
 """
 
@@ -65,16 +65,17 @@ class Control:
 class RelMock:
     """A running mock: its process, ports and control channel."""
 
-    def __init__(self, proc: MockProc, client_port: int, gcs_remote: int | None) -> None:
+    def __init__(self, proc: MockProc) -> None:
         self.proc = proc
-        self.client_port = client_port          # the mock's offboard link sends here
-        self.gcs_remote = gcs_remote             # and its GCS link here (None: no GCS link)
+        self.client_port = proc.client_port      # the mock's offboard link sends here
+        # and its GCS link here (None: no GCS link)
+        self.gcs_remote = proc.gcs_client_port if "gcs" in proc.launch.links else None
         self.instance = proc.instance
         self.sysid = proc.sysid
-        self.offboard_port = 14580 + proc.instance
-        self.gcs_port = 18570 + proc.instance
-        port = int(proc.ready.split("control udp ")[1].split(",")[0].rsplit(":", 1)[1])
-        self.ctl = Control(port)
+        self.offboard_port = proc.offboard_port  # the mock's own ports
+        self.gcs_port = proc.gcs_port if self.gcs_remote is not None else None
+        assert proc.control_port is not None
+        self.ctl = Control(proc.control_port)
 
     def stderr(self) -> str:
         return self.proc.stderr()
@@ -82,16 +83,14 @@ class RelMock:
 
 @contextmanager
 def rel_mock(tmp_path: Path, instance: int, speed: float, *args: str, gcs: bool = False,
-             client_port: int | None = None) -> Iterator[RelMock]:
-    assert 30 <= instance <= 39, "reliability tests use mock instances 30-39"
-    cport = client_port if client_port is not None else free_udp_port()
-    extra = ["--offboard-remote-port", str(cport), "--control-port", "0"]
-    gport = None
+             client_port: int | None = None, lockstep: bool = False) -> Iterator[RelMock]:
+    """The mock (tests/_mockproc.py's one launcher, free ports) with its control channel."""
+    extra = [] if client_port is None else ["--offboard-remote-port", str(client_port)]
     if gcs:
-        gport = free_udp_port()
-        extra += ["--gcs-remote-port", str(gport)]
-    with mock_process(tmp_path, instance, speed, *extra, *args) as proc:
-        m = RelMock(proc, cport, gport)
+        extra += ["--gcs-remote-port", str(free_udp_port())]
+    with mock_process(tmp_path, instance, speed, *extra, *args, control=True,
+                      lockstep=lockstep) as proc:
+        m = RelMock(proc)
         try:
             yield m
         finally:

@@ -1,7 +1,7 @@
 """Test rig for real-process flights: the mock, ``ibsmc-fly``, a UDP cut-able proxy, a GCS.
 
-Everything is real: processes, loopback UDP sockets, MAVLink bytes. Instances 0-4 of the
-mock belong to the flight tests (ports 14580+i / 14540+i / 18570+i), one per test.
+Everything is real: processes, loopback UDP sockets, MAVLink bytes. Every port is a free
+one (tests/_mockproc.py); the mock's instance only sets its system id.
 """
 
 from __future__ import annotations
@@ -20,8 +20,11 @@ from collections.abc import Callable, Iterator, Sequence
 from pathlib import Path
 from typing import Any
 
-from ibsmc_offboard.demo import FLY_NICE, STADIUM_HOME, mock_command, stop_process
+from _mockproc import MockProc, mock_process
+
+from ibsmc_offboard.demo import FLY_NICE, STADIUM_HOME
 from ibsmc_offboard.mavlink.codec import MavCodec
+from ibsmc_offboard.simproc import free_udp_port, stop_process
 
 ROOT = Path(__file__).resolve().parent.parent
 MISSIONS = ROOT / "missions"
@@ -120,23 +123,20 @@ class UdpProxy(UdpRelay):
         return True
 
 
-def free_udp_port() -> int:
-    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
-        s.bind(("127.0.0.1", 0))
-        return int(s.getsockname()[1])
-
-
 @contextlib.contextmanager
 def mock(instance: int, tmp: Path, *, speed: float = 20.0, seed: int = 1,
-         extra: Sequence[str] = ()) -> Iterator[subprocess.Popen[str]]:
-    cmd = mock_command(instance, speed, tmp / f"truth{instance}.csv", seed=seed, extra=extra)
-    with open(tmp / f"mock{instance}.log", "w") as out:
-        proc = subprocess.Popen(cmd, stdout=out, stderr=subprocess.STDOUT, text=True,
-                                cwd=ROOT, env=dict(os.environ, PYTHONUNBUFFERED="1"))
-        try:
-            yield proc
-        finally:
-            stop_process(proc)
+         extra: Sequence[str] = (), lockstep: bool = False, gcs: bool = False,
+         client_port: int | None = None) -> Iterator[MockProc]:
+    """The mock for a flight (tests/_mockproc.py's one launcher, free ports), its truth in
+    ``tmp/truth{instance}.csv``; ``instance`` sets its system id."""
+    args = ["--seed", str(seed), "--truth", str(tmp / f"truth{instance}.csv"),
+            "--truth-rate", "50", "--home", ",".join(repr(x) for x in STADIUM_HOME)]
+    if client_port is not None:
+        args += ["--offboard-remote-port", str(client_port)]
+    if gcs:
+        args += ["--gcs-remote-port", str(free_udp_port())]
+    with mock_process(tmp, instance, speed, *args, *extra, lockstep=lockstep) as proc:
+        yield proc
 
 
 def start_fly(mission: Path, port: int, tmp: Path, *args: str, name: str = "fly",
@@ -189,14 +189,15 @@ def hover_mission(tmp: Path, hold_s: float = 20.0, height_m: float = 3.0,
 
 
 class Gcs:
-    """A ground station on the mock's GCS link (18570+i) with pymavlink's mavutil."""
+    """A ground station on the mock's GCS link (``mock(..., gcs=True)``) with pymavlink's
+    mavutil, sending to the mock's own GCS port."""
 
-    def __init__(self, instance: int) -> None:
+    def __init__(self, sim: MockProc) -> None:
         from pymavlink import mavutil
 
-        self.mav = mavutil.mavlink_connection(f"udpout:127.0.0.1:{18570 + instance}",
+        self.mav = mavutil.mavlink_connection(f"udpout:127.0.0.1:{sim.gcs_port}",
                                               source_system=254, source_component=190)
-        self.sysid = instance + 1
+        self.sysid = sim.sysid
 
     def heartbeat(self) -> None:
         self.mav.mav.heartbeat_send(6, 8, 0, 0, 4)

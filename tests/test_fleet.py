@@ -1,7 +1,7 @@
 """Several vehicles from one ``ibsmc-fly`` process (:mod:`ibsmc_offboard.fleet`).
 
-The end-to-end tests run real processes: two ``python -m sitl_mock`` instances (40 and
-41, this file's) and the installed ``ibsmc-fly`` with one ``--connect`` per vehicle, over
+The end-to-end tests run real processes: two ``python -m sitl_mock`` (system ids 41 and 42)
+and the installed ``ibsmc-fly`` with one ``--connect`` per vehicle, over
 loopback UDP on ports chosen at run time. What they check is in vehicle time and in the
 mocks' ground truth, never in wall-clock margins.
 """
@@ -12,7 +12,6 @@ import contextlib
 import csv
 import json
 import math
-import os
 import socket
 import subprocess
 import sys
@@ -20,6 +19,7 @@ from collections.abc import Iterator
 from pathlib import Path
 
 import pytest
+from _mockproc import MockProc, mock_process
 
 from ibsmc_offboard.errors import UsageError
 from ibsmc_offboard.fleet import (
@@ -134,28 +134,14 @@ def _free_port() -> int:
 
 @contextlib.contextmanager
 def _mocks(tmp: Path, ports: list[int], instances: tuple[int, ...] = INSTANCES
-           ) -> Iterator[list[subprocess.Popen[str]]]:
-    procs = []
-    try:
-        for i, (inst, port) in enumerate(zip(instances, ports, strict=False)):
-            cmd = [sys.executable, "-m", "sitl_mock", "--instance", str(inst), "--speed",
-                   f"{SPEED:g}", "--seed", str(10 + i), "--no-gcs", "--log-level", "warning",
-                   "--offboard-remote-port", str(port), "--truth", str(tmp / f"truth{i}.csv"),
-                   "--truth-rate", "20", "--gps-noise", "off"]
-            with open(tmp / f"mock{i}.log", "w") as log:
-                procs.append(subprocess.Popen(cmd, stdout=log, stderr=subprocess.STDOUT,
-                                              text=True, cwd=ROOT,
-                                              env=dict(os.environ, PYTHONUNBUFFERED="1")))
-        yield procs
-    finally:
-        for p in procs:
-            if p.poll() is None:
-                p.terminate()
-                try:
-                    p.wait(10)
-                except subprocess.TimeoutExpired:
-                    p.kill()
-                    p.wait()
+           ) -> Iterator[list[MockProc]]:
+    """One mock per port (tests/_mockproc.py's launcher)."""
+    with contextlib.ExitStack() as stack:
+        yield [stack.enter_context(mock_process(
+            tmp, inst, SPEED, "--seed", str(10 + i), "--offboard-remote-port", str(port),
+            "--truth", str(tmp / f"truth{i}.csv"), "--truth-rate", "20", "--gps-noise", "off",
+            name=f"mock{i}"))
+            for i, (inst, port) in enumerate(zip(instances, ports, strict=False))]
 
 
 def _fly(tmp: Path, ports: list[int], *extra: str, timeout_s: float = 35.0

@@ -24,7 +24,9 @@ pytestmark = pytest.mark.e2e
 
 ROOT = Path(__file__).resolve().parent.parent
 STADIUM = ROOT / "missions" / "stadium.yaml"
-SPEED = 5.0
+#: in lockstep (``run_flight``'s default) the mock runs as fast as both processes allow
+#: and waits at each sample for ibsmc-fly's answer: what is flown does not depend on the host
+SPEED = 0.0
 DISTURB = ["--paper-disturbances"]
 _results: dict[str, dict[str, Any]] = {}
 
@@ -103,8 +105,10 @@ def test_px4_baseline_flies_the_same_reference_and_lands(tmp_path: Path) -> None
 def test_hover_thrust_estimate_corrects_a_wrong_mpc_thr_hover(tmp_path: Path) -> None:
     """The vehicle claims MPC_THR_HOVER 0.40; the airframe really hovers at 0.50."""
     true_hover = load_airframe(CONFIG_DIR / "airframe_x.yaml").hover_thrust_norm
-    with mock(0, tmp_path, speed=SPEED, extra=["--param", "MPC_THR_HOVER=0.4"]):
-        code, _, err = finish(start_fly(hover_mission(tmp_path, hold_s=20.0), 14540, tmp_path))
+    with mock(0, tmp_path, speed=SPEED, extra=["--param", "MPC_THR_HOVER=0.4"],
+              lockstep=True) as sim:
+        code, _, err = finish(start_fly(hover_mission(tmp_path, hold_s=20.0), sim.client_port,
+                                        tmp_path))
     assert code == 0, err
     rows = [r for r in read_flight_log(tmp_path / "fly.csv").rows if r["phase"] == "hold"]
     assert rows[0]["hover_thrust_norm"] < 0.46

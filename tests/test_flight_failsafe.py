@@ -10,7 +10,8 @@
 * a refusal (arming without an offboard signal): shown with PX4's reason, exit 4.
 
 Faults are triggered from the vehicle's own telemetry (height reached), not wall time.
-Mock instances 3 and 4, a fresh mock per test.
+A fresh mock per test, on free ports, free-running (these are timing tests: the mock
+slows its clock rather than run ahead of its inputs when the host is busy).
 """
 
 from __future__ import annotations
@@ -67,7 +68,7 @@ def airborne(tmp_path: Path, inst: int, *fly_args: str
              ) -> Iterator[tuple[UdpProxy, subprocess.Popen[str]]]:
     """Mock ``inst`` behind a proxy, and ibsmc-fly on a hover climbed past 2.5 m."""
     port = free_udp_port()
-    with mock(inst, tmp_path, speed=SPEED), UdpProxy(14540 + inst, port) as proxy:
+    with mock(inst, tmp_path, speed=SPEED) as sim, UdpProxy(sim.client_port, port) as proxy:
         up = threading.Event()
         proxy.watch = climbed(2.5, up)
         fly = start_fly(hover_mission(tmp_path), port, tmp_path, *fly_args)
@@ -100,10 +101,10 @@ def test_offboard_loss_stops_and_never_re_engages(tmp_path: Path) -> None:
 
 def test_gcs_takeover_stops_at_once(tmp_path: Path) -> None:
     inst = 3
-    with mock(inst, tmp_path, speed=SPEED):
-        gcs = Gcs(inst)
+    with mock(inst, tmp_path, speed=SPEED, gcs=True) as sim:
+        gcs = Gcs(sim)
         try:
-            fly = start_fly(hover_mission(tmp_path), 14540 + inst, tmp_path)
+            fly = start_fly(hover_mission(tmp_path), sim.client_port, tmp_path)
             gcs.wait(lambda m: m.get_type() == "LOCAL_POSITION_NED" and -m.z > 2.5, 60)
             assert gcs.set_mode(4, 3) == 0   # Hold, accepted
             code, out, err = finish(fly)
@@ -168,7 +169,7 @@ def test_ctrl_c_lands_under_control(tmp_path: Path, sig: signal.Signals) -> None
 def test_a_refusal_is_shown_with_its_reason(tmp_path: Path) -> None:
     inst = 3
     port = free_udp_port()
-    with mock(inst, tmp_path, speed=SPEED), UdpProxy(14540 + inst, port) as proxy:
+    with mock(inst, tmp_path, speed=SPEED) as sim, UdpProxy(sim.client_port, port) as proxy:
         proxy.drop_msgids = {82}             # SET_ATTITUDE_TARGET never reaches PX4
         code, out, err = finish(start_fly(hover_mission(tmp_path), port, tmp_path))
     assert code == 4, err
@@ -184,14 +185,14 @@ def test_link_lost_mid_flight_is_exit_3(tmp_path: Path) -> None:
     """Over TCP: the vehicle's end closes (the mock is killed) while flying."""
     inst = 4
     tcp_port = free_udp_port()         # a free port number; TCP and UDP spaces coincide here
-    with mock(inst, tmp_path, speed=SPEED, extra=["--tcp", str(tcp_port)]) as sim:
-        gcs = Gcs(inst)
+    with mock(inst, tmp_path, speed=SPEED, extra=["--tcp", str(tcp_port)], gcs=True) as sim:
+        gcs = Gcs(sim)
         try:
             gcs.wait(lambda m: m.get_type() == "HEARTBEAT", 30)     # the mock is up
             fly = start_fly(hover_mission(tmp_path), 0, tmp_path, "--connect",
                             f"tcp://127.0.0.1:{tcp_port}")
             gcs.wait(lambda m: m.get_type() == "LOCAL_POSITION_NED" and -m.z > 2.0, 60)
-            sim.kill()                   # the process this test started, by its handle
+            sim.proc.kill()              # the process this test started, by its handle
             code, out, err = finish(fly)
         finally:
             gcs.close()

@@ -65,7 +65,7 @@ def test_a_second_tcp_client_is_refused_and_the_first_keeps_the_link(tmp_path: P
 def test_streams_fit_a_57600_baud_radio(tmp_path: Path) -> None:
     with mock_process(tmp_path, 8, 5.0, "--link-offboard",
                       "baud=57600,latency=100ms") as mock:
-        c = Client(f"udpin:127.0.0.1:{mock.offboard_port}", mock.sysid)
+        c = Client(f"udpin:127.0.0.1:{mock.client_port}", mock.sysid)
         c.wait_type("HEARTBEAT", timeout_s=10)
         c.wait_sim(1.0)
         sock = c.conn.port
@@ -96,8 +96,8 @@ def test_streams_fit_a_57600_baud_radio(tmp_path: Path) -> None:
 def test_truth_csv_and_duration(tmp_path: Path) -> None:
     truth = tmp_path / "truth.csv"
     cmd = [sys.executable, "-m", "sitl_mock", "--instance", "9", "--no-gcs", "--speed", "0",
-           "--duration", "3", "--truth", str(truth), "--truth-rate", "20", "--gps-noise",
-           "off"]
+           "--offboard-port", "0", "--duration", "3", "--truth", str(truth), "--truth-rate",
+           "20", "--gps-noise", "off"]
     done = subprocess.run(cmd, cwd=ROOT, capture_output=True, text=True, timeout=60)
     assert done.returncode == 0, done.stderr
     assert done.stdout.startswith("ibsmc-sim ready: sysid 10")
@@ -128,8 +128,9 @@ def test_bad_input_gives_one_clear_line(args: list[str], message: str) -> None:
 
 def test_port_in_use_is_exit_code_3(tmp_path: Path) -> None:
     with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
-        s.bind(("127.0.0.1", 14589))                 # instance 9's offboard port
-        done = subprocess.run([sys.executable, "-m", "sitl_mock", "--instance", "9",
+        s.bind(("127.0.0.1", 0))                     # a port someone holds
+        taken = str(s.getsockname()[1])
+        done = subprocess.run([sys.executable, "-m", "sitl_mock", "--offboard-port", taken,
                                "--no-gcs", "--duration", "1"], cwd=ROOT, capture_output=True,
                               text=True, timeout=60)
     assert done.returncode == 3

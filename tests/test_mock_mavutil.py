@@ -22,6 +22,7 @@ import pytest
 from _mockproc import Client, MockProc, mock_process
 
 from ibsmc_offboard.mavlink.px4 import float_to_param_value, param_value_to_float
+from ibsmc_offboard.simproc import free_udp_port
 
 NAN = float("nan")
 HOLD, POSCTL, OFFBOARD = 50593792, 196608, 393216
@@ -37,7 +38,7 @@ def idle_mock(tmp_path_factory: pytest.TempPathFactory) -> Iterator[MockProc]:
 
 @pytest.fixture()
 def client(idle_mock: MockProc) -> Iterator[Client]:
-    c = Client(f"udpin:127.0.0.1:{idle_mock.offboard_port}", idle_mock.sysid)
+    c = Client(f"udpin:127.0.0.1:{idle_mock.client_port}", idle_mock.sysid)
     c.wait_type("HEARTBEAT", timeout_s=15)
     c.wait_type("HOME_POSITION", timeout_s=15)      # GPS origin set: all streams flowing
     yield c
@@ -191,7 +192,7 @@ def test_timesync_request_is_answered(client: Client) -> None:
 def test_arming_refused_then_accepted_for_the_right_reasons(tmp_path: Path) -> None:
     # no position estimate for the first 40 s (EKF2_REQ_GPS_H), so Hold cannot arm
     with mock_process(tmp_path, 6, 10.0, "--param", "EKF2_REQ_GPS_H=40") as mock:
-        c = Client(f"udpin:127.0.0.1:{mock.offboard_port}", mock.sysid)
+        c = Client(f"udpin:127.0.0.1:{mock.client_port}", mock.sysid)
         c.wait_type("HEARTBEAT")
         c.wait_sim(1.0)
         assert c.command(400, 1) == 1                                # TEMPORARILY_REJECTED
@@ -242,7 +243,7 @@ def test_offboard_only_with_a_signal_and_loss_falls_back_to_position(tmp_path: P
     truth = tmp_path / "truth.csv"
     with mock_process(tmp_path, 7, 10.0, "--truth", str(truth), "--truth-rate", "100",
                       "--control-port", "0") as mock:
-        c = Client(f"udpin:127.0.0.1:{mock.offboard_port}", mock.sysid)
+        c = Client(f"udpin:127.0.0.1:{mock.client_port}", mock.sysid)
         c.wait_type("HOME_POSITION", timeout_s=15)
         c.quiet()
         assert c.command(400, 1) == 0
@@ -311,7 +312,7 @@ def _garbage(rng: random.Random, codec_mav: object) -> list[bytes]:
 
 def test_malformed_frames_and_bad_setpoints_never_hurt(tmp_path: Path) -> None:
     with mock_process(tmp_path, 8, 10.0) as mock:
-        c = Client(f"udpin:127.0.0.1:{mock.offboard_port}", mock.sysid)
+        c = Client(f"udpin:127.0.0.1:{mock.client_port}", mock.sysid)
         c.wait_type("HOME_POSITION", timeout_s=15)
         c.quiet()
         sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
@@ -320,7 +321,7 @@ def test_malformed_frames_and_bad_setpoints_never_hurt(tmp_path: Path) -> None:
         # 4 frames a datagram (the codec resynchronises inside a datagram too), paced so
         # the kernel's socket buffer does not drop them before the mock reads them
         for k in range(0, len(frames), 4):
-            sock.sendto(b"".join(frames[k:k + 4]), ("127.0.0.1", 14580 + mock.instance))
+            sock.sendto(b"".join(frames[k:k + 4]), ("127.0.0.1", mock.offboard_port))
             if k % 80 == 76:
                 time.sleep(0.01)
                 c.drain(200)
@@ -361,9 +362,9 @@ def test_malformed_frames_and_bad_setpoints_never_hurt(tmp_path: Path) -> None:
 
 
 def test_named_value_float_is_forwarded_to_the_gcs_link(tmp_path: Path) -> None:
-    gcs_port = 15559
+    gcs_port = free_udp_port()
     with mock_process(tmp_path, 9, 10.0, "--gcs-remote-port", str(gcs_port)) as mock:
-        off = Client(f"udpin:127.0.0.1:{mock.offboard_port}", mock.sysid, source_system=42)
+        off = Client(f"udpin:127.0.0.1:{mock.client_port}", mock.sysid, source_system=42)
         gcs = Client(f"udpin:127.0.0.1:{gcs_port}", mock.sysid, source_system=255)
         off.wait_type("HEARTBEAT")
         gcs.wait_type("HEARTBEAT")
