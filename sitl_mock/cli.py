@@ -85,11 +85,13 @@ def build_parser() -> argparse.ArgumentParser:
                    help="address the endpoints bind (default 127.0.0.1; 0.0.0.0 for all)")
     p.add_argument("--remote-host", default="127.0.0.1",
                    help="where the UDP links send before a peer is heard (default 127.0.0.1)")
-    p.add_argument("--offboard-port", type=port("--offboard-port"),
-                   help="offboard link local port (14580+I)")
+    p.add_argument("--offboard-port", type=port("--offboard-port", zero_ok=True),
+                   help="offboard link local port (14580+I; 0: a free one, shown in the ready "
+                        "line)")
     p.add_argument("--offboard-remote-port", type=port("--offboard-remote-port"),
                    help="offboard link remote port (14540+I)")
-    p.add_argument("--gcs-port", type=port("--gcs-port"), help="GCS link local port (18570+I)")
+    p.add_argument("--gcs-port", type=port("--gcs-port", zero_ok=True),
+                   help="GCS link local port (18570+I; 0: a free one, shown in the ready line)")
     p.add_argument("--gcs-remote-port", type=port("--gcs-remote-port"), default=14550,
                    help="GCS link remote port (14550)")
     p.add_argument("--no-gcs", action="store_true", help="do not open the GCS link")

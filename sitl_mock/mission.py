@@ -298,7 +298,7 @@ class MissionStore:
         return True
 
 
-Sender = Callable[[Any], None]
+Sender = Callable[[Any], object]     # sends one message (what it returns is ignored)
 
 
 class MissionManager:

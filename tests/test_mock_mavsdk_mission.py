@@ -54,7 +54,7 @@ async def session(mock: MockProc) -> dict[str, Any]:
     out: dict[str, Any] = {}
     config = Configuration.create_with_component_type(ComponentType.GROUND_STATION)
     async with Mavsdk(config) as mavsdk:
-        await mavsdk.add_any_connection(f"udpin://127.0.0.1:{mock.offboard_port}")
+        await mavsdk.add_any_connection(f"udpin://127.0.0.1:{mock.client_port}")
         system = await mavsdk.first_autopilot(timeout_s=20.0)
         assert system is not None
         raw, mis = MissionRawAsync(system), MissionAsync(system)

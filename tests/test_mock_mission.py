@@ -33,7 +33,7 @@ def mock(tmp_path_factory: pytest.TempPathFactory) -> Iterator[MockProc]:
 
 @pytest.fixture()
 def client(mock: MockProc) -> Iterator[Client]:
-    c = Client(f"udpin:127.0.0.1:{mock.offboard_port}", mock.sysid)
+    c = Client(f"udpin:127.0.0.1:{mock.client_port}", mock.sysid)
     c.wait_type("HEARTBEAT", timeout_s=15)
     c.wait_type("HOME_POSITION", timeout_s=15)
     c.quiet()
@@ -189,7 +189,7 @@ def test_mavwp_loader_upload_and_mission_mode_rules(client: Client, tmp_path: Pa
 
 def test_mission_flown_in_auto_mission(tmp_path: Path) -> None:
     with mock_process(tmp_path, 8, 10.0) as mock:
-        c = Client(f"udpin:127.0.0.1:{mock.offboard_port}", mock.sysid)
+        c = Client(f"udpin:127.0.0.1:{mock.client_port}", mock.sysid)
         c.wait_type("HOME_POSITION", timeout_s=15)
         c.quiet()
         ack, _ = upload(c, square(c))
