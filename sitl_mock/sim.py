@@ -421,7 +421,7 @@ class Simulator:
                     if ep.blocked(t):      # in flight when the link went down
                         ep.stats.fault_dropped_in += 1
                     else:
-                        self._dispatch(ep, ep_msg)
+                        self._dispatch(ep, ep_msg, held_to=t)
         held = self._held
         while held and held[0][0] <= t + 1e-9:
             _, _, ep, msg = heapq.heappop(held)
@@ -546,9 +546,21 @@ class Simulator:
                     break
                 late += 1
             self._arrival_t = ta - late * self.vehicle.dt
+        ls = self.lockstep
         for msg in ep.decode(data):
+            due = None
+            if ls is not None and msg.get_type() in _SETPOINT_KINDS \
+                    and getattr(msg, "target_system", 0) in (self.sysid, 0) \
+                    and getattr(msg, "target_component", 0) in (COMP_ID, 0):
+                # a lockstep answer opens the gate on arrival; it acts at its vehicle
+                # time (the sample's delivery + the modelled compute delay), then
+                # through the link model's latency (or is lost on the way, answered)
+                due = ls.answer(ep.name, int(getattr(msg, "time_boot_ms", 0)), t)
             if ep.rx is not None:
-                ep.rx.submit(t, msg.get_msgbuf(), msg)
+                ep.rx.submit(t if due is None else due, msg.get_msgbuf(), msg)
+            elif due is not None and due > t + 1e-9:
+                self._held_seq += 1
+                heapq.heappush(self._held, (due, self._held_seq, ep, msg))
             else:
                 self._dispatch(ep, msg)
         self._arrival_t = NAN
@@ -562,19 +574,11 @@ class Simulator:
         handler = self._handlers.get(kind)
         self._src = msg.get_srcSystem()
         t = self.vehicle.t
-        ls = self.lockstep
         if held_to is not None:
             self._ref_t = held_to
         else:
             arr = self._arrival_t
             self._ref_t = arr if arr == arr else t
-            if ls is not None and kind in _SETPOINT_KINDS \
-                    and self._for_us(ep, msg, allow_broadcast=True):
-                due = ls.answer(ep.name, int(getattr(msg, "time_boot_ms", 0)), t)
-                if due is not None and due > t + 1e-9:
-                    self._held_seq += 1
-                    heapq.heappush(self._held, (due, self._held_seq, ep, msg))
-                    return
         try:
             if handler is not None:
                 handler(ep, msg)

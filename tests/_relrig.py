@@ -293,9 +293,10 @@ def rss_kb(pid: int) -> int | None:
 def soak(tmp: Path, *, mission: Path, laps: int, speed: float, instance: int,
          link: str = "latency=20ms,jitter=130ms,loss=5%",
          gains: Path | None = None, ping_period_s: float = 0.5, seed: int = 3,
-         timeout_s: float = 3600.0) -> dict[str, Any]:
+         timeout_s: float = 3600.0, lockstep: bool = False) -> dict[str, Any]:
     """A long flight over an impaired link (both of the mock's links), with a ground
-    station pinging the vehicle with COMMAND_LONG over the GCS link meanwhile.
+    station pinging the vehicle with COMMAND_LONG over the GCS link meanwhile
+    (``lockstep``: the mock waits for ibsmc-fly's answers).
 
     Returns the flight's exit code and reason, the simulated seconds flown, failsafes
     seen by the vehicle, the pings (sent / acknowledged within 5 retries / retries
@@ -310,7 +311,7 @@ def soak(tmp: Path, *, mission: Path, laps: int, speed: float, instance: int,
     fly_args = ["--laps", str(laps)]
     if gains is not None:
         fly_args += ["--gains", str(gains)]
-    with rel_mock(tmp, instance, speed, *args, gcs=True) as mock:
+    with rel_mock(tmp, instance, speed, *args, gcs=True, lockstep=lockstep) as mock:
         gcs = RawClient(mock.gcs_remote or free_udp_port(), (LOCAL, mock.gcs_port),
                         sysid=245)
         fly = start_fly(mission, mock.client_port, tmp, *fly_args, name="soak")

@@ -1,10 +1,10 @@
 """The soak, short (reliability C7; the long one is ``python -m bench.soak``): the paper's
-square flown twice over by ``ibsmc-fly`` with the radio gains at 6x (faster, a loaded
-machine's scheduling hiccups become seconds of vehicle-time delay), both of the mock's
+square flown twice over by ``ibsmc-fly`` with the radio gains, in lockstep at up to 6x (so
+a loaded machine's scheduling hiccups cannot become vehicle-time delay), both of the mock's
 links at 5 % loss and 20-150 ms one way, a ground station sending a command every 0.5 s
 on the GCS link meanwhile. Pass: landed and disarmed, no failsafe on either side, no false
 estimator reset or telemetry gap, every command acknowledged within 5 retries, and no
-memory growth beyond noise. Mock instance 37."""
+memory growth beyond noise."""
 
 from __future__ import annotations
 
@@ -20,7 +20,7 @@ ROOT = Path(__file__).resolve().parent.parent
 
 def test_short_soak_over_a_lossy_slow_link(tmp_path: Path) -> None:
     r = soak(tmp_path, mission=ROOT / "missions" / "paper_square.yaml", laps=2, speed=6.0,
-             instance=37, gains=ROOT / "configs" / "gains_radio.yaml")
+             instance=37, gains=ROOT / "configs" / "gains_radio.yaml", lockstep=True)
     assert r["exit_code"] == 0, r["err"][-2000:]
     assert r["failsafes"] == []
     link = r["link"]
