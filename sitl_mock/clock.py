@@ -23,7 +23,9 @@ decide when the next step may run:
   ``COM_OF_LOSS_T`` included) when the client leaves a sample unanswered for
   :attr:`LockstepConfig.grace_s` of wall time (a frozen or crashed client), when the
   vehicle leaves OFFBOARD or disarms (the client has stopped streaming on purpose), or when
-  the vehicle reboots. The next stamped setpoint engages it again. Clients that do not
+  the vehicle reboots. The next stamped setpoint engages it again (after a release on
+  purpose, disarmed or left OFFBOARD, only once the grace has passed: the last setpoints
+  of a flight that ended must not hold the clock while nobody answers). Clients that do not
   stamp their setpoints (MAVSDK's offboard plugin sends ``time_boot_ms`` 0) never engage
   it: they fly the free-running mock.
 """
@@ -125,6 +127,7 @@ class Lockstep:
         self._recent: dict[str, deque[tuple[int, float]]] = {}
         self._pending: deque[tuple[int, float]] = deque()   # (stamp ms, delivered t)
         self._waiting_since = math.nan                 # wall time the current wait began
+        self._quiet_until = -math.inf                  # no engaging before (wall time)
 
     @property
     def engaged(self) -> bool:
@@ -139,14 +142,20 @@ class Lockstep:
             self._pending.append((stamp_ms, t_delivered))
             self.stats.samples += 1
 
-    def answer(self, link: str, stamp_ms: int, t: float) -> float | None:
-        """A setpoint stamped ``stamp_ms`` arrived on ``link`` at vehicle time ``t``.
+    def answer(self, link: str, stamp_ms: int, t: float, now: float = math.inf
+               ) -> float | None:
+        """A setpoint stamped ``stamp_ms`` arrived on ``link`` at vehicle time ``t``
+        (wall time ``now``, monotonic s).
 
         Returns the vehicle time it is to take effect at (it answers a sample of the
-        lockstep), or None (not a lockstep answer: act on it now)."""
+        lockstep), or None (not a lockstep answer: act on it now). After a release on
+        purpose (disarmed, left OFFBOARD) the link engages again only ``grace_s`` of wall
+        time later: the last setpoints of a flight that ended do not hold the clock."""
         if stamp_ms <= 0:
             return None
         if self.link is None:
+            if now < self._quiet_until:
+                return None
             recent = self._recent.get(link)
             match = [d for s, d in recent or () if s == stamp_ms]
             if not match:
@@ -195,9 +204,12 @@ class Lockstep:
         self.stats.wait_wall_max_s = max(self.stats.wait_wall_max_s, w)
         self._waiting_since = math.nan
 
-    def release(self, why: str) -> None:
+    def release(self, why: str, now: float = -math.inf, *, on_purpose: bool = False
+                ) -> None:
         if self.link is None:
             return
+        if on_purpose:
+            self._quiet_until = now + self.cfg.grace_s
         self.link = None
         self._pending.clear()
         self._waiting_since = math.nan

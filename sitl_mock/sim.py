@@ -343,9 +343,9 @@ class Simulator:
             if ls is not None and ls.engaged:
                 offboard = c.nav_state == PX4Mode.OFFBOARD
                 if was_offboard and not offboard:
-                    self._release("left OFFBOARD", t)
+                    self._release("left OFFBOARD", t, on_purpose=True)
                 elif was_armed and not c.armed:
-                    self._release("disarmed", t)
+                    self._release("disarmed", t, on_purpose=True)
                 elif ls.gate(t):
                     await self._lockstep_wait(t)
                     pacer.hold(mono(), t)       # vehicle time stood still meanwhile
@@ -452,12 +452,13 @@ class Simulator:
         with contextlib.suppress(asyncio.TimeoutError):
             await asyncio.wait_for(self._rx_event.wait(), min(left, 0.05))
 
-    def _release(self, why: str, t: float) -> None:
+    def _release(self, why: str, t: float, *, on_purpose: bool = False) -> None:
         ls = self.lockstep
         if ls is None or not ls.engaged:
             return
-        ls.release(why)
-        self.pacer.hold(time.monotonic(), t)
+        now = time.monotonic()
+        ls.release(why, now, on_purpose=on_purpose)
+        self.pacer.hold(now, t)
         level = logging.WARNING if why.startswith("no answer") else logging.DEBUG
         log.log(level, "t=%.2f lockstep released (%s): free-running", t, why)
 
@@ -555,7 +556,8 @@ class Simulator:
                 # a lockstep answer opens the gate on arrival; it acts at its vehicle
                 # time (the sample's delivery + the modelled compute delay), then
                 # through the link model's latency (or is lost on the way, answered)
-                due = ls.answer(ep.name, int(getattr(msg, "time_boot_ms", 0)), t)
+                due = ls.answer(ep.name, int(getattr(msg, "time_boot_ms", 0)), t,
+                                time.monotonic())
             if ep.rx is not None:
                 ep.rx.submit(t if due is None else due, msg.get_msgbuf(), msg)
             elif due is not None and due > t + 1e-9:

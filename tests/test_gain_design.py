@@ -208,7 +208,7 @@ def test_gains_auto_flies_the_stadium_against_the_mock(tmp_path: Path) -> None:
 
     res = run_flight(Path(__file__).resolve().parent.parent / "missions" / "stadium.yaml",
                      tmp_path, instance=46, speed=5.0, fly_args=["--gains", "auto"],
-                     seed=7, quiet=True, timeout_s=240.0, remote_port=24546)
+                     seed=7, quiet=True, timeout_s=240.0)
     fly_log = Path(res["paths"]["fly_log"]).read_text()
     assert res["exit_code"] == 0, (res.get("reason"), fly_log[-3000:])
     tk = res["summary"]["tracking"]

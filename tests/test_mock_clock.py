@@ -197,3 +197,14 @@ def test_lockstep_flights_agree_idle_and_beside_two_cpu_hogs(tmp_path: Path) -> 
     b = results["loaded"]["summary"]["tracking"]["rms_3d_m"]
     assert math.isfinite(a) and math.isfinite(b)
     assert abs(a - b) <= 0.05 * a, (a, b)
+
+
+def test_after_a_release_on_purpose_the_link_engages_only_after_the_grace() -> None:
+    ls = Lockstep(LockstepConfig(grace_s=2.0))
+    ls.note_sample("offboard", 100, 0.1)
+    ls.answer("offboard", 100, 0.1, now=10.0)
+    ls.release("disarmed", 10.0, on_purpose=True)
+    ls.note_sample("offboard", 120, 0.12)
+    assert ls.answer("offboard", 120, 0.12, now=11.0) is None and not ls.engaged
+    ls.note_sample("offboard", 140, 0.14)
+    assert ls.answer("offboard", 140, 0.14, now=12.5) is not None and ls.engaged
