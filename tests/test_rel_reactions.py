@@ -186,11 +186,12 @@ def test_gps_loss_lands_before_px4_falls_back(tmp_path: Path) -> None:
 
 def test_weak_motor_and_a_gust_are_flown_through(tmp_path: Path) -> None:
     """One rotor down to 70 % thrust, then a 4 m/s gust: the integral and sliding terms
-    hold the track and the flight lands as planned."""
+    hold the track and the flight lands as planned (in lockstep: the errors judged are
+    the controller's, not the host's)."""
     truth_path = tmp_path / "truth.csv"
     with rel_mock(tmp_path, 34, SPEED, "--gps-noise", "off", "--truth", str(truth_path),
                   "--fault", "t=arm+6:motor=0.7,index=2",
-                  "--fault", "t=arm+12:gust,n=4,e=2,for=3s") as mock:
+                  "--fault", "t=arm+12:gust,n=4,e=2,for=3s", lockstep=True) as mock:
         fly = fly_hover(tmp_path, mock.client_port, hold_s=16.0)
         rc, out, err = finish(fly, 90)
         st = mock.ctl.status()
