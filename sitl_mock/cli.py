@@ -22,6 +22,7 @@ from ibsmc_offboard.cli import (
     OneLineParser,
     add_signing_arguments,
     error_exit,
+    host,
     integer,
     number,
     output_path,
@@ -81,9 +82,9 @@ def build_parser() -> argparse.ArgumentParser:
                    help="initial heading (default 0, north)")
     p.add_argument("--instance", type=integer("--instance", 0, 254), default=0, metavar="I",
                    help="PX4 SITL instance: ports +I, system id I+1 (default 0)")
-    p.add_argument("--host", default="127.0.0.1",
+    p.add_argument("--host", type=host("--host", bind=True), default="127.0.0.1",
                    help="address the endpoints bind (default 127.0.0.1; 0.0.0.0 for all)")
-    p.add_argument("--remote-host", default="127.0.0.1",
+    p.add_argument("--remote-host", type=host("--remote-host"), default="127.0.0.1",
                    help="where the UDP links send before a peer is heard (default 127.0.0.1)")
     p.add_argument("--offboard-port", type=port("--offboard-port", zero_ok=True),
                    help="offboard link local port (14580+I; 0: a free one, shown in the ready "
@@ -95,7 +96,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--gcs-remote-port", type=port("--gcs-remote-port"), default=14550,
                    help="GCS link remote port (14550)")
     p.add_argument("--no-gcs", action="store_true", help="do not open the GCS link")
-    p.add_argument("--tcp", type=port("--tcp"), metavar="PORT",
+    p.add_argument("--tcp", type=port("--tcp", zero_ok=True), metavar="PORT",
                    help="also serve MAVLink on TCP PORT")
     p.add_argument("--serial", action="store_true",
                    help="also offer a serial-like link on a pty (its path is printed)")

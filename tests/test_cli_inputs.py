@@ -73,6 +73,8 @@ CASES: list[tuple[str, str, list[str]]] = [
     ("ibsmc-fly", "fifo", [*FLY, "--airframe", "{fifo}"]),
     ("ibsmc-fly", "yaml", ["{bomb}", "--timeout", "0.5"]),
     ("ibsmc-fly", "yaml", [*FLY, "--gains", "{dup_gains}"]),
+    ("ibsmc-sim", "url", [*SIM, "--host", "a..b"]),
+    ("ibsmc-sim", "url", [*SIM, "--remote-host", "::zz"]),
     ("ibsmc-sim", "range", [*SIM, "--control-rate", "0"]),
     ("ibsmc-sim", "range", [*SIM, "--tcp", "99999"]),
     ("ibsmc-sim", "range", [*SIM, "--gcs-remote-port", "-1"]),
@@ -149,7 +151,7 @@ def test_every_command_has_every_class_it_can_take():
         # ibsmc-report's one number is an integer (--dpi): no NaN, no range but its own
         expected = common - {"nan", "range"} if cmd == "ibsmc-report" else common
         assert expected <= have[cmd], (cmd, have[cmd])
-    assert {"url"} <= have["ibsmc-fly"] & have["ibsmc-gcs"] & have["keytool"]
+    assert {"url"} <= have["ibsmc-fly"] & have["ibsmc-gcs"] & have["keytool"] & have["ibsmc-sim"]
     assert "yaml" in have["ibsmc-fly"] and "yaml" in have["ibsmc-sim"]
 
 

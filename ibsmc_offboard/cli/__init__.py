@@ -160,3 +160,21 @@ def output_dir(option: str) -> Callable[[str], Path]:
         return p
     conv.__name__ = "folder"
     return conv
+
+
+def host(option: str, *, bind: bool = False) -> Callable[[str], str]:
+    """A host: with ``bind``, an address to listen on (an IP literal, or localhost);
+    else an IP literal or a host name the resolver can be handed. The rules of the link
+    URLs (:func:`ibsmc_offboard.mavlink.transport.parse_url`)."""
+    def conv(text: str) -> str:
+        from ..mavlink.transport import parse_url
+
+        literal = f"[{text}]" if ":" in text else text
+        try:
+            parse_url(f"{'udp' if bind else 'udpout'}://{literal}:1")
+        except UsageError as exc:
+            why = str(exc).split(": ", 1)[-1]
+            raise argparse.ArgumentTypeError(f"{option} {text[:60]!r}: {why}") from None
+        return text
+    conv.__name__ = "host"
+    return conv
