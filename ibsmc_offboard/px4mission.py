@@ -306,7 +306,7 @@ class PX4MissionFlight:
         thrust_n = thrust / hover_norm * mass_g if hover_norm == hover_norm and hover_norm \
             else NAN
         row = {
-            "time_s": pos.time_s - (self._t0 if self._t0 is not None else pos.time_s),
+            "time_s": pos.time_s,          # vehicle time since boot, as the other logs
             "time_boot_ms": pos.time_boot_ms, "phase": phase, "waypoint_index": wpi,
             "north_d_m": pd[0], "east_d_m": pd[1], "down_d_m": pd[2],
             "north_m": pos.p_ned[0], "east_m": pos.p_ned[1], "down_m": pos.p_ned[2],

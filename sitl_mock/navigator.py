@@ -399,6 +399,10 @@ def max_speed_in_waypoint(alpha: float, accel: float, d: float) -> float:
     return math.sqrt(max(0.0, accel * d * math.tan(alpha / 2.0)))
 
 
+#: How far the takeoff setpoint may run above the vehicle while it spools up and lifts
+#: off (PX4's takeoff ramp holds the climb back the same way; the mock's own bound)
+TAKEOFF_LEAD_M = 1.0
+
 _POSITION_CMDS = (NAV_WAYPOINT, NAV_LOITER_UNLIM, NAV_LOITER_TIME, NAV_LOITER_TO_ALT,
                   NAV_TAKEOFF, NAV_LAND)
 
@@ -660,6 +664,9 @@ class MissionFlight:
                 if landed:
                     self.ref_p, self.ref_v = p, (0.0, 0.0, 0.0)
             target = self.takeoff_target
+            if self.ref_p[2] < p[2] - TAKEOFF_LEAD_M:   # still on the ground, spooling up
+                self.ref_p = (self.ref_p[0], self.ref_p[1], p[2] - TAKEOFF_LEAD_M)
+                self.ref_v = (self.ref_v[0], self.ref_v[1], max(self.ref_v[2], v[2]))
             ps, vs, acc = self._ref_step(t, p, v, target, 0.0, 0.0,
                                          self._p("MPC_TKO_SPEED"), vdn)
             sp = TrajectorySetpoint(p=(target[0], target[1], ps[2]), v=(0.0, 0.0, vs[2]),
