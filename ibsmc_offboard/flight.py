@@ -67,9 +67,14 @@ from .flightcontrol import (
 )
 from .flightlog import FlightLogWriter, FlightSummary, SummaryAccumulator
 from .frames import quat_to_euler, quat_to_matrix, wrap_pi
+from .geodesy import geodetic_to_ned
 from .mavlink.codec import MavCodec
 from .mavlink.px4 import (
     ATTITUDE_THRUST_MASK,
+    MAV_COMP_ID_MISSIONPLANNER,
+    MAV_COMP_ID_ONBOARD_COMPUTER,
+    MAV_TYPE_GCS,
+    MAV_TYPE_ONBOARD_CONTROLLER,
     CommandOutcome,
     CommandRequest,
     CommandTracker,
@@ -85,15 +90,22 @@ from .params import CONFIG_DIR, Airframe, Gains, load_airframe, load_gains
 from .vehicle import (
     MAV_LANDED_STATE_IN_AIR,
     MAV_LANDED_STATE_UNDEFINED,
+    Origin,
     PositionSample,
     VehicleState,
 )
 
 log = logging.getLogger(__name__)
 
+#: ``--identity gcs``: a ground station's ids (QGroundControl's own 255/190)
 GCS_SYSTEM_ID = 255
-GCS_COMPONENT_ID = 190          # PX4 prints mode-rejection reasons for component 190
-MAV_TYPE_GCS = 6
+GCS_COMPONENT_ID = MAV_COMP_ID_MISSIONPLANNER
+#: ``--identity onboard`` (the default): PX4's MavlinkReceiver::handle_message_heartbeat
+#: takes a heartbeat only from the vehicle's own system id or of type GCS, and files it
+#: by type: type 18 from the vehicle's system id is the onboard computer
+#: (Commander::dataLinkCheck, COM_OBC_LOSS_T), type 6 the ground-station link that
+#: NAV_DLL_ACT watches. A companion that says GCS hides a real ground station's loss.
+ONBOARD_COMPONENT_ID = MAV_COMP_ID_ONBOARD_COMPUTER
 MAV_AUTOPILOT_INVALID = 8
 MAV_STATE_ACTIVE = 4
 MAV_FRAME_LOCAL_NED = 1
@@ -129,8 +141,22 @@ CATCH_UP_S = 0.5
 #: most HEARTBEAT_WAIT_S, wall) decides whether to command a failsafe mode.
 HEARTBEAT_CURRENT_S = 1.3
 HEARTBEAT_WAIT_S = 1.5
-#: Clean command round trips needed to judge the loop delay before OFFBOARD.
+#: Wait this long (wall) for GPS_GLOBAL_ORIGIN (requested every 0.5 s) before taking
+#: HOME_POSITION moved back by its local x, y, z as the origin.
+ORIGIN_WAIT_S = 3.0
+#: The local origin moving more than this (m) is an EKF origin reset: the waypoints'
+#: frame is gone (home's implied origin carries ~1 cm of lat/lon rounding, 1e-7 deg).
+ORIGIN_SHIFT_MAX_M = 0.5
+#: TIMESYNC answers needed to judge the loop delay before OFFBOARD, and how long (wall)
+#: the check waits for them.
 MIN_RTT_SAMPLES = 3
+DELAY_SAMPLES_WAIT_S = 3.0
+#: A TIMESYNC request goes out every this much vehicle time, before and during the flight
+#: (PX4 sends its own at 10 Hz on an onboard link; 25 bytes each).
+TIMESYNC_PERIOD_S = 0.1
+#: The loop delay may exceed what the gains tolerate for at most this long (vehicle
+#: time) in flight before the flight stops: one late answer is not a slow link.
+DELAY_GRACE_S = 0.3
 #: This many frames failing their signature with none passing: the vehicle signs with
 #: another key (a few: a corrupted frame or two on a radio must not decide it).
 WRONG_KEY_FRAMES = 20
@@ -204,6 +230,13 @@ class FlightConfig:
     #: design the position gains for this vehicle and link (``--gains auto``,
     #: :mod:`ibsmc_offboard.autogains`); ``gains`` then only gives the rotational set
     auto_gains: bool = False
+    #: what ibsmc-fly says it is: "onboard" (the vehicle's system id, component 191,
+    #: MAV_TYPE_ONBOARD_CONTROLLER) or "gcs" (255/190, MAV_TYPE_GCS: a bench without any
+    #: ground station where NAV_DLL_ACT > 0 would deny arming; it masks PX4's
+    #: data-link-loss failsafe)
+    identity: Literal["onboard", "gcs"] = "onboard"
+    #: the component id it sends from (None: 191 onboard, 190 gcs)
+    component_id: int | None = None
 
     def __post_init__(self) -> None:
         if not (math.isfinite(self.rate_hz) and 5.0 <= self.rate_hz <= 500.0):
@@ -225,6 +258,21 @@ class FlightConfig:
             raise ValueError(f"system id {self.system_id} outside 1..255")
         if self.link_baud is not None and not 1200 <= self.link_baud <= 10_000_000:
             raise ValueError(f"link baud {self.link_baud} outside 1200..10000000")
+        if self.identity not in ("onboard", "gcs"):
+            raise ValueError(f"unknown identity {self.identity!r} (onboard or gcs)")
+        if self.component_id is not None and not 1 <= self.component_id <= 255:
+            raise ValueError(f"component id {self.component_id} outside 1..255")
+        if self.component_id == 1:
+            raise ValueError("component id 1 is the autopilot's own (MAV_COMP_ID_AUTOPILOT1)")
+
+    def own_ids(self, vehicle_system_id: int | None) -> tuple[int, int, int]:
+        """(system id, component id, MAV_TYPE) ibsmc-fly sends as. Onboard: the vehicle's
+        system id once it is known (before: ``system_id``, else 1; PX4 ignores a type-18
+        heartbeat from another system, so the first hello is harmless either way)."""
+        if self.identity == "gcs":
+            return (GCS_SYSTEM_ID, self.component_id or GCS_COMPONENT_ID, MAV_TYPE_GCS)
+        sysid = vehicle_system_id or self.system_id or 1
+        return (sysid, self.component_id or ONBOARD_COMPONENT_ID, MAV_TYPE_ONBOARD_CONTROLLER)
 
     def radio_baud(self) -> int:
         """The baud rate the uplink is budgeted against (0: none known)."""
@@ -273,18 +321,20 @@ GCS_HEARTBEAT_HZ = 1.0
 def _uplink_frames(controller: ControllerName) -> tuple[int, float, float]:
     """(bytes per control tick; bytes and frames per second besides), unsigned, at their
     longest (every field non-zero, so nothing is trimmed from a payload)."""
-    codec = MavCodec(255, 190)
+    codec = MavCodec(GCS_SYSTEM_ID, GCS_COMPONENT_ID)
     mav = codec.mav
     if controller == "ibsmc":
         sp = mav.set_attitude_target_encode(1, 1, 1, 7, [0.9, 0.1, 0.1, 0.1], 0.1, 0.1, 0.1,
                                             0.5)
     else:
         sp = mav.set_position_target_local_ned_encode(1, 1, 1, 1, 7, *([1.0] * 11))
-    hb = mav.heartbeat_encode(MAV_TYPE_GCS, MAV_AUTOPILOT_INVALID, 1, 1, 4)
+    hb = mav.heartbeat_encode(MAV_TYPE_ONBOARD_CONTROLLER, MAV_AUTOPILOT_INVALID, 1, 1, 4)
+    ts = mav.timesync_encode(0, 2 ** 63 - 1)
     status = publish.status_messages(mav, 1, "trajectory", (0.1, 0.1, 0.1), (1.0, 1.0, 1.0))
     per_s = GCS_HEARTBEAT_HZ * len(codec.encode(hb)) + publish.PUBLISH_RATE_HZ * sum(
-        len(codec.encode(m)) for m in status)
-    frames_per_s = GCS_HEARTBEAT_HZ + publish.PUBLISH_RATE_HZ * len(status)
+        len(codec.encode(m)) for m in status) + len(codec.encode(ts)) / TIMESYNC_PERIOD_S
+    frames_per_s = GCS_HEARTBEAT_HZ + publish.PUBLISH_RATE_HZ * len(status) \
+        + 1.0 / TIMESYNC_PERIOD_S
     return len(codec.encode(sp)), per_s, frames_per_s
 
 
@@ -365,7 +415,8 @@ class Flight:
         self.airframe = airframe
         self.gains = gains
         self.report = report or (lambda text: log.info("%s", text))
-        self.codec = MavCodec(GCS_SYSTEM_ID, GCS_COMPONENT_ID, signing=config.signing_config())
+        own_sys, own_comp, self._own_type = config.own_ids(None)
+        self.codec = MavCodec(own_sys, own_comp, signing=config.signing_config())
         self.state = VehicleState(system_id=config.system_id,
                                   signed_state=self.codec.signing is not None)
         self._unsigned_hb_warned = False
@@ -378,11 +429,17 @@ class Flight:
         self.ticks_skipped = 0
         self.texts_suppressed = 0
         self.tracker = CommandTracker(config.command_timeout_s, config.command_retries,
-                                      own_system=GCS_SYSTEM_ID)
+                                      own_system=own_sys)
         self._cmd_futures: dict[tuple[int, int, int], asyncio.Future[CommandOutcome]] = {}
-        self._rtt_wall: deque[float] = deque(maxlen=64)   # command round trips, wall s
-        self._clock0: tuple[float, float] | None = None    # (vehicle s, wall s) of a sample
+        # the loop delay by TIMESYNC (PX4 answers each request with its ts1 and its own
+        # boot time in tc1): ts1 -> vehicle time of the newest sample when it was sent
+        self._ts_sent: dict[int, float] = {}
+        self._ts_last_ns = 0
+        self._ts_last_vehicle = -math.inf
+        self.delays_s: deque[tuple[float, float]] = deque(maxlen=20_000)  # (tc1 s, delay s)
+        self._delay_over_since: float | None = None
         self.loop_delay_s = math.nan                       # measured before OFFBOARD
+        self.loop_delay_max_s = math.nan                   # the largest in flight
         self.preflight_rate_hz = math.nan                 # setpoints/s before OFFBOARD
         #: failsafe mode commands whose retries wait for news of the vehicle's mode:
         #: key -> (the mode commanded, when it was last sent; monotonic)
@@ -425,6 +482,10 @@ class Flight:
         self.controller: IbsmcOffboardController | None = None
         self.hover_thrust_norm = airframe.hover_thrust_norm
         self.params: dict[str, float] = {}
+        #: the local origin the waypoints are projected about, and why the flight must
+        #: not start when it moved before the vehicle was armed
+        self.origin: Origin | None = None
+        self._origin_error: str | None = None
         self._wp_min: list[float] = []
         self._wp: list[tuple[str, float, float, float]] = []
         self._wp_radius: list[float] = []
@@ -508,6 +569,10 @@ class Flight:
                     self._on_position(t)
                 elif kind == "COMMAND_ACK":
                     self._on_ack(msg, t)
+                elif kind in ("GPS_GLOBAL_ORIGIN", "HOME_POSITION"):
+                    self._check_origin()
+                elif kind == "TIMESYNC":
+                    self._on_timesync(msg)
                 elif kind in ("HEARTBEAT", "ATTITUDE_QUATERNION"):
                     self._supervise(t)
                 elif kind == "STATUSTEXT":
@@ -534,11 +599,17 @@ class Flight:
 
     def _send_heartbeat(self, now: float, vehicle_s: float) -> None:
         self._send(self.codec.mav.heartbeat_encode(
-            MAV_TYPE_GCS, MAV_AUTOPILOT_INVALID, 0, 0, MAV_STATE_ACTIVE))
+            self._own_type, MAV_AUTOPILOT_INVALID, 0, 0, MAV_STATE_ACTIVE))
         self._last_hb_wall, self._last_hb_vehicle = now, vehicle_s
 
+    def _take_identity(self) -> None:
+        """Once the vehicle is pinned: send as its onboard controller (its system id)."""
+        sysid, compid, _ = self.config.own_ids(self.state.system_id)
+        self.codec.mav.srcSystem, self.codec.mav.srcComponent = sysid, compid
+        self.tracker.own_system = sysid
+
     async def _heartbeat(self) -> None:
-        """GCS heartbeat at 1 Hz of wall time; at 1 Hz of vehicle time when that runs
+        """Our heartbeat at 1 Hz of wall time; at 1 Hz of vehicle time when that runs
         faster (sent from the position handler, :meth:`_on_position`)."""
         while True:
             now = time.monotonic()
@@ -648,14 +719,17 @@ class Flight:
         self._send_command(req)
         self._wake_pump()          # its retry deadline may be earlier than the pump's
         outcome = await fut
-        if outcome.attempts == 1 and outcome.result is not None:
-            self._rtt_wall.append(outcome.elapsed_s)      # a clean round trip
         if outcome.timed_out:
             raise LinkTimeout(f"{what}: no COMMAND_ACK for {command_name(command)} after "
                               f"{outcome.attempts} attempts")
         if not outcome.accepted:
             reason = self.state.recent_statustext(now - 0.05)
-            if not reason:   # PX4 may send the reason just after the ack
+            # PX4 gives a refused mode change's reason only to component 190
+            # (Commander.cpp, DO_SET_MODE: printRejectMode for MAV_COMP_ID_MISSIONPLANNER):
+            # as the onboard controller, waiting for one only delays the next step
+            texts = command != MavCmd.DO_SET_MODE \
+                or self.codec.component_id == MAV_COMP_ID_MISSIONPLANNER
+            if not reason and texts:   # PX4 may send the reason just after the ack
                 with contextlib.suppress(LinkTimeout):
                     await self._until(lambda: bool(self.state.recent_statustext(now - 0.05)),
                                       0.3, "a STATUSTEXT")
@@ -750,6 +824,11 @@ class Flight:
                 self._tick(tv, dt, t_arrival)
         if tv - self._last_hb_vehicle >= 1.0:   # vehicle time running faster than the wall
             self._send_heartbeat(t_arrival, tv)
+        if tv - self._ts_last_vehicle >= TIMESYNC_PERIOD_S \
+                and getattr(self.link, "backlog", 0) == 0:
+            # only from the newest sample: one taken from a backlog (this process fell
+            # behind, see _behind) measures the backlog, which the control skips
+            self._send_timesync(tv)
 
     def _behind(self) -> bool:
         """True while received datagrams wait in the link's inbox (this process fell
@@ -1011,9 +1090,13 @@ class Flight:
     async def _connect(self) -> None:
         cfg = self.config
         self.report(f"waiting for a PX4 heartbeat on {cfg.connect}")
+        if cfg.identity == "gcs":
+            self.report("warning: --identity gcs: ibsmc-fly says it is a ground station "
+                        f"({GCS_SYSTEM_ID}/{self.codec.component_id}, type 6); PX4 takes its "
+                        "heartbeat for the ground-station link, so a real ground station's "
+                        "loss goes unseen (NAV_DLL_ACT) while it runs")
         # send our heartbeat first: PX4 (and a udpout/tcp peer) learns where we are
-        self._send(self.codec.mav.heartbeat_encode(MAV_TYPE_GCS, MAV_AUTOPILOT_INVALID, 0, 0,
-                                                   MAV_STATE_ACTIVE))
+        self._send_heartbeat(time.monotonic(), -math.inf)
         st = self.codec.stats
         # frames keep failing their signature and none passes: the other key (said at
         # once, not after the whole timeout)
@@ -1031,8 +1114,12 @@ class Flight:
                               f"{cfg.timeout_s:.0f} s") from None
         hb = self.state.heartbeat
         assert hb is not None
+        self._take_identity()
+        self._send_heartbeat(time.monotonic(), -math.inf)
         self.report(f"PX4 autopilot {self.state.system_id}/{self.state.component_id}: "
-                    f"{mode_name(hb.custom_mode)}, {'armed' if hb.armed else 'disarmed'}")
+                    f"{mode_name(hb.custom_mode)}, {'armed' if hb.armed else 'disarmed'}; "
+                    f"ibsmc-fly is {self.codec.system_id}/{self.codec.component_id} "
+                    f"({'onboard controller' if cfg.identity == 'onboard' else 'GCS'})")
         if hb.armed:
             raise FlightAborted("the vehicle is already armed: refusing to take over a "
                                 "flight in progress")
@@ -1138,21 +1225,69 @@ class Flight:
                                   f"{problem}")
             if self.state.origin is None and now - last_request > 1.0:
                 last_request = now
-                for msg_id in (MSG_GPS_GLOBAL_ORIGIN, MSG_HOME_POSITION):
-                    self._send(self.codec.mav.command_long_encode(
-                        sysid, compid, MavCmd.REQUEST_MESSAGE, 0, float(msg_id),
-                        0, 0, 0, 0, 0, 0))
+                self._request_origin(sysid, compid)
             with contextlib.suppress(LinkTimeout):
                 await self._until(lambda: False, 0.1, "estimate")
+        if self.state.gps_origin is None:
+            # PX4's own origin is what the waypoints must be projected about: ask for it
+            # and wait (at most ORIGIN_WAIT_S) before falling back to home moved back
+            deadline = time.monotonic() + ORIGIN_WAIT_S
+            while self.state.gps_origin is None and time.monotonic() < deadline:
+                self._request_origin(sysid, compid)
+                with contextlib.suppress(LinkTimeout):
+                    await self._until(lambda: self.state.gps_origin is not None, 0.5,
+                                      "GPS_GLOBAL_ORIGIN")
         origin = self.state.origin
         assert origin is not None
+        self.origin = origin
+        if origin.source != "GPS_GLOBAL_ORIGIN":
+            home, ned = self.state.home, self.state.home_ned
+            assert home is not None and ned is not None
+            self.report(f"warning: no GPS_GLOBAL_ORIGIN within {ORIGIN_WAIT_S:g} s: the local "
+                        f"origin is HOME_POSITION ({home.lat_deg:.7f}, {home.lon_deg:.7f}, "
+                        f"{home.alt_m:.2f} m) moved back by its local x, y, z ({ned[0]:+.2f}, "
+                        f"{ned[1]:+.2f}, {ned[2]:+.2f}) m")
         self.report(f"local origin ({origin.source}): {origin.lat_deg:.7f}, "
                     f"{origin.lon_deg:.7f}, {origin.alt_m:.2f} m")
+
+    def _request_origin(self, sysid: int, compid: int) -> None:
+        for msg_id in (MSG_GPS_GLOBAL_ORIGIN, MSG_HOME_POSITION):
+            self._send(self.codec.mav.command_long_encode(
+                sysid, compid, MavCmd.REQUEST_MESSAGE, 0, float(msg_id), 0, 0, 0, 0, 0, 0))
+
+    def _origin_shift_m(self) -> float:
+        """How far (m, 3-D) the vehicle's local origin now is from the one the waypoints
+        were projected about (0 before the plan)."""
+        now, used = self.state.origin, self.origin
+        if now is None or used is None:
+            return 0.0
+        n, e, d = geodetic_to_ned(now.lat_deg, now.lon_deg, now.alt_m, used.lat_deg,
+                                  used.lon_deg, used.alt_m)
+        return math.sqrt(n * n + e * e + d * d)
+
+    def _check_origin(self) -> None:
+        """PX4 reset its EKF origin (a new GPS_GLOBAL_ORIGIN, or home's implied origin
+        moved): the local frame the waypoints were projected in is gone. Before takeoff
+        the flight refuses (no OFFBOARD, no arming); once streaming it stops and hands
+        the vehicle to Hold (or Land, ``--failsafe``), which holds where it is."""
+        shift = self._origin_shift_m()
+        if shift <= ORIGIN_SHIFT_MAX_M:
+            return
+        now = self.state.origin
+        assert now is not None and self.origin is not None
+        why = (f"the local origin moved {shift:.2f} m ({self.origin.source} -> "
+               f"{now.source}: PX4 reset its EKF origin); the waypoints were projected about "
+               "the old one")
+        if self._watch:
+            self._trigger(Decision(self.supervisor.config.stale_action, why + ": stopped",
+                                   "origin", EXIT_ABORTED))
+        else:
+            self._origin_error = why
 
     def _make_plan(self) -> None:
         from .mission import plan as make_plan
 
-        origin = self.state.origin
+        origin = self.origin
         pos = self.state.position
         att = self.state.attitude
         assert origin is not None and pos is not None and att is not None
@@ -1210,7 +1345,7 @@ class Flight:
     def _open_log(self) -> None:
         if self.config.log_path is None:
             return
-        origin = self.state.origin
+        origin = self.origin
         meta = {
             "type": "ibsmc-flight-log", "version": 1, "software": __version__,
             "mission": str(self.config.mission),
@@ -1237,30 +1372,71 @@ class Flight:
         self.report(f"warning: the flight log cannot be written ({exc.strerror or exc}): "
                     "flying on, rows kept in memory for the end of the flight")
 
-    def _check_loop_delay(self) -> None:
-        """The loop delay, measured before OFFBOARD, against what the gains tolerate.
+    # ------------------------------------------------------------------ loop delay
 
-        Measured as the median round trip of the preflight's commands (first attempts
-        only) in vehicle time: the wall round trip times the vehicle's clock rate over
-        the preflight, so that a mock running faster than real time is judged as the
-        controller will see it. FlightAborted (nothing armed yet) when it exceeds the
-        gains' ``loop_delay_max_s`` unless ``delay_check`` is off; a warning above half.
-        """
-        rtts = sorted(self._rtt_wall)
-        att, c0 = self.state.attitude, self._clock0
-        if len(rtts) < MIN_RTT_SAMPLES or att is None or c0 is None \
-                or att.arrival_s - c0[1] < 0.1 or att.time_s <= c0[0]:
-            self.report(f"loop delay: not measured ({len(rtts)} clean command round trips)")
+    def _send_timesync(self, tv: float) -> None:
+        """A TIMESYNC request (tc1 0, ts1 unique): PX4 answers at once with the same ts1
+        and its boot time in tc1 (mavlink_timesync.cpp ``MavlinkTimesync::handle_message``),
+        so each answer names the request it answers and says in vehicle time when the
+        request arrived. ``tv``: the newest sample's vehicle time when it is sent."""
+        ts1 = max(time.monotonic_ns(), self._ts_last_ns + 1)
+        self._ts_last_ns, self._ts_last_vehicle = ts1, tv
+        self._ts_sent[ts1] = tv
+        if len(self._ts_sent) > 64:              # unanswered ones are forgotten
+            del self._ts_sent[next(iter(self._ts_sent))]
+        self._send(self.codec.mav.timesync_encode(0, ts1))
+
+    def _on_timesync(self, msg: Any) -> None:
+        """An answer: the loop delay is PX4's receipt time (tc1) minus the vehicle time of
+        the newest sample ibsmc-fly held when it sent the request, the delay a setpoint
+        computed then would have had (the sample's age on arrival, the processing, the
+        uplink), in vehicle time. Requests of PX4's own (tc1 0) and answers to another
+        client (a ts1 we never sent) are ignored. In flight a delay over what the gains
+        tolerate for longer than DELAY_GRACE_S stops the flight (Hold, or Land)."""
+        tc1, ts1 = int(msg.tc1), int(msg.ts1)
+        sent = self._ts_sent.pop(ts1, None) if tc1 > 0 else None
+        if sent is None:
             return
-        ratio = (att.time_s - c0[0]) / (att.arrival_s - c0[1])
-        median = rtts[len(rtts) // 2]
-        delay = median * ratio
+        t_vehicle = tc1 / 1e9
+        delay = t_vehicle - sent
+        if not -0.05 < delay < 60.0:             # another boot's clock, or a forged answer
+            return
+        delay = max(0.0, delay)
+        self.delays_s.append((t_vehicle, delay))
+        limit = self.gains.loop_delay_max_s
+        # judged before OFFBOARD by _check_loop_delay; watched from arming on
+        if not (self.supervisor.in_flight and self.streaming and self.config.delay_check
+                and limit is not None):
+            return
+        self.loop_delay_max_s = delay if not math.isfinite(self.loop_delay_max_s) \
+            else max(self.loop_delay_max_s, delay)
+        if delay <= limit:
+            self._delay_over_since = None
+            return
+        if self._delay_over_since is None:
+            self._delay_over_since = t_vehicle
+        elif t_vehicle - self._delay_over_since >= DELAY_GRACE_S:
+            self._trigger(Decision(
+                self.supervisor.config.stale_action,
+                f"loop delay {delay * 1e3:.0f} ms (TIMESYNC, vehicle time) over the "
+                f"{limit * 1e3:.0f} ms the gains {self.gains.name!r} tolerate for "
+                f"{t_vehicle - self._delay_over_since:.1f} s: stopped", "delay", EXIT_LINK))
+
+    def _check_loop_delay(self) -> None:
+        """The loop delay, measured before OFFBOARD by TIMESYNC, against what the gains
+        tolerate: FlightAborted (nothing armed yet) when the median of the answers so far
+        exceeds the gains' ``loop_delay_max_s`` unless ``delay_check`` is off; a warning
+        above half."""
+        delays = sorted(d for _, d in self.delays_s)
+        if len(delays) < MIN_RTT_SAMPLES:
+            self.report(f"loop delay: not measured ({len(delays)} TIMESYNC answers)")
+            return
+        delay = delays[len(delays) // 2]
         self.loop_delay_s = delay
         limit = self.gains.loop_delay_max_s
         tolerated = f"; the gains tolerate {limit * 1e3:.0f} ms" if limit is not None else ""
-        self.report(f"loop delay: command round trip {delay * 1e3:.0f} ms of vehicle time "
-                    f"(median of {len(rtts)}: {median * 1e3:.1f} ms wall x {ratio:.2f})"
-                    f"{tolerated}")
+        self.report(f"loop delay: {delay * 1e3:.0f} ms of vehicle time (TIMESYNC, median of "
+                    f"{len(delays)}, max {delays[-1] * 1e3:.0f} ms){tolerated}")
         if limit is None:
             return
         if delay > limit:
@@ -1305,8 +1481,6 @@ class Flight:
         await self._connect()
         await self._set_intervals()
         await self._read_params()
-        att = self.state.attitude
-        self._clock0 = (att.time_s, att.arrival_s) if att is not None else None
         await self._wait_estimate()
         self._make_plan()
         self._open_log()
@@ -1322,8 +1496,14 @@ class Flight:
             await self._until(lambda: self.state.position is not None
                               and self.state.position.time_s >= start,
                               cfg.timeout_s + 10.0 * start, f"vehicle time {start:.1f} s")
+        with contextlib.suppress(LinkTimeout):
+            await self._until(lambda: len(self.delays_s) >= MIN_RTT_SAMPLES,
+                              DELAY_SAMPLES_WAIT_S, "TIMESYNC answers")
         self._check_loop_delay()
         self._check_control_rate()
+        self._check_origin()
+        if self._origin_error is not None:
+            raise FlightAborted(self._origin_error + ": refusing to fly")
         if self.autogains is not None and self.controller is not None:
             # a few hundred ms of numpy: in a worker thread, the stream keeps going
             self.controller.gains = await asyncio.get_running_loop().run_in_executor(
@@ -1587,6 +1767,8 @@ class Flight:
             out["preflight_rate_hz"] = round(self.preflight_rate_hz)
         if math.isfinite(self.loop_delay_s):
             out["loop_delay_ms"] = round(self.loop_delay_s * 1e3)   # measured before OFFBOARD
+        if math.isfinite(self.loop_delay_max_s):
+            out["loop_delay_max_ms"] = round(self.loop_delay_max_s * 1e3)   # in flight
         out["codec_bad_data"] = c.bad_data
         out["codec_unknown_id"] = c.unknown_id
         if self.codec.signing is not None:

@@ -56,6 +56,8 @@ from .mavlink.framing import sign_raw, split_frames, strip_signature
 from .mavlink.px4 import (
     MAV_AUTOPILOT_INVALID,
     MAV_TYPE_GCS,
+    MAV_TYPE_GENERIC,
+    MAV_TYPE_ONBOARD_CONTROLLER,
     MavCmd,
     MavResult,
     MavState,
@@ -192,6 +194,29 @@ class LinkMonitor:
         self.bad = 0               # undecodable frames / garbage
         self.first_s: float | None = None
         self.last_s: float | None = None
+        #: heartbeat arrival times per sender (system id, component id): the vehicle's
+        #: autopilot, its onboard controller (ibsmc-fly, same system id, component 191)
+        #: and any other sender each have their own count, never one sum
+        self._beats: dict[tuple[int, int], deque[float]] = {}
+        self.beat_types: dict[tuple[int, int], int] = {}
+
+    def heartbeat(self, system_id: int, component_id: int, mav_type: int,
+                  now_s: float) -> None:
+        """Count one HEARTBEAT of sender ``(system_id, component_id)``."""
+        key = (system_id, component_id)
+        self._beats.setdefault(key, deque()).append(now_s)
+        self.beat_types[key] = mav_type
+
+    def heartbeat_rates(self, now_s: float) -> dict[tuple[int, int], float]:
+        """Heartbeats per second of each sender over the last ``window_s`` (0 when it has
+        gone silent), in sender order."""
+        out = {}
+        for key in sorted(self._beats):
+            times = self._beats[key]
+            while times and times[0] <= now_s - self.window_s:
+                times.popleft()
+            out[key] = len(times) / self.window_s
+        return out
 
     def message(self, msg_type: str, system_id: int, component_id: int, seq: int,
                 now_s: float, count_drops: bool = True) -> None:
@@ -366,8 +391,11 @@ def _f(value: float, fmt: str = "8.2f") -> str:
     return "--".rjust(int(width)) if width.isdigit() else "--"
 
 
-_RATE_TYPES = ("HEARTBEAT", "ATTITUDE", "LOCAL_POSITION_NED", "GLOBAL_POSITION_INT",
+_RATE_TYPES = ("ATTITUDE", "LOCAL_POSITION_NED", "GLOBAL_POSITION_INT",
                "GPS_RAW_INT", "SYS_STATUS", "NAMED_VALUE_FLOAT", "DEBUG_VECT")
+#: HEARTBEAT types by name, for the live view's heartbeat line (MAV_TYPE)
+_BEAT_TYPES = {MAV_TYPE_GCS: "GCS", MAV_TYPE_ONBOARD_CONTROLLER: "onboard", 2: "quadrotor",
+               MAV_TYPE_GENERIC: "generic"}
 
 
 def render(view: VehicleView, link: LinkMonitor, ib: IbStatus, now_s: float, url: str,
@@ -406,6 +434,11 @@ def render(view: VehicleView, link: LinkMonitor, ib: IbStatus, now_s: float, url
     rates = link.rates(now_s)
     shown = [f"{k} {rates[k]:.1f}" for k in _RATE_TYPES if k in rates]
     lines.append("  rates  " + ("  ".join(shown) if shown else "--"))
+    beats = []
+    for (sys_id, comp), hz in link.heartbeat_rates(now_s).items():
+        kind = link.beat_types[(sys_id, comp)]
+        beats.append(f"{sys_id}/{comp} {_BEAT_TYPES.get(kind, f'type {kind}')} {hz:.1f}/s")
+    lines.append("  heartbeats per sender  " + ("  ".join(beats) if beats else "--"))
     ib_age = ib.age_s(now_s)
     if ib_age is None:
         lines.append("IB-SMC   not heard (ibsmc-fly publishes ib_phase/ib_err)")
@@ -748,6 +781,8 @@ class GroundStation:
                 self._heartbeat_seen.set()
         own = self.view.system_id is not None and sysid == self.view.system_id
         self.link_monitor.message(kind, sysid, compid, msg.get_seq(), now_s, count_drops=own)
+        if kind == "HEARTBEAT":
+            self.link_monitor.heartbeat(sysid, compid, int(msg.type), now_s)
         if kind in ("NAMED_VALUE_FLOAT", "DEBUG_VECT"):
             apply_status(self.ib, kind, msg.to_dict(), now_s, (sysid, compid))
         elif own and hasattr(msg, "time_boot_ms"):

@@ -62,6 +62,22 @@ def reproject(north_m: float, east_m: float, lat0_deg: float, lon0_deg: float
     return math.degrees(lat), lon_deg
 
 
+def origin_of(lat_deg: float, lon_deg: float, alt_m: float, north_m: float, east_m: float,
+              down_m: float) -> tuple[float, float, float]:
+    """The reference (lat0, lon0, alt0) about which the point (lat, lon, alt) projects to
+    (north, east, down): the inverse of :func:`geodetic_to_ned` in its reference. Used to
+    move HOME_POSITION back to the local origin by home's own local x, y, z (its lat/lon
+    and its x, y come from the same estimate). Fixed-point iteration on PX4's
+    projection: for points within kilometres each step gains about six digits."""
+    lat0, lon0 = reproject(-north_m, -east_m, lat_deg, lon_deg)
+    for _ in range(4):
+        n, e = project(lat_deg, lon_deg, lat0, lon0)
+        if abs(n - north_m) < 1e-6 and abs(e - east_m) < 1e-6:
+            break
+        lat0, lon0 = reproject(n - north_m, e - east_m, lat0, lon0)
+    return lat0, lon0, alt_m + down_m
+
+
 def ned_to_geodetic(north_m: float, east_m: float, down_m: float,
                     lat0_deg: float, lon0_deg: float, alt0_m: float
                     ) -> tuple[float, float, float]:

@@ -35,6 +35,7 @@ from typing import Any
 
 from .estimate import plausible
 from .frames import euler_to_quat, quat_to_euler, quat_to_matrix
+from .geodesy import origin_of
 from .mavlink.px4 import decode_custom_mode, param_id_str, param_value_to_float
 
 MAV_AUTOPILOT_PX4 = 12
@@ -149,8 +150,12 @@ class Origin:
     lat_deg: float
     lon_deg: float
     alt_m: float             # AMSL
-    source: str              # "GPS_GLOBAL_ORIGIN" or "HOME_POSITION"
+    source: str              # "GPS_GLOBAL_ORIGIN" or HOME_ORIGIN_SOURCE
     arrival_s: float
+
+
+#: Where an origin taken from HOME_POSITION came from (the log and the report say so).
+HOME_ORIGIN_SOURCE = "HOME_POSITION moved back by its local x, y, z"
 
 
 @dataclass(frozen=True)
@@ -245,7 +250,11 @@ class VehicleState:
         self.landed_state: int = MAV_LANDED_STATE_UNDEFINED
         self.landed_state_arrival_s: float = math.nan
         self.gps_origin: Origin | None = None
+        #: home's own lat/lon/alt (it moves at arming and with DO_SET_HOME) and its local
+        #: x, y, z; ``home_origin`` is the local origin they imply
         self.home: Origin | None = None
+        self.home_ned: Vec3 | None = None
+        self.home_origin: Origin | None = None
         self.battery: BatterySample | None = None
         self.sensors_health: int | None = None
         self.statustexts: deque[StatusText] = deque(maxlen=statustext_history)
@@ -388,7 +397,8 @@ class VehicleState:
         self.attitude_target = None
         self.landed_state = MAV_LANDED_STATE_UNDEFINED
         self.landed_state_arrival_s = math.nan
-        self.gps_origin = self.home = None
+        self.gps_origin = self.home = self.home_origin = None
+        self.home_ned = None
         self._newest_s = -math.inf
         self._reboot_candidate = None
         self._ahead_candidate = None
@@ -553,10 +563,15 @@ class VehicleState:
         return True
 
     def _on_home_position(self, msg: Any, t: float) -> bool:
-        origin = self._origin(msg, "HOME_POSITION", t)
-        if origin is None:
+        home = self._origin(msg, "HOME_POSITION", t)
+        if home is None:
             return False
-        self.home = origin
+        ned = (float(msg.x), float(msg.y), float(msg.z))
+        if not _all_finite(ned) or max(abs(c) for c in ned) > 1e5:
+            return self._reject_implausible()
+        self.home, self.home_ned = home, ned
+        lat0, lon0, alt0 = origin_of(home.lat_deg, home.lon_deg, home.alt_m, *ned)
+        self.home_origin = Origin(lat0, lon0, alt0, HOME_ORIGIN_SOURCE, t)
         return True
 
     def _on_sys_status(self, msg: Any, t: float) -> bool:
@@ -613,12 +628,19 @@ class VehicleState:
                                    int(getattr(msg, "target_component", 0) or 0), t)
         return True
 
+    def _on_timesync(self, msg: Any, t: float) -> bool:
+        """Taken for the flight's loop-delay measure (:mod:`ibsmc_offboard.flight`)."""
+        return int(msg.tc1) >= 0 and int(msg.ts1) >= 0
+
     # ------------------------------------------------------------------ queries
 
     @property
     def origin(self) -> Origin | None:
-        """PX4's local origin: GPS_GLOBAL_ORIGIN, else HOME_POSITION (SPEC 9)."""
-        return self.gps_origin if self.gps_origin is not None else self.home
+        """PX4's local origin (its EKF origin): GPS_GLOBAL_ORIGIN, else HOME_POSITION moved
+        back by its own local x, y, z. Never home itself: home moves at every arming and
+        with DO_SET_HOME, the origin does not (Commander.cpp ``Commander::arm`` ->
+        ``HomePosition::setHomePosition``; ekf2 sets its origin once, from GPS)."""
+        return self.gps_origin if self.gps_origin is not None else self.home_origin
 
     @property
     def armed(self) -> bool:
@@ -678,4 +700,5 @@ _HANDLERS: dict[str, Any] = {
     "STATUSTEXT": VehicleState._on_statustext,
     "PARAM_VALUE": VehicleState._on_param_value,
     "COMMAND_ACK": VehicleState._on_command_ack,
+    "TIMESYNC": VehicleState._on_timesync,
 }

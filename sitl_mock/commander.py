@@ -180,7 +180,15 @@ class Commander:
         self.statustexts: deque[tuple[float, int, str]] = deque(maxlen=64)
         self.on_statustext: Callable[[int, str], None] | None = None
         self.mode_changes = 0
+        # Commander::dataLinkCheck (wall clock: clients beat in wall time). PX4's
+        # gcs_connection_lost starts true and clears with the first GCS heartbeat; it is
+        # set again COM_DL_LOSS_T after the last one. The onboard computer's loss
+        # (COM_OBC_LOSS_T) is only reported ("Connection to mission computer lost").
         self.gcs_last_heartbeat = -1e9
+        self.gcs_connection_lost = True
+        self.gcs_lost_count = 0
+        self.obc_last_heartbeat = -1e9
+        self.obc_lost = False
         self._dl_lost_since: float | None = None
         self._was_landed = True
 
@@ -240,7 +248,8 @@ class Commander:
         reason = self.failed_requirement(mode, t)
         if reason is not None:
             return (Severity.ERROR, reason)
-        if self.v.params.get_int("NAV_DLL_ACT") > 0 and not self.gcs_connected(t):
+        if self.v.params.get_int("NAV_DLL_ACT") > 0 and self.gcs_connection_lost:
+            # HealthAndArmingChecks/checks/rcAndDataLinkCheck.cpp
             return (Severity.ERROR, "No connection to the ground control station")
         if self.v.battery.remaining < 0.07:
             return (Severity.CRITICAL, "Critical battery")
@@ -249,6 +258,35 @@ class Commander:
     def gcs_connected(self, t: float) -> bool:
         """A GCS heartbeat within PX4's 2.5 s (wall clock: clients beat in wall time)."""
         return time.monotonic() - self.gcs_last_heartbeat < 2.5   # HEARTBEAT_TIMEOUT_US
+
+    def gcs_heartbeat(self, now: float) -> None:
+        """A type-GCS heartbeat (Commander::dataLinkCheck, heartbeat_type_gcs)."""
+        if self.gcs_connection_lost and self.gcs_last_heartbeat > -1e9:
+            self.text(Severity.INFO, "Data link regained")
+        self.gcs_connection_lost = False
+        self.gcs_last_heartbeat = now
+
+    def onboard_heartbeat(self, now: float) -> None:
+        """A type-ONBOARD_CONTROLLER heartbeat from the vehicle's own system id."""
+        if self.obc_lost:
+            self.text(Severity.INFO, "Onboard controller regained")
+        self.obc_lost = False
+        self.obc_last_heartbeat = now
+
+    def _data_link_check(self) -> None:
+        """Commander::dataLinkCheck: the ground station lost COM_DL_LOSS_T after its last
+        heartbeat (only once one was heard), the onboard computer COM_OBC_LOSS_T after
+        its last."""
+        now = time.monotonic()
+        if not self.gcs_connection_lost and self.gcs_last_heartbeat > -1e9 \
+                and now - self.gcs_last_heartbeat > self.v.params.get("COM_DL_LOSS_T"):
+            self.gcs_connection_lost = True
+            self.gcs_lost_count += 1
+            self.text(Severity.INFO, "Connection to ground station lost")
+        if not self.obc_lost and self.obc_last_heartbeat > -1e9 \
+                and now - self.obc_last_heartbeat > self.v.params.get("COM_OBC_LOSS_T"):
+            self.obc_lost = True
+            self.text(Severity.CRITICAL, "Connection to mission computer lost")
 
     # ------------------------------------------------------------------ offboard
 
@@ -359,9 +397,11 @@ class Commander:
         self._set_nav_state(mode, t)
 
     def _datalink_lost(self, t: float) -> bool:
-        if self.v.params.get_int("NAV_DLL_ACT") <= 0:
+        """failsafe.cpp checkStateAndMode: gcs_connection_lost with NAV_DLL_ACT > 0, not
+        while the user's mode is Land (nor Precland)."""
+        if self.v.params.get_int("NAV_DLL_ACT") <= 0 or self.user_mode == PX4Mode.AUTO_LAND:
             return False
-        return time.monotonic() - self.gcs_last_heartbeat > self.v.params.get("COM_DL_LOSS_T")
+        return self.gcs_connection_lost
 
     # ------------------------------------------------------------------- arming
 
@@ -429,6 +469,7 @@ class Commander:
     def update(self, t: float) -> None:
         """The 10 Hz checks: home, offboard signal, failsafe, auto-disarm."""
         self.offboard_lost = not self.offboard_available(t)
+        self._data_link_check()
         if not self.armed and self.home is None and self.v.landed:
             self.set_home_here(t)
         if self.armed:

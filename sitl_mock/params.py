@@ -107,6 +107,7 @@ def default_params(system_id: int, hover_thrust: float) -> list[Param]:
         ("COM_DISARM_LAND", 2.0, f, -1.0, 20.0),
         ("COM_SPOOLUP_TIME", 1.0, f, 0.0, 30.0),
         ("COM_DL_LOSS_T", 10.0, f, 5.0, 300.0),
+        ("COM_OBC_LOSS_T", 5.0, f, 0.0, 60.0),
         ("COM_RC_LOSS_T", 0.5, f, 0.0, 35.0),
         ("COM_RC_IN_MODE", 1, i, 0, 4),           # SITL rcS sets 1 (joystick only)
         ("COM_RC_OVERRIDE", 1, i, 0, 3),

@@ -591,11 +591,14 @@ class Simulator:
             log.debug("error handling %s", kind, exc_info=True)
 
     def _maybe_forward(self, ep: MavEndpoint, msg: Any) -> None:
-        """PX4 ``-f``: pass on messages not addressed to this system (offboard <-> GCS)."""
-        if not ep.forwarding or msg.get_srcSystem() == self.sysid:
+        """PX4 ``-f`` (mavlink_main.cpp ``Mavlink::forward_message``): pass on every
+        message except one addressed to the autopilot alone (target system and component
+        both ours), whoever sent it: the onboard controller shares the vehicle's system
+        id, and its status must reach the ground station."""
+        if not ep.forwarding:
             return
-        target = getattr(msg, "target_system", 0)
-        if target == self.sysid:
+        if getattr(msg, "target_system", 0) == self.sysid \
+                and getattr(msg, "target_component", 0) == COMP_ID:
             return
         frame = bytes(msg.get_msgbuf())
         t = self.vehicle.t
@@ -616,12 +619,19 @@ class Simulator:
     # ----------------------------------------------------------------- handlers
 
     def _on_heartbeat(self, ep: MavEndpoint, msg: Any) -> None:
-        if msg.type in (MAV_TYPE_GCS, MAV_TYPE_ONBOARD_CONTROLLER) \
-                or msg.get_srcSystem() == self.sysid:
+        """PX4's MavlinkReceiver::handle_message_heartbeat: a heartbeat counts only from
+        the vehicle's own system id or with type GCS, and is filed by its type: GCS ->
+        the ground-station link (NAV_DLL_ACT), ONBOARD_CONTROLLER -> the onboard computer
+        (COM_OBC_LOSS_T); Commander::dataLinkCheck watches both."""
+        if msg.type == MAV_TYPE_GCS or msg.get_srcSystem() == self.sysid:
             now = time.monotonic()
             ep.gcs_heartbeat_wall = now
-            log.debug("GCS heartbeat on %s from %d", ep.name, msg.get_srcSystem())
-            self.vehicle.commander.gcs_last_heartbeat = now
+            log.debug("heartbeat type %d on %s from %d/%d", msg.type, ep.name,
+                      msg.get_srcSystem(), msg.get_srcComponent())
+            if msg.type == MAV_TYPE_GCS:
+                self.vehicle.commander.gcs_heartbeat(now)
+            elif msg.type == MAV_TYPE_ONBOARD_CONTROLLER:
+                self.vehicle.commander.onboard_heartbeat(now)
         self._maybe_forward(ep, msg)
 
     def _ack(self, ep: MavEndpoint, msg: Any, command: int, result: int) -> None:
@@ -1178,6 +1188,13 @@ class Simulator:
             "commands_since_boot": list(self.boot_commands),
             "mode": c.nav_state.px4_name, "user_mode": c.user_mode.px4_name,
             "armed": c.armed, "failsafe": c.failsafe_active, "landed": v.landed,
+            "data_link": {"gcs_connection_lost": c.gcs_connection_lost,
+                          "gcs_lost_count": c.gcs_lost_count, "obc_lost": c.obc_lost,
+                          "obc_heard": c.obc_last_heartbeat > -1e9},
+            "origin": None if v.sensors.origin is None else list(v.sensors.origin),
+            "home": None if c.home is None else {
+                "lat": c.home.lat, "lon": c.home.lon, "alt": c.home.alt,
+                "x": c.home.x, "y": c.home.y, "z": c.home.z},
             "truth": {"p": [float(x) for x in st.p], "v": [float(x) for x in st.v]},
             "estimate": {"p": list(est.p), "v": list(est.v), "reset_counter": est.reset_counter,
                          "xy_valid": est.xy_valid},

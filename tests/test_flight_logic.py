@@ -29,10 +29,11 @@ from ibsmc_offboard.flightcontrol import (
     tilt_of_quat,
 )
 from ibsmc_offboard.frames import euler_to_quat, quat_to_matrix
+from ibsmc_offboard.geodesy import geodetic_to_ned, origin_of, project, reproject
 from ibsmc_offboard.mavlink.codec import MavCodec
 from ibsmc_offboard.mavlink.px4 import PX4Mode
 from ibsmc_offboard.params import CONFIG_DIR, load_airframe, load_gains
-from ibsmc_offboard.vehicle import REBOOT_TOLERANCE_S, VehicleState
+from ibsmc_offboard.vehicle import HOME_ORIGIN_SOURCE, REBOOT_TOLERANCE_S, VehicleState
 
 OFFBOARD = int(PX4Mode.OFFBOARD)
 POSCTL = int(PX4Mode.POSCTL)
@@ -144,11 +145,43 @@ def test_origin_prefers_gps_global_origin_over_home() -> None:
     home = veh.msg("home_position", 249682000, 1211900000, 100000, 0, 0, 0, [1, 0, 0, 0],
                    0, 0, 0)
     s.update(home, 1.0)
-    assert s.origin is not None and s.origin.source == "HOME_POSITION"
+    assert s.origin is not None and s.origin.source == HOME_ORIGIN_SOURCE
     s.update(veh.msg("gps_global_origin", 249683055, 1211903333, 120500), 1.1)
     assert s.origin is not None and s.origin.source == "GPS_GLOBAL_ORIGIN"
     assert s.origin.lat_deg == pytest.approx(24.9683055)
     assert s.origin.alt_m == pytest.approx(120.5)
+
+
+def test_home_is_moved_back_to_the_origin_by_its_own_local_position() -> None:
+    """HOME_POSITION is where home is (it moves at arming and with DO_SET_HOME); its x, y,
+    z are that point in the local frame, so the origin is home moved back by them: a
+    home 25 m from the origin gives the origin back to within millimetres, never home."""
+    lat0, lon0, alt0 = 24.9683019, 121.1903341, 30.39
+    lat_h, lon_h = reproject(-20.0, 15.0, lat0, lon0)
+    s, veh = pinned_state()
+    s.update(veh.msg("home_position", round(lat_h * 1e7), round(lon_h * 1e7),
+                     round((alt0 + 1.5) * 1e3), -20.0, 15.0, -1.5, [1, 0, 0, 0], 0, 0, 0),
+             1.0)
+    o = s.origin
+    assert o is not None and o.source == HOME_ORIGIN_SOURCE
+    n, e, d = geodetic_to_ned(o.lat_deg, o.lon_deg, o.alt_m, lat0, lon0, alt0)
+    assert math.sqrt(n * n + e * e + d * d) < 0.02
+    assert s.home is not None and s.home.lat_deg == pytest.approx(lat_h, abs=1e-7)
+    # and a home with a non-finite local position is refused, not taken as the origin
+    s2, veh2 = pinned_state()
+    s2.update(veh2.msg("home_position", round(lat_h * 1e7), round(lon_h * 1e7), 31000,
+                       float("nan"), 0.0, 0.0, [1, 0, 0, 0], 0, 0, 0), 1.0)
+    assert s2.origin is None
+
+
+@given(st.floats(-2000, 2000), st.floats(-2000, 2000), st.floats(-60.0, 60.0))
+@settings(max_examples=200, deadline=None)
+def test_origin_of_inverts_the_projection(n: float, e: float, lat0: float) -> None:
+    lat, lon = reproject(n, e, lat0, 10.0)
+    lat_b, lon_b, alt_b = origin_of(lat, lon, 50.0, n, e, -3.0)
+    back = project(lat, lon, lat_b, lon_b)
+    assert math.hypot(back[0] - n, back[1] - e) < 1e-3
+    assert alt_b == pytest.approx(47.0)
 
 
 def test_param_value_integers_are_decoded_bytewise() -> None:

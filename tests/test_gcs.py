@@ -130,6 +130,24 @@ def test_link_monitor_counts_sequence_gaps_rates_and_age() -> None:
     assert lm.drops == 9
 
 
+def test_heartbeats_are_counted_per_sender() -> None:
+    """The autopilot and ibsmc-fly (its onboard controller: the same system id,
+    component 191) beat at 1 Hz each: the view shows 1/s for each, never 2/s for the
+    system, and a sender that went silent drops to 0."""
+    lm = LinkMonitor(window_s=2.0)
+    for i in range(10):
+        lm.heartbeat(1, 1, 2, i * 1.0)
+        if i < 5:
+            lm.heartbeat(1, 191, 18, i * 1.0 + 0.5)
+    rates = lm.heartbeat_rates(9.0)
+    assert rates[(1, 1)] == pytest.approx(1.0)
+    assert rates[(1, 191)] == 0.0
+    v = _flying_view()
+    screen = "\n".join(render(v, lm, IbStatus(), 9.0, "udp://:14550"))
+    assert "heartbeats per sender  1/1 quadrotor 1.0/s  1/191 onboard 0.0/s" in screen
+    assert "HEARTBEAT" not in screen
+
+
 # ----------------------------------------------------------------- warnings and screen
 
 

@@ -2,7 +2,7 @@
 
 The shipped flight gains are stable up to about 170 ms of loop delay
 (``loop_delay_max_s``, docs/flight_gains.md); a slow radio has 40-300 ms. ``ibsmc-fly``
-measures the delay (the preflight's command round trips, in vehicle time) and refuses to
+measures the delay (TIMESYNC answers, in vehicle time) and refuses to
 switch to OFFBOARD with gains that cannot fly it. Mock instance 38 with its offboard link
 delayed 150 ms each way (vehicle time), at 6x.
 """
@@ -25,7 +25,7 @@ ONE_WAY_S = 0.15
 
 
 def _measured_ms(err: str) -> float:
-    m = re.search(r"loop delay: command round trip (\d+) ms of vehicle time", err)
+    m = re.search(r"loop delay: (\d+) ms of vehicle time \(TIMESYNC", err)
     assert m is not None, err[-2000:]
     return float(m.group(1))
 

@@ -272,7 +272,8 @@ def test_signed_flight_end_to_end_and_no_unsigned_command_accepted(tmp_path: Pat
     assert rc == 0, err[-2000:]
     assert st["acted"].get("200") is None
     assert st["links"]["offboard"]["codec"]["rejected_unsigned"] >= 550
-    assert st["acted"]["255"]["setpoint"] > 300 and st["acted"]["255"]["command"] >= 3
+    own = str(mock.sysid)                # ibsmc-fly: the vehicle's onboard controller
+    assert st["acted"][own]["setpoint"] > 300 and st["acted"][own]["command"] >= 3
     link = summary(tmp_path)["link"]
     assert link["signing_sent_signed"] > 300 and link["signing_rejected"] == 0
     assert link["signing_accepted"] > 300

@@ -136,6 +136,14 @@ def build_parser() -> argparse.ArgumentParser:
                    metavar="N",
                    help="fly the autopilot of system N only (default: the first PX4 "
                         "autopilot heard: another system heard first would be pinned)")
+    p.add_argument("--identity", choices=("onboard", "gcs"), default="onboard",
+                   help="what ibsmc-fly says it is: onboard (default: the vehicle's onboard "
+                        "controller, its system id, component 191, MAV_TYPE_ONBOARD_"
+                        "CONTROLLER) or gcs (255/190, type GCS: only for a bench without "
+                        "any ground station where NAV_DLL_ACT > 0 would deny arming; it "
+                        "masks PX4's data-link-loss failsafe)")
+    p.add_argument("--component-id", type=int, default=None, metavar="N",
+                   help="the component id to send from (default 191 onboard, 190 gcs)")
     p.add_argument("--no-delay-check", action="store_true",
                    help="fly even when the loop delay measured before OFFBOARD exceeds the "
                         "gains' loop_delay_max_s (refused by default)")
@@ -266,7 +274,8 @@ def main(argv: Sequence[str] | None = None) -> int:
             estimate_hover=not args.no_hover_estimate, laps=args.laps,
             signing_key=args.signing_key, signing_require=args.signing_require,
             signing_timestamp=args.signing_timestamp, link_baud=args.link_baud,
-            system_id=args.system_id, delay_check=not args.no_delay_check)
+            system_id=args.system_id, delay_check=not args.no_delay_check,
+            identity=args.identity, component_id=args.component_id)
         config.signing_config()          # an unusable key fails before any link opens
         config.check_link_budget()       # and so does a rate the radio cannot carry
         if wants_fleet(args):
