@@ -89,6 +89,7 @@ from .mavlink.transport import Link, open_link, parse_url
 from .params import CONFIG_DIR, Airframe, Gains, load_airframe, load_gains
 from .vehicle import (
     MAV_LANDED_STATE_IN_AIR,
+    MAV_LANDED_STATE_ON_GROUND,
     MAV_LANDED_STATE_UNDEFINED,
     Origin,
     PositionSample,
@@ -152,11 +153,16 @@ ORIGIN_SHIFT_MAX_M = 0.5
 MIN_RTT_SAMPLES = 3
 DELAY_SAMPLES_WAIT_S = 3.0
 #: A TIMESYNC request goes out every this much vehicle time, before and during the flight
-#: (PX4 sends its own at 10 Hz on an onboard link; 25 bytes each).
+#: (PX4 sends its own at 10 Hz on an onboard link; 28 bytes each); over a radio (a baud
+#: rate known) every RADIO_TIMESYNC_PERIOD_S, to leave the uplink to the setpoints.
 TIMESYNC_PERIOD_S = 0.1
-#: The loop delay may exceed what the gains tolerate for at most this long (vehicle
-#: time) in flight before the flight stops: one late answer is not a slow link.
+RADIO_TIMESYNC_PERIOD_S = 0.5
+#: The loop delay may exceed what the gains tolerate for at most this long in flight
+#: before the flight stops, in vehicle time and in wall time: one late answer is not a
+#: slow link, and a simulator stalled by its host jumps its clock (300 ms of wall time
+#: are 1.8 s of vehicle time at 6x) while a radio's delay lasts.
 DELAY_GRACE_S = 0.3
+DELAY_GRACE_WALL_S = 0.5
 #: This many frames failing their signature with none passing: the vehicle signs with
 #: another key (a few: a corrupted frame or two on a radio must not decide it).
 WRONG_KEY_FRAMES = 20
@@ -175,9 +181,17 @@ SIGNAL_NAMES = {signal.SIGINT: "Ctrl-C", signal.SIGTERM: "SIGTERM", signal.SIGHU
 #: not be written in full (a full disk): the flight itself was not cut short for it.
 EXIT_LOG_INCOMPLETE = 6
 
-PARAMS = ("MPC_THR_HOVER", "MPC_THR_MIN", "MPC_THR_MAX", "MPC_TILTMAX_AIR", "COM_OF_LOSS_T")
+PARAMS = ("MPC_THR_HOVER", "MPC_THR_MIN", "MPC_THR_MAX", "MPC_TILTMAX_AIR", "MPC_TILTMAX_LND",
+          "COM_OF_LOSS_T")
 PARAM_DEFAULTS = {"MPC_THR_MIN": 0.12, "MPC_THR_MAX": 1.0, "MPC_TILTMAX_AIR": 45.0,
-                  "COM_OF_LOSS_T": 1.0}          # PX4 defaults (px4_facts 1.3, 6.1)
+                  "MPC_TILTMAX_LND": 12.0, "COM_OF_LOSS_T": 1.0}   # PX4's defaults
+#: Below this height (m) over the ground while taking off or landing, and whenever PX4
+#: reports the vehicle on the ground, the commanded tilt is limited to MPC_TILTMAX_LND
+#: and the north/east integrals are frozen, as PX4's own position controller limits tilt
+#: until it is flying (MulticopterPositionControl.cpp: MPC_TILTMAX_LND while the takeoff
+#: state is below flight; FlightTaskAuto's land setpoints). 1 m: about a GPS's vertical
+#: error, within which the estimate cannot tell a low hover from ground contact.
+LAND_TILT_HEIGHT_M = 1.0
 
 PREFLIGHT_STREAM_S = 1.0        # stream >= 1 s before OFFBOARD (SPEC 9), vehicle time
 TOUCHDOWN_DWELL_S = 0.3         # ON_GROUND this long (vehicle time) = touchdown
@@ -225,7 +239,8 @@ class FlightConfig:
     link_baud: int | None = None
     #: fly only this system id (None: the first PX4 autopilot heard on the link)
     system_id: int | None = None
-    #: refuse to fly when the measured loop delay exceeds the gains' loop_delay_max_s
+    #: refuse to fly when the measured loop delay exceeds the gains' loop_delay_max_s,
+    #: and stop (Hold, or Land) when it does in flight
     delay_check: bool = True
     #: design the position gains for this vehicle and link (``--gains auto``,
     #: :mod:`ibsmc_offboard.autogains`); ``gains`` then only gives the rotational set
@@ -332,9 +347,9 @@ def _uplink_frames(controller: ControllerName) -> tuple[int, float, float]:
     ts = mav.timesync_encode(0, 2 ** 63 - 1)
     status = publish.status_messages(mav, 1, "trajectory", (0.1, 0.1, 0.1), (1.0, 1.0, 1.0))
     per_s = GCS_HEARTBEAT_HZ * len(codec.encode(hb)) + publish.PUBLISH_RATE_HZ * sum(
-        len(codec.encode(m)) for m in status) + len(codec.encode(ts)) / TIMESYNC_PERIOD_S
+        len(codec.encode(m)) for m in status) + len(codec.encode(ts)) / RADIO_TIMESYNC_PERIOD_S
     frames_per_s = GCS_HEARTBEAT_HZ + publish.PUBLISH_RATE_HZ * len(status) \
-        + 1.0 / TIMESYNC_PERIOD_S
+        + 1.0 / RADIO_TIMESYNC_PERIOD_S
     return len(codec.encode(sp)), per_s, frames_per_s
 
 
@@ -436,8 +451,10 @@ class Flight:
         self._ts_sent: dict[int, float] = {}
         self._ts_last_ns = 0
         self._ts_last_vehicle = -math.inf
+        self._ts_period_s = RADIO_TIMESYNC_PERIOD_S if config.radio_baud() > 0 \
+            else TIMESYNC_PERIOD_S
         self.delays_s: deque[tuple[float, float]] = deque(maxlen=20_000)  # (tc1 s, delay s)
-        self._delay_over_since: float | None = None
+        self._delay_over_since: tuple[float, float] | None = None   # (vehicle s, wall s)
         self.loop_delay_s = math.nan                       # measured before OFFBOARD
         self.loop_delay_max_s = math.nan                   # the largest in flight
         self.preflight_rate_hz = math.nan                 # setpoints/s before OFFBOARD
@@ -487,6 +504,12 @@ class Flight:
         self.origin: Origin | None = None
         self._origin_error: str | None = None
         self._wp_min: list[float] = []
+        self._wp_passed: list[bool] = []
+        self._wp_next = 0
+        # rows waiting for a heartbeat to confirm OFFBOARD (_commit_rows), and the vehicle
+        # time of the newest heartbeat that showed the mode this flight engaged
+        self._pending_rows: deque[dict[str, Any]] = deque()
+        self._mode_ok_s = -math.inf
         self._wp: list[tuple[str, float, float, float]] = []
         self._wp_radius: list[float] = []
         # records
@@ -574,6 +597,8 @@ class Flight:
                 elif kind == "TIMESYNC":
                     self._on_timesync(msg)
                 elif kind in ("HEARTBEAT", "ATTITUDE_QUATERNION"):
+                    if kind == "HEARTBEAT":
+                        self._on_mode(state.heartbeat)
                     self._supervise(t)
                 elif kind == "STATUSTEXT":
                     st = state.statustexts[-1]
@@ -583,6 +608,15 @@ class Flight:
             # recv() does not suspend while datagrams are queued: yield, or a backlog
             # would starve the watchdogs, the command retries and the failsafe handling
             await asyncio.sleep(0)
+
+    def _on_mode(self, hb: Any) -> None:
+        """A heartbeat still showing the mode this flight engaged confirms the rows up to
+        the telemetry it came with as flown by this flight."""
+        expected = self.supervisor.expected_mode
+        if hb is not None and expected is not None \
+                and hb.custom_mode & 0xFFFF0000 == expected and hb.vehicle_time_s > self._mode_ok_s:
+            self._mode_ok_s = hb.vehicle_time_s
+            self._commit_rows(self._mode_ok_s)
 
     def _vehicle_says(self, text: str, now: float) -> None:
         """Report a vehicle's warning, at most 5 a second and each text once a second:
@@ -824,7 +858,7 @@ class Flight:
                 self._tick(tv, dt, t_arrival)
         if tv - self._last_hb_vehicle >= 1.0:   # vehicle time running faster than the wall
             self._send_heartbeat(t_arrival, tv)
-        if tv - self._ts_last_vehicle >= TIMESYNC_PERIOD_S \
+        if tv - self._ts_last_vehicle >= self._ts_period_s \
                 and getattr(self.link, "backlog", 0) == 0:
             # only from the newest sample: one taken from a backlog (this process fell
             # behind, see _behind) measures the backlog, which the control skips
@@ -928,10 +962,13 @@ class Flight:
             if idle:
                 sp = self.controller.idle(self._idle_yaw)
             else:
+                low = self._near_ground(phase, p[2])
                 sp = self.controller.update(ref, p, v, quat_to_matrix(att.q_ned_frd),
                                             tilt_of_quat(att.q_ned_frd), dt,
                                             integrate=integrate_ok and airborne,
-                                            airborne=airborne)
+                                            airborne=airborne,
+                                            tilt_max_rad=self._tilt_land_rad if low else None,
+                                            freeze_xy=low)
             why = check_attitude_setpoint(sp, self.envelope)
             if why is not None:
                 self.setpoints_refused += 1
@@ -988,14 +1025,9 @@ class Flight:
             "roll_rad": att.roll_rad, "pitch_rad": att.pitch_rad, "yaw_rad": att.yaw_rad,
             "controller": self.config.controller,
         })
-        if self.log is not None:
-            self.log.write(row)
-        self.rows.add(row)
-        if phase in ("takeoff", "track", "hold", "land"):
-            for i, (_, n, e, d) in enumerate(self._wp):
-                dist = math.sqrt((p[0] - n) ** 2 + (p[1] - e) ** 2 + (p[2] - d) ** 2)
-                if dist < self._wp_min[i]:
-                    self._wp_min[i] = dist
+        self._pending_rows.append(row)
+        self._commit_rows(self._mode_ok_s if self.supervisor.expected_mode is not None
+                          else math.inf)
         err = (pd[0] - p[0], pd[1] - p[1], pd[2] - p[2])
         if phase in ("takeoff", "track", "hold") and self.streaming:
             dec = self.supervisor.check_tracking(math.sqrt(err[0] ** 2 + err[1] ** 2
@@ -1009,6 +1041,49 @@ class Flight:
             self.link.send(b"".join(self.codec.encode(m) for m in msgs))
         if self.streaming:
             self._touchdown_check(tv)
+
+    # ------------------------------------------------------------------ the record
+
+    def _commit_rows(self, upto_s: float) -> None:
+        """Log and count the rows up to vehicle time ``upto_s``. Once OFFBOARD is engaged
+        a row waits for a heartbeat newer than it that still shows OFFBOARD (PX4 sends it
+        at 1 Hz): until then PX4 may already fly a mode of its own, and the row is not
+        known to be tracking (:meth:`_flush_rows`)."""
+        q = self._pending_rows
+        while q and float(q[0]["time_s"]) <= upto_s:
+            self._commit(q.popleft())
+
+    def _flush_rows(self) -> None:
+        """The flight ends: the rows still waiting are committed; if PX4 has left OFFBOARD
+        for a mode of its own (a takeover, its failsafe), those newer than the last
+        heartbeat showing OFFBOARD were flown by PX4, not tracked: they are logged as
+        ``failsafe``."""
+        taken = self._px4_own_mode() is not None
+        for row in self._pending_rows:
+            if taken and float(row["time_s"]) > self._mode_ok_s \
+                    and row["phase"] in ("takeoff", "track", "hold", "land"):
+                row["phase"] = "failsafe"
+            self._commit(row)
+        self._pending_rows.clear()
+
+    def _commit(self, row: dict[str, Any]) -> None:
+        if self.log is not None:
+            self.log.write(row)
+        self.rows.add(row)
+        phase = row["phase"]
+        if phase not in ("takeoff", "track", "hold"):
+            return
+        # waypoints: the closest approach while tracking; passed only in order, each
+        # while the reference flies to it (P1_return at P1 is not passed with P1)
+        pn, pe, pd = row["north_m"], row["east_m"], row["down_m"]
+        k = self._wp_next
+        for i, (_, n, e, d) in enumerate(self._wp):
+            dist = math.sqrt((pn - n) ** 2 + (pe - e) ** 2 + (pd - d) ** 2)
+            if dist < self._wp_min[i]:
+                self._wp_min[i] = dist
+            if i == k and dist <= self._wp_radius[i] and int(row["waypoint_index"]) >= i:
+                self._wp_passed[i] = True
+                self._wp_next = i + 1
 
     def _row_ibsmc(self, sp: AttitudeSetpoint) -> dict[str, Any]:
         q = sp.q_ned_frd
@@ -1044,6 +1119,20 @@ class Flight:
                         "thrust_sp_n": tgt.thrust_norm / self.hover_thrust_norm
                         * self.airframe.weight_n})
         return row
+
+    @property
+    def _tilt_land_rad(self) -> float:
+        return math.radians(self.params.get("MPC_TILTMAX_LND", PARAM_DEFAULTS["MPC_TILTMAX_LND"]))
+
+    def _near_ground(self, phase: str, p_down_m: float) -> bool:
+        """The touchdown zone (:data:`LAND_TILT_HEIGHT_M`): PX4 says the vehicle is on the
+        ground (EXTENDED_SYS_STATE ON_GROUND: its land detector's ``landed``; PX4 sends
+        neither ground contact nor maybe-landed over MAVLink), or it is taking off or
+        landing less than LAND_TILT_HEIGHT_M above the ground it started from."""
+        if self.state.landed_state == MAV_LANDED_STATE_ON_GROUND:
+            return True
+        low = self._ground_down_m - p_down_m < LAND_TILT_HEIGHT_M
+        return low and (self._mode == "descent" or phase in ("takeoff", "land"))
 
     def _airborne(self) -> bool:
         st = self.state
@@ -1308,6 +1397,7 @@ class Flight:
         self._wp = [(str(w[0]), float(w[1]), float(w[2]), float(w[3]))
                     for w in self.plan.waypoints_ned]
         self._wp_min = [math.inf] * len(self._wp)
+        self._wp_passed = [False] * len(self._wp)
         self._wp_radius = [float(getattr(w, "blend_radius_m", 0.0)) + self.config.waypoint_radius_m
                            for w in self.mission.waypoints]
         self.envelope = self._envelope()
@@ -1413,14 +1503,17 @@ class Flight:
         if delay <= limit:
             self._delay_over_since = None
             return
+        now = time.monotonic()
         if self._delay_over_since is None:
-            self._delay_over_since = t_vehicle
-        elif t_vehicle - self._delay_over_since >= DELAY_GRACE_S:
+            self._delay_over_since = (t_vehicle, now)
+            return
+        since_v, since_wall = self._delay_over_since
+        if t_vehicle - since_v >= DELAY_GRACE_S and now - since_wall >= DELAY_GRACE_WALL_S:
             self._trigger(Decision(
                 self.supervisor.config.stale_action,
                 f"loop delay {delay * 1e3:.0f} ms (TIMESYNC, vehicle time) over the "
                 f"{limit * 1e3:.0f} ms the gains {self.gains.name!r} tolerate for "
-                f"{t_vehicle - self._delay_over_since:.1f} s: stopped", "delay", EXIT_LINK))
+                f"{t_vehicle - since_v:.1f} s: stopped", "delay", EXIT_LINK))
 
     def _check_loop_delay(self) -> None:
         """The loop delay, measured before OFFBOARD by TIMESYNC, against what the gains
@@ -1591,6 +1684,7 @@ class Flight:
         self._last_status_s = -math.inf
         self._after_send(pos.time_s, pos, att, ref, "failsafe", row)
         self._failsafe_rows += 1
+        self._flush_rows()
         if self.log is not None:
             self.log.flush()
 
@@ -1722,10 +1816,11 @@ class Flight:
 
     def _result(self, exit_code: int, reason: str, *, landed: bool = False,
                 disarmed: bool = False) -> FlightResult:
+        self._flush_rows()
         summary = self.rows.result() if len(self.rows) else None
         wps = [{"name": name, "north_m": n, "east_m": e, "down_m": d,
                 "closest_m": self._wp_min[i], "radius_m": self._wp_radius[i],
-                "passed": self._wp_min[i] <= self._wp_radius[i]}
+                "passed": self._wp_passed[i]}
                for i, (name, n, e, d) in enumerate(self._wp)]
         return FlightResult(exit_code, reason, landed, disarmed, summary, wps,
                             self.config.log_path, list(self.latency_s), list(self.period_s),
@@ -1889,6 +1984,7 @@ class Flight:
             for t in [*tasks, seq]:
                 await _cancel_and_wait(t, 2.0)
             if self.log is not None:
+                self._flush_rows()
                 self.log.close()
             self.codec.close()          # persists the signing timestamp
 

@@ -271,13 +271,19 @@ class IbsmcOffboardController:
 
     def update(self, ref: ReferenceSample, p_ned: Sequence[float], v_ned: Sequence[float],
                R_ned_frd: Any, tilt_rad: float, dt: float, *, integrate: bool,
-               airborne: bool) -> AttitudeSetpoint:
+               airborne: bool, tilt_max_rad: float | None = None,
+               freeze_xy: bool = False) -> AttitudeSetpoint:
+        """One control step. ``tilt_max_rad`` tightens the envelope's tilt limit (near the
+        ground: PX4's MPC_TILTMAX_LND); ``freeze_xy`` holds the north and east integrals
+        (a position error on the ground is the estimate's, not a force to integrate)."""
         af, env = self.airframe, self.envelope
         out = translational_law(self.gains, self.state, ref.p, ref.v, ref.a, p_ned, v_ned,
                                 dt, integrate=integrate)
         yaw_d = wrap_pi(float(ref.yaw))
+        tilt_max = env.tilt_max_rad if tilt_max_rad is None \
+            else min(env.tilt_max_rad, tilt_max_rad)
         at = allocate_ned(out.alpha4, yaw_d, R_ned_frd, af.mass_kg, af.gravity_m_s2,
-                          self.hover.value, tilt_max_rad=env.tilt_max_rad,
+                          self.hover.value, tilt_max_rad=tilt_max,
                           thrust_min_norm=env.thrust_min_norm,
                           thrust_max_norm=env.thrust_max_norm)
         if integrate:
@@ -285,6 +291,8 @@ class IbsmcOffboardController:
             # 3-vector costs as much as the law itself)
             mask = conditional_integration_mask(bool(at.saturated), out.alpha4, at.a_achieved,
                                                 out.ep)
+            if freeze_xy:
+                mask = (False, False, mask[2])
             lim = self.chi_max_m_s
             chi = [min(max(c + e * dt if keep else c, -lim), lim) for c, e, keep
                    in zip(self.state.chi.tolist(), out.ep.tolist(), mask, strict=True)]

@@ -83,7 +83,10 @@ _SMOOTHERSTEP_PEAK_RATE = 15.0 / 8.0
 
 _EPS_LEN_M = 1e-9        # shorter legs are treated as zero length
 _EPS_SPEED_M_S = 1e-12   # smaller velocity changes are snapped, not ramped
-_EPS_HEADING_M = 1e-3    # legs with less horizontal run have no heading of their own
+#: A leg with less horizontal run than this, or than its end's blend radius, sets no
+#: heading of its own (yaw_mode track): a leg of millimetres (a waypoint next to where the
+#: vehicle starts) has a direction only by accident and would turn the vehicle for it.
+HEADING_MIN_RUN_M = 0.5
 _BISECT_STEPS = 80
 
 
@@ -434,9 +437,10 @@ class WaypointTrajectory:
     waypoint; a hold stops the vehicle there. ``blend_radius_m``: how far from each
     waypoint the corner may be cut (0 = stop there); the first and last waypoints are
     always stops. ``yaw_mode``: "fixed" (``yaw_rad`` a float), "track" (heading along
-    each leg's horizontal direction) or "waypoint" (``yaw_rad`` one value or None per
-    waypoint; None keeps the previous yaw). ``start_yaw_rad``: the vehicle's yaw at
-    t = 0 (default: the first yaw target).
+    each leg's horizontal direction; a leg with less horizontal run than
+    :data:`HEADING_MIN_RUN_M` or its end's blend radius keeps the yaw it has) or
+    "waypoint" (``yaw_rad`` one value or None per waypoint; None keeps the previous
+    yaw). ``start_yaw_rad``: the vehicle's yaw at t = 0 (default: the first yaw target).
 
     ``takeoff_from_ned``: if given, the trajectory starts there at rest and climbs
     vertically at ``climb_speed_m_s`` to ``takeoff_down_m`` (default: the first
@@ -680,7 +684,8 @@ class WaypointTrajectory:
             for k, leg in enumerate(legs):
                 run = math.hypot(float(leg.end[0] - leg.start[0]),
                                  float(leg.end[1] - leg.start[1]))
-                if leg.length_m == 0.0 or run < _EPS_HEADING_M:
+                end_radius = nodes[k + 1].blend_radius_m if k + 1 < len(nodes) else 0.0
+                if leg.length_m == 0.0 or run < max(HEADING_MIN_RUN_M, end_radius):
                     continue
                 heading = math.atan2(float(leg.u[1]), float(leg.u[0]))
                 nd = nodes[k]

@@ -91,7 +91,10 @@ def test_offboard_loss_stops_and_never_re_engages(tmp_path: Path) -> None:
     assert "left OFFBOARD for POSCTL" in err and "not re-engaging" in err
     log = read_flight_log(tmp_path / "fly.csv")
     assert log.rows[-1]["phase"] == "failsafe"
-    assert sum(r["phase"] == "failsafe" for r in log.rows) == 1
+    # the rows PX4 flew in Position before ibsmc-fly heard of it (its heartbeat comes at
+    # 1 Hz) are the tail, all logged as failsafe: none of them counts as tracking
+    phases = [r["phase"] for r in log.rows]
+    assert set(phases[phases.index("failsafe"):]) == {"failsafe"}
     rows = truth_modes(tmp_path, inst)
     t_loss = first_time(rows, POSCTL)
     after = modes_after(rows, t_loss)

@@ -18,6 +18,7 @@ Mock instances 60-69 belong to these tests; every port the mock sends to is a fr
 from __future__ import annotations
 
 import csv
+import json
 import math
 import re
 import subprocess
@@ -155,7 +156,10 @@ def test_a_closed_ground_station_fires_px4s_data_link_failsafe_while_ibsmc_fly_f
         try:
             m.ctl.wait(lambda s: not s["data_link"]["gcs_connection_lost"], 30.0,
                        "ibsmc-gcs to connect")
-            fly = start_fly(hover_mission(tmp_path, hold_s=60.0), m.client_port, tmp_path)
+            # three processes (MAVSDK's among them) at 4x on a shared host: the loop
+            # delay watch is not what this test is about (test_300ms_added_mid_flight...)
+            fly = start_fly(hover_mission(tmp_path, hold_s=60.0), m.client_port, tmp_path,
+                            "--no-delay-check")
             st = m.ctl.wait(lambda s: s["armed"] and -s["truth"]["p"][2] > 2.0, 60.0,
                             "the climb")
             assert st["mode"] == "OFFBOARD" and st["data_link"]["obc_heard"]
@@ -167,7 +171,8 @@ def test_a_closed_ground_station_fires_px4s_data_link_failsafe_while_ibsmc_fly_f
             lost_after = time.monotonic() - killed
             assert 4.0 <= lost_after <= 8.0, lost_after
             # ibsmc-fly still ran and beat as the onboard controller when PX4 failed over
-            assert fly.poll() is None and not st["data_link"]["obc_lost"]
+            assert fly.poll() is None, fly.communicate()[1][-2000:]
+            assert not st["data_link"]["obc_lost"]
             st = m.ctl.wait(lambda s: s["mode"] == "AUTO.LOITER", 5.0, "the failsafe Hold")
             assert any(e["mode"] == "AUTO.LOITER" and e["failsafe"] for e in st["nav_events"])
             rc, out, err = finish(fly, 60)
@@ -264,7 +269,7 @@ def test_home_moved_before_the_flight_does_not_move_the_mission(tmp_path: Path) 
     within 0.1 m of where it lies about PX4's EKF origin (taking home as the origin put it
     25 m off). Then PX4 resets its origin 5 m away mid-flight: ``ibsmc-fly`` stops and
     hands the vehicle to Hold at once."""
-    with px4_mock(tmp_path, 62, 5.0, gcs=True) as m:
+    with px4_mock(tmp_path, 62, 3.0, gcs=True) as m:
         assert m.gcs_remote is not None
         gcs = RawClient(m.gcs_remote, (LOCAL, m.gcs_port))
         try:
@@ -308,7 +313,9 @@ def test_home_moved_before_the_flight_does_not_move_the_mission(tmp_path: Path) 
                 assert relay.passed > 0
             assert rc == 5, err[-2000:]
             assert "local origin (GPS_GLOBAL_ORIGIN)" in err and "HOME_POSITION" not in err
-            assert "the local origin moved 5.00 m" in err and "Traceback" not in err
+            moved = re.search(r"the local origin moved (\d+\.\d+) m", err)
+            assert moved is not None and 4.9 < float(moved.group(1)) < 5.1, err[-2000:]
+            assert "Traceback" not in err
             n, e = _planned_p1(tmp_path / "late.csv")
             assert math.hypot(n - truth_n, e - truth_e) < 0.1, (n, e, truth_n, truth_e)
             st = m.ctl.wait(lambda s: s["mode"] == "AUTO.LOITER", 5.0, "Hold")
@@ -362,7 +369,7 @@ def test_300ms_added_mid_flight_stops_streaming_and_holds(tmp_path: Path) -> Non
     stops streaming and commands Hold, within 2 s of vehicle time of the change; the
     vehicle never climbs past the mission's max_height_m (5 m)."""
     truth = tmp_path / "truth.csv"
-    with px4_mock(tmp_path, 64, 2.0, "--truth", str(truth), "--truth-rate", "20") as m:
+    with px4_mock(tmp_path, 64, 1.0, "--truth", str(truth), "--truth-rate", "20") as m:
         fly = start_fly(hover_mission(tmp_path, hold_s=20.0), m.client_port, tmp_path)
         try:
             m.ctl.wait(lambda s: s["armed"] and -s["truth"]["p"][2] > 2.7, 60.0, "the climb")
@@ -387,3 +394,67 @@ def test_300ms_added_mid_flight_stops_streaming_and_holds(tmp_path: Path) -> Non
     top = max(-float(r["down_m"]) for r in rows)
     print(f"highest after the change: {top:.2f} m")
     assert top <= 5.0
+
+
+# ---------------------------------------------------------------- touchdown, records
+
+def _tilt_deg(r: dict[str, Any]) -> float:
+    c = math.cos(r["roll_sp_rad"]) * math.cos(r["pitch_sp_rad"])
+    return math.degrees(math.acos(max(-1.0, min(1.0, c))))
+
+
+@pytest.mark.e2e
+def test_touchdown_tilt_is_limited_to_mpc_tiltmax_lnd_and_level_once_landed(
+        tmp_path: Path) -> None:
+    """GPS noise on (the estimate still reads tens of centimetres up when the vehicle is
+    down): in the last metre of the descent the commanded tilt stays within PX4's
+    MPC_TILTMAX_LND, read from the vehicle (here set to 8 deg), and after touchdown the
+    setpoint is level at zero thrust until disarmed."""
+    with px4_mock(tmp_path, 65, 3.0, "--gps-noise", "on", "--param",
+                  "MPC_TILTMAX_LND=8") as m:
+        rc, out, err = finish(start_fly(hover_mission(tmp_path, hold_s=2.0), m.client_port,
+                                        tmp_path), 90)
+    assert rc == 0, err[-2000:]
+    assert "MPC_TILTMAX_LND 8" in err
+    log = read_flight_log(tmp_path / "fly.csv")
+    ground = float(log.metadata["start_ned"][2])
+    landed_at = next(i for i, r in enumerate(log.rows) if r["phase"] == "landed")
+    last_metre = [r for r in log.rows[:landed_at]
+                  if r["phase"] == "land" and ground - r["down_m"] < 1.0]
+    assert len(last_metre) > 20
+    worst = max(_tilt_deg(r) for r in last_metre)
+    print(f"largest commanded tilt in the last metre: {worst:.2f} deg "
+          f"({len(last_metre)} rows)")
+    assert worst <= 8.0 + 0.01          # the logged quaternion rounds (float32)
+    after = log.rows[landed_at:]
+    assert after and all(r["phase"] == "landed" for r in after)
+    assert all(_tilt_deg(r) == 0.0 and r["thrust_sp_norm"] == 0.0 for r in after)
+
+
+@pytest.mark.e2e
+def test_rows_after_a_takeover_are_not_tracking(tmp_path: Path) -> None:
+    """A ground station switches the vehicle to Hold mid-hover. PX4 reports its mode at
+    1 Hz, so ibsmc-fly learns of it up to a second later: the rows it logged meanwhile
+    were flown by PX4's Hold and are logged as ``failsafe``, none as tracking; the
+    waypoint it never reached in order is not passed."""
+    with px4_mock(tmp_path, 66, 3.0, gcs=True) as m:
+        assert m.gcs_remote is not None
+        gcs = RawClient(m.gcs_remote, (LOCAL, m.gcs_port))
+        try:
+            fly = start_fly(hover_mission(tmp_path, hold_s=20.0), m.client_port, tmp_path)
+            m.ctl.wait(lambda s: s["armed"] and -s["truth"]["p"][2] > 2.9, 60.0, "the climb")
+            time.sleep(0.5)
+            assert gcs.command(m.sysid, 176, 1, 4, 3) == 0        # DO_SET_MODE Hold
+            rc, out, err = finish(fly, 60)
+            st = m.ctl.status()
+        finally:
+            gcs.close()
+    assert rc == 5, err[-2000:]
+    t_hold = next(e["t"] for e in st["nav_events"] if e["mode"] == "AUTO.LOITER"
+                  and e["t"] > 1.0)
+    log = read_flight_log(tmp_path / "fly.csv")
+    after = [r for r in log.rows if r["time_s"] > t_hold + 0.05]
+    assert after, "no row after the switch: nothing to check"
+    assert {r["phase"] for r in after} == {"failsafe"}, sorted({r["phase"] for r in after})
+    res = json.loads((tmp_path / "fly.json").read_text())
+    assert res["summary"]["phases"]["failsafe"] >= 2

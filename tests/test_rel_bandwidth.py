@@ -45,11 +45,11 @@ def test_a_rate_the_radio_cannot_carry_is_refused_before_the_link_opens(
     lines = r.stderr.strip().splitlines()
     assert len(lines) == 1 and "Traceback" not in r.stderr, r.stderr
     assert "57600-baud" in lines[0] and "(signed)" in lines[0]
-    assert "use --rate 30 or less" in lines[0], lines[0]
-    # what fits is accepted: the same check passes at 30 Hz (the flight then finds no
+    assert "use --rate 28 or less" in lines[0], lines[0]
+    # what fits is accepted: the same check passes at 28 Hz (the flight then finds no
     # vehicle on /dev/null or the empty port: a link error, not a budget one)
     ok = _fly_cli(tmp_path, "--connect", connect, *extra, "--signing-key", str(key),
-                  "--rate", "30", "--timeout", "1")
+                  "--rate", "28", "--timeout", "1")
     assert "baud link" not in ok.stderr and ok.returncode != 0, ok.stderr
 
 

@@ -428,3 +428,25 @@ def test_paper_reference_outside_its_10_s():
     assert np.allclose(ref.sample(-1).p, (0, 0, -5)) and not ref.sample(-1).v.any()
     after = ref.sample(12.0)
     assert np.allclose(after.p, (0, 0, 0)) and not after.v.any() and not after.a.any()
+
+
+def test_a_leg_of_millimetres_sets_no_heading() -> None:
+    """The origin 6 mm from P1 (a leg of 6 mm after the takeoff): that leg has no heading
+    of its own, so the start yaw is the vehicle's, kept until the first real leg, and the
+    yaw then turns along that leg only (0.5 m is the threshold; the blend radius too)."""
+    from ibsmc_offboard.trajectory import HEADING_MIN_RUN_M, WaypointTrajectory
+
+    start_yaw = math.radians(10.0)
+    pts = [(-0.0049, 0.0034, -5.0), (30.0, -22.0, -5.0)]
+    traj = WaypointTrajectory(pts, [2.0, 2.0], [1.0, 0.0], blend_radius_m=[2.0, 2.0],
+                              yaw_mode="track", start_yaw_rad=start_yaw,
+                              takeoff_from_ned=(0.0, 0.0, 0.0), takeoff_down_m=-5.0,
+                              climb_speed_m_s=1.0, land_down_m=0.0, descent_speed_m_s=0.7)
+    assert HEADING_MIN_RUN_M == 0.5
+    yaws = [traj.sample(t).yaw for t in np.linspace(0.0, traj.duration_s, 400)]
+    first_leg = math.atan2(-22.0 - 0.0034, 30.0 + 0.0049)
+    # never near the 6 mm leg's own heading (145 deg) and never beyond the two yaws
+    lo, hi = sorted((first_leg, start_yaw))
+    assert all(lo - 1e-6 <= y <= hi + 1e-6 for y in yaws), (min(yaws), max(yaws))
+    assert yaws[0] == pytest.approx(start_yaw)
+    assert yaws[-1] == pytest.approx(first_leg, abs=1e-6)

@@ -145,8 +145,10 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--component-id", type=int, default=None, metavar="N",
                    help="the component id to send from (default 191 onboard, 190 gcs)")
     p.add_argument("--no-delay-check", action="store_true",
-                   help="fly even when the loop delay measured before OFFBOARD exceeds the "
-                        "gains' loop_delay_max_s (refused by default)")
+                   help="fly even when the loop delay (TIMESYNC, vehicle time) exceeds the "
+                        "gains' loop_delay_max_s: before OFFBOARD (refused by default) and "
+                        "in flight (by default: over it for 0.3 s, streaming stops and "
+                        "--failsafe's mode is commanded)")
     p.add_argument("--link-baud", type=integer("--link-baud", 300, 100_000_000), default=None,
                    metavar="BAUD",
                    help="the link runs over a radio at BAUD (e.g. a SiK radio behind a UDP "
