@@ -142,7 +142,8 @@ def build_parser() -> argparse.ArgumentParser:
                         "CONTROLLER) or gcs (255/190, type GCS: only for a bench without "
                         "any ground station where NAV_DLL_ACT > 0 would deny arming; it "
                         "masks PX4's data-link-loss failsafe)")
-    p.add_argument("--component-id", type=int, default=None, metavar="N",
+    p.add_argument("--component-id", type=integer("--component-id", 2, 255), default=None,
+                   metavar="N",
                    help="the component id to send from (default 191 onboard, 190 gcs)")
     p.add_argument("--no-delay-check", action="store_true",
                    help="fly even when the loop delay (TIMESYNC, vehicle time) exceeds the "
