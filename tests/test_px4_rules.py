@@ -21,6 +21,7 @@ import csv
 import json
 import math
 import re
+import socket
 import subprocess
 import sys
 import threading
@@ -48,7 +49,8 @@ MAV_TYPE_GCS, MAV_TYPE_ONBOARD_CONTROLLER, MAV_AUTOPILOT_INVALID = 6, 18, 8
 class Rig:
     """A running mock: its ports and control channel."""
 
-    def __init__(self, proc: Any, client_port: int, gcs_remote: int | None) -> None:
+    def __init__(self, proc: Any, client_port: int, gcs_remote: int | None,
+                 ctl_sock: socket.socket) -> None:
         self.proc = proc
         self.instance = proc.instance
         self.sysid = proc.sysid
@@ -58,12 +60,19 @@ class Rig:
         self.gcs_port = 18570 + proc.instance
         port = int(proc.ready.split("control udp ")[1].split(",")[0].rsplit(":", 1)[1])
         self.ctl = Control(port)
+        self.ctl.sock.close()
+        self.ctl.sock = ctl_sock
 
 
 @contextmanager
 def px4_mock(tmp_path: Path, instance: int, speed: float, *args: str, gcs: bool = False
              ) -> Iterator[Rig]:
     assert 60 <= instance <= 69, "these tests use mock instances 60-69"
+    # the control client's socket is bound first: an ephemeral port taken later could be
+    # one of the free ports chosen below for the mock to send MAVLink to
+    ctl_sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    ctl_sock.bind((LOCAL, 0))
+    ctl_sock.settimeout(3.0)
     cport = free_udp_port()
     extra = ["--offboard-remote-port", str(cport), "--control-port", "0"]
     gport = None
@@ -71,7 +80,7 @@ def px4_mock(tmp_path: Path, instance: int, speed: float, *args: str, gcs: bool 
         gport = free_udp_port()
         extra += ["--gcs-remote-port", str(gport)]
     with mock_process(tmp_path, instance, speed, *extra, *args) as proc:
-        rig = Rig(proc, cport, gport)
+        rig = Rig(proc, cport, gport, ctl_sock)
         try:
             yield rig
         finally:
