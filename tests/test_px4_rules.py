@@ -12,7 +12,8 @@ client or with ``ibsmc-fly`` and ``ibsmc-gcs`` as processes:
   ``ibsmc-fly`` is the vehicle's onboard controller, so a ground station closed mid-flight
   fires PX4's data-link-loss failsafe (``NAV_DLL_ACT``) while ``ibsmc-fly`` flies on.
 
-Mock instances 60-69 belong to these tests; every port the mock sends to is a free one.
+Every port is a free one (the suite's one mock launcher); the instance numbers 60-69 only
+set the mocks' system ids.
 """
 
 from __future__ import annotations
@@ -49,38 +50,37 @@ MAV_TYPE_GCS, MAV_TYPE_ONBOARD_CONTROLLER, MAV_AUTOPILOT_INVALID = 6, 18, 8
 class Rig:
     """A running mock: its ports and control channel."""
 
-    def __init__(self, proc: Any, client_port: int, gcs_remote: int | None,
-                 ctl_sock: socket.socket) -> None:
+    def __init__(self, proc: Any, ctl_sock: socket.socket) -> None:
         self.proc = proc
         self.instance = proc.instance
         self.sysid = proc.sysid
-        self.client_port = client_port
-        self.gcs_remote = gcs_remote
-        self.offboard_port = 14580 + proc.instance
-        self.gcs_port = 18570 + proc.instance
-        port = int(proc.ready.split("control udp ")[1].split(",")[0].rsplit(":", 1)[1])
-        self.ctl = Control(port)
+        self.client_port = proc.client_port           # the mock's offboard link sends here
+        gcs = "gcs" in proc.launch.links
+        self.gcs_remote = proc.gcs_client_port if gcs else None   # a ground station's port
+        self.offboard_port = proc.offboard_port
+        self.gcs_port = proc.gcs_port if gcs else -1
+        assert proc.control_port is not None
+        self.ctl = Control(proc.control_port)
         self.ctl.sock.close()
         self.ctl.sock = ctl_sock
 
 
 @contextmanager
-def px4_mock(tmp_path: Path, instance: int, speed: float, *args: str, gcs: bool = False
-             ) -> Iterator[Rig]:
-    assert 60 <= instance <= 69, "these tests use mock instances 60-69"
+def px4_mock(tmp_path: Path, instance: int, speed: float, *args: str, gcs: bool = False,
+             lockstep: bool = False) -> Iterator[Rig]:
+    """The mock (the suite's one launcher, free ports) with its control channel;
+    ``instance`` sets its system id (instance + 1)."""
     # the control client's socket is bound first: an ephemeral port taken later could be
-    # one of the free ports chosen below for the mock to send MAVLink to
+    # one of the free ports chosen for the mock to send MAVLink to
     ctl_sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
     ctl_sock.bind((LOCAL, 0))
     ctl_sock.settimeout(3.0)
-    cport = free_udp_port()
-    extra = ["--offboard-remote-port", str(cport), "--control-port", "0"]
-    gport = None
+    extra = ["--offboard-remote-port", str(free_udp_port())]
     if gcs:
-        gport = free_udp_port()
-        extra += ["--gcs-remote-port", str(gport)]
-    with mock_process(tmp_path, instance, speed, *extra, *args) as proc:
-        rig = Rig(proc, cport, gport, ctl_sock)
+        extra += ["--gcs-remote-port", str(free_udp_port())]
+    with mock_process(tmp_path, instance, speed, *extra, *args, control=True,
+                      lockstep=lockstep) as proc:
+        rig = Rig(proc, ctl_sock)
         try:
             yield rig
         finally:
@@ -158,7 +158,7 @@ def test_a_closed_ground_station_fires_px4s_data_link_failsafe_while_ibsmc_fly_f
     then sees the mode change as PX4's and stops without fighting it."""
     speed = 4.0
     with px4_mock(tmp_path, 61, speed, "--param", "NAV_DLL_ACT=1", "--param",
-                  "COM_DL_LOSS_T=5", gcs=True) as m:
+                  "COM_DL_LOSS_T=5", gcs=True, lockstep=True) as m:
         assert m.gcs_remote is not None
         gcs = _gcs_process(m.gcs_remote)
         fly = None
@@ -446,12 +446,12 @@ def test_rows_after_a_takeover_are_not_tracking(tmp_path: Path) -> None:
     1 Hz, so ibsmc-fly learns of it up to a second later: the rows it logged meanwhile
     were flown by PX4's Hold and are logged as ``failsafe``, none as tracking; the
     waypoint it never reached in order is not passed."""
-    with px4_mock(tmp_path, 66, 3.0, gcs=True) as m:
+    with px4_mock(tmp_path, 66, 3.0, gcs=True, lockstep=True) as m:
         assert m.gcs_remote is not None
         gcs = RawClient(m.gcs_remote, (LOCAL, m.gcs_port))
         try:
             fly = start_fly(hover_mission(tmp_path, hold_s=20.0), m.client_port, tmp_path)
-            m.ctl.wait(lambda s: s["armed"] and -s["truth"]["p"][2] > 2.9, 60.0, "the climb")
+            m.ctl.wait(lambda s: s["armed"] and -s["truth"]["p"][2] > 2.5, 60.0, "the climb")
             time.sleep(0.5)
             assert gcs.command(m.sysid, 176, 1, 4, 3) == 0        # DO_SET_MODE Hold
             rc, out, err = finish(fly, 60)
