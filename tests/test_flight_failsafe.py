@@ -235,11 +235,11 @@ def test_a_disk_that_fills_mid_flight_never_ends_the_flight(tmp_path: Path) -> N
     inst = 3
     port = free_udp_port()
     limit = 60_000
-    with mock(inst, tmp_path, speed=2.0), UdpProxy(14540 + inst, port):
-        # the fence 10 m up: the takeoff of the mock's vehicle can overshoot 2 m under
-        # load (rotor spin-up behind the commanded thrust), which is not this test's point
-        fly = start_fly(hover_mission(tmp_path, hold_s=4.0, max_height_m=10.0), port,
-                        tmp_path, file_size_limit=limit)
+    # in lockstep: the flight is the controller's, not the loaded host's
+    with mock(inst, tmp_path, speed=SPEED, lockstep=True) as sim, \
+            UdpProxy(sim.client_port, port):
+        fly = start_fly(hover_mission(tmp_path, hold_s=4.0), port, tmp_path,
+                        file_size_limit=limit)
         code, out, err = finish(fly)
     assert code == 6, err
     assert err.count("the flight log cannot be written") == 1, err

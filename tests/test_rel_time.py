@@ -49,7 +49,7 @@ from ibsmc_offboard.vehicle import FORWARD_TOLERANCE_S, VehicleState
 KEY = bytes(range(7, 39))
 POSCTL = 196608
 OFFBOARD = 393216
-SPEED = 2.0          # a loaded machine keeps up with 2x; the point is not speed
+SPEED = 5.0
 
 
 def _vehicle_codec(key: bytes | None = None) -> MavCodec:
@@ -215,14 +215,11 @@ class ForgeProxy(UdpProxy):
 
 
 def _fly_forged(tmp_path: Path, inst: int, forge: Any, *args: str) -> tuple[int, str]:
-    port, vport = free_udp_port(), free_udp_port()
-    with mock(inst, tmp_path, speed=SPEED,
-              extra=[*args, "--offboard-remote-port", str(vport)]), \
-            ForgeProxy(vport, port, 2.5, forge) as proxy:
-        # the fence 10 m up: the takeoff of the mock's vehicle can overshoot 2 m under
-        # load (rotor spin-up behind the commanded thrust), which is not this test's point
-        fly = start_fly(hover_mission(tmp_path, hold_s=3.0, max_height_m=10.0), port,
-                        tmp_path, *args)
+    port = free_udp_port()
+    # in lockstep: the flight is the controller's, not the loaded host's
+    with mock(inst, tmp_path, speed=SPEED, extra=list(args), lockstep=True) as sim, \
+            ForgeProxy(sim.client_port, port, 2.5, forge) as proxy:
+        fly = start_fly(hover_mission(tmp_path, hold_s=3.0), port, tmp_path, *args)
         code, out, err = finish(fly)
         assert proxy.sent.is_set(), err
     return code, err
@@ -299,6 +296,7 @@ def test_frames_captured_before_a_sigkill_are_refused_by_the_restarted_mock(
         time.sleep(0.5)
         with rel_mock(tmp_path, 36, 5.0, "--signing-key", str(key),
                       client_port=cport) as m2:
+            client.remote = (LOCAL, m2.offboard_port)     # its new (free) port
             for f in captured:
                 client.send_bytes(f)
             st = m2.ctl.wait(lambda s: s["links"]["offboard"]["codec"]["previous_run"]
