@@ -55,7 +55,6 @@ Schema, version 1 (defaults in brackets; PX4 names are its parameter defaults)::
 from __future__ import annotations
 
 import math
-import re
 from collections.abc import Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -147,7 +146,6 @@ MAX_WAYPOINTS = 1000
 MAX_PLAN_DURATION_S = 4 * 3600.0
 
 _FENCE_TOL_M = 1e-6
-_LOOKS_NUMERIC = re.compile(r"^[-+]?(\d+\.?\d*|\.\d+)[eE][-+]?\d+$")
 
 
 @dataclass(frozen=True)
@@ -308,11 +306,6 @@ def _number(doc: Document, mapping: dict[str, Any], key: str, keypath: KeyPath =
             maximum: float | None = None, strict_min: bool = False) -> float:
     if key not in mapping and default is None:
         raise _err(doc, (*keypath, key), "missing required value")
-    value = mapping.get(key)
-    if isinstance(value, str) and len(value) < 64 and _LOOKS_NUMERIC.match(value.strip()):
-        # YAML 1.1 (PyYAML) reads 1e-3 as text: say so rather than "not a number".
-        raise _err(doc, (*keypath, key), f"must be a number, got the text {value!r} (YAML "
-                   "reads exponents without a decimal point as text: write e.g. 1.0e-3)")
     v = get_number(doc, mapping, key, keypath, default=default, minimum=minimum,
                    maximum=maximum, strict_min=strict_min)
     lo, hi, unit = RANGES[key]

@@ -18,6 +18,7 @@ It keeps, for every key path, the line it stands on, so that a bad value is repo
 from __future__ import annotations
 
 import contextlib
+import re
 from collections.abc import Iterable, Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -30,6 +31,7 @@ from .fileio import MAX_YAML_BYTES, read_text
 
 #: Deepest nesting of mappings and lists accepted (the project's files use 4).
 MAX_DEPTH = 32
+_LOOKS_NUMERIC = re.compile(r"^[-+]?(\d+\.?\d*|\.\d+)[eE][-+]?\d+$")
 
 KeyPath = tuple[str | int, ...]
 
@@ -198,6 +200,10 @@ def get_number(doc: Document, mapping: Mapping[str, Any], key: str, keypath: Key
             raise doc.error(kp, "missing required value")
         return float(default)
     value = mapping[key]
+    if isinstance(value, str) and len(value) < 64 and _LOOKS_NUMERIC.match(value.strip()):
+        # YAML 1.1 (PyYAML) reads 1e-3 as text: say so rather than "not a number"
+        raise doc.error(kp, f"must be a number, got the text {value!r} (YAML reads "
+                        "exponents without a decimal point as text: write e.g. 1.0e-3)")
     if isinstance(value, bool) or not isinstance(value, (int, float)):
         raise doc.error(kp, f"must be a number, got {_short(value)}")
     try:

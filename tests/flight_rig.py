@@ -173,16 +173,11 @@ def summary(tmp: Path, name: str = "fly") -> dict[str, Any]:
     return dict(json.loads((tmp / f"{name}.json").read_text()))
 
 
-def hover_mission(tmp: Path, hold_s: float = 20.0, height_m: float = 3.0,
-                  max_height_m: float | None = None) -> Path:
-    """A hover mission with a long hold: time for a failsafe to be provoked mid-flight.
-    ``max_height_m``: the height fence (default the mission's 5 m)."""
+def hover_mission(tmp: Path, hold_s: float = 20.0, height_m: float = 3.0) -> Path:
+    """A hover mission with a long hold: time for a failsafe to be provoked mid-flight."""
     text = (MISSIONS / "hover.yaml").read_text()
     text = text.replace("hold_s: 3.0", f"hold_s: {hold_s}")
     text = text.replace("height_m: 2.0  ", f"height_m: {height_m}  ")
-    if max_height_m is not None:
-        assert "max_height_m: 5.0 " in text
-        text = text.replace("max_height_m: 5.0 ", f"max_height_m: {max_height_m} ")
     path = tmp / "hover_long.yaml"
     path.write_text(text)
     return path

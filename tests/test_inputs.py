@@ -276,3 +276,16 @@ def test_docs_list_every_range_the_code_holds():
         for key, (lo, hi, unit) in table.items():
             assert f"| `{key}` | {lo:g} | {hi:g} | {unit} |" in doc, key
     assert f"at most {MAX_WAYPOINTS} waypoints" in doc
+
+
+def test_one_number_rule_for_missions_and_configs(tmp_path):
+    """The same number read the same way in a mission and in a gains file: YAML 1.1's
+    "1e-3 is text" trap is named in both."""
+    text = (CONFIG_DIR / "gains_flight.yaml").read_text().replace("delta: 1.0 ", "delta: 1e-3 ", 1)
+    p = _write(tmp_path, "g.yaml", text)
+    with pytest.raises(ConfigError, match=r"translational\.delta: must be a number, got the "
+                       r"text '1e-3' \(YAML reads exponents"):
+        load_gains(p)
+    with pytest.raises(MissionError, match=r"speed_m_s: must be a number, got the text "
+                       r"'2e0' \(YAML reads exponents"):
+        parse_mission(MISSION.replace("speed_m_s: 2.0", "speed_m_s: 2e0"), "m.yaml")
