@@ -13,8 +13,9 @@ Three steps, each printed (and the last one logged beside the flight log):
    (``ATTITUDE_TARGET``) and the tilt it measures are recorded; the attitude loop is
    fitted to them (:func:`~ibsmc_offboard.identify.fit_attitude_loop`).
 3. **The design** (:func:`~ibsmc_offboard.control.gain_design.design_gains`) for the
-   identified loop and the measured delay runs in a worker thread (a few hundred ms of
-   numpy: the control keeps running on the take-off gains meanwhile), and its gains
+   identified loop and the measured delay runs in a worker thread (0.1-0.5 s of numpy
+   on large arrays, which releases the GIL: the control keeps running on the take-off
+   gains meanwhile), and its gains
    replace the take-off gains before the first leg. A fit that does not explain the
    record or a design that cannot keep the margins ends the flight: PX4 lands it, and
    the reason is printed (exit 5).
@@ -25,17 +26,18 @@ from __future__ import annotations
 import asyncio
 import json
 import math
-from collections.abc import Callable, Sequence
-from concurrent.futures import Future
+from collections.abc import Awaitable, Callable, Sequence
 from dataclasses import dataclass, field, replace
 from pathlib import Path
-from typing import Any
+from typing import Any, TypeVar
 
 from .control.gain_design import GainDesign, InnerLoop, MarginRule, design_gains, pid_of
 from .errors import FlightAborted
 from .frames import euler_to_quat, quat_multiply, quat_to_euler
 from .identify import PARAM_DEFAULTS, PARAMS, excitation, fit_attitude_loop, loop_from_params
 from .params import Gains, LoopGains
+
+T = TypeVar("T")
 
 __all__ = ["AUTO_PARAMS", "AUTO_PARAM_DEFAULTS", "ID_HOLD_S", "AutoGains",
            "IdentifyingController", "setup"]
@@ -82,20 +84,33 @@ class AutoGains:
         for name in PARAMS:
             self.params[name] = values.get(name, PARAM_DEFAULTS[name])
 
+    async def prior_apart(self, loop_delay_s: float, base: LoopGains) -> LoopGains:
+        """:meth:`prior` with its design computed in a worker thread (see
+        :func:`run_apart`): the event loop keeps answering the vehicle meanwhile."""
+        self._delay(loop_delay_s)
+        loop = loop_from_params(self.params, self.motor_tau_s)
+        d = await run_apart(_design, loop, self.delay_s, self.rate_hz, self.rule)
+        return self._takeoff(d, base)
+
     def prior(self, loop_delay_s: float, base: LoopGains) -> LoopGains:
         """The take-off gains (FlightAborted with the reason when none keep the margins):
         per axis the softer (smaller position gain) of the design for the loop assumed
         from the parameters and ``base`` (the gains file's set): the take-off, with the
         motors spooling up under a climbing reference, drives the thrust into its limits,
         where the linear margins say little; it never flies stiffer than a proven set."""
+        self._delay(loop_delay_s)
+        loop = loop_from_params(self.params, self.motor_tau_s)
+        return self._takeoff(_design(loop, self.delay_s, self.rate_hz, self.rule), base)
+
+    def _delay(self, loop_delay_s: float) -> None:
         if math.isfinite(loop_delay_s):
             self.delay_s = loop_delay_s
         else:
             self.delay_s = DELAY_UNMEASURED_S
             self.report(f"gains auto: loop delay not measured; assuming "
                         f"{DELAY_UNMEASURED_S * 1e3:.0f} ms")
-        loop = loop_from_params(self.params, self.motor_tau_s)
-        d = design_gains(loop, self.delay_s, rate_hz=self.rate_hz, rule=self.rule)
+
+    def _takeoff(self, d: GainDesign, base: LoopGains) -> LoopGains:
         self.prior_design = d
         for line in d.format().splitlines():
             self.report(f"gains auto (take-off): {line}")
@@ -173,7 +188,7 @@ class IdentifyingController:
         self._att_y: list[tuple[float, float]] = []
         self._last_tgt = -math.inf
         self._last_att = -math.inf
-        self._job: Future[Any] | None = None
+        self._job: asyncio.Future[Any] | None = None
         self.state_name = "wait"        # wait, excite, design, done
 
     def __getattr__(self, name: str) -> Any:   # hover_thrust_norm, gains, state, ...
@@ -186,10 +201,11 @@ class IdentifyingController:
         return self.inner.idle(yaw_rad)
 
     def update(self, ref: Any, p_ned: Sequence[float], v_ned: Sequence[float],
-               R_ned_frd: Any, tilt_rad: float, dt: float, *, integrate: bool,
-               airborne: bool) -> Any:
+               R_ned_frd: Any, tilt_rad: float, dt: float, *, airborne: bool,
+               **kwargs: Any) -> Any:
+        # every other option of the flight's controller passes through as it is
         sp = self.inner.update(ref, p_ned, v_ned, R_ned_frd, tilt_rad, dt,
-                               integrate=integrate, airborne=airborne)
+                               airborne=airborne, **kwargs)
         if self.state_name in ("design", "done"):
             return sp
         t = float(ref.t)
@@ -241,12 +257,13 @@ class IdentifyingController:
         kp = min(auto.params["MC_ROLL_P"], auto.params["MC_PITCH_P"])
         args = (list(self._rec_t), list(self._rec_r), list(self._att_t), list(self._att_y),
                 kp, auto.motor_tau_s, auto.delay_s, auto.rate_hz, auto.rule)
-        loop = asyncio.get_running_loop()
-        fut = loop.run_in_executor(None, _identify_and_design, *args)
-        fut.add_done_callback(self._designed)
+        self._job = asyncio.ensure_future(run_apart(_identify_and_design, *args))
+        self._job.add_done_callback(self._designed)
 
     def _designed(self, fut: asyncio.Future[Any]) -> None:
         self.state_name = "done"
+        if fut.cancelled():             # the flight ended first
+            return
         auto = self.auto
         exc = fut.exception()
         if exc is not None:
@@ -271,6 +288,16 @@ class IdentifyingController:
             return
         self.inner.gains = design.translational()
         self._on_done("")
+
+
+def run_apart(fn: Callable[..., T], *args: Any) -> Awaitable[T]:
+    """``fn(*args)`` in a worker thread: a design is about 0.1-0.5 s of numpy on arrays
+    large enough to release the GIL, so the event loop keeps answering the vehicle."""
+    return asyncio.get_running_loop().run_in_executor(None, fn, *args)
+
+
+def _design(loop: InnerLoop, delay_s: float, rate_hz: float, rule: MarginRule) -> GainDesign:
+    return design_gains(loop, delay_s, rate_hz=rate_hz, rule=rule)
 
 
 def _identify_and_design(t_tgt: list[float], tgt: list[tuple[float, float]],

@@ -1598,9 +1598,9 @@ class Flight:
         if self._origin_error is not None:
             raise FlightAborted(self._origin_error + ": refusing to fly")
         if self.autogains is not None and self.controller is not None:
-            # a few hundred ms of numpy: in a worker thread, the stream keeps going
-            self.controller.gains = await asyncio.get_running_loop().run_in_executor(
-                None, self.autogains.prior, self.loop_delay_s, self.gains.translational)
+            # a few hundred ms of numpy: in a worker process, the stream keeps going
+            self.controller.gains = await self.autogains.prior_apart(
+                self.loop_delay_s, self.gains.translational)
         self.report(f"streaming {cfg.controller} setpoints; switching to OFFBOARD")
         await self.set_mode(PX4Mode.OFFBOARD, "OFFBOARD")
         await self._until(lambda: self.state.heartbeat is not None

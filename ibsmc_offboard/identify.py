@@ -50,7 +50,7 @@ RATE_GRID = tuple(float(x) for x in np.geomspace(5.0, 300.0, 48))
 DELAY_GRID = tuple(0.005 * i for i in range(13))
 #: The fit is trusted when it explains this share of the tilt's variance.
 MIN_FIT_R2 = 0.6
-SIM_DT_S = 0.0025
+SIM_DT_S = 0.005
 
 
 def loop_from_params(params: dict[str, float], motor_tau_s: float,
@@ -110,7 +110,7 @@ def fit_attitude_loop(t_target_s: Sequence[float], target_rad: Sequence[Sequence
                       delay_grid: Sequence[float] = DELAY_GRID) -> AttitudeFit:
     """Fit the rate-loop bandwidth and delay to a record (vehicle times in s, angles in
     rad, rows ``(roll, pitch)``). The target is held between its samples (zero-order
-    hold), the model simulated on a 2.5 ms grid for every (bandwidth, delay) pair at once
+    hold), the model simulated on a 5 ms grid for every (bandwidth, delay) pair at once
     and compared with the measured tilt at its own sample times."""
     tt = np.asarray(t_target_s, dtype=float)
     rr = np.asarray(target_rad, dtype=float).reshape(-1, 2)

@@ -153,10 +153,11 @@ def pid_of(A: float, J: float, Q: float, eps: float, delta: float
     return A + J + Qe, A * J + Qe * (A + J), Qe * A * J
 
 
-#: Frequencies (rad/s) the margins are read on: the crossovers sit at 1-20 rad/s; up to
-#: 100 rad/s the phase of a 0.6 s delay turns by under 0.6 rad between two points, so the
-#: unwrapped phase is right (a wider grid wraps it wrongly for long delays).
-_W = np.logspace(-2, 2, 1000)
+#: Frequencies (rad/s) the margins are read on (interpolated between points): the
+#: crossovers sit at 1-20 rad/s; up to 100 rad/s the phase of a 0.6 s delay turns by
+#: under 1.5 rad between two points, so the unwrapped phase is right (a wider grid wraps
+#: it wrongly for long delays).
+_W = np.logspace(-2, 2, 300)
 
 
 def _plant(loop: InnerLoop | None, motor_tau_s: float, tau_s: float) -> np.ndarray:
@@ -189,16 +190,25 @@ def margins_many(Kd: np.ndarray, Kp: np.ndarray, Ki: np.ndarray, *,
     has = cross.any(axis=1)
     last = (n - 2) - np.argmax(cross[:, ::-1], axis=1)
     rows = np.arange(L.shape[0])
-    wc = np.where(has, _W[last], math.nan)
+    # between two grid points: |L| and the phase interpolated linearly in log frequency
+    # (log |L| for the gain), so a coarse grid reads the crossovers closely
+    lw = np.log(_W)
+    lm = np.log(np.maximum(mag, 1e-300))
+    f = lm[rows, last] / np.where(has, lm[rows, last] - lm[rows, last + 1], 1.0)
+    wc = np.where(has, np.exp(lw[last] + f * (lw[last + 1] - lw[last])), math.nan)
+    ph_c = phase[rows, last] + f * (phase[rows, last + 1] - phase[rows, last])
     # on the pinned branch the phase margin is read as it is: a phase below -180 deg at
     # the crossover (a long delay) is a negative margin, not one wrapped to positive
-    pm = np.degrees(phase[rows, last]) + 180.0
+    pm = np.degrees(ph_c) + 180.0
     pm = np.where(has, pm, -math.inf)
     above = ((_W[None, :-1] > wc[:, None]) & (phase[:, :-1] > -math.pi)
              & (phase[:, 1:] <= -math.pi))
     has_gm = above.any(axis=1)
     first = np.argmax(above, axis=1)
-    gm = np.where(has_gm, 1.0 / mag[rows, first], math.inf)
+    p0, p1 = phase[rows, first], phase[rows, first + 1]
+    g = (p0 + math.pi) / np.where(p0 != p1, p0 - p1, 1.0)
+    gm = np.where(has_gm, np.exp(-(lm[rows, first] + g * (lm[rows, first + 1]
+                                                             - lm[rows, first]))), math.inf)
     gm = np.where(has, gm, 0.0)
     with np.errstate(invalid="ignore"):
         dm = np.where(has & (pm > 0), np.radians(pm) / wc, 0.0)
@@ -229,29 +239,59 @@ GRID_Q = tuple(float(q) for q in np.arange(0.5, 16.01, 0.5))
 GRID_J = (0.1, 0.2, 0.3, 0.5)
 
 
+#: Candidates evaluated at a time, in ascending position gain (see :func:`design_axis`).
+BATCH = 384
+
+
 def design_axis(loop: InnerLoop | None, *, motor_tau_s: float, tau_s: float,
                 rule: MarginRule, delay_s: float, eps: float = 0.5, delta: float = 1.0
                 ) -> tuple[AxisDesign | None, str]:
-    """The stiffest (largest Kp) grid point meeting ``rule``; (None, why) if none does."""
+    """The stiffest (largest Kp) grid point meeting ``rule``; (None, why) if none does.
+
+    The grid is walked in ascending Kp, a batch at a time, and the walk stops after two
+    batches in a row without a point that meets the rule once one has: the margins fall
+    as the loop stiffens, so the stiffer rest of the grid does not meet it either (a few
+    hundred points are read instead of four thousand: the design runs in flight).
+    """
     A, Q, J = np.meshgrid(np.array(GRID_A), np.array(GRID_Q), np.array(GRID_J),
                           indexing="ij")
     A, Q, J = A.ravel(), Q.ravel(), J.ravel()
     Qe = Q + eps / delta
     Kd, Kp, Ki = A + J + Qe, A * J + Qe * (A + J), Qe * A * J
-    wc, pm, gm, dm, ms = margins_many(Kd, Kp, Ki, loop=loop, motor_tau_s=motor_tau_s,
-                                      tau_s=tau_s)
-    ok = ((pm >= rule.phase_margin_deg) & (gm >= rule.gain_margin)
-          & (ms <= rule.peak_sensitivity) & (dm >= rule.delay_margin_s(delay_s)))
-    if not ok.any():
-        # the softest point's shortfalls say why (the largest delay margin on the grid)
-        i = int(np.argmax(dm))
-        best = Margins(float(wc[i]), float(pm[i]), float(gm[i]), float(dm[i]), float(ms[i]))
+    order = np.argsort(Kp, kind="stable")
+    need = rule.delay_margin_s(delay_s)
+    best_i, best_m = -1, None
+    tolerant: tuple[float, Margins] | None = None
+    empty = 0
+    for start in range(0, order.size, BATCH):
+        idx = order[start:start + BATCH]
+        wc, pm, gm, dm, ms = margins_many(Kd[idx], Kp[idx], Ki[idx], loop=loop,
+                                          motor_tau_s=motor_tau_s, tau_s=tau_s)
+        ok = ((pm >= rule.phase_margin_deg) & (gm >= rule.gain_margin)
+              & (ms <= rule.peak_sensitivity) & (dm >= need))
+        j = int(np.argmax(dm))
+        if tolerant is None or dm[j] > tolerant[0]:
+            tolerant = (float(dm[j]), Margins(float(wc[j]), float(pm[j]), float(gm[j]),
+                                               float(dm[j]), float(ms[j])))
+        if ok.any():
+            empty = 0
+            k = int(np.argmax(np.where(ok, Kp[idx], -np.inf)))
+            if best_m is None or Kp[idx[k]] > Kp[best_i]:
+                best_i = int(idx[k])
+                best_m = Margins(float(wc[k]), float(pm[k]), float(gm[k]), float(dm[k]),
+                                 float(ms[k]))
+        elif best_m is not None:
+            empty += 1
+            if empty >= 2:
+                break
+    if best_m is None:
+        # the most delay-tolerant point's shortfalls say why
+        assert tolerant is not None
         return None, (f"no gains on the grid keep {rule.describe()} over a {tau_s * 1e3:.0f}"
                       f" ms delay; the most delay-tolerant set misses: "
-                      + "; ".join(best.shortfalls(rule, delay_s) or ["(none)"]))
-    i = int(np.argmax(np.where(ok, Kp, -np.inf)))
-    m = Margins(float(wc[i]), float(pm[i]), float(gm[i]), float(dm[i]), float(ms[i]))
-    return AxisDesign(float(A[i]), float(J[i]), float(Q[i]), m, float(Kp[i])), ""
+                      + "; ".join(tolerant[1].shortfalls(rule, delay_s) or ["(none)"]))
+    i = best_i
+    return AxisDesign(float(A[i]), float(J[i]), float(Q[i]), best_m, float(Kp[i])), ""
 
 
 @dataclass(frozen=True)
