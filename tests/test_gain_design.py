@@ -73,6 +73,9 @@ def test_design_for_the_mocks_loop_lands_near_the_flight_set() -> None:
     assert 0.7 < d.z.kp / kp_flight_z < 1.4
     g = d.translational()
     assert g.A[0] == g.A[1] == d.xy.A and g.A[2] == d.z.A
+    # the shipped set was chosen by this rule for this model (20 ms latency): the same
+    assert (g.A, g.J, g.Q, g.eps, g.delta) == (FLIGHT.A, FLIGHT.J, FLIGHT.Q, FLIGHT.eps,
+                                               FLIGHT.delta)
 
 
 def test_longer_delay_softer_gains_and_then_a_refusal() -> None:
