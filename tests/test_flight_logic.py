@@ -562,3 +562,38 @@ def test_a_reboot_stops_the_flight_and_overrides_any_decision() -> None:
     assert sup.interrupt() is d                   # nothing to land: Ctrl-C changes nothing
     pre = Supervisor(FailsafeConfig()).rebooted(12.0, 0.5, engaged=False)
     assert "during the pre-flight handshake" in pre.reason and pre.exit_code == 5
+
+
+def test_waypoints_are_passed_only_in_order_while_tracking() -> None:
+    """P1 and P1_return at the same place: reaching P1 does not pass P1_return; a
+    waypoint is passed only while tracking, with the reference flying to it, after the
+    ones before it; rows of other phases (a takeover's, logged as failsafe) count for
+    nothing."""
+    from pathlib import Path
+
+    from ibsmc_offboard.flight import Flight, FlightConfig
+
+    f = Flight(FlightConfig(mission=Path("m.yaml")), link=None, mission=None,
+               airframe=load_airframe(CONFIG_DIR / "airframe_x.yaml"),
+               gains=load_gains(CONFIG_DIR / "gains_flight.yaml"))
+    f._wp = [("P1", 0.0, 0.0, -5.0), ("P2", 30.0, 0.0, -5.0), ("P1_return", 0.0, 0.0, -5.0)]
+    f._wp_radius = [1.0, 1.0, 1.0]
+    f._wp_min = [math.inf] * 3
+    f._wp_passed = [False] * 3
+
+    def row(n: float, phase: str, index: int) -> dict[str, Any]:
+        return {"time_s": 1.0, "phase": phase, "waypoint_index": index, "north_m": n,
+                "east_m": 0.0, "down_m": -5.0, "north_d_m": n, "east_d_m": 0.0,
+                "down_d_m": -5.0, "roll_rad": 0.0, "pitch_rad": 0.0,
+                "thrust_sp_norm": 0.5, "thrust_sp_n": 5.0, "controller": "ibsmc"}
+
+    f._commit(row(0.0, "track", 0))                 # at P1: P1 only
+    assert f._wp_passed == [True, False, False]
+    f._commit(row(30.0, "failsafe", 1))             # at P2, but flown by PX4
+    assert f._wp_passed == [True, False, False]
+    f._commit(row(0.0, "track", 1))                 # back at P1 on the way to P2: no
+    assert f._wp_passed == [True, False, False]
+    f._commit(row(30.0, "track", 1))
+    f._commit(row(0.0, "hold", 2))
+    assert f._wp_passed == [True, True, True]
+    assert f._wp_min == [0.0, 0.0, 0.0]

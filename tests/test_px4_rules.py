@@ -305,8 +305,11 @@ def test_home_moved_before_the_flight_does_not_move_the_mission(tmp_path: Path) 
             assert "local origin (HOME_POSITION moved back by its local x, y, z)" in err
             n, e = _planned_p1(tmp_path / "never.csv")
             assert math.hypot(n - truth_n, e - truth_e) < 0.1, (n, e, truth_n, truth_e)
-            # home moved again at arming: the origin it implies did not
+            # home moved again at arming (to where the vehicle stood), the origin did not
             st = m.ctl.wait(lambda s: not s["armed"], 20.0, "disarmed")
+            home_n, home_e = project(st["home"]["lat"], st["home"]["lon"], lat0, lon0)
+            assert math.hypot(home_n, home_e) < 2.0, (home_n, home_e)
+            assert st["origin"] == [lat0, lon0, alt0]
 
             # GPS_GLOBAL_ORIGIN late (the first 1.5 s of the flight's requests are lost)
             fly_port = free_udp_port()
