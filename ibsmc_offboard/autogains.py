@@ -3,8 +3,8 @@
 Three steps, each printed (and the last one logged beside the flight log):
 
 1. **Before OFFBOARD** (:meth:`AutoGains.prior`): PX4's ``MC_*`` attitude and rate
-   parameters and the loop delay the flight measures anyway (the median command round
-   trip in vehicle time, ``Flight._check_loop_delay``) give a first design, with the rate
+   parameters and the loop delay the flight measures anyway (the median TIMESYNC answer
+   in vehicle time, ``Flight._check_loop_delay``) give a first design, with the rate
    loop assumed slow (:data:`~ibsmc_offboard.identify.PRIOR_RATE_BW_RAD_S`); it flies the
    take-off. If even it cannot keep the margins the flight is refused, nothing armed.
 2. **In the hover at the take-off height** (:class:`IdentifyingController`, which wraps
@@ -53,7 +53,7 @@ SETTLE_S = 0.8
 STEP_S = 0.4
 TAIL_S = 0.6
 AMPLITUDE_RAD = math.radians(3.0)
-#: The loop delay assumed when too few command round trips were seen to measure it (s).
+#: The loop delay assumed when too few TIMESYNC answers were seen to measure it (s).
 DELAY_UNMEASURED_S = 0.05
 
 
