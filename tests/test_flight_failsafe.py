@@ -141,8 +141,8 @@ def test_stale_telemetry_stops_streaming_and_commands_hold(tmp_path: Path) -> No
     assert all(m != OFFBOARD for t, m, _ in rows if t > last_offboard)
 
 
-@pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGTERM, signal.SIGHUP],
-                         ids=["SIGINT", "SIGTERM", "SIGHUP"])
+# SIGTERM's first-is-a-landing is flown by test_second_ctrl_c_holds_and_exits[SIGTERM-SIGHUP]
+@pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGHUP], ids=["SIGINT", "SIGHUP"])
 def test_ctrl_c_lands_under_control(tmp_path: Path, sig: signal.Signals) -> None:
     """SIGTERM (systemd, a container stop) and SIGHUP (the terminal closed) do what the
     first Ctrl-C does: a controlled landing, not a process gone mid-air."""
