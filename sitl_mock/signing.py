@@ -89,7 +89,6 @@ class VehicleSigning:
         #: no new stream may start at or below this: the resumed timestamp (see
         #: SigningState.floor), so no frame of a previous run is taken after a restart
         self.floor = self.timestamp if self.store is not None else 0
-        self.store_errors = 0
         self.states: dict[str, SigningState] = {}
         #: the incoming streams of every link: (link_id, sysid, compid) -> last timestamp
         self.streams: dict[tuple[int, int, int], int] = {}
@@ -151,19 +150,21 @@ class VehicleSigning:
                 s.timestamp = newest
         if self.store is not None and self._saved is not None \
                 and newest >= self._saved + PERSIST_PERIOD:
-            try:
-                self._save(newest)
-            except OSError as exc:
-                self.store_errors += 1
-                log.warning("cannot persist signing timestamp: %s", exc)
+            self.store.save_soon(newest)   # a background write: the sim never waits
+            self._saved = newest
+
+    @property
+    def store_errors(self) -> int:
+        return self.store.errors if self.store is not None else 0
 
     def close(self) -> None:
         self.sync()
         if self.store is not None:
+            self.store.drain()
             try:
                 self._save(self.timestamp)
             except OSError as exc:
-                self.store_errors += 1
+                self.store.errors += 1
                 log.warning("cannot persist signing timestamp: %s", exc)
 
     def _save(self, ts: int) -> None:

@@ -176,6 +176,8 @@ def test_a_previous_run_s_frames_are_refused_after_a_crash(tmp_path):
         assert run1.check(f, 1, 1) == Verdict.ACCEPT_SIGNED
         run1.sign(raw, 50)                            # run 1 sends too (persists)
         captured.append(f)
+    assert run1.store is not None
+    run1.store.drain()           # the write in progress lands (ms); then the "SIGKILL"
     clock[0] += 1.35                                  # SIGKILL, restarted 1.35 s later
     run2 = SigningState(SigningConfig(KEY, link_id=0, timestamp_store=store,
                                       clock=lambda: clock[0]))

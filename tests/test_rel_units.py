@@ -238,6 +238,8 @@ def test_vehicle_signing_keeps_every_link_above_the_persisted_timestamp(
         s = states["offboard" if i % 2 else "gcs"]
         used = max(used, frame_signature_fields(s.sign(frame, 50))[1])
         vs.sync()
+    assert vs.store is not None
+    vs.store.drain()                            # the background write in progress lands
     stored = int((tmp_path / "k.bin.ibsmc-sim.ts").read_text())
     assert used < stored + PERSIST_PERIOD + 60_000    # stored every 2 s (+ one step)
     assert used < stored + RESUME_MARGIN        # a restart (stored + 60 s) is above all

@@ -400,6 +400,8 @@ def test_timestamp_is_persisted_while_running_without_close(tmp_path: Path) -> N
     for _ in range(300):                  # 300 s at one frame per second
         t[0] += 1.0
         sent.append(frame_signature_fields(command_long(tx))[1])
+    assert tx.signing is not None and tx.signing.store is not None
+    tx.signing.store.drain()              # the background write in progress lands (ms)
     stored = TimestampStore(store).load()
     assert stored is not None and stored + NEW_STREAM_WINDOW > max(sent)
     assert stored > sent[0] + 4 * 6_000_000  # it was rewritten along the way, not only at start
@@ -410,6 +412,8 @@ def test_timestamp_is_persisted_while_running_without_close(tmp_path: Path) -> N
     assert tx2.signing is not None
     tx2.signing.timestamp = 5_999_990
     stamps = [frame_signature_fields(command_long(tx2))[1] for _ in range(20)]
+    assert tx2.signing.store is not None
+    tx2.signing.store.drain()
     again = TimestampStore(tmp_path / "ts2").load()
     assert again is not None and again + NEW_STREAM_WINDOW > max(stamps)
 
@@ -421,3 +425,34 @@ def test_bad_timestamp_store_is_a_config_error(tmp_path: Path) -> None:
         MavCodec(1, 1, signing=SigningConfig(KEY, timestamp_store=bad))
     with pytest.raises(ConfigError, match="cannot write signing timestamp"):
         MavCodec(1, 1, signing=SigningConfig(KEY, timestamp_store=tmp_path / "no" / "dir"))
+
+
+def test_the_timestamp_is_written_off_the_control_loop(tmp_path: Path,
+                                                        monkeypatch: pytest.MonkeyPatch) -> None:
+    """The periodic rewrite (every 2 s of use) runs in a background thread: signing goes
+    on while the disk is stuck in a write (an fsync once took 410 ms on the build VM)."""
+    import threading
+
+    from ibsmc_offboard.mavlink.signing import SigningState
+
+    entered, release = threading.Event(), threading.Event()
+    real = TimestampStore.save
+
+    def stuck(self: TimestampStore, ts: int) -> None:
+        if threading.current_thread() is not threading.main_thread():
+            entered.set()
+            release.wait(10)
+        real(self, ts)
+
+    monkeypatch.setattr(TimestampStore, "save", stuck)
+    t = [NOW_UNIX]
+    st = SigningState(SigningConfig(KEY, timestamp_store=tmp_path / "ts", clock=lambda: t[0]))
+    t[0] += 3.0
+    first = st.next_timestamp()               # hands the rewrite to the writer thread
+    assert entered.wait(5)                    # the writer is stuck in the disk
+    t[0] += 3.0
+    later = [st.next_timestamp() for _ in range(100)]   # the control loop is not
+    assert later[0] > first and later == sorted(set(later))
+    release.set()
+    st.close()
+    assert TimestampStore(tmp_path / "ts").load() == later[-1]

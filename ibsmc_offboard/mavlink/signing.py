@@ -24,6 +24,7 @@ import os
 import secrets
 import struct
 import tempfile
+import threading
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
@@ -147,6 +148,48 @@ class TimestampStore:
 
     def __init__(self, path: str | os.PathLike[str]) -> None:
         self.path = Path(path)
+        self.errors = 0                 # background writes that failed (a full disk)
+        self._cond = threading.Condition()
+        self._pending: int | None = None
+        self._writer: threading.Thread | None = None
+        self._stop = False
+
+    def save_soon(self, timestamp: int) -> None:
+        """Have ``timestamp`` written by a background thread (the latest one wins): the
+        control loop never waits for the disk (an fsync took 410 ms on a loaded VM). A
+        crash loses at most the write in progress, far inside the 60 s resume margin."""
+        with self._cond:
+            self._pending = timestamp if self._pending is None \
+                else max(self._pending, timestamp)
+            if self._writer is None:
+                self._writer = threading.Thread(target=self._write_loop, daemon=True,
+                                                name="signing-timestamp")
+                self._writer.start()
+            self._cond.notify()
+
+    def _write_loop(self) -> None:
+        while True:
+            with self._cond:
+                while self._pending is None and not self._stop:
+                    self._cond.wait()
+                if self._pending is None:
+                    return
+                ts, self._pending = self._pending, None
+            try:
+                self.save(ts)
+            except OSError as exc:
+                self.errors += 1
+                log.warning("cannot persist signing timestamp: %s", exc)
+
+    def drain(self, timeout_s: float = 5.0) -> None:
+        """Let the background writer finish what is pending, and stop it."""
+        with self._cond:
+            writer, self._stop = self._writer, True
+            self._cond.notify()
+        if writer is not None:
+            writer.join(timeout_s)
+        with self._cond:
+            self._writer, self._stop = None, False
 
     def load(self) -> int | None:
         if not os.path.lexists(self.path):
@@ -294,7 +337,6 @@ class SigningState:
         self.streams: dict[tuple[int, int, int], int] = {}
         self.store = TimestampStore(config.timestamp_store) \
             if config.timestamp_store is not None else None
-        self.store_errors = 0
         now = self.clock_timestamp()
         #: the last timestamp used or accepted (the next frame gets at least this + 1)
         self.timestamp = self.store.resume(now) if self.store is not None \
@@ -323,12 +365,8 @@ class SigningState:
         ts = min(ts, MAX_TIMESTAMP)
         if self.store is not None and self._saved is not None \
                 and ts >= self._saved + PERSIST_PERIOD:
-            try:
-                self._save(ts)
-            except OSError as exc:
-                # never stop the control loop for this; the next frame tries again
-                self.store_errors += 1
-                log.warning("cannot persist signing timestamp: %s", exc)
+            self.store.save_soon(ts)     # off the control loop: never waits for the disk
+            self._saved = ts
         self.timestamp = ts
         return ts
 
@@ -358,11 +396,16 @@ class SigningState:
             self.timestamp = ts  # a correctly signed newer timestamp advances ours (spec)
         return Verdict.ACCEPT_SIGNED
 
+    @property
+    def store_errors(self) -> int:
+        return self.store.errors if self.store is not None else 0
+
     def close(self) -> None:
         """Persist the current timestamp (call on shutdown)."""
         if self.store is not None:
+            self.store.drain()
             try:
                 self._save(self.timestamp)
             except OSError as exc:
-                self.store_errors += 1
+                self.store.errors += 1
                 log.warning("cannot persist signing timestamp: %s", exc)
