@@ -28,11 +28,11 @@ from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
+from .data import MISSIONS_DIR
 from .geodesy import project, reproject
 from .simproc import launch_mock, mock_args, stop_process
 
-ROOT = Path(__file__).resolve().parent.parent
-STADIUM = ROOT / "missions" / "stadium.yaml"
+STADIUM = MISSIONS_DIR / "stadium.yaml"
 # The stadium's P1 (paper section 4.2) at the mock's assumed 30 m AMSL (sitl_mock.config).
 STADIUM_HOME = (24.0 + 58 / 60 + 5.9 / 3600, 121.0 + 11 / 60 + 25.2 / 3600, 30.0)
 #: The flight client runs at a raised priority: on a busy machine a starved client leaves
@@ -156,13 +156,12 @@ def run_flight(mission: Path, out: Path, *, instance: int = 0, speed: float = 20
             p.unlink()
     env = dict(os.environ, PYTHONUNBUFFERED="1")
     with launch_mock(out, name="mock", speed=speed, seed=seed, instance=instance,
-                     lockstep=lockstep, gcs=gcs, truth=truth, home=home, extra=mock_args,
-                     cwd=ROOT) as mock, open(out / "fly.log", "w") as fly_out:
+                     lockstep=lockstep, gcs=gcs, truth=truth, home=home, extra=mock_args
+                     ) as mock, open(out / "fly.log", "w") as fly_out:
         fly = subprocess.Popen(fly_command(mission, log, summary, port=mock.client_port,
                                            gains=gains, controller=controller,
                                            extra=fly_args),
-                               stdout=subprocess.PIPE, stderr=fly_out, text=True, env=env,
-                               cwd=ROOT)
+                               stdout=subprocess.PIPE, stderr=fly_out, text=True, env=env)
         try:
             stdout, _ = fly.communicate(timeout=timeout_s)
         except subprocess.TimeoutExpired:

@@ -62,6 +62,7 @@ from typing import Any, Literal
 
 import numpy as np
 
+from .data import MISSIONS_DIR as MISSIONS_DIR  # the packaged missions, re-exported
 from .errors import MissionError
 from .geodesy import parse_angle, project
 from .trajectory import (
@@ -86,8 +87,6 @@ from .yamlio import (
     read_text_file,
     reject_unknown,
 )
-
-MISSIONS_DIR = Path(__file__).resolve().parent.parent / "missions"
 
 # Defaults taken from PX4's multicopter position-control parameters
 # (reference/px4_facts.md 6.1); a mission states its own where it matters.

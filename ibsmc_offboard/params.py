@@ -11,10 +11,9 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Literal
 
+from .data import CONFIG_DIR as CONFIG_DIR  # the packaged configs, re-exported
 from .errors import ConfigError
 from .yamlio import Document, get_number, get_vector, load_document, reject_unknown
-
-CONFIG_DIR = Path(__file__).resolve().parent.parent / "configs"
 
 Vec3 = tuple[float, float, float]
 Geometry = Literal["plus", "x"]
