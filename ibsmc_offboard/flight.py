@@ -75,6 +75,7 @@ from .mavlink.px4 import (
     MAV_COMP_ID_ONBOARD_COMPUTER,
     MAV_TYPE_GCS,
     MAV_TYPE_ONBOARD_CONTROLLER,
+    QGC_SYSTEM_ID,
     CommandOutcome,
     CommandRequest,
     CommandTracker,
@@ -99,7 +100,7 @@ from .vehicle import (
 log = logging.getLogger(__name__)
 
 #: ``--identity gcs``: a ground station's ids (QGroundControl's own 255/190)
-GCS_SYSTEM_ID = 255
+GCS_SYSTEM_ID = QGC_SYSTEM_ID
 GCS_COMPONENT_ID = MAV_COMP_ID_MISSIONPLANNER
 #: ``--identity onboard`` (the default): PX4's MavlinkReceiver::handle_message_heartbeat
 #: takes a heartbeat only from the vehicle's own system id or of type GCS, and files it

@@ -55,9 +55,11 @@ from .mavlink.codec import MavCodec
 from .mavlink.framing import sign_raw, split_frames, strip_signature
 from .mavlink.px4 import (
     MAV_AUTOPILOT_INVALID,
+    MAV_COMP_ID_MISSIONPLANNER,
     MAV_TYPE_GCS,
     MAV_TYPE_GENERIC,
     MAV_TYPE_ONBOARD_CONTROLLER,
+    MAVSDK_GCS_SYSTEM_ID,
     MavCmd,
     MavResult,
     MavState,
@@ -76,9 +78,9 @@ log = logging.getLogger(__name__)
 
 nan = math.nan
 
-#: MAVSDK's own ground-station identity (Configuration GROUND_STATION).
-GCS_SYSTEM_ID = 245
-GCS_COMPONENT_ID = 190
+#: MAVSDK's own ground-station identity (Configuration GROUND_STATION: 245/190).
+GCS_SYSTEM_ID = MAVSDK_GCS_SYSTEM_ID
+GCS_COMPONENT_ID = MAV_COMP_ID_MISSIONPLANNER
 
 
 class Abort(enum.Enum):

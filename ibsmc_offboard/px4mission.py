@@ -43,7 +43,13 @@ from .flightlog import FlightLogWriter, SummaryAccumulator
 from .frames import quat_to_euler
 from .geodesy import reproject
 from .mavlink.codec import MavCodec
-from .mavlink.px4 import MavCmd, PX4Mode, do_set_mode_params
+from .mavlink.px4 import (
+    MAV_COMP_ID_MISSIONPLANNER,
+    QGC_SYSTEM_ID,
+    MavCmd,
+    PX4Mode,
+    do_set_mode_params,
+)
 from .mavlink.transport import Link
 from .params import Airframe
 from .vehicle import VehicleState
@@ -55,8 +61,8 @@ if TYPE_CHECKING:
 log = logging.getLogger(__name__)
 
 NAN = float("nan")
-GCS_SYSTEM_ID = 255
-GCS_COMPONENT_ID = 190
+GCS_SYSTEM_ID = QGC_SYSTEM_ID            # a ground station's ids, QGroundControl's
+GCS_COMPONENT_ID = MAV_COMP_ID_MISSIONPLANNER
 MAV_FRAME_GLOBAL_INT = 5
 MAV_FRAME_MISSION = 2
 MAV_CMD_NAV_WAYPOINT = 16

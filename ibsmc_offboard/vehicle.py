@@ -36,10 +36,14 @@ from typing import Any
 from .estimate import plausible
 from .frames import euler_to_quat, quat_to_euler, quat_to_matrix
 from .geodesy import origin_of
-from .mavlink.px4 import decode_custom_mode, param_id_str, param_value_to_float
+from .mavlink.px4 import (
+    MAV_AUTOPILOT_PX4,
+    MAV_TYPE_GCS,
+    decode_custom_mode,
+    param_id_str,
+    param_value_to_float,
+)
 
-MAV_AUTOPILOT_PX4 = 12
-MAV_TYPE_GCS = 6
 MAV_MODE_FLAG_SAFETY_ARMED = 128
 MAV_FRAME_LOCAL_NED = 1
 MAV_FRAME_BODY_FRD = 12

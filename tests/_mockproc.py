@@ -10,18 +10,15 @@ its control channel or its ground-truth CSV).
 
 from __future__ import annotations
 
-import os
 import time
 from collections.abc import Callable, Iterator
 from contextlib import contextmanager
 from pathlib import Path
 from typing import Any
 
-os.environ.setdefault("MAVLINK20", "1")
+from pymavlink import mavutil
 
-from pymavlink import mavutil  # noqa: E402
-
-from ibsmc_offboard.simproc import MockLaunch, launch_mock  # noqa: E402
+from ibsmc_offboard.simproc import MockLaunch, launch_mock
 
 ROOT = Path(__file__).resolve().parents[1]
 CLIENT_SYSID = 250

@@ -20,11 +20,10 @@ from _relrig import FuzzProxy, fly_hover, free_udp_port, rel_mock
 from flight_rig import finish, summary
 
 from ibsmc_offboard.mavlink.codec import MavCodec
-from ibsmc_offboard.mavlink.px4 import PX4Mode
+from ibsmc_offboard.mavlink.px4 import MAV_AUTOPILOT_PX4, MAV_TYPE_GCS, MAV_TYPE_QUADROTOR, PX4Mode
 from ibsmc_offboard.vehicle import VehicleState
 
-MAV_TYPE_QUADROTOR, MAV_TYPE_GCS = 2, 6
-MAV_AUTOPILOT_ARDUPILOTMEGA, MAV_AUTOPILOT_PX4 = 3, 12
+MAV_AUTOPILOT_ARDUPILOTMEGA = 3
 CUSTOM, ARMED = 1, 128                  # MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, _SAFETY_ARMED
 STANDBY = 3                             # MAV_STATE_STANDBY
 SPEED = 6.0

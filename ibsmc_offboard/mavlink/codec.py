@@ -22,15 +22,14 @@ signed, replayed, MAVLink 1 and unknown-id frames are rejected and counted.
 
 from __future__ import annotations
 
-import os
 from dataclasses import dataclass, fields
 from typing import Any, TypeAlias
 
-os.environ.setdefault("MAVLINK20", "1")
+# The MAVLink 2 dialect module itself: no MAVLINK20 in the environment (that variable only
+# steers pymavlink's mavutil, which this codec does not use).
+from pymavlink.dialects.v20 import common as mavlink2
 
-from pymavlink.dialects.v20 import common as mavlink2  # noqa: E402
-
-from ibsmc_offboard.mavlink.signing import (  # noqa: E402
+from ibsmc_offboard.mavlink.signing import (
     DEFAULT_ALLOW_UNSIGNED,
     IFLAG_SIGNED,
     SigningConfig,

@@ -28,6 +28,12 @@ from pathlib import Path
 
 from ..errors import IbsmcError, LinkError, UsageError
 from .codec import MavCodec
+from .px4 import (
+    MAV_AUTOPILOT_INVALID,
+    MAV_COMP_ID_MISSIONPLANNER,
+    MAV_TYPE_GCS,
+    MAVSDK_GCS_SYSTEM_ID,
+)
 from .signing import (
     KEY_LEN,
     SigningConfig,
@@ -39,10 +45,8 @@ from .signing import (
 )
 from .transport import open_link
 
-TOOL_SYSTEM_ID = 245          # a ground station's id (MAVSDK's GROUND_STATION default)
-TOOL_COMPONENT_ID = 190
-MAV_TYPE_GCS = 6
-MAV_AUTOPILOT_INVALID = 8
+TOOL_SYSTEM_ID = MAVSDK_GCS_SYSTEM_ID      # a ground station's id (MAVSDK's default)
+TOOL_COMPONENT_ID = MAV_COMP_ID_MISSIONPLANNER
 
 
 @dataclass(frozen=True)

@@ -14,6 +14,8 @@ import struct
 from collections.abc import Iterable, Sequence
 from dataclasses import dataclass, field
 
+from pymavlink.dialects.v20 import common as mavlink2
+
 # ------------------------------------------------------------------ custom modes (2.1)
 
 
@@ -227,16 +229,26 @@ def mode_from_do_set_mode(param1: float, param2: float, param3: float) -> PX4Mod
 # ---------------------------------------------------------------- identity and states
 
 
-MAV_AUTOPILOT_GENERIC = 0
-MAV_AUTOPILOT_INVALID = 8
-MAV_AUTOPILOT_PX4 = 12
-MAV_TYPE_GENERIC = 0
-MAV_TYPE_QUADROTOR = 2
-MAV_TYPE_GCS = 6
-MAV_TYPE_ONBOARD_CONTROLLER = 18
-MAV_COMP_ID_AUTOPILOT1 = 1
-MAV_COMP_ID_MISSIONPLANNER = 190
-MAV_COMP_ID_ONBOARD_COMPUTER = 191
+# The dialect's own values (MAV_AUTOPILOT, MAV_TYPE, MAV_COMPONENT of common.xml), one name each.
+MAV_AUTOPILOT_GENERIC = mavlink2.MAV_AUTOPILOT_GENERIC                # 0
+MAV_AUTOPILOT_INVALID = mavlink2.MAV_AUTOPILOT_INVALID                # 8
+MAV_AUTOPILOT_PX4 = mavlink2.MAV_AUTOPILOT_PX4                        # 12
+MAV_TYPE_GENERIC = mavlink2.MAV_TYPE_GENERIC                          # 0
+MAV_TYPE_QUADROTOR = mavlink2.MAV_TYPE_QUADROTOR                      # 2
+MAV_TYPE_GCS = mavlink2.MAV_TYPE_GCS                                  # 6
+MAV_TYPE_ONBOARD_CONTROLLER = mavlink2.MAV_TYPE_ONBOARD_CONTROLLER    # 18
+MAV_COMP_ID_AUTOPILOT1 = mavlink2.MAV_COMP_ID_AUTOPILOT1              # 1
+MAV_COMP_ID_MISSIONPLANNER = mavlink2.MAV_COMP_ID_MISSIONPLANNER      # 190
+MAV_COMP_ID_ONBOARD_COMPUTER = mavlink2.MAV_COMP_ID_ONBOARD_COMPUTER  # 191
+
+# Ground-station system ids: two conventions, each used where its client's is meant.
+#: QGroundControl's default system id (QGC's MAVLink protocol settings), taken by
+#: ``ibsmc-fly --identity gcs`` and the PX4-mission uploader.
+QGC_SYSTEM_ID = 255
+#: MAVSDK's ground-station identity (``MavsdkImpl::DEFAULT_SYSTEM_ID_GCS`` = 245 with
+#: ``MAV_COMP_ID_MISSIONPLANNER``, MAVSDK ``src/mavsdk/core/mavsdk_impl.h``), taken by
+#: ``ibsmc-gcs`` (a MAVSDK client) and the key tool.
+MAVSDK_GCS_SYSTEM_ID = 245
 
 
 class MavState(enum.IntEnum):
