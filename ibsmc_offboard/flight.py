@@ -1518,10 +1518,14 @@ class Flight:
 
     def _check_loop_delay(self) -> None:
         """The loop delay, measured before OFFBOARD by TIMESYNC, against what the gains
-        tolerate: FlightAborted (nothing armed yet) when the median of the answers so far
+        tolerate: FlightAborted (nothing armed yet) when the median of the answers
         exceeds the gains' ``loop_delay_max_s`` unless ``delay_check`` is off; a warning
-        above half."""
-        delays = sorted(d for _, d in self.delays_s)
+        above half. The answers judged are those since the setpoint stream began (the
+        control loop closed, as it will fly) when there are enough of them, else all."""
+        start = self._stream_start_s
+        delays = sorted(d for t, d in self.delays_s if t >= start)
+        if len(delays) < MIN_RTT_SAMPLES:
+            delays = sorted(d for _, d in self.delays_s)
         if len(delays) < MIN_RTT_SAMPLES:
             self.report(f"loop delay: not measured ({len(delays)} TIMESYNC answers)")
             return

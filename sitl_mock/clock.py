@@ -116,8 +116,10 @@ class Lockstep:
     before every physics step says whether vehicle time must stop here.
     """
 
-    #: stamps remembered per link for engaging (the client may answer a few samples late)
-    RECENT = 16
+    #: samples remembered per link for engaging: free-running flat out before it engages,
+    #: the mock sends thousands of samples a wall second, and a client's first answer may
+    #: come a few hundred samples late (10 s of vehicle time at 50 Hz)
+    RECENT = 512
 
     def __init__(self, cfg: LockstepConfig) -> None:
         self.cfg = cfg
@@ -157,7 +159,9 @@ class Lockstep:
             if now < self._quiet_until:
                 return None
             recent = self._recent.get(link)
-            match = [d for s, d in recent or () if s == stamp_ms]
+            if not recent or not recent[0][0] <= stamp_ms <= recent[-1][0]:
+                return None
+            match = [d for s, d in recent if s == stamp_ms]
             if not match:
                 return None
             self.link = link
