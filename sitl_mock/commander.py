@@ -48,7 +48,7 @@ from collections import deque
 from collections.abc import Callable
 from dataclasses import dataclass
 from enum import IntEnum
-from typing import TYPE_CHECKING
+from typing import Protocol
 
 from ibsmc_offboard.mavlink.px4 import (
     ARM_FORCE_MAGIC,
@@ -60,8 +60,10 @@ from ibsmc_offboard.mavlink.px4 import (
     mode_from_do_set_mode,
 )
 
-if TYPE_CHECKING:
-    from .vehicle import Vehicle
+from .mission import MissionStore
+from .navigator import Navigator
+from .params import ParamStore
+from .sensors import Battery, Sensors
 
 log = logging.getLogger(__name__)
 
@@ -159,10 +161,34 @@ class CommandResult:
     result: int             # MAV_RESULT for the COMMAND_ACK
 
 
+class CommandedVehicle(Protocol):
+    """What the commander reads and tells of the vehicle it commands
+    (:class:`sitl_mock.vehicle.Vehicle` is one): a narrow view, so that this module does not
+    import the vehicle that owns it."""
+
+    t: float
+    landed: bool
+    sensors: Sensors
+    params: ParamStore
+    nav: Navigator
+    missions: MissionStore
+    battery: Battery
+
+    def yaw_estimate(self) -> float: ...
+
+    def manual_present(self, t: float) -> bool: ...
+
+    def on_arm(self, t: float) -> None: ...
+
+    def on_disarm(self, t: float) -> None: ...
+
+    def on_nav_state(self, mode: PX4Mode, t: float) -> None: ...
+
+
 class Commander:
     """Modes, arming and failsafes of one vehicle (vehicle time ``t`` in seconds)."""
 
-    def __init__(self, vehicle: Vehicle) -> None:
+    def __init__(self, vehicle: CommandedVehicle) -> None:
         self.v = vehicle
         self.armed = False
         self.user_mode = PX4Mode.AUTO_LOITER

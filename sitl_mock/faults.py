@@ -52,15 +52,14 @@ from __future__ import annotations
 import logging
 import math
 from dataclasses import dataclass, field
-from typing import TYPE_CHECKING, Any
+from typing import Any, Protocol
 
 from ibsmc_offboard.errors import UsageError
 from ibsmc_offboard.mavlink.px4 import mode_from_name
 
 from .config import LinkSpec, parse_link_spec
-
-if TYPE_CHECKING:
-    from .sim import Simulator
+from .endpoints import MavEndpoint
+from .vehicle import Vehicle
 
 log = logging.getLogger(__name__)
 
@@ -268,10 +267,22 @@ class FaultEvent:
                 "text": self.text, **self.detail}
 
 
+class FaultTarget(Protocol):
+    """What a fault acts on (:class:`sitl_mock.sim.Simulator` is one): the vehicle, the
+    MAVLink endpoints and the reboot, a narrow view so that this module does not import the
+    simulator that owns the injector."""
+
+    vehicle: Vehicle
+    endpoints: list[MavEndpoint]
+
+    def reboot(self, t: float, cause: str, *, down_s: float = ...,
+               delay_s: float = ...) -> bool: ...
+
+
 class FaultInjector:
     """Pending and active faults of one simulator; :meth:`poll` runs between steps."""
 
-    def __init__(self, sim: Simulator) -> None:
+    def __init__(self, sim: FaultTarget) -> None:
         self.sim = sim
         self.pending: list[_Pending] = []
         self._ends: list[tuple[float, FaultSpec, dict[str, Any]]] = []

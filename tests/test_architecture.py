@@ -2,9 +2,11 @@
 
 from __future__ import annotations
 
+import ast
 import os
 import subprocess
 import sys
+from pathlib import Path
 
 
 def test_importing_the_package_sets_no_environment_variable() -> None:
@@ -25,3 +27,116 @@ def test_importing_the_package_sets_no_environment_variable() -> None:
                        timeout=120)
     assert r.returncode == 0, r.stderr
     assert r.stdout.strip() == "[]"
+
+
+# ------------------------------------------------------------------ the import graph
+
+REPO = Path(__file__).resolve().parent.parent
+PACKAGES = ("ibsmc_offboard", "sitl_mock")
+
+
+def _modules() -> dict[str, Path]:
+    """Every module of the two packages by dotted name (a package by its ``__init__``)."""
+    mods: dict[str, Path] = {}
+    for pkg in PACKAGES:
+        for f in sorted((REPO / pkg).rglob("*.py")):
+            parts = list(f.relative_to(REPO).with_suffix("").parts)
+            if parts[-1] == "__init__":
+                parts.pop()
+            mods[".".join(parts)] = f
+    return mods
+
+
+def import_graph() -> dict[str, set[str]]:
+    """Module -> the project modules it imports, read with :mod:`ast`: every ``import`` and
+    ``from ... import`` anywhere in the file (at the top, inside a function, under
+    ``TYPE_CHECKING``), relative ones resolved; ``from p import name`` is an edge to
+    ``p.name`` when that is a module, else to ``p``."""
+    mods = _modules()
+    graph: dict[str, set[str]] = {}
+    for name, path in mods.items():
+        is_pkg = path.name == "__init__.py"
+        here = name.split(".") if is_pkg else name.split(".")[:-1]
+        edges: set[str] = set()
+        for node in ast.walk(ast.parse(path.read_text(), str(path))):
+            if isinstance(node, ast.Import):
+                for a in node.names:
+                    parts = a.name.split(".")
+                    while parts and ".".join(parts) not in mods:
+                        parts.pop()
+                    if parts:
+                        edges.add(".".join(parts))
+            elif isinstance(node, ast.ImportFrom):
+                if node.level:
+                    base = here[:len(here) - (node.level - 1)]
+                    target = ".".join(base + ([node.module] if node.module else []))
+                else:
+                    target = node.module or ""
+                if target not in mods:
+                    continue
+                for a in node.names:
+                    sub = f"{target}.{a.name}"
+                    edges.add(sub if sub in mods else target)
+        edges.discard(name)
+        graph[name] = edges
+    return graph
+
+
+def _cycles(graph: dict[str, set[str]]) -> list[list[str]]:
+    """The strongly connected components with more than one module (Tarjan)."""
+    index: dict[str, int] = {}
+    low: dict[str, int] = {}
+    stack: list[str] = []
+    on: set[str] = set()
+    out: list[list[str]] = []
+
+    def visit(v: str) -> None:
+        index[v] = low[v] = len(index)
+        stack.append(v)
+        on.add(v)
+        for w in sorted(graph[v]):
+            if w not in index:
+                visit(w)
+                low[v] = min(low[v], low[w])
+            elif w in on:
+                low[v] = min(low[v], index[w])
+        if low[v] == index[v]:
+            comp = []
+            while True:
+                w = stack.pop()
+                on.discard(w)
+                comp.append(w)
+                if w == v:
+                    break
+            if len(comp) > 1:
+                out.append(sorted(comp))
+
+    for v in sorted(graph):
+        if v not in index:
+            visit(v)
+    return out
+
+
+def test_the_graph_reader_sees_a_circle() -> None:
+    assert _cycles({"a": {"b"}, "b": {"c"}, "c": {"a"}, "d": {"a"}}) == [["a", "b", "c"]]
+    graph = import_graph()
+    assert "ibsmc_offboard.params" in graph["sitl_mock.config"]
+    assert "ibsmc_offboard.cli" in graph["ibsmc_offboard.cli.fly"]      # from . import name
+    assert "ibsmc_offboard.cli.fleet" in graph["ibsmc_offboard.cli.fly"]
+
+
+#: Circles known and not yet cut, each with its reason. ``px4mission`` builds the
+#: ``FlightResult`` that ``flight`` defines, and ``flight`` starts ``px4mission``'s flight:
+#: cut by moving ``FlightResult`` out of ``flight.py`` with the flight package (issue 14
+#: step 1). Nothing may join this list; the test fails too once a circle here is cut.
+KNOWN_CIRCLES = [["ibsmc_offboard.flight", "ibsmc_offboard.px4mission"]]
+
+
+def test_the_import_graph_has_no_circle() -> None:
+    assert _cycles(import_graph()) == KNOWN_CIRCLES
+
+
+def test_nothing_in_ibsmc_offboard_imports_the_mock() -> None:
+    bad = sorted((m, d) for m, deps in import_graph().items() if m.startswith("ibsmc_offboard")
+                 for d in deps if d.split(".")[0] == "sitl_mock")
+    assert bad == []

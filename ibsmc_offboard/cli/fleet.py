@@ -33,6 +33,7 @@ from ..fleet import (
 )
 from ..flight import FlightConfig, latency_stats, period_stats
 from . import error_exit, progress_printer
+from .results import format_result, result_json, write_summary
 
 PROG = "ibsmc-fly"
 
@@ -79,8 +80,6 @@ def fleet_config(template: FlightConfig, args: argparse.Namespace) -> FleetConfi
 
 
 def fleet_json(result: FleetResult) -> dict[str, Any]:
-    from .fly import result_json
-
     vehicles = [{"connect": url, "offset_ned": list(off), **result_json(r)}
                 for url, off, r in zip(result.connects, result.offsets_ned, result.results,
                                        strict=True)]
@@ -94,7 +93,6 @@ def run_fleet(config: FleetConfig, *, out: TextIO | None = None, err: TextIO | N
               summary_json: Path | None = None, quiet: bool = False) -> int:
     """Fly a fleet; every vehicle's summary on ``out``, progress on ``err``; exit code."""
     from ..flight import EXIT_LOG_INCOMPLETE
-    from .fly import format_result, write_summary
 
     out = out or sys.stdout
     err = err or sys.stderr
