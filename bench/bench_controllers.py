@@ -3,7 +3,7 @@
 Times one call (microseconds, median of batches) of:
 
 * the IB-SMC translational law (eqs 43-53, :func:`translational_law`);
-* the allocation to attitude and thrust (SPEC 3, :func:`allocate_ned`);
+* the allocation to attitude and thrust (docs/math.md §3, :func:`allocate_ned`);
 * the flight's whole controller step (law + allocation + conditional anti-windup + hover
   thrust estimate, :meth:`IbsmcOffboardController.update`: what ``ibsmc-fly`` runs);
 * PX4's P-PID position cascade as reimplemented in the project
@@ -140,7 +140,7 @@ def run(quick: bool = False) -> list[Row]:
 
     cases: list[tuple[str, Callable[[_State], object] | str]] = [
         ("IB-SMC translational update (eqs 43-53)", law),
-        ("allocation to attitude + thrust (SPEC 3)", alloc),
+        ("allocation to attitude + thrust (docs/math.md §3)", alloc),
         ("IB-SMC law + allocation + anti-windup (flight step)", full),
         ("PX4 P-PID position cascade (ppid.py)", px4),
     ]

@@ -97,7 +97,7 @@ def main() -> None:
     cases: list[tuple[str, Callable[[], object]]] = [
         ("translational_law (eqs 43-53)",
          lambda: translational_law(gains.translational, st, p_d, v_d, a_d, p, v, 0.001)),
-        ("allocate_ned (SPEC 3, tilt limit)",
+        ("allocate_ned (docs/math.md §3, tilt limit)",
          lambda: allocate_ned(a_cmd, 0.3, R, 0.5, 9.81, 0.5, 0.785, 0.12, 1.0)),
         ("rotational_law (eqs 31-42)",
          lambda: rotational_law(gains.rotational, rs, (0.1, -0.05, 0.3), (0.2, 0.1, 0.0),

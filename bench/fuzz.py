@@ -1,4 +1,4 @@
-"""Fuzzing and signing figures (reliability.md A1-A5, B2, B5): ``python -m bench.fuzz``.
+"""Fuzzing and signing figures (docs/reliability.md A1-A5, B2, B5): ``python -m bench.fuzz``.
 
 1. **The mock's ports during a flight**: every corpus of ``tests/fuzz_corpora.py``
    (``--frames`` per corpus, default 10,000) sent to the mock's offboard and GCS ports

@@ -1,4 +1,4 @@
-"""Soak: a long flight over a lossy, slow link (reliability C7): ``python -m bench.soak``.
+"""Soak: a long flight over a lossy, slow link (docs/reliability.md C7): ``python -m bench.soak``.
 
 The stadium mission flown ``--laps`` times over (default 60: about an hour of simulated
 flight) by ``ibsmc-fly`` against the mock at ``--speed`` (default 5) with both of the

@@ -227,7 +227,7 @@ def main(argv: Sequence[str] | None = None) -> int:
                         "as it can (what a client that does not stamp its setpoints gets)")
     p.add_argument("--controller", choices=("ibsmc", "px4", "px4-mission"),
                    default="ibsmc")
-    p.add_argument("--disturbance", action="store_true", help="the paper's d1/d2 (SPEC 6)")
+    p.add_argument("--disturbance", action="store_true", help="the paper's d1/d2 (docs/math.md §6)")
     p.add_argument("--seed", type=int, default=1)
     args = p.parse_args(argv)
     t0 = time.monotonic()

@@ -1,4 +1,4 @@
-"""The project's one exception hierarchy (STYLE 11).
+"""The project's one exception hierarchy.
 
 Every error a user can cause subclasses a built-in and carries a message that is already
 one clear line: the CLI prints ``str(err)`` and exits with the code it names.

@@ -4,7 +4,7 @@ Pure (sans-I/O): :meth:`EstimateGuard.update` takes each LOCAL_POSITION_NED samp
 (vehicle time, position, velocity, and the latest ``ODOMETRY.reset_counter``) and says
 whether to control on it, and whether the estimator's frame has just moved.
 
-Why (reliability.md 4.3, D1-D3): when EKF2 resets its position (a GPS glitch held past
+Why (docs/docs/reliability.md D1-D3): when EKF2 resets its position (a GPS glitch held past
 its gate, GPS regained after a loss) the estimate steps while the vehicle does not move.
 A controller that chases the step flies the vehicle the same distance the other way.
 PX4's own flight tasks re-base their setpoints by the reset's delta; LOCAL_POSITION_NED

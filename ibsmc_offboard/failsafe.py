@@ -29,7 +29,7 @@ second Ctrl-C               stop streaming, command Hold, exit         interrupt
 The supervisor is consulted on every fresh state sample and every heartbeat (and by a
 watchdog timer when samples stop); it returns at most one :class:`Decision`, which is
 final: once a decision is taken the flight never resumes its mission. The one exception
-is a reboot (:meth:`Supervisor.rebooted`, reliability E3): it replaces whatever decision
+is a reboot (:meth:`Supervisor.rebooted`, docs/reliability.md E3): it replaces whatever decision
 was being carried out, since that was addressed to a vehicle that no longer exists; it
 only ever stops.
 """
@@ -42,7 +42,7 @@ from dataclasses import dataclass
 
 from .vehicle import VehicleState
 
-HEARTBEAT_TIMEOUT_S = 2.5   # PX4's TelemetryStatus HEARTBEAT_TIMEOUT_US (px4_facts 1.4)
+HEARTBEAT_TIMEOUT_S = 2.5   # PX4's HEARTBEAT_TIMEOUT_US (msg/TelemetryStatus.msg)
 
 EXIT_LINK = 3
 EXIT_ABORTED = 5

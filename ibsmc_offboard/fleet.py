@@ -17,7 +17,7 @@ waypoint (and the takeoff height) displaced by ``i * step`` (north, east, down i
 :func:`offset_mission`), from wherever it stands. Give each mock instance its own
 ``--home`` to start the vehicles apart as well.
 
-Library code (STYLE 11): nothing is printed; ``report`` gets every vehicle's progress
+Library code: nothing is printed; ``report`` gets every vehicle's progress
 lines prefixed ``[i]``. The CLI (:mod:`ibsmc_offboard.cli.fly`) builds the
 :class:`FleetConfig` and prints the results.
 """

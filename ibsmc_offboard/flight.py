@@ -1,7 +1,7 @@
 """The flight: fly a mission with the IB-SMC (or PX4's own P-PID) over MAVLink.
 
     connect -> pin the PX4 autopilot -> message intervals -> parameters -> local origin
-    and a healthy estimate -> project the waypoints about PX4's origin (SPEC 8) -> stream
+    and a healthy estimate -> project the waypoints about PX4's origin (docs/math.md §8) -> stream
     setpoints >= 1 s -> OFFBOARD -> arm -> takeoff -> track -> descend -> touchdown
     (EXTENDED_SYS_STATE ON_GROUND) -> disarm -> summary
 
@@ -119,7 +119,8 @@ MSG_GPS_GLOBAL_ORIGIN = 49
 MSG_ATTITUDE_TARGET = 83
 MSG_HOME_POSITION = 242
 MSG_EXTENDED_SYS_STATE = 245
-#: Onboard-mode streams the flight does not use (px4_facts 4.2), switched off on the link:
+#: Onboard-mode streams the flight does not use (PX4 Mavlink::configure_streams_to_default),
+#: switched off on the link:
 #: ATTITUDE (ATTITUDE_QUATERNION is used), HIGHRES_IMU, GLOBAL_POSITION_INT, ALTITUDE,
 #: VFR_HUD, TIMESYNC, POSITION_TARGET_LOCAL_NED, ESTIMATOR_STATUS, NAV_CONTROLLER_OUTPUT,
 #: SERVO_OUTPUT_RAW, GPS_RAW_INT, POSITION_TARGET_GLOBAL_INT. ODOMETRY (30 Hz by
@@ -130,7 +131,7 @@ MSG_ODOMETRY = 331
 ODOMETRY_RATE_HZ = 5.0
 #: A telemetry gap (vehicle time) this close to COM_OF_LOSS_T means PX4 may already have
 #: left OFFBOARD (the control runs on telemetry: no sample, no setpoint): the flight stops
-#: rather than resume, which would re-engage OFFBOARD by itself (reliability C4).
+#: rather than resume, which would re-engage OFFBOARD by itself (docs/reliability.md C4).
 GAP_MARGIN_S = 0.2
 #: While telemetry waits in the inbox, the control skips up to this many samples in a row
 #: to control on the newest (see Flight._behind).
@@ -170,7 +171,7 @@ WRONG_KEY_FRAMES = 20
 #: After a takeover or disarm decision, wait at most this long (wall) for the next
 #: timestamped sample before ending: a rebooted vehicle's first HEARTBEAT (Hold,
 #: disarmed) may come before its first sample on the new clock, and the flight should end
-#: saying what happened (reliability E3). Normally the next sample comes within 20 ms.
+#: saying what happened (docs/reliability.md E3). Normally the next sample comes within 20 ms.
 REBOOT_SETTLE_S = 0.3
 
 #: Signals that mean "stop": SIGINT (Ctrl-C), SIGTERM (systemd, a container stop, a
@@ -194,7 +195,7 @@ PARAM_DEFAULTS = {"MPC_THR_MIN": 0.12, "MPC_THR_MAX": 1.0, "MPC_TILTMAX_AIR": 45
 #: error, within which the estimate cannot tell a low hover from ground contact.
 LAND_TILT_HEIGHT_M = 1.0
 
-PREFLIGHT_STREAM_S = 1.0        # stream >= 1 s before OFFBOARD (SPEC 9), vehicle time
+PREFLIGHT_STREAM_S = 1.0        # stream >= 1 s before OFFBOARD (offboardCheck.cpp), vehicle time
 TOUCHDOWN_DWELL_S = 0.3         # ON_GROUND this long (vehicle time) = touchdown
 GROUND_IDLE_S = 0.3             # idle thrust this long before the disarm command
 PRESS_DEPTH_M = 3.0             # the landing reference may go this far below the ground
@@ -327,7 +328,7 @@ class FlightConfig:
 
 
 #: A serial radio carries baud / 10 bytes a second (8N1). ibsmc-fly's uplink may take at
-#: most half of it (reliability C8): the rest is for resends, commands and the ground
+#: most half of it (docs/reliability.md C8): the rest is for resends, commands and the ground
 #: station sharing a half-duplex radio.
 UPLINK_SHARE = 0.5
 SIGNATURE_LEN = 13              # bytes a MAVLink 2 signature adds to a frame
@@ -469,7 +470,7 @@ class Flight:
             battery_min_pct=config.battery_min_pct, tracking_error_max_m=config.max_error_m))
         self._decision_fut: asyncio.Future[Decision] | None = None
         self._watch = False            # supervisor active (streaming has started)
-        # a vehicle reboot (reliability E3): the decision, set once, and its event
+        # a vehicle reboot (docs/reliability.md E3): the decision, set once, and its event
         self._reboot: Decision | None = None
         self._reboot_seen = asyncio.Event()
         self._reboots_noted = 0
@@ -1215,7 +1216,7 @@ class Flight:
                                 "flight in progress")
         # a UDP listener replies to the peer last heard: from now on only the vehicle's
         # address is heard, so a stranger on the port can neither feed the flight nor
-        # divert its setpoints (reliability A1, fuzzing from another address)
+        # divert its setpoints (docs/reliability.md A1, fuzzing from another address)
         lock = getattr(self.link, "lock_peer", None)
         if callable(lock):
             lock()
@@ -1223,7 +1224,7 @@ class Flight:
     async def _set_intervals(self) -> None:
         """The streams the flight needs at its rates, and the onboard-mode defaults it does
         not use switched off: PX4's onboard link sends about 400 messages/s by default,
-        about 16 kB/s, more than a 57600-baud radio carries (SPEC 7) and a large share of
+        about 16 kB/s, more than a 57600-baud radio carries (docs/math.md §7) and a large share of
         a companion computer's CPU; the flight needs about 120 messages/s."""
         rate = self.config.rate_hz
         wanted: list[tuple[int, float]] = [
@@ -1714,7 +1715,7 @@ class Flight:
                 self.report(note)
             else:
                 # Hold needs a position estimate; without one PX4 refuses it: Land
-                # needs only altitude (PX4's own fallback order, reliability D4)
+                # needs only altitude (PX4's own fallback order, docs/reliability.md D4)
                 self.report(f"{what} refused ({exc}): commanding Land")
                 what = "Land"
                 try:

@@ -1,7 +1,7 @@
 """The offboard controllers as pure code: reference + state in, a checked setpoint out.
 
-* :class:`IbsmcOffboardController`: the IB-SMC translational law (SPEC 4) in NED, the
-  allocation to a quaternion and normalised thrust through the hover thrust (SPEC 3),
+* :class:`IbsmcOffboardController`: the IB-SMC translational law (docs/math.md §4) in NED, the
+  allocation to a quaternion and normalised thrust through the hover thrust (docs/math.md §3),
   conditional-integration anti-windup when the tilt or thrust limit is hit, and an online
   hover-thrust estimate (:class:`HoverThrustEstimator`).
 * :func:`position_setpoint`: the same reference as a PX4 position setpoint
@@ -10,7 +10,7 @@
   setpoint against the envelope, before it may be sent. A setpoint that fails is never
   sent; the flight fails safe instead.
 
-No clock, socket or logging here (STYLE 1): time is the vehicle's, passed in as ``dt``.
+No clock, socket or logging here: time is the vehicle's, passed in as ``dt``.
 """
 
 from __future__ import annotations

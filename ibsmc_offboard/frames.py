@@ -1,6 +1,6 @@
 """Rotations: ZYX Euler angles, quaternions (w, x, y, z) and matrices, and yaw wrap.
 
-Conventions (SPEC 1): ``R_ned_frd`` maps body-frame vectors into the world frame,
+Conventions (docs/math.md §1): ``R_ned_frd`` maps body-frame vectors into the world frame,
 ``v_ned = R_ned_frd @ v_frd``; ``q_ned_frd`` is the same rotation as a Hamilton unit
 quaternion, scalar first, as on the MAVLink wire. Euler angles are ZYX (yaw, then pitch,
 then roll) with ``R = Rz(yaw) Ry(pitch) Rx(roll)``. The same formulas serve the paper's

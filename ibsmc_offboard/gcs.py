@@ -329,7 +329,8 @@ class VehicleView:
 _FIX_NAMES = {0: "no GPS", 1: "no fix", 2: "2D fix", 3: "3D fix", 4: "DGPS", 5: "RTK float",
               6: "RTK fixed"}
 _STATE_NAMES = {int(s): s.name for s in MavState}
-#: Modes PX4 falls back to, or is sent to, when something is wrong (px4_facts 1.3).
+#: Modes PX4 falls back to, or is sent to, when something is wrong (PX4 failsafe/failsafe.cpp,
+#: commander_params.c).
 FAILSAFE_MODES = frozenset({PX4Mode.AUTO_RTL, PX4Mode.AUTO_LAND, PX4Mode.TERMINATION})
 FALLBACK_MODES = frozenset({PX4Mode.POSCTL, PX4Mode.ALTCTL, PX4Mode.STABILIZED,
                             PX4Mode.AUTO_LOITER, PX4Mode.MANUAL})

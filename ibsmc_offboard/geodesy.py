@@ -1,4 +1,4 @@
-"""PX4's azimuthal equidistant projection (``MapProjection``) and DMS parsing (SPEC 8).
+"""PX4's azimuthal equidistant projection (``MapProjection``) and DMS parsing (docs/math.md §8).
 
 PX4 projects GPS onto its local NED frame about its own local origin on a sphere of radius
 6 371 000 m (``CONSTANTS_RADIUS_OF_EARTH`` in PX4's ``geo.h``); waypoints must be projected

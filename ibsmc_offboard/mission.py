@@ -12,7 +12,7 @@ outside the geofence or above the height limit, legs the limits cannot fly, zero
 waypoints, duplicate names. Checks that need the vehicle's origin (the horizontal
 geofence of geodetic waypoints, the first leg from where the vehicle sits) run again in
 :func:`plan`, which projects the waypoints with PX4's own projection about the vehicle's
-own local origin (SPEC 8) and builds the whole flight's reference: takeoff, legs, descent.
+own local origin (docs/math.md §8) and builds the whole flight's reference: takeoff, legs, descent.
 
 Schema, version 1 (defaults in brackets; PX4 names are its parameter defaults)::
 
@@ -89,7 +89,7 @@ from .yamlio import (
 )
 
 # Defaults taken from PX4's multicopter position-control parameters
-# (reference/px4_facts.md 6.1); a mission states its own where it matters.
+# (PX4 src/modules/mc_pos_control/*_params.c); a mission states its own where it matters.
 PX4_MPC_XY_CRUISE_M_S = 5.0       # MPC_XY_CRUISE: default cruise speed in auto modes
 PX4_MPC_XY_VEL_MAX_M_S = 12.0     # MPC_XY_VEL_MAX
 PX4_MPC_Z_VEL_MAX_UP_M_S = 3.0    # MPC_Z_VEL_MAX_UP
@@ -565,7 +565,7 @@ def plan(mission: Mission, origin_lat_deg: float, origin_lon_deg: float, origin_
     """Place ``mission`` about the vehicle's local origin and build the flight's reference.
 
     ``origin_*``: the vehicle's own local origin (GPS_GLOBAL_ORIGIN, else HOME_POSITION;
-    SPEC 8), deg and m AMSL. Geodetic waypoints are projected with PX4's projection
+    docs/math.md §8), deg and m AMSL. Geodetic waypoints are projected with PX4's projection
     (:func:`geodesy.project`) about it; heights are above it (down = -height_m); local
     waypoints are used as they are. ``start_ned``: where the vehicle sits (m, NED;
     default the origin); the takeoff climbs from there and the landing descends to its

@@ -1,6 +1,6 @@
 """Frozen parameter sets (airframe, IB-SMC gains) loaded from self-describing YAML.
 
-One dataclass per parameter set (STYLE 6), validated on construction; the loaders reject
+One dataclass per parameter set, validated on construction; the loaders reject
 unknown keys and impossible values with an error that names the file, line and key.
 """
 
@@ -22,7 +22,7 @@ SatMode = Literal["axis", "norm"]
 
 @dataclass(frozen=True)
 class Airframe:
-    """The quadrotor's physical parameters (SPEC 2; paper Table 1), SI units."""
+    """The quadrotor's physical parameters (docs/math.md §2; paper Table 1), SI units."""
 
     name: str
     geometry: Geometry
@@ -82,7 +82,7 @@ class Airframe:
 
 @dataclass(frozen=True)
 class LoopGains:
-    """Diagonal IB-SMC gains of one loop (SPEC 4-5; paper Table 2)."""
+    """Diagonal IB-SMC gains of one loop (docs/math.md §4-5; paper Table 2)."""
 
     A: Vec3        # backstepping gain A1 / A2
     J: Vec3        # integral gain J1 / J2
@@ -90,7 +90,7 @@ class LoopGains:
     eps: Vec3      # switching gain eps1 / eps2
     delta: float   # boundary-layer width Delta of sat (eq 41)
     sat_mode: SatMode = "axis"
-    textbook_cross_term: bool = False   # add +e3 to alpha (SPEC 4 note); off as printed
+    textbook_cross_term: bool = False   # add +e3 to alpha (docs/math.md §4 note); off as printed
 
     def __post_init__(self) -> None:
         for name in ("A", "J", "Q", "eps"):

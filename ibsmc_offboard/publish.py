@@ -1,7 +1,7 @@
 """What ``ibsmc-fly`` tells the ground station: phase, tracking error, position setpoint.
 
 The flight client sends these messages to the vehicle on its offboard link; PX4 (and the
-mock) forward them to the GCS link (``-f`` forwarding, px4_facts 4.1), where ``ibsmc-gcs``
+mock) forward them to the GCS link (``-f`` forwarding, PX4 px4-rc.mavlink), where ``ibsmc-gcs``
 decodes them (:func:`ibsmc_offboard.gcs.apply_status`). Pure: the caller encodes and
 sends the messages, at about 5 Hz.
 
@@ -39,7 +39,7 @@ code  phase
 
 Wire cost: at most 2 x 30 + 2 x 42 = 144 bytes per publication (MAVLink 2, unsigned;
 MAVLink 2 trims trailing zero bytes, so usually about 130), at most 720 B/s at 5 Hz, about
-an eighth of an RFD900 link at 57600 baud (SPEC 7).
+an eighth of an RFD900 link at 57600 baud (docs/math.md §7).
 """
 
 from __future__ import annotations

@@ -1,7 +1,7 @@
-"""The paper's simulation (SPEC 6; paper section 4.1), offline, in the paper's z-up frame.
+"""The paper's simulation (docs/math.md §6; paper section 4.1), offline, in the paper's z-up frame.
 
 Both IB-SMC loops (eqs 31-53) with Tables 1-2, the piecewise-linear reference, the force
-and torque disturbances, the full nonlinear plant of SPEC 2 integrated with RK4.
+and torque disturbances, the full nonlinear plant of docs/math.md §2 integrated with RK4.
 
 One control period (``dt = 1 / control_rate_hz``), in order:
 
@@ -32,7 +32,7 @@ One control period (``dt = 1 / control_rate_hz``), in order:
 line, and ``config_for_reading`` builds the run of one; docs/replication.md explains them.
 
 The attitude law is fed ``eta_dot = w`` (the paper: "omega_B can be assimilated to
-eta_dot", SPEC 5); ``eta_dot="euler"`` feeds ``W^-1 w`` instead. The replication reports
+eta_dot", docs/math.md §5); ``eta_dot="euler"`` feeds ``W^-1 w`` instead. The replication reports
 what it gets; nothing here is tuned toward the paper's figures.
 """
 
@@ -101,7 +101,7 @@ DIVERGED_ERROR_M = 1000.0
 
 @dataclass(frozen=True)
 class ReplicationConfig:
-    """Options of the replication; defaults are the faithful set described in SPEC 6."""
+    """Options of the replication; defaults are the faithful set described in docs/math.md §6."""
 
     airframe: Airframe
     gains: Gains
@@ -113,7 +113,7 @@ class ReplicationConfig:
     disturbance: bool = True
     diff_tau_s: float = 0.0             # differentiator filter; 0 = plain backward differences
     eta_dot: str = "body"               # "body": w, as the paper does ("omega can be
-                                        # assimilated to eta_dot", section 2.1; SPEC 5);
+                                        # assimilated to eta_dot", section 2.1; docs/math.md §5);
                                         # "euler": W^-1 w (eq 3)
     d2: str = "torque"                  # "torque": d2 in N m, body frame (as printed);
                                         # "acceleration": d2 in rad/s^2 (the body gets I d2)

@@ -1,7 +1,7 @@
 """Reference trajectories for real flight: smooth, jerk-limited waypoint trajectories.
 
-Everything here is in PX4's local NED frame (SPEC 1), SI units. The paper's own z-up
-reference (SPEC 6) for the offline replication lives in ``trajectory_paper.py``.
+Everything here is in PX4's local NED frame (docs/math.md §1), SI units. The paper's own z-up
+reference (docs/math.md §6) for the offline replication lives in ``trajectory_paper.py``.
 
 The smooth trajectory (:class:`WaypointTrajectory`)
 ---------------------------------------------------
@@ -66,16 +66,16 @@ YawMode = Literal["fixed", "track", "waypoint"]
 YAW_MODES: tuple[str, ...] = ("fixed", "track", "waypoint")
 PHASES: tuple[str, ...] = ("takeoff", "track", "hold", "land")
 
-# PX4 CONSTANTS_ONE_G (src/lib/geo/geo.h; reference/px4_facts.md section 5).
+# PX4 CONSTANTS_ONE_G (src/lib/geo/geo.h).
 STANDARD_GRAVITY_M_S2 = 9.80665
 
-# Defaults from PX4's multicopter auto-mode parameters (reference/px4_facts.md 6.1).
+# Defaults from PX4's multicopter auto-mode parameters (PX4 src/modules/mc_pos_control/*_params.c).
 PX4_MPC_ACC_HOR_M_S2 = 3.0        # MPC_ACC_HOR: horizontal acceleration in auto modes
 PX4_MPC_JERK_AUTO_M_S3 = 4.0      # MPC_JERK_AUTO: jerk limit in auto modes
 PX4_MPC_TKO_SPEED_M_S = 1.5       # MPC_TKO_SPEED: takeoff climb speed
 PX4_MPC_LAND_SPEED_M_S = 0.7      # MPC_LAND_SPEED: landing descent speed
 # MPC_YAWRAUTO_MAX, the auto-mode yaw rate limit: 45 deg/s in PX4 v1.14's parameter
-# metadata (not in reference/px4_facts.md; later releases may differ).
+# metadata (later releases may differ).
 PX4_MPC_YAWRAUTO_MAX_DEG_S = 45.0
 
 # Smootherstep s(x) = 10x^3 - 15x^4 + 6x^5: peak of s'(x) = 30 x^2 (1-x)^2 at x = 1/2.
@@ -807,7 +807,7 @@ def sampled_peaks(traj: Trajectory, dt_s: float = 0.01,
 
 
 # ---------------------------------------------------------------------------------------
-# The paper's reference (SPEC 6)
+# The paper's reference (docs/math.md §6)
 
 
 

@@ -1,4 +1,4 @@
-"""The paper's reference trajectory (SPEC 6; paper section 4.1), z-up frame.
+"""The paper's reference trajectory (docs/math.md §6; paper section 4.1), z-up frame.
 
 Piecewise linear over 10 s, visiting (0, 0, -5) at 0 s, (0, 0, 0) at 2 s, (3, 4, 0) at 4 s,
 (0, 8, 0) at 6 s, (-3, 4, 0) at 8 s and (0, 0, 0) at 10 s (the printed "P4 = (3, 4, 0)"
@@ -44,7 +44,7 @@ class PaperSample:
 
 
 class PaperReference:
-    """The SPEC 6 reference; ``sample(t)`` gives p, v, a (z-up frame), ``duration_s`` 10."""
+    """The reference of docs/math.md §6; ``sample(t)``: p, v, a (z-up frame); ``duration_s`` 10."""
 
     def __init__(self) -> None:
         self._times = [t for t, _ in PAPER_WAYPOINTS]
@@ -70,6 +70,6 @@ class PaperReference:
         t0, t1 = times[i - 1], times[i]
         p0, p1 = self._points[i - 1], self._points[i]
         v = (p1 - p0) / (t1 - t0)
-        # the first segment is the climb to the square (SPEC 6): "takeoff"
+        # the first segment is the climb to the square (docs/math.md §6): "takeoff"
         phase = "takeoff" if i == 1 else "track"
         return PaperSample(t, p0 + v * (t - t0), v, zero, 0.0, phase, i)

@@ -8,13 +8,13 @@ the monotonic arrival time (which the watchdogs use for ages and health).
 
 Only messages from the pinned autopilot (system id found in its first PX4 heartbeat,
 component 1) are accepted; a sample with a non-finite value, or one older than the one
-held (UDP reordering), is rejected and counted. So is one no PX4 sends (reliability.md
+held (UDP reordering), is rejected and counted. So is one no PX4 sends (docs/reliability.md
 A4/A5; a corrupted or forged frame with a valid CRC): a position beyond 1e4 m or a speed
 beyond 100 m/s (the ranges PX4 and the mock validate setpoints against), body rates
 beyond 50 rad/s, a heartbeat with a custom mode PX4 does not have; a battery charge
 outside 0..100 % is taken as unknown.
 
-A vehicle reboot (reliability E3) is told by its clock: a timestamped sample
+A vehicle reboot (docs/reliability.md E3) is told by its clock: a timestamped sample
 (LOCAL_POSITION_NED, ATTITUDE, ATTITUDE_QUATERNION, ODOMETRY) more than
 :data:`REBOOT_TOLERANCE_S` older than the newest one held, confirmed by the next such
 sample on the same new clock (one corrupt or forged frame is not a reboot: it is refused
@@ -364,7 +364,7 @@ class VehicleState:
         a new boot). Ahead of the newest by more than the arrival clock explains
         (:meth:`_lead_allowed_s`): held back until the next timestamped sample confirms the
         jump, counted in ``stats.ahead_held`` (one forged frame stamped seconds ahead is
-        not a telemetry gap, reliability A4)."""
+        not a telemetry gap, docs/reliability.md A4)."""
         newest = self._newest_s
         if newest > -math.inf and time_s > newest + self._lead_allowed_s(t):
             ahead = self._ahead_candidate

@@ -1,6 +1,6 @@
 """PX4's Commander as a client sees it: modes, arming, failsafes, vehicle commands.
 
-Rules (px4_facts 1-2; v1.16 behaviour where versions differ):
+Rules (PX4 Commander.cpp, failsafe.cpp; v1.16 where versions differ):
 
 * **Mode changes** (``UserModeIntention::change``): always allowed while disarmed; while
   armed only if the mode can run (its requirements hold, manual control included); Land

@@ -12,7 +12,7 @@ from ibsmc_offboard.params import CONFIG_DIR
 
 from .clock import LockstepConfig
 
-#: The stadium's P1 (SPEC 7: 24 58'05.9"N 121 11'25.2"E). The paper gives no altitude;
+#: The stadium's P1 (docs/math.md §7: 24 58'05.9"N 121 11'25.2"E). The paper gives no altitude;
 #: 30 m AMSL is assumed (the campus lies on the Taoyuan tableland, roughly 20-40 m).
 HOME_P1: tuple[float, float, float] = (
     parse_angle("24°58'05.9\"N", "lat"), parse_angle("121°11'25.2\"E", "lon"), 30.0)
@@ -109,7 +109,8 @@ class SimConfig:
 
     @property
     def ports(self) -> dict[str, tuple[int, int]]:
-        """Link name -> (local port, remote port) as PX4 SITL offsets them (px4_facts 4.1)."""
+        """Link name -> (local port, remote port) as PX4 SITL offsets them (PX4
+        init.d-posix/px4-rc.mavlink)."""
         i = self.instance
         off_local = self.offboard_port if self.offboard_port is not None else 14580 + i
         off_remote = self.offboard_remote_port if self.offboard_remote_port is not None \

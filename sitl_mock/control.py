@@ -1,10 +1,10 @@
 """PX4's inner loops as the mock runs them: attitude P, rate PID, control allocation.
 
-* :class:`AttitudeControl`: PX4 ``AttitudeControl::update`` (px4_facts 7.1): the reduced
+* :class:`AttitudeControl`: PX4 ``AttitudeControl::update`` (PX4 AttitudeControl.cpp): the reduced
   attitude (tilt first), the yaw part weighted by ``MC_YAW_WEIGHT``, the quaternion error
   ``e = 2 imag(canonical(q^-1 q_d))`` times ``[MC_ROLL_P, MC_PITCH_P, MC_YAW_P / yaw_w]``,
   the yaw-rate feed-forward about the world z axis, rates clamped to ``MC_*RATE_MAX``.
-* :class:`RateControl`: PX4 ``RateControl::update`` (px4_facts 7.2): ``tau = K (P e + I -
+* :class:`RateControl`: PX4 ``RateControl::update`` (PX4 rate_control.cpp): ``tau = K (P e + I -
   D w_dot + FF w_sp)`` in PX4's normalised torque units, the integral with its
   ``i_factor``, ``MC_*R_INT_LIM`` clamp, frozen when landed and anti-windup from the
   allocator's saturation flags; yaw torque low-passed at ``MC_YAW_TQ_CUTOFF`` (v1.16).
@@ -15,7 +15,7 @@
   ``ControlAllocationSequentialDesaturation`` with airmode off. Motor commands are
   normalised thrusts ``u`` in [0, 1]; rotor speed is ``Omega_max sqrt(u)`` so that thrust
   is linear in ``u`` (the ideal ``THR_MDL_FAC``) and collective thrust ``thrust_norm *
-  max_thrust`` as PX4 feeds allocation (SPEC 9).
+  max_thrust`` as PX4 feeds allocation (MulticopterRateControl.cpp).
 
 Normalised torque maps to N m through the airframe: the allocator's scales say how many
 N m one unit of PX4 torque is on this airframe (e.g. ``2 d F_max`` roll for an X frame),

@@ -49,7 +49,7 @@ class EndpointStats:
     forwarded: int = 0
     fault_dropped_out: int = 0   # frames a link_drop fault swallowed (vehicle -> peer)
     fault_dropped_in: int = 0    # and (peer -> vehicle)
-    bytes_in: int = 0            # as received (a radio's serial bytes, reliability C8)
+    bytes_in: int = 0            # as received (a radio's serial bytes, docs/reliability.md C8)
     bytes_out: int = 0           # as queued to send
 
 

@@ -1,6 +1,6 @@
 """The mock's parameters and PX4's parameter protocol (PARAM_REQUEST_LIST/READ, PARAM_SET).
 
-Names, types and defaults are PX4's (v1.14-v1.16; px4_facts 1.3, 6.1, 7.1, 7.2), except
+Names, types and defaults are PX4's (v1.14-v1.16; their *_params.c/yaml), except
 where the airframe decides: ``MPC_THR_HOVER`` defaults to the airframe's hover thrust
 (weight / maximum thrust), so PX4's linear thrust model is exact for the plant.
 PX4 sends INT32 parameters byte-wise: the integer's four bytes in the float field
@@ -33,7 +33,7 @@ def default_params(system_id: int, hover_thrust: float) -> list[Param]:
     """PX4's defaults for every parameter the mock reads or a client commonly asks for."""
     f, i = REAL32, INT32
     rows: list[tuple[str, float, int, float, float]] = [
-        # multicopter position control (px4_facts 6.1)
+        # multicopter position control (PX4 mc_pos_control/*_params.c)
         ("MPC_XY_P", 0.95, f, 0.0, 2.0),
         ("MPC_Z_P", 1.0, f, 0.1, 1.5),
         ("MPC_XY_VEL_P_ACC", 1.8, f, 1.2, 5.0),
@@ -73,7 +73,7 @@ def default_params(system_id: int, hover_thrust: float) -> list[Param]:
         ("MPC_YAWRAUTO_MAX", 45.0, f, 0.0, 360.0),
         ("MPC_MAN_TILT_MAX", 35.0, f, 0.0, 90.0),
         ("MPC_MAN_Y_MAX", 150.0, f, 0.0, 400.0),
-        # multicopter attitude and rate control (px4_facts 7.1, 7.2)
+        # multicopter attitude and rate control (PX4 AttitudeControl.cpp, rate_control.cpp)
         ("MC_ROLL_P", 6.5, f, 0.0, 12.0),
         ("MC_PITCH_P", 6.5, f, 0.0, 12.0),
         ("MC_YAW_P", 2.8, f, 0.0, 5.0),
@@ -100,7 +100,7 @@ def default_params(system_id: int, hover_thrust: float) -> list[Param]:
         ("MC_YAWRATE_K", 1.0, f, 0.01, 5.0),
         ("MC_YR_INT_LIM", 0.3, f, 0.0, 1.0),
         ("MC_YAW_TQ_CUTOFF", 2.0, f, 0.0, 10.0),
-        # commander (px4_facts 1.3)
+        # commander (PX4 failsafe/failsafe.cpp, commander_params.c)
         ("COM_OF_LOSS_T", 1.0, f, 0.0, 60.0),
         ("COM_OBL_RC_ACT", 0, i, 0, 7),
         ("COM_DISARM_PRFLT", 10.0, f, -1.0, 20.0),
@@ -122,7 +122,7 @@ def default_params(system_id: int, hover_thrust: float) -> list[Param]:
         ("RTL_RETURN_ALT", 60.0, f, 0.0, 1000.0),
         ("RTL_DESCEND_ALT", 30.0, f, 0.0, 1000.0),
         ("RTL_LAND_DELAY", 0.0, f, -1.0, 300.0),
-        # estimator gates (px4_facts 5; SITL sets EKF2_REQ_GPS_H 0.5)
+        # estimator gates (src/modules/ekf2/params_gnss.yaml; SITL sets EKF2_REQ_GPS_H 0.5)
         ("EKF2_REQ_EPH", 3.0, f, 0.0, 100.0),
         ("EKF2_REQ_EPV", 5.0, f, 0.0, 100.0),
         ("EKF2_REQ_NSATS", 6, i, 4, 12),

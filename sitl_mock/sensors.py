@@ -9,7 +9,8 @@
 * **Estimator** (EKF2's role): the local origin is the first fix that passes EKF2's gates
   (``EKF2_REQ_EPH``, ``_EPV``, ``_NSATS``) for ``EKF2_REQ_GPS_H`` seconds (SITL: 0.5 s);
   its lat/lon and altitude become the reference (``project`` about it, ``z = -(alt -
-  ref_alt)``; px4_facts 5). Between fixes it integrates the true acceleration (plus accel
+  ref_alt)``; PX4 ekf2 gps_checks.cpp). Between fixes it integrates the true acceleration (plus
+  accel
   noise) and at each fix corrects position and velocity with fixed gains (a steady-state
   Kalman filter of about 0.3 rad/s bandwidth), so LOCAL_POSITION_NED is smooth and follows
   the GPS drift as EKF2 does. Attitude is the truth rotated by a slowly wandering error of

@@ -1,6 +1,6 @@
 """MAVLink 2 signing on the mock's side: the key store, one timestamp, ``SETUP_SIGNING``.
 
-As PX4 v1.18 (``docs/en/mavlink/message_signing.md``; reliability.md 1.3):
+As PX4 v1.18 (PX4's docs/en/mavlink/message_signing.md):
 
 * **Key file** (``--signing-key FILE``, PX4's ``mavlink-signing-key.bin``): read at start.
   A key means signing is on for every link (offboard, GCS, TCP, serial): outgoing frames
@@ -25,7 +25,7 @@ Each link keeps its own :class:`~ibsmc_offboard.mavlink.signing.SigningState` (i
 outgoing ``link_id``); this class keeps their outgoing timestamps in step with the one
 persisted value, and gives them one incoming stream table, keyed by (link_id, system,
 component) as the signing spec's streams are: a signed frame heard on one link and
-replayed onto another is a replay (reliability B11), not a new stream.
+replayed onto another is a replay (docs/reliability.md B11), not a new stream.
 """
 
 from __future__ import annotations
@@ -52,7 +52,7 @@ from ibsmc_offboard.mavlink.signing import (
 
 log = logging.getLogger(__name__)
 
-#: link name -> our link_id on it (distinct per link, reliability B11)
+#: link name -> our link_id on it (distinct per link, docs/reliability.md B11)
 LINK_IDS = {"offboard": 0, "gcs": 1, "tcp": 2, "serial": 3}
 ZERO_KEY = bytes(KEY_LEN)
 

@@ -8,7 +8,7 @@ step in vehicle time and leave at the end of the chunk, batched per link. If the
 cannot keep up, the debt is dropped after 0.25 s of vehicle time ("slips" are counted)
 rather than run in a burst.
 
-Incoming MAVLink (px4_facts 1-4; v1.16 behaviour): commands for another system id or
+Incoming MAVLink (PX4 mavlink_receiver.cpp, Commander.cpp; v1.16): commands for another system id or
 component are ignored; every command for us gets one COMMAND_ACK on the link it came in
 on (unsupported ones: 3); SET_ATTITUDE_TARGET / SET_POSITION_TARGET_* are parsed with
 PX4's type_mask rules, and setpoints that are non-finite or out of range (|position| >
@@ -27,7 +27,7 @@ Faults (:mod:`sitl_mock.faults`) come from ``--fault`` and from the JSON control
 Everything a message made the vehicle do (a command accepted, a setpoint used, a
 parameter or the key changed) is counted per sending system id in ``acted``.
 
-Reboots (reliability E3; :meth:`Simulator.reboot`): MAV_CMD_PREFLIGHT_REBOOT_SHUTDOWN
+Reboots (docs/reliability.md E3; :meth:`Simulator.reboot`): MAV_CMD_PREFLIGHT_REBOOT_SHUTDOWN
 (246) as PX4's Commander answers it, and the ``reboot`` fault (a reset even in flight).
 While the autopilot is off nothing is sent and everything received is dropped; at boot
 time_boot restarts at 0, every link's sequence numbers at 0 and its streams at their
@@ -188,7 +188,7 @@ class Simulator:
         #: sending system id -> what its messages made the vehicle do -> count
         self.acted: dict[int, dict[str, int]] = {}
         self._src = -1                    # the system id of the message being handled
-        # reboots (reliability E3): pending power-off / boot times and a record per reboot
+        # reboots (docs/reliability.md E3): pending power-off / boot times and a record per reboot
         self._power_off_at = math.inf
         self._boot_at = math.inf
         self._power_next = math.inf
@@ -982,7 +982,8 @@ class Simulator:
             else:
                 bx, by, bz = (0.0 if mask & (8 << k) else raw_v[k] for k in range(3))
                 c, s = math.cos(psi), math.sin(psi)
-                vel = (c * bx - s * by, s * bx + c * by, bz)      # yaw only (px4_facts 3.3)
+                # yaw only (PX4 mavlink_receiver.cpp handle_message_set_position_target_local_ned)
+                vel = (c * bx - s * by, s * bx + c * by, bz)
             if mask & 0x1C0 == 0x1C0:
                 acc = (NAN, NAN, NAN)
             else:
@@ -1016,7 +1017,8 @@ class Simulator:
                 z = origin[2] - msg.alt
             elif frame == mav.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT:
                 home_alt = v.commander.home.alt if v.commander.home else origin[2]
-                z = (home_alt - msg.alt) - origin[2]   # verbatim PX4 (px4_facts 3.4)
+                # verbatim PX4 (mavlink_receiver.cpp handle_message_set_position_target_global_int)
+                z = (home_alt - msg.alt) - origin[2]
             else:
                 return self._reject(f"coordinate frame {frame} unsupported")
             p = (x, y, z)

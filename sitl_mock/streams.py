@@ -1,6 +1,6 @@
 """Telemetry as PX4 streams it: message builders and per-link schedules in vehicle time.
 
-Default rates (Hz) are PX4's ``configure_streams_to_default`` (px4_facts 4.2): the
+Default rates (Hz) are PX4's ``Mavlink::configure_streams_to_default`` (mavlink_main.cpp): the
 offboard link runs the "onboard" set, the GCS link the "normal" set. As in PX4 a stream
 sends only when its data updated: GLOBAL_POSITION_INT and HOME_POSITION once valid,
 GPS_RAW_INT per fix, GPS_GLOBAL_ORIGIN when the origin changes (polled at 1 Hz),

@@ -10,9 +10,10 @@
 
 Offboard setpoints enter through :meth:`offboard_attitude`, :meth:`offboard_rates` and
 :meth:`offboard_trajectory`; as in PX4 they always count as the offboard signal but are
-used by the controllers only while the active mode is OFFBOARD (px4_facts 1.1).
+used by the controllers only while the active mode is OFFBOARD (PX4 mavlink_receiver.cpp,
+offboard setpoint handlers).
 
-Reboots (reliability E3): :meth:`power_off` stops the autopilot (its outputs go to zero at
+Reboots (docs/reliability.md E3): :meth:`power_off` stops the autopilot (its outputs go to zero at
 once; the airframe flies on under the plant's dynamics alone, rotors spinning down) and
 :meth:`boot` starts it again as at power-up: Commander, navigator, estimator and
 controllers new (disarmed, Hold, no origin), parameters kept (PX4 stores them). ``t``
@@ -148,7 +149,7 @@ class Vehicle:
         # nav_state changes for the control channel's status: (t, mode, failsafe active,
         # the last offboard setpoint's time) -- what the offboard-loss reaction is timed by
         self.nav_events: deque[tuple[float, str, bool, float]] = deque(maxlen=256)
-        # the autopilot's power: off between a reset and the next boot (reliability E3)
+        # the autopilot's power: off between a reset and the next boot (docs/reliability.md E3)
         self.powered = True
         self.boot_t = 0.0              # simulation time of the current boot
         self.boots = 1                 # boots so far, this one included

@@ -7,7 +7,7 @@ ground level at ``z = 0`` (flat). The ground is a constraint applied after every
 * the vehicle never goes below it (``z`` clamped to 0, downward velocity removed);
 * while it is pressed onto the ground (thrust below weight) it rests: no horizontal
   motion, no rotation, level attitude with its heading kept (like SIH's "fake ground",
-  px4_facts 9.2, plus the levelling a real landing gear does);
+  PX4 simulator_sih/sih.cpp, plus the levelling a real landing gear does);
 * resting and with the rotors stopped, the plant is not integrated at all (nothing can
   change), which keeps an idle mock cheap.
 
@@ -15,7 +15,7 @@ Wind: a steady wind (NED, m/s) plus gusts (a first-order Gauss-Markov process pe
 ``sigma`` m/s, time constant ``gust_tau_s``), applied as the force ``k (v_wind + gust)``
 with ``k`` the airframe's translational drag (k1..k3) or, when those are zero (the paper's
 simplified model), ``wind_drag_n_s_m``. The plant's own ``-k v`` drag acts as configured.
-The paper's disturbances d1 (force, world) and d2 (torque, body) of SPEC 6 can be added,
+The paper's disturbances d1 (force, world) and d2 (torque, body) of docs/math.md §6 can be added,
 their clock starting when the vehicle first enters OFFBOARD (the experiment's t = 0).
 
 Faults (:mod:`sitl_mock.faults`): a weakened motor (thrust efficiency ``eff`` of one rotor:

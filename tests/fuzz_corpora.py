@@ -1,4 +1,4 @@
-"""Fuzz corpora of reliability.md A1-A5, seeded and pure: frames to throw at a link.
+"""Fuzz corpora of docs/reliability.md A1-A5, seeded and pure: frames to throw at a link.
 
 Two directions: ``toward="vehicle"`` (what a hostile or broken sender puts on the mock's
 ports: setpoints, commands, parameters, mode and key changes) and ``toward="client"``

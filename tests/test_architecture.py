@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import ast
 import os
+import re
 import subprocess
 import sys
 from pathlib import Path
@@ -139,4 +140,46 @@ def test_the_import_graph_has_no_circle() -> None:
 def test_nothing_in_ibsmc_offboard_imports_the_mock() -> None:
     bad = sorted((m, d) for m, deps in import_graph().items() if m.startswith("ibsmc_offboard")
                  for d in deps if d.split(".")[0] == "sitl_mock")
+    assert bad == []
+
+
+# ------------------------------------------------------------------ docs that stand alone
+
+_OUTSIDE = re.compile(r"\bSPEC \d|px4_facts|(?<!docs/)reliability(?:\.md)? [A-F]?\d|STYLE \d"
+                      r"|DESIGN\.md|reference/\w+\.md")
+
+
+def _sources() -> list[Path]:
+    """Every Python file of the repository but this one (which spells the patterns out)."""
+    return [f for d in (*PACKAGES, "tests", "bench", "examples")
+            for f in sorted((REPO / d).rglob("*.py")) if f != Path(__file__).resolve()]
+
+
+def test_no_comment_points_outside_the_repository() -> None:
+    bad = [f"{f.relative_to(REPO)}:{i}: {line.strip()}" for f in _sources()
+           for i, line in enumerate(f.read_text().splitlines(), 1) if _OUTSIDE.search(line)]
+    assert bad == []
+
+
+def test_every_docs_citation_resolves() -> None:
+    """``docs/X.md`` exists; ``docs/math.md §N`` is a section; ``docs/reliability.md ID`` a
+    case of that page."""
+    math = (REPO / "docs/math.md").read_text()
+    sections = set(re.findall(r"^## (\d+)\.", math, re.M))
+    cases = set(re.findall(r"^\| ([A-F]\d+) \|", (REPO / "docs/reliability.md").read_text(),
+                           re.M))
+    assert sections and cases
+    bad = []
+    for f in _sources():
+        text = f.read_text()
+        for name in re.findall(r"docs/([\w-]+\.md)", text):
+            if not (REPO / "docs" / name).is_file():
+                bad.append(f"{f.name}: docs/{name}")
+        for a, b in re.findall(r"docs/math\.md §(\d)(?:-(\d))?", text):
+            bad += [f"{f.name}: §{n}" for n in (a, b) if n and n not in sections]
+        for ids in re.findall(r"docs/reliability\.md ([A-F]\d+(?:-[A-F]?\d+)?"
+                              r"(?:, [A-F]\d+(?:-[A-F]?\d+)?)*)", text):
+            for one in re.findall(r"[A-F]\d+", ids):
+                if one not in cases:
+                    bad.append(f"{f.name}: {one}")
     assert bad == []

@@ -37,7 +37,7 @@ def px4_project(lat: float, lon: float, lat0: float, lon0: float) -> tuple[float
     return x * R_EARTH, y * R_EARTH
 
 
-# SPEC 7, the paper's section 4.2
+# docs/math.md §7, the paper's section 4.2
 P = {"P1": (dms(24, 58, 5.9), dms(121, 11, 25.2)), "P2": (dms(24, 58, 6.9), dms(121, 11, 24.4)),
      "P3": (dms(24, 58, 6.1), dms(121, 11, 23.8)), "P4": (dms(24, 58, 5.5), dms(121, 11, 24.5))}
 
@@ -55,7 +55,7 @@ def test_dry_run_projects_the_stadium_like_px4_about_p1() -> None:
         assert abs(got[name]["north_m"] - n) < 0.01, name
         assert abs(got[name]["east_m"] - e) < 0.01, name
         assert got[name]["down_m"] == pytest.approx(-5.0)
-    # and SPEC 7's rounded figures
+    # and docs/math.md §7's rounded figures
     assert (got["P2"]["north_m"], got["P2"]["east_m"]) == (pytest.approx(30.9, abs=0.05),
                                                            pytest.approx(-22.4, abs=0.05))
     assert (got["P3"]["north_m"], got["P3"]["east_m"]) == (pytest.approx(6.2, abs=0.05),

@@ -1,4 +1,5 @@
-"""The sans-I/O codec: compatibility with pymavlink, framing, and robustness (reliability A1-A3)."""
+"""The sans-I/O codec: compatibility with pymavlink, framing, and robustness
+(docs/reliability.md A1-A3)."""
 
 from __future__ import annotations
 
@@ -116,7 +117,7 @@ def test_unknown_id_is_dropped_and_counted() -> None:
 
 
 def test_truncated_frame_does_not_swallow_the_next_one() -> None:
-    """reliability A3: pymavlink loses both frames here; we lose only the cut one."""
+    """docs/reliability.md A3: pymavlink loses both frames here; we lose only the cut one."""
     tx, rx = MavCodec(1, 1), MavCodec(2, 1)
     cut = valid_frame(tx, 1)[:-9]
     good = valid_frame(tx, 2)
@@ -229,7 +230,8 @@ def test_fuzz_10000_frames_no_exception_all_counted_and_recovery(
                       f"bad_crc={s.bad_crc} unknown_id={s.unknown_id} truncated={s.truncated} "
                       f"({dt / n_per * 1e6:.1f} us/frame)")
         if name == "valid_crc_garbage":
-            # known ids with a good CRC are indistinguishable from real messages (reliability 5)
+            # known ids with a good CRC are indistinguishable from real messages
+            # (docs/reliability.md A2)
             assert s.received >= n_per
         if name == "random_msgid":
             assert s.unknown_id > n_per * 0.9
@@ -242,7 +244,7 @@ def test_fuzz_10000_frames_no_exception_all_counted_and_recovery(
 
 
 def test_throughput_vs_pymavlink(capsys: pytest.CaptureFixture[str]) -> None:
-    """reliability A6 asks >= 20k frames/s; report ours next to pymavlink's parse_buffer."""
+    """docs/reliability.md A6 asks >= 20k frames/s; report ours next to pymavlink's parse_buffer."""
     tx = MavCodec(1, 1)
     msgs = sample_messages(tx)
     n = 6000

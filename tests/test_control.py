@@ -1,4 +1,4 @@
-"""IB-SMC laws (SPEC 4-5), allocation (SPEC 3), the differentiator, and closed loops."""
+"""IB-SMC laws (docs/math.md §4-5), allocation (§3), the differentiator, and closed loops."""
 
 from __future__ import annotations
 

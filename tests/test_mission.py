@@ -24,7 +24,7 @@ def dms(d: float, m: float, s: float) -> float:
     return d + m / 60.0 + s / 3600.0
 
 
-# SPEC 7's table, decoded by hand (all N and E).
+# docs/math.md §7's table, decoded by hand (all N and E).
 P = {"P1": (dms(24, 58, 5.9), dms(121, 11, 25.2)),
      "P2": (dms(24, 58, 6.9), dms(121, 11, 24.4)),
      "P3": (dms(24, 58, 6.1), dms(121, 11, 23.8)),
@@ -32,7 +32,7 @@ P = {"P1": (dms(24, 58, 5.9), dms(121, 11, 25.2)),
 
 
 def px4_project(lat, lon, lat0, lon0):
-    """SPEC 8, written out again here so the test does not trust geodesy.project."""
+    """docs/math.md §8, written out again here so the test does not trust geodesy.project."""
     R = 6_371_000.0
     la, lo, la0, lo0 = map(math.radians, (lat, lon, lat0, lon0))
     cos_c = min(1.0, max(-1.0, math.sin(la0) * math.sin(la)
@@ -70,7 +70,7 @@ def test_stadium_plan_matches_px4_projection_about_p1():
         n, e, d = got[name]
         assert math.hypot(n - gx, e - gy) < 0.01     # within 1 cm of PX4's projection
         assert d == -5.0
-    # SPEC 7's rounded figures.
+    # docs/math.md §7's rounded figures.
     for name, (n_ref, e_ref) in {"P2": (30.9, -22.4), "P3": (6.2, -39.2),
                                  "P4": (-12.4, -19.6)}.items():
         assert got[name][0] == pytest.approx(n_ref, abs=0.06)
@@ -88,7 +88,7 @@ def test_stadium_projection_is_within_half_a_percent_of_wgs84():
             continue
         N, E, _ = pymap3d.geodetic2ned(*P[name], 125.0, lat0, lon0, 125.0)
         dist = math.hypot(N, E)
-        # PX4's sphere differs from the WGS-84 ellipsoid by ~0.2-0.4 % here (SPEC 8).
+        # PX4's sphere differs from the WGS-84 ellipsoid by ~0.2-0.4 % here (docs/math.md §8).
         assert math.hypot(n - N, e - E) / dist < 0.005
 
 
@@ -126,7 +126,8 @@ def test_paper_square_is_the_papers_square_lifted_to_5_m():
     m = load_mission(SQUARE)
     assert m.kind == "local"
     pl = plan(m, 24.97, 121.19, 100.0)
-    # SPEC 6: (0,0), (3,4), (0,8), (-3,4), (0,0) in the paper's x, y; x -> north, y -> east.
+    # docs/math.md §6: (0,0), (3,4), (0,8), (-3,4), (0,0) in the paper's x, y; x -> north,
+    # y -> east.
     assert [(n, e, d) for _, n, e, d in pl.waypoints_ned] == [
         (0.0, 0.0, -5.0), (3.0, 4.0, -5.0), (0.0, 8.0, -5.0), (-3.0, 4.0, -5.0),
         (0.0, 0.0, -5.0)]

@@ -424,7 +424,7 @@ def test_paper_disturbances_start_with_offboard() -> None:
 
 
 def test_reboot_fault_in_flight_drops_the_vehicle_and_boots_afresh(tmp_path: Path) -> None:
-    """reliability E3, the mock's side: a reset in the air (the ``reboot`` fault) stops the
+    """docs/reliability.md E3, the mock's side: a reset in the air (the ``reboot`` fault) stops the
     motors at once; the airframe falls under the plant's dynamics alone; after ``down``
     the autopilot boots as at power-up (disarmed, Hold, a new estimator and origin, its
     clock from 0), its parameters kept."""

@@ -1,6 +1,6 @@
 """The mock's MAVLink handlers in process: real encoded frames through the real codec.
 
-PX4's type_mask rules for SET_ATTITUDE_TARGET and SET_POSITION_TARGET_* (px4_facts 3),
+PX4's type_mask rules for SET_ATTITUDE_TARGET and SET_POSITION_TARGET_* (PX4 mavlink_receiver.cpp),
 targets, rejection of non-finite and out-of-range setpoints, COMMAND_INT, PARAM_SET.
 No sockets: a recording stand-in for the transport link collects what the mock sends.
 """

@@ -1,4 +1,4 @@
-"""The plant (SPEC 2): equilibria, mixer round trips, frames, limits, lag, disturbances."""
+"""The plant (docs/math.md §2): equilibria, mixer round trips, frames, limits, lag, disturbances."""
 
 from __future__ import annotations
 
@@ -106,7 +106,7 @@ def test_plus_unmix_is_eq_30() -> None:
 
 
 def test_x_mixer_follows_px4_quad_x_signs_in_frd() -> None:
-    # PX4 quad-X (SPEC 9): 0 front right CCW, 1 rear left CCW, 2 front left CW, 3 rear
+    # PX4 quad-X (airframe 4001_quad_x): 0 front right CCW, 1 rear left CCW, 2 front left CW, 3 rear
     # right CW; FRD torques: a right rotor rolls left (-), a front rotor pitches up (+), a
     # CCW rotor yaws the body clockwise seen from above (+ about FRD z).
     M = mixer_matrix(XFRAME, "ned")

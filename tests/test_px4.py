@@ -1,4 +1,5 @@
-"""PX4 wire constants against px4_facts 2.1-3.1, pymavlink's tables, and the tracker logic."""
+"""PX4 wire constants against PX4's px4_custom_mode.h and streams/HEARTBEAT.hpp, pymavlink's
+tables, and the tracker logic."""
 
 from __future__ import annotations
 
@@ -32,7 +33,7 @@ from ibsmc_offboard.mavlink.px4 import (
     reported_base_mode,
 )
 
-# px4_facts 2.1 table, verbatim
+# PX4 src/modules/commander/px4_custom_mode.h, as a table
 FACTS_TABLE = [
     ("MANUAL", 1, 0, 65536), ("ALTCTL", 2, 0, 131072), ("POSCTL", 3, 0, 196608),
     ("AUTO_TAKEOFF", 4, 2, 33816576), ("AUTO_LOITER", 4, 3, 50593792),
@@ -44,7 +45,7 @@ FACTS_TABLE = [
 
 
 @pytest.mark.parametrize("name, main, sub, custom", FACTS_TABLE)
-def test_custom_modes_match_px4_facts(name: str, main: int, sub: int, custom: int) -> None:
+def test_custom_modes_match_px4(name: str, main: int, sub: int, custom: int) -> None:
     mode = PX4Mode[name]
     assert (mode.main, mode.sub, mode.custom_mode, int(mode)) == (main, sub, custom, custom)
     assert decode_custom_mode(custom) is mode
@@ -94,7 +95,7 @@ def test_mode_from_name_rejects_nonsense() -> None:
     (PX4Mode.AUTO_LOITER, False, 29), (PX4Mode.AUTO_TAKEOFF, True, 29 + 128),
     (PX4Mode.OFFBOARD, False, 17), (PX4Mode.OFFBOARD, True, 145), (PX4Mode.POSCTL, True, 209),
 ])
-def test_reported_base_mode_matches_px4_facts(mode: PX4Mode, armed: bool, expected: int) -> None:
+def test_reported_base_mode_matches_px4(mode: PX4Mode, armed: bool, expected: int) -> None:
     assert reported_base_mode(mode, armed) == expected
     assert px4.is_armed(expected) is armed
 

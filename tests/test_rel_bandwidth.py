@@ -1,4 +1,4 @@
-"""The uplink on a 57600-baud radio, signed (reliability C8).
+"""The uplink on a 57600-baud radio, signed (docs/reliability.md C8).
 
 A SiK radio at 57600 baud 8N1 carries 5760 B/s; ibsmc-fly's uplink may take at most half
 of it. ``ibsmc-fly`` checks its budget before it opens the link (serial URLs carry their

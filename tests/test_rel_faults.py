@@ -1,4 +1,4 @@
-"""Fault injection in the mock (reliability C1, D1, D3-D4 on the vehicle's side): the
+"""Fault injection in the mock (docs/reliability.md C1, D1, D3-D4 on the vehicle's side): the
 control channel and ``--fault`` act in vehicle time, and the mock reacts as PX4 does.
 
 Mock instances 35-36; real processes and sockets; times are the mock's own.

@@ -1,4 +1,4 @@
-"""Fuzzing during a flight (reliability A1-A5): every corpus of ``fuzz_corpora`` thrown at
+"""Fuzzing during a flight (docs/reliability.md A1-A5): every corpus of ``fuzz_corpora`` thrown at
 the mock's offboard and GCS ports while ``ibsmc-fly`` flies a hover against it.
 
 Pass: the mock keeps flying and answering (0 handler errors, 0 decode errors), not one

@@ -1,4 +1,4 @@
-"""Whose heartbeat is the vehicle's (reliability F2): spoofed HEARTBEATs from another
+"""Whose heartbeat is the vehicle's (docs/reliability.md F2): spoofed HEARTBEATs from another
 system heard first, from another component of the vehicle's system, and from the
 vehicle's own ids claiming to be a GCS or another autopilot. ``ibsmc-fly`` pins one
 (system, component 1) PX4 autopilot (``--system-id`` names it) and reads the mode and

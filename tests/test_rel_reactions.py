@@ -1,4 +1,4 @@
-"""ibsmc-fly's reactions to faults (reliability C3, C4, D1, D2, F1; issue 6), end to end.
+"""ibsmc-fly's reactions to faults (docs/reliability.md C3, C4, D1, D2, F1; issue 6), end to end.
 
 Every test flies a real ``ibsmc-fly`` process against a real mock process over loopback
 UDP, with the faults injected by the mock in vehicle time (``--fault``, anchored at the
@@ -164,7 +164,7 @@ def test_low_battery_lands_and_a_pilot_mode_switch_is_a_takeover(tmp_path: Path)
     assert rc == 5 and "left OFFBOARD for POSCTL" in err and "not re-engaging" in err
     t_sw = _fault_starts(st, "mode")[0]
     # ibsmc-fly learns of the switch from the next HEARTBEAT (1 Hz): it stops within
-    # about a second (reliability F1 and MAVSDK: within 3 s); PX4 uses none of them
+    # about a second (docs/reliability.md F1 and MAVSDK: within 3 s); PX4 uses none of them
     assert st["mode"] == "POSCTL" and st["offboard_setpoint_t"] <= t_sw + 3.0
     assert "OFFBOARD" not in [e["mode"] for e in st["nav_events"] if e["t"] > t_sw]
 

@@ -1,4 +1,4 @@
-"""Signing end to end (reliability B2-B9): the mock with a key, SETUP_SIGNING, ibsmc-gcs.
+"""Signing end to end (docs/reliability.md B2-B9): the mock with a key, SETUP_SIGNING, ibsmc-gcs.
 
 Real processes and loopback sockets; mock instances 30-32. Counts come from the mock's
 own counters (its codec's rejections, and ``acted``: what each sender's messages made the

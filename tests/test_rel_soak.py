@@ -1,4 +1,4 @@
-"""The soak, short (reliability C7; the long one is ``python -m bench.soak``): the paper's
+"""The soak, short (docs/reliability.md C7; the long one is ``python -m bench.soak``): the paper's
 square flown twice over by ``ibsmc-fly`` with the radio gains, in lockstep at up to 6x (so
 a loaded machine's scheduling hiccups cannot become vehicle-time delay), both of the mock's
 links at 5 % loss and 20-150 ms one way, a ground station sending a command every 0.5 s

@@ -1,4 +1,4 @@
-"""A stalled client (reliability C6): ``ibsmc-fly`` frozen in mid-flight, then woken.
+"""A stalled client (docs/reliability.md C6): ``ibsmc-fly`` frozen in mid-flight, then woken.
 
 ``ibsmc-fly`` computes and talks from one asyncio loop, so a hung compute stage is a hung
 process: nothing of it keeps talking (no "zombie heartbeat" keeps PX4 in OFFBOARD while

@@ -1,5 +1,5 @@
 """Trajectories: the smooth waypoint flight (continuity, limits, blends, holds, yaw) and
-the paper's piecewise-linear reference (SPEC 6)."""
+the paper's piecewise-linear reference (docs/math.md §6)."""
 
 from __future__ import annotations
 
@@ -402,7 +402,7 @@ def test_property_random_flights(points, speed, radius, accel, jerk, hold, yaw_m
 
 
 # ---------------------------------------------------------------------------------------
-# The paper's reference (SPEC 6)
+# The paper's reference (docs/math.md §6)
 
 
 @pytest.mark.parametrize("t, p, v", [

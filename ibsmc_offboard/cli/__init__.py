@@ -1,7 +1,7 @@
 """The console scripts, one module each, and the little they share.
 
 What lives here is what more than one CLI does the same way: the one line and exit code an
-error ends a command with (STYLE 11), progress lines, and the MAVLink 2 signing options
+error ends a command with, progress lines, and the MAVLink 2 signing options
 (``ibsmc-fly``, ``ibsmc-gcs`` and the mock's ``ibsmc-sim`` take the same three). Kept free
 of heavy imports: every CLI imports this before it parses its options.
 """

@@ -1,6 +1,6 @@
 """``ibsmc-fly MISSION --connect URL``: fly a mission with the IB-SMC over MAVLink.
 
-A thin argparse layer over :func:`run` (STYLE 12). Every user error (bad mission, bad URL,
+A thin argparse layer over :func:`run`. Every user error (bad mission, bad URL,
 bad option) is one line on stderr and exit code 2, never a traceback; the other exit codes
 come from :mod:`ibsmc_offboard.errors` and :mod:`ibsmc_offboard.failsafe`:
 

@@ -1,7 +1,7 @@
 """``ibsmc-gcs``: live view, abort keys and one-shot aborts, telemetry recording.
 
 A thin argparse layer over :func:`ibsmc_offboard.gcs.run_live` and
-:func:`ibsmc_offboard.gcs.run_abort` (STYLE 12). Exit codes:
+:func:`ibsmc_offboard.gcs.run_abort`. Exit codes:
 
     0  live view quit (q, --duration) / abort ACCEPTED     3  link error, no vehicle, no ack
     2  usage error (bad URL, option, record file)           4  abort refused by the vehicle

@@ -1,6 +1,6 @@
 """``ibsmc-report FLIGHT [OTHER] --out DIR``: the paper's figures and metrics of a flight.
 
-A thin argparse layer over :func:`ibsmc_offboard.report.run` (STYLE 12).
+A thin argparse layer over :func:`ibsmc_offboard.report.run`.
 """
 
 from __future__ import annotations

@@ -1,4 +1,4 @@
-"""Control: the IB-SMC laws (SPEC 4-5), allocation (SPEC 3), the attitude-reference
+"""Control: the IB-SMC laws (docs/math.md §4-5), allocation (§3), the attitude-reference
 differentiator, and PX4's P-PID cascade (``ppid``, the baseline).
 
 Import the submodules directly (``from ibsmc_offboard.control.ibsmc import ...``); this

@@ -1,4 +1,5 @@
-"""From a desired acceleration to attitude and collective thrust (SPEC 3; eqs 11-13, 27-29).
+"""From a desired acceleration to attitude and collective thrust (docs/math.md §3; eqs 11-13,
+27-29).
 
 The body thrust axis must point along the specific force the acceleration needs:
 
@@ -76,7 +77,8 @@ def allocate_ned(a_ned: Vec, yaw_d: float, R_ned_frd: FloatArray | None, mass_kg
                  g: float, hover_thrust_norm: float, tilt_max_rad: float | None = None,
                  thrust_min_norm: float = 0.0, thrust_max_norm: float = 1.0
                  ) -> AttitudeThrust:
-    """SPEC 3 in NED/FRD: desired acceleration (m/s^2, gravity excluded) -> attitude + thrust.
+    """docs/math.md §3 in NED/FRD: desired acceleration (m/s^2, gravity excluded) -> attitude +
+    thrust.
 
     ``R_ned_frd`` is the current attitude; the thrust is the projection of the needed force
     on its body z axis. ``None`` means "assume the desired attitude is reached" (thrust =
@@ -137,7 +139,7 @@ def allocate_zup(a_zup: Vec, yaw_d: float, R_world_body: FloatArray | None, mass
     For ``az + g > 0`` (all but the hardest decelerations) this is eq 27 as printed. With
     ``az + g < 0`` eq 28's atan keeps the body upright (cos theta > 0), so the force
     ``m (a + g e3)`` points along *minus* the body z axis and ``T R e3 = m (a + g e3)``
-    (SPEC 3, which eqs 27-29 follow from) holds only with ``T = -m |a + g e3|``; eq 27's
+    (docs/math.md §3, which eqs 27-29 follow from) holds only with ``T = -m |a + g e3|``; eq 27's
     square root then takes that sign, or the roll command would point the wrong way.
     T is then negative: an ideal actuator delivers it, rotors deliver nothing.
     ``thrust_norm`` is ``T / thrust_max_n`` when a maximum is given, else NaN.

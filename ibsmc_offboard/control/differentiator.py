@@ -1,4 +1,5 @@
-"""The differentiator for the attitude reference's derivatives eta_d_dot, eta_d_ddot (SPEC 5).
+"""The differentiator for the attitude reference's derivatives eta_d_dot, eta_d_ddot
+(docs/math.md §5).
 
 The paper does not say how it obtains them; the project uses, and states:
 

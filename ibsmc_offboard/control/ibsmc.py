@@ -1,4 +1,4 @@
-"""The paper's integral backstepping sliding mode control laws (SPEC 4-5; eqs 31-53).
+"""The paper's integral backstepping sliding mode control laws (docs/math.md §4-5; eqs 31-53).
 
 Pure functions with explicit integrator state. Gains are diagonal (``LoopGains`` holds
 the diagonals as 3-tuples). The hot path is written on plain floats: the same
@@ -90,7 +90,7 @@ def _sat3(s0: float, s1: float, s2: float, delta: float, mode: str
 
 
 def sat(s: Vec, delta: float, mode: str = "axis") -> FloatArray:
-    """Boundary-layer saturation of eq 41 (SPEC 5).
+    """Boundary-layer saturation of eq 41 (docs/math.md §5).
 
     ``mode="axis"`` (default): per component ``s/delta`` inside ``|s| <= delta``, else
     ``sign(s)``. ``mode="norm"``: the vector form ``s / max(|s|, delta)``.
@@ -129,7 +129,7 @@ class TranslationalOutput:
 def translational_law(gains: LoopGains, state: TranslationalState, p_d: Vec, v_d: Vec,
                       a_d: Vec, p: Vec, v: Vec, dt: float, integrate: Mask = True
                       ) -> TranslationalOutput:
-    """IB-SMC position law, eqs 43-53 (SPEC 4).
+    """IB-SMC position law, eqs 43-53 (docs/math.md §4).
 
     ``p_d, v_d, a_d`` the reference (m, m/s, m/s^2), ``p, v`` the vehicle, all in one
     frame; ``dt`` (s) the control period, used only to advance the integral.
@@ -229,7 +229,7 @@ def rotational_law(gains: LoopGains, state: RotationalState, eta_d: Vec, eta_d_d
                    eta_d_ddot: Vec, eta: Vec, eta_dot: Vec, omega_body: Vec,
                    inertia_kg_m2: Vec, dt: float, integrate: Mask = True,
                    gyro_torque: Vec | None = None) -> RotationalOutput:
-    """IB-SMC attitude law, eqs 31-42 (SPEC 5); returns the body torque M (N m).
+    """IB-SMC attitude law, eqs 31-42 (docs/math.md §5); returns the body torque M (N m).
 
     ``eta_d, eta`` (roll, pitch, yaw) rad; ``eta_d_dot, eta_d_ddot`` the reference's
     derivatives (see ``differentiator``); ``eta_dot`` the vehicle's Euler rates (the

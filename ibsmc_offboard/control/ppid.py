@@ -1,6 +1,7 @@
 """PX4's multicopter position controller (``mc_pos_control``): the P-PID cascade.
 
-A line-by-line reading of PX4's ``PositionControl`` (v1.14-v1.16, px4_facts 6), used twice:
+A line-by-line reading of PX4's ``PositionControl`` (v1.14-v1.16, PositionControl.cpp), used
+twice:
 by the mock autopilot for its own modes (Hold, Takeoff, Land, RTL, Position, offboard
 position/velocity/acceleration setpoints) and by the flight side as the "PX4 baseline" the
 paper's IB-SMC replaced. One implementation, so the two cannot drift apart.
@@ -60,7 +61,7 @@ Quat = tuple[float, float, float, float]
 
 @dataclass(frozen=True)
 class PX4PosParams:
-    """PX4's ``MPC_*`` parameters the cascade uses; defaults are PX4's (px4_facts 6.1)."""
+    """PX4's ``MPC_*`` parameters the cascade uses; defaults: PX4's (mc_pos_control/*_params.c)."""
 
     xy_p: float = 0.95              # MPC_XY_P, 1/s
     z_p: float = 1.0                # MPC_Z_P, 1/s

@@ -1,4 +1,4 @@
-"""Sans-I/O MAVLink 2 codec over pymavlink's generated ``common`` dialect (STYLE 2).
+"""Sans-I/O MAVLink 2 codec over pymavlink's generated ``common`` dialect.
 
 Bytes in, messages out; messages in, bytes out. No sockets, no ``mavutil``.
 Bad-CRC, truncated, garbage and unknown-id frames are dropped and counted, never raised.
@@ -8,7 +8,7 @@ Framing is our own, not pymavlink's ``parse_buffer``:
 
 * after a bad CRC (or an unknown id, whose CRC cannot be checked) the parser re-scans from
   the byte after the bad frame's start marker, so a truncated frame no longer swallows the
-  valid frame behind it (pymavlink loses both, reliability.md 5);
+  valid frame behind it (pymavlink loses both, docs/docs/reliability.md A3);
 * ``decode(data, datagram=True)`` drops an incomplete frame at the end of a UDP datagram at
   once instead of letting it wait for (and eat into) the next datagram;
 * pymavlink's generated ``decode`` is used only for one already-delimited, CRC-checked frame,

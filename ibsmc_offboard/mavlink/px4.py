@@ -1,6 +1,7 @@
 """PX4 specifics on the wire (v1.14-v1.16): custom modes, flags, command ids, params.
 
-Pure values and pure logic; every number names its source in ``reference/px4_facts.md``
+Pure values and pure logic; every number names its source in PX4 (file, function) or
+MAVLink's common.xml
 (section numbers below) or MAVLink ``common.xml``. :class:`CommandTracker` is the sans-I/O
 half of the command protocol (COMMAND_LONG/INT -> COMMAND_ACK with retries, as MAVSDK's
 ``MavlinkCommandSender`` does): it takes ``now`` as an argument and never sleeps.
@@ -60,7 +61,8 @@ def make_custom_mode(main: int, sub: int = 0) -> int:
 
 
 class PX4Mode(enum.IntEnum):
-    """A PX4 flight mode; the value is the HEARTBEAT ``custom_mode`` (px4_facts 2.1)."""
+    """A PX4 flight mode; the value is the HEARTBEAT ``custom_mode`` (PX4 px4_custom_mode.h,
+    streams/HEARTBEAT.hpp)."""
 
     MANUAL = make_custom_mode(PX4MainMode.MANUAL)                                  # 65536
     ALTCTL = make_custom_mode(PX4MainMode.ALTCTL)                                  # 131072
@@ -172,13 +174,13 @@ _BM_OFFBOARD = MavModeFlag.CUSTOM_MODE_ENABLED | MavModeFlag.STABILIZE_ENABLED  
 
 def reported_base_mode(mode: PX4Mode, armed: bool, *, offboard_body_rate: bool = False,
                        hil: bool = False) -> int:
-    """HEARTBEAT ``base_mode`` PX4 sends for a multicopter in ``mode`` (px4_facts 2.1).
+    """HEARTBEAT ``base_mode`` PX4 sends for a multicopter in ``mode`` (PX4 streams/HEARTBEAT.hpp).
 
     From HEARTBEAT.hpp: CUSTOM_MODE always; +MANUAL_INPUT when manual control is on;
     +STABILIZE when attitude control is on; AUTO modes AUTO|GUIDED|STABILIZE; +128 armed.
     POSCTL/MANUAL/STAB/ALTCTL 81, AUTO.* 29, OFFBOARD 17 (1 in the body-rate sub-mode).
     ACRO (rates only, manual) gives 65 and TERMINATION 1: derived from control_mode.cpp,
-    not in the px4_facts table.
+    not among PX4's multicopter modes.
     """
     if mode.main == PX4MainMode.AUTO:
         flags = _BM_AUTO
@@ -202,7 +204,8 @@ def is_armed(base_mode: int) -> bool:
 
 
 def do_set_mode_params(mode: PX4Mode) -> tuple[float, float, float]:
-    """MAV_CMD_DO_SET_MODE params 1-3: (1 = custom mode enabled, main, sub) (px4_facts 2.2)."""
+    """MAV_CMD_DO_SET_MODE params 1-3: (1 = custom mode enabled, main, sub) (PX4
+    Commander::handle_command, VEHICLE_CMD_DO_SET_MODE)."""
     return (float(MavModeFlag.CUSTOM_MODE_ENABLED), float(mode.main), float(mode.sub))
 
 
@@ -288,7 +291,7 @@ class MavFrame(enum.IntEnum):
     LOCAL_FRD = 20
 
 
-MAV_SYS_STATUS_PREARM_CHECK = 268435456  # SYS_STATUS health bit (px4_facts 2.3)
+MAV_SYS_STATUS_PREARM_CHECK = 268435456  # SYS_STATUS health bit (MAV_SYS_STATUS_SENSOR, common.xml)
 
 
 # ------------------------------------------------------------------------- commands
@@ -324,7 +327,7 @@ ARM_FORCE_MAGIC = 21196
 
 
 class MavResult(enum.IntEnum):
-    """COMMAND_ACK ``result`` (MAV_RESULT; equal to PX4's uORB values, px4_facts 2.4)."""
+    """COMMAND_ACK ``result`` (MAV_RESULT; equal to PX4's uORB values, VehicleCommandAck.msg)."""
 
     ACCEPTED = 0
     TEMPORARILY_REJECTED = 1
@@ -362,11 +365,14 @@ class AttitudeTargetMask(enum.IntFlag):
     BODY_PITCH_RATE_IGNORE = 2
     BODY_YAW_RATE_IGNORE = 4
     THRUST_BODY_SET = 32
-    THROTTLE_IGNORE = 64   # never set it: PX4 then flies with zero thrust (px4_facts 3.2)
+    # never set it: PX4 then flies with zero thrust (mavlink_receiver.cpp
+    # handle_message_set_attitude_target)
+    THROTTLE_IGNORE = 64
     ATTITUDE_IGNORE = 128
 
 
-#: Attitude + collective thrust, all body rates ignored: 7 (px4_facts 3.2).
+#: Attitude + collective thrust, all body rates ignored: 7 (PX4 mavlink_receiver.cpp
+#: handle_message_set_attitude_target).
 ATTITUDE_THRUST_MASK = int(AttitudeTargetMask.BODY_ROLL_RATE_IGNORE
                            | AttitudeTargetMask.BODY_PITCH_RATE_IGNORE
                            | AttitudeTargetMask.BODY_YAW_RATE_IGNORE)

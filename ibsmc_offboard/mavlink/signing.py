@@ -1,11 +1,11 @@
 """MAVLink 2 message signing, implemented here rather than trusted to pymavlink.
 
-Spec: https://mavlink.io/en/guide/message_signing.html (reliability.md 1.1). A signed frame
+Spec: https://mavlink.io/en/guide/message_signing.html (MAVLink's guide). A signed frame
 sets incompat flag 0x01 and carries 13 more bytes: ``link_id`` (u8), ``timestamp`` (u48 LE,
 10 us units since 2015-01-01 00:00 UTC) and ``signature`` = the first 6 bytes of
 ``SHA-256(key + header + payload + crc + link_id + timestamp)``.
 
-Why not pymavlink's check (reliability.md 1.2, measured on 2.4.50): ``check_signature``
+Why not pymavlink's check (measured on 2.4.50; docs/docs/reliability.md B5): ``check_signature``
 records a frame's timestamp in the stream table *before* comparing the signature, so one
 forged frame with timestamp 2^48-1 makes every later genuine frame of that stream look
 like a replay. :func:`verify_frame` touches no state; :class:`SigningState` updates a

@@ -1,4 +1,4 @@
-"""Asyncio byte transports for MAVLink: UDP, TCP, serial and pty (STYLE 2, 9).
+"""Asyncio byte transports for MAVLink: UDP, TCP, serial and pty.
 
 Bytes only: framing and parsing belong to :mod:`ibsmc_offboard.mavlink.codec`, which keeps
 partial frames, so a stream link may hand over any split of the byte stream.
@@ -25,7 +25,7 @@ Rules every link keeps:
 
 For the mock autopilot there are server-side endpoints that behave like PX4 SITL:
 :class:`UdpPeerEndpoint` (bind a port, send to a default remote until the first datagram
-arrives, then to that peer; px4_facts 4.1), :class:`TcpServerEndpoint` and
+arrives, then to that peer; PX4 init.d-posix/px4-rc.mavlink), :class:`TcpServerEndpoint` and
 :func:`open_pty_pair` + :class:`PtyMasterLink` (a serial-like link over a pseudo-terminal).
 """
 
@@ -238,7 +238,7 @@ class LinkStats:
 
 @runtime_checkable
 class Transport(Protocol):
-    """The role every link plays (STYLE 10)."""
+    """The role every link plays."""
 
     stats: LinkStats
 

@@ -1,4 +1,4 @@
-"""The paper's quadrotor plant (SPEC 2): rigid body, rotors, mixer ("+" and X), disturbances.
+"""The paper's quadrotor plant (docs/math.md §2): rigid body, rotors, mixer ("+", X), disturbances.
 
 Pure functions of plain data; see docs/contracts.md for the seam.
 """

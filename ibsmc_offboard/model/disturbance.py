@@ -1,4 +1,4 @@
-"""The paper's force and torque disturbances (SPEC 6; paper section 4.1).
+"""The paper's force and torque disturbances (docs/math.md §6; paper section 4.1).
 
     d1 = 0.25 [1 1 1]^T + U(-0.05, 0.05)^3  N     for 0 <= t < 5 s   (world frame)
     d2 = 0.1  [1 1 1]^T + U(-0.05, 0.05)^3  N m   for 5 <= t < 10 s  (body frame)
@@ -29,7 +29,7 @@ D2_WINDOW_S = (5.0, 10.0)   # section 4.1, torque disturbance for 5 <= t < 10 s
 
 
 class PaperDisturbance:
-    """SPEC 6 disturbances; ``force(t)`` world frame N, ``torque(t)`` body frame N m."""
+    """docs/math.md §6 disturbances; ``force(t)`` world frame N, ``torque(t)`` body frame N m."""
 
     def __init__(self, rng: np.random.Generator, frame: str = "zup", scale: float = 1.0
                  ) -> None:

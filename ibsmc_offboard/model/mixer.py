@@ -19,7 +19,8 @@ Rotor numbering (docs/contracts.md):
   clockwise seen from above), 2/4 about -z. This reproduces eq 7 term for term:
   ``M_phi = d kt (O4^2 - O2^2)``, ``M_theta = d kt (O3^2 - O1^2)``,
   ``M_psi = kd (O2^2 + O4^2 - O1^2 - O3^2)``.
-* ``"x"``: PX4's quad-X order (SPEC 9): 0 front right CCW, 1 rear left CCW, 2 front left
+* ``"x"``: PX4's quad-X order (airframe 4001_quad_x): 0 front right CCW, 1 rear left CCW,
+  2 front left
   CW, 3 rear right CW, each at ``arm_length`` from the centre on a diagonal.
 """
 
@@ -42,7 +43,8 @@ _S = math.sqrt(0.5)
 _LAYOUT_ZUP: dict[str, tuple[tuple[float, float, float], ...]] = {
     # eq 7: rotor 1 on +x, 2 on -y, 3 on -x, 4 on +y; 1/3 CCW (spin up), 2/4 CW.
     "plus": ((1.0, 0.0, 1.0), (0.0, -1.0, -1.0), (-1.0, 0.0, 1.0), (0.0, 1.0, -1.0)),
-    # PX4 quad-X (SPEC 9): front right CCW, rear left CCW, front left CW, rear right CW.
+    # PX4 quad-X (airframe 4001_quad_x): front right CCW, rear left CCW, front left CW, rear
+    # right CW.
     "x": ((_S, -_S, 1.0), (-_S, _S, 1.0), (_S, _S, -1.0), (-_S, -_S, -1.0)),
 }
 

@@ -1,4 +1,4 @@
-"""The paper's nonlinear quadrotor plant (SPEC 2; paper eqs 4-18) and a fixed-step RK4.
+"""The paper's nonlinear quadrotor plant (docs/math.md §2; paper eqs 4-18) and a fixed-step RK4.
 
 Two frames (docs/contracts.md):
 
