@@ -183,3 +183,46 @@ def test_every_docs_citation_resolves() -> None:
                 if one not in cases:
                     bad.append(f"{f.name}: {one}")
     assert bad == []
+
+
+# ------------------------------------------------------------------ the floors
+
+_READS = {"open", "read_text", "read_bytes", "safe_load", "load_document", "read_text_file"}
+
+
+def _reads_files(path: Path) -> bool:
+    """The module opens or reads a file itself (``open``, ``Path.read_text``/``read_bytes``,
+    ``yaml.safe_load``, the project's readers) or imports ``yaml``."""
+    for node in ast.walk(ast.parse(path.read_text(), str(path))):
+        if isinstance(node, ast.Call):
+            f = node.func
+            name = f.id if isinstance(f, ast.Name) else f.attr if isinstance(f, ast.Attribute) \
+                else ""
+            if name in _READS:
+                return True
+        if isinstance(node, ast.Import) and any(a.name == "yaml" for a in node.names):
+            return True
+    return False
+
+
+def _closure(graph: dict[str, set[str]], start: str) -> set[str]:
+    seen, todo = set(), [start]
+    while todo:
+        m = todo.pop()
+        for d in graph[m]:
+            if d not in seen:
+                seen.add(d)
+                todo.append(d)
+    return seen
+
+
+def test_the_pure_core_imports_no_module_that_reads_files() -> None:
+    mods = _modules()
+    readers = {m for m, p in mods.items() if _reads_files(p)}
+    assert {"ibsmc_offboard.params", "ibsmc_offboard.yamlio"} <= readers
+    graph = import_graph()
+    core = [m for m in graph if m.split(".")[:2] in (["ibsmc_offboard", "control"],
+                                                     ["ibsmc_offboard", "model"])]
+    assert "ibsmc_offboard.control.ibsmc" in core and "ibsmc_offboard.model.plant" in core
+    bad = {m: sorted(_closure(graph, m) & readers) for m in core}
+    assert {m: r for m, r in bad.items() if r} == {}

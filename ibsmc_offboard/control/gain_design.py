@@ -40,7 +40,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from ..params import LoopGains
+from ..paramtypes import LoopGains
 
 __all__ = [
     "AxisDesign",

@@ -40,7 +40,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from ..frames import wrap_pi
-from ..params import LoopGains
+from ..paramtypes import LoopGains
 
 FloatArray = NDArray[np.float64]
 Vec = Sequence[float] | FloatArray

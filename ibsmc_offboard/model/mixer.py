@@ -32,7 +32,7 @@ from collections.abc import Sequence
 import numpy as np
 from numpy.typing import NDArray
 
-from ..params import Airframe
+from ..paramtypes import Airframe
 
 FloatArray = NDArray[np.float64]
 

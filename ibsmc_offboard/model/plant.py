@@ -34,7 +34,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from .. import frames
-from ..params import Airframe
+from ..paramtypes import Airframe
 from .mixer import _mixer_rows, check_frame, rotor_layout
 
 FloatArray = NDArray[np.float64]
