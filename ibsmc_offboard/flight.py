@@ -435,7 +435,9 @@ class Flight:
         own_sys, own_comp, self._own_type = config.own_ids(None)
         self.codec = MavCodec(own_sys, own_comp, signing=config.signing_config())
         self.state = VehicleState(system_id=config.system_id,
-                                  signed_state=self.codec.signing is not None)
+                                  signed_state=self.codec.signing is not None,
+                                  pin_signed_only=self.codec.signing is not None
+                                  and self.codec.signing.config.require)
         self._unsigned_hb_warned = False
         # the estimate in the flight's own frame: estimator resets are re-based, not chased
         self.guard = EstimateGuard()
@@ -1192,8 +1194,12 @@ class Flight:
         # frames keep failing their signature and none passes: the other key (said at
         # once, not after the whole timeout)
         def wrong_key() -> bool:
+            # another key, or (signing required) a vehicle that does not sign: no signed
+            # heartbeat will ever pin it, so say so as soon as its frames show it
             return (self.codec.signing is not None and st.signed_ok == 0
-                    and st.signature_failures >= WRONG_KEY_FRAMES)
+                    and (st.signature_failures >= WRONG_KEY_FRAMES
+                         or (self.codec.signing.config.require
+                             and st.rejected_unsigned >= WRONG_KEY_FRAMES)))
 
         try:
             await self._until(lambda: self.state.heartbeat is not None or wrong_key(),

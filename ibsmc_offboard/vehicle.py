@@ -239,7 +239,7 @@ class VehicleState:
     """The latest telemetry of one PX4 autopilot (sans-I/O; see the module docstring)."""
 
     def __init__(self, statustext_history: int = 32, *, system_id: int | None = None,
-                 signed_state: bool = False) -> None:
+                 signed_state: bool = False, pin_signed_only: bool = False) -> None:
         #: pin only this system id (``--system-id``); None: the first PX4 autopilot heard
         self.expect_system_id = system_id
         self.system_id: int | None = None
@@ -284,6 +284,8 @@ class VehicleState:
         #: spec exempt it)
         self.signed_state = signed_state
         self.seen_signing = False
+        #: signing required: pin the autopilot on a signed heartbeat only
+        self.pin_signed_only = pin_signed_only
 
     # ------------------------------------------------------------------ pinning
 
@@ -300,7 +302,10 @@ class VehicleState:
         if self.system_id is None:
             hb_ok = (msg.get_type() == "HEARTBEAT" and msg.autopilot == MAV_AUTOPILOT_PX4
                      and msg.type != MAV_TYPE_GCS and src_comp == AUTOPILOT_COMPONENT_ID
-                     and self.expect_system_id in (None, src_sys))
+                     and self.expect_system_id in (None, src_sys)
+                     # signing required: an unsigned heartbeat (which the codec lets
+                     # through) cannot choose the vehicle
+                     and (not self.pin_signed_only or getattr(msg, "_signed", False)))
             if hb_ok:
                 self.pin(src_sys, src_comp)
                 return True

@@ -146,6 +146,18 @@ def test_with_a_key_an_unsigned_heartbeat_never_changes_the_mode():
     assert plain.heartbeat is not None and plain.heartbeat.custom_mode == POSCTL
 
 
+def test_with_signing_required_only_a_signed_heartbeat_pins_the_vehicle():
+    """An unsigned PX4 heartbeat passes the codec (it is exempt), but it cannot choose
+    which system ibsmc-fly flies: a forger heard first pins nothing."""
+    vehicle, rx = _vehicle_codec(KEY), _rx(KEY)
+    forger = MavCodec(77, 1)                          # another system, no key
+    st = VehicleState(signed_state=True, pin_signed_only=True)
+    assert st.update(_msg(rx, _hb(forger, OFFBOARD, armed=True)), 0.0) is None
+    assert not st.pinned and st.stats.foreign == 1
+    assert st.update(_msg(rx, _hb(vehicle, OFFBOARD, armed=False)), 0.1) == "HEARTBEAT"
+    assert st.system_id == 1 and st.heartbeat is not None and not st.heartbeat.armed
+
+
 def test_unsigned_state_is_ignored_even_when_unsigned_frames_are_accepted():
     """--no-signing-require: unsigned frames pass the codec; once the vehicle signs, no
     unsigned frame from its ids is state (a forged reboot clock included)."""
