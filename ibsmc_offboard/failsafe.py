@@ -38,9 +38,58 @@ from __future__ import annotations
 
 import enum
 import math
+from collections.abc import Callable
 from dataclasses import dataclass
+from typing import Protocol
 
-from .vehicle import VehicleState
+# ---------------------------------------------------------------- what the rules read
+# A narrow snapshot of the vehicle (``ibsmc_offboard.vehicle.VehicleState`` is one): the
+# rules import neither the vehicle's state nor the wire's mode names.
+
+
+class _Position(Protocol):
+    @property
+    def time_s(self) -> float: ...
+    @property
+    def p_ned(self) -> tuple[float, float, float]: ...
+
+
+class _Attitude(Protocol):
+    @property
+    def time_s(self) -> float: ...
+
+
+class _Heartbeat(Protocol):
+    @property
+    def custom_mode(self) -> int: ...
+    @property
+    def armed(self) -> bool: ...
+
+
+class _Battery(Protocol):
+    @property
+    def remaining_pct(self) -> float: ...
+
+
+class VehicleView(Protocol):
+    """What the failsafe rules read of the vehicle: the newest samples and their ages."""
+
+    @property
+    def position(self) -> _Position | None: ...
+    @property
+    def attitude(self) -> _Attitude | None: ...
+    @property
+    def attitude_since_s(self) -> float: ...
+    @property
+    def heartbeat(self) -> _Heartbeat | None: ...
+    @property
+    def battery(self) -> _Battery | None: ...
+
+    def age_s(self, kind: str, now_s: float) -> float: ...
+
+
+def _custom_mode_hex(custom_mode: int) -> str:
+    return f"custom mode 0x{custom_mode:08x}"
 
 HEARTBEAT_TIMEOUT_S = 2.5   # PX4's HEARTBEAT_TIMEOUT_US (msg/TelemetryStatus.msg)
 
@@ -89,8 +138,11 @@ class Supervisor:
     then on any other mode is a takeover); ``in_flight`` once armed for the flight.
     """
 
-    def __init__(self, config: FailsafeConfig) -> None:
+    def __init__(self, config: FailsafeConfig, *,
+                 mode_name: Callable[[int], str] = _custom_mode_hex) -> None:
         self.config = config
+        #: a HEARTBEAT ``custom_mode`` as the user reads it (the flight passes PX4's names)
+        self.mode_name = mode_name
         self.expected_mode: int | None = None
         self.in_flight = False
         self.decision: Decision | None = None
@@ -116,7 +168,7 @@ class Supervisor:
         self.decision = d                 # overrides any decision (module docstring)
         return d
 
-    def check(self, state: VehicleState, now_s: float) -> Decision | None:
+    def check(self, state: VehicleView, now_s: float) -> Decision | None:
         """The decision the state calls for at monotonic time ``now_s``, or None."""
         if self.decision is not None and self.decision.action != Action.CONTROLLED_LAND:
             return None
@@ -148,11 +200,9 @@ class Supervisor:
         hb = state.heartbeat
         if hb is not None and self.expected_mode is not None:
             if (hb.custom_mode & 0xFFFF0000) != self.expected_mode:
-                from .mavlink.px4 import mode_name
-
                 return self._decide(Decision(
                     Action.STOP,
-                    f"vehicle left OFFBOARD for {mode_name(hb.custom_mode)} (pilot or "
+                    f"vehicle left OFFBOARD for {self.mode_name(hb.custom_mode)} (pilot or "
                     "ground station takeover, or PX4 failsafe): stopped, not re-engaging",
                     "takeover", EXIT_ABORTED))
             if self.in_flight and not hb.armed:

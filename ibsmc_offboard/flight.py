@@ -469,7 +469,8 @@ class Flight:
         self.supervisor = Supervisor(FailsafeConfig(
             telemetry_timeout_s=config.telemetry_timeout_s,
             stale_action=Action.LAND if config.failsafe == "land" else Action.HOLD,
-            battery_min_pct=config.battery_min_pct, tracking_error_max_m=config.max_error_m))
+            battery_min_pct=config.battery_min_pct, tracking_error_max_m=config.max_error_m),
+            mode_name=mode_name)
         self._decision_fut: asyncio.Future[Decision] | None = None
         self._watch = False            # supervisor active (streaming has started)
         # a vehicle reboot (docs/reliability.md E3): the decision, set once, and its event

@@ -226,3 +226,14 @@ def test_the_pure_core_imports_no_module_that_reads_files() -> None:
     assert "ibsmc_offboard.control.ibsmc" in core and "ibsmc_offboard.model.plant" in core
     bad = {m: sorted(_closure(graph, m) & readers) for m in core}
     assert {m: r for m, r in bad.items() if r} == {}
+
+
+def test_the_failsafe_rules_import_neither_the_vehicle_nor_the_wire() -> None:
+    """The failsafe decisions read a narrow snapshot (``failsafe.VehicleView``) and are told
+    how to name a mode: they import no vehicle state, no ``mavlink/`` and no loader."""
+    graph = import_graph()
+    mods = _modules()
+    readers = {m for m, p in mods.items() if _reads_files(p)}
+    reached = _closure(graph, "ibsmc_offboard.failsafe")
+    assert not {m for m in reached if m == "ibsmc_offboard.vehicle"
+                or m.startswith("ibsmc_offboard.mavlink") or m in readers}, sorted(reached)

@@ -31,7 +31,7 @@ from ibsmc_offboard.flightcontrol import (
 from ibsmc_offboard.frames import euler_to_quat, quat_to_matrix
 from ibsmc_offboard.geodesy import geodetic_to_ned, origin_of, project, reproject
 from ibsmc_offboard.mavlink.codec import MavCodec
-from ibsmc_offboard.mavlink.px4 import PX4Mode
+from ibsmc_offboard.mavlink.px4 import PX4Mode, mode_name
 from ibsmc_offboard.params import CONFIG_DIR, load_airframe, load_gains
 from ibsmc_offboard.vehicle import HOME_ORIGIN_SOURCE, REBOOT_TOLERANCE_S, VehicleState
 
@@ -233,7 +233,8 @@ def flying_state(now: float, mode: int = OFFBOARD, p: tuple[float, float, float]
 
 
 def supervisor(**kw: Any) -> Supervisor:
-    sup = Supervisor(FailsafeConfig(**kw))
+    """A supervisor as the flight builds it (PX4's mode names in its reasons)."""
+    sup = Supervisor(FailsafeConfig(**kw), mode_name=mode_name)
     sup.expect_mode(OFFBOARD)
     sup.in_flight = True
     return sup
