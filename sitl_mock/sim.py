@@ -116,7 +116,7 @@ SERVICE_PERIOD_S = 0.01
 YIELD_EVERY_S = 0.002
 #: datagrams read from one UDP link before one physics step, at most (a flood beyond it
 #: waits in the socket; its buffer, not the mock, drops the excess)
-POLL_LIMIT = 512
+POLL_LIMIT = 2048
 _SETPOINT_KINDS = frozenset(("SET_ATTITUDE_TARGET", "SET_POSITION_TARGET_LOCAL_NED",
                              "SET_POSITION_TARGET_GLOBAL_INT"))
 

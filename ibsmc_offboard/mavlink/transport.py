@@ -646,6 +646,18 @@ class UdpPeerEndpoint(_UdpLinkBase):
         sock = socket.socket(_family_for(self.host), socket.SOCK_DGRAM)
         try:
             sock.setblocking(False)
+            # the socket holds what arrives while a physics step runs (the mock reads it
+            # before every step): room for the recv() budget, as the inbox has, so that a
+            # burst is not lost in the kernel (SO_RCVBUFFORCE needs CAP_NET_ADMIN; else
+            # SO_RCVBUF, which the kernel caps at net.core.rmem_max)
+            for opt in (getattr(socket, "SO_RCVBUFFORCE", None), socket.SO_RCVBUF):
+                if opt is None:
+                    continue
+                try:
+                    sock.setsockopt(socket.SOL_SOCKET, opt, self._inbox.limit)
+                    break
+                except OSError:
+                    continue
             sock.bind((self.host, self.bind_port))
             transport, _ = await loop.create_datagram_endpoint(
                 lambda: _DatagramProtocol(self), sock=sock)
