@@ -21,7 +21,6 @@ from fuzz_corpora import CORPORA, corpus
 pytestmark = pytest.mark.e2e
 
 N_PER_CORPUS = 400
-FLY_SYSID = "255"
 
 
 def _acted(status: dict[str, Any], sysid: int) -> dict[str, int]:
@@ -59,8 +58,11 @@ def test_fuzzing_the_mock_ports_during_a_flight_acts_on_nothing(tmp_path: Path) 
     for i, name in enumerate(CORPORA):
         assert sent[name] == 2 * N_PER_CORPUS, name
         assert _acted(after, 60 + i) == {}, (name, after["acted"])
-    # nothing but ibsmc-fly (255) made the vehicle do anything
-    assert set(after["acted"]) - {FLY_SYSID} <= {str(60 + i) for i in range(len(CORPORA))}
+    # nothing but ibsmc-fly (the vehicle's onboard controller: its system id) made the
+    # vehicle do anything; passing a frame on between links (PX4 -f) is not an action
+    acting = {k for k, v in after["acted"].items() if set(v) - {"forwarded"}}
+    assert acting - {str(mock.sysid)} <= {str(60 + i) for i in range(len(CORPORA))}, \
+        after["acted"]
     assert after["stats"]["handler_errors"] == 0
     links = after["links"]
     assert links["offboard"]["decode_errors"] == 0 and links["gcs"]["decode_errors"] == 0
