@@ -110,12 +110,16 @@ def cases(f: dict[str, str]) -> list[tuple[str, list[str]]]:
         out += [("ibsmc-fly", [src, "--timeout", "1"]), ("ibsmc-fly", [*fly, "--gains", src]),
                 ("ibsmc-fly", [*fly, "--airframe", src]),
                 ("ibsmc-fly", [*fly, "--signing-key", src]),
-                ("ibsmc-sim", [*sim, "--config", src]), ("ibsmc-sim", [*sim, "--signing-key", src]),
+                ("ibsmc-sim", [*sim, "--config", src]),
                 ("ibsmc-gcs", [*gcs, "--signing-key", src]),
                 ("ibsmc-gcs", [*gcs, "--setup-signing", src]),
                 ("ibsmc-report", [src, "--out", f["dir"] + "/r"]),
                 ("ibsmc-replicate", ["--airframe", src]), ("ibsmc-replicate", ["--gains", src]),
                 ("keytool", ["fingerprint", src])]
+    # the mock's --signing-key names where a provisioned key goes: a missing file is
+    # signing off (documented), not a bad input; a device, FIFO, folder or 50 MB file is
+    for src in ("/dev/zero", f["fifo"], f["dir"], f["big"]):
+        out.append(("ibsmc-sim", [*sim, "--signing-key", src]))
     for name in ("bomb", "deep", "dup_mission", "int400", "tiny_speed", "huge_hold", "tiny_jerk"):
         out += [("ibsmc-fly", [f[name], "--timeout", "1"]),
                 ("ibsmc-fly", [f[name], "--dry-run", "--origin", "24.97,121.19,30"])]
