@@ -45,9 +45,11 @@ def _wait_exit(fly: Any, mock: RelMock, timeout_s: float = 90.0) -> dict[str, An
     return mock.ctl.status()
 
 
-def _never_re_engaged(end: dict[str, Any], t_boot: float, *, hold_allowed: bool) -> None:
-    """Nothing after the boot asked for OFFBOARD or arming, and no setpoint arrived."""
-    asked = [c for c in end["commands_since_boot"] if c["src"] == 255]
+def _never_re_engaged(end: dict[str, Any], t_boot: float, *, hold_allowed: bool,
+                      fly_sysid: int) -> None:
+    """Nothing after the boot asked for OFFBOARD or arming, and no setpoint arrived
+    (``fly_sysid``: ibsmc-fly's system id, the vehicle's own as its onboard controller)."""
+    asked = [c for c in end["commands_since_boot"] if c["src"] == fly_sysid]
     offboard = [c for c in asked if c["command"] == CMD_SET_MODE
                 and c["params"][1] == OFFBOARD_MAIN]
     arm = [c for c in asked if c["command"] == CMD_ARM and c["params"][0] == 1]
@@ -56,8 +58,10 @@ def _never_re_engaged(end: dict[str, Any], t_boot: float, *, hold_allowed: bool)
         assert not asked, asked
     assert "OFFBOARD" not in [e["mode"] for e in end["nav_events"] if e["t"] >= t_boot]
     assert not end["armed"]
-    before = end["reboots"][0]["acted_at_boot"].get("255", {})
-    assert end["acted"].get("255", {}).get("setpoint", 0) == before.get("setpoint", 0)
+    before = end["reboots"][0]["acted_at_boot"].get(str(fly_sysid), {})
+    assert before.get("setpoint", 0) > 0                  # it did fly the old boot
+    assert end["acted"].get(str(fly_sysid), {}).get("setpoint", 0) \
+        == before.get("setpoint", 0)
     assert end["offboard_setpoint_t"] < t_boot       # the new boot never had a setpoint
 
 
@@ -153,7 +157,7 @@ def test_reboot_in_flight_stops_within_a_heartbeat_and_never_re_engages(
     # one HEARTBEAT of vehicle time, plus 0.25 s of wall time for the process to exit
     assert 0.0 <= delay <= 1.0 + 0.25 * speed
     assert ("telemetry stale" in err) == stale_first
-    _never_re_engaged(end, t_boot, hold_allowed=stale_first)
+    _never_re_engaged(end, t_boot, hold_allowed=stale_first, fly_sysid=mock.sysid)
     assert end["truth"]["p"][2] == pytest.approx(0.0, abs=0.1)   # it fell; on the ground
     res = summary(tmp_path)
     assert res["exit_code"] == 5 and res["link"]["telemetry_reboots"] == 1
@@ -166,7 +170,7 @@ def test_reboot_during_the_pre_flight_handshake_stops(tmp_path: Path) -> None:
     says so rather than carry on; it never asks for OFFBOARD or arming."""
     with rel_mock(tmp_path, INSTANCE, 6.0) as mock:
         fly = fly_hover(tmp_path, mock.client_port, "--start-at", "80", hold_s=5.0)
-        mock.ctl.wait(lambda s: s["acted"].get("255", {}).get("setpoint", 0) > 20,
+        mock.ctl.wait(lambda s: s["acted"].get(str(mock.sysid), {}).get("setpoint", 0) > 20,
                       timeout_s=60, what="the pre-flight setpoint stream")
         mock.ctl.fault("reboot=1s")
         at_exit = _wait_exit(fly, mock)
@@ -180,5 +184,5 @@ def test_reboot_during_the_pre_flight_handshake_stops(tmp_path: Path) -> None:
     (rb,) = end["reboots"]
     assert rb["armed"] is False
     assert at_exit["t"] - rb["t_boot"] <= 1.0 + 0.25 * 6.0
-    _never_re_engaged(end, rb["t_boot"], hold_allowed=False)
+    _never_re_engaged(end, rb["t_boot"], hold_allowed=False, fly_sysid=mock.sysid)
     assert "OFFBOARD" not in [e["mode"] for e in end["nav_events"]]
