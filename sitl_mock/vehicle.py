@@ -105,7 +105,11 @@ class Vehicle:
                 raise UsageError(f"--param {name}: no such parameter in the mock")
             self.params.set(name, value)
         wind = WindConfig(cfg.wind_ned_m_s, cfg.gust_sigma_m_s)
-        self.world = World(airframe, self.dt, rng, wind, cfg.paper_disturbances,
+        # --mass-scale: the plant carries a payload the autopilot does not know of (its
+        # MPC_THR_HOVER default and allocation stay the airframe's)
+        plant = airframe if cfg.mass_scale == 1.0 else \
+            replace(airframe, mass_kg=airframe.mass_kg * cfg.mass_scale)
+        self.world = World(plant, self.dt, rng, wind, cfg.paper_disturbances,
                            yaw0=math.radians(cfg.yaw_deg))
         self.sensors = Sensors(cfg.home[0], cfg.home[1], cfg.home[2], self.world.noise,
                                gps_noise=cfg.gps_noise, gps_rate_hz=cfg.gps_rate_hz)

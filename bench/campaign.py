@@ -1,0 +1,554 @@
+"""The robustness campaign: ``python -m bench.campaign --out out/campaign``.
+
+Flies the stadium mission (``missions/stadium.yaml``) many times over real MAVLink, each
+flight a real ``ibsmc-sim --lockstep`` process and a real ``ibsmc-fly`` process on free
+ports, with the IB-SMC and with PX4's P-PID (``ibsmc-fly --controller px4``) on the same
+random draws. A draw is everything the world holds against the vehicle:
+
+* the mock's seed (sensor noise, gusts, the paper's disturbances' phases);
+* a steady wind of 0-5 m/s from any direction (horizontal);
+* gusts: the mock's first-order turbulence with sigma 0-1 m/s (``--gust``);
+* a payload: the plant's mass 80-120 % of the airframe's (``--mass-scale``), which the
+  autopilot does not know of;
+* a wrong hover thrust: ``MPC_THR_HOVER`` 80-120 % of the airframe's true value;
+* one motor (any of the four) at 70-100 % of its thrust from arming on (``--fault``);
+* GPS noise on or off, the paper's disturbances (its d1, d2) on or off, each half the time.
+
+The draws come from one campaign seed (``--seed``): the same seed gives the same draws,
+whatever the order the flights run in or the machine. Both controllers start at the same
+vehicle time (``ibsmc-fly --start-at``), so in lockstep they meet the same noise; each pair
+is flown side by side (two flights in parallel, ``--jobs``, one per core).
+
+Out (``--out DIR``): ``results.csv`` (one row per flight: the draw and the outcome),
+``table.md`` (median, 95th percentile and worst tracking RMS and max against the mock's
+ground truth per controller, failsafes and failures counted, the IB-SMC/P-PID ratio of the
+tracking RMS with a bootstrap 95 % interval over the paired draws), ``cdf.png`` (the
+tracking RMS's distribution per controller), ``campaign.json`` (the same figures, the
+command, the machine's load, flights per minute).
+
+A study that outgrows one machine goes through Dask unchanged (``pip install -e
+'.[dask]'``): ``--dask`` runs every flight as a Dask task on a local cluster (one worker
+process per job), ``--scheduler ADDRESS`` on a running cluster of many machines; each task
+starts its own mock and client on free ports, in a temporary folder on its worker, and
+returns the row.
+
+Nothing here is tuned toward a result: the ranges above are fixed before any run, and the
+table reports what the flights did.
+"""
+
+from __future__ import annotations
+
+import argparse
+import concurrent.futures
+import csv
+import json
+import math
+import os
+import platform
+import shutil
+import sys
+import tempfile
+import time
+from collections.abc import Callable, Iterable, Sequence
+from dataclasses import asdict, dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+ROOT = Path(__file__).resolve().parent.parent
+STADIUM = ROOT / "missions" / "stadium.yaml"
+CONTROLLERS = ("ibsmc", "px4")
+
+# ---- the draw's ranges (fixed before any run; the module docstring says why each)
+WIND_MAX_M_S = 5.0
+GUST_SIGMA_MAX_M_S = 1.0
+MASS_SCALE_RANGE = (0.8, 1.2)
+HOVER_SCALE_RANGE = (0.8, 1.2)
+MOTOR_EFF_RANGE = (0.7, 1.0)
+#: the airframe's true hover thrust (configs/airframe_x.yaml: weight / maximum thrust), the
+#: mock's MPC_THR_HOVER default; read from the airframe so that it cannot drift
+_HOVER_NOMINAL: float | None = None
+
+#: vehicle time (s since boot) both controllers switch to OFFBOARD at: past the end of the
+#: preflight handshake at the campaign's free-running ceiling (the row records when each
+#: flight did start; a late one is flagged)
+START_AT_S = 20.0
+#: the mock's ceiling while no client holds the lockstep (the handshake, after landing)
+FREE_SPEED = 10.0
+#: a flight that has not ended after this much wall time is stopped (and counted failed)
+FLIGHT_TIMEOUT_S = 600.0
+#: the true height may exceed the mission's max_height_m by this much (issue 11's rule)
+HEIGHT_MARGIN_M = 1.0
+
+
+def hover_nominal() -> float:
+    global _HOVER_NOMINAL
+    if _HOVER_NOMINAL is None:
+        from ibsmc_offboard.params import load_airframe
+
+        _HOVER_NOMINAL = load_airframe(ROOT / "configs" / "airframe_x.yaml").hover_thrust_norm
+    return _HOVER_NOMINAL
+
+
+@dataclass(frozen=True)
+class Draw:
+    """One random world, flown by each controller."""
+
+    index: int
+    seed: int                    # the mock's --seed
+    wind_m_s: float              # steady horizontal wind speed
+    wind_from_deg: float         # where it blows from (0 north, 90 east)
+    gust_sigma_m_s: float
+    mass_scale: float            # plant mass / airframe mass
+    hover_scale: float           # MPC_THR_HOVER / the true hover thrust
+    motor_index: int             # the weak motor (0-3, PX4's order)
+    motor_eff: float             # its share of full thrust
+    gps_noise: bool
+    paper_disturbances: bool
+
+    def wind_ned(self) -> tuple[float, float, float]:
+        """The air's velocity, NED (wind from the north blows toward the south)."""
+        a = math.radians(self.wind_from_deg)
+        return (-self.wind_m_s * math.cos(a), -self.wind_m_s * math.sin(a), 0.0)
+
+    def mock_args(self) -> list[str]:
+        n, e, d = self.wind_ned()
+        args = [f"--wind={n:.4f},{e:.4f},{d:.4f}", "--gust", f"{self.gust_sigma_m_s:.4f}",
+                "--mass-scale", f"{self.mass_scale:.4f}",
+                "--param", f"MPC_THR_HOVER={hover_nominal() * self.hover_scale:.5f}",
+                "--gps-noise", "on" if self.gps_noise else "off"]
+        if self.motor_eff < 1.0:
+            args += ["--fault",
+                     f"t=arm+0:motor={self.motor_eff:.4f},index={self.motor_index}"]
+        if self.paper_disturbances:
+            args.append("--paper-disturbances")
+        return args
+
+
+def make_draws(campaign_seed: int, n: int) -> list[Draw]:
+    """``n`` draws from ``campaign_seed`` (the same seed, the same draws, in order: draw
+    ``i`` does not depend on ``n``)."""
+    out = []
+    for i in range(n):
+        rng = np.random.default_rng([campaign_seed, i])
+        u = rng.random(9)
+        out.append(Draw(
+            index=i, seed=int(rng.integers(1, 2**31 - 1)),
+            wind_m_s=float(WIND_MAX_M_S * u[0]), wind_from_deg=float(360.0 * u[1]),
+            gust_sigma_m_s=float(GUST_SIGMA_MAX_M_S * u[2]),
+            mass_scale=float(MASS_SCALE_RANGE[0]
+                             + (MASS_SCALE_RANGE[1] - MASS_SCALE_RANGE[0]) * u[3]),
+            hover_scale=float(HOVER_SCALE_RANGE[0]
+                              + (HOVER_SCALE_RANGE[1] - HOVER_SCALE_RANGE[0]) * u[4]),
+            motor_index=int(4 * u[5]) % 4,
+            motor_eff=float(MOTOR_EFF_RANGE[0] + (MOTOR_EFF_RANGE[1] - MOTOR_EFF_RANGE[0])
+                            * u[6]),
+            gps_noise=bool(u[7] < 0.5), paper_disturbances=bool(u[8] < 0.5)))
+    return out
+
+
+# ------------------------------------------------------------------------ one flight
+
+
+def _num(x: Any) -> float:
+    try:
+        v = float(x)
+    except (TypeError, ValueError):
+        return math.nan
+    return v
+
+
+def fly(draw: Draw, controller: str, *, mission: Path = STADIUM, out: Path | None = None,
+        start_at_s: float = START_AT_S, free_speed: float = FREE_SPEED,
+        max_height_m: float | None = None) -> dict[str, Any]:
+    """Fly one draw with one controller; the CSV row (the draw, then the outcome).
+
+    ``out``: keep the flight's files there (default: a temporary folder, removed)."""
+    from ibsmc_offboard.demo import run_flight
+    from ibsmc_offboard.mission import load_mission
+
+    if max_height_m is None:
+        max_height_m = float(load_mission(mission).limits.max_height_m)
+    tmp = None
+    if out is None:
+        tmp = tempfile.mkdtemp(prefix=f"campaign-{draw.index}-{controller}-")
+        out = Path(tmp)
+    t0 = time.monotonic()
+    try:
+        res = run_flight(mission, out, speed=0.0, lockstep=True, controller=controller,
+                         seed=draw.seed, quiet=True, timeout_s=FLIGHT_TIMEOUT_S,
+                         mock_args=[*draw.mock_args(), "--lockstep-free-speed",
+                                    f"{free_speed:g}"],
+                         fly_args=["--start-at", f"{start_at_s:g}", "--quiet"])
+        wall = time.monotonic() - t0
+        res["offboard_t_s"] = first_flight_time(out / "flight.csv")
+        row = outcome(res, max_height_m)
+        row["wall_s"] = round(wall, 2)
+    finally:
+        if tmp is not None:
+            shutil.rmtree(tmp, ignore_errors=True)
+    return {**asdict(draw), "controller": controller, **row}
+
+
+def first_flight_time(log: Path) -> float:
+    """Vehicle time of the flight log's first row past the preflight (NaN: none)."""
+    try:
+        with open(log, newline="") as f:
+            for rec in csv.DictReader(row for row in f if not row.startswith("#")):
+                if rec.get("phase") not in (None, "preflight"):
+                    return _num(rec.get("time_s"))
+    except OSError:
+        pass
+    return math.nan
+
+
+def outcome(res: dict[str, Any], max_height_m: float) -> dict[str, Any]:
+    """A flight's result (:func:`ibsmc_offboard.demo.run_flight`) as the CSV's columns."""
+    truth = res.get("truth") or {}
+    tvt = truth.get("tracking_vs_truth") or {}
+    est = truth.get("estimate_minus_truth") or {}
+    summ = res.get("summary") or {}
+    tk = summ.get("tracking") or {}
+    phases = summ.get("phases") or {}
+    code = res.get("exit_code")
+    height = _num(res.get("true_height_max_m"))
+    landed = bool(res.get("landed")) and bool(res.get("disarmed"))
+    breach = not (height <= max_height_m + HEIGHT_MARGIN_M)      # NaN: no truth, a breach
+    failsafe = bool(phases.get("failsafe", 0)) or code in (3, 5)
+    reason = str(res.get("reason") or ("timed out" if code is None else ""))
+    started = _num(res.get("offboard_t_s"))
+    return {
+        "exit_code": -1 if code is None else int(code), "reason": reason[:200],
+        "landed": landed, "failsafe": failsafe,
+        "failed": bool(code != 0 or not landed or breach),
+        "true_height_max_m": height,
+        "rms_3d_m": _num(tvt.get("rms_3d_m")), "max_3d_m": _num(tvt.get("max_3d_m")),
+        "est_rms_3d_m": _num(tk.get("rms_3d_m")), "est_max_3d_m": _num(tk.get("max_3d_m")),
+        "estimate_error_rms_m": _num(est.get("rms_3d_m")),
+        "samples": int(tvt.get("samples") or 0),
+        "all_waypoints_passed": bool(res.get("all_waypoints_passed")),
+        "offboard_t_s": started,
+        "mock_clock": str(res.get("mock_clock") or "").removeprefix("ibsmc-sim: "),
+    }
+
+
+# ------------------------------------------------------------------------ statistics
+
+
+def percentile(values: Sequence[float], q: float) -> float:
+    """The ``q`` percentile (0-100) of the finite values, linear between order statistics
+    (numpy's default); NaN when there are none."""
+    v = np.asarray([x for x in values if math.isfinite(x)], dtype=float)
+    return float(np.percentile(v, q)) if v.size else math.nan
+
+
+def describe(values: Sequence[float]) -> dict[str, float]:
+    """Median, 95th percentile and worst of the finite values, and how many there were."""
+    v = [x for x in values if math.isfinite(x)]
+    return {"n": len(v), "median": percentile(v, 50), "p95": percentile(v, 95),
+            "worst": max(v) if v else math.nan}
+
+
+def pairs(rows: Iterable[dict[str, Any]], key: str, a: str = "ibsmc", b: str = "px4"
+          ) -> list[tuple[int, float, float]]:
+    """(draw, a's value, b's value) for every draw both controllers flew with a finite
+    ``key``, in draw order."""
+    by: dict[tuple[int, str], float] = {}
+    for r in rows:
+        by[(int(r["index"]), str(r["controller"]))] = _num(r.get(key))
+    out = []
+    for i in sorted({k[0] for k in by}):
+        va, vb = by.get((i, a), math.nan), by.get((i, b), math.nan)
+        if math.isfinite(va) and math.isfinite(vb) and va > 0 and vb > 0:
+            out.append((i, va, vb))
+    return out
+
+
+def ratio_ci(a: Sequence[float], b: Sequence[float], *, n_boot: int = 5000, seed: int = 0,
+             level: float = 0.95) -> tuple[float, float, float]:
+    """The paired ratio a/b as the geometric mean of the per-draw ratios, and its bootstrap
+    percentile interval (draws resampled with replacement, ``n_boot`` times)."""
+    la = np.log(np.asarray(a, dtype=float))
+    lb = np.log(np.asarray(b, dtype=float))
+    if la.shape != lb.shape:
+        raise ValueError("ratio_ci needs paired samples of one length")
+    d = la - lb
+    if d.size == 0:
+        return math.nan, math.nan, math.nan
+    rng = np.random.default_rng(seed)
+    idx = rng.integers(0, d.size, size=(n_boot, d.size))
+    boot = d[idx].mean(axis=1)
+    lo, hi = np.percentile(boot, [100 * (1 - level) / 2, 100 * (1 + level) / 2])
+    return float(np.exp(d.mean())), float(np.exp(lo)), float(np.exp(hi))
+
+
+def summarize(rows: Sequence[dict[str, Any]], seed: int = 0) -> dict[str, Any]:
+    """The table's figures from the rows."""
+    out: dict[str, Any] = {"controllers": {}}
+    for c in CONTROLLERS:
+        rs = [r for r in rows if r["controller"] == c]
+        out["controllers"][c] = {
+            "flights": len(rs),
+            "rms_3d_m": describe([_num(r["rms_3d_m"]) for r in rs]),
+            "max_3d_m": describe([_num(r["max_3d_m"]) for r in rs]),
+            "est_rms_3d_m": describe([_num(r["est_rms_3d_m"]) for r in rs]),
+            "failsafes": sum(1 for r in rs if _bool(r["failsafe"])),
+            "failures": sum(1 for r in rs if _bool(r["failed"])),
+        }
+    # the pairs whose flights did not start at the same vehicle time (a handshake that
+    # ran past --start-at): they met different noise
+    starts = pairs(rows, "offboard_t_s")
+    out["pairs_started_apart"] = sum(1 for _, a, b in starts if abs(a - b) > 0.05)
+    for key in ("rms_3d_m", "est_rms_3d_m"):
+        p = pairs(rows, key)
+        g, lo, hi = ratio_ci([x[1] for x in p], [x[2] for x in p], seed=seed)
+        wins = sum(1 for _, va, vb in p if va < vb)
+        out[f"ratio_{key}"] = {"pairs": len(p), "geomean": g, "lo": lo, "hi": hi,
+                               "ibsmc_better": wins}
+    return out
+
+
+def _bool(x: Any) -> bool:
+    return x is True or str(x).lower() in ("true", "1")
+
+
+def format_table(s: dict[str, Any]) -> str:
+    """The summary as a Markdown table."""
+    names = {"ibsmc": "IB-SMC", "px4": "P-PID (PX4)"}
+    lines = ["| controller | flights | RMS median (m) | RMS p95 (m) | RMS worst (m) "
+             "| max median (m) | max p95 (m) | max worst (m) | failsafes | failures |",
+             "|---|---|---|---|---|---|---|---|---|---|"]
+    for c in CONTROLLERS:
+        d = s["controllers"][c]
+        r, m = d["rms_3d_m"], d["max_3d_m"]
+        lines.append(f"| {names[c]} | {d['flights']} | {r['median']:.3f} | {r['p95']:.3f} | "
+                     f"{r['worst']:.3f} | {m['median']:.3f} | {m['p95']:.3f} | "
+                     f"{m['worst']:.3f} | {d['failsafes']} | {d['failures']} |")
+    lines.append("")
+    for key, what in (("rms_3d_m", "tracking RMS against the truth"),
+                      ("est_rms_3d_m", "tracking RMS against the estimate (what the "
+                                       "controller sees)")):
+        q = s[f"ratio_{key}"]
+        lines.append(f"IB-SMC / P-PID, {what}: {q['geomean']:.3f} (bootstrap 95 % interval "
+                     f"{q['lo']:.3f}-{q['hi']:.3f}; geometric mean of {q['pairs']} paired "
+                     f"draws; IB-SMC lower in {q['ibsmc_better']} of them)")
+        lines.append("")
+    return "\n".join(lines).rstrip() + "\n"
+
+
+def plot_cdf(rows: Sequence[dict[str, Any]], path: Path) -> None:
+    """The empirical CDF of the tracking RMS (against the truth) per controller."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, axes = plt.subplots(1, 2, figsize=(10, 4))
+    for ax, key, what in ((axes[0], "rms_3d_m", "tracking RMS 3-D against the truth (m)"),
+                          (axes[1], "max_3d_m", "tracking max 3-D against the truth (m)")):
+        for c, label in (("ibsmc", "IB-SMC"), ("px4", "P-PID (PX4)")):
+            v = np.sort([_num(r[key]) for r in rows if r["controller"] == c
+                         and math.isfinite(_num(r[key]))])
+            if v.size:
+                ax.step(v, np.arange(1, v.size + 1) / v.size, where="post",
+                        label=f"{label} (n={v.size})")
+        ax.set_xlabel(what)
+        ax.set_ylabel("fraction of flights")
+        ax.grid(True, alpha=0.3)
+        ax.legend(loc="lower right")
+    fig.suptitle("Stadium mission over random winds, gusts, payloads, hover thrust, a weak "
+                 "motor, GPS noise and the paper's disturbances")
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+
+
+# ------------------------------------------------------------------------ running
+
+
+FIELDS = [*Draw.__dataclass_fields__, "controller", "exit_code", "reason", "landed",
+          "failsafe", "failed", "true_height_max_m", "rms_3d_m", "max_3d_m", "est_rms_3d_m",
+          "est_max_3d_m", "estimate_error_rms_m", "samples", "all_waypoints_passed",
+          "offboard_t_s", "wall_s", "done_s", "mock_clock"]
+
+
+def write_csv(rows: Sequence[dict[str, Any]], path: Path) -> None:
+    with open(path, "w", newline="") as f:
+        w = csv.DictWriter(f, fieldnames=FIELDS, extrasaction="ignore")
+        w.writeheader()
+        for r in sorted(rows, key=lambda r: (r["index"], r["controller"])):
+            w.writerow(r)
+
+
+def _task(draw: Draw, controller: str, mission: str, keep: str | None) -> dict[str, Any]:
+    """One flight as a pickled task (threads here, Dask workers elsewhere)."""
+    out = Path(keep) / f"d{draw.index:04d}_{controller}" if keep else None
+    return fly(draw, controller, mission=Path(mission), out=out)
+
+
+def jobs_of(draws: Sequence[Draw]) -> list[tuple[Draw, str]]:
+    """The flights in order: each draw's two controllers next to each other (so a pair
+    runs side by side, under the same load)."""
+    return [(d, c) for d in draws for c in CONTROLLERS]
+
+
+def run_local(jobs: Sequence[tuple[Draw, str]], n_jobs: int, mission: Path,
+              keep: Path | None, on_row: Callable[[dict[str, Any]], None]) -> None:
+    with concurrent.futures.ThreadPoolExecutor(max_workers=n_jobs) as ex:
+        futs = [ex.submit(_task, d, c, str(mission), str(keep) if keep else None)
+                for d, c in jobs]
+        for fut in concurrent.futures.as_completed(futs):
+            on_row(fut.result())
+
+
+def run_dask(jobs: Sequence[tuple[Draw, str]], n_jobs: int, mission: Path,
+             scheduler: str | None, on_row: Callable[[dict[str, Any]], None]) -> None:
+    """Every flight a Dask task: a local cluster of ``n_jobs`` single-threaded worker
+    processes, or the cluster at ``scheduler``."""
+    try:
+        from dask.distributed import Client, LocalCluster, as_completed
+    except ImportError:
+        raise SystemExit("campaign: --dask needs dask: pip install -e '.[dask]'") from None
+    cluster = None
+    if scheduler is None:
+        cluster = LocalCluster(n_workers=n_jobs, threads_per_worker=1, processes=True,
+                               dashboard_address=None, silence_logs=40)
+        client = Client(cluster)
+    else:
+        client = Client(scheduler)
+    try:
+        futs = [client.submit(_task, d, c, str(mission), None, pure=False,
+                              key=f"flight-{d.index}-{c}") for d, c in jobs]
+        for fut in as_completed(futs):
+            on_row(fut.result())
+    finally:
+        client.close()
+        if cluster is not None:
+            cluster.close()
+
+
+def run_campaign(*, out: Path, draws: int, seed: int, n_jobs: int = 2,
+                 mission: Path = STADIUM, dask: bool = False, scheduler: str | None = None,
+                 keep: bool = False, log: Callable[[str], None] | None = None
+                 ) -> dict[str, Any]:
+    """Fly ``draws`` draws with both controllers; write the outputs; the summary dict."""
+    out.mkdir(parents=True, exist_ok=True)
+    ds = make_draws(seed, draws)
+    jobs = jobs_of(ds)
+    rows: list[dict[str, Any]] = []
+    load0 = os.getloadavg()
+    t0 = time.monotonic()
+
+    meta = {"draws": draws, "campaign_seed": seed, "jobs": n_jobs, "loadavg_start": load0,
+            "mission": str(mission), "command": " ".join(sys.argv)}
+    (out / "campaign.json").write_text(json.dumps(meta, indent=2))
+
+    def on_row(r: dict[str, Any]) -> None:
+        r["done_s"] = round(time.monotonic() - t0, 1)
+        rows.append(r)
+        if log is not None:
+            log(f"[{len(rows)}/{len(jobs)}] draw {r['index']} {r['controller']}: "
+                f"RMS {r['rms_3d_m']:.3f} m, max {r['max_3d_m']:.3f} m, "
+                f"{'FAILED ' if r['failed'] else ''}{r['reason']} ({r['wall_s']:.0f} s)")
+        if len(rows) % 20 == 0:
+            write_csv(rows, out / "results.csv")
+
+    if dask or scheduler is not None:
+        run_dask(jobs, n_jobs, mission, scheduler, on_row)
+    else:
+        run_local(jobs, n_jobs, mission, out / "flights" if keep else None, on_row)
+    wall = time.monotonic() - t0
+    load1 = os.getloadavg()
+    write_csv(rows, out / "results.csv")
+    s = summarize(rows, seed=seed)
+    s.update({"flights": len(rows), "draws": draws, "campaign_seed": seed,
+              "mission": str(mission.relative_to(ROOT) if mission.is_relative_to(ROOT)
+                             else mission),
+              "wall_s": round(wall, 1), "flights_per_min": round(len(rows) / wall * 60, 2),
+              "jobs": n_jobs, "engine": "dask" if (dask or scheduler) else "threads",
+              "cpus": os.cpu_count(), "loadavg_start": load0, "loadavg_end": load1,
+              "python": platform.python_version(), "command": " ".join(sys.argv)})
+    write_report(rows, s, out)
+    return s
+
+
+def write_report(rows: Sequence[dict[str, Any]], s: dict[str, Any], out: Path) -> None:
+    """table.md, campaign.json and cdf.png in ``out``."""
+    wall, draws, seed, n_jobs = s["wall_s"], s["draws"], s["campaign_seed"], s["jobs"]
+    load0, load1 = s["loadavg_start"], s["loadavg_end"]
+    table = format_table(s)
+    table += (f"\n{len(rows)} flights ({draws} draws x 2 controllers, campaign seed {seed}) "
+              f"in {wall / 60:.1f} min: {s['flights_per_min']:.1f} flights/min on "
+              f"{os.cpu_count()} cores, {n_jobs} at a time (load average "
+              f"{load0[0]:.1f} at the start, {load1[0]:.1f} at the end)\n")
+    if s["pairs_started_apart"]:
+        table += (f"{s['pairs_started_apart']} pairs did not start at the same vehicle time "
+                  "(a handshake past --start-at): they met different noise\n")
+    (out / "table.md").write_text(table)
+    (out / "campaign.json").write_text(json.dumps(s, indent=2, default=str))
+    plot_cdf(rows, out / "cdf.png")
+
+
+def read_csv(path: Path) -> list[dict[str, Any]]:
+    with open(path, newline="") as f:
+        return list(csv.DictReader(f))
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    p = argparse.ArgumentParser(prog="python -m bench.campaign", description=__doc__,
+                                formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("--out", type=Path, default=Path("out/campaign"))
+    p.add_argument("--draws", type=int, default=100,
+                   help="random worlds, each flown by both controllers (default 100: 200 "
+                        "flights)")
+    p.add_argument("--seed", type=int, default=2021, help="the campaign seed (draws)")
+    p.add_argument("--jobs", type=int, default=2,
+                   help="flights at a time (default 2: one per core of a 2-core machine)")
+    p.add_argument("--mission", type=Path, default=STADIUM)
+    p.add_argument("--keep", action="store_true",
+                   help="keep every flight's files in OUT/flights (not with Dask)")
+    p.add_argument("--dask", action="store_true",
+                   help="run the flights as Dask tasks on a local cluster (--jobs workers)")
+    p.add_argument("--scheduler", metavar="ADDRESS",
+                   help="the Dask scheduler of a cluster (implies --dask), e.g. "
+                        "tcp://10.0.0.5:8786")
+    p.add_argument("--from-csv", type=Path, metavar="CSV",
+                   help="fly nothing: the table and plot again from a results.csv (the "
+                        "figures of its campaign.json kept: wall time, load)")
+    args = p.parse_args(argv)
+    if args.from_csv is not None:
+        rows = read_csv(args.from_csv)
+        meta_path = args.from_csv.parent / "campaign.json"
+        meta = json.loads(meta_path.read_text()) if meta_path.exists() else {}
+        s = summarize(rows, seed=int(meta.get("campaign_seed", args.seed)))
+        for k in ("draws", "campaign_seed", "wall_s", "jobs", "loadavg_start",
+                  "loadavg_end", "flights_per_min", "mission", "engine", "cpus", "command"):
+            s[k] = meta.get(k, math.nan if k not in ("loadavg_start", "loadavg_end")
+                            else [math.nan])
+        s["flights"] = len(rows)
+        if not meta.get("wall_s"):      # a campaign cut short: its rows say how long
+            s["wall_s"] = max((_num(r.get("done_s")) for r in rows), default=math.nan)
+            s["flights_per_min"] = round(len(rows) / s["wall_s"] * 60, 2)
+            s["loadavg_end"] = [math.nan]
+        s["campaign_seed"] = meta.get("campaign_seed", args.seed)
+        s["draws"] = meta.get("draws", len({r["index"] for r in rows}))
+        s["jobs"] = meta.get("jobs", args.jobs)
+        args.out.mkdir(parents=True, exist_ok=True)
+        write_report(rows, s, args.out)
+        print((args.out / "table.md").read_text(), end="")
+        return 0
+    if args.draws < 1 or args.jobs < 1:
+        p.error("--draws and --jobs must be >= 1")
+    s = run_campaign(out=args.out, draws=args.draws, seed=args.seed, n_jobs=args.jobs,
+                     mission=args.mission.resolve(), dask=args.dask, scheduler=args.scheduler,
+                     keep=args.keep,
+                     log=lambda m: print(f"campaign: {m}", file=sys.stderr, flush=True))
+    print((args.out / "table.md").read_text(), end="")
+    print(f"outputs in {args.out}: results.csv, table.md, cdf.png, campaign.json "
+          f"({s['wall_s']:.0f} s wall)")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
