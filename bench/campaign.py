@@ -40,6 +40,7 @@ from __future__ import annotations
 
 import argparse
 import concurrent.futures
+import contextlib
 import csv
 import json
 import math
@@ -185,6 +186,10 @@ def fly(draw: Draw, controller: str, *, mission: Path = STADIUM, out: Path | Non
         res["offboard_t_s"] = first_flight_time(out / "flight.csv")
         row = outcome(res, max_height_m)
         row["wall_s"] = round(wall, 2)
+        if row["failed"]:           # what ibsmc-fly said last (its files are not kept)
+            with contextlib.suppress(OSError):
+                lines = (out / "fly.log").read_text(errors="replace").splitlines()
+                row["fly_tail"] = " | ".join(lines[-3:])[:500]
     finally:
         if tmp is not None:
             shutil.rmtree(tmp, ignore_errors=True)
@@ -370,7 +375,7 @@ def plot_cdf(rows: Sequence[dict[str, Any]], path: Path) -> None:
 FIELDS = [*Draw.__dataclass_fields__, "controller", "exit_code", "reason", "landed",
           "failsafe", "failed", "true_height_max_m", "rms_3d_m", "max_3d_m", "est_rms_3d_m",
           "est_max_3d_m", "estimate_error_rms_m", "samples", "all_waypoints_passed",
-          "offboard_t_s", "wall_s", "done_s", "mock_clock"]
+          "offboard_t_s", "wall_s", "done_s", "mock_clock", "fly_tail"]
 
 
 def write_csv(rows: Sequence[dict[str, Any]], path: Path) -> None:

@@ -193,11 +193,19 @@ class Supervisor:
                 f"position estimate lost: none for {att.time_s - pos.time_s:.2f} s of vehicle "
                 "time while the attitude still arrives", "estimate_lost", EXIT_LINK))
         hb_age = state.age_s("heartbeat", now_s)
-        if hb_age > max(HEARTBEAT_TIMEOUT_S, cfg.telemetry_timeout_s):
-            return self._decide(Decision(
-                cfg.stale_action, f"telemetry stale: no heartbeat for {hb_age:.2f} s",
-                "stale", EXIT_LINK))
         hb = state.heartbeat
+        hb_limit = max(HEARTBEAT_TIMEOUT_S, cfg.telemetry_timeout_s)
+        if hb_age > hb_limit:
+            # PX4 sends its heartbeat at 1 Hz of its own clock: while the rest of the
+            # telemetry keeps coming, a vehicle clock slower than the wall (a simulator in
+            # lockstep on a loaded host) is not a lost heartbeat. The heartbeat is stale
+            # when it is in wall time and also in the vehicle time the newest samples
+            # carry (no samples: the position rule above has already decided)
+            vt_age = state.newest_time_s() - hb.vehicle_time_s if hb is not None else math.nan
+            if not vt_age <= hb_limit:
+                return self._decide(Decision(
+                    cfg.stale_action, f"telemetry stale: no heartbeat for {hb_age:.2f} s",
+                    "stale", EXIT_LINK))
         if hb is not None and self.expected_mode is not None:
             if (hb.custom_mode & 0xFFFF0000) != self.expected_mode:
                 return self._decide(Decision(

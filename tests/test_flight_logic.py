@@ -255,6 +255,29 @@ def test_stale_telemetry_stops_and_hands_over(action: Action) -> None:
     assert "0.60 s" in d.reason
 
 
+def test_heartbeat_loss_is_judged_in_wall_and_vehicle_time() -> None:
+    """A vehicle clock slower than the wall (a lockstep simulator on a busy host: 1 s of
+    vehicle time in 3 s of wall) keeps its 1 Hz heartbeat fresh; heartbeats that stop
+    while the samples go on are stale once 2.5 s of both clocks have passed."""
+    sup = supervisor(telemetry_timeout_s=0.75)
+    s, veh = pinned_state(0.0)
+    s.update(veh.position(10_000), 0.0)
+    s.update(veh.heartbeat(OFFBOARD, True), 0.0)
+    for k in range(1, 61):                        # 1.2 s of vehicle time over 3.6 s wall
+        s.update(veh.position(10_000 + 20 * k), 0.06 * k)
+        assert sup.check(s, 0.06 * k) is None
+    s.update(veh.heartbeat(OFFBOARD, True), 3.6)
+    for k in range(61, 240):                      # the heartbeats stop; samples go on
+        s.update(veh.position(10_000 + 20 * k), 0.06 * k)
+        d = sup.check(s, 0.06 * k)
+        vt_age, wall_age = 0.02 * (k - 60), 0.06 * (k - 60)
+        if d is not None:
+            break
+        assert not (vt_age > 2.5 and wall_age > 2.5)
+    assert d is not None and d.cause == "stale" and "no heartbeat" in d.reason
+    assert 2.5 < vt_age <= 2.6 and wall_age > 2.5
+
+
 def test_position_loss_needs_an_attitude_that_kept_coming() -> None:
     """The position stopping while the attitude flows is an estimate lost (GPS); the
     attitude arriving first after a gap in the whole link is not (the gap rule's)."""

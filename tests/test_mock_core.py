@@ -475,3 +475,29 @@ def test_reboot_fault_in_flight_drops_the_vehicle_and_boots_afresh(tmp_path: Pat
     assert st["boots"] == 2 and st["boot_t"] == rb["t_boot"] and st["powered"]
     assert st["reboots"][0]["t_boot"] == rb["t_boot"]
     assert st["time_boot_s"] == pytest.approx(st["t"] - rb["t_boot"])
+
+
+@pytest.mark.parametrize("scale, climbs", [(1.0, True), (1.2, False)])
+def test_mass_scale_is_a_payload_the_autopilot_does_not_know(scale: float,
+                                                             climbs: bool) -> None:
+    """--mass-scale: the plant is heavier, MPC_THR_HOVER stays the airframe's; 55 % thrust
+    lifts the nominal vehicle (hover 50 %) and not one 20 % heavier (hover 60 %)."""
+    v = make(gps_noise=False, mass_scale=scale)
+    assert v.world.weight_n == pytest.approx(AIRFRAME.weight_n * scale)
+    assert v.params.get("MPC_THR_HOVER") == pytest.approx(AIRFRAME.hover_thrust_norm)
+    run(v, 3.5)
+    c = v.commander
+    v.offboard_attitude(v.t, (1.0, 0.0, 0.0, 0.0), 0.55, NAN)
+    assert c.request_mode(PX4Mode.OFFBOARD, v.t)
+    assert c.arm(v.t).result == MavResult.ACCEPTED
+    for _ in range(40):
+        v.offboard_attitude(v.t, (1.0, 0.0, 0.0, 0.0), 0.55, NAN)
+        run(v, 0.05)
+    assert (v.world.state.p[2] < -0.2) == climbs
+
+
+def test_mass_scale_out_of_range_is_refused() -> None:
+    from ibsmc_offboard.errors import UsageError
+
+    with pytest.raises(UsageError, match="--mass-scale"):
+        SimConfig(mass_scale=1.6)

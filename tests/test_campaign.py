@@ -1,0 +1,119 @@
+"""The robustness campaign's draws and statistics (``bench.campaign``), no flights: the
+draws are fixed by the campaign seed and stay within their ranges; the percentiles, the
+pairing and the bootstrap interval of the paired ratio are right on cases worked by hand."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from bench import campaign as cp
+
+
+def test_draws_are_fixed_by_the_campaign_seed() -> None:
+    a, b = cp.make_draws(7, 30), cp.make_draws(7, 30)
+    assert a == b
+    assert cp.make_draws(7, 10) == a[:10]          # draw i does not depend on how many
+    assert cp.make_draws(8, 30) != a
+    assert len({d.seed for d in a}) == 30           # every draw its own mock seed
+
+
+def test_draws_stay_in_their_ranges_and_cover_them() -> None:
+    ds = cp.make_draws(2021, 400)
+    for d in ds:
+        assert 0.0 <= d.wind_m_s <= 5.0 and 0.0 <= d.wind_from_deg < 360.0
+        assert math.hypot(*d.wind_ned()[:2]) == pytest.approx(d.wind_m_s)
+        assert d.wind_ned()[2] == 0.0
+        assert 0.0 <= d.gust_sigma_m_s <= 1.0
+        assert 0.8 <= d.mass_scale <= 1.2 and 0.8 <= d.hover_scale <= 1.2
+        assert d.motor_index in (0, 1, 2, 3) and 0.7 <= d.motor_eff <= 1.0
+    assert {d.motor_index for d in ds} == {0, 1, 2, 3}
+    assert 150 < sum(d.gps_noise for d in ds) < 250
+    assert 150 < sum(d.paper_disturbances for d in ds) < 250
+    assert max(d.wind_m_s for d in ds) > 4.8 and min(d.wind_m_s for d in ds) < 0.2
+    assert max(d.mass_scale for d in ds) > 1.18 and min(d.mass_scale for d in ds) < 0.82
+
+
+def test_wind_blows_from_where_it_says() -> None:
+    d = cp.make_draws(1, 1)[0]
+    north = cp.Draw(**{**d.__dict__, "wind_m_s": 3.0, "wind_from_deg": 0.0})
+    east = cp.Draw(**{**d.__dict__, "wind_m_s": 3.0, "wind_from_deg": 90.0})
+    assert north.wind_ned() == pytest.approx((-3.0, 0.0, 0.0))     # toward the south
+    assert east.wind_ned() == pytest.approx((0.0, -3.0, 0.0), abs=1e-12)
+
+
+def test_a_draw_becomes_the_mocks_options() -> None:
+    d = cp.Draw(index=0, seed=5, wind_m_s=2.0, wind_from_deg=180.0, gust_sigma_m_s=0.5,
+                mass_scale=1.1, hover_scale=0.9, motor_index=2, motor_eff=0.75,
+                gps_noise=False, paper_disturbances=True)
+    args = d.mock_args()
+    assert "--wind=2.0000,-0.0000,0.0000" in args
+    assert args[args.index("--mass-scale") + 1] == "1.1000"
+    hover = float(args[args.index("--param") + 1].split("=")[1])
+    assert hover == pytest.approx(0.9 * cp.hover_nominal(), abs=1e-5)
+    assert args[args.index("--fault") + 1] == "t=arm+0:motor=0.7500,index=2"
+    assert args[args.index("--gps-noise") + 1] == "off" and "--paper-disturbances" in args
+    from sitl_mock.cli import build_parser, config_from_args
+
+    cfg = config_from_args(build_parser().parse_args(args))     # the mock accepts them
+    assert cfg.mass_scale == pytest.approx(1.1) and cfg.wind_ned_m_s[0] == pytest.approx(2.0)
+
+
+def test_percentiles_median_p95_worst() -> None:
+    v = [float(x) for x in range(1, 101)] + [math.nan]
+    d = cp.describe(v)
+    assert d["n"] == 100 and d["median"] == pytest.approx(50.5)
+    assert d["p95"] == pytest.approx(95.05)         # linear between order statistics
+    assert d["worst"] == 100.0
+    assert math.isnan(cp.describe([math.nan])["median"])
+
+
+def test_pairs_match_draws_and_drop_the_incomplete() -> None:
+    rows = [{"index": 0, "controller": "ibsmc", "rms_3d_m": 1.0},
+            {"index": 0, "controller": "px4", "rms_3d_m": 2.0},
+            {"index": 1, "controller": "px4", "rms_3d_m": 3.0},         # no IB-SMC flight
+            {"index": 2, "controller": "px4", "rms_3d_m": 4.0},
+            {"index": 2, "controller": "ibsmc", "rms_3d_m": "nan"},     # no figure
+            {"index": 3, "controller": "px4", "rms_3d_m": "8"},         # a CSV's strings
+            {"index": "3", "controller": "ibsmc", "rms_3d_m": "2"}]
+    assert cp.pairs(rows, "rms_3d_m") == [(0, 1.0, 2.0), (3, 2.0, 8.0)]
+
+
+def test_paired_ratio_and_its_bootstrap_interval() -> None:
+    # every draw has the ratio 0.5: the geometric mean and every resample say 0.5
+    g, lo, hi = cp.ratio_ci([1.0, 2.0, 4.0], [2.0, 4.0, 8.0])
+    assert g == pytest.approx(0.5) and lo == pytest.approx(0.5) and hi == pytest.approx(0.5)
+    # ratios 0.5 and 2: geometric mean 1; the interval holds it and lies within the extremes
+    rng = np.random.default_rng(3)
+    a = rng.lognormal(0.0, 0.3, 200)
+    b = a * np.where(np.arange(200) % 2 == 0, 2.0, 0.5)
+    g, lo, hi = cp.ratio_ci(a, b, seed=1)
+    assert g == pytest.approx(1.0)
+    assert 0.5 < lo < 1.0 < hi < 2.0
+    # the interval narrows with more pairs and is fixed by the seed
+    assert cp.ratio_ci(a, b, seed=1) == (g, lo, hi)
+    _, lo20, hi20 = cp.ratio_ci(a[:20], b[:20], seed=1)
+    assert hi20 - lo20 > hi - lo
+    with pytest.raises(ValueError):
+        cp.ratio_ci([1.0, 2.0], [1.0])
+
+
+def test_summary_counts_failsafes_failures_and_the_table_says_them() -> None:
+    rows = []
+    for i in range(4):
+        for c, rms in (("ibsmc", 0.1 * (i + 1)), ("px4", 0.2 * (i + 1))):
+            rows.append({"index": i, "controller": c, "rms_3d_m": rms, "max_3d_m": 3 * rms,
+                         "est_rms_3d_m": rms, "failsafe": c == "px4" and i == 0,
+                         "failed": "True" if c == "px4" and i < 2 else "False",
+                         "offboard_t_s": 22.0})
+    s = cp.summarize(rows)
+    assert s["controllers"]["px4"]["failsafes"] == 1
+    assert s["controllers"]["px4"]["failures"] == 2
+    assert s["controllers"]["ibsmc"]["failures"] == 0
+    assert s["controllers"]["ibsmc"]["rms_3d_m"]["worst"] == pytest.approx(0.4)
+    assert s["ratio_rms_3d_m"]["geomean"] == pytest.approx(0.5)
+    assert s["ratio_rms_3d_m"]["ibsmc_better"] == 4 and s["pairs_started_apart"] == 0
+    table = cp.format_table(s)
+    assert "| IB-SMC | 4 | 0.250 |" in table and "0.500 (bootstrap 95 % interval" in table
