@@ -72,11 +72,9 @@ MOTOR_EFF_RANGE = (0.7, 1.0)
 _HOVER_NOMINAL: float | None = None
 
 #: vehicle time (s since boot) both controllers switch to OFFBOARD at: past the end of the
-#: preflight handshake at the campaign's free-running ceiling (the row records when each
-#: flight did start; a late one is flagged)
+#: preflight handshake (the row records when each flight did start; the table counts the
+#: pairs that did not start together)
 START_AT_S = 20.0
-#: the mock's ceiling while no client holds the lockstep (the handshake, after landing)
-FREE_SPEED = 10.0
 #: a flight that has not ended after this much wall time is stopped (and counted failed)
 FLIGHT_TIMEOUT_S = 600.0
 #: the true height may exceed the mission's max_height_m by this much (issue 11's rule)
@@ -161,8 +159,7 @@ def _num(x: Any) -> float:
 
 
 def fly(draw: Draw, controller: str, *, mission: Path = STADIUM, out: Path | None = None,
-        start_at_s: float = START_AT_S, free_speed: float = FREE_SPEED,
-        max_height_m: float | None = None) -> dict[str, Any]:
+        start_at_s: float = START_AT_S, max_height_m: float | None = None) -> dict[str, Any]:
     """Fly one draw with one controller; the CSV row (the draw, then the outcome).
 
     ``out``: keep the flight's files there (default: a temporary folder, removed)."""
@@ -179,9 +176,13 @@ def fly(draw: Draw, controller: str, *, mission: Path = STADIUM, out: Path | Non
     try:
         res = run_flight(mission, out, speed=0.0, lockstep=True, controller=controller,
                          seed=draw.seed, quiet=True, timeout_s=FLIGHT_TIMEOUT_S,
-                         mock_args=[*draw.mock_args(), "--lockstep-free-speed",
-                                    f"{free_speed:g}"],
-                         fly_args=["--start-at", f"{start_at_s:g}", "--quiet"])
+                         mock_args=draw.mock_args(),
+                         # the loop-delay check measures command round trips in vehicle
+                         # time while the preflight free-runs at --speed 0: on a busy host
+                         # that is the host's speed, not the loop's; in lockstep the
+                         # vehicle meets the modelled delay (ibsmc-sim --lockstep-delay)
+                         fly_args=["--start-at", f"{start_at_s:g}", "--quiet",
+                                   "--no-delay-check"])
         wall = time.monotonic() - t0
         res["offboard_t_s"] = first_flight_time(out / "flight.csv")
         row = outcome(res, max_height_m)
@@ -242,15 +243,25 @@ def outcome(res: dict[str, Any], max_height_m: float) -> dict[str, Any]:
 
 
 def percentile(values: Sequence[float], q: float) -> float:
-    """The ``q`` percentile (0-100) of the finite values, linear between order statistics
-    (numpy's default); NaN when there are none."""
-    v = np.asarray([x for x in values if math.isfinite(x)], dtype=float)
-    return float(np.percentile(v, q)) if v.size else math.nan
+    """The ``q`` percentile (0-100) of the values that are not NaN, linear between order
+    statistics (numpy's default); +inf (a failed flight) ranks above every number, and a
+    percentile that reaches one is inf. NaN when there are no values."""
+    v = sorted(x for x in values if x == x)
+    if not v:
+        return math.nan
+    pos = q / 100.0 * (len(v) - 1)
+    lo, hi = math.floor(pos), math.ceil(pos)
+    if lo == hi or v[hi] == v[lo]:
+        return float(v[lo])
+    if math.isinf(v[hi]):
+        return math.inf
+    return float(v[lo] + (v[hi] - v[lo]) * (pos - lo))
 
 
 def describe(values: Sequence[float]) -> dict[str, float]:
-    """Median, 95th percentile and worst of the finite values, and how many there were."""
-    v = [x for x in values if math.isfinite(x)]
+    """Median, 95th percentile and worst of the values that are not NaN (inf: a failed
+    flight), and how many there were."""
+    v = [x for x in values if x == x]
     return {"n": len(v), "median": percentile(v, 50), "p95": percentile(v, 95),
             "worst": max(v) if v else math.nan}
 
@@ -291,13 +302,17 @@ def ratio_ci(a: Sequence[float], b: Sequence[float], *, n_boot: int = 5000, seed
 def summarize(rows: Sequence[dict[str, Any]], seed: int = 0) -> dict[str, Any]:
     """The table's figures from the rows."""
     out: dict[str, Any] = {"controllers": {}}
+    def judged(r: dict[str, Any], key: str) -> float:
+        # a failed flight ranks as the worst (its partial figures would flatter it)
+        return math.inf if _bool(r["failed"]) else _num(r[key])
+
     for c in CONTROLLERS:
         rs = [r for r in rows if r["controller"] == c]
         out["controllers"][c] = {
             "flights": len(rs),
-            "rms_3d_m": describe([_num(r["rms_3d_m"]) for r in rs]),
-            "max_3d_m": describe([_num(r["max_3d_m"]) for r in rs]),
-            "est_rms_3d_m": describe([_num(r["est_rms_3d_m"]) for r in rs]),
+            "rms_3d_m": describe([judged(r, "rms_3d_m") for r in rs]),
+            "max_3d_m": describe([judged(r, "max_3d_m") for r in rs]),
+            "est_rms_3d_m": describe([judged(r, "est_rms_3d_m") for r in rs]),
             "failsafes": sum(1 for r in rs if _bool(r["failsafe"])),
             "failures": sum(1 for r in rs if _bool(r["failed"])),
         }
@@ -318,6 +333,10 @@ def _bool(x: Any) -> bool:
     return x is True or str(x).lower() in ("true", "1")
 
 
+def _m(x: float) -> str:
+    return "failed" if x == math.inf else f"{x:.3f}"
+
+
 def format_table(s: dict[str, Any]) -> str:
     """The summary as a Markdown table."""
     names = {"ibsmc": "IB-SMC", "px4": "P-PID (PX4)"}
@@ -327,9 +346,12 @@ def format_table(s: dict[str, Any]) -> str:
     for c in CONTROLLERS:
         d = s["controllers"][c]
         r, m = d["rms_3d_m"], d["max_3d_m"]
-        lines.append(f"| {names[c]} | {d['flights']} | {r['median']:.3f} | {r['p95']:.3f} | "
-                     f"{r['worst']:.3f} | {m['median']:.3f} | {m['p95']:.3f} | "
-                     f"{m['worst']:.3f} | {d['failsafes']} | {d['failures']} |")
+        lines.append(f"| {names[c]} | {d['flights']} | {_m(r['median'])} | {_m(r['p95'])} | "
+                     f"{_m(r['worst'])} | {_m(m['median'])} | {_m(m['p95'])} | "
+                     f"{_m(m['worst'])} | {d['failsafes']} | {d['failures']} |")
+    lines.append("")
+    lines.append("Tracking error: desired minus the mock's true position, 3-D, over the "
+                 "track phase; a failed flight ranks as the worst (\"failed\").")
     lines.append("")
     for key, what in (("rms_3d_m", "tracking RMS against the truth"),
                       ("est_rms_3d_m", "tracking RMS against the estimate (what the "

@@ -140,11 +140,6 @@ def build_parser() -> argparse.ArgumentParser:
                    default=DEFAULT_LOCKSTEP_GRACE_S,
                    metavar="S", help="wall seconds a lockstep client may leave a sample "
                    f"unanswered before the mock free-runs (default {DEFAULT_LOCKSTEP_GRACE_S:g})")
-    p.add_argument("--lockstep-free-speed", type=number("--lockstep-free-speed", 0.0, 1000.0),
-                   default=None, metavar="X",
-                   help="with --lockstep: the speed ceiling while no client holds the "
-                   "lockstep (the preflight handshake, after landing; default --speed): "
-                   "a free-running mock at --speed 0 spins vehicle time nobody flies")
     p.add_argument("--mass-scale", type=number("--mass-scale", 0.5, 1.5), default=1.0,
                    metavar="K", help="the plant's mass is K times the airframe's (a payload "
                    "at the centre of mass; inertia and MPC_THR_HOVER stay the airframe's)")
@@ -222,8 +217,7 @@ def config_from_args(args: argparse.Namespace) -> SimConfig:
         signing_require=args.signing_require, signing_timestamp=args.signing_timestamp,
         control_port=args.control_port, faults=tuple(args.fault),
         lockstep=LockstepConfig(args.lockstep_delay / 1e3, args.lockstep_grace)
-        if args.lockstep else None, lockstep_free_speed=args.lockstep_free_speed,
-        mass_scale=args.mass_scale)
+        if args.lockstep else None, mass_scale=args.mass_scale)
 
 
 async def run(cfg: SimConfig, *, ready: bool = True) -> int:

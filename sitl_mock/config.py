@@ -80,8 +80,6 @@ class SimConfig:
     control_port: int | None = None     # UDP JSON control channel on host (0: ephemeral)
     faults: tuple[str, ...] = ()        # --fault specifications (sitl_mock.faults)
     lockstep: LockstepConfig | None = None   # --lockstep (sitl_mock.clock); None: free-run
-    #: --lockstep-free-speed: the ceiling while no client holds the lockstep (None: speed)
-    lockstep_free_speed: float | None = None
     mass_scale: float = 1.0             # --mass-scale: the plant's mass / the airframe's
 
     def __post_init__(self) -> None:
@@ -101,9 +99,6 @@ class SimConfig:
             raise UsageError("--control-port must be within 0..65535")
         if not (math.isfinite(self.mass_scale) and 0.5 <= self.mass_scale <= 1.5):
             raise UsageError("--mass-scale must be within 0.5..1.5")
-        fs = self.lockstep_free_speed
-        if fs is not None and not (math.isfinite(fs) and fs >= 0):
-            raise UsageError("--lockstep-free-speed must be >= 0")
         ls = self.lockstep
         if ls is not None:
             if not (math.isfinite(ls.delay_s) and 0.0 <= ls.delay_s <= 1.0):

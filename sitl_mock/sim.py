@@ -337,16 +337,9 @@ class Simulator:
         c = v.commander
         was_offboard, was_armed = False, False
         step_walls = self._step_walls
-        free_speed = cfg.lockstep_free_speed if ls is not None else None
         while not self._stop.is_set():
             t = v.t
             self._inputs(t)
-            if free_speed is not None:
-                # --lockstep-free-speed: the ceiling while no client holds the lockstep
-                want = cfg.speed if ls is not None and ls.engaged else free_speed
-                if pacer.speed != want:
-                    pacer.speed = want
-                    pacer.hold(mono(), t)
             if ls is not None and ls.engaged:
                 offboard = c.nav_state == PX4Mode.OFFBOARD
                 if was_offboard and not offboard:

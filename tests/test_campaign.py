@@ -68,6 +68,10 @@ def test_percentiles_median_p95_worst() -> None:
     assert d["p95"] == pytest.approx(95.05)         # linear between order statistics
     assert d["worst"] == 100.0
     assert math.isnan(cp.describe([math.nan])["median"])
+    # failed flights (inf) rank above every number
+    f = cp.describe([1.0, 2.0, 3.0, math.inf])
+    assert f["median"] == pytest.approx(2.5) and f["p95"] == math.inf
+    assert f["worst"] == math.inf and cp.percentile([1.0, 2.0, 3.0, math.inf], 50) == 2.5
 
 
 def test_pairs_match_draws_and_drop_the_incomplete() -> None:
@@ -113,7 +117,10 @@ def test_summary_counts_failsafes_failures_and_the_table_says_them() -> None:
     assert s["controllers"]["px4"]["failures"] == 2
     assert s["controllers"]["ibsmc"]["failures"] == 0
     assert s["controllers"]["ibsmc"]["rms_3d_m"]["worst"] == pytest.approx(0.4)
+    assert s["controllers"]["px4"]["rms_3d_m"]["worst"] == math.inf     # failed ones rank last
+    assert s["controllers"]["px4"]["rms_3d_m"]["median"] == math.inf
     assert s["ratio_rms_3d_m"]["geomean"] == pytest.approx(0.5)
     assert s["ratio_rms_3d_m"]["ibsmc_better"] == 4 and s["pairs_started_apart"] == 0
     table = cp.format_table(s)
-    assert "| IB-SMC | 4 | 0.250 |" in table and "0.500 (bootstrap 95 % interval" in table
+    assert "| IB-SMC | 4 | 0.250 |" in table and "| P-PID (PX4) | 4 | failed |" in table
+    assert "0.500 (bootstrap" in table

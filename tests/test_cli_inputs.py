@@ -84,7 +84,6 @@ CASES: list[tuple[str, str, list[str]]] = [
     ("ibsmc-sim", "nan", [*SIM, "--gust", "nan"]),
     ("ibsmc-sim", "range", [*SIM, "--mass-scale", "3"]),
     ("ibsmc-sim", "nan", [*SIM, "--mass-scale", "nan"]),
-    ("ibsmc-sim", "range", [*SIM, "--lockstep", "--lockstep-free-speed", "-1"]),
     ("ibsmc-sim", "nan", [*SIM, "--param", "COM_OF_LOSS_T=nan"]),
     ("ibsmc-sim", "long int", [*SIM, "--seed", "9" * 30]),
     ("ibsmc-sim", "unwritable", [*SIM, "--truth", "/dev/full"]),
