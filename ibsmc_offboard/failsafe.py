@@ -64,6 +64,8 @@ class _Heartbeat(Protocol):
     def custom_mode(self) -> int: ...
     @property
     def armed(self) -> bool: ...
+    @property
+    def vehicle_time_s(self) -> float: ...     # the newest sample's time at its arrival
 
 
 class _Battery(Protocol):
@@ -86,6 +88,8 @@ class VehicleView(Protocol):
     def battery(self) -> _Battery | None: ...
 
     def age_s(self, kind: str, now_s: float) -> float: ...
+
+    def newest_time_s(self) -> float: ...
 
 
 def _custom_mode_hex(custom_mode: int) -> str:
