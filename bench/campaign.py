@@ -365,7 +365,9 @@ def format_table(s: dict[str, Any]) -> str:
 
 
 def plot_cdf(rows: Sequence[dict[str, Any]], path: Path) -> None:
-    """The empirical CDF of the tracking RMS (against the truth) per controller."""
+    """The empirical CDF of the tracking RMS and max (against the truth) per controller,
+    over all its flights: a failed flight counts as worse than any, so the curve stops
+    short of 1 by the failed share."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -375,17 +377,19 @@ def plot_cdf(rows: Sequence[dict[str, Any]], path: Path) -> None:
     for ax, key, what in ((axes[0], "rms_3d_m", "tracking RMS 3-D against the truth (m)"),
                           (axes[1], "max_3d_m", "tracking max 3-D against the truth (m)")):
         for c, label in (("ibsmc", "IB-SMC"), ("px4", "P-PID (PX4)")):
-            v = np.sort([_num(r[key]) for r in rows if r["controller"] == c
+            rs = [r for r in rows if r["controller"] == c]
+            v = np.sort([_num(r[key]) for r in rs if not _bool(r["failed"])
                          and math.isfinite(_num(r[key]))])
             if v.size:
-                ax.step(v, np.arange(1, v.size + 1) / v.size, where="post",
-                        label=f"{label} (n={v.size})")
+                failed = len(rs) - v.size
+                ax.step(v, np.arange(1, v.size + 1) / len(rs), where="post",
+                        label=f"{label} ({len(rs)} flights, {failed} failed)")
         ax.set_xlabel(what)
         ax.set_ylabel("fraction of flights")
         ax.grid(True, alpha=0.3)
         ax.legend(loc="lower right")
-    fig.suptitle("Stadium mission over random winds, gusts, payloads, hover thrust, a weak "
-                 "motor, GPS noise and the paper's disturbances")
+    fig.suptitle("Stadium mission, random wind, gusts, payload, hover thrust, weak motor, "
+                 "GPS noise, disturbances", fontsize=10)
     fig.tight_layout()
     fig.savefig(path, dpi=110)
     plt.close(fig)
