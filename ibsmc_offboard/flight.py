@@ -154,6 +154,13 @@ ORIGIN_SHIFT_MAX_M = 0.5
 #: the check waits for them.
 MIN_RTT_SAMPLES = 3
 DELAY_SAMPLES_WAIT_S = 3.0
+#: The pre-OFFBOARD judgement is of the loop as it is now: the newest DELAY_JUDGED
+#: answers, once they are all within what the gains tolerate or DELAY_SETTLE_S of wall
+#: time has passed (a simulator that ran ahead of the client during its preflight, then
+#: waits for it in lockstep, answers late until the client has caught up; a slow link
+#: never settles and is judged as it is)
+DELAY_JUDGED = 5
+DELAY_SETTLE_S = 3.0
 #: A TIMESYNC request goes out every this much vehicle time, before and during the flight
 #: (PX4 sends its own at 10 Hz on an onboard link; 28 bytes each); over a radio (a baud
 #: rate known) every RADIO_TIMESYNC_PERIOD_S, to leave the uplink to the setpoints.
@@ -1524,14 +1531,22 @@ class Flight:
                 f"{limit * 1e3:.0f} ms the gains {self.gains.name!r} tolerate for "
                 f"{t_vehicle - since_v:.1f} s: stopped", "delay", EXIT_LINK))
 
+    def _newest_delays_within(self, limit: float) -> bool:
+        """The newest DELAY_JUDGED answers, all since the stream began, all within
+        ``limit``."""
+        newest = list(self.delays_s)[-DELAY_JUDGED:]
+        return len(newest) == DELAY_JUDGED and all(
+            t >= self._stream_start_s and d <= limit for t, d in newest)
+
     def _check_loop_delay(self) -> None:
         """The loop delay, measured before OFFBOARD by TIMESYNC, against what the gains
         tolerate: FlightAborted (nothing armed yet) when the median of the answers
         exceeds the gains' ``loop_delay_max_s`` unless ``delay_check`` is off; a warning
-        above half. The answers judged are those since the setpoint stream began (the
-        control loop closed, as it will fly) when there are enough of them, else all."""
+        above half. The answers judged are the newest DELAY_JUDGED since the setpoint
+        stream began (the loop closed, as it will fly), when there are enough of them,
+        else all."""
         start = self._stream_start_s
-        delays = sorted(d for t, d in self.delays_s if t >= start)
+        delays = sorted(d for t, d in list(self.delays_s)[-DELAY_JUDGED:] if t >= start)
         if len(delays) < MIN_RTT_SAMPLES:
             delays = sorted(d for _, d in self.delays_s)
         if len(delays) < MIN_RTT_SAMPLES:
@@ -1605,6 +1620,11 @@ class Flight:
         with contextlib.suppress(LinkTimeout):
             await self._until(lambda: len(self.delays_s) >= MIN_RTT_SAMPLES,
                               DELAY_SAMPLES_WAIT_S, "TIMESYNC answers")
+        limit = self.gains.loop_delay_max_s
+        if limit is not None and self.config.delay_check:
+            with contextlib.suppress(LinkTimeout):
+                await self._until(lambda: self._newest_delays_within(limit),
+                                  DELAY_SETTLE_S, "the loop delay to settle")
         self._check_loop_delay()
         self._check_control_rate()
         self._check_origin()

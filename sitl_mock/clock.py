@@ -19,8 +19,10 @@ decide when the next step may run:
   then cannot change what it flies: it sees every sample at the same vehicle time, and its
   answer acts at the same vehicle time, on an idle or a loaded host.
 
-  The lockstep is released (the mock free-runs with PX4's rules, offboard loss after
-  ``COM_OF_LOSS_T`` included) when the client leaves a sample unanswered for
+  A sample the client leaves unanswered for :attr:`LockstepConfig.answer_wait_s` of
+  wall time (it chose not to control on it) is passed over: the vehicle flies on its
+  last setpoint. The lockstep is released (the mock free-runs with PX4's rules, offboard
+  loss after ``COM_OF_LOSS_T`` included) when the client answers nothing for
   :attr:`LockstepConfig.grace_s` of wall time (a frozen or crashed client), when the
   vehicle leaves OFFBOARD or disarms (the client has stopped streaming on purpose), or when
   the vehicle reboots. The next stamped setpoint engages it again (after a release on
@@ -47,8 +49,11 @@ SLEEP_MIN_S = 0.001
 #: companion computer (decode, one control update, encode), plus PX4's next attitude
 #: cycle; what ibsmc-fly adds on an idle host is 1-3 ms, a 921600 baud radio about 1 ms
 DEFAULT_LOCKSTEP_DELAY_S = 0.01
-#: wall time a lockstep client may leave a sample unanswered before the mock free-runs
+#: wall time a lockstep client may go without answering any sample before the mock
+#: free-runs
 DEFAULT_LOCKSTEP_GRACE_S = 2.0
+#: wall time one sample may wait for its answer before it is passed over
+DEFAULT_ANSWER_WAIT_S = 0.3
 
 
 class Pacer:
@@ -88,6 +93,11 @@ class Pacer:
 class LockstepConfig:
     delay_s: float = DEFAULT_LOCKSTEP_DELAY_S
     grace_s: float = DEFAULT_LOCKSTEP_GRACE_S
+    #: a sample left unanswered this long (wall s) is passed over: the vehicle flies on
+    #: its last setpoint, as PX4 does when one is late (a client that decided not to
+    #: control on that sample). Below a client's own telemetry watchdog (ibsmc-fly: 0.75
+    #: s), so that the wait cannot look like a lost link to it.
+    answer_wait_s: float = DEFAULT_ANSWER_WAIT_S
 
 
 @dataclass
@@ -100,12 +110,14 @@ class LockstepStats:
     wait_wall_s: float = 0.0     # wall time spent waiting, in all
     wait_wall_max_s: float = 0.0
     early: int = 0               # answers held back to their vehicle time
+    passed_over: int = 0         # samples left unanswered past answer_wait_s
 
     def as_dict(self) -> dict[str, Any]:
         return {"engaged": self.engaged, "released": dict(self.released),
                 "samples": self.samples, "answered": self.answered, "waits": self.waits,
                 "wait_wall_s": round(self.wait_wall_s, 3),
-                "wait_wall_max_s": round(self.wait_wall_max_s, 3), "early": self.early}
+                "wait_wall_max_s": round(self.wait_wall_max_s, 3), "early": self.early,
+                "passed_over": self.passed_over}
 
 
 class Lockstep:
@@ -130,6 +142,7 @@ class Lockstep:
         self._pending: deque[tuple[int, float]] = deque()   # (stamp ms, delivered t)
         self._waiting_since = math.nan                 # wall time the current wait began
         self._quiet_until = -math.inf                  # no engaging before (wall time)
+        self.last_answer_wall = math.inf               # the engaged client's last answer
 
     @property
     def engaged(self) -> bool:
@@ -165,6 +178,7 @@ class Lockstep:
             if not match:
                 return None
             self.link = link
+            self.last_answer_wall = now
             self.stats.engaged += 1
             # the samples after the one answered are owed an answer from now on
             assert recent is not None
@@ -179,6 +193,7 @@ class Lockstep:
             self.stats.answered += 1
         if delivered is None:
             return None            # a repeat or an older stamp: not an answer, act now
+        self.last_answer_wall = now
         due = delivered + self.cfg.delay_s
         if due > t + 1e-9:
             self.stats.early += 1
@@ -201,6 +216,13 @@ class Lockstep:
         """Wall seconds the current wait has lasted (0 when not waiting)."""
         w = now - self._waiting_since
         return w if w == w else 0.0
+
+    def pass_over(self) -> None:
+        """The oldest delivered sample stays unanswered: the vehicle moves on without it
+        (the lockstep stays engaged)."""
+        if self._pending:
+            self._pending.popleft()
+            self.stats.passed_over += 1
 
     def wait_ended(self, now: float) -> None:
         w = self.waited(now)

@@ -440,10 +440,14 @@ class Simulator:
         self._texts_now(t)
         now = time.monotonic()
         ls.wait_began(now)
-        left = ls.cfg.grace_s - ls.waited(now)
-        if left <= 0:
+        if now - ls.last_answer_wall >= ls.cfg.grace_s:
             ls.wait_ended(now)
             self._release(f"no answer within {ls.cfg.grace_s:g} s", t)
+            return
+        left = ls.cfg.answer_wait_s - ls.waited(now)
+        if left <= 0:
+            ls.wait_ended(now)
+            ls.pass_over()                   # flies on its last setpoint, still engaged
             return
         self._rx_event.clear()
         self._inputs(t)                      # anything that came while we were busy

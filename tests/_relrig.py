@@ -83,8 +83,14 @@ class RelMock:
 
 @contextmanager
 def rel_mock(tmp_path: Path, instance: int, speed: float, *args: str, gcs: bool = False,
-             client_port: int | None = None, lockstep: bool = False) -> Iterator[RelMock]:
-    """The mock (tests/_mockproc.py's one launcher, free ports) with its control channel."""
+             client_port: int | None = None, lockstep: bool = True) -> Iterator[RelMock]:
+    """The mock (tests/_mockproc.py's one launcher, free ports) with its control channel.
+
+    In lockstep by default: a flight's reactions are then judged in vehicle time that the
+    host's load cannot stretch; a client that stops answering (a cut link, a frozen
+    process) releases it after the grace (2 s of wall time) and the mock free-runs with
+    PX4's rules, so loss and freeze reactions still happen as on PX4. A client that does
+    not stamp its setpoints never engages it."""
     extra = [] if client_port is None else ["--offboard-remote-port", str(client_port)]
     if gcs:
         extra += ["--gcs-remote-port", str(free_udp_port())]

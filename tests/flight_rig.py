@@ -125,9 +125,10 @@ class UdpProxy(UdpRelay):
 
 @contextlib.contextmanager
 def mock(instance: int, tmp: Path, *, speed: float = 20.0, seed: int = 1,
-         extra: Sequence[str] = (), lockstep: bool = False, gcs: bool = False,
+         extra: Sequence[str] = (), lockstep: bool = True, gcs: bool = False,
          client_port: int | None = None) -> Iterator[MockProc]:
-    """The mock for a flight (tests/_mockproc.py's one launcher, free ports), its truth in
+    """The mock for a flight (tests/_mockproc.py's one launcher, free ports; in lockstep by
+    default, as tests/_relrig.py's ``rel_mock``), its truth in
     ``tmp/truth{instance}.csv``; ``instance`` sets its system id."""
     args = ["--seed", str(seed), "--truth", str(tmp / f"truth{instance}.csv"),
             "--truth-rate", "50", "--home", ",".join(repr(x) for x in STADIUM_HOME)]

@@ -208,3 +208,16 @@ def test_after_a_release_on_purpose_the_link_engages_only_after_the_grace() -> N
     assert ls.answer("offboard", 120, 0.12, now=11.0) is None and not ls.engaged
     ls.note_sample("offboard", 140, 0.14)
     assert ls.answer("offboard", 140, 0.14, now=12.5) is not None and ls.engaged
+
+
+def test_a_sample_left_unanswered_is_passed_over_and_the_lockstep_stays() -> None:
+    ls = Lockstep(LockstepConfig(delay_s=0.0, grace_s=2.0, answer_wait_s=0.3))
+    ls.note_sample("offboard", 100, 0.1)
+    ls.answer("offboard", 100, 0.1, now=10.0)
+    ls.note_sample("offboard", 120, 0.12)
+    assert ls.gate(0.12)
+    ls.pass_over()                                # the client chose not to answer it
+    assert not ls.gate(0.12) and ls.engaged and ls.stats.passed_over == 1
+    ls.note_sample("offboard", 140, 0.14)
+    assert ls.answer("offboard", 140, 0.14, now=10.4) == pytest.approx(0.14)
+    assert ls.last_answer_wall == 10.4
