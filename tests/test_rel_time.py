@@ -325,3 +325,18 @@ def test_frames_captured_before_a_sigkill_are_refused_by_the_restarted_mock(
     finally:
         if client is not None:
             client.close()
+
+
+def test_a_first_run_takes_a_peer_frame_signed_just_before_it_started(tmp_path):
+    """No stored timestamp (a first run): a peer's frame signed a moment before this
+    process started, waiting in its socket, is a new stream, not a previous run's."""
+    clock = [1.8e9]
+    peer = SigningState(SigningConfig(KEY, link_id=4, clock=lambda: clock[0]))
+    tx = MavCodec(1, 1)
+    raw = tx.encode(tx.mav.heartbeat_encode(2, 12, 1, OFFBOARD, 4))
+    early = peer.sign(raw, 50)
+    clock[0] += 0.05                                  # the client starts 50 ms later
+    first = SigningState(SigningConfig(KEY, link_id=0, timestamp_store=tmp_path / "new.ts",
+                                       clock=lambda: clock[0]))
+    assert first.floor == 0
+    assert first.check(early, 1, 1) == Verdict.ACCEPT_SIGNED

@@ -338,14 +338,17 @@ class SigningState:
         self.store = TimestampStore(config.timestamp_store) \
             if config.timestamp_store is not None else None
         now = self.clock_timestamp()
+        previous_run = self.store is not None and self.store.load() is not None
         #: the last timestamp used or accepted (the next frame gets at least this + 1)
         self.timestamp = self.store.resume(now) if self.store is not None \
             else max(now - 1, 0)
         self._saved: int | None = self.timestamp if self.store is not None else None
-        #: a new stream's first frame must be newer than this: with a store, the resumed
-        #: timestamp, above anything the previous run sent or accepted (so no frame of a
-        #: previous run, replayed after a crash, is taken as a new stream); 0 without
-        self.floor = self.timestamp if self.store is not None else 0
+        #: a new stream's first frame must be newer than this: after a previous run (a
+        #: stored timestamp), the resumed timestamp, above anything that run sent or
+        #: accepted (so no frame of it, replayed after a crash, is taken as a new stream);
+        #: 0 without one (a first run: a peer's frames signed just before this process
+        #: started, waiting in its socket, are not a previous run's)
+        self.floor = self.timestamp if previous_run else 0
         self.previous_run_rejected = 0
 
     def __repr__(self) -> str:
