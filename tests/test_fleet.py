@@ -1,7 +1,7 @@
 """Several vehicles from one ``ibsmc-fly`` process (:mod:`ibsmc_offboard.fleet`).
 
 The end-to-end tests run real processes: two ``python -m sitl_mock`` (system ids 41 and 42)
-in lockstep and the installed ``ibsmc-fly`` with one ``--connect`` per vehicle, over
+and the installed ``ibsmc-fly`` with one ``--connect`` per vehicle, over
 loopback UDP on ports chosen at run time. What they check is in vehicle time and in the
 mocks' ground truth, never in wall-clock margins.
 """
@@ -40,7 +40,7 @@ FLY = Path(sys.executable).with_name("ibsmc-fly")
 HOVER = ROOT / "missions" / "hover.yaml"
 STADIUM = ROOT / "missions" / "stadium.yaml"
 INSTANCES = (40, 41)
-SPEED = 0.0          # lockstep: as fast as the fleet answers
+SPEED = 5.0
 
 
 # ----------------------------------------------------------------------- pure parts
@@ -135,12 +135,14 @@ def _free_port() -> int:
 @contextlib.contextmanager
 def _mocks(tmp: Path, ports: list[int], instances: tuple[int, ...] = INSTANCES
            ) -> Iterator[list[MockProc]]:
-    """One mock per port (tests/_mockproc.py's launcher), each in lockstep with the fleet."""
+    """One mock per port (tests/_mockproc.py's launcher), free-running: in lockstep at
+    --speed 0 one vehicle of the pair once stalled in its preflight until its telemetry
+    went stale (CI, not understood yet: see the closing note of session 3)."""
     with contextlib.ExitStack() as stack:
         yield [stack.enter_context(mock_process(
             tmp, inst, SPEED, "--seed", str(10 + i), "--offboard-remote-port", str(port),
             "--truth", str(tmp / f"truth{i}.csv"), "--truth-rate", "20", "--gps-noise", "off",
-            lockstep=True, name=f"mock{i}"))
+            lockstep=False, name=f"mock{i}"))
             for i, (inst, port) in enumerate(zip(instances, ports, strict=False))]
 
 

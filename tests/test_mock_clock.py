@@ -185,7 +185,10 @@ def test_lockstep_flights_agree_idle_and_beside_two_cpu_hogs(tmp_path: Path) -> 
     results = {}
     for name in ("idle", "loaded"):
         with cpu_hogs(HOGS if name == "loaded" else 0):
-            res = run_flight(STADIUM, tmp_path / name, speed=0.0, lockstep=True, seed=7,
+            # a ceiling of 5x: flat out, the free-running preflight of an idle host runs
+            # past --start-at (the flights then start at different vehicle times and meet
+            # different noise); at 5x both reach vehicle time 12 s before they start
+            res = run_flight(STADIUM, tmp_path / name, speed=5.0, lockstep=True, seed=7,
                              quiet=True, timeout_s=300.0, fly_args=["--start-at", "12"])
         assert res["exit_code"] == 0, (name, res.get("reason"), res["mock_clock"])
         assert res["true_height_max_m"] <= limit + 1.0, (name, res["true_height_max_m"])
