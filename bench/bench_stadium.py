@@ -14,7 +14,6 @@ the next speed down is tried (the row says so).
 
 from __future__ import annotations
 
-import socket
 import tempfile
 import time
 from pathlib import Path
@@ -28,12 +27,6 @@ SECTION = "stadium"
 INSTANCE = 54
 RMS_MAX_M = 0.15
 MAX_M = 0.5
-
-
-def _free_port() -> int:
-    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
-        s.bind(("127.0.0.1", 0))
-        return int(s.getsockname()[1])
 
 
 def fly_once(speed: float, out: Path) -> dict[str, Any]:

@@ -1,7 +1,11 @@
 """The mock's clock: pacing against the wall clock, and lockstep with an offboard client.
 
 Honest time. The vehicle acts at vehicle time t only on what had arrived by then, so the
-run loop reads every link before each physics step (:meth:`Simulator.run`). Two rules
+run loop reads every link before each physics step (:meth:`Simulator.run`). This is what
+PX4 does: its MAVLink receiver is a thread of its own (``MavlinkReceiver::receive_thread``,
+src/modules/mavlink/mavlink_receiver.h), and ``handle_message_set_attitude_target``
+publishes each setpoint as a uORB topic, whose newest value the controllers read at their
+next cycle (a newer setpoint replaces an older one; none waits in a queue). Two rules
 decide when the next step may run:
 
 * **Pacing** (:class:`Pacer`). ``--speed`` is a ceiling: a step runs no earlier than its

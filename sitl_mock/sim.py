@@ -167,7 +167,6 @@ class Simulator:
         self.stats = SimStats()
         self.truth = TruthWriter(cfg.truth_path, cfg.truth_rate_hz) if cfg.truth_path else None
         self.pty: PtyPair | None = None
-        self._tasks: list[asyncio.Task[None]] = []
         self._stop = asyncio.Event()
         # honest time (sitl_mock.clock): pacing, lockstep, answers held to their time
         self.pacer = Pacer(cfg.speed, time.monotonic(), 0.0)
@@ -287,11 +286,6 @@ class Simulator:
 
     async def close(self) -> None:
         self._stop.set()
-        for task in self._tasks:
-            task.cancel()
-        for task in self._tasks:
-            with contextlib.suppress(asyncio.CancelledError, Exception):
-                await task
         for ep in self.endpoints:
             with contextlib.suppress(Exception):
                 ep.flush(self.vehicle.t)

@@ -12,7 +12,6 @@ import contextlib
 import csv
 import json
 import math
-import socket
 import subprocess
 import sys
 from collections.abc import Iterator
@@ -34,6 +33,7 @@ from ibsmc_offboard.fleet import (
 from ibsmc_offboard.flight import FlightConfig, FlightResult
 from ibsmc_offboard.geodesy import project
 from ibsmc_offboard.mission import load_mission
+from ibsmc_offboard.simproc import free_udp_port
 
 ROOT = Path(__file__).resolve().parent.parent
 FLY = Path(sys.executable).with_name("ibsmc-fly")
@@ -126,12 +126,6 @@ def test_fleet_usage_errors_are_one_line_and_exit_2(args: list[str]) -> None:
 # ------------------------------------------------------------------------ end to end
 
 
-def _free_port() -> int:
-    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
-        s.bind(("127.0.0.1", 0))
-        return int(s.getsockname()[1])
-
-
 @contextlib.contextmanager
 def _mocks(tmp: Path, ports: list[int], instances: tuple[int, ...] = INSTANCES
            ) -> Iterator[list[MockProc]]:
@@ -168,7 +162,7 @@ def _truth_end(path: Path) -> tuple[float, float, float, float]:
 
 @pytest.mark.e2e
 def test_one_process_flies_two_vehicles_in_formation(tmp_path: Path) -> None:
-    ports = [_free_port(), _free_port()]
+    ports = [free_udp_port(), free_udp_port()]
     with _mocks(tmp_path, ports):
         res, summary = _fly(tmp_path, ports, "--formation-offset", "0,2,0")
     assert res.returncode == 0, res.stderr[-3000:]
@@ -199,7 +193,7 @@ def test_one_process_flies_two_vehicles_in_formation(tmp_path: Path) -> None:
 @pytest.mark.e2e
 def test_a_vehicle_that_never_answers_fails_alone(tmp_path: Path) -> None:
     """Vehicle 1's mock is never started: its flight gives up (exit 3); vehicle 0 lands."""
-    ports = [_free_port(), _free_port()]
+    ports = [free_udp_port(), free_udp_port()]
     with _mocks(tmp_path, ports[:1]):
         res, summary = _fly(tmp_path, ports, "--timeout", "6")
     assert res.returncode == 3, res.stderr[-3000:]
