@@ -2,7 +2,7 @@
 
 The flight client sends these messages to the vehicle on its offboard link; PX4 (and the
 mock) forward them to the GCS link (``-f`` forwarding, PX4 px4-rc.mavlink), where ``ibsmc-gcs``
-decodes them (:func:`ibsmc_offboard.gcs.apply_status`). Pure: the caller encodes and
+decodes them (:func:`ibsmc_offboard.gcs.state.apply_status`). Pure: the caller encodes and
 sends the messages, at about 5 Hz.
 
 The encoding (names are at most 10 characters, MAVLink's ``char[10]``):
