@@ -1,7 +1,8 @@
 """The mock's MAVLink endpoints: a transport link, its codec, streams and link model.
 
-Transports come from :mod:`ibsmc_offboard.mavlink.transport` (the project's one
-implementation): :class:`UdpPeerEndpoint` behaves as PX4 SITL's UDP instances (bind
+Transports come from :mod:`sitl_mock.serverlinks`, on the project's one implementation of
+links (:mod:`ibsmc_offboard.mavlink.transport`): :class:`UdpPeerEndpoint` behaves as PX4
+SITL's UDP instances (bind
 ``14580+i``/``18570+i``, send to ``14540+i``/``14550`` until the first peer is heard, then
 to it), :class:`TcpServerEndpoint` accepts one client at a time (a second one is refused while
 the first is connected and talking), and a pseudo-terminal (:func:`open_pty_pair`) stands

@@ -66,15 +66,7 @@ from ibsmc_offboard.mavlink.px4 import (
     param_value_to_float,
 )
 from ibsmc_offboard.mavlink.signing import SigningState
-from ibsmc_offboard.mavlink.transport import (
-    Link,
-    PtyMasterLink,
-    PtyPair,
-    TcpServerEndpoint,
-    UdpPeerEndpoint,
-    close_pty_pair,
-    open_pty_pair,
-)
+from ibsmc_offboard.mavlink.transport import Link, TcpServerEndpoint
 from ibsmc_offboard.params import load_airframe
 
 from .clock import SLEEP_MIN_S, Lockstep, Pacer
@@ -85,6 +77,7 @@ from .endpoints import STATUSTEXT_MAX_AGE_S, MavEndpoint
 from .faults import DEFAULT_BOOT_S, FaultInjector, parse_fault
 from .mission import MISSION_MESSAGES, MissionProtocol
 from .params import INT32
+from .serverlinks import PtyMasterLink, PtyPair, UdpPeerEndpoint, close_pty_pair, open_pty_pair
 from .signing import VehicleSigning
 from .streams import (
     NORMAL_RATES,

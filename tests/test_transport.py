@@ -17,15 +17,12 @@ from ibsmc_offboard.mavlink.codec import MavCodec
 from ibsmc_offboard.mavlink.transport import (
     Endpoint,
     Link,
-    PtyMasterLink,
     TcpServerEndpoint,
     Transport,
-    UdpPeerEndpoint,
-    close_pty_pair,
     open_link,
-    open_pty_pair,
     parse_url,
 )
+from sitl_mock.serverlinks import PtyMasterLink, UdpPeerEndpoint, close_pty_pair, open_pty_pair
 
 LOCAL = "127.0.0.1"
 
