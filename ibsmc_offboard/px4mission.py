@@ -39,6 +39,7 @@ from typing import TYPE_CHECKING, Any
 from . import __version__
 from .errors import CommandRejected, FlightAborted, LinkError, LinkTimeout
 from .failsafe import EXIT_ABORTED, EXIT_LINK
+from .flight.result import FlightResult
 from .flightlog import FlightLogWriter, SummaryAccumulator
 from .frames import quat_to_euler
 from .geodesy import reproject
@@ -55,7 +56,7 @@ from .params import Airframe
 from .vehicle import VehicleState
 
 if TYPE_CHECKING:
-    from .flight import FlightConfig, FlightResult
+    from .flight.config import FlightConfig
     from .mission import Mission, Plan
 
 log = logging.getLogger(__name__)
@@ -338,7 +339,6 @@ class PX4MissionFlight:
     # --------------------------------------------------------------------- run
 
     async def run(self) -> FlightResult:
-        from .flight import FlightResult
         from .mission import plan as make_plan
 
         cfg = self.config
@@ -426,7 +426,6 @@ class PX4MissionFlight:
 
     async def _follow(self) -> FlightResult:
         """Watch PX4 fly: to the land item, touchdown and its auto-disarm."""
-        from .flight import FlightResult
 
         cfg = self.config
         land_seq = len(self.items) - 1

@@ -126,11 +126,11 @@ def test_the_graph_reader_sees_a_circle() -> None:
     assert "ibsmc_offboard.cli.fleet" in graph["ibsmc_offboard.cli.fly"]
 
 
-#: Circles known and not yet cut, each with its reason. ``px4mission`` builds the
-#: ``FlightResult`` that ``flight`` defines, and ``flight`` starts ``px4mission``'s flight:
-#: cut by moving ``FlightResult`` out of ``flight.py`` with the flight package (issue 14
-#: step 1). Nothing may join this list; the test fails too once a circle here is cut.
-KNOWN_CIRCLES = [["ibsmc_offboard.flight", "ibsmc_offboard.px4mission"]]
+#: Circles known and not yet cut, each with its reason. None is left: the last one
+#: (``flight`` <-> ``px4mission``) was cut by moving ``FlightResult`` into
+#: ``flight/result.py`` (issue 14 step 1). Nothing may join this list; the test fails too
+#: once a circle here is cut.
+KNOWN_CIRCLES: list[list[str]] = []
 
 
 def test_the_import_graph_has_no_circle() -> None:

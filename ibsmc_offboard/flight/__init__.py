@@ -1,0 +1,35 @@
+"""The flight: fly a mission with the IB-SMC (or PX4's own P-PID, or PX4's mission mode)
+over MAVLink. The rooms:
+
+- :mod:`.config`: :class:`FlightConfig` and the constants the flight runs by;
+- :mod:`.result`: :class:`FlightResult` (also built by :mod:`ibsmc_offboard.px4mission`);
+- :mod:`.runtime`: :class:`Flight` (the asyncio tasks and ``run()``) and :func:`fly`.
+
+What was public in the single ``flight.py`` is re-exported here.
+"""
+
+from __future__ import annotations
+
+from .config import (
+    GCS_COMPONENT_ID,
+    GCS_SYSTEM_ID,
+    INTERRUPT_SIGNALS,
+    ONBOARD_COMPONENT_ID,
+    PARAM_DEFAULTS,
+    PARAMS,
+    SIGNAL_NAMES,
+    UPLINK_SHARE,
+    ControllerName,
+    FlightConfig,
+    max_rate_for,
+    uplink_bytes_per_s,
+)
+from .result import EXIT_LOG_INCOMPLETE, FlightResult, latency_stats, period_stats
+from .runtime import Flight, fly
+
+__all__ = [
+    "EXIT_LOG_INCOMPLETE", "GCS_COMPONENT_ID", "GCS_SYSTEM_ID", "INTERRUPT_SIGNALS",
+    "ONBOARD_COMPONENT_ID", "PARAMS", "PARAM_DEFAULTS", "SIGNAL_NAMES", "UPLINK_SHARE",
+    "ControllerName", "Flight", "FlightConfig", "FlightResult", "fly", "latency_stats",
+    "max_rate_for", "period_stats", "uplink_bytes_per_s",
+]
