@@ -37,13 +37,17 @@ from typing import Any
 
 import numpy as np
 
+from ibsmc_offboard.flight import ONBOARD_COMPONENT_ID
 from ibsmc_offboard.mavlink.codec import MavCodec, mavlink2
 
 CORPORA = ("random", "bitflip", "truncated", "bad_crc", "poison", "wrong_target", "unknown_id")
 FUZZ_SYSID = 66
 FUZZ_COMPID = 66
-CLIENT_SYSID = 255            # ibsmc-fly's ids
-CLIENT_COMPID = 190
+#: the component ibsmc-fly sends as (``--identity onboard``, the default: the vehicle's
+#: own system id, MAV_COMP_ID_ONBOARD_COMPUTER); its system id is the vehicle's, so an ack
+#: toward the client is addressed to ``(vehicle_sysid, CLIENT_COMPID)``
+#: (:meth:`FrameFactory.client_ids`)
+CLIENT_COMPID = ONBOARD_COMPONENT_ID
 
 NAN = float("nan")
 INF = float("inf")
@@ -75,6 +79,11 @@ class FrameFactory:
             self.codec = MavCodec(vehicle_sysid, 1)
         self.other = MavCodec(42, 1)          # another system on the link
         self.m = self.codec.mav
+
+    def client_ids(self) -> tuple[int, int]:
+        """(system, component) ibsmc-fly sends as, so an ack toward it is its own: the
+        vehicle's system id and the onboard computer's component (onboard identity)."""
+        return self.vehicle, CLIENT_COMPID
 
     def encode(self, msg: Any, *, v1: bool = False, codec: MavCodec | None = None) -> bytes:
         c = codec or self.codec
@@ -177,7 +186,7 @@ class FrameFactory:
             m.odometry_encode(tb * 1000, 1, 1, 0.0, 0.0, -2.0, [1.0, 0.0, 0.0, 0.0],
                               0.0, 0.0, 0.0, 0.0, 0.0, 0.0, [NAN] * 21, [NAN] * 21, 0, 1, 0),
             m.extended_sys_state_encode(0, 2),
-            m.command_ack_encode(176, 0, 0, 0, CLIENT_SYSID, CLIENT_COMPID),
+            m.command_ack_encode(176, 0, 0, 0, *self.client_ids()),
             m.battery_status_encode(0, 0, 1, 32767, [4000, 4000, 4000] + [65535] * 7,
                                     500, 100, 100, 80, 0, 1),
             m.statustext_encode(4, b"Failsafe activated", 0, 0),
@@ -206,7 +215,7 @@ class FrameFactory:
             return m.battery_status_encode(0, 0, 1, 32767, [65535] * 10, -1, -1, -1,
                                            int(rng.choice([-100, 127, 101])), 0, 1)
         return m.command_ack_encode(int(rng.integers(0, 65535)), int(rng.integers(10, 255)),
-                                    0, 0, CLIENT_SYSID, CLIENT_COMPID)
+                                    0, 0, *self.client_ids())
 
     def client_wrong_target(self) -> Any:
         """Sensible frames from another system, or acks addressed to another client."""

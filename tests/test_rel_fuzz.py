@@ -18,6 +18,9 @@ from _relrig import LOCAL, fly_hover, rel_mock, send_datagrams
 from flight_rig import finish
 from fuzz_corpora import CORPORA, corpus
 
+from ibsmc_offboard.flight import FlightConfig
+from ibsmc_offboard.mavlink.codec import MavCodec
+
 pytestmark = pytest.mark.e2e
 
 N_PER_CORPUS = 400
@@ -27,6 +30,24 @@ def _acted(status: dict[str, Any], sysid: int) -> dict[str, int]:
     by = dict(status["acted"].get(str(sysid), {}))
     by.pop("forwarded", None)       # routing between links (PX4 -f), not an action
     return by
+
+
+def test_the_client_corpora_address_acks_to_ibsmc_flys_own_ids() -> None:
+    """A fuzzed COMMAND_ACK toward the client is addressed to the ids ibsmc-fly sends as
+    (onboard identity: the vehicle's system id, the onboard computer), so it is refused
+    for what it carries, not passed by as another system's; the ``wrong_target`` acks
+    are another client's."""
+    own = FlightConfig(mission=Path("m.yaml")).own_ids(35)[:2]
+    check = MavCodec(35, 1)
+    targets: dict[str, set[tuple[int, int]]] = {}
+    for name in ("poison", "wrong_target"):
+        for data in corpus(name, 300, vehicle_sysid=35, toward="client", seed=3):
+            for msg in check.decode(data, datagram=True):
+                if msg.get_type() == "COMMAND_ACK":
+                    targets.setdefault(name, set()).add(
+                        (msg.target_system, msg.target_component))
+    assert targets["poison"] == {own}
+    assert own not in targets["wrong_target"]
 
 
 def test_fuzzing_the_mock_ports_during_a_flight_acts_on_nothing(tmp_path: Path) -> None:
