@@ -515,7 +515,7 @@ def write_outputs(res: ReplicationResult, out_dir: str, figures: bool = True
     np.savetxt(csv_path, table, delimiter=",", header=header, comments="", fmt="%.9g")
     written.append(str(csv_path))
     if figures:
-        from . import plots
+        from .report import figures as plots
 
         tag = f", reading {reading_of(res.config)}"
         written.append(plots.plot_track_3d(res.p_d, res.p, out / "fig4_track_3d.png",

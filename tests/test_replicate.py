@@ -12,7 +12,6 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from ibsmc_offboard import plots
 from ibsmc_offboard.cli.replicate import READING_CHOICES, main
 from ibsmc_offboard.errors import UsageError
 from ibsmc_offboard.replicate import (
@@ -27,6 +26,7 @@ from ibsmc_offboard.replicate import (
     write_outputs,
 )
 from ibsmc_offboard.replicate_page import COLUMNS, all_readings, markdown_table, table_row
+from ibsmc_offboard.report import figures as plots
 from ibsmc_offboard.trajectory_paper import PaperReference
 
 ROOT = Path(__file__).resolve().parent.parent
