@@ -596,14 +596,15 @@ def test_waypoints_are_passed_only_in_order_while_tracking() -> None:
     from pathlib import Path
 
     from ibsmc_offboard.flight import Flight, FlightConfig
+    from ibsmc_offboard.flight.tracker import WaypointBook
 
     f = Flight(FlightConfig(mission=Path("m.yaml")), link=None, mission=None,
                airframe=load_airframe(CONFIG_DIR / "airframe_x.yaml"),
                gains=load_gains(CONFIG_DIR / "gains_flight.yaml"))
-    f._wp = [("P1", 0.0, 0.0, -5.0), ("P2", 30.0, 0.0, -5.0), ("P1_return", 0.0, 0.0, -5.0)]
-    f._wp_radius = [1.0, 1.0, 1.0]
-    f._wp_min = [math.inf] * 3
-    f._wp_passed = [False] * 3
+    book = f.tracker.waypoints = WaypointBook(
+        [("P1", 0.0, 0.0, -5.0), ("P2", 30.0, 0.0, -5.0), ("P1_return", 0.0, 0.0, -5.0)],
+        [1.0, 1.0, 1.0])
+    assert book.closest == [math.inf] * 3 and book.passed == [False] * 3
 
     def row(n: float, phase: str, index: int) -> dict[str, Any]:
         return {"time_s": 1.0, "phase": phase, "waypoint_index": index, "north_m": n,
@@ -612,12 +613,12 @@ def test_waypoints_are_passed_only_in_order_while_tracking() -> None:
                 "thrust_sp_norm": 0.5, "thrust_sp_n": 5.0, "controller": "ibsmc"}
 
     f._commit(row(0.0, "track", 0))                 # at P1: P1 only
-    assert f._wp_passed == [True, False, False]
+    assert book.passed == [True, False, False]
     f._commit(row(30.0, "failsafe", 1))             # at P2, but flown by PX4
-    assert f._wp_passed == [True, False, False]
+    assert book.passed == [True, False, False]
     f._commit(row(0.0, "track", 1))                 # back at P1 on the way to P2: no
-    assert f._wp_passed == [True, False, False]
+    assert book.passed == [True, False, False]
     f._commit(row(30.0, "track", 1))
     f._commit(row(0.0, "hold", 2))
-    assert f._wp_passed == [True, True, True]
-    assert f._wp_min == [0.0, 0.0, 0.0]
+    assert book.passed == [True, True, True]
+    assert book.closest == [0.0, 0.0, 0.0]

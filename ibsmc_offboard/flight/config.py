@@ -23,6 +23,7 @@ from ..mavlink.px4 import (
 from ..mavlink.signing import SigningConfig, load_signing_key
 from ..mavlink.transport import parse_url
 from ..params import CONFIG_DIR
+from .controllers import CONTROLLERS, longest_setpoint_message
 
 #: ``--identity gcs``: a ground station's ids (QGroundControl's own 255/190)
 GCS_SYSTEM_ID = QGC_SYSTEM_ID
@@ -193,7 +194,7 @@ class FlightConfig:
             raise ValueError("timeout must be > 0 s")
         if not self.max_error_m > 0:
             raise ValueError("max error must be > 0 m")
-        if self.controller not in ("ibsmc", "px4", "px4-mission"):
+        if self.controller not in CONTROLLERS:
             raise ValueError(f"unknown controller {self.controller!r} "
                              "(ibsmc, px4 or px4-mission)")
         if self.failsafe not in ("hold", "land"):
@@ -269,11 +270,7 @@ def _uplink_frames(controller: ControllerName) -> tuple[int, float, float]:
     longest (every field non-zero, so nothing is trimmed from a payload)."""
     codec = MavCodec(GCS_SYSTEM_ID, GCS_COMPONENT_ID)
     mav = codec.mav
-    if controller == "ibsmc":
-        sp = mav.set_attitude_target_encode(1, 1, 1, 7, [0.9, 0.1, 0.1, 0.1], 0.1, 0.1, 0.1,
-                                            0.5)
-    else:
-        sp = mav.set_position_target_local_ned_encode(1, 1, 1, 1, 7, *([1.0] * 11))
+    sp = longest_setpoint_message(mav, CONTROLLERS[controller])
     hb = mav.heartbeat_encode(MAV_TYPE_ONBOARD_CONTROLLER, MAV_AUTOPILOT_INVALID, 1, 1, 4)
     ts = mav.timesync_encode(0, 2 ** 63 - 1)
     status = publish.status_messages(mav, 1, "trajectory", (0.1, 0.1, 0.1), (1.0, 1.0, 1.0))

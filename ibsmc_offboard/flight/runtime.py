@@ -39,7 +39,7 @@ from ..errors import (
     LinkError,
     LinkTimeout,
 )
-from ..estimate import EstimateGuard, GuardResult
+from ..estimate import EstimateGuard
 from ..failsafe import (
     EXIT_ABORTED,
     EXIT_LINK,
@@ -51,23 +51,15 @@ from ..failsafe import (
 )
 from ..flightcontrol import (
     AttitudeSetpoint,
-    DescentPlan,
     Envelope,
-    HoldReference,
     IbsmcOffboardController,
     PositionSetpoint,
-    check_attitude_setpoint,
-    check_position_setpoint,
-    position_setpoint,
-    tilt_of_quat,
 )
 from ..flightlog import FlightLogWriter, SummaryAccumulator
-from ..frames import quat_to_euler, quat_to_matrix, wrap_pi
 from ..geodesy import geodetic_to_ned
 from ..mavlink.codec import MavCodec
 from ..mavlink.commands import CommandClient, command_long
 from ..mavlink.px4 import (
-    ATTITUDE_THRUST_MASK,
     MAV_COMP_ID_MISSIONPLANNER,
     CommandOutcome,
     MavCmd,
@@ -75,12 +67,10 @@ from ..mavlink.px4 import (
     do_set_mode_params,
     mode_name,
 )
-from ..mavlink.transport import Link, open_link
+from ..mavlink.transport import Link, UdpListenLink, open_link
 from ..params import Airframe, Gains, load_airframe, load_gains
 from ..vehicle import (
-    MAV_LANDED_STATE_IN_AIR,
-    MAV_LANDED_STATE_ON_GROUND,
-    MAV_LANDED_STATE_UNDEFINED,
+    AttitudeSample,
     Origin,
     PositionSample,
     VehicleState,
@@ -92,15 +82,12 @@ from .config import (
     DELAY_JUDGED,
     DELAY_SAMPLES_WAIT_S,
     DELAY_SETTLE_S,
-    GAP_MARGIN_S,
     GCS_SYSTEM_ID,
     GROUND_IDLE_S,
     HEARTBEAT_CURRENT_S,
     HEARTBEAT_WAIT_S,
     INTERRUPT_SIGNALS,
-    LAND_TILT_HEIGHT_M,
     MAV_AUTOPILOT_INVALID,
-    MAV_FRAME_LOCAL_NED,
     MAV_STATE_ACTIVE,
     MAX_BEHIND,
     MIN_RTT_SAMPLES,
@@ -116,21 +103,20 @@ from .config import (
     ORIGIN_WAIT_S,
     PARAM_DEFAULTS,
     PARAMS,
-    POSITION_MASK_YAW_RATE_IGNORE,
     PREFLIGHT_STREAM_S,
-    PRESS_DEPTH_M,
     PUMP_MAX_SLEEP_S,
     RADIO_TIMESYNC_PERIOD_S,
     REBOOT_SETTLE_S,
     SIGNAL_NAMES,
     STATUS_PERIOD_S,
     TIMESYNC_PERIOD_S,
-    TOUCHDOWN_DWELL_S,
     UNUSED_STREAMS,
     WRONG_KEY_FRAMES,
     FlightConfig,
 )
+from .controllers import CONTROLLERS, Controller, IbsmcControl, Px4PassThrough
 from .result import EXIT_LOG_INCOMPLETE, FlightResult
+from .tracker import Phase, Sample, Step, Tracker
 
 log = logging.getLogger(__name__)
 
@@ -170,9 +156,6 @@ class Flight:
                                   pin_signed_only=self.codec.signing is not None
                                   and self.codec.signing.config.require)
         self._unsigned_hb_warned = False
-        # the estimate in the flight's own frame: estimator resets are re-based, not chased
-        self.guard = EstimateGuard()
-        self.resets: list[dict[str, float]] = []
         self._pos_ok: PositionSample | None = None     # the last sample the guard passed
         self._says: deque[tuple[float, str]] = deque()  # vehicle texts reported, last 1 s
         self._skipped = 0                 # control ticks skipped in a row (a backlog)
@@ -201,26 +184,16 @@ class Flight:
             battery_min_pct=config.battery_min_pct, tracking_error_max_m=config.max_error_m),
             mode_name=mode_name)
         self._decision_fut: asyncio.Future[Decision] | None = None
-        self._watch = False            # supervisor active (streaming has started)
         # a vehicle reboot (docs/reliability.md E3): the decision, set once, and its event
         self._reboot: Decision | None = None
         self._reboot_seen = asyncio.Event()
         self._reboots_noted = 0
         self._failsafe_rows = 0
-        # streaming
-        self.streaming = False
-        self._mode = "off"             # off, idle, trajectory, descent, ground
-        self._stream_start_s = math.nan
-        self._last_ctrl_s: float | None = None
+        # the pure core: phase, estimate guard, reference, touchdown, waypoints
+        self.params: dict[str, float] = {}
+        self.tracker = Tracker(self.supervisor, rate_hz=config.rate_hz, params=self.params,
+                               controller_name=config.controller)
         self._last_send_wall: float | None = None
-        self._t0 = math.nan
-        self._descent: DescentPlan | None = None
-        self._on_ground_since: float | None = None
-        self._ground_since: float | None = None
-        self._seen_airborne = False
-        self._idle_p: tuple[float, float, float] = (0.0, 0.0, 0.0)
-        self._idle_yaw = 0.0
-        self._ground_down_m = 0.0
         self._last_status_s = -math.inf
         self._last_hb_wall = -math.inf
         self._last_hb_vehicle = -math.inf
@@ -228,24 +201,18 @@ class Flight:
         self._reported_texts = 0
         # planning and control
         self.plan: Any = None
-        self.trajectory: Any = None
-        self.envelope = Envelope()
+        #: the IB-SMC law (None: PX4 flies its own position loop); the gain design sets
+        #: its gains before takeoff
         self.controller: IbsmcOffboardController | None = None
         self.hover_thrust_norm = airframe.hover_thrust_norm
-        self.params: dict[str, float] = {}
         #: the local origin the waypoints are projected about, and why the flight must
         #: not start when it moved before the vehicle was armed
         self.origin: Origin | None = None
         self._origin_error: str | None = None
-        self._wp_min: list[float] = []
-        self._wp_passed: list[bool] = []
-        self._wp_next = 0
         # rows waiting for a heartbeat to confirm OFFBOARD (_commit_rows), and the vehicle
         # time of the newest heartbeat that showed the mode this flight engaged
         self._pending_rows: deque[dict[str, Any]] = deque()
         self._mode_ok_s = -math.inf
-        self._wp: list[tuple[str, float, float, float]] = []
-        self._wp_radius: list[float] = []
         # records
         self.log: FlightLogWriter | None = None
         # constant memory for a flight of any length (soak): the summary accumulates, the
@@ -257,9 +224,35 @@ class Flight:
         self.setpoints_refused = 0
         self.last_setpoint: AttitudeSetpoint | PositionSetpoint | None = None
         self.autogains: AutoGains | None = None
-        if config.auto_gains and config.controller == "ibsmc":
+        if config.auto_gains and CONTROLLERS[config.controller].designs_gains:
             self.autogains = AutoGains(airframe.motor_time_constant_s, config.rate_hz,
                                        report=self.report)
+
+    @property
+    def streaming(self) -> bool:
+        """Setpoints go out (the tracker's; a decision stops them at once)."""
+        return self.tracker.streaming
+
+    @streaming.setter
+    def streaming(self, on: bool) -> None:
+        self.tracker.streaming = on
+
+    @property
+    def _watch(self) -> bool:
+        """The failsafe rules are active (the setpoint stream has started)."""
+        return self.tracker.watch
+
+    @_watch.setter
+    def _watch(self, on: bool) -> None:
+        self.tracker.watch = on
+
+    @property
+    def guard(self) -> EstimateGuard:
+        return self.tracker.guard
+
+    @property
+    def resets(self) -> list[dict[str, float]]:
+        return self.tracker.resets
 
     # ================================================================== I/O plumbing
 
@@ -298,7 +291,7 @@ class Flight:
             # the arrival is when the event loop read the datagram: with a fleet the other
             # vehicles' work since then counts in the latency (and in the telemetry age)
             now = time.monotonic()
-            t = getattr(self.link, "last_arrival_s", now)
+            t = self.link.last_arrival_s
             if not t <= now:            # NaN: a link that does not stamp its chunks
                 t = now
             # the watchdog first, on the telemetry held so far: when this process was
@@ -515,27 +508,27 @@ class Flight:
         pos = self.state.position
         assert pos is not None
         tv = pos.time_s
-        if not self._guard(pos, tv):
+        tr = self.tracker
+        adm = tr.admit(pos, engaged=self.supervisor.expected_mode is not None)
+        if adm.decision is not None:
+            self._trigger(adm.decision)
+        if adm.note is not None:
+            self.report(adm.note)
+        if adm.position is None:
             # a held or refused sample is not an estimate: nothing downstream (the
             # supervisor's geofence, the controller) sees it, and its age keeps running
             self.state.position = self._pos_ok
             self._supervise(t_arrival)
             return
-        pos = self.state.position
-        assert pos is not None
-        self._pos_ok = pos
+        self.state.position = self._pos_ok = adm.position
         self._supervise(t_arrival)
-        if self.streaming and not self._behind():
-            period = 1.0 / self.config.rate_hz
-            last = self._last_ctrl_s
-            if last is None or tv - last >= 0.75 * period:
-                dt = period if last is None else min(max(tv - last, 1e-3), 0.1)
-                self._last_ctrl_s = tv
-                self._tick(tv, dt, t_arrival)
+        if tr.streaming and not self._behind():
+            dt = tr.due(tv)
+            if dt is not None:
+                self._tick(dt, t_arrival)
         if tv - self._last_hb_vehicle >= 1.0:   # vehicle time running faster than the wall
             self._send_heartbeat(t_arrival, tv)
-        if tv - self._ts_last_vehicle >= self._ts_period_s \
-                and getattr(self.link, "backlog", 0) == 0:
+        if tv - self._ts_last_vehicle >= self._ts_period_s and self.link.backlog == 0:
             # only from the newest sample: one taken from a backlog (this process fell
             # behind, see _behind) measures the backlog, which the control skips
             self._send_timesync(tv)
@@ -546,177 +539,63 @@ class Flight:
         sample only, instead of on each stale one in turn, which added the backlog to
         the loop delay (2.5 s of vehicle time in a soak on a loaded machine, and the
         vehicle diverged). At most MAX_BEHIND samples in a row are skipped."""
-        if getattr(self.link, "backlog", 0) > 0 and self._skipped < MAX_BEHIND:
+        if self.link.backlog > 0 and self._skipped < MAX_BEHIND:
             self._skipped += 1
             self.ticks_skipped += 1
             return True
         self._skipped = 0
         return False
 
-    def _guard(self, pos: Any, tv: float) -> bool:
-        """The estimate guard and the telemetry-gap rule; False: do not control on this
-        sample. On success ``state.position`` holds the sample in the flight's frame."""
-        last = self._last_ctrl_s
-        if self.streaming and last is not None and self.supervisor.expected_mode is not None:
-            gap = tv - last
-            limit = self.params.get("COM_OF_LOSS_T", 1.0) - GAP_MARGIN_S
-            if gap >= limit:
-                self._trigger(Decision(
-                    Action.STOP, f"telemetry gap of {gap:.2f} s (vehicle time) >= "
-                    f"COM_OF_LOSS_T - {GAP_MARGIN_S:g} s: PX4's offboard-loss failsafe has "
-                    "taken over (or is about to): stopped, not re-engaging", "gap",
-                    EXIT_ABORTED))
-                return False
-        g: GuardResult = self.guard.update(tv, pos.p_ned, pos.v_ned, pos.reset_counter)
-        if g.failed and self._watch:
-            self._trigger(Decision(self.supervisor.config.stale_action,
-                                   f"position estimate unusable: {g.why}", "estimate",
-                                   EXIT_LINK))
-            return False
-        if not g.use:
-            return False
-        if g.step is not None:
-            st = g.step
-            self.resets.append({"time_s": tv, "north_m": st[0], "east_m": st[1],
-                                "down_m": st[2]})
-            self.report(f"estimator reset at t={tv:.2f} s ({g.why}): the estimate stepped "
-                        f"({st[0]:+.2f}, {st[1]:+.2f}, {st[2]:+.2f}) m; re-based, not chased")
-        if any(self.guard.offset):
-            self.state.position = replace(pos, p_ned=self.guard.corrected(pos.p_ned))
-        return True
-
-    def _reference(self, tv: float) -> tuple[Any, str, bool, bool]:
-        """(reference sample, log phase, integrate allowed, ground idle) at vehicle time."""
-        if self._mode == "trajectory":
-            tau = tv - self._t0
-            if tau >= float(self.trajectory.duration_s):
-                end = self.trajectory.sample(float(self.trajectory.duration_s))
-                self._start_descent(tv, end, press=True)
-            else:
-                s = self.trajectory.sample(tau)
-                return s, str(s.phase), True, False
-        if self._mode == "descent":
-            assert self._descent is not None
-            ref = self._descent.sample(tv)
-            above = self._ground_down_m - float(ref.p[2])
-            return ref, "land", above > 0.3, False
-        if self._mode == "ground":
-            if self.config.controller == "px4" and self._descent is not None:
-                return self._descent.sample(tv), "landed", False, False
-            return HoldReference(tv, self._idle_p, yaw=self._idle_yaw,
-                                 phase="landed"), "landed", False, True
-        return HoldReference(tv, self._idle_p, yaw=self._idle_yaw,
-                             phase="preflight"), "preflight", False, True
-
-    def _start_descent(self, tv: float, ref: Any, *, press: bool) -> None:
-        p = (float(ref.p[0]), float(ref.p[1]), float(ref.p[2]))
-        v0 = max(0.0, float(ref.v[2]))
-        speed = max(0.3, min(0.7, v0)) if press else self._descent_speed()
-        # keep descending past the planned ground until touchdown is seen: the estimate's
-        # ground may be off by the GPS's vertical error (about 1 m on an M8N)
-        self._descent = DescentPlan(tv, p, wrap_pi(float(ref.yaw)), self._ground_down_m,
-                                    speed_m_s=speed, ramp_s=1.0, v0_down_m_s=v0,
-                                    overshoot_m=PRESS_DEPTH_M)
-        self._mode = "descent"
-
-    def _descent_speed(self) -> float:
-        return float(min(max(float(self.mission.descent_speed_m_s), 0.2), 1.0))
-
-    def _tick(self, tv: float, dt: float, t_arrival: float) -> None:
-        state = self.state
-        pos, att = state.position, state.attitude
+    def _sample(self, pos: PositionSample | None = None, att: AttitudeSample | None = None
+                ) -> Sample:
+        st = self.state
+        pos = pos if pos is not None else st.position
         assert pos is not None
-        if att is None:
+        return Sample(pos, att if att is not None else st.attitude, st.landed_state,
+                      st.attitude_target)
+
+    def _tick(self, dt: float, t_arrival: float) -> None:
+        """One control update (:meth:`Tracker.control`): its setpoint sent at once, then
+        its row and decisions."""
+        st = self.state
+        step = self.tracker.control(self._sample(), dt)
+        if step is None:
             return
-        ref, phase, integrate_ok, idle = self._reference(tv)
-        airborne = self._airborne()
-        sysid, compid = state.system_id or 0, state.component_id or 0
-        p, v = pos.p_ned, pos.v_ned
-        row: dict[str, Any]
-        if self.config.controller == "ibsmc":
-            assert self.controller is not None
-            if idle:
-                sp = self.controller.idle(self._idle_yaw)
-            else:
-                low = self._near_ground(phase, p[2])
-                sp = self.controller.update(ref, p, v, quat_to_matrix(att.q_ned_frd),
-                                            tilt_of_quat(att.q_ned_frd), dt,
-                                            integrate=integrate_ok and airborne,
-                                            airborne=airborne,
-                                            tilt_max_rad=self._tilt_land_rad if low else None,
-                                            freeze_xy=low)
-            why = check_attitude_setpoint(sp, self.envelope)
-            if why is not None:
-                self.setpoints_refused += 1
-                self._trigger(self.supervisor.setpoint_rejected(why))
-                return
-            q = sp.q_ned_frd
-            self._send(self.codec.mav.set_attitude_target_encode(
-                pos.time_boot_ms & 0xFFFFFFFF, sysid, compid, ATTITUDE_THRUST_MASK,
-                [q[0], q[1], q[2], q[3]], 0.0, 0.0, 0.0, sp.thrust_norm))
-            row = self._row_ibsmc(sp)
-        else:
-            if idle:
-                psp = PositionSetpoint(self._idle_p, (0.0, 0.0, 0.0), (0.0, 0.0, 0.0),
-                                       self._idle_yaw)
-            else:
-                psp = position_setpoint(ref)
-            why = check_position_setpoint(psp, self.envelope)
-            if why is not None:
-                self.setpoints_refused += 1
-                self._trigger(self.supervisor.setpoint_rejected(why))
-                return
-            # PX4 flies it in its own (estimator) frame: the flight's frame + the offset
-            # the estimator resets have added (:mod:`ibsmc_offboard.estimate`)
-            p_px4 = tuple(a + b for a, b in zip(psp.p_ned, self.guard.offset, strict=True))
-            self._send(self.codec.mav.set_position_target_local_ned_encode(
-                pos.time_boot_ms & 0xFFFFFFFF, sysid, compid, MAV_FRAME_LOCAL_NED,
-                POSITION_MASK_YAW_RATE_IGNORE, *p_px4, *psp.v_ned, *psp.a_ned,
-                psp.yaw_rad, 0.0))
-            sp = psp  # type: ignore[assignment]
-            row = self._row_px4()
+        if step.command is None:            # refused by the envelope check: not sent
+            self.setpoints_refused += 1
+            for d in step.decisions:
+                self._trigger(d)
+            return
+        pos = st.position
+        assert pos is not None
+        self._send(step.command.message(self.codec.mav, pos.time_boot_ms,
+                                        st.system_id or 0, st.component_id or 0))
         t_out = time.monotonic()
         self.latency_s.append(t_out - t_arrival)
         if self._last_send_wall is not None:
             self.period_s.append(t_out - self._last_send_wall)
         self._last_send_wall = t_out
         self.setpoints_sent += 1
-        self.last_setpoint = sp
-        self._after_send(tv, pos, att, ref, phase, row)
+        self.last_setpoint = step.command.setpoint
+        self._after_step(pos, step)
 
-    def _after_send(self, tv: float, pos: Any, att: Any, ref: Any, phase: str,
-                    row: dict[str, Any]) -> None:
-        p, v = pos.p_ned, pos.v_ned
-        pd = (float(ref.p[0]), float(ref.p[1]), float(ref.p[2]))
-        row.update({
-            "time_s": tv, "time_boot_ms": pos.time_boot_ms, "phase": phase,
-            "waypoint_index": int(getattr(ref, "waypoint_index", -1)),
-            "north_d_m": pd[0], "east_d_m": pd[1], "down_d_m": pd[2],
-            "north_m": p[0], "east_m": p[1], "down_m": p[2],
-            "vn_d_m_s": float(ref.v[0]), "ve_d_m_s": float(ref.v[1]),
-            "vd_d_m_s": float(ref.v[2]),
-            "vn_m_s": v[0], "ve_m_s": v[1], "vd_m_s": v[2],
-            "an_d_m_s2": float(ref.a[0]), "ae_d_m_s2": float(ref.a[1]),
-            "ad_d_m_s2": float(ref.a[2]),
-            "roll_rad": att.roll_rad, "pitch_rad": att.pitch_rad, "yaw_rad": att.yaw_rad,
-            "controller": self.config.controller,
-        })
-        self._pending_rows.append(row)
+    def _after_step(self, pos: PositionSample, step: Step) -> None:
+        """A step's row logged (once confirmed, :meth:`_commit_rows`), its decisions
+        carried out, the status published to the ground station, its notes reported."""
+        assert step.row is not None
+        self._pending_rows.append(step.row)
         self._commit_rows(self._mode_ok_s if self.supervisor.expected_mode is not None
                           else math.inf)
-        err = (pd[0] - p[0], pd[1] - p[1], pd[2] - p[2])
-        if phase in ("takeoff", "track", "hold") and self.streaming:
-            dec = self.supervisor.check_tracking(math.sqrt(err[0] ** 2 + err[1] ** 2
-                                                           + err[2] ** 2))
-            if dec is not None:
-                self._trigger(dec)
-        if tv - self._last_status_s >= STATUS_PERIOD_S:
-            self._last_status_s = tv
+        for d in step.decisions:
+            self._trigger(d)
+        if pos.time_s - self._last_status_s >= STATUS_PERIOD_S:
+            self._last_status_s = pos.time_s
             # one datagram for the lot: each send wakes the vehicle's process
-            msgs = publish.status_messages(self.codec.mav, pos.time_boot_ms, phase, err, pd)
+            msgs = publish.status_messages(self.codec.mav, pos.time_boot_ms, step.phase,
+                                           step.error, step.desired)
             self.link.send(b"".join(self.codec.encode(m) for m in msgs))
-        if self.streaming:
-            self._touchdown_check(tv)
+        for note in step.notes:
+            self.report(note)
 
     # ------------------------------------------------------------------ the record
 
@@ -746,109 +625,7 @@ class Flight:
         if self.log is not None:
             self.log.write(row)
         self.rows.add(row)
-        phase = row["phase"]
-        if phase not in ("takeoff", "track", "hold"):
-            return
-        # waypoints: the closest approach while tracking; passed only in order, each
-        # while the reference flies to it (P1_return at P1 is not passed with P1)
-        pn, pe, pd = row["north_m"], row["east_m"], row["down_m"]
-        k = self._wp_next
-        for i, (_, n, e, d) in enumerate(self._wp):
-            dist = math.sqrt((pn - n) ** 2 + (pe - e) ** 2 + (pd - d) ** 2)
-            if dist < self._wp_min[i]:
-                self._wp_min[i] = dist
-            if i == k and dist <= self._wp_radius[i] and int(row["waypoint_index"]) >= i:
-                self._wp_passed[i] = True
-                self._wp_next = i + 1
-
-    def _row_ibsmc(self, sp: AttitudeSetpoint) -> dict[str, Any]:
-        q = sp.q_ned_frd
-        return {
-            "an_cmd_m_s2": sp.a_cmd_ned[0], "ae_cmd_m_s2": sp.a_cmd_ned[1],
-            "ad_cmd_m_s2": sp.a_cmd_ned[2],
-            "roll_sp_rad": sp.roll_rad, "pitch_sp_rad": sp.pitch_rad, "yaw_sp_rad": sp.yaw_rad,
-            "q_sp_w": q[0], "q_sp_x": q[1], "q_sp_y": q[2], "q_sp_z": q[3],
-            "thrust_sp_norm": sp.thrust_norm, "thrust_sp_n": sp.thrust_n,
-            "hover_thrust_norm": sp.hover_thrust_norm,
-            "s2_n": sp.s2[0], "s2_e": sp.s2[1], "s2_d": sp.s2[2],
-            "chi_n": sp.chi[0], "chi_e": sp.chi[1], "chi_d": sp.chi[2],
-            "saturated": sp.saturated,
-        }
-
-    def _row_px4(self) -> dict[str, Any]:
-        """PX4 flies its own cascade: log its attitude target as it reports it."""
-        nan = math.nan
-        row: dict[str, Any] = {k: nan for k in (
-            "an_cmd_m_s2", "ae_cmd_m_s2", "ad_cmd_m_s2", "roll_sp_rad", "pitch_sp_rad",
-            "yaw_sp_rad", "q_sp_w", "q_sp_x", "q_sp_y", "q_sp_z", "thrust_sp_norm",
-            "thrust_sp_n", "hover_thrust_norm", "s2_n", "s2_e", "s2_d", "chi_n", "chi_e",
-            "chi_d")}
-        row["saturated"] = False
-        row["hover_thrust_norm"] = self.hover_thrust_norm
-        tgt = self.state.attitude_target
-        if tgt is not None:
-            q = tgt.q_ned_frd
-            r, pch, y = quat_to_euler(q)
-            row.update({"q_sp_w": q[0], "q_sp_x": q[1], "q_sp_y": q[2], "q_sp_z": q[3],
-                        "roll_sp_rad": r, "pitch_sp_rad": pch, "yaw_sp_rad": y,
-                        "thrust_sp_norm": tgt.thrust_norm,
-                        "thrust_sp_n": tgt.thrust_norm / self.hover_thrust_norm
-                        * self.airframe.weight_n})
-        return row
-
-    @property
-    def _tilt_land_rad(self) -> float:
-        return math.radians(self.params.get("MPC_TILTMAX_LND", PARAM_DEFAULTS["MPC_TILTMAX_LND"]))
-
-    def _near_ground(self, phase: str, p_down_m: float) -> bool:
-        """The touchdown zone (:data:`LAND_TILT_HEIGHT_M`): PX4 says the vehicle is on the
-        ground (EXTENDED_SYS_STATE ON_GROUND: its land detector's ``landed``; PX4 sends
-        neither ground contact nor maybe-landed over MAVLink), or it is taking off or
-        landing less than LAND_TILT_HEIGHT_M above the ground it started from."""
-        if self.state.landed_state == MAV_LANDED_STATE_ON_GROUND:
-            return True
-        low = self._ground_down_m - p_down_m < LAND_TILT_HEIGHT_M
-        return low and (self._mode == "descent" or phase in ("takeoff", "land"))
-
-    def _airborne(self) -> bool:
-        st = self.state
-        pos = st.position
-        height = (self._ground_down_m - pos.p_ned[2]) if pos is not None else 0.0
-        if st.landed_state != MAV_LANDED_STATE_UNDEFINED:
-            air = st.landed_state >= MAV_LANDED_STATE_IN_AIR
-        else:
-            air = height > 0.15
-        if air:
-            self._seen_airborne = True
-        return air
-
-    def _touchdown_check(self, tv: float) -> None:
-        if self._mode == "descent" and self._seen_airborne:
-            st = self.state
-            if st.landed_state != MAV_LANDED_STATE_UNDEFINED:
-                down = st.on_ground
-            else:
-                pos = st.position
-                assert pos is not None
-                down = (abs(pos.p_ned[2] - self._ground_down_m) < 0.15
-                        and math.sqrt(sum(c * c for c in pos.v_ned)) < 0.2)
-            if not down:
-                self._on_ground_since = None
-            elif self._on_ground_since is None:
-                self._on_ground_since = tv
-            elif tv - self._on_ground_since >= TOUCHDOWN_DWELL_S:
-                self._mode = "ground"
-                self._ground_since = tv
-                pos = st.position
-                assert pos is not None
-                self._idle_p = pos.p_ned
-                self.report(f"touchdown at t={tv - self._t0:.1f} s "
-                            f"({pos.p_ned[0]:.2f}, {pos.p_ned[1]:.2f}, {pos.p_ned[2]:.2f}) m")
-        if self._mode == "trajectory" and self.trajectory is not None:
-            overrun = tv - self._t0 - float(self.trajectory.duration_s)
-            if overrun > 60.0:
-                self._trigger(Decision(Action.LAND, "touchdown not detected 60 s after the "
-                                       "reference ended: landing", "overrun", EXIT_ABORTED))
+        self.tracker.waypoints.see(row)
 
     # ================================================================== the sequence
 
@@ -895,9 +672,8 @@ class Flight:
         # a UDP listener replies to the peer last heard: from now on only the vehicle's
         # address is heard, so a stranger on the port can neither feed the flight nor
         # divert its setpoints (docs/reliability.md A1, fuzzing from another address)
-        lock = getattr(self.link, "lock_peer", None)
-        if callable(lock):
-            lock()
+        if isinstance(self.link, UdpListenLink):
+            self.link.lock_peer()
 
     async def _set_intervals(self) -> None:
         """The streams the flight needs at its rates, and the onboard-mode defaults it does
@@ -908,8 +684,9 @@ class Flight:
         wanted: list[tuple[int, float]] = [
             (MSG_LOCAL_POSITION_NED, rate), (MSG_ATTITUDE_QUATERNION, rate),
             (MSG_EXTENDED_SYS_STATE, 10.0), (MSG_ODOMETRY, ODOMETRY_RATE_HZ)]
-        if self.config.controller == "px4":
-            wanted.append((MSG_ATTITUDE_TARGET, 10.0))
+        kind = CONTROLLERS[self.config.controller]
+        if kind.attitude_target_hz is not None:     # what PX4 flies, for the log
+            wanted.append((MSG_ATTITUDE_TARGET, kind.attitude_target_hz))
         elif self.autogains is not None:     # what PX4 flies, for the identification
             wanted.append((MSG_ATTITUDE_TARGET, rate))
         else:
@@ -1060,43 +837,40 @@ class Flight:
         pos = self.state.position
         att = self.state.attitude
         assert origin is not None and pos is not None and att is not None
-        if any(self.guard.offset):
-            # a step before the flight is not a frame change to fly in: the flight's frame
-            # is PX4's (the waypoints are projected about PX4's origin)
-            o = self.guard.offset
-            pos = replace(pos, p_ned=(pos.p_ned[0] + o[0], pos.p_ned[1] + o[1],
-                                      pos.p_ned[2] + o[2]))
-            self.state.position = pos
-            self.guard.offset = (0.0, 0.0, 0.0)
-        self._ground_down_m = pos.p_ned[2]
-        self._idle_p = pos.p_ned
-        self._idle_yaw = att.yaw_rad
+        # a step before the flight is not a frame change to fly in: the flight's frame
+        # is PX4's (the waypoints are projected about PX4's origin)
+        pos = self.state.position = self.tracker.fold_offset(pos)
         self.plan = make_plan(self.mission, origin.lat_deg, origin.lon_deg, origin.alt_m,
                               start_ned=pos.p_ned, start_yaw_rad=att.yaw_rad)
-        self.trajectory = self.plan.trajectory
-        self._wp = [(str(w[0]), float(w[1]), float(w[2]), float(w[3]))
-                    for w in self.plan.waypoints_ned]
-        self._wp_min = [math.inf] * len(self._wp)
-        self._wp_passed = [False] * len(self._wp)
-        self._wp_radius = [float(getattr(w, "blend_radius_m", 0.0)) + self.config.waypoint_radius_m
-                           for w in self.mission.waypoints]
-        self.envelope = self._envelope()
+        wps = [(str(w[0]), float(w[1]), float(w[2]), float(w[3]))
+               for w in self.plan.waypoints_ned]
+        radii = [float(w.blend_radius_m) + self.config.waypoint_radius_m
+                 for w in self.mission.waypoints]
+        envelope = self._envelope()
         self.supervisor.config = FailsafeConfig(
             telemetry_timeout_s=self.config.telemetry_timeout_s,
             stale_action=self.supervisor.config.stale_action,
-            geofence_radius_m=self.envelope.geofence_radius_m,
-            height_max_m=self.envelope.height_max_m,
+            geofence_radius_m=envelope.geofence_radius_m,
+            height_max_m=envelope.height_max_m,
             battery_min_pct=self.config.battery_min_pct,
             tracking_error_max_m=self.config.max_error_m)
-        if self.config.controller == "ibsmc":
+        control: Controller
+        if CONTROLLERS[self.config.controller].designs_gains:
             self.controller = IbsmcOffboardController(
-                self.gains.translational, self.airframe, self.envelope,
+                self.gains.translational, self.airframe, envelope,
                 self.hover_thrust_norm, estimate_hover=self.config.estimate_hover)
             if self.autogains is not None:
                 self.controller = cast(IbsmcOffboardController, IdentifyingController(
                     self.controller, self.autogains, lambda: (
                         self.state.attitude_target, self.state.attitude), self._auto_done))
-        self.report(f"plan: {len(self._wp)} waypoints, {self.plan.duration_s:.1f} s, peak "
+            control = IbsmcControl(self.controller)
+        else:
+            control = Px4PassThrough(self.hover_thrust_norm, self.airframe.weight_n)
+        self.tracker.plan(self.plan.trajectory, pos, att.yaw_rad, wps, radii,
+                          envelope=envelope, controller=control,
+                          descent_speed_m_s=float(self.mission.descent_speed_m_s),
+                          hover_thrust_norm=self.hover_thrust_norm)
+        self.report(f"plan: {len(wps)} waypoints, {self.plan.duration_s:.1f} s, peak "
                     f"{self.plan.peak_speed_m_s:.2f} m/s, {self.plan.peak_accel_m_s2:.2f} m/s^2, "
                     f"{self.plan.peak_tilt_deg:.1f} deg")
 
@@ -1119,11 +893,11 @@ class Flight:
         meta = {
             "type": "ibsmc-flight-log", "version": 1, "software": __version__,
             "mission": str(self.config.mission),
-            "mission_name": getattr(self.mission, "name", None),
+            "mission_name": self.mission.name,
             "origin": asdict(origin) if origin is not None else None,
             "waypoints_ned": [{"name": n, "north_m": a, "east_m": b, "down_m": c}
-                              for n, a, b, c in self._wp],
-            "start_ned": list(self._idle_p),
+                              for n, a, b, c in self.tracker.waypoints.waypoints],
+            "start_ned": list(self.tracker.idle_p),
             "airframe": asdict(self.airframe), "gains": asdict(self.gains),
             "controller": self.config.controller, "rate_hz": self.config.rate_hz,
             "params": self.params, "vehicle_system_id": self.state.system_id,
@@ -1200,7 +974,7 @@ class Flight:
         ``limit``."""
         newest = list(self.delays_s)[-DELAY_JUDGED:]
         return len(newest) == DELAY_JUDGED and all(
-            t >= self._stream_start_s and d <= limit for t, d in newest)
+            t >= self.tracker.stream_start_s and d <= limit for t, d in newest)
 
     def _check_loop_delay(self) -> None:
         """The loop delay, measured before OFFBOARD by TIMESYNC, against what the gains
@@ -1209,7 +983,7 @@ class Flight:
         above half. The answers judged are the newest DELAY_JUDGED since the setpoint
         stream began (the loop closed, as it will fly), when there are enough of them,
         else all."""
-        start = self._stream_start_s
+        start = self.tracker.stream_start_s
         delays = sorted(d for t, d in list(self.delays_s)[-DELAY_JUDGED:] if t >= start)
         if len(delays) < MIN_RTT_SAMPLES:
             delays = sorted(d for _, d in self.delays_s)
@@ -1240,9 +1014,9 @@ class Flight:
         on each position sample, and PX4 slows its streams on a slow link (half the baud,
         ``Mavlink::update_rate_mult``) or a busy one."""
         pos = self.state.position
-        if pos is None or not math.isfinite(self._stream_start_s):
+        if pos is None or not math.isfinite(self.tracker.stream_start_s):
             return
-        span = pos.time_s - self._stream_start_s
+        span = pos.time_s - self.tracker.stream_start_s
         if span <= 0.0:
             return
         hz = self.setpoints_sent / span
@@ -1255,11 +1029,7 @@ class Flight:
     def _start_stream(self) -> None:
         pos = self.state.position
         assert pos is not None
-        self._mode = "idle"
-        self._stream_start_s = pos.time_s
-        self._last_ctrl_s = None
-        self.streaming = True
-        self._watch = True
+        self.tracker.start_stream(pos.time_s)
 
     async def _sequence(self) -> FlightResult:
         cfg = self.config
@@ -1271,7 +1041,7 @@ class Flight:
         self._open_log()
         self._start_stream()
         await self._until(lambda: self.setpoints_sent >= 10 and self.state.position is not None
-                          and self.state.position.time_s - self._stream_start_s
+                          and self.state.position.time_s - self.tracker.stream_start_s
                           >= PREFLIGHT_STREAM_S, cfg.timeout_s, "the preflight setpoint stream")
         if cfg.start_at_s is not None:
             # a fixed vehicle time for the flight: two flights against a seeded simulator
@@ -1310,18 +1080,19 @@ class Flight:
         self.supervisor.in_flight = True
         pos = self.state.position
         assert pos is not None
-        self._t0 = pos.time_s + 1.0 / cfg.rate_hz
-        self._mode = "trajectory"
-        if self.controller is not None:
-            self.controller.reset_integral()
-        self.report(f"armed; taking off (reference {self.trajectory.duration_s:.1f} s)")
-        flight_wall = max(120.0, 3.0 * float(self.trajectory.duration_s) + 60.0)
-        await self._until(lambda: self._mode == "ground", flight_wall, "touchdown")
+        self.tracker.take_off(pos.time_s)
+        assert self.tracker.trajectory is not None
+        duration = float(self.tracker.trajectory.duration_s)
+        self.report(f"armed; taking off (reference {duration:.1f} s)")
+        flight_wall = max(120.0, 3.0 * duration + 60.0)
+        await self._until(lambda: self.tracker.phase == Phase.GROUND, flight_wall,
+                          "touchdown")
         return await self._disarm_and_finish(0, "landed and disarmed")
 
     async def _disarm_and_finish(self, exit_code: int, reason: str) -> FlightResult:
-        await self._until(lambda: self._ground_since is not None and self.state.position
-                          is not None and self.state.position.time_s - self._ground_since
+        tr = self.tracker
+        await self._until(lambda: tr.ground_since is not None and self.state.position
+                          is not None and self.state.position.time_s - tr.ground_since
                           >= GROUND_IDLE_S, 10.0, "ground idle")
         # on the ground from here: a disarm (ours, or PX4's auto-disarm) is the plan now
         self.supervisor.in_flight = False
@@ -1352,14 +1123,12 @@ class Flight:
     async def _controlled_landing(self, d: Decision) -> FlightResult:
         pos = self.state.position
         assert pos is not None
-        ref = HoldReference(pos.time_s, pos.p_ned, yaw=self._idle_yaw)
-        if self.last_setpoint is not None and self._mode == "trajectory":
-            ref = HoldReference(pos.time_s, pos.p_ned,
-                                yaw=getattr(self.last_setpoint, "yaw_rad", self._idle_yaw))
-        if self._mode in ("trajectory", "descent"):
-            self._start_descent(pos.time_s, ref, press=False)
+        yaw = self.tracker.idle_yaw
+        if self.last_setpoint is not None and self.tracker.phase == Phase.TRAJECTORY:
+            yaw = self.last_setpoint.yaw_rad
+        self.tracker.controlled_landing(pos, yaw)
         self.report(d.reason)
-        await self._until(lambda: self._mode == "ground", 120.0, "touchdown")
+        await self._until(lambda: self.tracker.phase == Phase.GROUND, 120.0, "touchdown")
         return await self._disarm_and_finish(d.exit_code, d.reason + ": landed")
 
     def _mark_failsafe(self, samples: tuple[Any, Any] | None = None) -> None:
@@ -1369,17 +1138,13 @@ class Flight:
         last samples of the old boot)."""
         pos, att = samples if samples is not None else (self.state.position,
                                                         self.state.attitude)
-        if pos is None or att is None or not math.isfinite(self._stream_start_s):
+        if pos is None or att is None:
             return
-        ref, _, _, _ = self._reference(pos.time_s) if self._mode != "off" else (
-            HoldReference(pos.time_s, pos.p_ned), "", False, True)
-        row: dict[str, Any] = {k: math.nan for k in (
-            "an_cmd_m_s2", "ae_cmd_m_s2", "ad_cmd_m_s2", "roll_sp_rad", "pitch_sp_rad",
-            "yaw_sp_rad", "q_sp_w", "q_sp_x", "q_sp_y", "q_sp_z", "thrust_sp_norm",
-            "thrust_sp_n", "s2_n", "s2_e", "s2_d", "chi_n", "chi_e", "chi_d")}
-        row.update({"saturated": False, "hover_thrust_norm": self.hover_thrust_norm})
+        step = self.tracker.failsafe_row(self._sample(pos, att))
+        if step is None:
+            return
         self._last_status_s = -math.inf
-        self._after_send(pos.time_s, pos, att, ref, "failsafe", row)
+        self._after_step(pos, step)
         self._failsafe_rows += 1
         self._flush_rows()
         if self.log is not None:
@@ -1445,7 +1210,7 @@ class Flight:
         if self.supervisor.expected_mode is None:
             return None
         with contextlib.suppress(LinkTimeout):
-            await self._until(lambda: getattr(self.link, "backlog", 0) == 0,
+            await self._until(lambda: self.link.backlog == 0,
                               CATCH_UP_S, "the link's inbox to be read")
         hb = self.state.heartbeat
         if hb is not None and self.state.newest_time_s() - hb.vehicle_time_s \
@@ -1514,10 +1279,7 @@ class Flight:
                 disarmed: bool = False) -> FlightResult:
         self._flush_rows()
         summary = self.rows.result() if len(self.rows) else None
-        wps = [{"name": name, "north_m": n, "east_m": e, "down_m": d,
-                "closest_m": self._wp_min[i], "radius_m": self._wp_radius[i],
-                "passed": self._wp_passed[i]}
-               for i, (name, n, e, d) in enumerate(self._wp)]
+        wps = self.tracker.waypoints.summary()
         return FlightResult(exit_code, reason, landed, disarmed, summary, wps,
                             self.config.log_path, list(self.latency_s), list(self.period_s),
                             self.setpoints_sent, self.setpoints_refused,
@@ -1536,8 +1298,7 @@ class Flight:
             self.report("gains auto: flying the designed gains")
 
     def _link_stats(self) -> dict[str, int]:
-        st = getattr(self.link, "stats", None)
-        out = {k: int(v) for k, v in vars(st).items()} if st is not None else {}
+        out = {k: int(v) for k, v in vars(self.link.stats).items()}
         out["telemetry_foreign"] = self.state.stats.foreign
         out["telemetry_non_finite"] = self.state.stats.non_finite
         out["telemetry_out_of_order"] = self.state.stats.out_of_order
@@ -1706,7 +1467,7 @@ async def fly(config: FlightConfig, *, report: Callable[[str], None] | None = No
             pass
     link = await open_link(config.connect)
     try:
-        if config.controller == "px4-mission":   # PX4's own mission mode flies it
+        if CONTROLLERS[config.controller].runs_mission:   # PX4's own mission mode flies it
             from ..px4mission import fly_px4_mission
             return await fly_px4_mission(config, link, mission, airframe, report)
         flight = Flight(config, link, mission, airframe, gains, report=report)

@@ -1,0 +1,457 @@
+"""The tracker: the flight's pure core, one state sample in, one setpoint (or a decision)
+and one log row out.
+
+It owns the phase (:class:`Phase`), the estimate guard (estimator resets re-based, not
+chased; the telemetry-gap rule), the choice of reference (the trajectory, the descent
+that presses onto the ground, the ground idle), the touchdown check and the waypoint
+bookkeeping (:class:`WaypointBook`). It holds no socket, no task and no clock of its own:
+every time it reads is the sample's vehicle time, and what it decides comes back in the
+:class:`Step` for the runtime (:mod:`.runtime`) to send, log and carry out. The failsafe
+rules it consults (tracking error, a refused setpoint) are the pure
+:class:`~ibsmc_offboard.failsafe.Supervisor`'s.
+
+    OFF --start_stream--> IDLE --take_off--> TRAJECTORY --reference ended--> DESCENT
+    TRAJECTORY/DESCENT --controlled_landing--> DESCENT --touchdown--> GROUND
+
+A sample reaches the controller in two halves, because the runtime's watchdog (which
+reads the vehicle's whole state) runs between them: :meth:`Tracker.admit` (the estimate
+guard) and :meth:`Tracker.control` (rate, reference, setpoint, row, touchdown).
+:meth:`Tracker.step` is the two in turn.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable
+from dataclasses import dataclass, field, replace
+from enum import Enum
+from typing import Any
+
+from ..estimate import EstimateGuard, GuardResult
+from ..failsafe import EXIT_ABORTED, EXIT_LINK, Action, Decision, Supervisor
+from ..flightcontrol import DescentPlan, Envelope, HoldReference
+from ..frames import wrap_pi
+from ..trajectory import Trajectory
+from ..vehicle import (
+    MAV_LANDED_STATE_IN_AIR,
+    MAV_LANDED_STATE_ON_GROUND,
+    MAV_LANDED_STATE_UNDEFINED,
+    AttitudeSample,
+    AttitudeTargetSample,
+    PositionSample,
+)
+from .config import (
+    GAP_MARGIN_S,
+    LAND_TILT_HEIGHT_M,
+    PARAM_DEFAULTS,
+    PRESS_DEPTH_M,
+    TOUCHDOWN_DWELL_S,
+)
+from .controllers import SETPOINT_COLUMNS, Command, ControlInput, Controller
+
+Vec3 = tuple[float, float, float]
+#: the phases of the log whose rows are tracking (the tracking-error rule, waypoints)
+TRACKING_PHASES = ("takeoff", "track", "hold")
+
+
+class Phase(Enum):
+    """What the tracker flies (the log's ``phase`` column is finer: the trajectory's own
+    takeoff / track / hold, then land, landed, failsafe)."""
+
+    OFF = "off"                    # no setpoint stream yet
+    IDLE = "idle"                  # streaming before takeoff: ground idle where it stands
+    TRAJECTORY = "trajectory"      # the mission's reference, in vehicle time since t0
+    DESCENT = "descent"            # a vertical descent pressing onto the ground
+    GROUND = "ground"              # touchdown seen: ground idle (PX4: the descent's end)
+
+
+@dataclass(frozen=True)
+class Sample:
+    """One state sample: the position estimate (its ``time_s`` is the vehicle time the
+    tracker runs on) and what else the vehicle said last."""
+
+    position: PositionSample
+    attitude: AttitudeSample | None
+    landed_state: int = MAV_LANDED_STATE_UNDEFINED
+    attitude_target: AttitudeTargetSample | None = None
+
+    @property
+    def time_s(self) -> float:
+        return self.position.time_s
+
+
+@dataclass(frozen=True)
+class Admission:
+    """The estimate guard's verdict on a sample. ``position``: the sample in the flight's
+    frame, or None (held or refused: the last admitted one stays the estimate)."""
+
+    position: PositionSample | None
+    decision: Decision | None = None
+    #: an estimator reset re-based now: time_s, north_m, east_m, down_m (the step)
+    reset: dict[str, float] | None = None
+    note: str | None = None
+
+
+@dataclass
+class Step:
+    """What one sample gave: the command to send (None: none, see ``decision``), the log
+    row of it, decisions for the runtime to carry out, and what to report."""
+
+    command: Command | None = None
+    row: dict[str, Any] | None = None
+    decisions: list[Decision] = field(default_factory=list)
+    notes: list[str] = field(default_factory=list)
+    #: the desired position and its error (desired - estimate), for the status published
+    desired: Vec3 = (math.nan, math.nan, math.nan)
+    error: Vec3 = (math.nan, math.nan, math.nan)
+    phase: str = ""
+    refused: bool = False            # a setpoint was computed and refused
+    admission: Admission | None = None
+
+
+class WaypointBook:
+    """The waypoints' closest approach while tracking, and which were passed: in order
+    only, each while the reference flies to it (P1_return at P1 is not passed with P1)."""
+
+    def __init__(self, waypoints: list[tuple[str, float, float, float]] | None = None,
+                 radii: list[float] | None = None) -> None:
+        self.waypoints = list(waypoints or [])
+        self.radii = list(radii or [])
+        self.closest = [math.inf] * len(self.waypoints)
+        self.passed = [False] * len(self.waypoints)
+        self.next = 0
+
+    def see(self, row: dict[str, Any]) -> None:
+        """A committed log row (rows of other phases than tracking count for nothing)."""
+        if row["phase"] not in TRACKING_PHASES:
+            return
+        pn, pe, pd = row["north_m"], row["east_m"], row["down_m"]
+        k = self.next
+        for i, (_, n, e, d) in enumerate(self.waypoints):
+            dist = math.sqrt((pn - n) ** 2 + (pe - e) ** 2 + (pd - d) ** 2)
+            if dist < self.closest[i]:
+                self.closest[i] = dist
+            if i == k and dist <= self.radii[i] and int(row["waypoint_index"]) >= i:
+                self.passed[i] = True
+                self.next = i + 1
+
+    def summary(self) -> list[dict[str, Any]]:
+        return [{"name": name, "north_m": n, "east_m": e, "down_m": d,
+                 "closest_m": self.closest[i], "radius_m": self.radii[i],
+                 "passed": self.passed[i]}
+                for i, (name, n, e, d) in enumerate(self.waypoints)]
+
+
+class Tracker:
+    """See the module docstring. ``params``: PX4's parameters as read (COM_OF_LOSS_T,
+    MPC_TILTMAX_LND), shared with the preflight that fills them in."""
+
+    def __init__(self, supervisor: Supervisor, *, rate_hz: float,
+                 params: dict[str, float] | None = None, controller_name: str = "ibsmc",
+                 report: Callable[[str], None] | None = None) -> None:
+        self.supervisor = supervisor
+        self.rate_hz = rate_hz
+        self.params = params if params is not None else {}
+        self.controller_name = controller_name
+        self.controller: Controller | None = None
+        self.guard = EstimateGuard()
+        self.resets: list[dict[str, float]] = []
+        self.phase = Phase.OFF
+        self.streaming = False          # setpoints go out (a decision stops them at once)
+        self.watch = False              # the failsafe rules are active (streaming began)
+        self.stream_start_s = math.nan
+        self.last_ctrl_s: float | None = None
+        self.t0 = math.nan              # the reference's time zero (vehicle s)
+        self.trajectory: Trajectory | None = None
+        self.descent: DescentPlan | None = None
+        self.descent_speed_m_s = 0.5
+        self.envelope = Envelope()
+        self.hover_thrust_norm = math.nan
+        self.ground_down_m = 0.0
+        self.idle_p: Vec3 = (0.0, 0.0, 0.0)
+        self.idle_yaw = 0.0
+        self.on_ground_since: float | None = None
+        self.ground_since: float | None = None
+        self.seen_airborne = False
+        self.waypoints = WaypointBook()
+
+    # ------------------------------------------------------------------ set-up
+
+    def plan(self, trajectory: Trajectory, start: PositionSample, start_yaw_rad: float,
+             waypoints: list[tuple[str, float, float, float]], radii: list[float], *,
+             envelope: Envelope, controller: Controller, descent_speed_m_s: float,
+             hover_thrust_norm: float) -> None:
+        """The plan to fly from ``start`` (in PX4's frame: the guard's offset is folded
+        in before the plan, a step before the flight is not a frame change to fly in)."""
+        self.trajectory = trajectory
+        self.ground_down_m = start.p_ned[2]
+        self.idle_p = start.p_ned
+        self.idle_yaw = start_yaw_rad
+        self.waypoints = WaypointBook(waypoints, radii)
+        self.envelope = envelope
+        self.controller = controller
+        self.descent_speed_m_s = float(min(max(descent_speed_m_s, 0.2), 1.0))
+        self.hover_thrust_norm = hover_thrust_norm
+
+    def start_stream(self, tv: float) -> None:
+        """OFF -> IDLE: setpoints (ground idle) stream from the sample at ``tv``."""
+        self.phase = Phase.IDLE
+        self.stream_start_s = tv
+        self.last_ctrl_s = None
+        self.streaming = True
+        self.watch = True
+
+    def take_off(self, tv: float) -> None:
+        """IDLE -> TRAJECTORY: armed at the sample ``tv``; the reference starts a control
+        period later."""
+        self.t0 = tv + 1.0 / self.rate_hz
+        self.phase = Phase.TRAJECTORY
+        if self.controller is not None:
+            self.controller.reset_integral()
+
+    def stop(self) -> None:
+        """No more setpoints (a decision, the end of the flight, a reboot)."""
+        self.streaming = False
+
+    def controlled_landing(self, pos: PositionSample, yaw: float) -> None:
+        """TRAJECTORY or DESCENT -> DESCENT from where the vehicle is (Ctrl-C, low
+        battery): a descent at the mission's speed; ``yaw`` the last setpoint's."""
+        if self.phase in (Phase.TRAJECTORY, Phase.DESCENT):
+            self._start_descent(pos.time_s, HoldReference(pos.time_s, pos.p_ned, yaw=yaw),
+                                press=False)
+
+    # ------------------------------------------------------------------ the estimate
+
+    def admit(self, pos: PositionSample, *, engaged: bool) -> Admission:
+        """The estimate guard and the telemetry-gap rule on a new sample; ``engaged``:
+        OFFBOARD was engaged by this flight (the gap rule applies)."""
+        tv = pos.time_s
+        last = self.last_ctrl_s
+        if self.streaming and last is not None and engaged:
+            gap = tv - last
+            limit = self.params.get("COM_OF_LOSS_T", 1.0) - GAP_MARGIN_S
+            if gap >= limit:
+                return Admission(None, self._decide(Decision(
+                    Action.STOP, f"telemetry gap of {gap:.2f} s (vehicle time) >= "
+                    f"COM_OF_LOSS_T - {GAP_MARGIN_S:g} s: PX4's offboard-loss failsafe has "
+                    "taken over (or is about to): stopped, not re-engaging", "gap",
+                    EXIT_ABORTED)))
+        g: GuardResult = self.guard.update(tv, pos.p_ned, pos.v_ned, pos.reset_counter)
+        if g.failed and self.watch:
+            return Admission(None, self._decide(Decision(
+                self.supervisor.config.stale_action, f"position estimate unusable: {g.why}",
+                "estimate", EXIT_LINK)))
+        if not g.use:
+            return Admission(None)
+        reset = note = None
+        if g.step is not None:
+            st = g.step
+            reset = {"time_s": tv, "north_m": st[0], "east_m": st[1], "down_m": st[2]}
+            self.resets.append(reset)
+            note = (f"estimator reset at t={tv:.2f} s ({g.why}): the estimate stepped "
+                    f"({st[0]:+.2f}, {st[1]:+.2f}, {st[2]:+.2f}) m; re-based, not chased")
+        if any(self.guard.offset):
+            pos = replace(pos, p_ned=self.guard.corrected(pos.p_ned))
+        return Admission(pos, None, reset, note)
+
+    def fold_offset(self, pos: PositionSample) -> PositionSample:
+        """Before the plan: the guard's offset folded back (the flight's frame is PX4's
+        until it flies)."""
+        if any(self.guard.offset):
+            o = self.guard.offset
+            pos = replace(pos, p_ned=(pos.p_ned[0] + o[0], pos.p_ned[1] + o[1],
+                                      pos.p_ned[2] + o[2]))
+            self.guard.offset = (0.0, 0.0, 0.0)
+        return pos
+
+    # ------------------------------------------------------------------ the reference
+
+    def reference(self, tv: float) -> tuple[Any, str, bool, bool]:
+        """(reference sample, log phase, integrate allowed, ground idle) at vehicle time
+        ``tv``. The trajectory's end starts the descent that presses onto the ground."""
+        if self.phase == Phase.TRAJECTORY:
+            traj = self.trajectory
+            assert traj is not None
+            tau = tv - self.t0
+            if tau >= float(traj.duration_s):
+                end = traj.sample(float(traj.duration_s))
+                self._start_descent(tv, end, press=True)
+            else:
+                s = traj.sample(tau)
+                return s, str(s.phase), True, False
+        if self.phase == Phase.DESCENT:
+            assert self.descent is not None
+            ref = self.descent.sample(tv)
+            above = self.ground_down_m - float(ref.p[2])
+            return ref, "land", above > 0.3, False
+        if self.phase == Phase.GROUND:
+            if self.controller is not None and self.controller.follows_descent_on_ground \
+                    and self.descent is not None:
+                return self.descent.sample(tv), "landed", False, False
+            return HoldReference(tv, self.idle_p, yaw=self.idle_yaw,
+                                 phase="landed"), "landed", False, True
+        return HoldReference(tv, self.idle_p, yaw=self.idle_yaw,
+                             phase="preflight"), "preflight", False, True
+
+    def _start_descent(self, tv: float, ref: Any, *, press: bool) -> None:
+        p = (float(ref.p[0]), float(ref.p[1]), float(ref.p[2]))
+        v0 = max(0.0, float(ref.v[2]))
+        speed = max(0.3, min(0.7, v0)) if press else self.descent_speed_m_s
+        # keep descending past the planned ground until touchdown is seen: the estimate's
+        # ground may be off by the GPS's vertical error (about 1 m on an M8N)
+        self.descent = DescentPlan(tv, p, wrap_pi(float(ref.yaw)), self.ground_down_m,
+                                   speed_m_s=speed, ramp_s=1.0, v0_down_m_s=v0,
+                                   overshoot_m=PRESS_DEPTH_M)
+        self.phase = Phase.DESCENT
+
+    # ------------------------------------------------------------------ the control
+
+    def due(self, tv: float) -> float | None:
+        """The vehicle-time ``dt`` to control with at ``tv``, or None: too soon after the
+        last control (the control rate caps the telemetry's)."""
+        period = 1.0 / self.rate_hz
+        last = self.last_ctrl_s
+        if last is None or tv - last >= 0.75 * period:
+            self.last_ctrl_s = tv
+            return period if last is None else min(max(tv - last, 1e-3), 0.1)
+        return None
+
+    def step(self, sample: Sample, *, engaged: bool = False) -> Step:
+        """:meth:`admit`, then (streaming, the control due) :meth:`control`."""
+        adm = self.admit(sample.position, engaged=engaged)
+        if adm.position is None or not self.streaming:
+            return Step(decisions=[adm.decision] if adm.decision else [], admission=adm,
+                        notes=[adm.note] if adm.note else [])
+        admitted = replace(sample, position=adm.position)
+        dt = self.due(admitted.time_s)
+        out = self.control(admitted, dt) if dt is not None else None
+        out = out or Step()
+        out.admission = adm
+        if adm.note:
+            out.notes.insert(0, adm.note)
+        return out
+
+    def control(self, sample: Sample, dt: float) -> Step | None:
+        """One control update on an admitted sample (None: no attitude estimate yet)."""
+        pos, att = sample.position, sample.attitude
+        if att is None:
+            return None
+        tv = pos.time_s
+        ref, phase, integrate_ok, idle = self.reference(tv)
+        airborne = self._airborne(sample)
+        assert self.controller is not None
+        cmd = self.controller.command(ControlInput(
+            ref, pos, att, sample.attitude_target, dt, idle, self.idle_p, self.idle_yaw,
+            integrate_ok, airborne, self._near_ground(sample, phase),
+            self._tilt_land_rad, self.guard.offset))
+        why = cmd.check(self.envelope)
+        if why is not None:
+            return Step(decisions=[self._decide(self.supervisor.setpoint_rejected(why))],
+                        phase=phase, refused=True)
+        step = self.row(sample, ref, phase, cmd.columns())
+        step.command = cmd
+        if self.streaming:
+            self._touchdown_check(sample, step)
+        return step
+
+    def row(self, sample: Sample, ref: Any, phase: str, columns: dict[str, Any]) -> Step:
+        """The log row of a sample against ``ref``, and the tracking-error rule."""
+        pos, att = sample.position, sample.attitude
+        assert att is not None
+        p, v = pos.p_ned, pos.v_ned
+        pd = (float(ref.p[0]), float(ref.p[1]), float(ref.p[2]))
+        row = dict(columns)
+        row.update({
+            "time_s": pos.time_s, "time_boot_ms": pos.time_boot_ms, "phase": phase,
+            "waypoint_index": int(getattr(ref, "waypoint_index", -1)),
+            "north_d_m": pd[0], "east_d_m": pd[1], "down_d_m": pd[2],
+            "north_m": p[0], "east_m": p[1], "down_m": p[2],
+            "vn_d_m_s": float(ref.v[0]), "ve_d_m_s": float(ref.v[1]),
+            "vd_d_m_s": float(ref.v[2]),
+            "vn_m_s": v[0], "ve_m_s": v[1], "vd_m_s": v[2],
+            "an_d_m_s2": float(ref.a[0]), "ae_d_m_s2": float(ref.a[1]),
+            "ad_d_m_s2": float(ref.a[2]),
+            "roll_rad": att.roll_rad, "pitch_rad": att.pitch_rad, "yaw_rad": att.yaw_rad,
+            "controller": self.controller_name,
+        })
+        err = (pd[0] - p[0], pd[1] - p[1], pd[2] - p[2])
+        step = Step(row=row, desired=pd, error=err, phase=phase)
+        if phase in TRACKING_PHASES and self.streaming:
+            dec = self.supervisor.check_tracking(math.sqrt(err[0] ** 2 + err[1] ** 2
+                                                           + err[2] ** 2))
+            if dec is not None:
+                step.decisions.append(self._decide(dec))
+        return step
+
+    def failsafe_row(self, sample: Sample) -> Step | None:
+        """The ``failsafe`` row: the latest estimate against the last reference, no
+        setpoint (none is sent any more). None before the stream began."""
+        pos, att = sample.position, sample.attitude
+        if att is None or not math.isfinite(self.stream_start_s):
+            return None
+        ref = self.reference(pos.time_s)[0] if self.phase != Phase.OFF \
+            else HoldReference(pos.time_s, pos.p_ned)
+        columns: dict[str, Any] = {k: math.nan for k in SETPOINT_COLUMNS}
+        columns.update({"saturated": False, "hover_thrust_norm": self.hover_thrust_norm})
+        step = self.row(sample, ref, "failsafe", columns)
+        if self.streaming:
+            self._touchdown_check(sample, step)
+        return step
+
+    def _decide(self, d: Decision) -> Decision:
+        """A decision stops the stream at once (but a controlled landing, which flies on)."""
+        if d.action != Action.CONTROLLED_LAND:
+            self.streaming = False
+        return d
+
+    # ------------------------------------------------------------------ the ground
+
+    @property
+    def _tilt_land_rad(self) -> float:
+        return math.radians(self.params.get("MPC_TILTMAX_LND", PARAM_DEFAULTS["MPC_TILTMAX_LND"]))
+
+    def _near_ground(self, sample: Sample, phase: str) -> bool:
+        """The touchdown zone (:data:`LAND_TILT_HEIGHT_M`): PX4 says the vehicle is on the
+        ground (EXTENDED_SYS_STATE ON_GROUND: its land detector's ``landed``; PX4 sends
+        neither ground contact nor maybe-landed over MAVLink), or it is taking off or
+        landing less than LAND_TILT_HEIGHT_M above the ground it started from."""
+        if sample.landed_state == MAV_LANDED_STATE_ON_GROUND:
+            return True
+        low = self.ground_down_m - sample.position.p_ned[2] < LAND_TILT_HEIGHT_M
+        return low and (self.phase == Phase.DESCENT or phase in ("takeoff", "land"))
+
+    def _airborne(self, sample: Sample) -> bool:
+        height = self.ground_down_m - sample.position.p_ned[2]
+        if sample.landed_state != MAV_LANDED_STATE_UNDEFINED:
+            air = sample.landed_state >= MAV_LANDED_STATE_IN_AIR
+        else:
+            air = height > 0.15
+        if air:
+            self.seen_airborne = True
+        return air
+
+    def _touchdown_check(self, sample: Sample, step: Step) -> None:
+        """DESCENT -> GROUND after ON_GROUND (or, with no land detector, at the ground and
+        still) for TOUCHDOWN_DWELL_S. (flight.py's "touchdown not detected 60 s after the
+        reference ended" rule is gone: it tested for TRAJECTORY after the reference had
+        ended, which :meth:`reference` has always turned into DESCENT first; the runtime's
+        wall-clock wait for touchdown is the backstop it never was.)"""
+        tv = sample.time_s
+        pos = sample.position
+        if self.phase == Phase.DESCENT and self.seen_airborne:
+            if sample.landed_state != MAV_LANDED_STATE_UNDEFINED:
+                down = sample.landed_state == MAV_LANDED_STATE_ON_GROUND
+            else:
+                down = (abs(pos.p_ned[2] - self.ground_down_m) < 0.15
+                        and math.sqrt(sum(c * c for c in pos.v_ned)) < 0.2)
+            if not down:
+                self.on_ground_since = None
+            elif self.on_ground_since is None:
+                self.on_ground_since = tv
+            elif tv - self.on_ground_since >= TOUCHDOWN_DWELL_S:
+                self.phase = Phase.GROUND
+                self.ground_since = tv
+                self.idle_p = pos.p_ned
+                step.notes.append(
+                    f"touchdown at t={tv - self.t0:.1f} s "
+                    f"({pos.p_ned[0]:.2f}, {pos.p_ned[1]:.2f}, {pos.p_ned[2]:.2f}) m")
