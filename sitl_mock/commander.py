@@ -37,6 +37,10 @@ Rules (PX4 Commander.cpp, failsafe.cpp; v1.16 where versions differ):
   (``UserModeIntention::change``), and arming in Mission without one is then refused
   with "No valid mission available".
 * **Home**: set when the position first becomes valid (disarmed, landed) and on arming.
+
+Size: over 600 lines because it is one state machine, as Commander.cpp is: modes,
+arming, failsafe and the commands all read and change the same state (armed, user and
+active mode, the offboard signal, home); split, each part would reach into the others.
 """
 
 from __future__ import annotations

@@ -31,6 +31,10 @@ advertise MISSION_FENCE or MISSION_RALLY (``sitl_mock.streams.CAPABILITIES``): t
 uploads are answered ``MAV_MISSION_UNSUPPORTED``, their downloads with a count of 0.
 
 Timers run on vehicle time, as PX4's hrt does in lockstep SITL.
+
+Size: over 600 lines because it is one protocol, as mavlink_mission.cpp is: the item
+codec, the store and the per-link transfer state machine (``MissionManager``, about 320
+lines) that uses both, each read against the same PX4 file.
 """
 
 from __future__ import annotations

@@ -237,3 +237,28 @@ def test_the_failsafe_rules_import_neither_the_vehicle_nor_the_wire() -> None:
     reached = _closure(graph, "ibsmc_offboard.failsafe")
     assert not {m for m in reached if m == "ibsmc_offboard.vehicle"
                 or m.startswith("ibsmc_offboard.mavlink") or m in readers}, sorted(reached)
+
+
+# ------------------------------------------------------------------ rooms of a size
+
+#: a module longer than this says why at its top: a paragraph of its docstring that
+#: begins ``Size:`` (issue 14: "no module over ~600 lines without a reason at its top")
+MAX_LINES = 600
+
+
+def _oversized(package: str) -> list[str]:
+    bad = []
+    for name, path in _modules().items():
+        if name.split(".")[0] != package:
+            continue
+        text = path.read_text()
+        if len(text.splitlines()) <= MAX_LINES:
+            continue
+        doc = ast.get_docstring(ast.parse(text, str(path))) or ""
+        if not re.search(r"^Size: \S", doc, re.M):
+            bad.append(f"{name}: {len(text.splitlines())} lines")
+    return bad
+
+
+def test_no_mock_module_is_long_without_saying_why() -> None:
+    assert _oversized("sitl_mock") == []
