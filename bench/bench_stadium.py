@@ -4,7 +4,7 @@ Each try is what CI's end-to-end test does (``demo.run_flight``): start ``python
 sitl_mock`` (sensor noise on, seed 7, ground truth on) at ``--speed S``, fly
 ``missions/stadium.yaml`` with ``ibsmc-fly``, stop the mock. The wall time is from the
 mock's start to ``ibsmc-fly``'s exit. A speed passes the tracking test of
-``tests/test_flight_e2e.py`` when the flight lands and disarms (exit 0), passes every
+``tests/e2e/test_flight_e2e.py`` when the flight lands and disarms (exit 0), passes every
 waypoint, refuses no setpoint and keeps the tracking-phase error (desired minus
 estimate) at 3-D RMS <= 0.15 m and max <= 0.5 m. Speeds are tried upwards until one
 fails twice in a row (or stops getting faster: the mock at its CPU limit); the highest

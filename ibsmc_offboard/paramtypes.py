@@ -1,7 +1,7 @@
 """The parameter sets as values: airframe and IB-SMC gains, frozen and validated on
 construction, with no file reading. The loaders (:mod:`ibsmc_offboard.params`) build them
 from YAML; the pure core (``control/``, ``model/``) imports them from here, so it imports no
-module that reads files (``tests/test_architecture.py`` checks it).
+module that reads files (``tests/unit/test_architecture.py`` checks it).
 """
 
 from __future__ import annotations

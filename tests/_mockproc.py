@@ -98,6 +98,12 @@ def mock_process(tmp_path: Path, instance: int, speed: float, *args: str,
         yield MockProc(launch)
 
 
+#: The ``start_mock`` fixture (tests/conftest.py): ``start_mock(instance, speed, *args,
+#: lockstep=..., control=..., name=...)`` starts a mock with :func:`mock_process` for the
+#: rest of the test and returns it; every mock started so is stopped when the test ends.
+StartMock = Callable[..., MockProc]
+
+
 class Client:
     """A mavutil connection that heartbeats as a GCS and keeps the vehicle's clock."""
 

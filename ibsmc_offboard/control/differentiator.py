@@ -17,7 +17,7 @@ The first sample has no history: its rate and acceleration are zero; the second 
 acceleration is zero too (one rate is not enough for a difference). The filter is the
 backward-Euler discretisation of ``tau y' + y = u``. Plain differences are exact for
 polynomials of degree 1 (rate) and 2 (rate up to dt/2 of lag; acceleration exact):
-tested in tests/test_control.py.
+tested in tests/unit/test_control.py.
 """
 
 from __future__ import annotations

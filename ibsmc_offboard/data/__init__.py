@@ -5,7 +5,7 @@ so every default path works from an installed wheel as from the source tree. In 
 repository the two folders here are symbolic links to the top-level ``configs/`` and
 ``missions/``, the one copy users read and copy from; the wheel carries the files
 themselves (``[tool.setuptools.package-data]`` in ``pyproject.toml``, checked by
-``tests/test_install.py``).
+``tests/e2e/test_install.py``).
 """
 
 from __future__ import annotations

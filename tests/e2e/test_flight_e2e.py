@@ -22,7 +22,7 @@ from ibsmc_offboard.params import CONFIG_DIR, load_airframe
 
 pytestmark = pytest.mark.e2e
 
-ROOT = Path(__file__).resolve().parent.parent
+ROOT = Path(__file__).resolve().parents[2]
 STADIUM = ROOT / "missions" / "stadium.yaml"
 #: in lockstep (``run_flight``'s default) the mock runs as fast as both processes allow
 #: and waits at each sample for ibsmc-fly's answer: what is flown does not depend on the host

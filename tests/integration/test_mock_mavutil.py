@@ -19,7 +19,7 @@ from pathlib import Path
 from typing import Any
 
 import pytest
-from _mockproc import Client, MockProc, mock_process
+from _mockproc import Client, MockProc, StartMock, mock_process
 
 from ibsmc_offboard.mavlink.px4 import float_to_param_value, param_value_to_float
 from ibsmc_offboard.simproc import free_udp_port
@@ -189,37 +189,37 @@ def test_timesync_request_is_answered(client: Client) -> None:
 # --------------------------------------------------------------------- arming
 
 
-def test_arming_refused_then_accepted_for_the_right_reasons(tmp_path: Path) -> None:
+def test_arming_refused_then_accepted_for_the_right_reasons(start_mock: StartMock) -> None:
     # no position estimate for the first 40 s (EKF2_REQ_GPS_H), so Hold cannot arm
-    with mock_process(tmp_path, 6, 10.0, "--param", "EKF2_REQ_GPS_H=40") as mock:
-        c = Client(f"udpin:127.0.0.1:{mock.client_port}", mock.sysid)
-        c.wait_type("HEARTBEAT")
-        c.wait_sim(1.0)
-        assert c.command(400, 1) == 1                                # TEMPORARILY_REJECTED
-        c.wait_sim(0.2)
-        assert "Navigation error: No valid position estimate" in c.texts
-        assert "Arming denied: Resolve system health failures first" in c.texts
-        assert c.set_mode(4, 5) == 0                                 # Return
-        c.texts.clear()
-        assert c.command(400, 1, 21196) == 1                         # forcing does not help
-        c.wait_sim(0.2)
-        assert "Mode not suitable for arming" in c.texts
-        assert c.set_mode(6) == 0                                    # OFFBOARD, disarmed: ok
-        c.texts.clear()
-        assert c.command(400, 1) == 1
-        c.wait_sim(0.2)
-        assert "No offboard signal" in c.texts
+    mock = start_mock(6, 10.0, "--param", "EKF2_REQ_GPS_H=40")
+    c = Client(f"udpin:127.0.0.1:{mock.client_port}", mock.sysid)
+    c.wait_type("HEARTBEAT")
+    c.wait_sim(1.0)
+    assert c.command(400, 1) == 1                                # TEMPORARILY_REJECTED
+    c.wait_sim(0.2)
+    assert "Navigation error: No valid position estimate" in c.texts
+    assert "Arming denied: Resolve system health failures first" in c.texts
+    assert c.set_mode(4, 5) == 0                                 # Return
+    c.texts.clear()
+    assert c.command(400, 1, 21196) == 1                         # forcing does not help
+    c.wait_sim(0.2)
+    assert "Mode not suitable for arming" in c.texts
+    assert c.set_mode(6) == 0                                    # OFFBOARD, disarmed: ok
+    c.texts.clear()
+    assert c.command(400, 1) == 1
+    c.wait_sim(0.2)
+    assert "No offboard signal" in c.texts
 
-        stream = c.every(0.05, lambda: c.mav.set_attitude_target_send(
-            c.time_boot_ms, c.target, 1, 7, (1, 0, 0, 0), 0, 0, 0, 0.2))    # 20 Hz
-        c.wait_sim(0.5, each=stream)
-        assert c.command(400, 1) == 0                                # signal: armed
-        c.wait_sim(1.2, each=stream)                                 # keep the signal up
-        hb = c.last_heartbeat
-        assert hb.base_mode == 17 + ARMED and hb.custom_mode == OFFBOARD
-        assert hb.system_status == 4                                 # ACTIVE
-        assert c.command(400, 0) == 0                                # landed: disarm ok
-        c.close()
+    stream = c.every(0.05, lambda: c.mav.set_attitude_target_send(
+        c.time_boot_ms, c.target, 1, 7, (1, 0, 0, 0), 0, 0, 0, 0.2))    # 20 Hz
+    c.wait_sim(0.5, each=stream)
+    assert c.command(400, 1) == 0                                # signal: armed
+    c.wait_sim(1.2, each=stream)                                 # keep the signal up
+    hb = c.last_heartbeat
+    assert hb.base_mode == 17 + ARMED and hb.custom_mode == OFFBOARD
+    assert hb.system_status == 4                                 # ACTIVE
+    assert c.command(400, 0) == 0                                # landed: disarm ok
+    c.close()
 
 
 # -------------------------------------------------------------- offboard and loss
@@ -361,32 +361,32 @@ def test_malformed_frames_and_bad_setpoints_never_hurt(tmp_path: Path) -> None:
 # ------------------------------------------------------------------ forwarding
 
 
-def test_named_value_float_is_forwarded_to_the_gcs_link(tmp_path: Path) -> None:
+def test_named_value_float_is_forwarded_to_the_gcs_link(start_mock: StartMock) -> None:
     gcs_port = free_udp_port()
-    with mock_process(tmp_path, 9, 10.0, "--gcs-remote-port", str(gcs_port)) as mock:
-        off = Client(f"udpin:127.0.0.1:{mock.client_port}", mock.sysid, source_system=42)
-        gcs = Client(f"udpin:127.0.0.1:{gcs_port}", mock.sysid, source_system=255)
-        off.wait_type("HEARTBEAT")
-        gcs.wait_type("HEARTBEAT")
-        got = {}
-        end = time.monotonic() + 10
-        while len(got) < 2 and time.monotonic() < end:
-            off.mav.named_value_float_send(off.time_boot_ms, b"ib_err3d", 0.125)
-            off.mav.debug_vect_send(b"ib_err", off.time_boot_ms * 1000, 0.1, -0.2, 0.3)
-            off.recv(0.02)
-            for _ in range(5):
-                m = gcs.recv(0.02)
-                if m is not None and m.get_type() in ("NAMED_VALUE_FLOAT", "DEBUG_VECT"):
-                    got[m.get_type()] = m
-        assert got["NAMED_VALUE_FLOAT"].get_srcSystem() == 42          # sender's ids kept
-        assert got["NAMED_VALUE_FLOAT"].value == pytest.approx(0.125)
-        assert got["DEBUG_VECT"].name == "ib_err" and got["DEBUG_VECT"].y == pytest.approx(-0.2)
-        # the GCS link streams at PX4's normal-mode rates
-        t0 = gcs.t
-        n_att = 0
-        while gcs.t < t0 + 2.0:
+    mock = start_mock(9, 10.0, "--gcs-remote-port", str(gcs_port))
+    off = Client(f"udpin:127.0.0.1:{mock.client_port}", mock.sysid, source_system=42)
+    gcs = Client(f"udpin:127.0.0.1:{gcs_port}", mock.sysid, source_system=255)
+    off.wait_type("HEARTBEAT")
+    gcs.wait_type("HEARTBEAT")
+    got = {}
+    end = time.monotonic() + 10
+    while len(got) < 2 and time.monotonic() < end:
+        off.mav.named_value_float_send(off.time_boot_ms, b"ib_err3d", 0.125)
+        off.mav.debug_vect_send(b"ib_err", off.time_boot_ms * 1000, 0.1, -0.2, 0.3)
+        off.recv(0.02)
+        for _ in range(5):
             m = gcs.recv(0.02)
-            n_att += m is not None and m.get_type() == "ATTITUDE"
-        assert n_att / (gcs.t - t0) == pytest.approx(15, rel=0.25)
-        off.close()
-        gcs.close()
+            if m is not None and m.get_type() in ("NAMED_VALUE_FLOAT", "DEBUG_VECT"):
+                got[m.get_type()] = m
+    assert got["NAMED_VALUE_FLOAT"].get_srcSystem() == 42          # sender's ids kept
+    assert got["NAMED_VALUE_FLOAT"].value == pytest.approx(0.125)
+    assert got["DEBUG_VECT"].name == "ib_err" and got["DEBUG_VECT"].y == pytest.approx(-0.2)
+    # the GCS link streams at PX4's normal-mode rates
+    t0 = gcs.t
+    n_att = 0
+    while gcs.t < t0 + 2.0:
+        m = gcs.recv(0.02)
+        n_att += m is not None and m.get_type() == "ATTITUDE"
+    assert n_att / (gcs.t - t0) == pytest.approx(15, rel=0.25)
+    off.close()
+    gcs.close()

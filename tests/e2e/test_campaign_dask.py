@@ -14,7 +14,7 @@ pytest.importorskip("dask.distributed")
 
 from bench import campaign as cp  # noqa: E402
 
-HOVER = Path(__file__).resolve().parent.parent / "missions" / "hover.yaml"
+HOVER = Path(__file__).resolve().parents[2] / "missions" / "hover.yaml"
 
 
 @pytest.mark.e2e

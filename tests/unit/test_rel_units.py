@@ -287,7 +287,7 @@ def test_vehicle_texts_are_rate_limited_so_a_flood_cannot_block_the_loop() -> No
     from ibsmc_offboard.mission import load_mission
     from ibsmc_offboard.params import CONFIG_DIR, load_airframe, load_gains
 
-    root = Path(__file__).resolve().parent.parent
+    root = Path(__file__).resolve().parents[2]
     cfg = FlightConfig(mission=root / "missions" / "hover.yaml")
     said: list[str] = []
 

@@ -15,7 +15,7 @@ from _relrig import soak
 
 pytestmark = pytest.mark.e2e
 
-ROOT = Path(__file__).resolve().parent.parent
+ROOT = Path(__file__).resolve().parents[2]
 
 
 def test_short_soak_over_a_lossy_slow_link(tmp_path: Path) -> None:

@@ -29,7 +29,7 @@ import pytest
 
 from ibsmc_offboard.data import CONFIG_DIR, MISSIONS_DIR
 
-REPO = Path(__file__).resolve().parent.parent
+REPO = Path(__file__).resolve().parents[2]
 TOP = {"configs": REPO / "configs", "missions": REPO / "missions"}
 # What a source tree copy leaves out: local state, never part of a build.
 _IGNORE = shutil.ignore_patterns(".git", ".venv", "out", "build", "*.egg-info", "__pycache__",

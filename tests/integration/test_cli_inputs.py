@@ -25,7 +25,7 @@ from ibsmc_offboard.mavlink import keytool
 from ibsmc_offboard.params import CONFIG_DIR
 from sitl_mock import cli as sim
 
-ROOT = Path(__file__).resolve().parent.parent
+ROOT = Path(__file__).resolve().parents[2]
 HOVER = str(ROOT / "missions" / "hover.yaml")
 BIN = Path(sys.executable).parent
 

@@ -10,7 +10,7 @@ from pathlib import Path
 
 import pytest
 
-ROOT = Path(__file__).resolve().parent.parent
+ROOT = Path(__file__).resolve().parents[2]
 FLY = Path(sys.executable).with_name("ibsmc-fly")
 STADIUM = ROOT / "missions" / "stadium.yaml"
 R_EARTH = 6_371_000.0

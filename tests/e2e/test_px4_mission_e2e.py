@@ -13,7 +13,7 @@ from ibsmc_offboard.flightlog import read_flight_log
 
 pytestmark = pytest.mark.e2e
 
-ROOT = Path(__file__).resolve().parent.parent
+ROOT = Path(__file__).resolve().parents[2]
 SQUARE = ROOT / "missions" / "paper_square.yaml"
 
 

@@ -23,7 +23,7 @@ from _relrig import LOCAL, RawClient, rel_mock
 
 from sitl_mock.clock import MAX_CATCH_UP_S, Lockstep, LockstepConfig, Pacer
 
-ROOT = Path(__file__).resolve().parent.parent
+ROOT = Path(__file__).resolve().parents[2]
 
 # ------------------------------------------------------------------------ pacing
 

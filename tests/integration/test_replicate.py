@@ -29,7 +29,7 @@ from ibsmc_offboard.replicate_page import COLUMNS, all_readings, markdown_table,
 from ibsmc_offboard.report import figures as plots
 from ibsmc_offboard.trajectory_paper import PaperReference
 
-ROOT = Path(__file__).resolve().parent.parent
+ROOT = Path(__file__).resolve().parents[2]
 SCRIPT = Path(sys.executable).parent / "ibsmc-replicate"
 
 

@@ -33,7 +33,7 @@ from ibsmc_offboard.params import (
 )
 from ibsmc_offboard.report import load_flight
 
-ROOT = Path(__file__).resolve().parent.parent
+ROOT = Path(__file__).resolve().parents[2]
 STADIUM = ROOT / "missions" / "stadium.yaml"
 
 MISSION = """\

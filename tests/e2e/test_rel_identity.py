@@ -6,7 +6,7 @@ arming from that autopilot's heartbeats alone. Spoofs that share the vehicle's a
 (injected by a proxy in front of ibsmc-fly, as a rogue node on a radio would be heard)
 get past the UDP peer lock, so these tests are of the id rules themselves. Forged
 heartbeats from the pinned ids and the autopilot's own type are caught only by signing
-(tests/test_rel_signing.py). Mock instance 38.
+(tests/integration/test_rel_signing.py). Mock instance 38.
 """
 
 from __future__ import annotations

@@ -32,7 +32,7 @@ def test_importing_the_package_sets_no_environment_variable() -> None:
 
 # ------------------------------------------------------------------ the import graph
 
-REPO = Path(__file__).resolve().parent.parent
+REPO = Path(__file__).resolve().parents[2]
 PACKAGES = ("ibsmc_offboard", "sitl_mock")
 
 

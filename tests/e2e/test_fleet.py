@@ -35,7 +35,7 @@ from ibsmc_offboard.geodesy import project
 from ibsmc_offboard.mission import load_mission
 from ibsmc_offboard.simproc import free_udp_port
 
-ROOT = Path(__file__).resolve().parent.parent
+ROOT = Path(__file__).resolve().parents[2]
 FLY = Path(sys.executable).with_name("ibsmc-fly")
 HOVER = ROOT / "missions" / "hover.yaml"
 STADIUM = ROOT / "missions" / "stadium.yaml"

@@ -19,7 +19,7 @@ from ibsmc_offboard.flightlog import (
     summarize,
 )
 
-ROOT = Path(__file__).resolve().parent.parent
+ROOT = Path(__file__).resolve().parents[2]
 
 
 def contract_columns() -> list[str]:

@@ -474,7 +474,7 @@ def test_live_view_in_a_pseudo_terminal_against_the_mock(
     assert any(math.isfinite(float(r["lat_deg"])) for r in rows)
 
 
-ROOT = Path(__file__).resolve().parent.parent
+ROOT = Path(__file__).resolve().parents[2]
 STADIUM = ROOT / "missions" / "stadium.yaml"
 
 
