@@ -29,7 +29,7 @@ from .control.ibsmc import (
     translational_law,
 )
 from .frames import euler_to_quat, quat_to_euler, wrap_pi
-from .params import Airframe, LoopGains
+from .paramtypes import Airframe, LoopGains
 
 Vec3 = tuple[float, float, float]
 Quat = tuple[float, float, float, float]

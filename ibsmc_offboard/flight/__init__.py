@@ -3,6 +3,15 @@ over MAVLink. The rooms:
 
 - :mod:`.config`: :class:`FlightConfig` and the constants the flight runs by;
 - :mod:`.result`: :class:`FlightResult` (also built by :mod:`ibsmc_offboard.px4mission`);
+- :mod:`.controllers`: the :class:`~.controllers.Controller` protocol (IB-SMC, PX4
+  pass-through; PX4's mission mode in the table ``CONTROLLERS``) and the setpoints as
+  commands that know their MAVLink message;
+- :mod:`.tracker`: the pure core, one sample in, one setpoint or decision and one log row
+  out (phase, estimate guard, reference, touchdown, waypoints);
+- :mod:`.base`: the flight's state, link, supervision, control tick and record;
+- :mod:`.preflight`: the handshake and the plan, before OFFBOARD;
+- :mod:`.failsafe_runner`: how a flight ends (disarm, controlled landing, failsafe
+  modes, a reboot) and its result;
 - :mod:`.runtime`: :class:`Flight` (the asyncio tasks and ``run()``) and :func:`fly`.
 
 What was public in the single ``flight.py`` is re-exported here.

@@ -24,6 +24,7 @@ from ..mavlink.signing import SigningConfig, load_signing_key
 from ..mavlink.transport import parse_url
 from ..params import CONFIG_DIR
 from .controllers import CONTROLLERS, longest_setpoint_message
+from .tracker import COM_OF_LOSS_T_DEFAULT_S, MPC_TILTMAX_LND_DEFAULT_DEG
 
 #: ``--identity gcs``: a ground station's ids (QGroundControl's own 255/190)
 GCS_SYSTEM_ID = QGC_SYSTEM_ID
@@ -55,10 +56,6 @@ MSG_EXTENDED_SYS_STATE = 245
 UNUSED_STREAMS = (30, 105, 33, 141, 74, 111, 85, 230, 62, 36, 24, 87)
 MSG_ODOMETRY = 331
 ODOMETRY_RATE_HZ = 5.0
-#: A telemetry gap (vehicle time) this close to COM_OF_LOSS_T means PX4 may already have
-#: left OFFBOARD (the control runs on telemetry: no sample, no setpoint): the flight stops
-#: rather than resume, which would re-engage OFFBOARD by itself (docs/reliability.md C4).
-GAP_MARGIN_S = 0.2
 #: While telemetry waits in the inbox, the control skips up to this many samples in a row
 #: to control on the newest (see Flight._behind).
 MAX_BEHIND = 25
@@ -116,19 +113,11 @@ SIGNAL_NAMES = {signal.SIGINT: "Ctrl-C", signal.SIGTERM: "SIGTERM", signal.SIGHU
 PARAMS = ("MPC_THR_HOVER", "MPC_THR_MIN", "MPC_THR_MAX", "MPC_TILTMAX_AIR", "MPC_TILTMAX_LND",
           "COM_OF_LOSS_T")
 PARAM_DEFAULTS = {"MPC_THR_MIN": 0.12, "MPC_THR_MAX": 1.0, "MPC_TILTMAX_AIR": 45.0,
-                  "MPC_TILTMAX_LND": 12.0, "COM_OF_LOSS_T": 1.0}   # PX4's defaults
-#: Below this height (m) over the ground while taking off or landing, and whenever PX4
-#: reports the vehicle on the ground, the commanded tilt is limited to MPC_TILTMAX_LND
-#: and the north/east integrals are frozen, as PX4's own position controller limits tilt
-#: until it is flying (MulticopterPositionControl.cpp: MPC_TILTMAX_LND while the takeoff
-#: state is below flight; FlightTaskAuto's land setpoints). 1 m: about a GPS's vertical
-#: error, within which the estimate cannot tell a low hover from ground contact.
-LAND_TILT_HEIGHT_M = 1.0
+                  "MPC_TILTMAX_LND": MPC_TILTMAX_LND_DEFAULT_DEG,
+                  "COM_OF_LOSS_T": COM_OF_LOSS_T_DEFAULT_S}   # PX4's defaults
 
 PREFLIGHT_STREAM_S = 1.0        # stream >= 1 s before OFFBOARD (offboardCheck.cpp), vehicle time
-TOUCHDOWN_DWELL_S = 0.3         # ON_GROUND this long (vehicle time) = touchdown
 GROUND_IDLE_S = 0.3             # idle thrust this long before the disarm command
-PRESS_DEPTH_M = 3.0             # the landing reference may go this far below the ground
 STATUS_PERIOD_S = 1.0 / publish.PUBLISH_RATE_HZ
 #: Longest sleep of the command/watchdog task: it wakes at the next command retry and at
 #: the moment the latest telemetry would go stale, and at least this often (a timer

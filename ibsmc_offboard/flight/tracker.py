@@ -40,18 +40,29 @@ from ..vehicle import (
     AttitudeTargetSample,
     PositionSample,
 )
-from .config import (
-    GAP_MARGIN_S,
-    LAND_TILT_HEIGHT_M,
-    PARAM_DEFAULTS,
-    PRESS_DEPTH_M,
-    TOUCHDOWN_DWELL_S,
-)
 from .controllers import SETPOINT_COLUMNS, Command, ControlInput, Controller
 
 Vec3 = tuple[float, float, float]
 #: the phases of the log whose rows are tracking (the tracking-error rule, waypoints)
 TRACKING_PHASES = ("takeoff", "track", "hold")
+#: A telemetry gap (vehicle time) this close to COM_OF_LOSS_T means PX4 may already have
+#: left OFFBOARD (the control runs on telemetry: no sample, no setpoint): the flight stops
+#: rather than resume, which would re-engage OFFBOARD by itself (docs/reliability.md C4).
+GAP_MARGIN_S = 0.2
+#: Below this height (m) over the ground while taking off or landing, and whenever PX4
+#: reports the vehicle on the ground, the commanded tilt is limited to MPC_TILTMAX_LND
+#: and the north/east integrals are frozen, as PX4's own position controller limits tilt
+#: until it is flying (MulticopterPositionControl.cpp: MPC_TILTMAX_LND while the takeoff
+#: state is below flight; FlightTaskAuto's land setpoints). 1 m: about a GPS's vertical
+#: error, within which the estimate cannot tell a low hover from ground contact.
+LAND_TILT_HEIGHT_M = 1.0
+TOUCHDOWN_DWELL_S = 0.3         # ON_GROUND this long (vehicle time) = touchdown
+PRESS_DEPTH_M = 3.0             # the landing reference may go this far below the ground
+#: PX4's defaults of the parameters the tracker reads, when they were not read:
+#: COM_OF_LOSS_T (commander_params.c) and MPC_TILTMAX_LND
+#: (multicopter_position_control_params.c)
+COM_OF_LOSS_T_DEFAULT_S = 1.0
+MPC_TILTMAX_LND_DEFAULT_DEG = 12.0
 
 
 class Phase(Enum):
@@ -229,7 +240,7 @@ class Tracker:
         last = self.last_ctrl_s
         if self.streaming and last is not None and engaged:
             gap = tv - last
-            limit = self.params.get("COM_OF_LOSS_T", 1.0) - GAP_MARGIN_S
+            limit = self.params.get("COM_OF_LOSS_T", COM_OF_LOSS_T_DEFAULT_S) - GAP_MARGIN_S
             if gap >= limit:
                 return Admission(None, self._decide(Decision(
                     Action.STOP, f"telemetry gap of {gap:.2f} s (vehicle time) >= "
@@ -408,7 +419,7 @@ class Tracker:
 
     @property
     def _tilt_land_rad(self) -> float:
-        return math.radians(self.params.get("MPC_TILTMAX_LND", PARAM_DEFAULTS["MPC_TILTMAX_LND"]))
+        return math.radians(self.params.get("MPC_TILTMAX_LND", MPC_TILTMAX_LND_DEFAULT_DEG))
 
     def _near_ground(self, sample: Sample, phase: str) -> bool:
         """The touchdown zone (:data:`LAND_TILT_HEIGHT_M`): PX4 says the vehicle is on the

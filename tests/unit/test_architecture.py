@@ -262,3 +262,35 @@ def _oversized(package: str) -> list[str]:
 
 def test_no_mock_module_is_long_without_saying_why() -> None:
     assert _oversized("sitl_mock") == []
+
+
+def test_the_tracker_is_pure() -> None:
+    """The flight's core (``flight/tracker.py`` and the controllers it calls) reaches no
+    link, no loader and no room of the flight that runs tasks: it is tested sample by
+    sample without a socket (tests/unit/test_tracker.py)."""
+    graph = import_graph()
+    mods = _modules()
+    readers = {m for m, p in mods.items() if _reads_files(p)}
+    for core in ("ibsmc_offboard.flight.tracker", "ibsmc_offboard.flight.controllers"):
+        reached = _closure(graph, core)
+        assert "ibsmc_offboard.flight.controllers" in _closure(
+            graph, "ibsmc_offboard.flight.tracker")
+        bad = {m for m in reached if m in readers or m in (
+            "ibsmc_offboard.mavlink.transport", "ibsmc_offboard.mavlink.codec",
+            "ibsmc_offboard.mavlink.commands") or (m.startswith("ibsmc_offboard.flight.")
+                                                   and m != "ibsmc_offboard.flight.controllers")}
+        assert bad == set(), (core, sorted(bad))
+        tree = ast.parse(mods[core].read_text())
+        stdlib = {a.name.split(".")[0] for n in ast.walk(tree) if isinstance(n, ast.Import)
+                  for a in n.names} | {(n.module or "").split(".")[0] for n in ast.walk(tree)
+                                       if isinstance(n, ast.ImportFrom) and not n.level}
+        assert not stdlib & {"asyncio", "socket", "time", "threading", "selectors"}, core
+
+
+def test_the_flight_rooms_stay_small() -> None:
+    """Each module of ``flight/`` under 600 lines (the single flight.py was 1,715)."""
+    sizes = {f.name: len(f.read_text().splitlines())
+             for f in sorted((REPO / "ibsmc_offboard" / "flight").glob("*.py"))}
+    assert {"tracker.py", "controllers.py", "base.py", "preflight.py", "failsafe_runner.py",
+            "runtime.py", "config.py", "result.py"} <= set(sizes)
+    assert {n: s for n, s in sizes.items() if s > 600} == {}

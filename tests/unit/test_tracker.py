@@ -15,7 +15,6 @@ import numpy as np
 import pytest
 
 from ibsmc_offboard.failsafe import EXIT_ABORTED, EXIT_LINK, Action, FailsafeConfig, Supervisor
-from ibsmc_offboard.flight.config import GAP_MARGIN_S, PRESS_DEPTH_M, TOUCHDOWN_DWELL_S
 from ibsmc_offboard.flight.controllers import (
     SETPOINT_COLUMNS,
     AttitudeCommand,
@@ -24,7 +23,16 @@ from ibsmc_offboard.flight.controllers import (
     PositionCommand,
     Px4PassThrough,
 )
-from ibsmc_offboard.flight.tracker import Phase, Sample, Step, Tracker, WaypointBook
+from ibsmc_offboard.flight.tracker import (
+    GAP_MARGIN_S,
+    PRESS_DEPTH_M,
+    TOUCHDOWN_DWELL_S,
+    Phase,
+    Sample,
+    Step,
+    Tracker,
+    WaypointBook,
+)
 from ibsmc_offboard.flightcontrol import Envelope, IbsmcOffboardController
 from ibsmc_offboard.frames import euler_to_quat
 from ibsmc_offboard.mavlink.codec import MavCodec

@@ -1,0 +1,564 @@
+"""The flight's state and what every part of it runs on: the link (send, wait for an
+update, the COMMAND_LONG client), the supervision (a decision stops the stream at once),
+the control tick on each position sample (the pure :class:`~.tracker.Tracker` in, its
+setpoint out), the record (rows held until a heartbeat confirms OFFBOARD) and the
+in-flight loop-delay watch (TIMESYNC).
+
+:class:`FlightBase` is the bottom of the flight's rooms: :mod:`.preflight` (the pre-flight
+handshake and the plan) and :mod:`.failsafe_runner` (how a flight ends) build on it, and
+:class:`~.runtime.Flight` joins them with the asyncio tasks and ``run()``. Nothing here
+calls up into them.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import contextlib
+import logging
+import math
+import time
+from collections import deque
+from collections.abc import Callable
+from typing import Any
+
+from .. import publish
+from ..autogains import AutoGains
+from ..errors import LinkTimeout
+from ..estimate import EstimateGuard
+from ..failsafe import (
+    EXIT_LINK,
+    HEARTBEAT_TIMEOUT_S,
+    Action,
+    Decision,
+    FailsafeConfig,
+    Supervisor,
+)
+from ..flightcontrol import (
+    AttitudeSetpoint,
+    IbsmcOffboardController,
+    PositionSetpoint,
+)
+from ..flightlog import FlightLogWriter, SummaryAccumulator
+from ..mavlink.codec import MavCodec
+from ..mavlink.commands import CommandClient, command_long
+from ..mavlink.px4 import (
+    MAV_COMP_ID_MISSIONPLANNER,
+    CommandOutcome,
+    MavCmd,
+    PX4Mode,
+    do_set_mode_params,
+    mode_name,
+)
+from ..mavlink.transport import Link
+from ..mission import Mission, Plan
+from ..params import Airframe, Gains
+from ..vehicle import (
+    AttitudeSample,
+    Origin,
+    PositionSample,
+    VehicleState,
+)
+from .config import (
+    DELAY_GRACE_S,
+    DELAY_GRACE_WALL_S,
+    MAV_AUTOPILOT_INVALID,
+    MAV_STATE_ACTIVE,
+    MAX_BEHIND,
+    PUMP_MAX_SLEEP_S,
+    RADIO_TIMESYNC_PERIOD_S,
+    STATUS_PERIOD_S,
+    TIMESYNC_PERIOD_S,
+    FlightConfig,
+)
+from .controllers import CONTROLLERS
+from .tracker import Sample, Step, Tracker
+
+log = logging.getLogger(__name__)
+
+
+def _resolve(fut: asyncio.Future[None]) -> None:
+    if not fut.done():
+        fut.set_result(None)
+
+
+async def _cancel_and_wait(task: asyncio.Task[Any], timeout_s: float = 5.0) -> None:
+    """Cancel ``task`` and wait (bounded) for it to finish; its outcome is dropped."""
+    if not task.done():
+        task.cancel()
+    await asyncio.wait({task}, timeout=timeout_s)
+    if task.done() and not task.cancelled():
+        task.exception()        # retrieved: no "exception was never retrieved" warning
+
+
+class FlightBase:
+    """One flight over one open link: its state and its I/O (see the module docstring)."""
+
+    def __init__(self, config: FlightConfig, link: Link, mission: Mission, airframe: Airframe,
+                 gains: Gains, *, report: Callable[[str], None] | None = None) -> None:
+        self.config = config
+        self.link = link
+        self.mission = mission
+        self.airframe = airframe
+        self.gains = gains
+        self.report = report or (lambda text: log.info("%s", text))
+        own_sys, own_comp, self._own_type = config.own_ids(None)
+        self.codec = MavCodec(own_sys, own_comp, signing=config.signing_config())
+        self.state = VehicleState(system_id=config.system_id,
+                                  signed_state=self.codec.signing is not None,
+                                  pin_signed_only=self.codec.signing is not None
+                                  and self.codec.signing.config.require)
+        self._unsigned_hb_warned = False
+        self._pos_ok: PositionSample | None = None     # the last sample the guard passed
+        self._says: deque[tuple[float, str]] = deque()  # vehicle texts reported, last 1 s
+        self._skipped = 0                 # control ticks skipped in a row (a backlog)
+        self.ticks_skipped = 0
+        self.texts_suppressed = 0
+        self.commands = CommandClient(
+            lambda req: self._send(command_long(self.codec.mav, req)),
+            timeout_s=config.command_timeout_s, retries=config.command_retries,
+            own_system=own_sys, wake=self._wake_pump)
+        # the loop delay by TIMESYNC (PX4 answers each request with its ts1 and its own
+        # boot time in tc1): ts1 -> vehicle time of the newest sample when it was sent
+        self._ts_sent: dict[int, float] = {}
+        self._ts_last_ns = 0
+        self._ts_last_vehicle = -math.inf
+        self._ts_period_s = RADIO_TIMESYNC_PERIOD_S if config.radio_baud() > 0 \
+            else TIMESYNC_PERIOD_S
+        self.delays_s: deque[tuple[float, float]] = deque(maxlen=20_000)  # (tc1 s, delay s)
+        self._delay_over_since: tuple[float, float] | None = None   # (vehicle s, wall s)
+        self.loop_delay_s = math.nan                       # measured before OFFBOARD
+        self.loop_delay_max_s = math.nan                   # the largest in flight
+        self.preflight_rate_hz = math.nan                 # setpoints/s before OFFBOARD
+        self._waiters: list[asyncio.Future[None]] = []
+        self.supervisor = Supervisor(FailsafeConfig(
+            telemetry_timeout_s=config.telemetry_timeout_s,
+            stale_action=Action.LAND if config.failsafe == "land" else Action.HOLD,
+            battery_min_pct=config.battery_min_pct, tracking_error_max_m=config.max_error_m),
+            mode_name=mode_name)
+        self._decision_fut: asyncio.Future[Decision] | None = None
+        # a vehicle reboot (docs/reliability.md E3): the decision, set once, and its event
+        self._reboot: Decision | None = None
+        self._reboot_seen = asyncio.Event()
+        self._reboots_noted = 0
+        self._failsafe_rows = 0
+        # the pure core: phase, estimate guard, reference, touchdown, waypoints
+        self.params: dict[str, float] = {}
+        self.tracker = Tracker(self.supervisor, rate_hz=config.rate_hz, params=self.params,
+                               controller_name=config.controller)
+        self._last_send_wall: float | None = None
+        self._last_status_s = -math.inf
+        self._last_hb_wall = -math.inf
+        self._last_hb_vehicle = -math.inf
+        self._pump_wake: asyncio.Future[None] | None = None
+        self._reported_texts = 0
+        # planning and control
+        self.plan: Plan | None = None
+        #: the IB-SMC law (None: PX4 flies its own position loop); the gain design sets
+        #: its gains before takeoff
+        self.controller: IbsmcOffboardController | None = None
+        self.hover_thrust_norm = airframe.hover_thrust_norm
+        #: the local origin the waypoints are projected about, and why the flight must
+        #: not start when it moved before the vehicle was armed
+        self.origin: Origin | None = None
+        self._origin_error: str | None = None
+        # rows waiting for a heartbeat to confirm OFFBOARD (_commit_rows), and the vehicle
+        # time of the newest heartbeat that showed the mode this flight engaged
+        self._pending_rows: deque[dict[str, Any]] = deque()
+        self._mode_ok_s = -math.inf
+        # records
+        self.log: FlightLogWriter | None = None
+        # constant memory for a flight of any length (soak): the summary accumulates, the
+        # latency and period samples keep the latest 20,000 (400 s at 50 Hz)
+        self.rows = SummaryAccumulator()
+        self.latency_s: deque[float] = deque(maxlen=20_000)
+        self.period_s: deque[float] = deque(maxlen=20_000)
+        self.setpoints_sent = 0
+        self.setpoints_refused = 0
+        self.last_setpoint: AttitudeSetpoint | PositionSetpoint | None = None
+        self.autogains: AutoGains | None = None
+        if config.auto_gains and CONTROLLERS[config.controller].designs_gains:
+            self.autogains = AutoGains(airframe.motor_time_constant_s, config.rate_hz,
+                                       report=self.report)
+
+    @property
+    def streaming(self) -> bool:
+        """Setpoints go out (the tracker's; a decision stops them at once)."""
+        return self.tracker.streaming
+
+    @streaming.setter
+    def streaming(self, on: bool) -> None:
+        self.tracker.streaming = on
+
+    @property
+    def _watch(self) -> bool:
+        """The failsafe rules are active (the setpoint stream has started)."""
+        return self.tracker.watch
+
+    @_watch.setter
+    def _watch(self, on: bool) -> None:
+        self.tracker.watch = on
+
+    @property
+    def guard(self) -> EstimateGuard:
+        return self.tracker.guard
+
+    @property
+    def resets(self) -> list[dict[str, float]]:
+        return self.tracker.resets
+
+    # ====================================================== I/O plumbing
+
+    def _send(self, msg: Any) -> None:
+        self.link.send(self.codec.encode(msg))
+
+    def _notify(self) -> None:
+        waiters, self._waiters = self._waiters, []
+        for w in waiters:
+            if not w.done():
+                w.set_result(None)
+
+    async def _until(self, predicate: Callable[[], bool], timeout_s: float, what: str) -> None:
+        """Wait (monotonic ``timeout_s``) until ``predicate()`` holds after some update."""
+        deadline = time.monotonic() + timeout_s
+        loop = asyncio.get_running_loop()
+        while not predicate():
+            remaining = deadline - time.monotonic()
+            if remaining <= 0:
+                raise LinkTimeout(f"timed out after {timeout_s:.1f} s waiting for {what}")
+            # a plain future and a timer, not asyncio.wait_for: on Python 3.11 wait_for
+            # loses a cancellation that arrives as its future completes, and _notify
+            # completes these futures on every datagram
+            fut: asyncio.Future[None] = loop.create_future()
+            self._waiters.append(fut)
+            timer = loop.call_later(min(remaining, 0.1), _resolve, fut)
+            try:
+                await fut
+            finally:
+                timer.cancel()
+
+    def _on_mode(self, hb: Any) -> None:
+        """A heartbeat still showing the mode this flight engaged confirms the rows up to
+        the telemetry it came with as flown by this flight."""
+        expected = self.supervisor.expected_mode
+        if hb is not None and expected is not None \
+                and hb.custom_mode & 0xFFFF0000 == expected and hb.vehicle_time_s > self._mode_ok_s:
+            self._mode_ok_s = hb.vehicle_time_s
+            self._commit_rows(self._mode_ok_s)
+
+    def _vehicle_says(self, text: str, now: float) -> None:
+        """Report a vehicle's warning, at most 5 a second and each text once a second:
+        the report goes to a terminal or a pipe, whose writes block the event loop (a
+        flood of STATUSTEXT, genuine or forged, once stalled the control loop)."""
+        window = self._says
+        while window and now - window[0][0] > 1.0:
+            window.popleft()
+        if len(window) >= 5 or any(t == text for _, t in window):
+            self.texts_suppressed += 1
+            return
+        window.append((now, text))
+        self.report(f"vehicle says: {text}")
+
+    def _send_heartbeat(self, now: float, vehicle_s: float) -> None:
+        self._send(self.codec.mav.heartbeat_encode(
+            self._own_type, MAV_AUTOPILOT_INVALID, 0, 0, MAV_STATE_ACTIVE))
+        self._last_hb_wall, self._last_hb_vehicle = now, vehicle_s
+
+    def _take_identity(self) -> None:
+        """Once the vehicle is pinned: send as its onboard controller (its system id)."""
+        sysid, compid, _ = self.config.own_ids(self.state.system_id)
+        self.codec.mav.srcSystem, self.codec.mav.srcComponent = sysid, compid
+        self.commands.own_system = sysid
+
+    def _wake_pump(self) -> None:
+        if self._pump_wake is not None and not self._pump_wake.done():
+            self._pump_wake.set_result(None)
+
+    def _pump_deadline(self, now: float) -> float:
+        """When :meth:`_pump` must run next: a command retry, or the moment the latest
+        position or heartbeat would be stale (the supervisor's clock-driven rules)."""
+        wake = now + PUMP_MAX_SLEEP_S
+        cmd = self.commands.next_deadline()
+        if cmd is not None:
+            wake = min(wake, cmd)
+        if self._watch:
+            st, limit = self.state, self.config.telemetry_timeout_s
+            if st.position is not None:
+                wake = min(wake, st.position.arrival_s + limit)
+            if st.heartbeat is not None:
+                wake = min(wake, st.heartbeat.arrival_s + max(HEARTBEAT_TIMEOUT_S, limit))
+        return wake
+
+    def _retry_allowed(self, mode: int) -> Callable[[float], bool]:
+        """The gate of a failsafe mode command (:meth:`_failsafe_mode`): it is resent
+        only once a heartbeat newer than its last transmission shows the vehicle still
+        in the mode this flight engaged: a retry from a stale picture of the vehicle
+        could reach it after PX4 (or the pilot) had chosen a mode of its own, and
+        override it."""
+        def allow(sent: float) -> bool:
+            hb = self.state.heartbeat
+            return not (hb is None or hb.arrival_s <= sent
+                        or self._px4_own_mode(mode) is not None)
+        return allow
+
+    async def command(self, command: int, params: tuple[float, ...], what: str
+                      ) -> CommandOutcome:
+        """Send a COMMAND_LONG with retries; CommandRejected (with the STATUSTEXT reason)
+        unless ACCEPTED, LinkTimeout if never acknowledged."""
+        sysid, compid = self.state.system_id, self.state.component_id
+        assert sysid is not None and compid is not None
+        now = time.monotonic()
+
+        async def reason() -> str:
+            text = self.state.recent_statustext(now - 0.05)
+            # PX4 gives a refused mode change's reason only to component 190
+            # (Commander.cpp, DO_SET_MODE: printRejectMode for MAV_COMP_ID_MISSIONPLANNER):
+            # as the onboard controller, waiting for one only delays the next step
+            texts = command != MavCmd.DO_SET_MODE \
+                or self.codec.component_id == MAV_COMP_ID_MISSIONPLANNER
+            if not text and texts:   # PX4 may send the reason just after the ack
+                with contextlib.suppress(LinkTimeout):
+                    await self._until(lambda: bool(self.state.recent_statustext(now - 0.05)),
+                                      0.3, "a STATUSTEXT")
+                text = self.state.recent_statustext(now - 0.05)
+            return text
+
+        return await self.commands.call(command, params, sysid, compid, what, now,
+                                        reason=reason)
+
+    async def set_mode(self, mode: PX4Mode, what: str) -> CommandOutcome:
+        return await self.command(MavCmd.DO_SET_MODE, do_set_mode_params(mode), what)
+
+    def _px4_own_mode(self, commanded: int | None = None) -> str | None:
+        """The name of the vehicle's mode if it is neither the one this flight engaged nor
+        ``commanded`` (PX4's failsafe or the pilot chose it), else None."""
+        hb = self.state.heartbeat
+        if hb is None or self.supervisor.expected_mode is None:
+            return None
+        mode = hb.custom_mode & 0xFFFF0000
+        if mode == self.supervisor.expected_mode or (
+                commanded is not None and mode == commanded & 0xFFFF0000):
+            return None
+        return mode_name(hb.custom_mode)
+
+    # ======================================================= supervision
+
+    def _supervise(self, now: float) -> None:
+        if not self._watch:
+            return
+        d = self.supervisor.check(self.state, now)
+        if d is not None:
+            self._trigger(d)
+
+    def _trigger(self, d: Decision) -> None:
+        if d.action != Action.CONTROLLED_LAND:
+            self.streaming = False      # stop at once, before anything else runs
+        if self._decision_fut is not None and not self._decision_fut.done():
+            self._decision_fut.set_result(d)
+        elif self._decision_fut is not None:
+            # a later, escalating decision (e.g. second Ctrl-C): new future
+            loop = asyncio.get_running_loop()
+            self._decision_fut = loop.create_future()
+            self._decision_fut.set_result(d)
+
+    def _on_sigint(self, what: str = "Ctrl-C") -> None:
+        self._trigger(self.supervisor.interrupt(what))
+
+    def _on_reboot(self) -> None:
+        """The vehicle rebooted (``state.last_reboot``): stop for good at once, before or
+        during the flight, whatever was being done. Streaming stops, every command in
+        flight (a Hold being retried, a pre-flight SET_MESSAGE_INTERVAL) is withdrawn,
+        and nothing is sent to the vehicle again: no OFFBOARD, no arming (E3)."""
+        self._reboots_noted = self.state.stats.reboots
+        ev = self.state.last_reboot
+        if self._reboot is not None or ev is None:
+            return              # the first reboot ends the flight; a later one adds nothing
+        engaged = self.supervisor.expected_mode is not None or self.supervisor.in_flight
+        self._reboot = self.supervisor.rebooted(ev.from_s, ev.to_s, engaged=engaged)
+        self.streaming = False
+        self.commands.withdraw_all()
+        self._reboot_seen.set()
+        self._trigger(self._reboot)
+
+    def interrupt(self, what: str = "Ctrl-C") -> None:
+        """A Ctrl-C (or SIGTERM, SIGHUP) delivered by a caller that owns the signals (the
+        fleet; ``handle_sigint`` False): the first asks for a controlled landing, the
+        second for Hold."""
+        self._on_sigint(what)
+
+    # ====================================================== control tick
+
+    def _on_position(self, t_arrival: float) -> None:
+        pos = self.state.position
+        assert pos is not None
+        tv = pos.time_s
+        tr = self.tracker
+        adm = tr.admit(pos, engaged=self.supervisor.expected_mode is not None)
+        if adm.decision is not None:
+            self._trigger(adm.decision)
+        if adm.note is not None:
+            self.report(adm.note)
+        if adm.position is None:
+            # a held or refused sample is not an estimate: nothing downstream (the
+            # supervisor's geofence, the controller) sees it, and its age keeps running
+            self.state.position = self._pos_ok
+            self._supervise(t_arrival)
+            return
+        self.state.position = self._pos_ok = adm.position
+        self._supervise(t_arrival)
+        if tr.streaming and not self._behind():
+            dt = tr.due(tv)
+            if dt is not None:
+                self._tick(dt, t_arrival)
+        if tv - self._last_hb_vehicle >= 1.0:   # vehicle time running faster than the wall
+            self._send_heartbeat(t_arrival, tv)
+        if tv - self._ts_last_vehicle >= self._ts_period_s and self.link.backlog == 0:
+            # only from the newest sample: one taken from a backlog (this process fell
+            # behind, see _behind) measures the backlog, which the control skips
+            self._send_timesync(tv)
+
+    def _behind(self) -> bool:
+        """True while received datagrams wait in the link's inbox (this process fell
+        behind the telemetry, e.g. starved of CPU): the control then runs on the newest
+        sample only, instead of on each stale one in turn, which added the backlog to
+        the loop delay (2.5 s of vehicle time in a soak on a loaded machine, and the
+        vehicle diverged). At most MAX_BEHIND samples in a row are skipped."""
+        if self.link.backlog > 0 and self._skipped < MAX_BEHIND:
+            self._skipped += 1
+            self.ticks_skipped += 1
+            return True
+        self._skipped = 0
+        return False
+
+    def _sample(self, pos: PositionSample | None = None, att: AttitudeSample | None = None
+                ) -> Sample:
+        st = self.state
+        pos = pos if pos is not None else st.position
+        assert pos is not None
+        return Sample(pos, att if att is not None else st.attitude, st.landed_state,
+                      st.attitude_target)
+
+    def _tick(self, dt: float, t_arrival: float) -> None:
+        """One control update (:meth:`Tracker.control`): its setpoint sent at once, then
+        its row and decisions."""
+        st = self.state
+        step = self.tracker.control(self._sample(), dt)
+        if step is None:
+            return
+        if step.command is None:            # refused by the envelope check: not sent
+            self.setpoints_refused += 1
+            for d in step.decisions:
+                self._trigger(d)
+            return
+        pos = st.position
+        assert pos is not None
+        self._send(step.command.message(self.codec.mav, pos.time_boot_ms,
+                                        st.system_id or 0, st.component_id or 0))
+        t_out = time.monotonic()
+        self.latency_s.append(t_out - t_arrival)
+        if self._last_send_wall is not None:
+            self.period_s.append(t_out - self._last_send_wall)
+        self._last_send_wall = t_out
+        self.setpoints_sent += 1
+        self.last_setpoint = step.command.setpoint
+        self._after_step(pos, step)
+
+    def _after_step(self, pos: PositionSample, step: Step) -> None:
+        """A step's row logged (once confirmed, :meth:`_commit_rows`), its decisions
+        carried out, the status published to the ground station, its notes reported."""
+        assert step.row is not None
+        self._pending_rows.append(step.row)
+        self._commit_rows(self._mode_ok_s if self.supervisor.expected_mode is not None
+                          else math.inf)
+        for d in step.decisions:
+            self._trigger(d)
+        if pos.time_s - self._last_status_s >= STATUS_PERIOD_S:
+            self._last_status_s = pos.time_s
+            # one datagram for the lot: each send wakes the vehicle's process
+            msgs = publish.status_messages(self.codec.mav, pos.time_boot_ms, step.phase,
+                                           step.error, step.desired)
+            self.link.send(b"".join(self.codec.encode(m) for m in msgs))
+        for note in step.notes:
+            self.report(note)
+
+    # ======================================================== the record
+
+    def _commit_rows(self, upto_s: float) -> None:
+        """Log and count the rows up to vehicle time ``upto_s``. Once OFFBOARD is engaged
+        a row waits for a heartbeat newer than it that still shows OFFBOARD (PX4 sends it
+        at 1 Hz): until then PX4 may already fly a mode of its own, and the row is not
+        known to be tracking (:meth:`_flush_rows`)."""
+        q = self._pending_rows
+        while q and float(q[0]["time_s"]) <= upto_s:
+            self._commit(q.popleft())
+
+    def _flush_rows(self) -> None:
+        """The flight ends: the rows still waiting are committed; if PX4 has left OFFBOARD
+        for a mode of its own (a takeover, its failsafe), those newer than the last
+        heartbeat showing OFFBOARD were flown by PX4, not tracked: they are logged as
+        ``failsafe``."""
+        taken = self._px4_own_mode() is not None
+        for row in self._pending_rows:
+            if taken and float(row["time_s"]) > self._mode_ok_s \
+                    and row["phase"] in ("takeoff", "track", "hold", "land"):
+                row["phase"] = "failsafe"
+            self._commit(row)
+        self._pending_rows.clear()
+
+    def _commit(self, row: dict[str, Any]) -> None:
+        if self.log is not None:
+            self.log.write(row)
+        self.rows.add(row)
+        self.tracker.waypoints.see(row)
+
+    # ============================================== loop delay in flight
+
+    def _send_timesync(self, tv: float) -> None:
+        """A TIMESYNC request (tc1 0, ts1 unique): PX4 answers at once with the same ts1
+        and its boot time in tc1 (mavlink_timesync.cpp ``MavlinkTimesync::handle_message``),
+        so each answer names the request it answers and says in vehicle time when the
+        request arrived. ``tv``: the newest sample's vehicle time when it is sent."""
+        ts1 = max(time.monotonic_ns(), self._ts_last_ns + 1)
+        self._ts_last_ns, self._ts_last_vehicle = ts1, tv
+        self._ts_sent[ts1] = tv
+        if len(self._ts_sent) > 64:              # unanswered ones are forgotten
+            del self._ts_sent[next(iter(self._ts_sent))]
+        self._send(self.codec.mav.timesync_encode(0, ts1))
+
+    def _on_timesync(self, msg: Any) -> None:
+        """An answer: the loop delay is PX4's receipt time (tc1) minus the vehicle time of
+        the newest sample ibsmc-fly held when it sent the request, the delay a setpoint
+        computed then would have had (the sample's age on arrival, the processing, the
+        uplink), in vehicle time. Requests of PX4's own (tc1 0) and answers to another
+        client (a ts1 we never sent) are ignored. In flight a delay over what the gains
+        tolerate for longer than DELAY_GRACE_S stops the flight (Hold, or Land)."""
+        tc1, ts1 = int(msg.tc1), int(msg.ts1)
+        sent = self._ts_sent.pop(ts1, None) if tc1 > 0 else None
+        if sent is None:
+            return
+        t_vehicle = tc1 / 1e9
+        delay = t_vehicle - sent
+        if not -0.05 < delay < 60.0:             # another boot's clock, or a forged answer
+            return
+        delay = max(0.0, delay)
+        self.delays_s.append((t_vehicle, delay))
+        limit = self.gains.loop_delay_max_s
+        # judged before OFFBOARD by _check_loop_delay; watched from arming on
+        if not (self.supervisor.in_flight and self.streaming and self.config.delay_check
+                and limit is not None):
+            return
+        self.loop_delay_max_s = delay if not math.isfinite(self.loop_delay_max_s) \
+            else max(self.loop_delay_max_s, delay)
+        if delay <= limit:
+            self._delay_over_since = None
+            return
+        now = time.monotonic()
+        if self._delay_over_since is None:
+            self._delay_over_since = (t_vehicle, now)
+            return
+        since_v, since_wall = self._delay_over_since
+        if t_vehicle - since_v >= DELAY_GRACE_S and now - since_wall >= DELAY_GRACE_WALL_S:
+            self._trigger(Decision(
+                self.supervisor.config.stale_action,
+                f"loop delay {delay * 1e3:.0f} ms (TIMESYNC, vehicle time) over the "
+                f"{limit * 1e3:.0f} ms the gains {self.gains.name!r} tolerate for "
+                f"{t_vehicle - since_v:.1f} s: stopped", "delay", EXIT_LINK))

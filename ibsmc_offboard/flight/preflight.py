@@ -1,0 +1,433 @@
+"""The pre-flight handshake and the plan (:class:`Preflight`): pin the PX4 autopilot,
+set the message intervals, read the parameters, wait for the local origin and a healthy
+estimate, project the waypoints about PX4's origin (docs/math.md §8) and plan, open the
+log, start the setpoint stream, and judge the loop delay and the control rate before
+OFFBOARD. The origin check also runs in flight (a moved origin stops the flight).
+"""
+
+from __future__ import annotations
+
+import contextlib
+import math
+import time
+from dataclasses import asdict
+from typing import cast
+
+from .. import __version__
+from ..autogains import AUTO_PARAM_DEFAULTS, AUTO_PARAMS, IdentifyingController
+from ..errors import (
+    CommandRejected,
+    FlightAborted,
+    LinkError,
+    LinkTimeout,
+)
+from ..failsafe import (
+    EXIT_ABORTED,
+    Action,
+    Decision,
+    FailsafeConfig,
+)
+from ..flightcontrol import (
+    Envelope,
+    IbsmcOffboardController,
+)
+from ..flightlog import FlightLogWriter
+from ..geodesy import geodetic_to_ned
+from ..mavlink.px4 import (
+    MavCmd,
+    mode_name,
+)
+from ..mavlink.transport import UdpListenLink
+from .base import FlightBase
+from .config import (
+    DELAY_JUDGED,
+    GCS_SYSTEM_ID,
+    MIN_RTT_SAMPLES,
+    MSG_ATTITUDE_QUATERNION,
+    MSG_ATTITUDE_TARGET,
+    MSG_EXTENDED_SYS_STATE,
+    MSG_GPS_GLOBAL_ORIGIN,
+    MSG_HOME_POSITION,
+    MSG_LOCAL_POSITION_NED,
+    MSG_ODOMETRY,
+    ODOMETRY_RATE_HZ,
+    ORIGIN_SHIFT_MAX_M,
+    ORIGIN_WAIT_S,
+    PARAM_DEFAULTS,
+    PARAMS,
+    UNUSED_STREAMS,
+    WRONG_KEY_FRAMES,
+)
+from .controllers import CONTROLLERS, Controller, IbsmcControl, Px4PassThrough
+
+
+class Preflight(FlightBase):
+    """The steps before OFFBOARD (see the module docstring)."""
+
+    # ======================================================= the vehicle
+
+    async def _connect(self) -> None:
+        cfg = self.config
+        self.report(f"waiting for a PX4 heartbeat on {cfg.connect}")
+        if cfg.identity == "gcs":
+            self.report("warning: --identity gcs: ibsmc-fly says it is a ground station "
+                        f"({GCS_SYSTEM_ID}/{self.codec.component_id}, type 6); PX4 takes its "
+                        "heartbeat for the ground-station link, so a real ground station's "
+                        "loss goes unseen (NAV_DLL_ACT) while it runs")
+        # send our heartbeat first: PX4 (and a udpout/tcp peer) learns where we are
+        self._send_heartbeat(time.monotonic(), -math.inf)
+        st = self.codec.stats
+        # frames keep failing their signature and none passes: the other key (said at
+        # once, not after the whole timeout)
+        def wrong_key() -> bool:
+            # another key, or (signing required) a vehicle that does not sign: no signed
+            # heartbeat will ever pin it, so say so as soon as its frames show it
+            return (self.codec.signing is not None and st.signed_ok == 0
+                    and (st.signature_failures >= WRONG_KEY_FRAMES
+                         or (self.codec.signing.config.require
+                             and st.rejected_unsigned >= WRONG_KEY_FRAMES)))
+
+        try:
+            await self._until(lambda: self.state.heartbeat is not None or wrong_key(),
+                              cfg.timeout_s, "a PX4 heartbeat")
+            if self.state.heartbeat is None:
+                self._signing_mismatch()
+        except LinkTimeout:
+            raise LinkTimeout(f"no PX4 heartbeat on {cfg.connect} within "
+                              f"{cfg.timeout_s:.0f} s") from None
+        hb = self.state.heartbeat
+        assert hb is not None
+        self._take_identity()
+        self._send_heartbeat(time.monotonic(), -math.inf)
+        self.report(f"PX4 autopilot {self.state.system_id}/{self.state.component_id}: "
+                    f"{mode_name(hb.custom_mode)}, {'armed' if hb.armed else 'disarmed'}; "
+                    f"ibsmc-fly is {self.codec.system_id}/{self.codec.component_id} "
+                    f"({'onboard controller' if cfg.identity == 'onboard' else 'GCS'})")
+        if hb.armed:
+            raise FlightAborted("the vehicle is already armed: refusing to take over a "
+                                "flight in progress")
+        # a UDP listener replies to the peer last heard: from now on only the vehicle's
+        # address is heard, so a stranger on the port can neither feed the flight nor
+        # divert its setpoints (docs/reliability.md A1, fuzzing from another address)
+        if isinstance(self.link, UdpListenLink):
+            self.link.lock_peer()
+
+    async def _set_intervals(self) -> None:
+        """The streams the flight needs at its rates, and the onboard-mode defaults it does
+        not use switched off: PX4's onboard link sends about 400 messages/s by default,
+        about 16 kB/s, more than a 57600-baud radio carries (docs/math.md §7) and a large share of
+        a companion computer's CPU; the flight needs about 120 messages/s."""
+        rate = self.config.rate_hz
+        wanted: list[tuple[int, float]] = [
+            (MSG_LOCAL_POSITION_NED, rate), (MSG_ATTITUDE_QUATERNION, rate),
+            (MSG_EXTENDED_SYS_STATE, 10.0), (MSG_ODOMETRY, ODOMETRY_RATE_HZ)]
+        kind = CONTROLLERS[self.config.controller]
+        if kind.attitude_target_hz is not None:     # what PX4 flies, for the log
+            wanted.append((MSG_ATTITUDE_TARGET, kind.attitude_target_hz))
+        elif self.autogains is not None:     # what PX4 flies, for the identification
+            wanted.append((MSG_ATTITUDE_TARGET, rate))
+        else:
+            wanted.append((MSG_ATTITUDE_TARGET, -1.0))
+        wanted += [(msg_id, -1.0) for msg_id in UNUSED_STREAMS]
+        for msg_id, hz in wanted:
+            interval_us = 1e6 / hz if hz > 0 else -1.0
+            what = f"SET_MESSAGE_INTERVAL {msg_id} " + (f"at {hz:.0f} Hz" if hz > 0 else "off")
+            try:
+                await self.command(MavCmd.SET_MESSAGE_INTERVAL, (float(msg_id), interval_us),
+                                   what)
+            except (CommandRejected, LinkTimeout) as exc:
+                if isinstance(exc, LinkTimeout):
+                    self._signing_mismatch()
+                if hz > 0:      # a stream we need; one we switch off may not exist at all
+                    self.report(f"warning: {what} not set: {exc}")
+
+    def _signing_mismatch(self) -> None:
+        """A command went unanswered: when the two sides disagree on signing, say so at
+        once (LinkError) instead of waiting out every command of the preflight."""
+        st = self.codec.stats
+        if self.codec.signing is None and st.signed_unverified > 0:
+            raise LinkError("the vehicle signs its MAVLink messages and does not answer "
+                            "unsigned commands: give --signing-key with its key")
+        if self.codec.signing is not None and st.rejected_unsigned > 0 and st.signed_ok == 0:
+            raise LinkError("the vehicle's messages are unsigned and it does not answer: "
+                            "provision the key (ibsmc-gcs --setup-signing) or fly without "
+                            "--signing-key")
+        if self.codec.signing is not None and st.signature_failures > 0 and st.signed_ok == 0:
+            raise LinkError("the vehicle signs with another key (every signature failed): "
+                            "check --signing-key")
+
+    async def _read_params(self) -> None:
+        cfg = self.config
+        sysid, compid = self.state.system_id or 0, self.state.component_id or 0
+        names = PARAMS + (AUTO_PARAMS if self.autogains is not None else ())
+        for name in names:
+            got = False
+            for _ in range(cfg.command_retries + 1):
+                self._send(self.codec.mav.param_request_read_encode(
+                    sysid, compid, name.encode(), -1))
+                with contextlib.suppress(LinkTimeout):
+                    await self._until(lambda n=name: n in self.state.params,  # type: ignore[misc]
+                                      cfg.command_timeout_s, f"parameter {name}")
+                    got = True
+                    break
+            if got:
+                self.params[name] = self.state.params[name].value
+            elif name in PARAM_DEFAULTS or name in AUTO_PARAMS:
+                self.params[name] = PARAM_DEFAULTS.get(name) or AUTO_PARAM_DEFAULTS[name]
+                self.report(f"warning: {name} not read, using PX4's default "
+                            f"{PARAM_DEFAULTS[name]}")
+            else:
+                self.report(f"warning: {name} not read, using the airframe's hover thrust "
+                            f"{self.airframe.hover_thrust_norm:.3f}")
+        thr_min, thr_max = self.params["MPC_THR_MIN"], self.params["MPC_THR_MAX"]
+        hover = self.params.get("MPC_THR_HOVER", self.airframe.hover_thrust_norm)
+        if not (0.0 <= thr_min < hover < thr_max <= 1.0):
+            raise FlightAborted(f"vehicle parameters inconsistent: MPC_THR_MIN {thr_min}, "
+                                f"MPC_THR_HOVER {hover}, MPC_THR_MAX {thr_max}")
+        self.hover_thrust_norm = hover
+        loss_t = self.params["COM_OF_LOSS_T"]
+        if 1.0 / cfg.rate_hz > loss_t / 4:
+            raise FlightAborted(f"control rate {cfg.rate_hz} Hz too slow for COM_OF_LOSS_T "
+                                f"{loss_t} s")
+        self.report("parameters: " + ", ".join(f"{k} {v:g}" for k, v in self.params.items()))
+        if self.autogains is not None:
+            self.autogains.take_params(self.params)
+
+    # =============================================== origin and estimate
+
+    async def _wait_estimate(self) -> None:
+        cfg = self.config
+        sysid, compid = self.state.system_id or 0, self.state.component_id or 0
+        deadline = time.monotonic() + cfg.timeout_s
+        last_request = -math.inf
+        while True:
+            now = time.monotonic()
+            problem = self.state.estimate_problem(now, max(cfg.telemetry_timeout_s, 0.5))
+            if problem is None:
+                break
+            if now > deadline:
+                raise LinkTimeout(f"no healthy estimate within {cfg.timeout_s:.0f} s: "
+                                  f"{problem}")
+            if self.state.origin is None and now - last_request > 1.0:
+                last_request = now
+                self._request_origin(sysid, compid)
+            with contextlib.suppress(LinkTimeout):
+                await self._until(lambda: False, 0.1, "estimate")
+        if self.state.gps_origin is None:
+            # PX4's own origin is what the waypoints must be projected about: ask for it
+            # and wait (at most ORIGIN_WAIT_S) before falling back to home moved back
+            deadline = time.monotonic() + ORIGIN_WAIT_S
+            while self.state.gps_origin is None and time.monotonic() < deadline:
+                self._request_origin(sysid, compid)
+                with contextlib.suppress(LinkTimeout):
+                    await self._until(lambda: self.state.gps_origin is not None, 0.5,
+                                      "GPS_GLOBAL_ORIGIN")
+        origin = self.state.origin
+        assert origin is not None
+        self.origin = origin
+        if origin.source != "GPS_GLOBAL_ORIGIN":
+            home, ned = self.state.home, self.state.home_ned
+            assert home is not None and ned is not None
+            self.report(f"warning: no GPS_GLOBAL_ORIGIN within {ORIGIN_WAIT_S:g} s: the local "
+                        f"origin is HOME_POSITION ({home.lat_deg:.7f}, {home.lon_deg:.7f}, "
+                        f"{home.alt_m:.2f} m) moved back by its local x, y, z ({ned[0]:+.2f}, "
+                        f"{ned[1]:+.2f}, {ned[2]:+.2f}) m")
+        self.report(f"local origin ({origin.source}): {origin.lat_deg:.7f}, "
+                    f"{origin.lon_deg:.7f}, {origin.alt_m:.2f} m")
+
+    def _request_origin(self, sysid: int, compid: int) -> None:
+        for msg_id in (MSG_GPS_GLOBAL_ORIGIN, MSG_HOME_POSITION):
+            self._send(self.codec.mav.command_long_encode(
+                sysid, compid, MavCmd.REQUEST_MESSAGE, 0, float(msg_id), 0, 0, 0, 0, 0, 0))
+
+    def _origin_shift_m(self) -> float:
+        """How far (m, 3-D) the vehicle's local origin now is from the one the waypoints
+        were projected about (0 before the plan)."""
+        now, used = self.state.origin, self.origin
+        if now is None or used is None:
+            return 0.0
+        n, e, d = geodetic_to_ned(now.lat_deg, now.lon_deg, now.alt_m, used.lat_deg,
+                                  used.lon_deg, used.alt_m)
+        return math.sqrt(n * n + e * e + d * d)
+
+    def _check_origin(self) -> None:
+        """PX4 reset its EKF origin (a new GPS_GLOBAL_ORIGIN, or home's implied origin
+        moved): the local frame the waypoints were projected in is gone. Before takeoff
+        the flight refuses (no OFFBOARD, no arming); once streaming it stops and hands
+        the vehicle to Hold (or Land, ``--failsafe``), which holds where it is."""
+        shift = self._origin_shift_m()
+        if shift <= ORIGIN_SHIFT_MAX_M:
+            return
+        now = self.state.origin
+        assert now is not None and self.origin is not None
+        why = (f"the local origin moved {shift:.2f} m ({self.origin.source} -> "
+               f"{now.source}: PX4 reset its EKF origin); the waypoints were projected about "
+               "the old one")
+        if self._watch:
+            self._trigger(Decision(self.supervisor.config.stale_action, why + ": stopped",
+                                   "origin", EXIT_ABORTED))
+        else:
+            self._origin_error = why
+
+    # ============================================== the plan and the log
+
+    def _make_plan(self) -> None:
+        from ..mission import plan as make_plan
+
+        origin = self.origin
+        pos = self.state.position
+        att = self.state.attitude
+        assert origin is not None and pos is not None and att is not None
+        # a step before the flight is not a frame change to fly in: the flight's frame
+        # is PX4's (the waypoints are projected about PX4's origin)
+        pos = self.state.position = self.tracker.fold_offset(pos)
+        self.plan = make_plan(self.mission, origin.lat_deg, origin.lon_deg, origin.alt_m,
+                              start_ned=pos.p_ned, start_yaw_rad=att.yaw_rad)
+        wps = [(str(w[0]), float(w[1]), float(w[2]), float(w[3]))
+               for w in self.plan.waypoints_ned]
+        radii = [float(w.blend_radius_m) + self.config.waypoint_radius_m
+                 for w in self.mission.waypoints]
+        envelope = self._envelope()
+        self.supervisor.config = FailsafeConfig(
+            telemetry_timeout_s=self.config.telemetry_timeout_s,
+            stale_action=self.supervisor.config.stale_action,
+            geofence_radius_m=envelope.geofence_radius_m,
+            height_max_m=envelope.height_max_m,
+            battery_min_pct=self.config.battery_min_pct,
+            tracking_error_max_m=self.config.max_error_m)
+        control: Controller
+        if CONTROLLERS[self.config.controller].designs_gains:
+            self.controller = IbsmcOffboardController(
+                self.gains.translational, self.airframe, envelope,
+                self.hover_thrust_norm, estimate_hover=self.config.estimate_hover)
+            if self.autogains is not None:
+                self.controller = cast(IbsmcOffboardController, IdentifyingController(
+                    self.controller, self.autogains, lambda: (
+                        self.state.attitude_target, self.state.attitude), self._auto_done))
+            control = IbsmcControl(self.controller)
+        else:
+            control = Px4PassThrough(self.hover_thrust_norm, self.airframe.weight_n)
+        self.tracker.plan(self.plan.trajectory, pos, att.yaw_rad, wps, radii,
+                          envelope=envelope, controller=control,
+                          descent_speed_m_s=float(self.mission.descent_speed_m_s),
+                          hover_thrust_norm=self.hover_thrust_norm)
+        self.report(f"plan: {len(wps)} waypoints, {self.plan.duration_s:.1f} s, peak "
+                    f"{self.plan.peak_speed_m_s:.2f} m/s, {self.plan.peak_accel_m_s2:.2f} m/s^2, "
+                    f"{self.plan.peak_tilt_deg:.1f} deg")
+
+    def _envelope(self) -> Envelope:
+        lim = self.mission.limits
+        tilt_deg = min(float(lim.max_tilt_deg), self.params.get("MPC_TILTMAX_AIR", 45.0))
+        return Envelope(
+            tilt_max_rad=math.radians(tilt_deg),
+            thrust_min_norm=self.params.get("MPC_THR_MIN", 0.12),
+            thrust_max_norm=self.params.get("MPC_THR_MAX", 1.0),
+            speed_max_m_s=float(lim.max_speed_m_s) * 1.5 + 0.5,
+            accel_max_m_s2=max(10.0, 2.0 * float(lim.max_accel_m_s2)),
+            geofence_radius_m=float(lim.geofence_radius_m),
+            height_max_m=float(lim.max_height_m))
+
+    def _auto_done(self, why: str) -> None:
+        """--gains auto has designed (``why`` empty) or cannot: PX4 lands the vehicle."""
+        assert self.autogains is not None
+        with contextlib.suppress(OSError):
+            self.autogains.write(self.config.log_path)
+        if why:
+            self._trigger(Decision(Action.LAND, why, "gains", EXIT_ABORTED))
+        else:
+            self.report("gains auto: flying the designed gains")
+
+    def _open_log(self) -> None:
+        if self.config.log_path is None:
+            return
+        origin, plan = self.origin, self.plan
+        assert plan is not None
+        meta = {
+            "type": "ibsmc-flight-log", "version": 1, "software": __version__,
+            "mission": str(self.config.mission),
+            "mission_name": self.mission.name,
+            "origin": asdict(origin) if origin is not None else None,
+            "waypoints_ned": [{"name": n, "north_m": a, "east_m": b, "down_m": c}
+                              for n, a, b, c in self.tracker.waypoints.waypoints],
+            "start_ned": list(self.tracker.idle_p),
+            "airframe": asdict(self.airframe), "gains": asdict(self.gains),
+            "controller": self.config.controller, "rate_hz": self.config.rate_hz,
+            "params": self.params, "vehicle_system_id": self.state.system_id,
+            "plan": {"duration_s": plan.duration_s,
+                     "peak_speed_m_s": plan.peak_speed_m_s,
+                     "peak_accel_m_s2": plan.peak_accel_m_s2,
+                     "peak_tilt_deg": plan.peak_tilt_deg},
+            "time_s": "vehicle time since boot, s (time_boot_ms / 1000)",
+        }
+        self.log = FlightLogWriter(self.config.log_path, meta,
+                                   on_error=self._log_failed).open()
+
+    def _log_failed(self, exc: OSError) -> None:
+        """A flight-log write failed (a full disk): said once; the flight goes on, rows
+        wait in a bounded buffer (:class:`FlightLogWriter`) and the exit code tells."""
+        self.report(f"warning: the flight log cannot be written ({exc.strerror or exc}): "
+                    "flying on, rows kept in memory for the end of the flight")
+
+    # =================================================== before OFFBOARD
+
+    def _newest_delays_within(self, limit: float) -> bool:
+        """The newest DELAY_JUDGED answers, all since the stream began, all within
+        ``limit``."""
+        newest = list(self.delays_s)[-DELAY_JUDGED:]
+        return len(newest) == DELAY_JUDGED and all(
+            t >= self.tracker.stream_start_s and d <= limit for t, d in newest)
+
+    def _check_loop_delay(self) -> None:
+        """The loop delay, measured before OFFBOARD by TIMESYNC, against what the gains
+        tolerate: FlightAborted (nothing armed yet) when the median of the answers
+        exceeds the gains' ``loop_delay_max_s`` unless ``delay_check`` is off; a warning
+        above half. The answers judged are the newest DELAY_JUDGED since the setpoint
+        stream began (the loop closed, as it will fly), when there are enough of them,
+        else all."""
+        start = self.tracker.stream_start_s
+        delays = sorted(d for t, d in list(self.delays_s)[-DELAY_JUDGED:] if t >= start)
+        if len(delays) < MIN_RTT_SAMPLES:
+            delays = sorted(d for _, d in self.delays_s)
+        if len(delays) < MIN_RTT_SAMPLES:
+            self.report(f"loop delay: not measured ({len(delays)} TIMESYNC answers)")
+            return
+        delay = delays[len(delays) // 2]
+        self.loop_delay_s = delay
+        limit = self.gains.loop_delay_max_s
+        tolerated = f"; the gains tolerate {limit * 1e3:.0f} ms" if limit is not None else ""
+        self.report(f"loop delay: {delay * 1e3:.0f} ms of vehicle time (TIMESYNC, median of "
+                    f"{len(delays)}, max {delays[-1] * 1e3:.0f} ms){tolerated}")
+        if limit is None:
+            return
+        if delay > limit:
+            msg = (f"loop delay {delay * 1e3:.0f} ms exceeds the {limit * 1e3:.0f} ms the "
+                   f"gains {self.gains.name!r} tolerate (their loop_delay_max_s): over a "
+                   "slow radio fly --gains configs/gains_radio.yaml")
+            if self.config.delay_check:
+                raise FlightAborted(msg + " (--no-delay-check flies anyway)")
+            self.report(f"warning: {msg} (--no-delay-check: flying anyway)")
+        elif delay > 0.5 * limit:
+            self.report(f"warning: loop delay {delay * 1e3:.0f} ms is over half of the "
+                        f"{limit * 1e3:.0f} ms the gains {self.gains.name!r} tolerate")
+
+    def _check_control_rate(self) -> None:
+        """A warning when the preflight stream ran well below ``--rate``: the control runs
+        on each position sample, and PX4 slows its streams on a slow link (half the baud,
+        ``Mavlink::update_rate_mult``) or a busy one."""
+        pos = self.state.position
+        if pos is None or not math.isfinite(self.tracker.stream_start_s):
+            return
+        span = pos.time_s - self.tracker.stream_start_s
+        if span <= 0.0:
+            return
+        hz = self.setpoints_sent / span
+        self.preflight_rate_hz = hz
+        if hz < 0.8 * self.config.rate_hz:
+            self.report(f"warning: the control runs at {hz:.1f} Hz, not the {self.config.rate_hz:g}"
+                        " Hz asked for: the vehicle sends its position no faster (a slow or "
+                        "busy link)")
+
+    def _start_stream(self) -> None:
+        pos = self.state.position
+        assert pos is not None
+        self.tracker.start_stream(pos.time_s)
