@@ -18,7 +18,15 @@ from .paramtypes import Geometry as Geometry
 from .paramtypes import LoopGains as LoopGains
 from .paramtypes import SatMode as SatMode
 from .paramtypes import Vec3 as Vec3
-from .yamlio import Document, get_number, get_vector, load_document, reject_unknown
+from .yamlio import (
+    Document,
+    get_number,
+    get_section,
+    get_text,
+    get_vector,
+    load_document,
+    reject_unknown,
+)
 
 #: Every number an airframe file may hold: key -> (lowest, highest, unit); a value outside
 #: is refused naming the key (docs/inputs.md lists the same table). Wide enough for any
@@ -96,9 +104,7 @@ def airframe_from_document(doc: Document) -> Airframe:
         raise doc.error(("rotor_speed_min_rad_s",), "must be below the maximum rotor speed")
     if 4 * kt * omax**2 <= mass * g:
         raise doc.error(("rotor_speed_max_rad_s",), "thrust-to-weight <= 1: cannot hover")
-    name = d.get("name", Path(doc.path).stem)
-    if not isinstance(name, str):
-        raise doc.error(("name",), "must be a string")
+    name = get_text(doc, d, "name", default=Path(doc.path).stem or "airframe")
     return Airframe(
         name=name,
         geometry=geometry,
@@ -121,10 +127,8 @@ def airframe_from_document(doc: Document) -> Airframe:
 _LOOP_KEYS = {"A", "J", "Q", "eps", "delta", "sat_mode", "textbook_cross_term"}
 
 
-def _loop_from(doc: Document, mapping: Any, key: str) -> LoopGains:
-    if not isinstance(mapping, dict):
-        raise doc.error((key,), "must be a mapping of gains (A, J, Q, eps, delta)")
-    reject_unknown(doc, mapping, _LOOP_KEYS, (key,))
+def _loop_from(doc: Document, key: str) -> LoopGains:
+    mapping = get_section(doc, key, _LOOP_KEYS, required=True)
     sat_mode = mapping.get("sat_mode", "axis")
     if sat_mode not in ("axis", "norm"):
         raise doc.error((key, "sat_mode"), f"must be 'axis' or 'norm', got {sat_mode!r}")
@@ -147,16 +151,13 @@ def gains_from_document(doc: Document) -> Gains:
     d = doc.data
     reject_unknown(doc, d, {"type", "version", "name", "translational", "rotational", "notes",
                             "loop_delay_max_s"})
-    for key in ("translational", "rotational"):
-        if key not in d:
-            raise doc.error((key,), "missing required section")
     notes = d.get("notes", {}) or {}
     if not isinstance(notes, dict):
         raise doc.error(("notes",), "must be a mapping of strings")
     return Gains(
-        name=str(d.get("name", Path(doc.path).stem)),
-        translational=_loop_from(doc, d["translational"], "translational"),
-        rotational=_loop_from(doc, d["rotational"], "rotational"),
+        name=get_text(doc, d, "name", default=Path(doc.path).stem or "gains"),
+        translational=_loop_from(doc, "translational"),
+        rotational=_loop_from(doc, "rotational"),
         notes={str(k): str(v) for k, v in notes.items()},
         loop_delay_max_s=(_num(doc, d, "loop_delay_max_s", GAINS_RANGES)
                           if "loop_delay_max_s" in d else None),

@@ -55,8 +55,9 @@ class Document:
         return None
 
     def error(self, keypath: KeyPath, message: str) -> ConfigError:
-        """Build the one-line error for ``keypath`` (``a.b[2].c`` style key name)."""
-        return self.error_type(message, file=self.path, line=self.line_of(keypath),
+        """Build the one-line error for ``keypath`` (``a.b[2].c`` style key name), at the
+        line of the key or its nearest parent (line 1 when none has one)."""
+        return self.error_type(message, file=self.path, line=self.line_of(keypath) or 1,
                                key=format_keypath(keypath))
 
 
@@ -172,6 +173,8 @@ def check_header(doc: Document, expected_type: str, versions: Iterable[int]) -> 
     if doc.data["type"] != expected_type:
         raise doc.error(("type",), f"expected type '{expected_type}', found "
                         f"'{doc.data['type']}'")
+    if isinstance(doc.data.get("version"), bool):     # True == 1 in Python
+        raise doc.error(("version",), f"must be an integer, got {doc.data['version']!r}")
     if "version" not in doc.data:
         raise doc.error_type(f"missing 'version:' (supported: {', '.join(map(str, vs))})",
                              file=doc.path, line=1, key="version")
@@ -188,6 +191,49 @@ def reject_unknown(doc: Document, mapping: Mapping[str, Any], allowed: Iterable[
         if key not in allowed_set:
             hint = ", ".join(sorted(allowed_set))
             raise doc.error((*keypath, key), f"unknown key (allowed: {hint})")
+
+
+def get_section(doc: Document, key: str, allowed: Iterable[str], *, required: bool = False
+                ) -> dict[str, Any]:
+    """The mapping under the top-level ``key``, its keys checked against ``allowed``;
+    ``{}`` when the key is absent (unless ``required``) or empty."""
+    allowed_set = set(allowed)
+    if key not in doc.data:
+        if required:
+            raise doc.error((key,), f"missing required section (keys: "
+                            f"{', '.join(sorted(allowed_set))})")
+        return {}
+    value = doc.data[key]
+    if value is None:
+        value = {}
+    if not isinstance(value, dict):
+        raise doc.error((key,), "must be a mapping (key: value lines)")
+    reject_unknown(doc, value, allowed_set, (key,))
+    return value
+
+
+def get_text(doc: Document, mapping: Mapping[str, Any], key: str, keypath: KeyPath = (), *,
+             default: str) -> str:
+    """A non-empty string at ``mapping[key]`` (``default`` when absent), stripped."""
+    value = mapping.get(key, default)
+    if not isinstance(value, str) or not value.strip():
+        raise doc.error((*keypath, key), f"must be a non-empty string, got {value!r}")
+    return value.strip()
+
+
+def get_ranged(doc: Document, mapping: Mapping[str, Any], key: str,
+               ranges: Mapping[str, tuple[float, float, str]], keypath: KeyPath = (), *,
+               default: float | None = None, minimum: float | None = None,
+               maximum: float | None = None, strict_min: bool = False) -> float:
+    """:func:`get_number`, then within the key's range in ``ranges`` (key -> (lowest,
+    highest, unit)): a value outside is refused naming the range and its unit."""
+    v = get_number(doc, mapping, key, keypath, default=default, minimum=minimum,
+                   maximum=maximum, strict_min=strict_min)
+    lo, hi, unit = ranges[key]
+    if not lo <= v <= hi:
+        raise doc.error((*keypath, key), f"{v:g} {unit} is outside the range "
+                        f"{lo:g}..{hi:g} {unit} of {key}")
+    return v
 
 
 def get_number(doc: Document, mapping: Mapping[str, Any], key: str, keypath: KeyPath = (), *,

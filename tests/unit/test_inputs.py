@@ -278,6 +278,37 @@ def test_docs_list_every_range_the_code_holds():
     assert f"at most {MAX_WAYPOINTS} waypoints" in doc
 
 
+@pytest.mark.parametrize("src,old,new,pattern", [
+    ("gains_flight.yaml", "version: 1", "version: true",
+     r"gains_flight\.yaml:\d+: version: must be an integer, got True"),
+    ("gains_flight.yaml", "name: flight-px4-cascade", "name: 42",
+     r"gains_flight\.yaml:\d+: name: must be a non-empty string, got 42"),
+    ("airframe_x.yaml", "name: table1-x", "name: ''",
+     r"airframe_x\.yaml:\d+: name: must be a non-empty string, got ''"),
+])
+def test_configs_keep_the_rules_missions_keep(tmp_path, src, old, new, pattern):
+    """One set of YAML validators (yamlio) for missions and configs: a boolean version, an
+    empty or non-text name are refused in a config as in a mission (configs accepted
+    them before)."""
+    text = (CONFIG_DIR / src).read_text()
+    assert old in text
+    p = _write(tmp_path, src, text.replace(old, new, 1))
+    loader = load_gains if src.startswith("gains") else load_airframe
+    with pytest.raises(ConfigError) as info:
+        loader(p)
+    assert re.match(rf".*{pattern}", _one_line(info.value)), _one_line(info.value)
+
+
+def test_a_missing_config_section_is_named_with_a_line(tmp_path):
+    text = (CONFIG_DIR / "gains_flight.yaml").read_text()
+    cut = text.index("rotational:")
+    p = _write(tmp_path, "g.yaml", text[:cut])
+    with pytest.raises(ConfigError) as info:
+        load_gains(p)
+    assert re.match(r".*g\.yaml:1: rotational: missing required section \(keys: A, J, Q, ",
+                    _one_line(info.value)), _one_line(info.value)
+
+
 def test_one_number_rule_for_missions_and_configs(tmp_path):
     """The same number read the same way in a mission and in a gains file: YAML 1.1's
     "1e-3 is text" trap is named in both."""

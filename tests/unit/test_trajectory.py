@@ -17,6 +17,7 @@ from ibsmc_offboard.trajectory import (
     Sample,
     Trajectory,
     WaypointTrajectory,
+    plan_waypoints,
     sampled_peaks,
     tilt_deg,
     transition_distance_m,
@@ -35,7 +36,7 @@ def flight(points=STADIUM_NED, speeds=2.0, holds=0.0, radius=2.0, limits=LIM, **
                 climb_speed_m_s=1.0, takeoff_hold_s=1.0, land_down_m=0.0,
                 descent_speed_m_s=0.7)
     args.update(kw)
-    return WaypointTrajectory(points, speeds, holds, **args)
+    return plan_waypoints(points, speeds, holds, **args)
 
 
 def dense(traj: Trajectory, n: int | None = None, dt: float = 0.002):
@@ -87,8 +88,8 @@ def test_transition_time_golden():
 def test_single_transition_matches_closed_form():
     # Rest to rest over 10 m at 2 m/s, a = 1, j = 1: accelerating to 2 m/s takes 3 s and
     # 3 m; 4 m of cruise at 2 m/s take 2 s; total 8 s.
-    tr = WaypointTrajectory([(0, 0, -5), (10, 0, -5)], 2.0, 0.0,
-                            limits=MotionLimits(1.0, 1.0))
+    tr = plan_waypoints([(0, 0, -5), (10, 0, -5)], 2.0, 0.0,
+                        limits=MotionLimits(1.0, 1.0))
     assert tr.duration_s == pytest.approx(8.0)
     assert tr.sample(4.0).p[0] == pytest.approx(5.0)        # the middle, by symmetry
     assert np.linalg.norm(tr.sample(4.0).v) == pytest.approx(2.0)
@@ -247,7 +248,7 @@ def test_before_start_and_after_end():
 
 
 def test_without_takeoff_and_landing_starts_and_ends_at_waypoints():
-    tr = WaypointTrajectory(STADIUM_NED[:3], 2.0, limits=LIM)
+    tr = plan_waypoints(STADIUM_NED[:3], 2.0, limits=LIM)
     assert np.allclose(tr.sample(0.0).p, STADIUM_NED[0])
     assert np.allclose(tr.sample(tr.duration_s).p, STADIUM_NED[2], atol=1e-9)
     assert tr.sample(1.0).phase == "track"
@@ -265,17 +266,34 @@ def test_sample_is_a_protocol_trajectory_and_cheap():
     assert per_sample < 200e-6   # 250 Hz leaves 4 ms per period; this uses < 5 % of it
 
 
+def test_a_planned_trajectory_is_frozen():
+    """plan_waypoints returns a value: no attribute can be set, no array written, and a
+    sample handed out is a copy (changing it leaves the trajectory as it was)."""
+    import dataclasses
+
+    tr = flight()
+    assert isinstance(tr, WaypointTrajectory)
+    with pytest.raises(dataclasses.FrozenInstanceError):
+        tr.duration_s = 1.0  # type: ignore[misc]
+    for name in ("points_ned", "p0", "v0", "a0", "jerk", "p_end", "start"):
+        with pytest.raises(ValueError, match="read-only"):
+            getattr(tr, name)[0] = 0.0
+    end = tr.sample(tr.duration_s + 1.0)
+    end.p[:] = 99.0
+    assert not np.allclose(tr.sample(tr.duration_s + 1.0).p, 99.0)
+
+
 def test_bad_inputs_raise():
     with pytest.raises(ValueError):
-        WaypointTrajectory([], 1.0)
+        plan_waypoints([], 1.0)
     with pytest.raises(ValueError):
-        WaypointTrajectory([(0, 0, -1), (1, 0, -1)], 0.0)
+        plan_waypoints([(0, 0, -1), (1, 0, -1)], 0.0)
     with pytest.raises(ValueError):
-        WaypointTrajectory([(0, 0, -1), (1, 0, -1)], 1.0, -1.0)
+        plan_waypoints([(0, 0, -1), (1, 0, -1)], 1.0, -1.0)
     with pytest.raises(ValueError):
-        WaypointTrajectory([(0, 0, -1), (1, 0, float("nan"))], 1.0)
+        plan_waypoints([(0, 0, -1), (1, 0, float("nan"))], 1.0)
     with pytest.raises(ValueError):   # takeoff would have to descend
-        WaypointTrajectory([(0, 0, -1)], 1.0, takeoff_from_ned=(0, 0, -3))
+        plan_waypoints([(0, 0, -1)], 1.0, takeoff_from_ned=(0, 0, -3))
     with pytest.raises(ValueError):
         MotionLimits(max_accel_m_s2=0.0)
 
@@ -296,7 +314,7 @@ def test_yaw_wraps_the_short_way_across_pi():
     p1 = np.array([0.0, 0.0, -5.0])
     p2 = p1 + 20 * np.array([math.cos(h1), math.sin(h1), 0.0])
     p3 = p2 + 20 * np.array([math.cos(h2), math.sin(h2), 0.0])
-    tr = WaypointTrajectory([p1, p2, p3], 2.0, limits=LIM, yaw_mode="track")
+    tr = plan_waypoints([p1, p2, p3], 2.0, limits=LIM, yaw_mode="track")
     ts, yaw, rate = yaw_series(tr)
     assert np.all(yaw > -math.pi) and np.all(yaw <= math.pi)
     assert yaw[0] == pytest.approx(h1)
@@ -338,8 +356,8 @@ def test_track_yaw_follows_legs_rate_limited():
 
 def test_waypoint_yaw_reached_during_holds():
     yaws = [math.radians(x) for x in (0.0, 90.0, -135.0)]
-    tr = WaypointTrajectory([(0, 0, -5), (10, 0, -5), (10, 10, -5)], 2.0, [0.0, 10.0, 10.0],
-                            limits=LIM, yaw_mode="waypoint", yaw_rad=yaws)
+    tr = plan_waypoints([(0, 0, -5), (10, 0, -5), (10, 10, -5)], 2.0, [0.0, 10.0, 10.0],
+                        limits=LIM, yaw_mode="waypoint", yaw_rad=yaws)
     holds = [iv for iv in tr.phase_intervals() if iv[0] == "hold"]
     assert [iv[1] for iv in holds] == [1, 2]
     for _, index, t0, t1 in holds:
@@ -368,11 +386,11 @@ def test_property_random_flights(points, speed, radius, accel, jerk, hold, yaw_m
     lim = MotionLimits(accel, jerk, math.radians(40.0))
     n = len(points)
     holds = [hold if i % 2 else 0.0 for i in range(n)]
-    tr = WaypointTrajectory(points, speed, holds, blend_radius_m=radius, limits=lim,
-                            yaw_mode=yaw_mode, yaw_rad=1.0 if yaw_mode == "fixed" else None,
-                            start_yaw_rad=-3.0, takeoff_from_ned=(0.0, 0.0, 0.0),
-                            climb_speed_m_s=1.5, takeoff_hold_s=0.5, land_down_m=0.0,
-                            descent_speed_m_s=0.7)
+    tr = plan_waypoints(points, speed, holds, blend_radius_m=radius, limits=lim,
+                        yaw_mode=yaw_mode, yaw_rad=1.0 if yaw_mode == "fixed" else None,
+                        start_yaw_rad=-3.0, takeoff_from_ned=(0.0, 0.0, 0.0),
+                        climb_speed_m_s=1.5, takeoff_hold_s=0.5, land_down_m=0.0,
+                        descent_speed_m_s=0.7)
     vmax = max(speed, 1.5, 0.7)
     # Exact peaks within every limit.
     assert tr.peak_speed() <= vmax * (1 + 1e-9)
@@ -434,14 +452,14 @@ def test_a_leg_of_millimetres_sets_no_heading() -> None:
     """The origin 6 mm from P1 (a leg of 6 mm after the takeoff): that leg has no heading
     of its own, so the start yaw is the vehicle's, kept until the first real leg, and the
     yaw then turns along that leg only (0.5 m is the threshold; the blend radius too)."""
-    from ibsmc_offboard.trajectory import HEADING_MIN_RUN_M, WaypointTrajectory
+    from ibsmc_offboard.trajectory import HEADING_MIN_RUN_M
 
     start_yaw = math.radians(10.0)
     pts = [(-0.0049, 0.0034, -5.0), (30.0, -22.0, -5.0)]
-    traj = WaypointTrajectory(pts, [2.0, 2.0], [1.0, 0.0], blend_radius_m=[2.0, 2.0],
-                              yaw_mode="track", start_yaw_rad=start_yaw,
-                              takeoff_from_ned=(0.0, 0.0, 0.0), takeoff_down_m=-5.0,
-                              climb_speed_m_s=1.0, land_down_m=0.0, descent_speed_m_s=0.7)
+    traj = plan_waypoints(pts, [2.0, 2.0], [1.0, 0.0], blend_radius_m=[2.0, 2.0],
+                          yaw_mode="track", start_yaw_rad=start_yaw,
+                          takeoff_from_ned=(0.0, 0.0, 0.0), takeoff_down_m=-5.0,
+                          climb_speed_m_s=1.0, land_down_m=0.0, descent_speed_m_s=0.7)
     assert HEADING_MIN_RUN_M == 0.5
     yaws = [traj.sample(t).yaw for t in np.linspace(0.0, traj.duration_s, 400)]
     first_leg = math.atan2(-22.0 - 0.0034, 30.0 + 0.0049)
