@@ -72,7 +72,7 @@ from .model import (
     unmix_floats,
 )
 from .params import Airframe, Gains, load_airframe, load_gains
-from .trajectory_paper import PaperReference
+from .trajectory.paper import PaperReference
 
 FloatArray = NDArray[np.float64]
 

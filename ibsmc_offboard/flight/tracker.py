@@ -29,9 +29,9 @@ from typing import Any
 
 from ..estimate import EstimateGuard, GuardResult
 from ..failsafe import EXIT_ABORTED, EXIT_LINK, Action, Decision, Supervisor
-from ..flightcontrol import DescentPlan, Envelope, HoldReference
+from ..flightcontrol import Envelope
 from ..frames import wrap_pi
-from ..trajectory import Trajectory
+from ..trajectory import DescentPlan, HoldReference, Trajectory
 from ..vehicle import (
     MAV_LANDED_STATE_IN_AIR,
     MAV_LANDED_STATE_ON_GROUND,

@@ -1,13 +1,16 @@
 """Reference trajectories for real flight: smooth, jerk-limited waypoint trajectories.
 
 Everything here is in PX4's local NED frame (docs/math.md §1), SI units. The paper's own z-up
-reference (docs/math.md §6) for the offline replication lives in ``trajectory_paper.py``.
+reference (docs/math.md §6) for the offline replication is :mod:`.paper`.
 
 The package in rooms: :mod:`.base` (the :class:`Sample` every reference gives, the
 :class:`Trajectory` protocol, :class:`MotionLimits`, peaks, the PX4 defaults),
 :mod:`.profile` (the jerk-limited velocity change and the piece builder), :mod:`.yaw`
 (the yaw timeline), :mod:`.plan` (:func:`plan_waypoints`, the planner, in small steps),
-:mod:`.waypoint` (the frozen :class:`WaypointTrajectory` it returns: samples and peaks).
+:mod:`.waypoint` (the frozen :class:`WaypointTrajectory` it returns: samples and peaks),
+:mod:`.hold` (the references not planned ahead: :class:`HoldReference`, hover at a point,
+and :class:`DescentPlan`, the controlled landing), :mod:`.paper` (:class:`PaperReference`).
+Every reference gives :class:`Sample` values (the hold and descent ones, its shape).
 
 The smooth trajectory (:class:`WaypointTrajectory`)
 ---------------------------------------------------
@@ -74,14 +77,17 @@ from .base import (
     sampled_peaks,
     tilt_deg,
 )
+from .hold import DescentPlan, HoldReference
+from .paper import PAPER_WAYPOINTS, PaperReference
 from .plan import HEADING_MIN_RUN_M, plan_waypoints
 from .profile import transition_distance_m, transition_time_s
 from .waypoint import WaypointTrajectory
 
 __all__ = [
-    "HEADING_MIN_RUN_M", "PHASES", "PX4_MPC_ACC_HOR_M_S2", "PX4_MPC_JERK_AUTO_M_S3",
-    "PX4_MPC_LAND_SPEED_M_S", "PX4_MPC_TKO_SPEED_M_S", "PX4_MPC_YAWRAUTO_MAX_DEG_S",
-    "STANDARD_GRAVITY_M_S2", "YAW_MODES", "FloatArray", "MotionLimits", "Peaks", "Sample",
+    "HEADING_MIN_RUN_M", "PAPER_WAYPOINTS", "PHASES", "PX4_MPC_ACC_HOR_M_S2",
+    "PX4_MPC_JERK_AUTO_M_S3", "PX4_MPC_LAND_SPEED_M_S", "PX4_MPC_TKO_SPEED_M_S",
+    "PX4_MPC_YAWRAUTO_MAX_DEG_S", "STANDARD_GRAVITY_M_S2", "YAW_MODES", "DescentPlan",
+    "FloatArray", "HoldReference", "MotionLimits", "PaperReference", "Peaks", "Sample",
     "Trajectory", "WaypointPass", "WaypointTrajectory", "YawMode", "plan_waypoints",
     "sampled_peaks", "tilt_deg", "transition_distance_m", "transition_time_s",
 ]

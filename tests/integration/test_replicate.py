@@ -27,7 +27,7 @@ from ibsmc_offboard.replicate import (
 )
 from ibsmc_offboard.replicate_page import COLUMNS, all_readings, markdown_table, table_row
 from ibsmc_offboard.report import figures as plots
-from ibsmc_offboard.trajectory_paper import PaperReference
+from ibsmc_offboard.trajectory.paper import PaperReference
 
 ROOT = Path(__file__).resolve().parents[2]
 SCRIPT = Path(sys.executable).parent / "ibsmc-replicate"

@@ -18,9 +18,7 @@ from hypothesis import strategies as st
 from ibsmc_offboard.failsafe import Action, FailsafeConfig, Supervisor
 from ibsmc_offboard.flightcontrol import (
     AttitudeSetpoint,
-    DescentPlan,
     Envelope,
-    HoldReference,
     HoverThrustEstimator,
     IbsmcOffboardController,
     PositionSetpoint,
@@ -33,6 +31,7 @@ from ibsmc_offboard.geodesy import geodetic_to_ned, origin_of, project, reprojec
 from ibsmc_offboard.mavlink.codec import MavCodec
 from ibsmc_offboard.mavlink.px4 import PX4Mode, mode_name
 from ibsmc_offboard.params import CONFIG_DIR, load_airframe, load_gains
+from ibsmc_offboard.trajectory import DescentPlan, HoldReference
 from ibsmc_offboard.vehicle import HOME_ORIGIN_SOURCE, REBOOT_TOLERANCE_S, VehicleState
 
 OFFBOARD = int(PX4Mode.OFFBOARD)

@@ -23,7 +23,7 @@ from ibsmc_offboard.trajectory import (
     transition_distance_m,
     transition_time_s,
 )
-from ibsmc_offboard.trajectory_paper import PaperReference
+from ibsmc_offboard.trajectory.paper import PaperReference
 
 STADIUM_NED = [(0.0, 0.0, -5.0), (30.9, -22.4, -5.0), (6.2, -39.2, -5.0), (-12.4, -19.6, -5.0),
                (0.0, 0.0, -5.0)]
@@ -436,6 +436,7 @@ def test_property_random_flights(points, speed, radius, accel, jerk, hold, yaw_m
 ])
 def test_paper_reference_golden(t, p, v):
     s = PaperReference().sample(t)
+    assert type(s) is Sample and s.yaw_rate == 0.0   # one sample type for every reference
     assert np.allclose(s.p, p) and np.allclose(s.v, v) and not s.a.any()
     assert s.phase == ("takeoff" if t <= 2 else "track")
 

@@ -7,19 +7,16 @@ corner the sample belongs to the segment that ends there. Velocity is piecewise 
 and the reference acceleration is zero (no impulses at the corners). Before 0 s the
 reference is the start point at rest; after 10 s the end point at rest. Yaw is 0.
 
-Kept apart from ``trajectory.py`` (the smooth waypoint trajectories) so the parts can be
-built at once; ``PaperSample`` has the fields of the contract's ``Sample``.
+Its samples are :class:`~.base.Sample` values (``yaw_rate`` 0), like every reference's.
 """
 
 from __future__ import annotations
 
 from bisect import bisect_left
-from dataclasses import dataclass
 
 import numpy as np
-from numpy.typing import NDArray
 
-FloatArray = NDArray[np.float64]
+from .base import FloatArray, Sample
 
 # (time s, point m), paper section 4.1: P0(0) .. P5(10), z-up frame.
 PAPER_WAYPOINTS: tuple[tuple[float, tuple[float, float, float]], ...] = (
@@ -30,17 +27,6 @@ PAPER_WAYPOINTS: tuple[tuple[float, tuple[float, float, float]], ...] = (
     (8.0, (-3.0, 4.0, 0.0)),
     (10.0, (0.0, 0.0, 0.0)),
 )
-
-
-@dataclass(frozen=True)
-class PaperSample:
-    t: float
-    p: FloatArray
-    v: FloatArray
-    a: FloatArray
-    yaw: float
-    phase: str
-    waypoint_index: int   # index in PAPER_WAYPOINTS of the point being flown to
 
 
 class PaperReference:
@@ -55,16 +41,16 @@ class PaperReference:
     def start(self) -> FloatArray:
         return self._points[0].copy()
 
-    def sample(self, t: float) -> PaperSample:
+    def sample(self, t: float) -> Sample:
         times = self._times
         zero = np.zeros(3)
         if t <= times[0]:
             # at t = 0 itself the first segment's velocity applies (0 <= t <= 2)
             v = ((self._points[1] - self._points[0]) / (times[1] - times[0])
                  if t == times[0] else zero)
-            return PaperSample(t, self._points[0].copy(), v, zero, 0.0, "takeoff", 1)
+            return Sample(t, self._points[0].copy(), v, zero, 0.0, "takeoff", 1)
         if t > times[-1]:
-            return PaperSample(t, self._points[-1].copy(), zero, zero.copy(), 0.0, "hold",
+            return Sample(t, self._points[-1].copy(), zero, zero.copy(), 0.0, "hold",
                                len(times) - 1)
         i = bisect_left(times, t)          # times[i-1] < t <= times[i]
         t0, t1 = times[i - 1], times[i]
@@ -72,4 +58,4 @@ class PaperReference:
         v = (p1 - p0) / (t1 - t0)
         # the first segment is the climb to the square (docs/math.md §6): "takeoff"
         phase = "takeoff" if i == 1 else "track"
-        return PaperSample(t, p0 + v * (t - t0), v, zero, 0.0, phase, i)
+        return Sample(t, p0 + v * (t - t0), v, zero, 0.0, phase, i)
