@@ -69,17 +69,32 @@ def _format(value: object) -> str:
 
 
 def _format_row(values: list[object]) -> list[str]:
-    """``[_format(v) for v in values]``, written out: the log's hot loop (43 columns a row)."""
-    out = []
+    """``[_format(v) for v in values]``, written out: the log's hot loop (43 columns a row).
+
+    A float's ``repr(round(v, 6))`` is had as ``f"{v:.6f}"`` without its trailing zeros
+    (about half the time): both round the same correctly (dtoa's fixed mode, 6 digits),
+    and for ``1e-4 <= |v| < 1e9`` the shortest repr of the rounded double is that decimal
+    (at most 15 significant digits, so no shorter one maps to the same double) in fixed
+    notation; below 1e-4 repr switches to an exponent, so those go the old way.
+    tests/test_flightlog.py compares the two on millions of values."""
+    out: list[str] = []
+    ap = out.append
     for v in values:
         if type(v) is float:
-            out.append("nan" if v != v else repr(round(v, 6)) if -1e9 < v < 1e9 else repr(v))
+            if -1e9 < v < 1e9:
+                if -1e-4 < v < 1e-4:
+                    ap(repr(round(v, 6)))
+                else:
+                    s = f"{v:.6f}".rstrip("0")
+                    ap(s + "0" if s[-1] == "." else s)
+            else:
+                ap("nan" if v != v else repr(v))
         elif v is None:
-            out.append("")
+            ap("")
         elif type(v) is bool:
-            out.append("1" if v else "0")
+            ap("1" if v else "0")
         else:
-            out.append(_format(v))
+            ap(_format(v))
     return out
 
 

@@ -1,8 +1,10 @@
 """The simulated world: the paper's plant stepped in NED with ground, wind and disturbances.
 
 The plant is ``ibsmc_offboard.model.rk4_step`` in ``"ned"`` (the same code the flight side
-and the replication use). World frame: NED about the home point given on the command line,
-ground level at ``z = 0`` (flat). The ground is a constraint applied after every step:
+and the replication use), stepped in its plain-float form (``rk4_step_flat``: the same
+floats, no arrays per step); ``World.state`` is the PlantState, built when read. World
+frame: NED about the home point given on the command line, ground level at ``z = 0``
+(flat). The ground is a constraint applied after every step:
 
 * the vehicle never goes below it (``z`` clamped to 0, downward velocity removed);
 * while it is pressed onto the ground (thrust below weight) it rests: no horizontal
@@ -32,7 +34,15 @@ from dataclasses import dataclass, replace
 
 import numpy as np
 
-from ibsmc_offboard.model import PaperDisturbance, PlantState, rk4_step
+from ibsmc_offboard.model import PaperDisturbance, PlantState
+from ibsmc_offboard.model.plant import (
+    Flat,
+    Rotor,
+    consts_for,
+    flat_state,
+    plant_state,
+    rk4_step_flat,
+)
 from ibsmc_offboard.params import Airframe
 
 Vec3 = tuple[float, float, float]
@@ -80,8 +90,12 @@ class World:
         self.paper = PaperDisturbance(rng, frame="ned") if paper_disturbances else None
         self.paper_t0: float | None = None       # set when the experiment clock starts
         cy, sy = math.cos(yaw0 / 2.0), math.sin(yaw0 / 2.0)
-        self.state = PlantState(p=np.zeros(3), v=np.zeros(3), q=np.array((cy, 0.0, 0.0, sy)),
-                                w=np.zeros(3), rotor=np.zeros(4))
+        self._c = consts_for(airframe, "ned")
+        # the plant state as plain floats (what each step works on) and, built when asked
+        # for, as a PlantState (see ``state``)
+        self._x: Flat = (0.0, 0.0, 0.0, 0.0, 0.0, 0.0, cy, 0.0, 0.0, sy, 0.0, 0.0, 0.0)
+        self._rotor: Rotor = (0.0, 0.0, 0.0, 0.0)
+        self._state: PlantState | None = None
         self.on_ground = True
         self.resting = True
         self.steps = 0
@@ -162,72 +176,98 @@ class World:
             tx, ty, tz = d2[0], d2[1], d2[2]
         return (fx, fy, fz), (tx, ty, tz)
 
+    # ------------------------------------------------------------------------ state
+
+    @property
+    def state(self) -> PlantState:
+        """The plant state (arrays; built from the floats the steps work on when first
+        asked for after a step, then the same object until the next step)."""
+        st = self._state
+        if st is None:
+            st = self._state = plant_state(self._x, self._rotor)
+        return st
+
+    @state.setter
+    def state(self, s: PlantState) -> None:
+        self._x, self._rotor = flat_state(s)
+        self._state = s
+
+    @property
+    def position_ned(self) -> Vec3:
+        """The true position (m, NED), without building a PlantState."""
+        x = self._x
+        return (x[0], x[1], x[2])
+
+    @property
+    def rotor_speeds(self) -> Rotor:
+        """The actual rotor speeds (rad/s), without building a PlantState."""
+        return self._rotor
+
     # ---------------------------------------------------------------------- stepping
 
     def step(self, omega_cmd: Sequence[float], t: float) -> None:
-        """Advance by ``dt`` with rotor speed commands ``omega_cmd`` (rad/s) held."""
+        """Advance by ``dt`` with rotor speed commands ``omega_cmd`` (rad/s) held.
+
+        On plain floats (:func:`ibsmc_offboard.model.plant.rk4_step_flat`): the same
+        floats as stepping the PlantState with ``rk4_step`` (bench/physics_reference.py
+        keeps that form; tests/test_mock_core.py compares them step by step)."""
         self.steps += 1
-        s = self.state
+        r = self._rotor
         if self.resting and max(omega_cmd) <= 0.0 \
                 and (self.paper is None or self.paper_t0 is None):
-            if s.rotor.any() and float(s.rotor.max()) < 1.0:
+            if (r[0] or r[1] or r[2] or r[3]) and max(r) < 1.0:
                 # the motor lag decays forever: a rotor below 1 rad/s has stopped
-                s = self.state = PlantState(p=s.p, v=s.v, q=s.q, w=s.w, rotor=np.zeros(4))
-            if not s.rotor.any():
+                r = self._rotor = (0.0, 0.0, 0.0, 0.0)
+                self._state = None
+            if not (r[0] or r[1] or r[2] or r[3]):
                 self.skipped_steps += 1
                 self.accel_ned = (0.0, 0.0, 0.0)
                 return
         force, torque = self._external(t)
         if self.on_ground:
             # the ground carries the horizontal wind force while the vehicle rests
-            thrust = self._kt * sum(o * o for o in s.rotor.tolist())
+            thrust = self._kt * sum((r[0] * r[0], r[1] * r[1], r[2] * r[2], r[3] * r[3]))
             if thrust < self.weight_n:
                 force = (0.0, 0.0, force[2])
-        v0 = s.v.tolist()
-        if self._motor_scale is not None:
-            omega_cmd = [o * k for o, k in zip(omega_cmd, self._motor_scale, strict=True)]
+        x0 = self._x
+        ms = self._motor_scale
+        if ms is not None:
+            omega_cmd = [omega_cmd[0] * ms[0], omega_cmd[1] * ms[1], omega_cmd[2] * ms[2],
+                         omega_cmd[3] * ms[3]]
+        self._state = None
         try:
-            s = rk4_step(s, omega_cmd, self.dt, self.airframe, "ned", force, torque)
+            x, r = rk4_step_flat(x0, r, omega_cmd, self.dt, self._c, force, torque)
         except (FloatingPointError, ValueError, OverflowError):
             # never crash: put the vehicle back on the ground at rest and count it
             self.resets += 1
-            self.state = PlantState(p=np.array((s.p[0], s.p[1], 0.0)), v=np.zeros(3),
-                                    q=np.array((1.0, 0.0, 0.0, 0.0)), w=np.zeros(3),
-                                    rotor=np.zeros(4))
+            self._x = (x0[0], x0[1], 0.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0)
+            self._rotor = (0.0, 0.0, 0.0, 0.0)
             self.on_ground = self.resting = True
             return
-        p = s.p.tolist()
-        if p[2] >= 0.0:
-            s = self._ground(s, p)
+        if x[2] >= 0.0:
+            x = self._ground(x, r)
         else:
             self.on_ground = self.resting = False
-            self.state = s
-        v1 = self.state.v.tolist()
+        self._x, self._rotor = x, r
         inv = 1.0 / self.dt
-        self.accel_ned = ((v1[0] - v0[0]) * inv, (v1[1] - v0[1]) * inv, (v1[2] - v0[2]) * inv)
+        self.accel_ned = ((x[3] - x0[3]) * inv, (x[4] - x0[4]) * inv, (x[5] - x0[5]) * inv)
 
-    def _ground(self, s: PlantState, p: list[float]) -> PlantState:
-        v = s.v.tolist()
-        thrust = self._kt * sum(o * o for o in s.rotor.tolist())
-        q = s.q.tolist()
+    def _ground(self, x: Flat, rotor: Rotor) -> Flat:
+        """The state ``x`` (at or below the ground) put onto it; sets the contact flags."""
+        thrust = self._kt * sum((rotor[0] * rotor[0], rotor[1] * rotor[1],
+                                 rotor[2] * rotor[2], rotor[3] * rotor[3]))
+        w, qx, qy, z = x[6], x[7], x[8], x[9]
         # vertical component of thrust (body -z axis in NED: -R[:, 2])
-        uz = 1.0 - 2.0 * (q[1] * q[1] + q[2] * q[2])
+        uz = 1.0 - 2.0 * (qx * qx + qy * qy)
         pressed = thrust * uz < self.weight_n
         self.on_ground = True
         if pressed:
-            w, _, _, z = q
-            yaw = math.atan2(2.0 * (w * z + q[1] * q[2]), 1.0 - 2.0 * (q[2] * q[2] + z * z))
-            out = PlantState(p=np.array((p[0], p[1], 0.0)), v=np.zeros(3),
-                             q=np.array((math.cos(yaw / 2), 0.0, 0.0, math.sin(yaw / 2))),
-                             w=np.zeros(3), rotor=s.rotor)
+            yaw = math.atan2(2.0 * (w * z + qx * qy), 1.0 - 2.0 * (qy * qy + z * z))
             self.resting = True
-        else:
-            out = PlantState(p=np.array((p[0], p[1], 0.0)),
-                             v=np.array((v[0], v[1], min(v[2], 0.0))), q=s.q, w=s.w,
-                             rotor=s.rotor)
-            self.resting = False
-        self.state = out
-        return out
+            return (x[0], x[1], 0.0, 0.0, 0.0, 0.0, math.cos(yaw / 2), 0.0, 0.0,
+                    math.sin(yaw / 2), 0.0, 0.0, 0.0)
+        self.resting = False
+        return (x[0], x[1], 0.0, x[3], x[4], min(x[5], 0.0), w, qx, qy, z, x[10], x[11], x[12])
 
     @property
     def gust_ned_m_s(self) -> Vec3:

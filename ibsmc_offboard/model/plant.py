@@ -20,8 +20,10 @@ time constant ``tau > 0`` the actual speeds follow the command through a first-o
 integrated exactly over the step (``Omega(t) = c + (Omega0 - c) exp(-t / tau)``), so the
 lag stays stable for any ``dt``.
 
-The hot path works on plain floats (numpy's per-call overhead dominates on 3-vectors):
-``rk4_step`` costs about 20 us (bench/bench_core.py).
+The hot path works on plain floats (numpy's per-call overhead dominates on 3-vectors;
+arrays are slower than tuples for a 13-element state): ``rk4_step_flat`` is RK4 written
+out element by element, about 6 us a step, and ``rk4_step`` wraps it in a PlantState
+(about 10 us; bench/bench_physics.py times both against the generator form they replaced).
 """
 
 from __future__ import annotations
@@ -200,36 +202,176 @@ def _wrench_of(rotor: Sequence[float], c: _Consts) -> Wrench:
             sp[0] * o0 + sp[1] * o1 + sp[2] * o2 + sp[3] * o3)
 
 
-def _axpy(a: float, x: Sequence[float], y: Sequence[float]) -> tuple[float, ...]:
-    return tuple(yi + a * xi for xi, yi in zip(x, y, strict=True))
+Flat = tuple[float, ...]     # p(0-2) v(3-5) q(6-9) w(10-12), plain floats
+Vec3 = tuple[float, float, float]
+Rotor = tuple[float, float, float, float]
 
 
-def _rk4(s0: tuple[float, ...], dt: float, wrenches: tuple[Wrench, Wrench, Wrench],
-         f: tuple[float, float, float], t_ext: tuple[float, float, float], c: _Consts
-         ) -> tuple[float, ...]:
-    """Classical RK4; ``wrenches`` gives (T, Mx, My, Mz, Omega_G) at t0, t0+dt/2, t0+dt."""
+def _flat_consts(c: _Consts) -> tuple[float, ...]:
+    """The constants :func:`_dflat` reads, in one tuple (one unpack, no attribute look-ups)."""
+    return (c.thrust_sign, c.m, c.k1, c.k2, c.k3, c.g_world, c.ix, c.iy, c.iz, c.ir,
+            c.k4, c.k5, c.k6)
+
+
+_FLAT_CACHE: dict[int, tuple[_Consts, tuple[float, ...]]] = {}
+
+
+def _flat_of(c: _Consts) -> tuple[float, ...]:
+    hit = _FLAT_CACHE.get(id(c))
+    if hit is not None and hit[0] is c:
+        return hit[1]
+    k = _flat_consts(c)
+    if len(_FLAT_CACHE) > 64:
+        _FLAT_CACHE.clear()
+    _FLAT_CACHE[id(c)] = (c, k)
+    return k
+
+
+def _dflat(vx: float, vy: float, vz: float, qw: float, qx: float, qy: float, qz: float,
+           wx: float, wy: float, wz: float, T: float, mx: float, my: float, mz: float,
+           omega_g: float, f: Vec3, t_ext: Vec3, k: tuple[float, ...]
+           ) -> tuple[float, ...]:
+    """:func:`_deriv` on unpacked floats, the same operations in the same order (so the
+    same floats); the position is not needed. Returns (a, q_dot, w_dot): 10 floats (the
+    position's derivative is the velocity given)."""
+    thrust_sign, m, k1, k2, k3, g_world, ix, iy, iz, ir, k4, k5, k6 = k
+    bx = 2.0 * (qx * qz + qw * qy)
+    by = 2.0 * (qy * qz - qw * qx)
+    bz = 1.0 - 2.0 * (qx * qx + qy * qy)
+    tf = thrust_sign * T
+    ax = (tf * bx - k1 * vx + f[0]) / m
+    ay = (tf * by - k2 * vy + f[1]) / m
+    az = (tf * bz - k3 * vz + f[2]) / m + g_world
+    dqw = -0.5 * (qx * wx + qy * wy + qz * wz)
+    dqx = 0.5 * (qw * wx + qy * wz - qz * wy)
+    dqy = 0.5 * (qw * wy - qx * wz + qz * wx)
+    dqz = 0.5 * (qw * wz + qx * wy - qy * wx)
+    cx = (iz - iy) * wy * wz
+    cy = (ix - iz) * wz * wx
+    cz = (iy - ix) * wx * wy
+    hg = ir * omega_g
+    gx = hg * wy
+    gy = -hg * wx
+    if k4 or k5 or k6:
+        n2 = qw * qw + qx * qx + qy * qy + qz * qz
+        roll = math.atan2(2.0 * (qw * qx + qy * qz), n2 - 2.0 * (qx * qx + qy * qy))
+        pitch = math.asin(max(-1.0, min(1.0, 2.0 * (qw * qy - qz * qx) / n2)))
+        ed = frames.euler_rates_from_body_rates(roll, pitch, (wx, wy, wz))
+        dx, dy, dz = k4 * ed[0], k5 * ed[1], k6 * ed[2]
+    else:
+        dx = dy = dz = 0.0
+    return (ax, ay, az, dqw, dqx, dqy, dqz,
+            (mx - cx - gx - dx + t_ext[0]) / ix,
+            (my - cy - gy - dy + t_ext[1]) / iy,
+            (mz - cz - dz + t_ext[2]) / iz)
+
+
+def _rk4(s0: Flat, dt: float, wrenches: tuple[Wrench, Wrench, Wrench], f: Vec3,
+         t_ext: Vec3, c: _Consts) -> Flat:
+    """Classical RK4; ``wrenches`` gives (T, Mx, My, Mz, Omega_G) at t0, t0+dt/2, t0+dt.
+
+    Written out on floats (no per-element generators, no arrays): each stage state is
+    ``s0 + a k`` element by element and the result ``s0 + dt/6 (k1 + 2 k2 + 2 k3 + k4)``,
+    the operations of the textbook form in its order, so the floats are those of the
+    vectorised form (bench/physics_reference.py keeps it; tests/test_model.py compares).
+    The stages' positions are not computed: nothing reads them."""
+    k = _flat_of(c)
+    px, py, pz, vx, vy, vz, qw, qx, qy, qz, wx, wy, wz = s0
     w0, wh, w1 = wrenches
-    k1 = _deriv(s0, *w0, f, t_ext, c)
-    k2 = _deriv(_axpy(0.5 * dt, k1, s0), *wh, f, t_ext, c)
-    k3 = _deriv(_axpy(0.5 * dt, k2, s0), *wh, f, t_ext, c)
-    k4 = _deriv(_axpy(dt, k3, s0), *w1, f, t_ext, c)
+    (a1x, a1y, a1z, q1w, q1x, q1y, q1z, d1x, d1y, d1z) = _dflat(
+        vx, vy, vz, qw, qx, qy, qz, wx, wy, wz, *w0, f, t_ext, k)
+    h = 0.5 * dt
+    v2x, v2y, v2z = vx + h * a1x, vy + h * a1y, vz + h * a1z
+    (a2x, a2y, a2z, q2w, q2x, q2y, q2z, d2x, d2y, d2z) = _dflat(
+        v2x, v2y, v2z, qw + h * q1w, qx + h * q1x, qy + h * q1y, qz + h * q1z,
+        wx + h * d1x, wy + h * d1y, wz + h * d1z, *wh, f, t_ext, k)
+    v3x, v3y, v3z = vx + h * a2x, vy + h * a2y, vz + h * a2z
+    (a3x, a3y, a3z, q3w, q3x, q3y, q3z, d3x, d3y, d3z) = _dflat(
+        v3x, v3y, v3z, qw + h * q2w, qx + h * q2x, qy + h * q2y, qz + h * q2z,
+        wx + h * d2x, wy + h * d2y, wz + h * d2z, *wh, f, t_ext, k)
+    v4x, v4y, v4z = vx + dt * a3x, vy + dt * a3y, vz + dt * a3z
+    (a4x, a4y, a4z, q4w, q4x, q4y, q4z, d4x, d4y, d4z) = _dflat(
+        v4x, v4y, v4z, qw + dt * q3w, qx + dt * q3x, qy + dt * q3y, qz + dt * q3z,
+        wx + dt * d3x, wy + dt * d3y, wz + dt * d3z, *w1, f, t_ext, k)
     h6 = dt / 6.0
-    return tuple(s + h6 * (a + 2.0 * b + 2.0 * cc + d)
-                 for s, a, b, cc, d in zip(s0, k1, k2, k3, k4, strict=True))
+    return (px + h6 * (vx + 2.0 * v2x + 2.0 * v3x + v4x),
+            py + h6 * (vy + 2.0 * v2y + 2.0 * v3y + v4y),
+            pz + h6 * (vz + 2.0 * v2z + 2.0 * v3z + v4z),
+            vx + h6 * (a1x + 2.0 * a2x + 2.0 * a3x + a4x),
+            vy + h6 * (a1y + 2.0 * a2y + 2.0 * a3y + a4y),
+            vz + h6 * (a1z + 2.0 * a2z + 2.0 * a3z + a4z),
+            qw + h6 * (q1w + 2.0 * q2w + 2.0 * q3w + q4w),
+            qx + h6 * (q1x + 2.0 * q2x + 2.0 * q3x + q4x),
+            qy + h6 * (q1y + 2.0 * q2y + 2.0 * q3y + q4y),
+            qz + h6 * (q1z + 2.0 * q2z + 2.0 * q3z + q4z),
+            wx + h6 * (d1x + 2.0 * d2x + 2.0 * d3x + d4x),
+            wy + h6 * (d1y + 2.0 * d2y + 2.0 * d3y + d4y),
+            wz + h6 * (d1z + 2.0 * d2z + 2.0 * d3z + d4z))
 
 
-def _pack(s: tuple[float, ...], rotor: Sequence[float]) -> PlantState:
-    qw, qx, qy, qz = s[6], s[7], s[8], s[9]
+def _normalised(s: Flat) -> Flat:
+    """``s`` with its quaternion renormalised; FloatingPointError when it is not finite."""
+    px, py, pz, vx, vy, vz, qw, qx, qy, qz, wx, wy, wz = s
     n = math.sqrt(qw * qw + qx * qx + qy * qy + qz * qz)
     if not (n > 0.0 and math.isfinite(n)):
         raise FloatingPointError("plant state became non-finite")
-    return PlantState(p=np.array(s[0:3]), v=np.array(s[3:6]),
-                      q=np.array((qw / n, qx / n, qy / n, qz / n)),
+    return (px, py, pz, vx, vy, vz, qw / n, qx / n, qy / n, qz / n, wx, wy, wz)
+
+
+def _pack(s: Flat, rotor: Sequence[float]) -> PlantState:
+    n = _normalised(s)
+    return PlantState(p=np.array(n[0:3]), v=np.array(n[3:6]), q=np.array(n[6:10]),
+                      w=np.array(n[10:13]), rotor=np.array(rotor, dtype=float))
+
+
+def _unpack(state: PlantState) -> Flat:
+    return (*state.p.tolist(), *state.v.tolist(), *state.q.tolist(), *state.w.tolist())
+
+
+def flat_state(state: PlantState) -> tuple[Flat, Rotor]:
+    """``state`` as the plain floats :func:`rk4_step_flat` works on: (p, v, q, w) and
+    the rotor speeds."""
+    r = state.rotor.tolist()
+    return _unpack(state), (r[0], r[1], r[2], r[3])
+
+
+def plant_state(s: Flat, rotor: Sequence[float]) -> PlantState:
+    """The :class:`PlantState` of plain floats (the inverse of :func:`flat_state`)."""
+    return PlantState(p=np.array(s[0:3]), v=np.array(s[3:6]), q=np.array(s[6:10]),
                       w=np.array(s[10:13]), rotor=np.array(rotor, dtype=float))
 
 
-def _unpack(state: PlantState) -> tuple[float, ...]:
-    return (*state.p.tolist(), *state.v.tolist(), *state.q.tolist(), *state.w.tolist())
+def consts_for(airframe: Airframe, frame: str = "ned") -> _Consts:
+    """The airframe's constants as :func:`rk4_step_flat` takes them (look up once)."""
+    return _consts(airframe, frame)
+
+
+def rk4_step_flat(s: Flat, rotor: Sequence[float], omega_cmd: Sequence[float], dt: float,
+                  c: _Consts, force_world: Vec3 = (0.0, 0.0, 0.0),
+                  torque_body: Vec3 = (0.0, 0.0, 0.0)) -> tuple[Flat, Rotor]:
+    """:func:`rk4_step` on plain floats, for a caller that steps many times (the mock's
+    world): ``s`` is (p, v, q, w) as 13 floats, ``rotor`` the 4 actual rotor speeds,
+    ``c`` from :func:`consts_for`; returns the next (s, rotor), the quaternion
+    renormalised. The same floats as :func:`rk4_step` (which is this, wrapped)."""
+    lo, hi = c.omin, c.omax
+    cmd = (min(hi, max(lo, float(omega_cmd[0]))), min(hi, max(lo, float(omega_cmd[1]))),
+           min(hi, max(lo, float(omega_cmd[2]))), min(hi, max(lo, float(omega_cmd[3]))))
+    rotor_next: Rotor
+    if c.tau > 0.0:
+        r0, r1, r2, r3 = rotor
+        c0, c1, c2, c3 = cmd
+        a_half = math.exp(-0.5 * dt / c.tau)
+        a_full = a_half * a_half
+        rh = (c0 + (r0 - c0) * a_half, c1 + (r1 - c1) * a_half, c2 + (r2 - c2) * a_half,
+              c3 + (r3 - c3) * a_half)
+        rotor_next = (c0 + (r0 - c0) * a_full, c1 + (r1 - c1) * a_full,
+                      c2 + (r2 - c2) * a_full, c3 + (r3 - c3) * a_full)
+        wrenches = (_wrench_of(rotor, c), _wrench_of(rh, c), _wrench_of(rotor_next, c))
+    else:
+        w = _wrench_of(cmd, c)
+        wrenches = (w, w, w)
+        rotor_next = cmd
+    return _normalised(_rk4(s, dt, wrenches, force_world, torque_body, c)), rotor_next
 
 
 def rk4_step(state: PlantState, omega_cmd: Sequence[float] | FloatArray, dt: float,
@@ -243,24 +385,10 @@ def rk4_step(state: PlantState, omega_cmd: Sequence[float] | FloatArray, dt: flo
     disturbances (d1, d2 of eq 10 and 14) held over the step.
     """
     c = _consts(airframe, frame)
-    lo, hi = c.omin, c.omax
     o = omega_cmd.tolist() if isinstance(omega_cmd, np.ndarray) else omega_cmd
-    cmd = (min(hi, max(lo, float(o[0]))), min(hi, max(lo, float(o[1]))),
-           min(hi, max(lo, float(o[2]))), min(hi, max(lo, float(o[3]))))
-    if c.tau > 0.0:
-        r0 = state.rotor.tolist()
-        a_half = math.exp(-0.5 * dt / c.tau)
-        a_full = a_half * a_half
-        rh = tuple(ci + (ri - ci) * a_half for ci, ri in zip(cmd, r0, strict=True))
-        r1 = tuple(ci + (ri - ci) * a_full for ci, ri in zip(cmd, r0, strict=True))
-        wrenches = (_wrench_of(r0, c), _wrench_of(rh, c), _wrench_of(r1, c))
-        rotor_next: Sequence[float] = r1
-    else:
-        w = _wrench_of(cmd, c)
-        wrenches = (w, w, w)
-        rotor_next = cmd
-    s1 = _rk4(_unpack(state), dt, wrenches, _vec3(force_world), _vec3(torque_body), c)
-    return _pack(s1, rotor_next)
+    s, rotor = flat_state(state)
+    s1, r1 = rk4_step_flat(s, rotor, o, dt, c, _vec3(force_world), _vec3(torque_body))
+    return plant_state(s1, r1)
 
 
 def rk4_step_wrench(state: PlantState, thrust_n: float, moment_body: VecLike, dt: float,

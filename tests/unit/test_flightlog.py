@@ -14,6 +14,8 @@ from ibsmc_offboard.flightlog import (
     COLUMNS,
     FlightLogError,
     FlightLogWriter,
+    _format,
+    _format_row,
     parse_flight_log,
     read_flight_log,
     summarize,
@@ -184,3 +186,25 @@ def test_a_write_error_is_kept_not_raised_and_the_rest_goes_to_a_second_log(tmp_
     rest = read_flight_log(w.rest_path)
     assert [r["time_s"] for r in rest.rows] == [3.0, 4.0, 5.0, 6.0, 7.0]
     assert [r["time_s"] for r in read_flight_log(path).rows] == [0.0]
+
+
+def test_row_formatting_is_the_plain_format_of_every_value() -> None:
+    """_format_row's fixed-point shortcut writes exactly what ``_format`` (``repr(round(v,
+    6))``) writes: random doubles of every size and bit pattern, values a half-unit from
+    a rounding step, the boundaries of the shortcut (1e-4, 1e9), zeros, signs, specials."""
+    import random
+    import struct
+
+    rnd = random.Random(11)
+    values: list[object] = [0.0, -0.0, 1e-4, -1e-4, 1.00005e-4, 9.9995e-5, 5e-5, 4.99999e-5,
+                            5e-7, -5e-7, 1.5e-6, 2.5e-6, 1e9, -1e9, 999999999.9999996,
+                            -999999999.9999996, 123456789.123456, 1e300, math.inf, -math.inf,
+                            math.nan, 0.1, 1 / 3, -2 / 3, 1.0000005, 2.0, -3.0, None, True,
+                            False, 7, "track"]
+    for _ in range(100_000):
+        values.append(rnd.choice((-1.0, 1.0)) * 10.0 ** rnd.uniform(-10.0, 10.0))
+        values.append(round(rnd.uniform(-100.0, 100.0), rnd.randint(0, 8)))
+        values.append(rnd.randint(-10**8, 10**8) / 1e6 + rnd.choice((0.0, 5e-7, -5e-7)))
+        values.append(struct.unpack("d", struct.pack("Q", rnd.getrandbits(64)))[0])
+    assert _format_row(values) == [_format(v) for v in values]
+    assert _format_row([12.5, 1e-5, 3.0]) == ["12.5", "1e-05", "3.0"]

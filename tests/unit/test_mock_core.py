@@ -501,3 +501,43 @@ def test_mass_scale_out_of_range_is_refused() -> None:
 
     with pytest.raises(UsageError, match="--mass-scale"):
         SimConfig(mass_scale=1.6)
+
+
+def test_world_steps_give_the_floats_of_the_plantstate_form_bit_for_bit() -> None:
+    """The world stepped on plain floats against the World it replaced (arrays each step:
+    bench/physics_reference.py, frozen): the same state, acceleration, contact flags and
+    counters, step after step, through resting (skipped steps), take-off, flight with a
+    steady wind, turbulence, a 1-cosine gust, a weak motor and the paper's disturbances,
+    and touchdowns (the ground constraint)."""
+    from bench.physics_reference import ReferenceWorld
+    from sitl_mock.world import WindConfig, World
+
+    hover = AIRFRAME.hover_rotor_speed_rad_s
+    for kw in ({}, {"wind": WindConfig((3.0, -2.0, 0.0), 0.7)},
+               {"paper_disturbances": True, "wind": WindConfig((1.0, 0.0, 0.0), 0.3)}):
+        a = ReferenceWorld(AIRFRAME, 0.002, np.random.default_rng(5), **kw)  # type: ignore[arg-type]
+        b = World(AIRFRAME, 0.002, np.random.default_rng(5), **kw)  # type: ignore[arg-type]
+        rng = np.random.default_rng(3)
+        airborne = 0
+        for i in range(12000):
+            t = i * 0.002
+            if i == 100:
+                for w in (a, b):
+                    w.set_motor_efficiency(2, 0.8)
+                    w.paper_t0 = t
+            if i == 5000:
+                for w in (a, b):
+                    w.add_gust(t, 2.0, (2.0, 1.0, -0.5))
+            scale = (0.0, 1.05, 0.9, 1.0)[(i // 1500) % 4]
+            cmd = [0.0] * 4 if scale == 0.0 else (hover * scale
+                                                  + rng.normal(0.0, 10.0, 4)).tolist()
+            a.step(cmd, t)
+            b.step(cmd, t)
+            if i % 3 == 0 or i > 11990:
+                for name in ("p", "v", "q", "w", "rotor"):
+                    assert getattr(a.state, name).tolist() == getattr(b.state, name).tolist(), \
+                        (i, name)
+                assert (a.accel_ned, a.on_ground, a.resting, a.skipped_steps, a.resets) \
+                    == (b.accel_ned, b.on_ground, b.resting, b.skipped_steps, b.resets), i
+            airborne += not b.on_ground
+        assert airborne > 1000 and b.skipped_steps > 0     # it flew, and it rested

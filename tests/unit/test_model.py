@@ -219,6 +219,32 @@ def test_step_is_pure() -> None:
         assert np.array_equal(a, b)
 
 
+def test_rk4_step_gives_the_floats_of_the_vectorised_form_bit_for_bit() -> None:
+    """The written-out RK4 (plain floats, no generators) against the code it replaced
+    (bench/physics_reference.py, frozen): the same floats, step after step, for every
+    term of the model (drag, rotational drag through the Euler rates, gyroscopics, motor
+    lag and none, saturation, external force and torque), in both frames."""
+    from bench.physics_reference import ref_rk4_step
+
+    rich = dataclasses.replace(XFRAME, translational_drag_n_s_m=(0.1, 0.2, 0.3),
+                               rotational_drag_n_m_s=(1e-3, 2e-3, 3e-3),
+                               rotor_inertia_kg_m2=1e-5, motor_time_constant_s=0.02)
+    x_af = load_airframe(CONFIG_DIR / "airframe_x.yaml")
+    rng = np.random.default_rng(7)
+    for af in (PAPER, rich, x_af):
+        for frame in FRAMES:
+            a = b = hover_state(af, frame=frame)
+            for _ in range(400):
+                cmd = rng.uniform(-10.0, 1.2 * af.rotor_speed_max_rad_s, 4)
+                f, t = rng.normal(size=3), 0.01 * rng.normal(size=3)
+                a = ref_rk4_step(a, cmd, 0.002, af, frame, f, t)
+                b = rk4_step(b, cmd, 0.002, af, frame, f, t)
+            for name in ("p", "v", "q", "w", "rotor"):
+                assert getattr(a, name).tolist() == getattr(b, name).tolist(), (af.name,
+                                                                                frame, name)
+            assert np.linalg.norm(a.v) > 1.0      # it went somewhere: not a trivial match
+
+
 # --- disturbances ---------------------------------------------------------------------
 
 def test_paper_disturbance_windows_and_bounds() -> None:
