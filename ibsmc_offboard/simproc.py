@@ -18,6 +18,7 @@ from __future__ import annotations
 
 import contextlib
 import os
+import random
 import re
 import select
 import signal
@@ -38,9 +39,44 @@ _TCP_RE = re.compile(r"tcp ([^\s:]+):(\d+)")
 _SERIAL_RE = re.compile(r"serial (\S+?)(?:,|$)")
 
 
+#: Linux's ephemeral range (``net.ipv4.ip_local_port_range``): where the kernel picks a
+#: port for every ``bind(port 0)`` and every unbound client socket on this machine
+_EPHEMERAL_RANGE = Path("/proc/sys/net/ipv4/ip_local_port_range")
+_PICK = random.SystemRandom()
+
+
+def _unassigned_ports() -> range:
+    """Ports the kernel never hands out itself: the 16384 below its ephemeral range (above
+    it, or the range itself, when that leaves too few)."""
+    try:
+        low, high = (int(v) for v in _EPHEMERAL_RANGE.read_text().split())
+    except (OSError, ValueError):
+        low, high = 32768, 60999                       # Linux's default range
+    if low - 1024 >= 4096:
+        return range(max(1024, low - 16384), low)
+    if 65535 - high >= 4096:
+        return range(high + 1, 65536)
+    return range(low, high + 1)
+
+
 def free_udp_port(host: str = "127.0.0.1") -> int:
-    """A UDP port nobody holds now (the kernel's pick; free until someone binds it)."""
-    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
+    """A UDP port nobody holds now, drawn at random OUTSIDE the kernel's ephemeral range.
+
+    The port is free until someone binds it; a port from the kernel's own pick (bind to 0,
+    close) could be handed straight to the next process on the machine that binds port 0
+    (a mock, a client, a test beside us): two tests once met that way ("Address already in
+    use"). Drawn at random from ports the kernel never assigns, a port is taken between the
+    pick and its use only by another picker drawing the same one of 16384."""
+    ports = _unassigned_ports()
+    for _ in range(256):
+        port = _PICK.choice(ports)
+        with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
+            try:
+                s.bind((host, port))
+            except OSError:
+                continue
+            return port
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:   # all taken: the kernel's
         s.bind((host, 0))
         return int(s.getsockname()[1])
 

@@ -143,7 +143,14 @@ def test_a_starved_mock_slows_its_clock_and_acts_on_the_newest_setpoint(
             finally:
                 os.kill(mock.proc.proc.pid, signal.SIGCONT)
             wall_woke = time.monotonic()
-            st = mock.ctl.status()
+            # the control port may answer on waking before the run loop's next step (its
+            # own task): ask again until vehicle time has moved past the first answer, so
+            # at least one step after the wake has been taken
+            first = mock.ctl.status()
+            st = first
+            while st["t"] <= first["t"] and time.monotonic() - wall_woke < 5.0:
+                time.sleep(0.02)
+                st = mock.ctl.status()
             wall_asked = time.monotonic() - wall_woke
         finally:
             c.close()

@@ -46,15 +46,10 @@ from ibsmc_offboard.gcs import (
 from ibsmc_offboard.mavlink.codec import MavCodec
 from ibsmc_offboard.mavlink.px4 import MavState, PX4Mode, reported_base_mode
 from ibsmc_offboard.publish import PHASE_CODES, phase_code, phase_name, status_messages
+from ibsmc_offboard.simproc import free_udp_port
 
 VENV_BIN = Path(sys.executable).parent
 LOCAL = "127.0.0.1"
-
-
-def free_udp_port() -> int:
-    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
-        s.bind((LOCAL, 0))
-        return int(s.getsockname()[1])
 
 
 # ----------------------------------------------------------------- publish <-> decode

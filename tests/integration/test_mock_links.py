@@ -13,13 +13,14 @@ from pathlib import Path
 import pytest
 from _mockproc import ROOT, Client, StartMock
 
+from ibsmc_offboard.simproc import free_udp_port
 from sitl_mock.truth import COLUMNS
 
 
 def _free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return int(s.getsockname()[1])
+    """A TCP port nobody holds (the one port picker: outside the kernel's ephemeral range,
+    where TCP and UDP ports are both never handed out by the kernel itself)."""
+    return free_udp_port()
 
 
 def test_tcp_and_serial_links_speak_mavlink(start_mock: StartMock) -> None:
