@@ -24,8 +24,17 @@ decide when the next step may run:
   answer acts at the same vehicle time, on an idle or a loaded host.
 
   A sample the client leaves unanswered for :attr:`LockstepConfig.answer_wait_s` of
-  wall time (it chose not to control on it) is passed over: the vehicle flies on its
-  last setpoint. The lockstep is released (the mock free-runs with PX4's rules, offboard
+  wall time (it chose not to control on it, or it never arrived) is passed over: the
+  vehicle flies on its last setpoint. The wait counts from the client's last answer, and
+  once it is over every sample delivered by then is passed over at once: the client has
+  had them all at least that long. A burst of lost samples then costs one wait, not one
+  each. (It did cost one each: before the lockstep engages the mock free-runs, at
+  ``--speed 0`` flat out, and a client slower than that, such as one ``ibsmc-fly``
+  reading a fleet's links on one event loop, overflows its socket's receive buffer; the
+  kernel drops the newest datagrams. The samples lost were still owed answers when the
+  client engaged the lockstep, and with vehicle time standing 0.3 s for each, the
+  client, sent nothing meanwhile, saw its telemetry go stale: the fleet test's stalled
+  preflight.) The lockstep is released (the mock free-runs with PX4's rules, offboard
   loss after ``COM_OF_LOSS_T`` included) when the client answers nothing for
   :attr:`LockstepConfig.grace_s` of wall time (a frozen or crashed client), when the
   vehicle leaves OFFBOARD or disarms (the client has stopped streaming on purpose), or when
@@ -221,11 +230,26 @@ class Lockstep:
         w = now - self._waiting_since
         return w if w == w else 0.0
 
-    def pass_over(self) -> None:
-        """The oldest delivered sample stays unanswered: the vehicle moves on without it
-        (the lockstep stays engaged)."""
-        if self._pending:
-            self._pending.popleft()
+    def quiet_s(self, now: float) -> float:
+        """Wall seconds of the current wait without an answer from the client (0 when
+        not waiting): since the wait began or the client's last answer, the later. A
+        client still answering its backlog is not passed over."""
+        if not self.is_waiting:
+            return 0.0
+        return now - max(self._waiting_since, self.last_answer_wall)
+
+    def pass_over(self, t: float = -math.inf) -> None:
+        """The samples delivered by vehicle time ``t`` stay unanswered, and at least the
+        oldest: the vehicle moves on without them (the lockstep stays engaged). The wait
+        has held vehicle time at ``t``, so the client has had every one of them for as
+        long as it has been quiet (a burst lost in its socket, or a choice not to
+        answer)."""
+        pending = self._pending
+        if pending:
+            pending.popleft()
+            self.stats.passed_over += 1
+        while pending and pending[0][1] <= t + 1e-9:
+            pending.popleft()
             self.stats.passed_over += 1
 
     def wait_ended(self, now: float) -> None:

@@ -342,10 +342,10 @@ class Simulator:
             ls.wait_ended(now)
             self._release(f"no answer within {ls.cfg.grace_s:g} s", t)
             return
-        left = ls.cfg.answer_wait_s - ls.waited(now)
+        left = ls.cfg.answer_wait_s - ls.quiet_s(now)
         if left <= 0:
             ls.wait_ended(now)
-            ls.pass_over()                   # flies on its last setpoint, still engaged
+            ls.pass_over(t)                  # flies on its last setpoint, still engaged
             return
         self._rx_event.clear()
         self._inputs(t)                      # anything that came while we were busy

@@ -40,7 +40,7 @@ FLY = Path(sys.executable).with_name("ibsmc-fly")
 HOVER = ROOT / "missions" / "hover.yaml"
 STADIUM = ROOT / "missions" / "stadium.yaml"
 INSTANCES = (40, 41)
-SPEED = 5.0
+SPEED = 0.0
 
 
 # ----------------------------------------------------------------------- pure parts
@@ -129,14 +129,16 @@ def test_fleet_usage_errors_are_one_line_and_exit_2(args: list[str]) -> None:
 @contextlib.contextmanager
 def _mocks(tmp: Path, ports: list[int], instances: tuple[int, ...] = INSTANCES
            ) -> Iterator[list[MockProc]]:
-    """One mock per port (tests/_mockproc.py's launcher), free-running: in lockstep at
-    --speed 0 one vehicle of the pair once stalled in its preflight until its telemetry
-    went stale (CI, not understood yet: see the closing note of session 3)."""
+    """One mock per port (tests/_mockproc.py's launcher), in lockstep at --speed 0. (One
+    vehicle of the pair once stalled in its preflight until its telemetry went stale:
+    before the lockstep engaged, the mock ran flat out and the client's socket dropped
+    the newest samples, each then owed an answer and waited for in turn; one wait now
+    passes over every sample delivered by then, sitl_mock/clock.py.)"""
     with contextlib.ExitStack() as stack:
         yield [stack.enter_context(mock_process(
             tmp, inst, SPEED, "--seed", str(10 + i), "--offboard-remote-port", str(port),
             "--truth", str(tmp / f"truth{i}.csv"), "--truth-rate", "20", "--gps-noise", "off",
-            lockstep=False, name=f"mock{i}"))
+            lockstep=True, name=f"mock{i}"))
             for i, (inst, port) in enumerate(zip(instances, ports, strict=False))]
 
 

@@ -231,3 +231,37 @@ def test_a_sample_left_unanswered_is_passed_over_and_the_lockstep_stays() -> Non
     ls.note_sample("offboard", 140, 0.14)
     assert ls.answer("offboard", 140, 0.14, now=10.4) == pytest.approx(0.14)
     assert ls.last_answer_wall == 10.4
+
+
+def test_a_burst_of_samples_the_client_never_got_costs_one_wait() -> None:
+    """Samples lost in a flooded client socket (the kernel drops the newest) are owed no
+    answer each in turn: one wait without an answer passes over every sample delivered
+    by the vehicle time the wait holds (the fleet test's stalled preflight: 0.3 s of
+    standing vehicle time per lost sample, no telemetry meanwhile, the client's 0.75 s
+    watchdog tripped). A sample not yet delivered (a link latency) is still owed."""
+    ls = Lockstep(LockstepConfig(delay_s=0.0, grace_s=2.0, answer_wait_s=0.3))
+    ls.note_sample("offboard", 100, 0.10)
+    for k in range(1, 8):                      # free-running ahead: 7 more delivered
+        ls.note_sample("offboard", 100 + 20 * k, 0.10 + 0.02 * k)
+    ls.note_sample("offboard", 260, 0.30)      # on its way (delivered later)
+    assert ls.answer("offboard", 100, 0.24, now=10.0) is not None and ls.engaged
+    ls.answer("offboard", 140, 0.24, now=10.01)                # the client got these ...
+    assert ls.gate(0.24)                       # ... 160..240 it never got
+    ls.wait_began(10.01)
+    assert ls.quiet_s(10.2) == pytest.approx(0.19)
+    ls.pass_over(0.24)
+    assert not ls.gate(0.24) and ls.engaged and ls.stats.passed_over == 5
+    assert ls.gate(0.30)                       # 260 is owed once delivered
+    assert ls.answer("offboard", 260, 0.30, now=10.5) == pytest.approx(0.30)
+
+
+def test_the_answer_wait_counts_from_the_last_answer() -> None:
+    """A client answering its backlog (slowly, on a busy host) is not passed over."""
+    ls = Lockstep(LockstepConfig(delay_s=0.0, grace_s=2.0, answer_wait_s=0.3))
+    for k in range(5):
+        ls.note_sample("offboard", 100 + 20 * k, 0.10 + 0.02 * k)
+    ls.answer("offboard", 100, 0.18, now=10.0)
+    ls.wait_began(10.0)
+    ls.answer("offboard", 120, 0.18, now=10.25)
+    assert ls.waited(10.4) == pytest.approx(0.4) and ls.quiet_s(10.4) == pytest.approx(0.15)
+    assert ls.quiet_s(10.6) == pytest.approx(0.35)
