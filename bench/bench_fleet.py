@@ -24,8 +24,12 @@ For a fleet of N, on a machine with two cores or more:
 
 A fleet *holds 50 Hz* when every vehicle lands (exit 0) and sends its setpoints at 50 Hz
 of its own (vehicle) time, none lost (setpoints over the log's duration within 2 % of the
-rate, for every vehicle), with the mocks keeping real time (no slip in the farm: else the
-run says the farm, not the client, was the limit). It *passes* when besides the 99th
+rate, for every vehicle), with the mocks keeping real time: their clock is honest (it
+gives way rather than run ahead of its inputs, :mod:`sitl_mock.clock`), so a farm that
+cannot hold ``--speed 1`` slows its vehicles' time instead of failing them; the run
+reports the slowest mock's achieved real-time factor and, below :data:`FARM_RTF_MIN`,
+says the farm, not the client, was the limit (50 Hz of vehicle time was then less than
+50 Hz of wall time). It *passes* when besides the 99th
 percentile of ``ibsmc-fly``'s telemetry-to-setpoint latency is under 5 ms, all vehicles
 pooled. That latency runs from the moment the event loop read the LOCAL_POSITION_NED
 datagram (:attr:`Link.last_arrival_s`) to the setpoint's ``sendto``, so the time a
@@ -71,6 +75,9 @@ BASE_INSTANCE = 100           # mock instances 100.. (ports 14680..), system ids
 MSG_LOCAL_POSITION_NED = 32
 SETPOINT_IDS = (82, 84)       # SET_ATTITUDE_TARGET, SET_POSITION_TARGET_LOCAL_NED
 P99_MAX_MS = 5.0
+#: the slowest mock's achieved real-time factor below which a fleet's 50 Hz (of vehicle
+#: time) is not 50 Hz of wall time: the farm, not the client, limits that run
+FARM_RTF_MIN = 0.97
 #: Linux's SO_TIMESTAMPNS (= SCM_TIMESTAMPNS; asm-generic/socket.h), not in Python's socket
 SO_TIMESTAMPNS = getattr(socket, "SO_TIMESTAMPNS", 35)
 FLY_CORE, SIM_CORE = 0, 1
@@ -120,8 +127,10 @@ async def _farm(n: int, base: int, remote_ports: list[int], speed: float) -> dic
     for s in sims:
         s.stop()
     await asyncio.gather(*tasks, return_exceptions=True)
-    out = {"slips": [s.stats.slips for s in sims], "cpu_share": cpu,
-           "rtf": [s.stats.rtf for s in sims]}
+    # the mocks' honest clock gives way when the farm cannot hold real time (the
+    # achieved real-time factor falls; sitl_mock.clock.Pacer counts the times)
+    out = {"gave_way": [s.pacer.slips for s in sims],
+           "cpu_share": cpu, "rtf": [s.stats.rtf for s in sims]}
     for s in sims:
         await s.close()
     return out
@@ -321,12 +330,13 @@ def client_alone(n: int, seconds: float, fifo: int | None) -> dict[str, Any]:
     return dict(json.loads(lines[-1])) if lines else {}
 
 
+def farm_rtf(r: dict[str, Any]) -> float:
+    """The slowest mock's achieved real-time factor (NaN: not known)."""
+    return min(r["farm"].get("rtf") or [math.nan])
+
+
 def verdict(r: dict[str, Any], rate_hz: float = 50.0) -> tuple[bool, bool, str]:
     """(holds 50 Hz, passes, why not): see the module doc."""
-    slips = sum(r["farm"].get("slips", []))
-    if slips:
-        return False, False, f"the mocks fell behind real time ({slips} slips): the farm, " \
-                             "not the client, is the limit here"
     if r["landed"] < r["n"]:
         # say why: the client's own reasons, most common first (a farm that stalls shows
         # as telemetry gaps and stale telemetry on the client's side)
@@ -342,6 +352,14 @@ def verdict(r: dict[str, Any], rate_hz: float = 50.0) -> tuple[bool, bool, str]:
     if len(rates) < r["n"] or not all(abs(x - rate_hz) <= 0.02 * rate_hz for x in rates):
         return False, False, f"setpoint rates {min(rates, default=math.nan):.1f}.." \
                              f"{max(rates, default=math.nan):.1f} Hz"
+    rtf = farm_rtf(r)
+    if not rtf >= FARM_RTF_MIN:
+        # every vehicle landed at 50 Hz of its own time, but that time ran slow: the
+        # client was not asked for 50 Hz of wall time, and the farm is the limit
+        return False, False, (f"the mocks held a real-time factor of {rtf:.2f} (< "
+                              f"{FARM_RTF_MIN:g}; their clock gave way "
+                              f"{sum(r['farm'].get('gave_way', []))} times): the farm, not "
+                              "the client, is the limit here")
     p99 = r["latency"].get("p99_ms", math.nan)
     if not p99 < P99_MAX_MS:
         return True, False, f"p99 {p99:.2f} ms"
@@ -403,6 +421,7 @@ def run(quick: bool = False, sizes: list[int] | None = None, log: Any = None,
     hold = 5.0 if quick else 10.0
     rows: list[Row] = []
     best, tried = 0, []
+    farm_limit = ""             # the farm, not the client, ended the sizes (why)
     for n in sizes:
         tried.append(n)
         try:
@@ -416,7 +435,7 @@ def run(quick: bool = False, sizes: list[int] | None = None, log: Any = None,
         except (RuntimeError, OSError) as exc:
             rows.append(missing(SECTION, f"fleet of {n}", "ms", str(exc)[:120]))
             break
-        slips = sum(r["farm"].get("slips", []))
+        gave_way = sum(r["farm"].get("gave_way", []))
         wire = r["wire_ms"]
         lat = r["latency"]
         cpu = r["cpu_airborne"]
@@ -428,7 +447,8 @@ def run(quick: bool = False, sizes: list[int] | None = None, log: Any = None,
                   f"{min(rates, default=math.nan):.1f}..{max(rates, default=math.nan):.1f} Hz; "
                   f"CPU {100 * float(np.median(cpu)) if cpu else math.nan:.0f} % of core 0, "
                   f"{r['rss_mb']:.0f} MB; mocks {100 * r['farm'].get('cpu_share', math.nan):.0f}"
-                  f" % of core 1, slips {slips}"
+                  f" % of core 1, real-time factor {farm_rtf(r):.2f} (clock gave way "
+                  f"{gave_way} times)"
                   + ("" if passes else f"; FAILS: {why}")
                   + ("; 2nd try" if attempt == 2 else ""))
         if log is not None:
@@ -440,6 +460,8 @@ def run(quick: bool = False, sizes: list[int] | None = None, log: Any = None,
         if passes:
             best = n
         else:
+            if not farm_rtf(r) >= FARM_RTF_MIN:
+                farm_limit = f"real-time factor {farm_rtf(r):.2f} at {n}"
             break
     # the client alone: the same flights fed canned telemetry at 50 Hz in one process
     # pinned as the client is, no mocks: which side limits the fleet
@@ -460,8 +482,18 @@ def run(quick: bool = False, sizes: list[int] | None = None, log: Any = None,
         else:
             last_why = f"p99 {c['p99_ms']:.1f} ms, slowest {c['min_rate_hz']:.0f} Hz"
             break
-    side = ("the mocks (the client alone holds more)" if client_best > best else
-            "the client" + (f" ({last_why})" if last_why else ""))
+    if farm_limit:
+        side = f"the mocks ({farm_limit}" + (
+            f"; the client alone holds {client_best})" if client_best else ")")
+    elif best == tried[-1]:
+        side = (f"neither at the sizes tried (every one passed; the client alone holds "
+                f"{client_best})")
+    elif client_best > best:
+        side = "the mocks (the client alone holds more)"
+    elif client_best or last_why:
+        side = "the client" + (f" ({last_why})" if last_why else "")
+    else:
+        side = "not known (the client alone was not measured)"
     floor = echo_floor(3.0 if quick else 10.0)
     rows.append(row(SECTION, "floor: UDP echo on core 0, same path (no client)", floor, "ms",
                     detail=f"p99 {np.percentile(floor, 99):.1f}, worst {floor.max():.1f} ms: "

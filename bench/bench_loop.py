@@ -86,6 +86,7 @@ def make_flight(n: int, log_path: Path | None) -> tuple[Any, _CannedLink]:
     f.params = {"MPC_THR_HOVER": 0.5, "MPC_THR_MIN": 0.12, "MPC_THR_MAX": 1.0,
                 "MPC_TILTMAX_AIR": 45.0, "COM_OF_LOSS_T": 1.0}
     f.hover_thrust_norm = 0.5
+    f.origin = f.state.origin          # what the preflight pins (Flight._preflight)
     f._make_plan()
     f._open_log()
     f._start_stream()
