@@ -29,8 +29,10 @@ lint: $(STAMP)
 typecheck: $(STAMP)
 	$(BIN)/mypy ibsmc_offboard sitl_mock
 
+# two workers (pytest-xdist): most of the suite's time is flights waiting on the mock's
+# clock, so two run side by side on two cores; worksteal evens out the long tests
 pytest: $(STAMP)
-	$(BIN)/python -m pytest -q tests
+	$(BIN)/python -m pytest -q -n 2 --dist worksteal tests
 
 test: lint typecheck pytest
 

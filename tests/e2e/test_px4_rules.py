@@ -189,6 +189,8 @@ def test_a_closed_ground_station_fires_px4s_data_link_failsafe_while_ibsmc_fly_f
             if gcs.poll() is None:
                 gcs.kill()
                 gcs.wait()
+            if gcs.stdout is not None:
+                gcs.stdout.close()                # its screen is not read: only the link
             if fly is not None and fly.poll() is None:
                 fly.kill()
                 fly.wait()
