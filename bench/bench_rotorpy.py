@@ -10,7 +10,14 @@ The IB-SMC side goes through the project's public library as a user would:
 ``translational_law`` + ``allocate_ned`` (NED/FRD, converted from rotorpy's z-up frame),
 the hover thrust from the vehicle's thrust model, and gains from ``design_gains`` for
 rotorpy's attitude loop as :func:`ibsmc_offboard.identify.fit_attitude_loop` identifies
-it from a hover with the doublets ``ibsmc-fly --gains auto`` flies, and the case's delay.
+it from a hover with the doublets ``ibsmc-fly --gains auto`` flies, and the case's loop
+delay as the bench measures it (:func:`measure_delay`: the age of the state a command is
+computed from when it takes effect, as ``ibsmc-fly`` measures its loop delay), under
+:data:`RULE`: the project's margins (phase, gain, peak sensitivity, and a delay margin of
+half the measured delay) without the 150 ms delay-margin floor ``ibsmc-fly`` keeps for a
+radio's jitter and a loaded host's stalls. Here the delay is exact, so a floor would
+only stand for a delay the case does not have (with it the no-delay circle was 0.92x
+SE3); at 150 ms the floor does not bind.
 
 Cases (3-D RMS against the reference after the first second): a circle of radius 3 m at
 0.1 Hz; a lemniscate (Gerono) of half-width 3 m at 0.1 Hz; the stadium mission's plan
@@ -35,7 +42,7 @@ from typing import Any
 import numpy as np
 
 from ibsmc_offboard.control.allocation import allocate_ned
-from ibsmc_offboard.control.gain_design import GainDesign, design_gains
+from ibsmc_offboard.control.gain_design import GainDesign, MarginRule, design_gains
 from ibsmc_offboard.control.ibsmc import TranslationalState, translational_law
 from ibsmc_offboard.identify import excitation, fit_attitude_loop
 
@@ -44,6 +51,8 @@ from .table import Row, missing, row
 SECTION = "rotorpy"
 CONTROL_HZ = 50.0
 PHYS_DT = 0.002
+#: the margins the bench designs to (module doc): MarginRule's, less the delay-margin floor
+RULE = MarginRule(delay_margin_min_s=0.0)
 T_FLIP = np.diag([1.0, -1.0, -1.0])     # rotorpy (x fwd/north, y left/west, z up) <-> NED/FRD
 
 
@@ -162,10 +171,18 @@ def _fit(tt: list[float], tg: list[tuple[float, float]], ya: list[tuple[float, f
     return best
 
 
+def measure_delay(delay_s: float, seconds: float = 1.0) -> float:
+    """The loop delay of a case with ``delay_s`` of state delay, measured as ``ibsmc-fly``
+    measures its own: the median age (vehicle time) of the state a command was computed
+    from when the command takes effect, over ``seconds`` of an SE3 hover."""
+    return fly("se3", circle(), seconds, delay_s=delay_s)["delay_s"]
+
+
 def fly(ctrl: str, ref: Callable[[float], dict[str, Any]], duration_s: float, *,
         design: GainDesign | None = None, delay_s: float = 0.0,
         wind: tuple[float, float, float] = (0.0, 0.0, 0.0)) -> dict[str, float]:
-    """One flight; 3-D RMS after the first second, its oscillation, peak tilt."""
+    """One flight; 3-D RMS after the first second, its oscillation, peak tilt, and the
+    loop delay (median age of the state each command used when it took effect)."""
     from rotorpy.controllers.quadrotor_control import SE3Control
     from scipy.spatial.transform import Rotation
 
@@ -176,7 +193,8 @@ def fly(ctrl: str, ref: Callable[[float], dict[str, Any]], duration_s: float, *,
     hover_norm = mg / sim.max_thrust_n
     n_ctrl = int(round(1.0 / CONTROL_HZ / PHYS_DT))
     lag = int(round(delay_s / PHYS_DT))
-    past: deque[dict[str, Any]] = deque(maxlen=lag + 1)
+    past: deque[tuple[float, dict[str, Any]]] = deque(maxlen=lag + 1)
+    ages: list[float] = []
     se3 = SE3Control(p) if ctrl == "se3" else None
     gains = design.translational() if design is not None else None
     ist = TranslationalState.zero()
@@ -185,9 +203,10 @@ def fly(ctrl: str, ref: Callable[[float], dict[str, Any]], duration_s: float, *,
     dt_c = 1.0 / CONTROL_HZ
     for k in range(int(duration_s / PHYS_DT)):
         t = k * PHYS_DT
-        past.append(sim.state)
+        past.append((t, sim.state))
         if k % n_ctrl == 0:
-            seen = past[0]                       # the state delay_s ago (or the oldest)
+            t_seen, seen = past[0]               # the state delay_s ago (or the oldest)
+            ages.append(t - t_seen)              # the command acts in this step
             fo = ref(t)
             if se3 is not None:
                 out = se3.update(t, seen, fo)
@@ -211,15 +230,19 @@ def fly(ctrl: str, ref: Callable[[float], dict[str, Any]], duration_s: float, *,
                 tilts.append(math.degrees(math.acos(max(-1.0, min(1.0, float(zb[2]))))))
         sim.step(control, PHYS_DT)
         if not np.all(np.isfinite(sim.state["x"])) or np.linalg.norm(sim.state["x"]) > 1e3:
-            return {"rms_m": math.inf, "osc_m": math.inf, "tilt_deg": math.inf}
+            return {"rms_m": math.inf, "osc_m": math.inf, "tilt_deg": math.inf,
+                    "delay_s": float(np.median(ages))}
+    delay = float(np.median(ages[len(ages) // 2:]))
     e = np.asarray(errs)
     half = e[e.size // 2:]
     win = int(2.0 * CONTROL_HZ)
+    if half.size <= win:              # too short to judge (measure_delay's probe)
+        return {"rms_m": math.nan, "osc_m": math.nan, "tilt_deg": math.nan, "delay_s": delay}
     mean = np.convolve(half, np.ones(win) / win, mode="same")
     core = slice(win // 2, max(win // 2 + 1, half.size - win // 2))
     return {"rms_m": float(np.sqrt(np.mean(e**2))),
             "osc_m": float(np.sqrt(np.mean((half - mean)[core] ** 2))),
-            "tilt_deg": float(max(tilts))}
+            "tilt_deg": float(max(tilts)), "delay_s": delay}
 
 
 def run(quick: bool = False) -> list[Row]:
@@ -231,8 +254,10 @@ def run(quick: bool = False) -> list[Row]:
     t0 = time.monotonic()
     fit = identify_loop()
     loop = fit.loop
-    d0 = design_gains(loop, 0.0, rate_hz=CONTROL_HZ)
-    d150 = design_gains(loop, 0.150, rate_hz=CONTROL_HZ)
+    # the designs for each case's delay, as measured (a state delay of 0 and of 150 ms)
+    designs = {delay: design_gains(loop, measure_delay(delay), rate_hz=CONTROL_HZ, rule=RULE)
+               for delay in (0.0, 0.150)}
+    d0, d150 = designs[0.0], designs[0.150]
     out = [row(SECTION, "rotorpy attitude loop identified (hover doublets)",
                [loop.rate_bw_rad_s], "rad/s", spread="min-max", detail=(
                    f"attitude P {loop.attitude_p:g}, delay {loop.attitude_delay_s * 1e3:.0f} "
@@ -240,8 +265,9 @@ def run(quick: bool = False) -> list[Row]:
                    "kp_att/kd_att 11.7 (P)"))]
     for name, d in (("no delay", d0), ("150 ms", d150)):
         xy, z = d.xy, d.z
-        text = (f"xy A {xy.A:g} J {xy.J:g} Q {xy.Q:g}: {xy.margins.format()}; z A {z.A:g} "
-                f"J {z.J:g} Q {z.Q:g}: {z.margins.format()}" if xy and z else d.why)
+        text = (f"measured delay {d.delay_s * 1e3:.0f} ms, rule {RULE.describe()}; "
+                + (f"xy A {xy.A:g} J {xy.J:g} Q {xy.Q:g}: {xy.margins.format()}; z A {z.A:g} "
+                   f"J {z.J:g} Q {z.Q:g}: {z.margins.format()}" if xy and z else d.why))
         out.append(row(SECTION, f"auto gains for rotorpy's loop, {name}: position gain xy",
                        [xy.kp if xy else math.nan], "1/s^2", spread="min-max", detail=text))
     dur = 13.0 if not quick else 11.0
@@ -257,8 +283,7 @@ def run(quick: bool = False) -> list[Row]:
         cases.insert(2, ("stadium (the project's plan)", ref, duration, 0.0, (0.0, 0.0, 0.0)))
     for name, ref, duration, delay, wind in cases:
         se3 = fly("se3", ref, duration, delay_s=delay, wind=wind)
-        ib = fly("ibsmc", ref, duration, design=d150 if delay > 0 else d0, delay_s=delay,
-                 wind=wind)
+        ib = fly("ibsmc", ref, duration, design=designs[delay], delay_s=delay, wind=wind)
         ratio = ib["rms_m"] / se3["rms_m"]
         goal, check = "", None
         if name.startswith("circle r"):
