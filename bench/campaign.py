@@ -17,14 +17,18 @@ random draws. A draw is everything the world holds against the vehicle:
 The draws come from one campaign seed (``--seed``): the same seed gives the same draws,
 whatever the order the flights run in or the machine. Both controllers start at the same
 vehicle time (``ibsmc-fly --start-at``), so in lockstep they meet the same noise; each pair
-is flown side by side (two flights in parallel, ``--jobs``, one per core).
+is flown side by side (two flights in parallel, ``--jobs``, one per core). ``ibsmc-fly`` is
+started before the mock (:func:`run_flight_client_first`), so that the mock's free-running
+preflight does not run on while the client imports and the handshake ends before
+``--start-at``.
 
 Out (``--out DIR``): ``results.csv`` (one row per flight: the draw and the outcome),
 ``table.md`` (median, 95th percentile and worst tracking RMS and max against the mock's
 ground truth per controller, failsafes and failures counted, the IB-SMC/P-PID ratio of the
 tracking RMS with a bootstrap 95 % interval over the paired draws), ``cdf.png`` (the
 tracking RMS's distribution per controller), ``campaign.json`` (the same figures, the
-command, the machine's load, flights per minute).
+command, the machine's load, flights per minute, CPU seconds per flight: the mock's, the
+client's, the campaign's own).
 
 A study that outgrows one machine goes through Dask unchanged (``pip install -e
 '.[dask]'``): ``--dask`` runs every flight as a Dask task on a local cluster (one worker
@@ -47,6 +51,7 @@ import math
 import os
 import platform
 import shutil
+import subprocess
 import sys
 import tempfile
 import time
@@ -75,6 +80,8 @@ _HOVER_NOMINAL: float | None = None
 #: preflight handshake (the row records when each flight did start; the table counts the
 #: pairs that did not start together)
 START_AT_S = 20.0
+#: the mock's --speed (0: as fast as the two processes go; in lockstep a ceiling)
+SPEED_CEILING = 0.0
 #: a flight that has not ended after this much wall time is stopped (and counted failed)
 FLIGHT_TIMEOUT_S = 600.0
 #: the true height may exceed the mission's max_height_m by this much (issue 11's rule)
@@ -159,11 +166,11 @@ def _num(x: Any) -> float:
 
 
 def fly(draw: Draw, controller: str, *, mission: Path = STADIUM, out: Path | None = None,
-        start_at_s: float = START_AT_S, max_height_m: float | None = None) -> dict[str, Any]:
+        start_at_s: float = START_AT_S, max_height_m: float | None = None,
+        speed: float = SPEED_CEILING) -> dict[str, Any]:
     """Fly one draw with one controller; the CSV row (the draw, then the outcome).
 
     ``out``: keep the flight's files there (default: a temporary folder, removed)."""
-    from ibsmc_offboard.demo import run_flight
     from ibsmc_offboard.mission import load_mission
 
     if max_height_m is None:
@@ -174,15 +181,14 @@ def fly(draw: Draw, controller: str, *, mission: Path = STADIUM, out: Path | Non
         out = Path(tmp)
     t0 = time.monotonic()
     try:
-        res = run_flight(mission, out, speed=0.0, lockstep=True, controller=controller,
-                         seed=draw.seed, quiet=True, timeout_s=FLIGHT_TIMEOUT_S,
-                         mock_args=draw.mock_args(),
-                         # the loop-delay check measures command round trips in vehicle
-                         # time while the preflight free-runs at --speed 0: on a busy host
-                         # that is the host's speed, not the loop's; in lockstep the
-                         # vehicle meets the modelled delay (ibsmc-sim --lockstep-delay)
-                         fly_args=["--start-at", f"{start_at_s:g}", "--quiet",
-                                   "--no-delay-check"])
+        res = run_flight_client_first(
+            mission, out, speed=speed, controller=controller, seed=draw.seed,
+            timeout_s=FLIGHT_TIMEOUT_S, mock_args=draw.mock_args(),
+            # the loop-delay check measures command round trips in vehicle time while
+            # the preflight free-runs: on a busy host that is the host's speed, not the
+            # loop's; in lockstep the vehicle meets the modelled delay (ibsmc-sim
+            # --lockstep-delay)
+            fly_args=["--start-at", f"{start_at_s:g}", "--quiet", "--no-delay-check"])
         wall = time.monotonic() - t0
         res["offboard_t_s"] = first_flight_time(out / "flight.csv")
         row = outcome(res, max_height_m)
@@ -195,6 +201,87 @@ def fly(draw: Draw, controller: str, *, mission: Path = STADIUM, out: Path | Non
         if tmp is not None:
             shutil.rmtree(tmp, ignore_errors=True)
     return {**asdict(draw), "controller": controller, **row}
+
+
+def run_flight_client_first(mission: Path, out: Path, *, speed: float, controller: str,
+                            seed: int, timeout_s: float, mock_args: Sequence[str],
+                            fly_args: Sequence[str]) -> dict[str, Any]:
+    """:func:`ibsmc_offboard.demo.run_flight` (lockstep, the stadium's home), with
+    ``ibsmc-fly`` started first, listening on a free port, and the mock second, sending
+    there: the same two processes and command lines, the same result dict.
+
+    Why the order: until the setpoint stream begins the mock free-runs (no stamped
+    setpoint to wait for), as fast as ``speed`` lets it. Started first, the mock ran
+    on while ``ibsmc-fly`` was still importing (some 0.3 s of wall, 10-30 s of vehicle
+    time at ``--speed 0``, more on a busy host): its CPU, and a handshake that ended past
+    ``--start-at``, so the two flights of a draw switched to OFFBOARD at different
+    vehicle times and met different noise. Started second, it finds the client
+    waiting for its heartbeat; the handshake then takes what the mock's own preflight
+    takes (its GPS fix, some 15 s of vehicle time) and the stream begins before
+    ``--start-at``."""
+    from ibsmc_offboard.demo import (
+        STADIUM_HOME,
+        fly_command,
+        mock_closing_line,
+        read_truth,
+        truth_errors,
+    )
+    from ibsmc_offboard.simproc import free_udp_port, launch_mock, stop_process
+
+    out.mkdir(parents=True, exist_ok=True)
+    log, summary, truth = out / "flight.csv", out / "summary.json", out / "truth.csv"
+    for p in (log, summary, truth):
+        with contextlib.suppress(FileNotFoundError):
+            p.unlink()
+    env = dict(os.environ, PYTHONUNBUFFERED="1")
+    port = free_udp_port()
+    stdout = ""
+    mock_cpu = math.nan
+    with open(out / "fly.log", "w") as fly_out:
+        proc = subprocess.Popen(fly_command(mission, log, summary, port=port,
+                                            controller=controller, extra=fly_args),
+                                stdout=subprocess.PIPE, stderr=fly_out, text=True, env=env)
+        try:
+            with launch_mock(out, name="mock", speed=speed, seed=seed, lockstep=True,
+                             truth=truth, home=STADIUM_HOME, client_port=port,
+                             extra=mock_args) as mock:
+                try:
+                    stdout, _ = proc.communicate(timeout=timeout_s)
+                except subprocess.TimeoutExpired:
+                    stop_process(proc)
+                mock_cpu = process_cpu_s(mock.proc.pid)
+        finally:
+            stop_process(proc)
+            if proc.stdout is not None:
+                proc.stdout.close()
+    result: dict[str, Any] = {}
+    if summary.exists():
+        result = json.loads(summary.read_text())
+    result["exit_code"] = proc.returncode
+    result["stdout"] = stdout
+    result["mock_clock"] = mock_closing_line(out / "mock.log")
+    result["mock_cpu_s"] = mock_cpu
+    if truth.exists():
+        with contextlib.suppress(KeyError, ValueError, OSError):
+            cols = read_truth(truth)
+            result["true_height_max_m"] = -min(cols["down_m"]) if cols["down_m"] else None
+    if log.exists() and truth.exists():
+        try:
+            result["truth"] = truth_errors(log, truth, STADIUM_HOME)
+        except (KeyError, ValueError, OSError) as exc:
+            result["truth"] = {"error": str(exc)}
+    return result
+
+
+def process_cpu_s(pid: int) -> float:
+    """CPU seconds (user + system) a running process has used so far, from
+    ``/proc/PID/stat`` (NaN where there is none: not Linux, or the process is gone)."""
+    try:
+        with open(f"/proc/{pid}/stat") as f:
+            fields = f.read().rsplit(")", 1)[1].split()
+        return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
+    except (OSError, ValueError, IndexError):
+        return math.nan
 
 
 def first_flight_time(log: Path) -> float:
@@ -236,6 +323,7 @@ def outcome(res: dict[str, Any], max_height_m: float) -> dict[str, Any]:
         "all_waypoints_passed": bool(res.get("all_waypoints_passed")),
         "offboard_t_s": started,
         "mock_clock": str(res.get("mock_clock") or "").removeprefix("ibsmc-sim: "),
+        "mock_cpu_s": round(_num(res.get("mock_cpu_s")), 2),
     }
 
 
@@ -401,7 +489,7 @@ def plot_cdf(rows: Sequence[dict[str, Any]], path: Path) -> None:
 FIELDS = [*Draw.__dataclass_fields__, "controller", "exit_code", "reason", "landed",
           "failsafe", "failed", "true_height_max_m", "rms_3d_m", "max_3d_m", "est_rms_3d_m",
           "est_max_3d_m", "estimate_error_rms_m", "samples", "all_waypoints_passed",
-          "offboard_t_s", "wall_s", "done_s", "mock_clock", "fly_tail"]
+          "offboard_t_s", "wall_s", "mock_cpu_s", "done_s", "mock_clock", "fly_tail"]
 
 
 def write_csv(rows: Sequence[dict[str, Any]], path: Path) -> None:
@@ -469,6 +557,7 @@ def run_campaign(*, out: Path, draws: int, seed: int, n_jobs: int = 2,
     jobs = jobs_of(ds)
     rows: list[dict[str, Any]] = []
     load0 = os.getloadavg()
+    cpu0 = _cpu_times()
     t0 = time.monotonic()
 
     meta = {"draws": draws, "campaign_seed": seed, "jobs": n_jobs, "loadavg_start": load0,
@@ -491,8 +580,11 @@ def run_campaign(*, out: Path, draws: int, seed: int, n_jobs: int = 2,
         run_local(jobs, n_jobs, mission, out / "flights" if keep else None, on_row)
     wall = time.monotonic() - t0
     load1 = os.getloadavg()
+    cpu1 = _cpu_times()
     write_csv(rows, out / "results.csv")
     s = summarize(rows, seed=seed)
+    s["cpu"] = cpu_per_flight(rows, cpu1[0] - cpu0[0], cpu1[1] - cpu0[1],
+                              local=not (dask or scheduler is not None))
     s.update({"flights": len(rows), "draws": draws, "campaign_seed": seed,
               "mission": str(mission.relative_to(ROOT) if mission.is_relative_to(ROOT)
                              else mission),
@@ -504,6 +596,32 @@ def run_campaign(*, out: Path, draws: int, seed: int, n_jobs: int = 2,
     return s
 
 
+def _cpu_times() -> tuple[float, float]:
+    """(CPU s of the finished child processes, CPU s of this process), user + system."""
+    import resource
+
+    c = resource.getrusage(resource.RUSAGE_CHILDREN)
+    m = resource.getrusage(resource.RUSAGE_SELF)
+    return c.ru_utime + c.ru_stime, m.ru_utime + m.ru_stime
+
+
+def cpu_per_flight(rows: Sequence[dict[str, Any]], children_s: float, self_s: float, *,
+                   local: bool) -> dict[str, float]:
+    """CPU seconds per flight: the mock (its own figure, read before it is stopped), the
+    client (all the children's CPU less the mocks': ``ibsmc-fly`` and the mocks'
+    shutdowns) and this process (starting them, reading the results); the children's
+    only when they ran here (not with Dask)."""
+    n = max(1, len(rows))
+    mock = [_num(r.get("mock_cpu_s")) for r in rows]
+    mock_s = sum(x for x in mock if math.isfinite(x))
+    known = all(math.isfinite(x) for x in mock) and local
+    return {"flights": len(rows),
+            "total_s": round((children_s + self_s) / n, 2) if local else math.nan,
+            "mock_s": round(mock_s / n, 2),
+            "client_s": round((children_s - mock_s) / n, 2) if known else math.nan,
+            "campaign_s": round(self_s / n, 2) if local else math.nan}
+
+
 def write_report(rows: Sequence[dict[str, Any]], s: dict[str, Any], out: Path) -> None:
     """table.md, campaign.json and cdf.png in ``out``."""
     wall, draws, seed, n_jobs = s["wall_s"], s["draws"], s["campaign_seed"], s["jobs"]
@@ -513,6 +631,11 @@ def write_report(rows: Sequence[dict[str, Any]], s: dict[str, Any], out: Path) -
               f"in {wall / 60:.1f} min: {s['flights_per_min']:.1f} flights/min on "
               f"{os.cpu_count()} cores, {n_jobs} at a time (load average "
               f"{load0[0]:.1f} at the start, {load1[0]:.1f} at the end)\n")
+    cpu = s.get("cpu") or {}
+    if math.isfinite(_num(cpu.get("total_s"))):
+        table += (f"CPU per flight: {cpu['total_s']:.2f} s (the mock {cpu['mock_s']:.2f} s, "
+                  f"ibsmc-fly {cpu['client_s']:.2f} s, the campaign's own "
+                  f"{cpu['campaign_s']:.2f} s)\n")
     if s["pairs_started_apart"]:
         table += (f"{s['pairs_started_apart']} pairs did not start at the same vehicle time "
                   "(a handshake past --start-at): they met different noise\n")
@@ -558,6 +681,7 @@ def main(argv: Sequence[str] | None = None) -> int:
             s[k] = meta.get(k, math.nan if k not in ("loadavg_start", "loadavg_end")
                             else [math.nan])
         s["flights"] = len(rows)
+        s["cpu"] = meta.get("cpu") or {}
         if not meta.get("wall_s"):      # a campaign cut short: its rows say how long
             s["wall_s"] = max((_num(r.get("done_s")) for r in rows), default=math.nan)
             s["flights_per_min"] = round(len(rows) / s["wall_s"] * 60, 2)
