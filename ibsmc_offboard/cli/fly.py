@@ -32,6 +32,7 @@ from ..flight import (
     FlightConfig,
     fly,
 )
+from ..flight.controllers import CONTROLLERS
 from ..geodesy import parse_angle
 from ..params import CONFIG_DIR
 from . import (
@@ -96,7 +97,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--summary-json", type=output_path("--summary-json"), default=None,
                    metavar="FILE",
                    help="write the result (summary, waypoints, latency) as JSON")
-    p.add_argument("--controller", choices=("ibsmc", "px4", "px4-mission"), default="ibsmc",
+    p.add_argument("--controller", choices=tuple(CONTROLLERS), default="ibsmc",
                    help="ibsmc (attitude + thrust setpoints), px4 (position, velocity and "
                         "acceleration setpoints flown by PX4's P-PID: the baseline) or "
                         "px4-mission (the waypoints uploaded as a PX4 mission, flown by "
@@ -218,8 +219,9 @@ def main(argv: Sequence[str] | None = None) -> int:
         for url in connects:
             parse_url(url)               # a bad URL is a usage error before anything else
         auto = str(args.gains) == "auto"
-        if auto and args.controller != "ibsmc":
-            raise UsageError("--gains auto designs IB-SMC gains: not with --controller px4")
+        if auto and not CONTROLLERS[args.controller].designs_gains:
+            raise UsageError("--gains auto designs IB-SMC gains: not with --controller "
+                             f"{args.controller}")
         config = FlightConfig(
             mission=args.mission[0], connect=connects[0], airframe=args.airframe,
             gains=CONFIG_DIR / "gains_flight.yaml" if auto else args.gains,

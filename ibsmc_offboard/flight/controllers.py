@@ -78,12 +78,33 @@ def longest_setpoint_message(mav: Any, kind: ControllerKind) -> Any:
     return mav.set_position_target_local_ned_encode(1, 1, 1, 1, 7, *([1.0] * 11))
 
 
+class Reference(Protocol):
+    """A reference sample as the tracker gives it: a trajectory's
+    (:class:`ibsmc_offboard.trajectory.Sample`), a hold's or a descent's
+    (:class:`~ibsmc_offboard.flightcontrol.HoldReference`)."""
+
+    @property
+    def t(self) -> float: ...
+    @property
+    def p(self) -> Any: ...
+    @property
+    def v(self) -> Any: ...
+    @property
+    def a(self) -> Any: ...
+    @property
+    def yaw(self) -> float: ...
+    @property
+    def phase(self) -> str: ...
+    @property
+    def waypoint_index(self) -> int: ...
+
+
 @dataclass(frozen=True)
 class ControlInput:
     """What a controller computes a setpoint from: the reference, the estimate and how
     the tracker wants it flown (ground idle, integration, the touchdown zone)."""
 
-    ref: Any                         # a trajectory sample, HoldReference or descent sample
+    ref: Reference                   # a trajectory sample, HoldReference or descent sample
     position: PositionSample
     attitude: AttitudeSample
     attitude_target: AttitudeTargetSample | None

@@ -40,7 +40,7 @@ from ..vehicle import (
     AttitudeTargetSample,
     PositionSample,
 )
-from .controllers import SETPOINT_COLUMNS, Command, ControlInput, Controller
+from .controllers import SETPOINT_COLUMNS, Command, ControlInput, Controller, Reference
 
 Vec3 = tuple[float, float, float]
 #: the phases of the log whose rows are tracking (the tracking-error rule, waypoints)
@@ -277,7 +277,7 @@ class Tracker:
 
     # ------------------------------------------------------------------ the reference
 
-    def reference(self, tv: float) -> tuple[Any, str, bool, bool]:
+    def reference(self, tv: float) -> tuple[Reference, str, bool, bool]:
         """(reference sample, log phase, integrate allowed, ground idle) at vehicle time
         ``tv``. The trajectory's end starts the descent that presses onto the ground."""
         if self.phase == Phase.TRAJECTORY:
@@ -304,7 +304,7 @@ class Tracker:
         return HoldReference(tv, self.idle_p, yaw=self.idle_yaw,
                              phase="preflight"), "preflight", False, True
 
-    def _start_descent(self, tv: float, ref: Any, *, press: bool) -> None:
+    def _start_descent(self, tv: float, ref: Reference, *, press: bool) -> None:
         p = (float(ref.p[0]), float(ref.p[1]), float(ref.p[2]))
         v0 = max(0.0, float(ref.v[2]))
         speed = max(0.3, min(0.7, v0)) if press else self.descent_speed_m_s
@@ -365,7 +365,8 @@ class Tracker:
             self._touchdown_check(sample, step)
         return step
 
-    def row(self, sample: Sample, ref: Any, phase: str, columns: dict[str, Any]) -> Step:
+    def row(self, sample: Sample, ref: Reference, phase: str, columns: dict[str, Any]
+            ) -> Step:
         """The log row of a sample against ``ref``, and the tracking-error rule."""
         pos, att = sample.position, sample.attitude
         assert att is not None
@@ -374,7 +375,7 @@ class Tracker:
         row = dict(columns)
         row.update({
             "time_s": pos.time_s, "time_boot_ms": pos.time_boot_ms, "phase": phase,
-            "waypoint_index": int(getattr(ref, "waypoint_index", -1)),
+            "waypoint_index": int(ref.waypoint_index),
             "north_d_m": pd[0], "east_d_m": pd[1], "down_d_m": pd[2],
             "north_m": p[0], "east_m": p[1], "down_m": p[2],
             "vn_d_m_s": float(ref.v[0]), "ve_d_m_s": float(ref.v[1]),
