@@ -16,7 +16,6 @@ one included).
 from __future__ import annotations
 
 import asyncio
-import time
 from collections.abc import Awaitable, Callable
 from typing import Any
 
@@ -92,7 +91,7 @@ class CommandClient:
         allow, sent = gate
         if not allow(sent):
             return False
-        self._gated[key] = (allow, time.monotonic())
+        self._gated[key] = (allow, now)
         return True
 
     def _finish(self, outcome: CommandOutcome) -> None:
