@@ -78,8 +78,10 @@ def main(argv: list[str] | None = None) -> int:
     print(f"  simulated flight {flight_s / 3600:.2f} h ({flight_s:.0f} s; vehicle up "
           f"{r['sim_s']:.0f} s) in {r['wall_s'] / 60:.1f} min wall")
     ms = r["mock_stats"]
+    mc = r["mock_clock"]
     print(f"  end: exit {r['exit_code']} ({r['reason']}); vehicle failsafes "
-          f"{len(r['failsafes'])}; mock slips {ms['slips']}")
+          f"{len(r['failsafes'])}; mock clock gave way {mc['gave_way']} times "
+          f"({mc['yielded_s']:.2f} s), real-time factor {mc['rtf']:.2f}")
     print(f"  loop delay (sample to setpoint arrival, vehicle time, measured by the mock): "
           f"mean {ms.get('loop_delay_mean_s', float('nan')) * 1e3:.0f} ms, max "
           f"{ms.get('loop_delay_max_s', float('nan')) * 1e3:.0f} ms, "

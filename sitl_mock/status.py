@@ -25,7 +25,6 @@ class SimStats:
     rejected_setpoints: int = 0
     handler_errors: int = 0
     commands: int = 0
-    slips: int = 0
     wall_s: float = 0.0
     loop_delay_n: int = 0            # setpoints with a time_boot_ms (handlers._loop_delay)
     loop_delay_sum: float = 0.0
@@ -156,7 +155,7 @@ def status(sim: StatusSource) -> dict[str, Any]:
         "acted": {str(k): dict(x) for k, x in sim.acted.items()},
         "stats": {"rejected_setpoints": stats.rejected_setpoints,
                   "handler_errors": stats.handler_errors,
-                  "commands": stats.commands, "slips": stats.slips,
+                  "commands": stats.commands,
                   "loop_delay_mean_s": stats.loop_delay_sum / max(1, stats.loop_delay_n),
                   "loop_delay_max_s": stats.loop_delay_max,
                   "loop_delay_over_500ms": stats.loop_delay_over_500ms,

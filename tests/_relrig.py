@@ -366,4 +366,5 @@ def soak(tmp: Path, *, mission: Path, laps: int, speed: float, instance: int,
             "flight_s": (res.get("summary") or {}).get("flight_duration_s"),
             "failsafes": [e for e in st["nav_events"] if e["failsafe"]],
             "pings": pings, "rss": samples, "summary": res.get("summary"),
-            "link": res.get("link", {}), "mock_stats": st["stats"], "out": out, "err": err}
+            "link": res.get("link", {}), "mock_stats": st["stats"],
+            "mock_clock": st["clock"], "out": out, "err": err}

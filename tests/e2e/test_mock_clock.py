@@ -159,6 +159,8 @@ def test_a_starved_mock_slows_its_clock_and_acts_on_the_newest_setpoint(
     assert acted == 60, st["acted"]
     assert clock["setpoints_superseded"] >= 50, clock
     assert clock["gave_way"] >= 1 and clock["yielded_s"] >= 2.0, clock   # 0.6 s x 5
+    # one count of the clock giving way, the clock's: no stats counter that stays 0
+    assert "slips" not in st["stats"], st["stats"]
     assert clock["input_age_max_s"] <= 0.01, clock
     # vehicle time across the stall: what the wall clock allowed outside it, not 3 s
     ran = st["t"] - st0["t"]
