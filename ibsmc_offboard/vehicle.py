@@ -23,6 +23,11 @@ as out of order). Then everything from the old boot that a new boot replaces is 
 EKF2 picks a new origin), counted in ``stats.reboots`` and ``stats.stale_dropped``,
 described in :attr:`VehicleState.last_reboot`, and the confirming sample starts the new
 boot's state.
+
+Size: over 600 lines, on purpose: :class:`VehicleState` is one sans-I/O class whose rules
+(the pinned autopilot, reordering, plausibility, a reboot told by the clock) act on each
+other in :meth:`~VehicleState.update`; the sample types above it are its vocabulary. Split,
+one message would have to be followed through several files.
 """
 
 from __future__ import annotations

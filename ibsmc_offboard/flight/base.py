@@ -40,10 +40,10 @@ from ..flightcontrol import (
 )
 from ..flightlog import FlightLogWriter, SummaryAccumulator
 from ..mavlink.codec import MavCodec
+from ..mavlink.command_tracker import CommandOutcome
 from ..mavlink.commands import CommandClient, command_long
 from ..mavlink.px4 import (
     MAV_COMP_ID_MISSIONPLANNER,
-    CommandOutcome,
     MavCmd,
     PX4Mode,
     do_set_mode_params,

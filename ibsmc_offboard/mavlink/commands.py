@@ -2,9 +2,9 @@
 and retries that may be gated (held back until the caller says they are still wanted).
 
 The bookkeeping (confirmation numbers, ACK matching, IN_PROGRESS, time-outs) is the
-sans-I/O :class:`~ibsmc_offboard.mavlink.px4.CommandTracker`; this module adds what an
+sans-I/O :class:`~ibsmc_offboard.mavlink.command_tracker.CommandTracker`; this module adds what an
 asyncio caller needs around it: :meth:`CommandClient.submit` sends a command and returns a
-future of its :class:`~ibsmc_offboard.mavlink.px4.CommandOutcome`, :meth:`on_ack` and
+future of its :class:`~ibsmc_offboard.mavlink.command_tracker.CommandOutcome`, :meth:`on_ack` and
 :meth:`poll` (the caller's receive path and timer) complete the futures, and
 :meth:`call` turns the outcome into the project's errors (``CommandRejected``,
 ``LinkTimeout``). A gated command (:meth:`gate`) is resent only when its gate allows:
@@ -20,7 +20,8 @@ from collections.abc import Awaitable, Callable
 from typing import Any
 
 from ..errors import CommandRejected, LinkTimeout
-from .px4 import CommandOutcome, CommandRequest, CommandTracker, command_name
+from .command_tracker import CommandOutcome, CommandRequest, CommandTracker
+from .px4 import command_name
 
 #: (command, target system, target component): one command of a kind per target at a time
 CommandKey = tuple[int, int, int]

@@ -27,6 +27,11 @@ The mock autopilot's own server-side links (a PX4 SITL style UDP endpoint, a pty
 master side) live in :mod:`sitl_mock.serverlinks`, built on :class:`UdpLinkBase` and
 :class:`Link` here; :class:`TcpServerEndpoint` stays here, as ``tcpserver://`` is a URL any
 client may listen on.
+
+Size: about 850 lines, on purpose: every client link (the URL rules, the :class:`Link`
+base with its inbox and counters, UDP, TCP, serial and the factory) in one module, as they
+share one base and its rules (never block, never raise on send, drop and count), and a
+link is checked against those rules in one place.
 """
 
 from __future__ import annotations

@@ -260,8 +260,9 @@ def _oversized(package: str) -> list[str]:
     return bad
 
 
-def test_no_mock_module_is_long_without_saying_why() -> None:
+def test_no_module_is_long_without_saying_why() -> None:
     assert _oversized("sitl_mock") == []
+    assert _oversized("ibsmc_offboard") == []
 
 
 def test_the_tracker_is_pure() -> None:

@@ -13,8 +13,9 @@ import pytest
 from pymavlink.dialects.v20 import common as mavlink2
 
 from ibsmc_offboard.errors import CommandRejected, LinkTimeout
+from ibsmc_offboard.mavlink.command_tracker import CommandRequest
 from ibsmc_offboard.mavlink.commands import CommandClient, command_long
-from ibsmc_offboard.mavlink.px4 import CommandRequest, MavCmd, MavResult
+from ibsmc_offboard.mavlink.px4 import MavCmd, MavResult
 
 VEHICLE, AUTOPILOT, OWN = 1, 1, 1
 ARM = int(MavCmd.COMPONENT_ARM_DISARM)
@@ -34,7 +35,8 @@ def _ack(command: int, result: int, *, progress: int = 0, target: int = OWN) -> 
     return mavlink2.MAVLink(None).parse_char(bytearray(buf))
 
 
-def _client(timeout_s: float = 0.5, retries: int = 2) -> tuple[CommandClient, list[CommandRequest]]:
+def _client(timeout_s: float = 0.5,
+            retries: int = 2) -> tuple[CommandClient, list[CommandRequest]]:
     sent: list[CommandRequest] = []
     return CommandClient(sent.append, timeout_s=timeout_s, retries=retries,
                          own_system=OWN), sent

@@ -11,11 +11,11 @@ from hypothesis import given
 from hypothesis import strategies as st
 
 from ibsmc_offboard.mavlink import px4
+from ibsmc_offboard.mavlink.command_tracker import CommandTracker
 from ibsmc_offboard.mavlink.px4 import (
     ARM_FORCE_MAGIC,
     ATTITUDE_THRUST_MASK,
     RATES_THRUST_MASK,
-    CommandTracker,
     MavCmd,
     MavLandedState,
     MavParamType,
