@@ -43,8 +43,9 @@ from dataclasses import dataclass
 from typing import Protocol
 
 # ---------------------------------------------------------------- what the rules read
-# A narrow snapshot of the vehicle (``ibsmc_offboard.vehicle.VehicleState`` is one): the
-# rules import neither the vehicle's state nor the wire's mode names.
+# A narrow snapshot of the vehicle (``ibsmc_offboard.vehicle.VehicleState`` is one; the
+# flight passes ``ibsmc_offboard.flight.view.EstimateView``, whose position is its admitted
+# estimate): the rules import neither the vehicle's state nor the wire's mode names.
 
 
 class _Position(Protocol):

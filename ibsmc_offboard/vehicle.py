@@ -24,6 +24,10 @@ EKF2 picks a new origin), counted in ``stats.reboots`` and ``stats.stale_dropped
 described in :attr:`VehicleState.last_reboot`, and the confirming sample starts the new
 boot's state.
 
+``position`` is what the telemetry said (the newest LOCAL_POSITION_NED taken, raw): the
+flight never writes into this state; it keeps the estimate its guard admitted apart
+(:class:`ibsmc_offboard.flight.view.EstimateView`).
+
 Size: over 600 lines, on purpose: :class:`VehicleState` is one sans-I/O class whose rules
 (the pinned autopilot, reordering, plausibility, a reboot told by the clock) act on each
 other in :meth:`~VehicleState.update`; the sample types above it are its vocabulary. Split,
@@ -678,25 +682,32 @@ class VehicleState:
 
     def estimate_problem(self, now_s: float, max_age_s: float) -> str | None:
         """Why the estimate is not healthy enough to fly on, or None if it is."""
-        if self.heartbeat is None:
-            return "no heartbeat"
-        if self.position is None:
-            return "no local position estimate"
-        if self.attitude is None:
-            return "no attitude estimate"
-        if self.age_s("position", now_s) > max_age_s:
-            return f"local position is {self.age_s('position', now_s):.2f} s old"
-        if self.age_s("attitude", now_s) > max_age_s:
-            return f"attitude is {self.age_s('attitude', now_s):.2f} s old"
-        if self.origin is None:
-            return "no local origin (GPS_GLOBAL_ORIGIN / HOME_POSITION)"
-        return None
+        return estimate_problem(self, now_s, max_age_s)
 
     def recent_statustext(self, since_s: float, min_severity: int = 7) -> str:
         """The texts received since ``since_s`` (monotonic), joined; severity <= given."""
         texts = [s.text for s in self.statustexts
                  if s.arrival_s >= since_s and s.severity <= min_severity and s.text]
         return "; ".join(dict.fromkeys(texts))
+
+
+def estimate_problem(v: Any, now_s: float, max_age_s: float) -> str | None:
+    """Why the estimate ``v`` holds (a :class:`VehicleState`, or the flight's view of it
+    with its own admitted position, :class:`ibsmc_offboard.flight.view.EstimateView`) is
+    not healthy enough to fly on, or None if it is."""
+    if v.heartbeat is None:
+        return "no heartbeat"
+    if v.position is None:
+        return "no local position estimate"
+    if v.attitude is None:
+        return "no attitude estimate"
+    if v.age_s("position", now_s) > max_age_s:
+        return f"local position is {v.age_s('position', now_s):.2f} s old"
+    if v.age_s("attitude", now_s) > max_age_s:
+        return f"attitude is {v.age_s('attitude', now_s):.2f} s old"
+    if v.origin is None:
+        return "no local origin (GPS_GLOBAL_ORIGIN / HOME_POSITION)"
+    return None
 
 
 _HANDLERS: dict[str, Any] = {

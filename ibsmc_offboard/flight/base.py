@@ -72,6 +72,7 @@ from .config import (
 )
 from .controllers import CONTROLLERS
 from .tracker import Sample, Step, Tracker
+from .view import EstimateView
 
 log = logging.getLogger(__name__)
 
@@ -108,7 +109,10 @@ class FlightBase:
                                   pin_signed_only=self.codec.signing is not None
                                   and self.codec.signing.config.require)
         self._unsigned_hb_warned = False
-        self._pos_ok: PositionSample | None = None     # the last sample the guard passed
+        #: what the flight and its failsafe rules read of the vehicle: the telemetry, with
+        #: the estimate guard's last admitted position (:attr:`estimate`) in place of the
+        #: raw one, which stays in ``state`` as received
+        self.view = EstimateView(self.state)
         self._says: deque[tuple[float, str]] = deque()  # vehicle texts reported, last 1 s
         self._skipped = 0                 # control ticks skipped in a row (a backlog)
         self.ticks_skipped = 0
@@ -199,6 +203,17 @@ class FlightBase:
         self.tracker.watch = on
 
     @property
+    def estimate(self) -> PositionSample | None:
+        """The last position sample the estimate guard admitted, in the flight's frame
+        (with its vehicle time and arrival): what the flight controls on and its
+        failsafe rules judge; ``state.position`` is the telemetry's newest, raw."""
+        return self.view.position
+
+    @estimate.setter
+    def estimate(self, pos: PositionSample | None) -> None:
+        self.view.position = pos
+
+    @property
     def guard(self) -> EstimateGuard:
         return self.tracker.guard
 
@@ -282,8 +297,8 @@ class FlightBase:
             wake = min(wake, cmd)
         if self._watch:
             st, limit = self.state, self.config.telemetry_timeout_s
-            if st.position is not None:
-                wake = min(wake, st.position.arrival_s + limit)
+            if self.estimate is not None:
+                wake = min(wake, self.estimate.arrival_s + limit)
             if st.heartbeat is not None:
                 wake = min(wake, st.heartbeat.arrival_s + max(HEARTBEAT_TIMEOUT_S, limit))
         return wake
@@ -345,7 +360,7 @@ class FlightBase:
     def _supervise(self, now: float) -> None:
         if not self._watch:
             return
-        d = self.supervisor.check(self.state, now)
+        d = self.supervisor.check(self.view, now)
         if d is not None:
             self._trigger(d)
 
@@ -388,6 +403,9 @@ class FlightBase:
     # ====================================================== control tick
 
     def _on_position(self, t_arrival: float) -> None:
+        """A LOCAL_POSITION_NED sample ``state`` has just taken (raw): the estimate guard
+        admits it (corrected into the flight's frame: :attr:`estimate`), holds or refuses
+        it; then the supervision and, streaming, the control tick."""
         pos = self.state.position
         assert pos is not None
         tv = pos.time_s
@@ -399,11 +417,11 @@ class FlightBase:
             self.report(adm.note)
         if adm.position is None:
             # a held or refused sample is not an estimate: nothing downstream (the
-            # supervisor's geofence, the controller) sees it, and its age keeps running
-            self.state.position = self._pos_ok
+            # supervisor's geofence, the controller) sees it, and its age keeps running:
+            # the estimate stays the last one admitted (``state`` keeps the raw sample)
             self._supervise(t_arrival)
             return
-        self.state.position = self._pos_ok = adm.position
+        self.estimate = adm.position
         self._supervise(t_arrival)
         if tr.streaming and not self._behind():
             dt = tr.due(tv)
@@ -432,7 +450,7 @@ class FlightBase:
     def _sample(self, pos: PositionSample | None = None, att: AttitudeSample | None = None
                 ) -> Sample:
         st = self.state
-        pos = pos if pos is not None else st.position
+        pos = pos if pos is not None else self.estimate
         assert pos is not None
         return Sample(pos, att if att is not None else st.attitude, st.landed_state,
                       st.attitude_target)
@@ -449,7 +467,7 @@ class FlightBase:
             for d in step.decisions:
                 self._trigger(d)
             return
-        pos = st.position
+        pos = self.estimate
         assert pos is not None
         self._send(step.command.message(self.codec.mav, pos.time_boot_ms,
                                         st.system_id or 0, st.component_id or 0))

@@ -47,8 +47,8 @@ class FailsafeRunner(FlightBase):
 
     async def _disarm_and_finish(self, exit_code: int, reason: str) -> FlightResult:
         tr = self.tracker
-        await self._until(lambda: tr.ground_since is not None and self.state.position
-                          is not None and self.state.position.time_s - tr.ground_since
+        await self._until(lambda: tr.ground_since is not None and self.estimate
+                          is not None and self.estimate.time_s - tr.ground_since
                           >= GROUND_IDLE_S, 10.0, "ground idle")
         # on the ground from here: a disarm (ours, or PX4's auto-disarm) is the plan now
         self.supervisor.in_flight = False
@@ -77,7 +77,7 @@ class FailsafeRunner(FlightBase):
                             landed=True, disarmed=disarmed)
 
     async def _controlled_landing(self, d: Decision) -> FlightResult:
-        pos = self.state.position
+        pos = self.estimate
         assert pos is not None
         yaw = self.tracker.idle_yaw
         if self.last_setpoint is not None and self.tracker.phase == Phase.TRAJECTORY:
@@ -92,10 +92,9 @@ class FailsafeRunner(FlightBase):
     def _mark_failsafe(self, samples: tuple[Any, Any] | None = None) -> None:
         """One ``failsafe`` row in the log (the latest estimate against the last reference,
         no setpoint: none is sent any more) and the phase published to the GCS.
-        ``samples``: the (position, attitude) to use instead of the state's (a reboot's
-        last samples of the old boot)."""
-        pos, att = samples if samples is not None else (self.state.position,
-                                                        self.state.attitude)
+        ``samples``: the (position, attitude) to use instead of the estimate and the
+        state's attitude (a reboot's last samples of the old boot)."""
+        pos, att = samples if samples is not None else (self.estimate, self.state.attitude)
         if pos is None or att is None:
             return
         step = self.tracker.failsafe_row(self._sample(pos, att))
@@ -249,7 +248,7 @@ class FailsafeRunner(FlightBase):
 
         def told() -> bool:
             return self._reboot is not None or any(
-                x is not None and x.arrival_s > t0 for x in (st.position, st.attitude))
+                x is not None and x.arrival_s > t0 for x in (self.estimate, st.attitude))
 
         with contextlib.suppress(LinkTimeout):
             await self._until(told, REBOOT_SETTLE_S, "the next sample")
@@ -262,7 +261,9 @@ class FailsafeRunner(FlightBase):
         self.commands.withdraw_all()
         ev = self.state.last_reboot
         if self._failsafe_rows == 0 and ev is not None:
-            self._mark_failsafe((ev.position, ev.attitude))
+            # the old boot's last admitted estimate (nothing of the new boot is admitted:
+            # the reader no longer hands its samples to the flight) and its attitude
+            self._mark_failsafe((self.estimate, ev.attitude))
         self.report(f"FAILSAFE: {d.reason}")
         return self._result(d.exit_code, d.reason)
 

@@ -202,7 +202,7 @@ class Preflight(FlightBase):
         last_request = -math.inf
         while True:
             now = time.monotonic()
-            problem = self.state.estimate_problem(now, max(cfg.telemetry_timeout_s, 0.5))
+            problem = self.view.estimate_problem(now, max(cfg.telemetry_timeout_s, 0.5))
             if problem is None:
                 break
             if now > deadline:
@@ -275,12 +275,12 @@ class Preflight(FlightBase):
         from ..mission import plan as make_plan
 
         origin = self.origin
-        pos = self.state.position
+        pos = self.estimate
         att = self.state.attitude
         assert origin is not None and pos is not None and att is not None
         # a step before the flight is not a frame change to fly in: the flight's frame
         # is PX4's (the waypoints are projected about PX4's origin)
-        pos = self.state.position = self.tracker.fold_offset(pos)
+        pos = self.estimate = self.tracker.fold_offset(pos)
         self.plan = make_plan(self.mission, origin.lat_deg, origin.lon_deg, origin.alt_m,
                               start_ned=pos.p_ned, start_yaw_rad=att.yaw_rad)
         wps = [(str(w[0]), float(w[1]), float(w[2]), float(w[3]))
@@ -414,7 +414,7 @@ class Preflight(FlightBase):
         """A warning when the preflight stream ran well below ``--rate``: the control runs
         on each position sample, and PX4 slows its streams on a slow link (half the baud,
         ``Mavlink::update_rate_mult``) or a busy one."""
-        pos = self.state.position
+        pos = self.estimate
         if pos is None or not math.isfinite(self.tracker.stream_start_s):
             return
         span = pos.time_s - self.tracker.stream_start_s
@@ -428,6 +428,6 @@ class Preflight(FlightBase):
                         "busy link)")
 
     def _start_stream(self) -> None:
-        pos = self.state.position
+        pos = self.estimate
         assert pos is not None
         self.tracker.start_stream(pos.time_s)

@@ -129,7 +129,7 @@ class Flight(Preflight, FailsafeRunner):
         while True:
             now = time.monotonic()
             if now - self._last_hb_wall >= 1.0:
-                pos = self.state.position
+                pos = self.estimate
                 self._send_heartbeat(now, pos.time_s if pos is not None else -math.inf)
             await asyncio.sleep(max(0.0, self._last_hb_wall + 1.0 - time.monotonic()))
 
@@ -163,16 +163,16 @@ class Flight(Preflight, FailsafeRunner):
         self._make_plan()
         self._open_log()
         self._start_stream()
-        await self._until(lambda: self.setpoints_sent >= 10 and self.state.position is not None
-                          and self.state.position.time_s - self.tracker.stream_start_s
+        await self._until(lambda: self.setpoints_sent >= 10 and self.estimate is not None
+                          and self.estimate.time_s - self.tracker.stream_start_s
                           >= PREFLIGHT_STREAM_S, cfg.timeout_s, "the preflight setpoint stream")
         if cfg.start_at_s is not None:
             # a fixed vehicle time for the flight: two flights against a seeded simulator
             # then meet the same noise and disturbances (the comparison of controllers)
             start = cfg.start_at_s
             self.report(f"waiting for vehicle time {start:.1f} s to start")
-            await self._until(lambda: self.state.position is not None
-                              and self.state.position.time_s >= start,
+            await self._until(lambda: self.estimate is not None
+                              and self.estimate.time_s >= start,
                               cfg.timeout_s + 10.0 * start, f"vehicle time {start:.1f} s")
         with contextlib.suppress(LinkTimeout):
             await self._until(lambda: len(self.delays_s) >= MIN_RTT_SAMPLES,
@@ -201,7 +201,7 @@ class Flight(Preflight, FailsafeRunner):
         await self.command(MavCmd.COMPONENT_ARM_DISARM, (1.0, 0.0), "arm")
         await self._until(lambda: self.state.armed, 5.0, "the heartbeat to show armed")
         self.supervisor.in_flight = True
-        pos = self.state.position
+        pos = self.estimate
         assert pos is not None
         self.tracker.take_off(pos.time_s)
         assert self.tracker.trajectory is not None

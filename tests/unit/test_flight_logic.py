@@ -621,3 +621,92 @@ def test_waypoints_are_passed_only_in_order_while_tracking() -> None:
     f._commit(row(0.0, "hold", 2))
     assert book.passed == [True, True, True]
     assert book.closest == [0.0, 0.0, 0.0]
+
+
+# ------------------------------------ the flight's estimate apart from the telemetry
+
+
+class _Wire:
+    """A link that keeps what the flight sends (its heartbeat, TIMESYNC requests)."""
+
+    backlog = 0
+    datagram = True
+
+    def __init__(self) -> None:
+        self.sent: list[bytes] = []
+
+    def send(self, data: bytes) -> None:
+        self.sent.append(data)
+
+
+def _flight_on_wire(mission: Any = None) -> tuple[Any, Vehicle]:
+    from pathlib import Path
+
+    from ibsmc_offboard.flight import Flight, FlightConfig
+
+    f = Flight(FlightConfig(mission=Path("m.yaml")), link=_Wire(),  # type: ignore[arg-type]
+               mission=mission, airframe=load_airframe(CONFIG_DIR / "airframe_x.yaml"),
+               gains=load_gains(CONFIG_DIR / "gains_flight.yaml"))
+    veh = Vehicle()
+    assert f.state.update(veh.heartbeat(), 0.0) == "HEARTBEAT"
+    return f, veh
+
+
+def _position_in(f: Any, veh: Vehicle, t_ms: int, p: tuple[float, float, float],
+                 arrival_s: float) -> None:
+    """One LOCAL_POSITION_NED through the reader's path: VehicleState, then the flight."""
+    assert f.state.update(veh.position(t_ms, p), arrival_s) == "LOCAL_POSITION_NED"
+    f._on_position(arrival_s)
+
+
+def test_a_refused_sample_stays_in_the_telemetry_and_never_becomes_the_estimate() -> None:
+    """VehicleState keeps what the telemetry said (the newest sample, raw); the flight's
+    estimate keeps the last one the guard admitted, and its age (what the failsafe rules
+    read) runs on from that one's arrival. Until the write-back was removed the flight
+    replaced ``state.position`` with its estimate."""
+    f, veh = _flight_on_wire()
+    _position_in(f, veh, 10_000, (0.0, 0.0, -5.0), 1.00)
+    _position_in(f, veh, 10_020, (0.0, 0.0, -5.0), 1.02)
+    admitted = f.state.position
+    assert f.estimate is admitted                            # no offset: the same sample
+    _position_in(f, veh, 10_040, (40.0, 0.0, -20.0), 1.04)   # forged: the guard holds it
+    assert f.guard.held == 1
+    raw = f.state.position
+    assert raw is not None and raw.p_ned == (40.0, 0.0, -20.0) and raw.arrival_s == 1.04
+    assert f.estimate is admitted and f.view.position is admitted
+    assert f.view.age_s("position", 1.78) == pytest.approx(0.76)
+    assert f.state.age_s("position", 1.78) == pytest.approx(0.74)
+    # the flight's supervision judges the estimate: stale (0.75 s) while the raw is not
+    f._watch = True
+    f._supervise(1.77)
+    assert f.supervisor.decision is None
+    assert Supervisor(FailsafeConfig(telemetry_timeout_s=0.75)).check(f.state, 1.78) is None
+    f._supervise(1.78)
+    d = f.supervisor.decision
+    assert d is not None and d.cause == "stale" and "0.76 s" in d.reason
+
+
+def test_an_estimator_reset_is_re_based_in_the_estimate_not_in_the_telemetry() -> None:
+    """A persisting step is a reset: the estimate is re-based into the flight's frame,
+    VehicleState keeps PX4's own numbers; the plan folds the offset back into the
+    estimate (PX4's frame before takeoff), and still leaves VehicleState alone."""
+    from ibsmc_offboard.mission import MISSIONS_DIR, load_mission
+
+    f, veh = _flight_on_wire(load_mission(MISSIONS_DIR / "hover.yaml"))
+    _position_in(f, veh, 10_000, (0.0, 0.0, -0.5), 1.00)
+    _position_in(f, veh, 10_020, (2.0, 0.0, -0.5), 1.02)      # a step: held
+    assert f.estimate is not None and f.estimate.time_s == 10.0
+    _position_in(f, veh, 10_040, (2.0, 0.0, -0.5), 1.04)      # it persists: a reset
+    raw = f.state.position
+    assert raw is not None and raw.p_ned == (2.0, 0.0, -0.5)
+    assert f.estimate is not None and f.estimate.time_s == 10.04
+    assert f.estimate.p_ned == pytest.approx((0.0, 0.0, -0.5))
+    assert f.estimate.arrival_s == raw.arrival_s and f.guard.offset == (2.0, 0.0, 0.0)
+    assert f.state.update(_quat(veh, 10_041), 1.041) == "ATTITUDE_QUATERNION"
+    assert f.state.update(veh.msg("gps_global_origin", 249680000, 1211900000, 30000, 0),
+                          1.042) == "GPS_GLOBAL_ORIGIN"
+    f.origin = f.state.origin
+    f._make_plan()
+    assert f.state.position is raw
+    assert f.estimate is not None and f.estimate.p_ned == pytest.approx((2.0, 0.0, -0.5))
+    assert f.guard.offset == (0.0, 0.0, 0.0) and f.tracker.idle_p == f.estimate.p_ned
