@@ -25,8 +25,10 @@ described in :attr:`VehicleState.last_reboot`, and the confirming sample starts 
 boot's state.
 
 ``position`` is what the telemetry said (the newest LOCAL_POSITION_NED taken, raw): the
-flight never writes into this state; it keeps the estimate its guard admitted apart
-(:class:`ibsmc_offboard.flight.view.EstimateView`).
+flight never writes a sample into this state; it keeps the estimate its guard admitted
+apart (:class:`ibsmc_offboard.flight.view.EstimateView`) and only tells it which sample the
+guard refused or held back (:meth:`VehicleState.retract_position`), so that one does not
+set the order the next samples are judged by.
 
 Size: over 600 lines, on purpose: :class:`VehicleState` is one sans-I/O class whose rules
 (the pinned autopilot, reordering, plausibility, a reboot told by the clock) act on each
@@ -228,6 +230,7 @@ class TelemetryStats:
     implausible: int = 0      # rejected: a value no PX4 sends (huge, unknown mode, ...)
     ignored: int = 0          # kinds this state does not keep
     ahead_held: int = 0       # held back: ahead of what the arrival clock allows
+    retracted: int = 0        # positions the flight's estimator refused or held back
     clock_jumps: int = 0      # forward jumps confirmed by a second sample
     unsigned_ignored: int = 0     # unsigned frames with the vehicle's ids, the vehicle signing
     unsigned_heartbeats: int = 0  # ... of them HEARTBEATs (mode, armed: never taken)
@@ -284,6 +287,8 @@ class VehicleState:
         self._reboot_candidate: tuple[float, float] | None = None
         # a sample far ahead of what the arrival clock allows, waiting for a second
         self._ahead_candidate: tuple[float, float] | None = None
+        # the position taken before the newest one (what a retraction goes back to)
+        self._position_before: PositionSample | None = None
         #: vehicle seconds per arrival second, measured over CLOCK_RATE_WINDOW_S (NaN
         #: before): the mock runs faster than real time
         self.clock_rate = math.nan
@@ -411,6 +416,7 @@ class VehicleState:
             self.position, self.odometry, self.attitude, self.attitude_target,
             self.gps_origin, self.home))
         self.position = self.odometry = None
+        self._position_before = None
         self.attitude = None
         self.attitude_target = None
         self.landed_state = MAV_LANDED_STATE_UNDEFINED
@@ -468,6 +474,7 @@ class VehicleState:
             self.stats.out_of_order += 1
             return False
         reset = self.odometry.reset_counter if self.odometry is not None else 0
+        self._position_before = self.position
         self.position = PositionSample(time_s, (float(msg.x), float(msg.y), float(msg.z)),
                                        (float(msg.vx), float(msg.vy), float(msg.vz)), t,
                                        "LOCAL_POSITION_NED", reset)
@@ -679,6 +686,18 @@ class VehicleState:
         if sample is None:
             return math.inf
         return now_s - float(sample.arrival_s)
+
+    def retract_position(self, sample: PositionSample) -> None:
+        """The flight's estimator refused or held back ``sample``, the newest position
+        taken: the one before it is the newest position again. So genuine samples after a
+        refused one and stamped before it are not taken for late ones (a frame forged up
+        to FORWARD_TOLERANCE_S ahead, which passes the clock checks, must not blank the
+        telemetry behind it: docs/reliability.md A4). Only a retraction comes back here;
+        the estimate itself (corrected, re-based) lives in the flight."""
+        if sample is self.position:
+            self.position = self._position_before
+            self._position_before = None
+            self.stats.retracted += 1
 
     def estimate_problem(self, now_s: float, max_age_s: float) -> str | None:
         """Why the estimate is not healthy enough to fly on, or None if it is."""

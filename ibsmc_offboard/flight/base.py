@@ -418,7 +418,9 @@ class FlightBase:
         if adm.position is None:
             # a held or refused sample is not an estimate: nothing downstream (the
             # supervisor's geofence, the controller) sees it, and its age keeps running:
-            # the estimate stays the last one admitted (``state`` keeps the raw sample)
+            # the estimate stays the last one admitted. The telemetry is told, so the
+            # genuine samples after it are judged against the last good one, not it
+            self.state.retract_position(pos)
             self._supervise(t_arrival)
             return
         self.estimate = adm.position

@@ -659,31 +659,48 @@ def _position_in(f: Any, veh: Vehicle, t_ms: int, p: tuple[float, float, float],
     f._on_position(arrival_s)
 
 
-def test_a_refused_sample_stays_in_the_telemetry_and_never_becomes_the_estimate() -> None:
-    """VehicleState keeps what the telemetry said (the newest sample, raw); the flight's
-    estimate keeps the last one the guard admitted, and its age (what the failsafe rules
-    read) runs on from that one's arrival. Until the write-back was removed the flight
-    replaced ``state.position`` with its estimate."""
+def test_a_refused_sample_never_becomes_the_estimate_and_is_retracted() -> None:
+    """The flight's estimate keeps the last sample the guard admitted, and its age (what
+    the failsafe rules read) runs on from that one's arrival; the telemetry is told the
+    refused sample was not the vehicle's (retracted), and the flight writes no sample of
+    its own into it. Until the write-back was removed the flight replaced
+    ``state.position`` with its estimate."""
     f, veh = _flight_on_wire()
     _position_in(f, veh, 10_000, (0.0, 0.0, -5.0), 1.00)
     _position_in(f, veh, 10_020, (0.0, 0.0, -5.0), 1.02)
     admitted = f.state.position
     assert f.estimate is admitted                            # no offset: the same sample
     _position_in(f, veh, 10_040, (40.0, 0.0, -20.0), 1.04)   # forged: the guard holds it
-    assert f.guard.held == 1
-    raw = f.state.position
-    assert raw is not None and raw.p_ned == (40.0, 0.0, -20.0) and raw.arrival_s == 1.04
+    assert f.guard.held == 1 and f.state.stats.retracted == 1
+    assert f.state.position is admitted                      # retracted: not the vehicle's
     assert f.estimate is admitted and f.view.position is admitted
     assert f.view.age_s("position", 1.78) == pytest.approx(0.76)
-    assert f.state.age_s("position", 1.78) == pytest.approx(0.74)
-    # the flight's supervision judges the estimate: stale (0.75 s) while the raw is not
+    # the flight's supervision judges the estimate: stale at 0.75 s
     f._watch = True
     f._supervise(1.77)
     assert f.supervisor.decision is None
-    assert Supervisor(FailsafeConfig(telemetry_timeout_s=0.75)).check(f.state, 1.78) is None
     f._supervise(1.78)
     d = f.supervisor.decision
     assert d is not None and d.cause == "stale" and "0.76 s" in d.reason
+
+
+def test_a_frame_forged_just_ahead_does_not_blank_the_genuine_samples_behind_it() -> None:
+    """A forged LOCAL_POSITION_NED stamped 0.2 s ahead passes VehicleState's clock checks
+    (within FORWARD_TOLERANCE_S) and is refused by the estimate guard (a 40 m jump): the
+    genuine samples after it, stamped before it, are still taken and flown on. Without
+    the retraction they were refused as out of order for 0.2 s of vehicle time, and a
+    forger sending one such frame every 0.2 s starved the flight of its estimate."""
+    f, veh = _flight_on_wire()
+    _position_in(f, veh, 10_000, (0.0, 0.0, -5.0), 1.00)
+    _position_in(f, veh, 10_020, (0.0, 0.0, -5.0), 1.02)
+    _position_in(f, veh, 10_220, (40.0, 0.0, -20.0), 1.03)   # forged, 0.2 s ahead
+    assert f.guard.held == 1 and f.state.stats.ahead_held == 0
+    for k in range(1, 6):                                    # genuine, 10.04 .. 10.12 s
+        _position_in(f, veh, 10_020 + 20 * k, (0.0, 0.0, -5.0), 1.02 + 0.02 * k)
+        assert f.state.position is not None
+        assert f.state.position.time_s == pytest.approx(10.02 + 0.02 * k)
+        assert f.estimate is f.state.position
+    assert f.state.stats.out_of_order == 0 and f.guard.held == 1
 
 
 def test_an_estimator_reset_is_re_based_in_the_estimate_not_in_the_telemetry() -> None:
