@@ -3,7 +3,7 @@
 and ``sitl_mock.world.World``, verbatim but for the names.
 
 :mod:`bench.bench_physics` times it against the code in use, and
-``tests/test_model.py`` / ``tests/test_mock_core.py`` check that the code in use gives
+``tests/unit/test_model.py`` / ``tests/unit/test_mock_core.py`` check that the code in use gives
 the same floats, bit for bit, step after step. Not used by anything else; do not "fix"
 it: it is the record of what the physics computed.
 """

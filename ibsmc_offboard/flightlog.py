@@ -76,7 +76,7 @@ def _format_row(values: list[object]) -> list[str]:
     and for ``1e-4 <= |v| < 1e9`` the shortest repr of the rounded double is that decimal
     (at most 15 significant digits, so no shorter one maps to the same double) in fixed
     notation; below 1e-4 repr switches to an exponent, so those go the old way.
-    tests/test_flightlog.py compares the two on millions of values."""
+    tests/unit/test_flightlog.py compares the two on 400,000 values and the edge cases."""
     out: list[str] = []
     ap = out.append
     for v in values:

@@ -210,7 +210,7 @@ class World:
 
         On plain floats (:func:`ibsmc_offboard.model.plant.rk4_step_flat`): the same
         floats as stepping the PlantState with ``rk4_step`` (bench/physics_reference.py
-        keeps that form; tests/test_mock_core.py compares them step by step)."""
+        keeps that form; tests/unit/test_mock_core.py compares them step by step)."""
         self.steps += 1
         r = self._rotor
         if self.resting and max(omega_cmd) <= 0.0 \

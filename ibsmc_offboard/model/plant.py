@@ -273,7 +273,7 @@ def _rk4(s0: Flat, dt: float, wrenches: tuple[Wrench, Wrench, Wrench], f: Vec3,
     Written out on floats (no per-element generators, no arrays): each stage state is
     ``s0 + a k`` element by element and the result ``s0 + dt/6 (k1 + 2 k2 + 2 k3 + k4)``,
     the operations of the textbook form in its order, so the floats are those of the
-    vectorised form (bench/physics_reference.py keeps it; tests/test_model.py compares).
+    vectorised form (bench/physics_reference.py keeps it; tests/unit/test_model.py compares).
     The stages' positions are not computed: nothing reads them."""
     k = _flat_of(c)
     px, py, pz, vx, vy, vz, qw, qx, qy, qz, wx, wy, wz = s0
