@@ -101,8 +101,11 @@ async def _farm(n: int, base: int, remote_ports: list[int], speed: float) -> dic
     from sitl_mock.config import SimConfig
     from sitl_mock.sim import Simulator
 
-    sims = [Simulator(SimConfig(speed=speed, instance=base + i, gcs=False, seed=i + 1,
-                                offboard_remote_port=remote_ports[i], stats_interval_s=1e9))
+    # seeds follow the instance, so a farm split over processes flies the same vehicles
+    first = base - BASE_INSTANCE
+    sims = [Simulator(SimConfig(speed=speed, instance=base + i, gcs=False,
+                                seed=first + i + 1, offboard_remote_port=remote_ports[i],
+                                stats_interval_s=1e9))
             for i in range(n)]
     for s in sims:
         await s.start()
@@ -118,7 +121,7 @@ async def _farm(n: int, base: int, remote_ports: list[int], speed: float) -> dic
     # point of the 20 ms period (seeded); started together, every mock would send its
     # LOCAL_POSITION_NED in the same millisecond and the client would see N datagrams at
     # once, every tick: a worst case no real fleet has
-    rng = random.Random(n)
+    rng = random.Random(n if first == 0 else n * 1000 + first)
     tasks = [asyncio.create_task(staggered(s, rng.uniform(0.0, 0.02))) for s in sims]
     print(f"farm ready: {n} mocks, instances {base}..{base + n - 1}", flush=True)
     c0, w0 = time.process_time(), time.perf_counter()
@@ -241,11 +244,38 @@ def _start(cmd: list[str], core: int | None, log: Path, ready: str, timeout_s: f
     return proc
 
 
+def farm_split(n: int, farms: int) -> list[tuple[int, int, int]]:
+    """The mocks of a fleet of ``n`` over ``farms`` processes: (first index, count, core)
+    each, the first farm (the larger half) on :data:`SIM_CORE`, the second on
+    :data:`FLY_CORE` (see :func:`fly_fleet`)."""
+    farms = max(1, min(farms, n, 2))
+    counts = [n - n // 2, n // 2] if farms == 2 else [n]
+    out, first = [], 0
+    for j, k in enumerate(counts):
+        out.append((first, k, SIM_CORE if j == 0 else FLY_CORE))
+        first += k
+    return out
+
+
+def merge_farms(outs: list[dict[str, Any]]) -> dict[str, Any]:
+    """The farms' reports as one: the mocks' lists joined in instance order, CPU per farm."""
+    if not outs:
+        return {}
+    return {"gave_way": [g for o in outs for g in o.get("gave_way", [])],
+            "rtf": [x for o in outs for x in o.get("rtf", [])],
+            "cpu_share": sum(o.get("cpu_share", 0.0) for o in outs),
+            "cpu_shares": [o.get("cpu_share", math.nan) for o in outs]}
+
+
 def fly_fleet(n: int, *, hold_s: float = 10.0, rate_hz: float = 50.0,
               fifo: int | None = FLY_FIFO, farm_fifo: int | None = None,
-              fly_module: str = "ibsmc_offboard.cli.fly") -> dict[str, Any]:
+              fly_module: str = "ibsmc_offboard.cli.fly", farms: int = 1) -> dict[str, Any]:
     """One fleet flight of ``n`` vehicles (module doc); its figures. ``fly_module``: the
-    client's entry point (``bench.uvloop_fly``: the same on uvloop)."""
+    client's entry point (``bench.uvloop_fly``: the same on uvloop). ``farms`` 2: the mocks
+    in two farm processes, one on each core (:func:`farm_split`); the one on the client's
+    core runs at nice -10 under the client's SCHED_FIFO, so it has only the time the
+    client leaves (with ``fifo`` None the two compete: the client's figure is then not
+    its own)."""
     with tempfile.TemporaryDirectory() as tmpdir:
         tmp = Path(tmpdir)
         mission = hover_mission(tmp, hold_s)
@@ -255,12 +285,16 @@ def fly_fleet(n: int, *, hold_s: float = 10.0, rate_hz: float = 50.0,
                         ",".join(f"{a}:{b}" for a, b in zip(mock_side, fly_ports, strict=True)),
                         "--out", str(tmp / "relay.json")], SIM_CORE, tmp / "relay.log",
                        "relay ready")
-        farm = None
+        farm_procs: list[subprocess.Popen[str]] = []
+        split = farm_split(n, farms)
         try:
-            farm = _start([sys.executable, "-m", "bench.bench_fleet", "farm", "--n", str(n),
-                           "--base", str(BASE_INSTANCE), "--remote-ports",
-                           ",".join(map(str, mock_side)), "--out", str(tmp / "farm.json")],
-                          SIM_CORE, tmp / "farm.log", "farm ready", fifo=farm_fifo)
+            for j, (first, k, core) in enumerate(split):
+                farm_procs.append(_start(
+                    [sys.executable, "-m", "bench.bench_fleet", "farm", "--n", str(k),
+                     "--base", str(BASE_INSTANCE + first), "--remote-ports",
+                     ",".join(map(str, mock_side[first:first + k])),
+                     "--out", str(tmp / f"farm{j}.json")],
+                    core, tmp / f"farm{j}.log", "farm ready", fifo=farm_fifo))
             cmd = [sys.executable, "-m", fly_module, str(mission),
                    *[a for p in fly_ports for a in ("--connect", f"udp://127.0.0.1:{p}")],
                    "--rate", f"{rate_hz:g}", "--summary-json", str(tmp / "fleet.json"),
@@ -292,15 +326,16 @@ def fly_fleet(n: int, *, hold_s: float = 10.0, rate_hz: float = 50.0,
             wall = time.monotonic() - t0
             reader.join(2.0)
         finally:
-            if farm is not None:
+            for farm in farm_procs:
                 stop_process(farm)
             stop_process(relay)
         summary = json.loads((tmp / "fleet.json").read_text()) if (tmp / "fleet.json").exists() \
             else {}
         wire = json.loads((tmp / "relay.json").read_text()) if (tmp / "relay.json").exists() \
             else {"latency_s": []}
-        farm_out = json.loads((tmp / "farm.json").read_text()) if (tmp / "farm.json").exists() \
-            else {}
+        farm_out = merge_farms([json.loads((tmp / f"farm{j}.json").read_text())
+                                for j in range(len(split))
+                                if (tmp / f"farm{j}.json").exists()])
     vehicles = summary.get("vehicles", [])
     rates = [v["setpoints_sent"] / v["summary"]["duration_s"] for v in vehicles
              if v.get("summary") and v["summary"].get("duration_s")]
@@ -366,6 +401,13 @@ def verdict(r: dict[str, Any], rate_hz: float = 50.0) -> tuple[bool, bool, str]:
     return True, True, ""
 
 
+def _farm_cpu(farm: dict[str, Any]) -> str:
+    """The farms' CPU, per core they ran on."""
+    shares = farm.get("cpu_shares") or [farm.get("cpu_share", math.nan)]
+    cores = (SIM_CORE, FLY_CORE)
+    return " + ".join(f"{100 * x:.0f} % of core {cores[j]}" for j, x in enumerate(shares))
+
+
 def echo_floor(seconds: float = 10.0, period_s: float = 0.02) -> np.ndarray:
     """Round trips (ms) of a 60-byte datagram to a trivial UDP echo process pinned to the
     fly's core (nice -10, as ``ibsmc-fly`` runs) from this process, timed as the relay
@@ -413,7 +455,7 @@ def echo_floor(seconds: float = 10.0, period_s: float = 0.02) -> np.ndarray:
 
 
 def run(quick: bool = False, sizes: list[int] | None = None, log: Any = None,
-        fifo: int | None = FLY_FIFO) -> list[Row]:
+        fifo: int | None = FLY_FIFO, farms: int = 1) -> list[Row]:
     if (os.cpu_count() or 1) < 2 or not hasattr(os, "sched_setaffinity"):
         return [missing(SECTION, "largest fleet at 50 Hz, p99 < 5 ms", "vehicles",
                         "needs two cores and sched_setaffinity (Linux)")]
@@ -426,7 +468,7 @@ def run(quick: bool = False, sizes: list[int] | None = None, log: Any = None,
         tried.append(n)
         try:
             for attempt in (1, 2):      # a host stall can spoil one run's tail: one retry
-                r = fly_fleet(n, hold_s=hold, fifo=fifo)
+                r = fly_fleet(n, hold_s=hold, fifo=fifo, farms=farms)
                 holds, passes, why = verdict(r)
                 if passes:
                     break
@@ -446,8 +488,8 @@ def run(quick: bool = False, sizes: list[int] | None = None, log: Any = None,
                   f"{r['period'].get('median_ms', math.nan):.2f} ms; rate "
                   f"{min(rates, default=math.nan):.1f}..{max(rates, default=math.nan):.1f} Hz; "
                   f"CPU {100 * float(np.median(cpu)) if cpu else math.nan:.0f} % of core 0, "
-                  f"{r['rss_mb']:.0f} MB; mocks {100 * r['farm'].get('cpu_share', math.nan):.0f}"
-                  f" % of core 1, real-time factor {farm_rtf(r):.2f} (clock gave way "
+                  f"{r['rss_mb']:.0f} MB; mocks {_farm_cpu(r['farm'])}, real-time factor "
+                  f"{farm_rtf(r):.2f} (clock gave way "
                   f"{gave_way} times)"
                   + ("" if passes else f"; FAILS: {why}")
                   + ("; 2nd try" if attempt == 2 else ""))
@@ -523,6 +565,8 @@ def main(argv: list[str] | None = None) -> int:
     s = sub.add_parser("run", help="fly fleets of these sizes and print the rows")
     s.add_argument("--sizes", default="2,10")
     s.add_argument("--hold", type=float, default=10.0)
+    s.add_argument("--farms", type=int, default=1, choices=(1, 2),
+                   help="mock processes: 1 on core 1, or 2, one on each core")
     args = p.parse_args(argv)
     if args.cmd == "farm":
         ports = [int(x) for x in args.remote_ports.split(",")]
@@ -537,7 +581,7 @@ def main(argv: list[str] | None = None) -> int:
 
     with contextlib.suppress(KeyboardInterrupt):
         print(format_table(run(sizes=[int(x) for x in args.sizes.split(",")],
-                               log=lambda t: print(t, file=sys.stderr))))
+                               log=lambda t: print(t, file=sys.stderr), farms=args.farms)))
     return 0
 
 

@@ -5,7 +5,15 @@ from __future__ import annotations
 import math
 from typing import Any
 
-from bench.bench_fleet import FARM_RTF_MIN, farm_rtf, verdict
+from bench.bench_fleet import (
+    FARM_RTF_MIN,
+    FLY_CORE,
+    SIM_CORE,
+    farm_rtf,
+    farm_split,
+    merge_farms,
+    verdict,
+)
 
 
 def _run(n: int = 10, *, landed: int = 10, rtf: float = 1.0, p99: float = 1.0,
@@ -36,3 +44,24 @@ def test_a_slow_farm_is_reported_as_the_limit_not_as_slips() -> None:
 def test_vehicles_that_did_not_land_come_first_with_their_reasons() -> None:
     holds, passes, why = verdict(_run(landed=7, rtf=0.8))
     assert not holds and "3 vehicles did not land (exit 5: 3 x tracking error)" in why
+
+
+def test_a_farm_split_over_two_processes_flies_every_mock_once_one_per_core() -> None:
+    for n in (1, 2, 25, 30):
+        split = farm_split(n, 2)
+        idx = [i for first, k, _ in split for i in range(first, first + k)]
+        assert idx == list(range(n))
+        assert [core for *_, core in split] == [SIM_CORE, FLY_CORE][:len(split)]
+    assert farm_split(25, 2) == [(0, 13, SIM_CORE), (13, 12, FLY_CORE)]
+    assert farm_split(25, 1) == [(0, 25, SIM_CORE)]
+
+
+def test_the_slowest_mock_of_either_farm_decides() -> None:
+    """A split farm is judged as one: the slow half names the farm as the limit."""
+    farm = merge_farms([{"rtf": [1.0, 1.0], "gave_way": [0, 0], "cpu_share": 0.5},
+                        {"rtf": [0.9], "gave_way": [3], "cpu_share": 0.25}])
+    assert farm["rtf"] == [1.0, 1.0, 0.9] and farm["gave_way"] == [0, 0, 3]
+    assert farm["cpu_share"] == 0.75 and farm["cpu_shares"] == [0.5, 0.25]
+    holds, passes, why = verdict({**_run(3, landed=3), "farm": farm})
+    assert not passes and "real-time factor of 0.90" in why and "3 times" in why
+    assert merge_farms([]) == {}
