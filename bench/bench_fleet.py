@@ -455,7 +455,12 @@ def echo_floor(seconds: float = 10.0, period_s: float = 0.02) -> np.ndarray:
 
 
 def run(quick: bool = False, sizes: list[int] | None = None, log: Any = None,
-        fifo: int | None = FLY_FIFO, farms: int = 1) -> list[Row]:
+        fifo: int | None = FLY_FIFO, farms: int | None = None) -> list[Row]:
+    """The fleet section. ``farms`` (None: 2 when the client has its core at SCHED_FIFO,
+    else 1): the mock processes, see :func:`fly_fleet`; one farm on core 1 fell behind
+    real time at 30 vehicles (0.94x) while the client used 39 % of core 0."""
+    if farms is None:
+        farms = 2 if fifo is not None else 1
     if (os.cpu_count() or 1) < 2 or not hasattr(os, "sched_setaffinity"):
         return [missing(SECTION, "largest fleet at 50 Hz, p99 < 5 ms", "vehicles",
                         "needs two cores and sched_setaffinity (Linux)")]
@@ -565,8 +570,9 @@ def main(argv: list[str] | None = None) -> int:
     s = sub.add_parser("run", help="fly fleets of these sizes and print the rows")
     s.add_argument("--sizes", default="2,10")
     s.add_argument("--hold", type=float, default=10.0)
-    s.add_argument("--farms", type=int, default=1, choices=(1, 2),
-                   help="mock processes: 1 on core 1, or 2, one on each core")
+    s.add_argument("--farms", type=int, default=None, choices=(1, 2),
+                   help="mock processes: 1 on core 1, or 2, one on each core (default 2: "
+                        "the client runs at SCHED_FIFO)")
     args = p.parse_args(argv)
     if args.cmd == "farm":
         ports = [int(x) for x in args.remote_ports.split(",")]

@@ -42,6 +42,7 @@ class _CannedLink:
     """A link whose ``recv`` hands out prepared datagrams and times each one's handling."""
 
     datagram = True
+    backlog = 0         # each datagram is the newest: the control runs on every one
 
     def __init__(self, datagrams: list[bytes]) -> None:
         self._queue = datagrams[::-1]
@@ -49,6 +50,7 @@ class _CannedLink:
         self.times: list[float] = []
         self._t = math.nan
         self.stats = None
+        self.last_arrival_s = math.nan      # not stamped: the reader's read time counts
 
     def send(self, data: bytes) -> None:
         self.sent += 1
@@ -90,14 +92,16 @@ def make_flight(n: int, log_path: Path | None) -> tuple[Any, _CannedLink]:
     f._make_plan()
     f._open_log()
     f._start_stream()
-    f._mode, f._t0 = "trajectory", 1.0
+    f.tracker.take_off(1.0 - 1.0 / f.tracker.rate_hz)   # the reference from t = 1 s
     f.supervisor.expect_mode(PX4_OFFBOARD)
     f.supervisor.in_flight = True
     out = []
-    end = float(f.trajectory.duration_s) - 1.0
+    traj = f.tracker.trajectory
+    assert traj is not None
+    end = float(traj.duration_s) - 1.0
     for k in range(n):
         t = 1.0 + (k + 1) / RATE_HZ
-        s = f.trajectory.sample(min(t - 1.0, end))
+        s = traj.sample(min(t - 1.0, end))
         p, v = s.p, s.v
         msgs = [m.attitude_quaternion_encode(int(t * 1000), *euler_to_quat(0.02, -0.01, s.yaw),
                                              0.01, 0.0, 0.0),
