@@ -77,7 +77,8 @@ def make_flight(n: int, log_path: Path | None) -> tuple[Any, _CannedLink]:
 
     def feed(*msgs: Any) -> None:
         for msg in f.codec.decode(b"".join(vehicle.encode(x) for x in msgs), datagram=True):
-            f.state.update(msg, time.monotonic())
+            if f.state.update(msg, time.monotonic()) == "LOCAL_POSITION_NED":
+                f.estimate = f.state.position    # what the estimate guard admits first
 
     lat, lon, alt = STADIUM_HOME
     feed(m.heartbeat_encode(2, 12, 157, PX4_OFFBOARD, 4))
