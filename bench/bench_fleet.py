@@ -58,6 +58,7 @@ import sys
 import tempfile
 import threading
 import time
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
@@ -86,6 +87,11 @@ FLY_CORE, SIM_CORE = 0, 1
 #: modules run at real-time priorities); pinning alone leaves it sharing core 0 with
 #: whatever else runs there. None (``--fifo 0``): the default scheduler at nice -10.
 FLY_FIFO: int | None = 50
+
+
+def _verdict(ok: bool) -> Callable[[float], bool]:
+    """A row's check that says what was already decided (``ok``), whatever its median."""
+    return lambda _median: ok
 
 
 def _time_boot_ms(frame: bytes) -> int:
@@ -520,7 +526,7 @@ def run(quick: bool = False, sizes: list[int] | None = None, log: Any = None,
         ok = c["p99_ms"] < P99_MAX_MS and c["min_rate_hz"] >= 0.98 * 50.0
         rows.append(row(SECTION, f"client alone (canned telemetry, no mocks): fleet of {n}",
                         [c["median_ms"]], "ms", spread="min-max", goal="p99 < 5",
-                        check=lambda _m, ok=ok: ok, detail=(
+                        check=_verdict(ok), detail=(
                             f"p99 {c['p99_ms']:.2f} ms; CPU {100 * c['cpu_share']:.0f} % of "
                             f"core 0 ({100 * c['cpu_share'] / n:.1f} % per vehicle); slowest "
                             f"vehicle {c['min_rate_hz']:.1f} Hz")))

@@ -35,6 +35,7 @@ from .control.gain_design import GainDesign, InnerLoop, MarginRule, design_gains
 from .errors import FlightAborted
 from .frames import euler_to_quat, quat_multiply, quat_to_euler
 from .identify import PARAM_DEFAULTS, PARAMS, excitation, fit_attitude_loop, loop_from_params
+from .mission import Mission
 from .params import Gains, LoopGains
 
 T = TypeVar("T")
@@ -57,7 +58,7 @@ AMPLITUDE_RAD = math.radians(3.0)
 DELAY_UNMEASURED_S = 0.05
 
 
-def setup(mission: Any, gains: Gains) -> tuple[Any, Gains]:
+def setup(mission: Mission, gains: Gains) -> tuple[Mission, Gains]:
     """The mission with a take-off hover long enough to identify in, and the gains file's
     set renamed ``auto`` without its own delay limit (the design checks the delay)."""
     if float(mission.takeoff_hold_s) < ID_HOLD_S:

@@ -29,6 +29,7 @@ import time
 from collections.abc import Iterator, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import Any
 
 from .errors import LinkError
 
@@ -159,7 +160,7 @@ def mock_args(*, speed: float, seed: int = 1, instance: int = 0, client_port: in
     return cmd + list(extra)
 
 
-def stop_process(proc: subprocess.Popen[str], timeout_s: float = 5.0) -> None:
+def stop_process(proc: subprocess.Popen[Any], timeout_s: float = 5.0) -> None:
     """SIGINT, then SIGTERM, then SIGKILL: ends only the process we started."""
     if proc.poll() is not None:
         return
