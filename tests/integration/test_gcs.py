@@ -13,6 +13,8 @@ import contextlib
 import csv
 import json
 import math
+import os
+import signal
 import socket
 import subprocess
 import sys
@@ -395,8 +397,11 @@ def test_live_view_waits_for_a_vehicle_and_ctrl_c_restores_the_terminal() -> Non
     import pexpect
 
     port = free_udp_port()
+    # PYTHONFAULTHANDLER: should the Ctrl-C not end it, SIGABRT prints where every thread
+    # of it was (once, beside two CPU hogs, the screen was not given back within 15 s)
     child = pexpect.spawn(str(VENV_BIN / "ibsmc-gcs"), ["--connect", f"udp://{LOCAL}:{port}"],
-                          dimensions=(30, 100), encoding="utf-8", timeout=15)
+                          dimensions=(30, 100), encoding="utf-8", timeout=15,
+                          env=dict(os.environ, PYTHONFAULTHANDLER="1"))
     try:
         child.expect(r"\x1b\[\?1049h")                        # alternate screen
         child.expect(rf"waiting for a vehicle on udp://{LOCAL}:{port} \.\.\.")
@@ -405,7 +410,14 @@ def test_live_view_waits_for_a_vehicle_and_ctrl_c_restores_the_terminal() -> Non
         child.send("l")                                      # no vehicle: said, no crash
         child.expect(r"land \(AUTO.LAND\): not sent: no vehicle found yet")
         child.sendintr()
-        child.expect(r"\x1b\[\?25h\x1b\[\?1049l")              # cursor and screen back
+        try:
+            child.expect(r"\x1b\[\?25h\x1b\[\?1049l")          # cursor and screen back
+        except pexpect.TIMEOUT:
+            child.kill(signal.SIGABRT)
+            with contextlib.suppress(pexpect.ExceptionPexpect):
+                child.expect(pexpect.EOF, timeout=10)
+            raise AssertionError("Ctrl-C did not give the terminal back in 15 s; where it "
+                                 f"was:\n{child.before[-6000:]}") from None
         child.expect(pexpect.EOF)
     finally:
         child.close(force=True)
