@@ -3,8 +3,10 @@
 from __future__ import annotations
 
 import asyncio
+import contextlib
 import math
 import os
+import signal
 import time
 from typing import IO, Any, TextIO
 
@@ -33,7 +35,8 @@ async def run_abort(cfg: GcsConfig) -> CommandOutcome:
 
 
 async def run_live(cfg: GcsConfig, out: TextIO, inp: IO[str] | None) -> int:
-    """The live view until ``q`` (or ``cfg.duration_s``); returns the exit code."""
+    """The live view until ``q``, Ctrl-C (exit 130) or ``cfg.duration_s``; returns the exit
+    code."""
     loop = asyncio.get_running_loop()
     stop = asyncio.Event()
     recorder: TelemetryRecorder | None = None
@@ -41,8 +44,20 @@ async def run_live(cfg: GcsConfig, out: TextIO, inp: IO[str] | None) -> int:
         recorder = TelemetryRecorder(cfg.record, {"url": cfg.url, "version": __version__,
                                                   "started_unix_s": round(time.time(), 3)})
     pending: set[asyncio.Task[Any]] = set()
+    interrupted = False
+
+    def on_interrupt() -> None:
+        nonlocal interrupted
+        interrupted = True
+        stop.set()
+
     try:
         async with GroundStation(cfg) as gs:
+            # Ctrl-C is the stop event's (exit 130), installed once MAVSDK's core is up:
+            # not a cancellation of the main task, which once, beside two CPU hogs, left
+            # the view running after a Ctrl-C (cause not found)
+            with contextlib.suppress(NotImplementedError, RuntimeError, ValueError):
+                loop.add_signal_handler(signal.SIGINT, on_interrupt)
             with Terminal(out, inp) as term:
 
                 def key(ch: str) -> None:
@@ -99,6 +114,8 @@ async def run_live(cfg: GcsConfig, out: TextIO, inp: IO[str] | None) -> int:
                     if reading and inp is not None:
                         loop.remove_reader(inp.fileno())
     finally:
+        with contextlib.suppress(NotImplementedError, RuntimeError, ValueError):
+            loop.remove_signal_handler(signal.SIGINT)
         if recorder is not None:
             recorder.close()
-    return 0
+    return 130 if interrupted else 0

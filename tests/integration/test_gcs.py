@@ -393,15 +393,23 @@ def test_abort_console_script_exit_codes() -> None:
     assert "cannot listen" in busy.stderr and "another ground station" in busy.stderr
 
 
-def test_live_view_waits_for_a_vehicle_and_ctrl_c_restores_the_terminal() -> None:
+@pytest.mark.parametrize("sigint", ["default", "ignored"])
+def test_live_view_waits_for_a_vehicle_and_ctrl_c_restores_the_terminal(sigint: str) -> None:
+    """``ignored``: started with SIGINT ignored (as a non-interactive shell starts a
+    background job), Ctrl-C in its terminal still stops the view: it handles the signal
+    itself once its screen is up."""
     import pexpect
+
+    def ignore_sigint() -> None:
+        signal.signal(signal.SIGINT, signal.SIG_IGN)
 
     port = free_udp_port()
     # PYTHONFAULTHANDLER: should the Ctrl-C not end it, SIGABRT prints where every thread
     # of it was (once, beside two CPU hogs, the screen was not given back within 15 s)
     child = pexpect.spawn(str(VENV_BIN / "ibsmc-gcs"), ["--connect", f"udp://{LOCAL}:{port}"],
                           dimensions=(30, 100), encoding="utf-8", timeout=15,
-                          env=dict(os.environ, PYTHONFAULTHANDLER="1"))
+                          env=dict(os.environ, PYTHONFAULTHANDLER="1"),
+                          preexec_fn=ignore_sigint if sigint == "ignored" else None)
     try:
         child.expect(r"\x1b\[\?1049h")                        # alternate screen
         child.expect(rf"waiting for a vehicle on udp://{LOCAL}:{port} \.\.\.")
