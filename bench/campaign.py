@@ -38,6 +38,10 @@ returns the row.
 
 Nothing here is tuned toward a result: the ranges above are fixed before any run, and the
 table reports what the flights did.
+
+Size: about 690 lines, one subject: the campaign end to end (the draws, one flight of a
+draw, the statistics, the table, CSV and CDF, and the Dask path), kept in one file so a
+study's rules can be read in one place; the flight itself is :mod:`ibsmc_offboard.demo`'s.
 """
 
 from __future__ import annotations
@@ -219,20 +223,10 @@ def run_flight_client_first(mission: Path, out: Path, *, speed: float, controlle
     waiting for its heartbeat; the handshake then takes what the mock's own preflight
     takes (its GPS fix, some 15 s of vehicle time) and the stream begins before
     ``--start-at``."""
-    from ibsmc_offboard.demo import (
-        STADIUM_HOME,
-        fly_command,
-        mock_closing_line,
-        read_truth,
-        truth_errors,
-    )
+    from ibsmc_offboard.demo import STADIUM_HOME, flight_outputs, flight_result, fly_command
     from ibsmc_offboard.simproc import free_udp_port, launch_mock, stop_process
 
-    out.mkdir(parents=True, exist_ok=True)
-    log, summary, truth = out / "flight.csv", out / "summary.json", out / "truth.csv"
-    for p in (log, summary, truth):
-        with contextlib.suppress(FileNotFoundError):
-            p.unlink()
+    log, summary, truth = flight_outputs(out)
     env = dict(os.environ, PYTHONUNBUFFERED="1")
     port = free_udp_port()
     stdout = ""
@@ -254,22 +248,8 @@ def run_flight_client_first(mission: Path, out: Path, *, speed: float, controlle
             stop_process(proc)
             if proc.stdout is not None:
                 proc.stdout.close()
-    result: dict[str, Any] = {}
-    if summary.exists():
-        result = json.loads(summary.read_text())
-    result["exit_code"] = proc.returncode
-    result["stdout"] = stdout
-    result["mock_clock"] = mock_closing_line(out / "mock.log")
+    result = flight_result(out, proc.returncode, stdout, STADIUM_HOME)
     result["mock_cpu_s"] = mock_cpu
-    if truth.exists():
-        with contextlib.suppress(KeyError, ValueError, OSError):
-            cols = read_truth(truth)
-            result["true_height_max_m"] = -min(cols["down_m"]) if cols["down_m"] else None
-    if log.exists() and truth.exists():
-        try:
-            result["truth"] = truth_errors(log, truth, STADIUM_HOME)
-        except (KeyError, ValueError, OSError) as exc:
-            result["truth"] = {"error": str(exc)}
     return result
 
 

@@ -149,11 +149,7 @@ def run_flight(mission: Path, out: Path, *, instance: int = 0, speed: float = 20
     and the paths written. Both processes' output go to files in ``out`` (``mock.log``,
     ``fly.log``).
     """
-    out.mkdir(parents=True, exist_ok=True)
-    log, summary, truth = out / "flight.csv", out / "summary.json", out / "truth.csv"
-    for p in (log, summary, truth):
-        with contextlib.suppress(FileNotFoundError):
-            p.unlink()
+    log, summary, truth = flight_outputs(out)
     env = dict(os.environ, PYTHONUNBUFFERED="1")
     with launch_mock(out, name="mock", speed=speed, seed=seed, instance=instance,
                      lockstep=lockstep, gcs=gcs, truth=truth, home=home, extra=mock_args
@@ -168,14 +164,38 @@ def run_flight(mission: Path, out: Path, *, instance: int = 0, speed: float = 20
             stop_process(fly)
             stdout = ""
         code = fly.returncode
+    result = flight_result(out, code, stdout, home)
+    result["paths"] = {"log": str(log), "truth": str(truth), "summary": str(summary),
+                       "fly_log": str(out / "fly.log"), "mock_log": str(out / "mock.log")}
+    if not quiet:
+        print(stdout, end="")
+    return result
+
+
+def flight_outputs(out: Path) -> tuple[Path, Path, Path]:
+    """``out`` made, and the flight log, summary and truth paths in it, emptied of an
+    earlier flight's files (a result must never read a previous run's)."""
+    out.mkdir(parents=True, exist_ok=True)
+    paths = (out / "flight.csv", out / "summary.json", out / "truth.csv")
+    for p in paths:
+        with contextlib.suppress(FileNotFoundError):
+            p.unlink()
+    return paths
+
+
+def flight_result(out: Path, exit_code: int | None, stdout: str,
+                  home: tuple[float, float, float]) -> dict[str, Any]:
+    """A flown flight's result from the files in ``out`` (:func:`flight_outputs`):
+    ``ibsmc-fly``'s summary, its exit code and output, the mock's closing line, the true
+    height's maximum and the tracking error against the truth (``truth``: an ``error``
+    entry where the files cannot be compared)."""
+    log, summary, truth = out / "flight.csv", out / "summary.json", out / "truth.csv"
     result: dict[str, Any] = {}
     if summary.exists():
         result = json.loads(summary.read_text())
-    result["exit_code"] = code
+    result["exit_code"] = exit_code
     result["stdout"] = stdout
     result["mock_clock"] = mock_closing_line(out / "mock.log")
-    result["paths"] = {"log": str(log), "truth": str(truth), "summary": str(summary),
-                       "fly_log": str(out / "fly.log"), "mock_log": str(out / "mock.log")}
     if truth.exists():
         with contextlib.suppress(KeyError, ValueError, OSError):
             cols = read_truth(truth)
@@ -185,8 +205,6 @@ def run_flight(mission: Path, out: Path, *, instance: int = 0, speed: float = 20
             result["truth"] = truth_errors(log, truth, home)
         except (KeyError, ValueError, OSError) as exc:
             result["truth"] = {"error": str(exc)}
-    if not quiet:
-        print(stdout, end="")
     return result
 
 

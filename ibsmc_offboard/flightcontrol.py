@@ -36,7 +36,8 @@ Quat = tuple[float, float, float, float]
 
 
 class ReferenceSample(Protocol):
-    """What the controllers need of ``trajectory.Sample`` (read-only)."""
+    """What the controllers need of a reference sample (read-only): a trajectory's
+    ``Sample``, a hold's or a descent's (``flight.controllers.Reference`` is this one)."""
 
     @property
     def t(self) -> float: ...

@@ -169,13 +169,6 @@ class UdpPeerEndpoint(UdpLinkBase):
             self.stats.foreign_in += 1
         self._received(data, droppable=True, arrival=arrival)
 
-    def _send(self, data: bytes) -> bool:
-        if self._peer is None or not self._buffer_ok():
-            return False
-        assert self._transport is not None
-        self._transport.sendto(data, self._peer)
-        return True
-
 
 #: The name docs/contracts.md first gave this endpoint.
 UdpServerEndpoint = UdpPeerEndpoint

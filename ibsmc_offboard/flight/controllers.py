@@ -25,6 +25,7 @@ from ..flightcontrol import (
     Envelope,
     IbsmcOffboardController,
     PositionSetpoint,
+    ReferenceSample,
     check_attitude_setpoint,
     check_position_setpoint,
     position_setpoint,
@@ -78,25 +79,10 @@ def longest_setpoint_message(mav: Any, kind: ControllerKind) -> Any:
     return mav.set_position_target_local_ned_encode(1, 1, 1, 1, 7, *([1.0] * 11))
 
 
-class Reference(Protocol):
-    """A reference sample as the tracker gives it: a trajectory's
-    (:class:`ibsmc_offboard.trajectory.Sample`), a hold's or a descent's
-    (:class:`~ibsmc_offboard.flightcontrol.HoldReference`)."""
-
-    @property
-    def t(self) -> float: ...
-    @property
-    def p(self) -> Any: ...
-    @property
-    def v(self) -> Any: ...
-    @property
-    def a(self) -> Any: ...
-    @property
-    def yaw(self) -> float: ...
-    @property
-    def phase(self) -> str: ...
-    @property
-    def waypoint_index(self) -> int: ...
+#: A reference sample as the tracker gives it: a trajectory's
+#: (:class:`ibsmc_offboard.trajectory.Sample`), a hold's or a descent's
+#: (:class:`~ibsmc_offboard.trajectory.HoldReference`): what the controllers read of it
+Reference = ReferenceSample
 
 
 @dataclass(frozen=True)

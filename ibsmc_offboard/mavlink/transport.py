@@ -494,6 +494,14 @@ class UdpLinkBase(Link):
     def _datagram(self, data: bytes, addr: Address) -> None:
         raise NotImplementedError
 
+    def _send(self, data: bytes) -> bool:
+        """To the peer (none known yet, or the buffer over its limit: not sent)."""
+        if self._peer is None or not self._buffer_ok():
+            return False
+        assert self._transport is not None
+        self._transport.sendto(data, self._peer)
+        return True
+
     def _buffer_ok(self) -> bool:
         t = self._transport
         if t is None or t.is_closing():
@@ -555,13 +563,6 @@ class UdpListenLink(UdpLinkBase):
             if self._peer is not None:
                 self.stats.peer_changes += 1
             self._peer = addr
-
-    def _send(self, data: bytes) -> bool:
-        if self._peer is None or not self._buffer_ok():
-            return False
-        assert self._transport is not None
-        self._transport.sendto(data, self._peer)
-        return True
 
 
 class UdpOutLink(UdpLinkBase):
