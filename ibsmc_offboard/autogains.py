@@ -80,6 +80,9 @@ class AutoGains:
     design: GainDesign | None = None
     fit: Any = None
     failed: str = ""
+    #: design in the calling thread (a lockstep flight: the vehicle waits for it, and the
+    #: gains then act at the same vehicle time on any host), not in a worker thread
+    inline: bool = False
 
     def take_params(self, values: dict[str, float]) -> None:
         for name in PARAMS:
@@ -258,6 +261,15 @@ class IdentifyingController:
         kp = min(auto.params["MC_ROLL_P"], auto.params["MC_PITCH_P"])
         args = (list(self._rec_t), list(self._rec_r), list(self._att_t), list(self._att_y),
                 kp, auto.motor_tau_s, auto.delay_s, auto.rate_hz, auto.rule)
+        if auto.inline:
+            fut: asyncio.Future[Any] = asyncio.get_running_loop().create_future()
+            try:
+                fut.set_result(_identify_and_design(*args))
+            except Exception as exc:  # reported as the worker thread's would be
+                fut.set_exception(exc)
+            self._job = fut
+            self._designed(fut)
+            return
         self._job = asyncio.ensure_future(run_apart(_identify_and_design, *args))
         self._job.add_done_callback(self._designed)
 

@@ -54,14 +54,17 @@ def mock_command(instance: int, speed: float, truth: Path | None, *, seed: int =
 
 def fly_command(mission: Path, log: Path, summary: Path, *, port: int,
                 gains: Path | None = None, controller: str = "ibsmc",
-                extra: Sequence[str] = ()) -> list[str]:
-    """``ibsmc-fly`` listening on ``port`` (where the mock's offboard link sends)."""
+                extra: Sequence[str] = (), lockstep: bool = False) -> list[str]:
+    """``ibsmc-fly`` listening on ``port`` (where the mock's offboard link sends);
+    ``lockstep``: against a lockstep mock (``ibsmc-fly --lockstep``)."""
     cmd = [sys.executable, "-m", "ibsmc_offboard.cli.fly", str(mission),
            "--connect", f"udp://127.0.0.1:{port}",
            "--log", str(log), "--summary-json", str(summary), "--controller", controller,
            "--nice", str(FLY_NICE)]
     if gains is not None:
         cmd += ["--gains", str(gains)]
+    if lockstep:
+        cmd.append("--lockstep")
     return cmd + list(extra)
 
 
@@ -156,7 +159,7 @@ def run_flight(mission: Path, out: Path, *, instance: int = 0, speed: float = 20
                      ) as mock, open(out / "fly.log", "w") as fly_out:
         fly = subprocess.Popen(fly_command(mission, log, summary, port=mock.client_port,
                                            gains=gains, controller=controller,
-                                           extra=fly_args),
+                                           extra=fly_args, lockstep=lockstep),
                                stdout=subprocess.PIPE, stderr=fly_out, text=True, env=env)
         try:
             stdout, _ = fly.communicate(timeout=timeout_s)

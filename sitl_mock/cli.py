@@ -30,7 +30,12 @@ from ibsmc_offboard.cli import (
 )
 from ibsmc_offboard.errors import IbsmcError, UsageError
 
-from .clock import DEFAULT_LOCKSTEP_DELAY_S, DEFAULT_LOCKSTEP_GRACE_S, LockstepConfig
+from .clock import (
+    DEFAULT_LOCKSTEP_DELAY_S,
+    DEFAULT_LOCKSTEP_GRACE_S,
+    DEFAULT_LOCKSTEP_WAIT_S,
+    LockstepConfig,
+)
 from .config import (
     DEFAULT_AIRFRAME,
     HOME_P1,
@@ -126,20 +131,27 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--param", action="append", default=[], metavar="NAME=VALUE",
                    help="set a parameter at boot (repeatable), e.g. COM_OF_LOSS_T=0.5")
     p.add_argument("--lockstep", action="store_true",
-                   help="lockstep with an offboard client that stamps its setpoints with the "
-                        "time_boot_ms of their LOCAL_POSITION_NED sample (ibsmc-fly does): "
-                        "vehicle time waits at each sample for the client's answer, so what "
-                        "it flies does not depend on how fast the host is; --speed stays the "
-                        "ceiling (0: as fast as both allow)")
+                   help="deterministic lockstep from the first step: vehicle time waits at "
+                   "t=0 for a client to answer the mock's TIMESYNC hello, then at each "
+                   "position sample's tick for its answer, and a client's messages act at "
+                   "the vehicle time of the tick they answer (ibsmc-fly --lockstep speaks "
+                   "it): the same seed gives the same flight on any host load; --speed "
+                   "stays the ceiling (0: as fast as both allow). Without it the mock runs "
+                   "in real time (x --speed) for QGroundControl, MAVProxy, MAVSDK")
     p.add_argument("--lockstep-delay", type=number("--lockstep-delay", 0.0, 1000.0),
                    default=DEFAULT_LOCKSTEP_DELAY_S * 1e3,
-                   metavar="MS", help="vehicle time from a sample to its answer taking "
+                   metavar="MS", help="vehicle time from a tick to the client's answer taking "
                    "effect in lockstep: the modelled compute delay (default "
                    f"{DEFAULT_LOCKSTEP_DELAY_S * 1e3:g} ms; a --link latency adds to it)")
     p.add_argument("--lockstep-grace", type=number("--lockstep-grace", 0.1, 600.0),
                    default=DEFAULT_LOCKSTEP_GRACE_S,
-                   metavar="S", help="wall seconds a lockstep client may leave a sample "
-                   f"unanswered before the mock free-runs (default {DEFAULT_LOCKSTEP_GRACE_S:g})")
+                   metavar="S", help="wall seconds a lockstep client may leave a tick "
+                   "unanswered (or, having spoken, the hello) before the mock free-runs "
+                   f"for good (default {DEFAULT_LOCKSTEP_GRACE_S:g})")
+    p.add_argument("--lockstep-wait", type=number("--lockstep-wait", 0.1, 3600.0),
+                   default=DEFAULT_LOCKSTEP_WAIT_S,
+                   metavar="S", help="wall seconds the mock waits at t=0 for a lockstep "
+                   f"client before it free-runs (default {DEFAULT_LOCKSTEP_WAIT_S:g})")
     p.add_argument("--mass-scale", type=number("--mass-scale", 0.5, 1.5), default=1.0,
                    metavar="K", help="the plant's mass is K times the airframe's (a payload "
                    "at the centre of mass; inertia and MPC_THR_HOVER stay the airframe's)")
@@ -216,7 +228,8 @@ def config_from_args(args: argparse.Namespace) -> SimConfig:
         duration_s=args.duration, params=params, signing_key=args.signing_key,
         signing_require=args.signing_require, signing_timestamp=args.signing_timestamp,
         control_port=args.control_port, faults=tuple(args.fault),
-        lockstep=LockstepConfig(args.lockstep_delay / 1e3, args.lockstep_grace)
+        lockstep=LockstepConfig(args.lockstep_delay / 1e3, args.lockstep_grace,
+                                args.lockstep_wait)
         if args.lockstep else None, mass_scale=args.mass_scale)
 
 

@@ -12,37 +12,39 @@ decide when the next step may run:
   wall-clock due time (``speed`` 0: no wait). When the host falls behind, the mock catches
   up by at most :data:`MAX_CATCH_UP_S` of vehicle time; beyond that the clock gives way
   (the anchor moves, ``slips`` counts it, ``yielded_s`` adds the vehicle time not run) and
-  the achieved real-time factor falls. It never runs a burst of seconds of vehicle time on
-  inputs that waited (the old loop did, and acted on seconds-old setpoints).
-* **Lockstep** (:class:`Lockstep`, ``ibsmc-sim --lockstep``). Once an offboard client
-  stamps its setpoints with the ``time_boot_ms`` of the LOCAL_POSITION_NED sample they were
-  computed from (``ibsmc-fly`` does), vehicle time stops at each later sample's delivery
-  until the setpoint computed from it has arrived; that setpoint then takes effect
-  :attr:`LockstepConfig.delay_s` later in vehicle time (the modelled compute delay of a
-  companion computer; a link model's uplink latency comes on top). The client's own speed
-  then cannot change what it flies: it sees every sample at the same vehicle time, and its
-  answer acts at the same vehicle time, on an idle or a loaded host.
+  the achieved real-time factor falls. Pacing only ever delays a step: it never changes
+  what a lockstep flight does.
+* **Lockstep** (:class:`Lockstep`, ``ibsmc-sim --lockstep``): deterministic from the
+  process's first step. The contract, in vehicle time only:
 
-  A sample the client leaves unanswered for :attr:`LockstepConfig.answer_wait_s` of
-  wall time (it chose not to control on it, or it never arrived) is passed over: the
-  vehicle flies on its last setpoint. The wait counts from the client's last answer, and
-  once it is over every sample delivered by then is passed over at once: the client has
-  had them all at least that long. A burst of lost samples then costs one wait, not one
-  each. (It did cost one each: before the lockstep engages the mock free-runs, at
-  ``--speed 0`` flat out, and a client slower than that, such as one ``ibsmc-fly``
-  reading a fleet's links on one event loop, overflows its socket's receive buffer; the
-  kernel drops the newest datagrams. The samples lost were still owed answers when the
-  client engaged the lockstep, and with vehicle time standing 0.3 s for each, the
-  client, sent nothing meanwhile, saw its telemetry go stale: the fleet test's stalled
-  preflight.) The lockstep is released (the mock free-runs with PX4's rules, offboard
-  loss after ``COM_OF_LOSS_T`` included) when the client answers nothing for
-  :attr:`LockstepConfig.grace_s` of wall time (a frozen or crashed client), when the
-  vehicle leaves OFFBOARD or disarms (the client has stopped streaming on purpose), or when
-  the vehicle reboots. The next stamped setpoint engages it again (after a release on
-  purpose, disarmed or left OFFBOARD, only once the grace has passed: the last setpoints
-  of a flight that ended must not hold the clock while nobody answers). Clients that do not
-  stamp their setpoints (MAVSDK's offboard plugin sends ``time_boot_ms`` 0) never engage
-  it: they fly the free-running mock.
+  1. At t = 0 the mock runs nothing. It says hello (a HEARTBEAT and a TIMESYNC request
+     with ``ts1`` 0) every :data:`HELLO_PERIOD_S` of wall time on every link, so that a
+     client listening for it finds it, until a client answers that request (TIMESYNC
+     ``tc1`` != 0, ``ts1`` 0, as PX4's own requests are answered: MAVSDK and MAVROS do).
+     That link is the lockstep link from then on.
+  2. On the lockstep link every LOCAL_POSITION_NED sample is followed in the same
+     datagram by a TIMESYNC request whose ``ts1`` is the vehicle's boot time in ns: a
+     *tick* (one every :data:`TICK_MAX_S` at least, should the client have turned the
+     position stream off). Vehicle time stops at each tick's delivery (its send time
+     plus the link model's latency) until the client's answer to it has arrived.
+  3. Everything else the client sends on that link is held in arrival order and takes
+     effect together, when the answer that follows it arrives, at the answered tick's
+     delivery + :attr:`LockstepConfig.delay_s` (the modelled compute delay of a
+     companion computer; a link model's uplink latency comes on top).
+
+  A client that answers a tick only after it has reacted to everything it had received
+  by then (``ibsmc-fly --lockstep`` does) thus sees every message at the same vehicle
+  time and has each of its messages act at the same vehicle time, on an idle or a
+  loaded host: the same seed gives the same flight, byte for byte. Every other link is
+  served as it is read (a ground station's commands act when they arrive).
+
+  The lockstep is released for good (the mock free-runs with PX4's rules, offboard loss
+  after ``COM_OF_LOSS_T`` included, and says so in its status and closing line: the
+  run is no longer deterministic) when the client leaves a tick unanswered for
+  :attr:`LockstepConfig.grace_s` of wall time (a frozen, crashed or finished client),
+  when a client that has spoken on a link does not answer the hello within ``grace_s``
+  (it does not speak the lockstep: pymavlink scripts, QGroundControl), or when no client
+  answers within :attr:`LockstepConfig.wait_s` of the start.
 """
 
 from __future__ import annotations
@@ -62,11 +64,16 @@ SLEEP_MIN_S = 0.001
 #: companion computer (decode, one control update, encode), plus PX4's next attitude
 #: cycle; what ibsmc-fly adds on an idle host is 1-3 ms, a 921600 baud radio about 1 ms
 DEFAULT_LOCKSTEP_DELAY_S = 0.01
-#: wall time a lockstep client may go without answering any sample before the mock
-#: free-runs
-DEFAULT_LOCKSTEP_GRACE_S = 2.0
-#: wall time one sample may wait for its answer before it is passed over
-DEFAULT_ANSWER_WAIT_S = 0.3
+#: wall time a lockstep client may leave a tick unanswered before the mock free-runs
+DEFAULT_LOCKSTEP_GRACE_S = 5.0
+#: wall time the mock waits at t = 0 for a client to answer its hello
+DEFAULT_LOCKSTEP_WAIT_S = 120.0
+#: wall time between two hellos while the mock waits at t = 0
+HELLO_PERIOD_S = 0.5
+#: vehicle time between two ticks at most (a tick of its own when no sample was sent)
+TICK_MAX_S = 0.1
+#: the hello's TIMESYNC ts1 (vehicle time 0): answered, it engages the lockstep
+HELLO_TS1 = 0
 
 
 class Pacer:
@@ -106,115 +113,121 @@ class Pacer:
 class LockstepConfig:
     delay_s: float = DEFAULT_LOCKSTEP_DELAY_S
     grace_s: float = DEFAULT_LOCKSTEP_GRACE_S
-    #: a sample left unanswered this long (wall s) is passed over: the vehicle flies on
-    #: its last setpoint, as PX4 does when one is late (a client that decided not to
-    #: control on that sample). Below a client's own telemetry watchdog (ibsmc-fly: 0.75
-    #: s), so that the wait cannot look like a lost link to it.
-    answer_wait_s: float = DEFAULT_ANSWER_WAIT_S
+    wait_s: float = DEFAULT_LOCKSTEP_WAIT_S
 
 
 @dataclass
 class LockstepStats:
-    engaged: int = 0             # times a stamped client engaged the lockstep
+    engaged: int = 0             # 1 once a client answered the hello
     released: dict[str, int] = field(default_factory=dict)   # why -> count
-    samples: int = 0             # samples the vehicle waited for an answer to
-    answered: int = 0
+    hellos: int = 0              # hellos sent while waiting at t = 0
+    ticks: int = 0               # ticks sent on the lockstep link
+    answered: int = 0            # ticks answered
+    held: int = 0                # client messages held to their tick
+    stale: int = 0               # answers to no pending tick (ignored)
     waits: int = 0               # times the mock had to wait (the client was slower)
     wait_wall_s: float = 0.0     # wall time spent waiting, in all
     wait_wall_max_s: float = 0.0
-    early: int = 0               # answers held back to their vehicle time
-    passed_over: int = 0         # samples left unanswered past answer_wait_s
 
     def as_dict(self) -> dict[str, Any]:
         return {"engaged": self.engaged, "released": dict(self.released),
-                "samples": self.samples, "answered": self.answered, "waits": self.waits,
+                "hellos": self.hellos, "ticks": self.ticks, "answered": self.answered,
+                "held": self.held, "stale": self.stale, "waits": self.waits,
                 "wait_wall_s": round(self.wait_wall_s, 3),
-                "wait_wall_max_s": round(self.wait_wall_max_s, 3), "early": self.early,
-                "passed_over": self.passed_over}
+                "wait_wall_max_s": round(self.wait_wall_max_s, 3)}
 
 
 class Lockstep:
-    """Which link is in lockstep, the samples it owes answers to, and the held answers.
+    """The lockstep's state (waiting at t = 0, engaged on one link, or free), the ticks
+    owed an answer and the client messages held to their tick (module docstring).
 
-    ``note_sample`` is called for every LOCAL_POSITION_NED a link sends (its stamp and the
-    vehicle time it reaches the client); ``answer`` for every stamped setpoint; ``gate``
-    before every physics step says whether vehicle time must stop here.
-    """
-
-    #: samples remembered per link for engaging: free-running flat out before it engages,
-    #: the mock sends thousands of samples a wall second, and a client's first answer may
-    #: come a few hundred samples late (10 s of vehicle time at 50 Hz)
-    RECENT = 512
+    The run loop asks :meth:`holds` for every message it reads, passes each TIMESYNC
+    answer to :meth:`answer`, notes each tick sent (:meth:`note_tick`) and stops while
+    :meth:`gate` says so."""
 
     def __init__(self, cfg: LockstepConfig) -> None:
         self.cfg = cfg
         self.stats = LockstepStats()
-        self.link: str | None = None                   # the engaged link's name
-        #: link -> recent samples (stamp ms, vehicle time delivered)
-        self._recent: dict[str, deque[tuple[int, float]]] = {}
-        self._pending: deque[tuple[int, float]] = deque()   # (stamp ms, delivered t)
-        self._waiting_since = math.nan                 # wall time the current wait began
-        self._quiet_until = -math.inf                  # no engaging before (wall time)
-        self.last_answer_wall = math.inf               # the engaged client's last answer
+        self.link: str | None = None            # the lockstep link, once engaged
+        self.free = False                       # released for good
+        self._ticks: deque[tuple[int, float]] = deque()   # (ts1 ns, vehicle t delivered)
+        self._last_tick_t = -math.inf
+        #: link -> client messages held (in arrival order) until the next answer
+        self.windows: dict[str, list[Any]] = {}
+        #: link -> wall time its first message arrived, while waiting at t = 0
+        self.first_heard: dict[str, float] = {}
+        self._waiting_since = math.nan
+        self.last_hello_wall = -math.inf
 
     @property
     def engaged(self) -> bool:
-        return self.link is not None
+        return self.link is not None and not self.free
 
-    def note_sample(self, link: str, stamp_ms: int, t_delivered: float) -> None:
-        recent = self._recent.get(link)
-        if recent is None:
-            recent = self._recent[link] = deque(maxlen=self.RECENT)
-        recent.append((stamp_ms, t_delivered))
-        if link == self.link:
-            self._pending.append((stamp_ms, t_delivered))
-            self.stats.samples += 1
+    @property
+    def waiting(self) -> bool:
+        """At t = 0, no client has answered the hello yet."""
+        return self.link is None and not self.free
 
-    def answer(self, link: str, stamp_ms: int, t: float, now: float = math.inf
-               ) -> float | None:
-        """A setpoint stamped ``stamp_ms`` arrived on ``link`` at vehicle time ``t``
-        (wall time ``now``, monotonic s).
+    def holds(self, link: str) -> bool:
+        """Messages from ``link`` are held to the lockstep (the lockstep link; before a
+        client answered, every link, so that its first messages act at the vehicle time
+        its answer gives them)."""
+        if self.free:
+            return False
+        return self.link is None or link == self.link
 
-        Returns the vehicle time it is to take effect at (it answers a sample of the
-        lockstep), or None (not a lockstep answer: act on it now). After a release on
-        purpose (disarmed, left OFFBOARD) the link engages again only ``grace_s`` of wall
-        time later: the last setpoints of a flight that ended do not hold the clock."""
-        if stamp_ms <= 0:
+    def hold(self, link: str, msg: Any, now: float) -> None:
+        self.windows.setdefault(link, []).append(msg)
+        self.first_heard.setdefault(link, now)
+        self.stats.held += 1
+
+    def answer(self, link: str, ts1: int, t: float) -> tuple[float, list[Any]] | None:
+        """A TIMESYNC answer (``ts1``) arrived on ``link`` at vehicle time ``t``: the vehicle
+        time the messages held before it take effect at, and those messages; None when
+        it answers no tick (a stale or foreign answer: an ordinary message)."""
+        if self.free:
             return None
         if self.link is None:
-            if now < self._quiet_until:
-                return None
-            recent = self._recent.get(link)
-            if not recent or not recent[0][0] <= stamp_ms <= recent[-1][0]:
-                return None
-            match = [d for s, d in recent if s == stamp_ms]
-            if not match:
+            if ts1 != HELLO_TS1:
                 return None
             self.link = link
-            self.last_answer_wall = now
             self.stats.engaged += 1
-            # the samples after the one answered are owed an answer from now on
-            assert recent is not None
-            self._pending = deque((s, d) for s, d in recent if s > stamp_ms)
-            self._waiting_since = math.nan
-            return max(match[0] + self.cfg.delay_s, t)
+            return max(t + self.cfg.delay_s, t), self.windows.pop(link, [])
         if link != self.link:
             return None
+        ticks = self._ticks
         delivered = None
-        while self._pending and self._pending[0][0] <= stamp_ms:
-            _, delivered = self._pending.popleft()
+        while ticks and ticks[0][0] <= ts1:
+            _, delivered = ticks.popleft()
             self.stats.answered += 1
         if delivered is None:
-            return None            # a repeat or an older stamp: not an answer, act now
-        self.last_answer_wall = now
-        due = delivered + self.cfg.delay_s
-        if due > t + 1e-9:
-            self.stats.early += 1
-        return max(due, t)
+            self.stats.stale += 1
+            return None
+        return max(delivered + self.cfg.delay_s, t), self.windows.pop(link, [])
+
+    def other_windows(self) -> list[tuple[str, list[Any]]]:
+        """The messages held from links other than the lockstep link (they are served as
+        read from now on), emptied."""
+        out = [(k, w) for k, w in self.windows.items() if k != self.link]
+        for k, _ in out:
+            del self.windows[k]
+        return out
+
+    def tick_due(self, t: float) -> bool:
+        """A tick of its own is due (none for :data:`TICK_MAX_S` of vehicle time)."""
+        return t - self._last_tick_t >= TICK_MAX_S - 1e-9
+
+    def note_tick(self, ts1: int, t_sent: float, t_delivered: float | None) -> None:
+        """A tick went out at ``t_sent``; ``t_delivered`` None: lost on the way (the link
+        model): nothing to wait for."""
+        self._last_tick_t = t_sent
+        self.stats.ticks += 1
+        if t_delivered is not None:
+            self._ticks.append((ts1, t_delivered))
 
     def gate(self, t: float) -> bool:
-        """True: vehicle time must not pass ``t`` yet (a delivered sample is unanswered)."""
-        return bool(self._pending) and self._pending[0][1] <= t + 1e-9
+        """True: vehicle time must not pass ``t`` yet (a delivered tick is unanswered)."""
+        return self.engaged and bool(self._ticks) and self._ticks[0][1] <= t + 1e-9
 
     @property
     def is_waiting(self) -> bool:
@@ -230,46 +243,27 @@ class Lockstep:
         w = now - self._waiting_since
         return w if w == w else 0.0
 
-    def quiet_s(self, now: float) -> float:
-        """Wall seconds of the current wait without an answer from the client (0 when
-        not waiting): since the wait began or the client's last answer, the later. A
-        client still answering its backlog is not passed over."""
-        if not self.is_waiting:
-            return 0.0
-        return now - max(self._waiting_since, self.last_answer_wall)
-
-    def pass_over(self, t: float = -math.inf) -> None:
-        """The samples delivered by vehicle time ``t`` stay unanswered, and at least the
-        oldest: the vehicle moves on without them (the lockstep stays engaged). The wait
-        has held vehicle time at ``t``, so the client has had every one of them for as
-        long as it has been quiet (a burst lost in its socket, or a choice not to
-        answer)."""
-        pending = self._pending
-        if pending:
-            pending.popleft()
-            self.stats.passed_over += 1
-        while pending and pending[0][1] <= t + 1e-9:
-            pending.popleft()
-            self.stats.passed_over += 1
-
     def wait_ended(self, now: float) -> None:
         w = self.waited(now)
         self.stats.wait_wall_s += w
         self.stats.wait_wall_max_s = max(self.stats.wait_wall_max_s, w)
         self._waiting_since = math.nan
 
-    def release(self, why: str, now: float = -math.inf, *, on_purpose: bool = False
-                ) -> None:
-        if self.link is None:
-            return
-        if on_purpose:
-            self._quiet_until = now + self.cfg.grace_s
-        self.link = None
-        self._pending.clear()
+    def release(self, why: str) -> list[tuple[str, list[Any]]]:
+        """Free-running for good; the messages still held, per link (to be served now)."""
+        if self.free:
+            return []
+        self.free = True
+        self._ticks.clear()
         self._waiting_since = math.nan
         self.stats.released[why] = self.stats.released.get(why, 0) + 1
+        held = list(self.windows.items())
+        self.windows.clear()
+        return held
 
     def reset(self) -> None:
-        """A reboot: the old boot's stamps mean nothing any more."""
-        self.release("reboot")
-        self._recent.clear()
+        """A reboot: the old boot's ticks mean nothing any more (the new boot's ticks
+        follow; the client's messages stay held to them)."""
+        self._ticks.clear()
+        self._last_tick_t = -math.inf
+        self._waiting_since = math.nan

@@ -194,6 +194,8 @@ class Commander:
 
     def __init__(self, vehicle: CommandedVehicle) -> None:
         self.v = vehicle
+        #: the clock of the data-link rules (the simulator sets it: sitl_mock.sim)
+        self.link_clock: Callable[[], float] = time.monotonic
         self.armed = False
         self.user_mode = PX4Mode.AUTO_LOITER
         self.mode_after_disarm = PX4Mode.AUTO_LOITER
@@ -287,7 +289,7 @@ class Commander:
 
     def gcs_connected(self, t: float) -> bool:
         """A GCS heartbeat within PX4's 2.5 s (wall clock: clients beat in wall time)."""
-        return time.monotonic() - self.gcs_last_heartbeat < 2.5   # HEARTBEAT_TIMEOUT_US
+        return self.link_clock() - self.gcs_last_heartbeat < 2.5   # HEARTBEAT_TIMEOUT_US
 
     def gcs_heartbeat(self, now: float) -> None:
         """A type-GCS heartbeat (Commander::dataLinkCheck, heartbeat_type_gcs)."""
@@ -307,7 +309,7 @@ class Commander:
         """Commander::dataLinkCheck: the ground station lost COM_DL_LOSS_T after its last
         heartbeat (only once one was heard), the onboard computer COM_OBC_LOSS_T after
         its last."""
-        now = time.monotonic()
+        now = self.link_clock()
         if not self.gcs_connection_lost and self.gcs_last_heartbeat > -1e9 \
                 and now - self.gcs_last_heartbeat > self.v.params.get("COM_DL_LOSS_T"):
             self.gcs_connection_lost = True

@@ -105,6 +105,8 @@ class SimConfig:
                 raise UsageError("--lockstep-delay must be within 0..1000 ms")
             if not (math.isfinite(ls.grace_s) and 0.1 <= ls.grace_s <= 600.0):
                 raise UsageError("--lockstep-grace must be within 0.1..600 s")
+            if not (math.isfinite(ls.wait_s) and 0.1 <= ls.wait_s <= 3600.0):
+                raise UsageError("--lockstep-wait must be within 0.1..3600 s")
 
     @property
     def system_id(self) -> int:

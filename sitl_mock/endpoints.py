@@ -20,6 +20,7 @@ from __future__ import annotations
 import logging
 import time
 from collections import deque
+from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any
 
@@ -63,6 +64,8 @@ class MavEndpoint:
         self.name = name
         self.link = link
         self.codec = codec
+        #: the clock of the heartbeat rule (the simulator sets it: sitl_mock.sim)
+        self.link_clock: Callable[[], float] = time.monotonic
         # a radio-like link (baud set): PX4 uses half the baud rate as its data rate
         # (MAV_x_RATE 0) and slows its streams to fit it
         datarate = spec.baud / 10.0 / 2.0 if spec is not None and spec.baud > 0 else 0.0
@@ -169,4 +172,4 @@ class MavEndpoint:
         return msgs
 
     def gcs_connected(self) -> bool:
-        return time.monotonic() - self.gcs_heartbeat_wall < HEARTBEAT_TIMEOUT_S
+        return self.link_clock() - self.gcs_heartbeat_wall < HEARTBEAT_TIMEOUT_S

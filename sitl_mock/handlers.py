@@ -21,7 +21,6 @@ from __future__ import annotations
 
 import logging
 import math
-import time
 from collections import deque
 from collections.abc import Callable
 from dataclasses import dataclass
@@ -173,7 +172,7 @@ class MessageHandlers:
         the ground-station link (NAV_DLL_ACT), ONBOARD_CONTROLLER -> the onboard computer
         (COM_OBC_LOSS_T); Commander::dataLinkCheck watches both."""
         if msg.type == MAV_TYPE_GCS or msg.get_srcSystem() == self.sysid:
-            now = time.monotonic()
+            now = rx.ep.link_clock()
             rx.ep.gcs_heartbeat_wall = now
             log.debug("heartbeat type %d on %s from %d/%d", msg.type, rx.ep.name,
                       msg.get_srcSystem(), msg.get_srcComponent())

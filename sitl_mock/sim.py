@@ -27,6 +27,7 @@ import contextlib
 import functools
 import heapq
 import logging
+import math
 import time
 from collections import deque
 from typing import Any
@@ -35,12 +36,11 @@ import numpy as np
 
 from ibsmc_offboard.errors import IbsmcError, LinkError
 from ibsmc_offboard.mavlink.codec import MavCodec
-from ibsmc_offboard.mavlink.px4 import PX4Mode
 from ibsmc_offboard.mavlink.transport import Link, TcpServerEndpoint
 from ibsmc_offboard.params import load_airframe
 
 from . import status as report
-from .clock import SLEEP_MIN_S, Lockstep, Pacer
+from .clock import HELLO_PERIOD_S, HELLO_TS1, SLEEP_MIN_S, Lockstep, Pacer
 from .config import SimConfig
 from .controlport import ControlProtocol, open_control_port
 from .endpoints import STATUSTEXT_MAX_AGE_S, MavEndpoint
@@ -58,6 +58,9 @@ from .vehicle import Vehicle
 log = logging.getLogger("sitl_mock")
 
 NAN = float("nan")
+#: a lockstep run's Unix time at boot: 2021-11-01 00:00:00 UTC (the paper's publication
+#: month), so that nothing it sends depends on when it ran
+LOCKSTEP_UNIX_EPOCH_US = 1_635_724_800_000_000
 #: STATUSTEXT, signing state and paced parameter lists are served this often (vehicle s)
 SERVICE_PERIOD_S = 0.01
 #: the run loop lets the event loop run (control port, TCP and pty links) this often (wall s)
@@ -65,8 +68,6 @@ YIELD_EVERY_S = 0.002
 #: datagrams read from one UDP link before one physics step, at most (a flood beyond it
 #: waits in the socket; its buffer, not the mock, drops the excess)
 POLL_LIMIT = 2048
-_SETPOINT_KINDS = frozenset(("SET_ATTITUDE_TARGET", "SET_POSITION_TARGET_LOCAL_NED",
-                             "SET_POSITION_TARGET_GLOBAL_INT"))
 
 
 class Simulator:
@@ -80,6 +81,10 @@ class Simulator:
         self._link_rng = np.random.default_rng(seeds[1])
         self.sysid = cfg.system_id
         self.telemetry = Telemetry(self.vehicle, MavCodec(self.sysid, COMP_ID).mav)
+        if cfg.lockstep is not None:
+            # SYSTEM_TIME's Unix time from a fixed boot epoch: nothing a lockstep run
+            # sends depends on when it ran
+            self.telemetry.unix_at_boot_us = LOCKSTEP_UNIX_EPOCH_US
         self.endpoints: list[MavEndpoint] = []
         self.stats = SimStats()
         self.truth = TruthWriter(cfg.truth_path, cfg.truth_rate_hz) if cfg.truth_path else None
@@ -90,10 +95,17 @@ class Simulator:
         self.lockstep = Lockstep(cfg.lockstep) if cfg.lockstep is not None else None
         self._held: list[tuple[float, int, MavEndpoint, Any]] = []
         self._held_seq = 0
+        self._hello_since = math.nan     # wall time the lockstep's hello began
         self._rx_event = asyncio.Event()
         self._arrival_t = NAN       # vehicle time the bytes being handled arrived at
         self._step_walls: deque[float] = deque(maxlen=256)   # when the last steps ended
         self.vehicle.commander.on_statustext = self._on_statustext
+        #: the clock of the link rules (heartbeat loss, COM_DL_LOSS_T, COM_OBC_LOSS_T,
+        #: STATUSTEXT age): in lockstep the vehicle's, as PX4's hrt is the simulator's
+        #: time in lockstep SITL (its clients beat in vehicle time); free-running the
+        #: wall clock, which real ground stations beat in
+        self.link_clock = self._vehicle_clock if cfg.lockstep is not None else time.monotonic
+        self.vehicle.commander.link_clock = self.link_clock
         self.signing = VehicleSigning(cfg.signing_key, require=cfg.signing_require,
                                       timestamp_path=cfg.signing_timestamp)
         self.faults = FaultInjector(self)
@@ -156,6 +168,7 @@ class Simulator:
         self.signing.attach(name, codec.signing)
         ep = MavEndpoint(name, link, codec, rates, self.cfg.links.get(name), self._link_rng,
                          datagram=datagram, forwarding=forwarding)
+        ep.link_clock = self.link_clock
         self.endpoints.append(ep)
         link.on_received(self._rx_event.set)     # wakes a lockstep wait
 
@@ -230,27 +243,23 @@ class Simulator:
         truth = self.truth
         telemetry = self.telemetry
         faults = self.faults
-        c = v.commander
         handlers = self.handlers
         power = self.power
-        was_offboard, was_armed = False, False
         step_walls = self._step_walls
         while not self._stop.is_set():
             t = v.t
             self._inputs(t)
-            if ls is not None and ls.engaged:
-                offboard = c.nav_state == PX4Mode.OFFBOARD
-                if was_offboard and not offboard:
-                    self._release("left OFFBOARD", t, on_purpose=True)
-                elif was_armed and not c.armed:
-                    self._release("disarmed", t, on_purpose=True)
-                elif ls.gate(t):
+            if ls is not None and not ls.free:
+                if ls.waiting:
+                    await self._lockstep_hello(t)
+                    pacer.hold(mono(), t)
+                    continue
+                if ls.gate(t):
                     await self._lockstep_wait(t)
                     pacer.hold(mono(), t)       # vehicle time stood still meanwhile
                     continue
-                elif ls.is_waiting:
+                if ls.is_waiting:
                     ls.wait_ended(mono())
-            was_offboard, was_armed = c.nav_state == PX4Mode.OFFBOARD, c.armed
             wait = pacer.wait_s(t + dt, mono())
             if wait >= SLEEP_MIN_S:
                 self._flush(t)
@@ -273,16 +282,23 @@ class Simulator:
             if t + 1e-9 >= power.next_t:
                 power.events(t)
             if v.powered:       # while the autopilot is off it sends nothing
+                tick_link = ls.link if ls is not None and ls.engaged else None
                 for ep in endpoints:
                     st = ep.streams
+                    ticked = False
                     if t + 1e-9 >= st.next_any:
                         for name in st.due(t):
+                            if ep.name == tick_link and name == "TIMESYNC":
+                                continue        # the ticks are this link's TIMESYNC
                             msg = telemetry.build(name, st)
                             if msg is not None:
-                                arrives = ep.send(msg, t)
-                                if ls is not None and name == "LOCAL_POSITION_NED" \
-                                        and arrives is not None:
-                                    ls.note_sample(ep.name, msg.time_boot_ms, arrives)
+                                ep.send(msg, t)
+                                if name == "LOCAL_POSITION_NED" and ep.name == tick_link:
+                                    self._tick(ep, t)
+                                    ticked = True
+                    if ep.name == tick_link and not ticked and ls is not None \
+                            and ls.tick_due(t):
+                        self._tick(ep, t)
             if truth is not None and t + 1e-9 >= truth.next_t:
                 truth.write(v)
             k += 1
@@ -329,8 +345,50 @@ class Simulator:
         for ep in self.endpoints:
             ep.flush(t)
 
+    def _tick(self, ep: MavEndpoint, t: float) -> None:
+        """A lockstep tick on ``ep``: a TIMESYNC request stamped with the vehicle's boot
+        time (ns), after the step's sample; vehicle time stops at its delivery until the
+        client answers it (:mod:`sitl_mock.clock`)."""
+        ls = self.lockstep
+        assert ls is not None
+        ts1 = int(round(self.vehicle.time_boot * 1e9))
+        arrives = ep.send(self.telemetry.m.timesync_encode(0, ts1), t)
+        ls.note_tick(ts1, t, arrives)
+
+    async def _lockstep_hello(self, t: float) -> None:
+        """At t = 0, waiting for a lockstep client: a hello (HEARTBEAT, TIMESYNC request
+        ts1 0) on every link every HELLO_PERIOD_S of wall time; released when a client
+        that spoke does not answer within the grace, or nobody within ``wait_s``."""
+        ls = self.lockstep
+        assert ls is not None
+        now = time.monotonic()
+        if not math.isfinite(self._hello_since):
+            self._hello_since = now
+        for link, heard in list(ls.first_heard.items()):
+            if now - heard >= ls.cfg.grace_s:
+                self._release(f"{link} client does not answer the lockstep hello", t)
+                return
+        if now - self._hello_since >= ls.cfg.wait_s:
+            self._release(f"no lockstep client within {ls.cfg.wait_s:g} s", t)
+            return
+        if now - ls.last_hello_wall >= HELLO_PERIOD_S and self.vehicle.powered:
+            ls.last_hello_wall = now
+            ls.stats.hellos += 1
+            m = self.telemetry.m
+            for ep in self.endpoints:
+                ep.send(self.telemetry.build("HEARTBEAT", ep.streams) or
+                        m.heartbeat_encode(2, 12, 0, 0, 3), t)
+                ep.send(m.timesync_encode(0, HELLO_TS1), t)
+            self._flush(t)
+        self._rx_event.clear()
+        self._inputs(t)
+        if not ls.waiting:
+            return
+        with contextlib.suppress(asyncio.TimeoutError):
+            await asyncio.wait_for(self._rx_event.wait(), 0.05)
+
     async def _lockstep_wait(self, t: float) -> None:
-        """Vehicle time stands at ``t`` until the lockstep client answers the sample it
+        """Vehicle time stands at ``t`` until the lockstep client answers the tick it
         was sent, or the wall-clock grace runs out and the lockstep is released."""
         ls = self.lockstep
         assert ls is not None
@@ -338,31 +396,45 @@ class Simulator:
         self.texts_now(t)
         now = time.monotonic()
         ls.wait_began(now)
-        if now - ls.last_answer_wall >= ls.cfg.grace_s:
+        if ls.waited(now) >= ls.cfg.grace_s:
             ls.wait_ended(now)
             self._release(f"no answer within {ls.cfg.grace_s:g} s", t)
-            return
-        left = ls.cfg.answer_wait_s - ls.quiet_s(now)
-        if left <= 0:
-            ls.wait_ended(now)
-            ls.pass_over(t)                  # flies on its last setpoint, still engaged
             return
         self._rx_event.clear()
         self._inputs(t)                      # anything that came while we were busy
         if not ls.gate(t):
             return
         with contextlib.suppress(asyncio.TimeoutError):
-            await asyncio.wait_for(self._rx_event.wait(), min(left, 0.05))
+            await asyncio.wait_for(self._rx_event.wait(), 0.05)
 
-    def _release(self, why: str, t: float, *, on_purpose: bool = False) -> None:
+    def _release(self, why: str, t: float) -> None:
+        """Free-running for good: what was held is served now."""
         ls = self.lockstep
-        if ls is None or not ls.engaged:
+        if ls is None or ls.free:
             return
-        now = time.monotonic()
-        ls.release(why, now, on_purpose=on_purpose)
-        self.pacer.hold(now, t)
-        level = logging.WARNING if why.startswith("no answer") else logging.DEBUG
-        log.log(level, "t=%.2f lockstep released (%s): free-running", t, why)
+        held = ls.release(why)
+        self.pacer.hold(time.monotonic(), t)
+        by_name = {ep.name: ep for ep in self.endpoints}
+        for name, msgs in held:
+            ep = by_name.get(name)
+            if ep is None:
+                continue
+            for msg in msgs:
+                self._dispatch(ep, msg, held_to=t)
+        log.warning("t=%.2f lockstep released (%s): free-running, no longer "
+                    "deterministic", t, why)
+
+    def _schedule(self, ep: MavEndpoint, msgs: list[Any], due: float, t: float) -> None:
+        """Client messages held to the lockstep, to act at vehicle time ``due``, in their
+        order (through the link model's uplink when there is one)."""
+        for msg in msgs:
+            if ep.rx is not None:
+                ep.rx.submit(due, msg.get_msgbuf(), msg)
+            elif due > t + 1e-9:
+                self._held_seq += 1
+                heapq.heappush(self._held, (due, self._held_seq, ep, msg))
+            else:
+                self._dispatch(ep, msg, held_to=t)
 
     def _service(self, t: float, steps: int) -> None:
         """End of a chunk: STATUSTEXT, paced parameter lists, then flush every link."""
@@ -419,20 +491,24 @@ class Simulator:
             self._arrival_t = ta - late * self.vehicle.dt
         ls = self.lockstep
         for msg in ep.decode(data):
-            due = None
-            if ls is not None and msg.get_type() in _SETPOINT_KINDS \
-                    and getattr(msg, "target_system", 0) in (self.sysid, 0) \
-                    and getattr(msg, "target_component", 0) in (COMP_ID, 0):
-                # a lockstep answer opens the gate on arrival; it acts at its vehicle
-                # time (the sample's delivery + the modelled compute delay), then
-                # through the link model's latency (or is lost on the way, answered)
-                due = ls.answer(ep.name, int(getattr(msg, "time_boot_ms", 0)), t,
-                                time.monotonic())
+            if ls is not None and ls.holds(ep.name):
+                # the lockstep: a client's messages act together, at the vehicle time
+                # the answer that follows them gives (the answered tick's delivery +
+                # the modelled compute delay; sitl_mock.clock)
+                if msg.get_type() == "TIMESYNC" and msg.tc1 != 0:
+                    got = ls.answer(ep.name, int(msg.ts1), t)
+                    if got is not None:
+                        due, held = got
+                        self._schedule(ep, held, due, t)
+                        if ls.link == ep.name:
+                            by_name = {e.name: e for e in self.endpoints}
+                            for name, msgs in ls.other_windows():
+                                self._schedule(by_name[name], msgs, t, t)
+                        continue
+                ls.hold(ep.name, msg, time.monotonic())
+                continue
             if ep.rx is not None:
-                ep.rx.submit(t if due is None else due, msg.get_msgbuf(), msg)
-            elif due is not None and due > t + 1e-9:
-                self._held_seq += 1
-                heapq.heappush(self._held, (due, self._held_seq, ep, msg))
+                ep.rx.submit(t, msg.get_msgbuf(), msg)
             else:
                 self._dispatch(ep, msg)
         self._arrival_t = NAN
@@ -495,14 +571,17 @@ class Simulator:
 
     # -------------------------------------------------------------- statustext
 
+    def _vehicle_clock(self) -> float:
+        return self.vehicle.t
+
     def _on_statustext(self, severity: int, text: str) -> None:
-        now = time.monotonic()
+        now = self.link_clock()
         for ep in self.endpoints:
             ep.texts.append((now, severity, text))
 
     def texts_now(self, t: float) -> None:
         """Send pending STATUSTEXT on links with a GCS or onboard computer (PX4's rule)."""
-        now = time.monotonic()
+        now = self.link_clock()
         for ep in self.endpoints:
             if ep.texts and ep.gcs_connected():
                 while ep.texts:

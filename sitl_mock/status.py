@@ -73,9 +73,9 @@ def clock_summary(sim: StatusSource) -> str:
     if ls is not None:
         st = ls.stats
         rel = ", ".join(f"{k} {n}" for k, n in sorted(st.released.items())) or "none"
-        text += (f", lockstep {'engaged' if ls.engaged else 'free'} (engaged "
-                 f"{st.engaged}, answered {st.answered}, waits {st.waits}, "
-                 f"released: {rel})")
+        state = "engaged" if ls.engaged else "waiting" if ls.waiting else "free"
+        text += (f", lockstep {state} (engaged {st.engaged}, ticks {st.ticks}, answered "
+                 f"{st.answered}, held {st.held}, waits {st.waits}, released: {rel})")
     return text
 
 
@@ -88,7 +88,8 @@ def clock_status(sim: StatusSource) -> dict[str, Any]:
         "setpoints_superseded": sim.stats.setpoints_superseded, "lockstep": None}
     ls = sim.lockstep
     if ls is not None:
-        out["lockstep"] = {"engaged": ls.engaged, "link": ls.link,
+        out["lockstep"] = {"engaged": ls.engaged, "waiting": ls.waiting, "free": ls.free,
+                           "link": ls.link, "wait_s": ls.cfg.wait_s,
                            "delay_s": ls.cfg.delay_s, "grace_s": ls.cfg.grace_s,
                            **ls.stats.as_dict()}
     return out

@@ -77,6 +77,11 @@ def _take(args: list[str], name: str) -> str | None:
     return value
 
 
+#: the client ports of the lockstep mocks running: ``flight_rig.start_fly`` gives an
+#: ``ibsmc-fly`` sent to one of them ``--lockstep`` (the two sides of the contract)
+LOCKSTEP_CLIENT_PORTS: set[int] = set()
+
+
 @contextmanager
 def mock_process(tmp_path: Path, instance: int, speed: float, *args: str,
                  lockstep: bool = False, control: bool = False, name: str | None = None,
@@ -95,7 +100,12 @@ def mock_process(tmp_path: Path, instance: int, speed: float, *args: str,
                      gcs=gport is not None,
                      gcs_client_port=int(gport) if gport is not None else None,
                      extra=rest, startup_timeout_s=startup_timeout_s, cwd=ROOT) as launch:
-        yield MockProc(launch)
+        if lockstep:
+            LOCKSTEP_CLIENT_PORTS.add(launch.client_port)
+        try:
+            yield MockProc(launch)
+        finally:
+            LOCKSTEP_CLIENT_PORTS.discard(launch.client_port)
 
 
 #: The ``start_mock`` fixture (tests/conftest.py): ``start_mock(instance, speed, *args,

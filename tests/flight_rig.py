@@ -20,7 +20,7 @@ from collections.abc import Callable, Iterator, Sequence
 from pathlib import Path
 from typing import Any
 
-from _mockproc import MockProc, mock_process
+from _mockproc import LOCKSTEP_CLIENT_PORTS, MockProc, mock_process
 
 from ibsmc_offboard.demo import FLY_NICE, STADIUM_HOME
 from ibsmc_offboard.mavlink.codec import MavCodec
@@ -141,11 +141,17 @@ def mock(instance: int, tmp: Path, *, speed: float = 20.0, seed: int = 1,
 
 
 def start_fly(mission: Path, port: int, tmp: Path, *args: str, name: str = "fly",
-              file_size_limit: int | None = None) -> subprocess.Popen[str]:
+              file_size_limit: int | None = None, lockstep: bool | None = None
+              ) -> subprocess.Popen[str]:
     """``ibsmc-fly`` on ``mission``; ``file_size_limit`` (bytes): no file it writes may
     grow past it (RLIMIT_FSIZE: a write beyond fails with EFBIG, as on a disk that is
-    full, for that process alone)."""
+    full, for that process alone). ``lockstep`` (default: whether the mock sending to
+    ``port`` runs in lockstep) adds ``--lockstep``."""
     connect = [] if "--connect" in args else ["--connect", f"udp://127.0.0.1:{port}"]
+    if lockstep is None:
+        lockstep = port in LOCKSTEP_CLIENT_PORTS
+    if lockstep and "--lockstep" not in args:
+        args = (*args, "--lockstep")
     cmd = [sys.executable, "-m", "ibsmc_offboard.cli.fly", str(mission), *connect,
            "--log", str(tmp / f"{name}.csv"),
            "--summary-json", str(tmp / f"{name}.json"), "--nice", str(FLY_NICE), *args]

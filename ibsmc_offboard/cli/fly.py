@@ -144,6 +144,12 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--component-id", type=integer("--component-id", 2, 255), default=None,
                    metavar="N",
                    help="the component id to send from (default 191 onboard, 190 gcs)")
+    p.add_argument("--lockstep", action="store_true",
+                   help="the vehicle is a lockstep simulator (ibsmc-sim --lockstep): the "
+                        "flight's clock is the vehicle's time and its TIMESYNC ticks are "
+                        "answered once what came before them has run, so the same seed "
+                        "flies the same flight, byte for byte, on any host load. Never "
+                        "against a real vehicle")
     p.add_argument("--no-delay-check", action="store_true",
                    help="fly even when the loop delay (TIMESYNC, vehicle time) exceeds the "
                         "gains' loop_delay_max_s: before OFFBOARD (refused by default) and "
@@ -233,7 +239,8 @@ def main(argv: Sequence[str] | None = None) -> int:
             signing_key=args.signing_key, signing_require=args.signing_require,
             signing_timestamp=args.signing_timestamp, link_baud=args.link_baud,
             system_id=args.system_id, delay_check=not args.no_delay_check,
-            identity=args.identity, component_id=args.component_id)
+            identity=args.identity, component_id=args.component_id,
+            lockstep=args.lockstep)
         config.signing_config()          # an unusable key fails before any link opens
         config.check_link_budget()       # and so does a rate the radio cannot carry
         if wants_fleet(args):

@@ -61,6 +61,7 @@ from ..vehicle import (
 from .config import (
     DELAY_GRACE_S,
     DELAY_GRACE_WALL_S,
+    LOCKSTEP_SILENCE_S,
     MAV_AUTOPILOT_INVALID,
     MAV_STATE_ACTIVE,
     MAX_BEHIND,
@@ -134,6 +135,12 @@ class FlightBase:
         self.loop_delay_max_s = math.nan                   # the largest in flight
         self.preflight_rate_hz = math.nan                 # setpoints/s before OFFBOARD
         self._waiters: list[asyncio.Future[None]] = []
+        #: TIMESYNC requests of the vehicle's to answer (ts1), and when the last datagram
+        #: came (monotonic: the lockstep's one wall-clock rule, a silent vehicle)
+        self._ts_requests: list[int] = []
+        self._clock_last = 0.0              # the lockstep clock (:meth:`clock`)
+        self._clock_offset = 0.0
+        self._last_rx_wall = time.monotonic()
         self.supervisor = Supervisor(FailsafeConfig(
             telemetry_timeout_s=config.telemetry_timeout_s,
             stale_action=Action.LAND if config.failsafe == "land" else Action.HOLD,
@@ -182,7 +189,7 @@ class FlightBase:
         self.autogains: AutoGains | None = None
         if config.auto_gains and CONTROLLERS[config.controller].designs_gains:
             self.autogains = AutoGains(airframe.motor_time_constant_s, config.rate_hz,
-                                       report=self.report)
+                                       report=self.report, inline=config.lockstep)
 
     @property
     def streaming(self) -> bool:
@@ -223,6 +230,19 @@ class FlightBase:
 
     # ====================================================== I/O plumbing
 
+    def clock(self) -> float:
+        """The flight's clock (s): the monotonic clock; in lockstep the vehicle's time (the
+        newest ``time_boot_ms`` held), so that every timeout, retry and watchdog of a
+        lockstep flight runs on what the vehicle did, not on how fast the host was."""
+        if not self.config.lockstep:
+            return time.monotonic()
+        t = self.state.newest_time_s()
+        t = t if t > 0.0 else 0.0
+        if t < self._clock_last - 1.0:       # a reboot: the clock runs on from where it was
+            self._clock_offset += self._clock_last
+        self._clock_last = t
+        return self._clock_offset + t
+
     def _send(self, msg: Any) -> None:
         self.link.send(self.codec.encode(msg))
 
@@ -233,13 +253,21 @@ class FlightBase:
                 w.set_result(None)
 
     async def _until(self, predicate: Callable[[], bool], timeout_s: float, what: str) -> None:
-        """Wait (monotonic ``timeout_s``) until ``predicate()`` holds after some update."""
-        deadline = time.monotonic() + timeout_s
+        """Wait (``timeout_s`` of the flight's :meth:`clock`) until ``predicate()`` holds
+        after some update. In lockstep a vehicle silent for LOCKSTEP_SILENCE_S of wall time
+        ends the wait too: its clock has stopped."""
+        deadline = self.clock() + timeout_s
         loop = asyncio.get_running_loop()
         while not predicate():
-            remaining = deadline - time.monotonic()
+            remaining = deadline - self.clock()
             if remaining <= 0:
                 raise LinkTimeout(f"timed out after {timeout_s:.1f} s waiting for {what}")
+            if self.config.lockstep:
+                silent = time.monotonic() - self._last_rx_wall
+                if silent > LOCKSTEP_SILENCE_S:
+                    raise LinkTimeout(f"the lockstep vehicle has sent nothing for "
+                                      f"{silent:.0f} s (wall) while waiting for {what}")
+                remaining = 0.1
             # a plain future and a timer, not asyncio.wait_for: on Python 3.11 wait_for
             # loses a cancellation that arrives as its future completes, and _notify
             # completes these futures on every datagram
@@ -321,7 +349,7 @@ class FlightBase:
         unless ACCEPTED, LinkTimeout if never acknowledged."""
         sysid, compid = self.state.system_id, self.state.component_id
         assert sysid is not None and compid is not None
-        now = time.monotonic()
+        now = self.clock()
 
         async def reason() -> str:
             text = self.state.recent_statustext(now - 0.05)
@@ -431,7 +459,8 @@ class FlightBase:
                 self._tick(dt, t_arrival)
         if tv - self._last_hb_vehicle >= 1.0:   # vehicle time running faster than the wall
             self._send_heartbeat(t_arrival, tv)
-        if tv - self._ts_last_vehicle >= self._ts_period_s and self.link.backlog == 0:
+        if tv - self._ts_last_vehicle >= self._ts_period_s and (
+                self.link.backlog == 0 or self.config.lockstep):
             # only from the newest sample: one taken from a backlog (this process fell
             # behind, see _behind) measures the backlog, which the control skips
             self._send_timesync(tv)
@@ -442,6 +471,8 @@ class FlightBase:
         sample only, instead of on each stale one in turn, which added the backlog to
         the loop delay (2.5 s of vehicle time in a soak on a loaded machine, and the
         vehicle diverged). At most MAX_BEHIND samples in a row are skipped."""
+        if self.config.lockstep:
+            return False        # a lockstep vehicle waits: there is never a backlog
         if self.link.backlog > 0 and self._skipped < MAX_BEHIND:
             self._skipped += 1
             self.ticks_skipped += 1
@@ -473,8 +504,10 @@ class FlightBase:
         assert pos is not None
         self._send(step.command.message(self.codec.mav, pos.time_boot_ms,
                                         st.system_id or 0, st.component_id or 0))
-        t_out = time.monotonic()
-        self.latency_s.append(t_out - t_arrival)
+        t_out = self.clock()
+        # in lockstep the vehicle waits for the setpoint: no latency in its time (the
+        # mock models the delay: --lockstep-delay)
+        self.latency_s.append(0.0 if self.config.lockstep else t_out - t_arrival)
         if self._last_send_wall is not None:
             self.period_s.append(t_out - self._last_send_wall)
         self._last_send_wall = t_out
@@ -537,7 +570,9 @@ class FlightBase:
         and its boot time in tc1 (mavlink_timesync.cpp ``MavlinkTimesync::handle_message``),
         so each answer names the request it answers and says in vehicle time when the
         request arrived. ``tv``: the newest sample's vehicle time when it is sent."""
-        ts1 = max(time.monotonic_ns(), self._ts_last_ns + 1)
+        # in lockstep from the vehicle's time: a lockstep flight sends the same bytes
+        ts1 = max(int(round(tv * 1e9)) if self.config.lockstep else time.monotonic_ns(),
+                  self._ts_last_ns + 1)
         self._ts_last_ns, self._ts_last_vehicle = ts1, tv
         self._ts_sent[ts1] = tv
         if len(self._ts_sent) > 64:              # unanswered ones are forgotten
@@ -552,6 +587,11 @@ class FlightBase:
         client (a ts1 we never sent) are ignored. In flight a delay over what the gains
         tolerate for longer than DELAY_GRACE_S stops the flight (Hold, or Land)."""
         tc1, ts1 = int(msg.tc1), int(msg.ts1)
+        if tc1 == 0 and self.config.lockstep:
+            # the vehicle's own request: a lockstep simulator's tick, answered by the
+            # reader once what came before it has run (sitl_mock.clock)
+            self._ts_requests.append(ts1)
+            return
         sent = self._ts_sent.pop(ts1, None) if tc1 > 0 else None
         if sent is None:
             return
@@ -571,7 +611,7 @@ class FlightBase:
         if delay <= limit:
             self._delay_over_since = None
             return
-        now = time.monotonic()
+        now = self.clock()
         if self._delay_over_since is None:
             self._delay_over_since = (t_vehicle, now)
             return

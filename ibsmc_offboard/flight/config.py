@@ -123,6 +123,12 @@ STATUS_PERIOD_S = 1.0 / publish.PUBLISH_RATE_HZ
 #: the moment the latest telemetry would go stale, and at least this often (a timer
 #: wake-up costs about 0.1 ms of CPU on a small VM: polling at 100 Hz was 1.3 % of a core).
 PUMP_MAX_SLEEP_S = 0.05
+#: in lockstep, wall seconds without a datagram from the vehicle before the link counts
+#: as lost (the flight's clock is the vehicle's, which a dead simulator stops)
+LOCKSTEP_SILENCE_S = 10.0
+#: in lockstep, loop iterations a settle may take at most (sitl_mock.clock: a tick is
+#: answered once what it set off has run)
+SETTLE_MAX_ROUNDS = 200
 
 ControllerName = Literal["ibsmc", "px4", "px4-mission"]
 
@@ -173,6 +179,12 @@ class FlightConfig:
     identity: Literal["onboard", "gcs"] = "onboard"
     #: the component id it sends from (None: 191 onboard, 190 gcs)
     component_id: int | None = None
+    #: the vehicle is a lockstep simulator (``ibsmc-sim --lockstep``): the flight's clock
+    #: (timeouts, retries, heartbeat, watchdogs, the log) is the vehicle's time, each of
+    #: the vehicle's TIMESYNC requests is answered once what the telemetry before it set
+    #: off has run, and the design runs inline: the same seed flies the same flight on any
+    #: host load. Never against a real vehicle: its clock would then be the only watchdog
+    lockstep: bool = False
 
     def __post_init__(self) -> None:
         if not (math.isfinite(self.rate_hz) and 5.0 <= self.rate_hz <= 500.0):

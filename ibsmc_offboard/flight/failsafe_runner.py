@@ -11,7 +11,6 @@ from __future__ import annotations
 import asyncio
 import contextlib
 import math
-import time
 from typing import Any
 
 from ..errors import (
@@ -152,7 +151,7 @@ class FailsafeRunner(FlightBase):
         if d.action == Action.LAND and d.cause != "stale":
             with contextlib.suppress(LinkTimeout):
                 await self._until(lambda: not self.state.armed
-                                  or self.state.age_s("heartbeat", time.monotonic()) > 3.0,
+                                  or self.state.age_s("heartbeat", self.clock()) > 3.0,
                                   120.0, "the vehicle to land")
             disarmed = not self.state.armed
             landed = disarmed
@@ -190,7 +189,7 @@ class FailsafeRunner(FlightBase):
         sysid, compid = self.state.system_id, self.state.component_id
         assert sysid is not None and compid is not None
         key = (int(MavCmd.DO_SET_MODE), sysid, compid)
-        self.commands.gate(key, self._retry_allowed(int(mode)), time.monotonic())
+        self.commands.gate(key, self._retry_allowed(int(mode)), self.clock())
         cmd = asyncio.ensure_future(self.set_mode(mode, what))
         took = asyncio.ensure_future(self._until(
             lambda: cmd.done() or self._px4_own_mode(int(mode)) is not None, 3600.0,
@@ -243,7 +242,7 @@ class FailsafeRunner(FlightBase):
 
     async def _settle_reboot(self) -> None:
         """Wait for the next timestamped sample (it tells a reboot) or REBOOT_SETTLE_S."""
-        t0 = time.monotonic()
+        t0 = self.clock()
         st = self.state
 
         def told() -> bool:

@@ -9,7 +9,6 @@ from __future__ import annotations
 
 import contextlib
 import math
-import time
 from dataclasses import asdict
 from typing import cast
 
@@ -37,7 +36,7 @@ from ..mavlink.px4 import (
     MavCmd,
     mode_name,
 )
-from ..mavlink.transport import UdpListenLink
+from ..mavlink.transport import UdpListenLink, UdpOutLink
 from .base import FlightBase
 from .config import (
     DELAY_JUDGED,
@@ -74,8 +73,12 @@ class Preflight(FlightBase):
                         f"({GCS_SYSTEM_ID}/{self.codec.component_id}, type 6); PX4 takes its "
                         "heartbeat for the ground-station link, so a real ground station's "
                         "loss goes unseen (NAV_DLL_ACT) while it runs")
-        # send our heartbeat first: PX4 (and a udpout/tcp peer) learns where we are
-        self._send_heartbeat(time.monotonic(), -math.inf)
+        # a udpout link only: the vehicle sends to a port of its own choosing and learns
+        # where we are from our first frame, so we speak first, with the ids we will keep
+        # when they are known (--system-id); everywhere else nothing is sent before the
+        # vehicle is heard and pinned (its system id is then ours)
+        if isinstance(self.link, UdpOutLink):
+            self._send_heartbeat(self.clock(), -math.inf)
         st = self.codec.stats
         # frames keep failing their signature and none passes: the other key (said at
         # once, not after the whole timeout)
@@ -98,7 +101,7 @@ class Preflight(FlightBase):
         hb = self.state.heartbeat
         assert hb is not None
         self._take_identity()
-        self._send_heartbeat(time.monotonic(), -math.inf)
+        self._send_heartbeat(self.clock(), -math.inf)
         self.report(f"PX4 autopilot {self.state.system_id}/{self.state.component_id}: "
                     f"{mode_name(hb.custom_mode)}, {'armed' if hb.armed else 'disarmed'}; "
                     f"ibsmc-fly is {self.codec.system_id}/{self.codec.component_id} "
@@ -198,10 +201,10 @@ class Preflight(FlightBase):
     async def _wait_estimate(self) -> None:
         cfg = self.config
         sysid, compid = self.state.system_id or 0, self.state.component_id or 0
-        deadline = time.monotonic() + cfg.timeout_s
+        deadline = self.clock() + cfg.timeout_s
         last_request = -math.inf
         while True:
-            now = time.monotonic()
+            now = self.clock()
             problem = self.view.estimate_problem(now, max(cfg.telemetry_timeout_s, 0.5))
             if problem is None:
                 break
@@ -216,8 +219,8 @@ class Preflight(FlightBase):
         if self.state.gps_origin is None:
             # PX4's own origin is what the waypoints must be projected about: ask for it
             # and wait (at most ORIGIN_WAIT_S) before falling back to home moved back
-            deadline = time.monotonic() + ORIGIN_WAIT_S
-            while self.state.gps_origin is None and time.monotonic() < deadline:
+            deadline = self.clock() + ORIGIN_WAIT_S
+            while self.state.gps_origin is None and self.clock() < deadline:
                 self._request_origin(sysid, compid)
                 with contextlib.suppress(LinkTimeout):
                     await self._until(lambda: self.state.gps_origin is not None, 0.5,

@@ -55,6 +55,7 @@ from .config import (
     INTERRUPT_SIGNALS,
     MIN_RTT_SAMPLES,
     PREFLIGHT_STREAM_S,
+    SETTLE_MAX_ROUNDS,
     SIGNAL_NAMES,
     FlightConfig,
 )
@@ -72,13 +73,15 @@ class Flight(Preflight, FailsafeRunner):
     # ========================================================= the tasks
 
     async def _reader(self) -> None:
-        state = self.state
+        lockstep = self.config.lockstep
         while True:
             data = await self.link.recv()
+            self._last_rx_wall = time.monotonic()
             # the arrival is when the event loop read the datagram: with a fleet the other
-            # vehicles' work since then counts in the latency (and in the telemetry age)
-            now = time.monotonic()
-            t = self.link.last_arrival_s
+            # vehicles' work since then counts in the latency (and in the telemetry age);
+            # in lockstep the flight's clock, the vehicle's time
+            now = self.clock()
+            t = now if lockstep else self.link.last_arrival_s
             if not t <= now:            # NaN: a link that does not stamp its chunks
                 t = now
             # the watchdog first, on the telemetry held so far: when this process was
@@ -90,38 +93,79 @@ class Flight(Preflight, FailsafeRunner):
             # datagram links: a frame cut off at a datagram's end is dropped at once, so it
             # cannot swallow the next datagram's first frame
             for msg in self.codec.decode(data, datagram=self.link.datagram):
-                kind = state.update(msg, t)
-                if state.stats.reboots != self._reboots_noted:
-                    self._on_reboot()
-                if state.stats.unsigned_heartbeats and not self._unsigned_hb_warned:
-                    self._unsigned_hb_warned = True
-                    self.report("warning: an unsigned HEARTBEAT with the vehicle's ids "
-                                "(the vehicle signs): ignored, as every unsigned frame "
-                                "from now on (counted in telemetry_unsigned_ignored)")
-                if kind is None:
-                    continue
-                if self._reboot is not None and kind not in ("COMMAND_ACK", "STATUSTEXT"):
-                    continue    # the new boot's telemetry: nothing of it is flown on
-                if kind == "LOCAL_POSITION_NED":
-                    self._on_position(t)
-                elif kind == "COMMAND_ACK":
-                    self.commands.on_ack(msg, t)
-                elif kind in ("GPS_GLOBAL_ORIGIN", "HOME_POSITION"):
-                    self._check_origin()
-                elif kind == "TIMESYNC":
-                    self._on_timesync(msg)
-                elif kind in ("HEARTBEAT", "ATTITUDE_QUATERNION"):
-                    if kind == "HEARTBEAT":
-                        self._on_mode(state.heartbeat)
-                    self._supervise(t)
-                elif kind == "STATUSTEXT":
-                    st = state.statustexts[-1]
-                    if st.severity <= 4:
-                        self._vehicle_says(st.text, t)
+                if lockstep:
+                    t = self.clock()
+                self._take(msg, t)
+                if lockstep:
+                    # each message's consequences run before the next is taken, and a
+                    # tick is answered only then: the flight is a function of the
+                    # messages, not of how they were batched or how fast this host is
+                    self._notify()
+                    await self._settle()
+                    self._chores()
+                    for ts1 in self._ts_requests:
+                        self._send(self.codec.mav.timesync_encode(
+                            max(1, int(round(self.clock() * 1e9))), ts1))
+                    self._ts_requests.clear()
             self._notify()
             # recv() does not suspend while datagrams are queued: yield, or a backlog
             # would starve the watchdogs, the command retries and the failsafe handling
             await asyncio.sleep(0)
+
+    def _take(self, msg: Any, t: float) -> None:
+        """One message from the vehicle, arrived at ``t`` (the flight's clock)."""
+        state = self.state
+        kind = state.update(msg, t)
+        if state.stats.reboots != self._reboots_noted:
+            self._on_reboot()
+        if state.stats.unsigned_heartbeats and not self._unsigned_hb_warned:
+            self._unsigned_hb_warned = True
+            self.report("warning: an unsigned HEARTBEAT with the vehicle's ids "
+                        "(the vehicle signs): ignored, as every unsigned frame "
+                        "from now on (counted in telemetry_unsigned_ignored)")
+        if kind is None:
+            return
+        if self._reboot is not None and kind not in ("COMMAND_ACK", "STATUSTEXT"):
+            return    # the new boot's telemetry: nothing of it is flown on
+        if kind == "LOCAL_POSITION_NED":
+            self._on_position(t)
+        elif kind == "COMMAND_ACK":
+            self.commands.on_ack(msg, t)
+        elif kind in ("GPS_GLOBAL_ORIGIN", "HOME_POSITION"):
+            self._check_origin()
+        elif kind == "TIMESYNC":
+            self._on_timesync(msg)
+        elif kind in ("HEARTBEAT", "ATTITUDE_QUATERNION"):
+            if kind == "HEARTBEAT":
+                self._on_mode(state.heartbeat)
+            self._supervise(t)
+        elif kind == "STATUSTEXT":
+            st = state.statustexts[-1]
+            if st.severity <= 4:
+                self._vehicle_says(st.text, t)
+
+    async def _settle(self) -> None:
+        """Let every task that the last message made ready run (and what they set off in
+        turn) before the next message is taken: the lockstep's answer means "done"."""
+        loop = asyncio.get_running_loop()
+        ready = getattr(loop, "_ready", None)      # CPython's asyncio loops
+        for _ in range(SETTLE_MAX_ROUNDS):
+            if ready is not None and not ready:
+                return
+            await asyncio.sleep(0)
+            if ready is None:
+                break
+
+    def _chores(self) -> None:
+        """In lockstep, what the heartbeat and pump tasks do on the wall clock, done on
+        the flight's clock after each message: command retries, the telemetry watchdog,
+        our heartbeat at 1 Hz of vehicle time."""
+        now = self.clock()
+        self.commands.poll(now)
+        if self._watch:
+            self._supervise(now)
+        if self.state.system_id is not None and now - self._last_hb_vehicle >= 1.0:
+            self._send_heartbeat(now, now)
 
     async def _heartbeat(self) -> None:
         """Our heartbeat at 1 Hz of wall time; at 1 Hz of vehicle time when that runs
@@ -188,9 +232,14 @@ class Flight(Preflight, FailsafeRunner):
         if self._origin_error is not None:
             raise FlightAborted(self._origin_error + ": refusing to fly")
         if self.autogains is not None and self.controller is not None:
-            # a few hundred ms of numpy: in a worker process, the stream keeps going
-            self.controller.gains = await self.autogains.prior_apart(
-                self.loop_delay_s, self.gains.translational)
+            # a few hundred ms of numpy: in a worker thread, the stream keeps going; in
+            # lockstep inline (the vehicle waits, and the gains act at the same tick)
+            if cfg.lockstep:
+                self.controller.gains = self.autogains.prior(
+                    self.loop_delay_s, self.gains.translational)
+            else:
+                self.controller.gains = await self.autogains.prior_apart(
+                    self.loop_delay_s, self.gains.translational)
         self.report(f"streaming {cfg.controller} setpoints; switching to OFFBOARD")
         await self.set_mode(PX4Mode.OFFBOARD, "OFFBOARD")
         await self._until(lambda: self.state.heartbeat is not None
@@ -234,9 +283,10 @@ class Flight(Preflight, FailsafeRunner):
     async def _run(self) -> FlightResult:
         loop = asyncio.get_running_loop()
         self._decision_fut = loop.create_future()
-        tasks = [asyncio.create_task(self._reader(), name="reader"),
-                 asyncio.create_task(self._heartbeat(), name="heartbeat"),
-                 asyncio.create_task(self._pump(), name="pump")]
+        tasks = [asyncio.create_task(self._reader(), name="reader")]
+        if not self.config.lockstep:     # in lockstep the reader does their work
+            tasks += [asyncio.create_task(self._heartbeat(), name="heartbeat"),
+                      asyncio.create_task(self._pump(), name="pump")]
         handled: list[signal.Signals] = []
         if self.config.handle_sigint:
             for sig in INTERRUPT_SIGNALS:

@@ -146,7 +146,7 @@ def _fly(tmp: Path, ports: list[int], *extra: str, timeout_s: float = 35.0
          ) -> tuple[subprocess.CompletedProcess[str], dict[str, object]]:
     connect = [a for p in ports for a in ("--connect", f"udp://127.0.0.1:{p}")]
     res = subprocess.run([str(FLY), str(HOVER), *connect, "--log", str(tmp / "flight.csv"),
-                          "--summary-json", str(tmp / "fleet.json"), *extra],
+                          "--summary-json", str(tmp / "fleet.json"), "--lockstep", *extra],
                          capture_output=True, text=True, timeout=timeout_s, cwd=ROOT)
     summary = json.loads((tmp / "fleet.json").read_text()) if (tmp / "fleet.json").exists() \
         else {}

@@ -9,7 +9,6 @@ CPU-bound processes, judging only what the mock reports in vehicle time.
 from __future__ import annotations
 
 import contextlib
-import math
 import os
 import signal
 import subprocess
@@ -17,11 +16,19 @@ import sys
 import time
 from collections.abc import Iterator
 from pathlib import Path
+from typing import Any
 
 import pytest
 from _relrig import LOCAL, RawClient, rel_mock
 
-from sitl_mock.clock import MAX_CATCH_UP_S, Lockstep, LockstepConfig, Pacer
+from sitl_mock.clock import (
+    HELLO_TS1,
+    MAX_CATCH_UP_S,
+    TICK_MAX_S,
+    Lockstep,
+    LockstepConfig,
+    Pacer,
+)
 
 ROOT = Path(__file__).resolve().parents[2]
 
@@ -61,61 +68,77 @@ def test_pacer_hold_restarts_from_a_lockstep_wait() -> None:
 # ---------------------------------------------------------------------- lockstep
 
 
-def test_lockstep_engages_only_on_an_answer_to_a_sample_it_sent() -> None:
-    ls = Lockstep(LockstepConfig(delay_s=0.01, grace_s=2.0))
-    ls.note_sample("offboard", 1000, 1.0)
-    assert not ls.engaged and not ls.gate(5.0)    # nobody stamps yet: free-running
-    assert ls.answer("offboard", 0, 1.0) is None             # MAVSDK: time_boot_ms 0
-    assert ls.answer("offboard", 999, 1.0) is None           # not a sample of ours
-    assert ls.answer("gcs", 1000, 1.0) is None               # another link's stamp
-    assert not ls.engaged
-    assert ls.answer("offboard", 1000, 1.003) == pytest.approx(1.01)
-    assert ls.engaged and ls.link == "offboard" and ls.stats.engaged == 1
+def test_lockstep_waits_at_t0_and_engages_on_the_answered_hello() -> None:
+    ls = Lockstep(LockstepConfig(delay_s=0.01))
+    assert ls.waiting and ls.holds("offboard") and ls.holds("gcs")
+    ls.hold("offboard", "heartbeat", now=1.0)
+    ls.hold("gcs", "gcs heartbeat", now=1.0)
+    assert ls.answer("offboard", 12345, 0.0) is None       # not the hello's ts1
+    got = ls.answer("offboard", HELLO_TS1, 0.0)
+    assert got == (0.01, ["heartbeat"]) and ls.engaged and ls.link == "offboard"
+    assert not ls.holds("gcs") and ls.other_windows() == [("gcs", ["gcs heartbeat"])]
+    assert ls.stats.engaged == 1
 
 
-def test_lockstep_gates_each_delivered_sample_until_answered() -> None:
-    ls = Lockstep(LockstepConfig(delay_s=0.01, grace_s=2.0))
-    ls.note_sample("offboard", 1000, 1.0)
-    ls.answer("offboard", 1000, 1.0)
-    ls.note_sample("offboard", 1020, 1.025)       # delivered 5 ms late (a link model)
-    ls.note_sample("gcs", 1020, 1.02)             # the GCS link's copy owes nothing
-    assert not ls.gate(1.02)                      # not delivered yet: time runs on
-    assert ls.gate(1.025)                         # delivered, unanswered: time stops
-    due = ls.answer("offboard", 1020, 1.025)
-    assert due == pytest.approx(1.035)            # delivery + the compute delay
-    assert not ls.gate(1.025)
-    assert ls.answer("offboard", 1020, 1.03) is None       # a repeat is no answer
-    assert ls.stats.answered == 1 and ls.stats.samples == 1
+def _engaged(delay_s: float = 0.01) -> Lockstep:
+    ls = Lockstep(LockstepConfig(delay_s=delay_s))
+    ls.answer("offboard", HELLO_TS1, 0.0)
+    return ls
 
 
-def test_an_answer_to_a_later_sample_answers_the_earlier_ones() -> None:
-    ls = Lockstep(LockstepConfig(delay_s=0.0, grace_s=2.0))
-    ls.note_sample("offboard", 100, 0.1)
-    ls.answer("offboard", 100, 0.1)
-    for k in range(1, 4):
-        ls.note_sample("offboard", 100 + 20 * k, 0.1 + 0.02 * k)
-    assert ls.answer("offboard", 160, 0.16) == pytest.approx(0.16)
-    assert not ls.gate(1.0) and ls.stats.answered == 3
+def test_a_tick_gates_at_its_delivery_until_answered() -> None:
+    ls = _engaged()
+    ls.note_tick(20_000_000, 0.020, 0.025)          # sent at 20 ms, delivered at 25 ms
+    assert not ls.gate(0.020) and ls.gate(0.025)
+    assert ls.answer("offboard", 20_000_000, 0.025) == (pytest.approx(0.035), [])
+    assert not ls.gate(0.025) and ls.stats.answered == 1
 
 
-def test_release_and_reboot_free_the_clock() -> None:
-    ls = Lockstep(LockstepConfig())
-    ls.note_sample("offboard", 100, 0.1)
-    ls.answer("offboard", 100, 0.1)
-    ls.note_sample("offboard", 120, 0.12)
-    ls.wait_began(50.0)
-    assert ls.is_waiting and ls.waited(51.5) == pytest.approx(1.5)
-    ls.release("no answer within 2 s")
-    assert not ls.engaged and not ls.gate(0.12) and not ls.is_waiting
-    assert ls.stats.released == {"no answer within 2 s": 1}
-    ls.note_sample("offboard", 140, 0.14)
-    ls.answer("offboard", 140, 0.14)              # the client is back: engaged again
-    assert ls.engaged and ls.stats.engaged == 2
-    ls.reset()                                    # a reboot: old stamps mean nothing
-    assert not ls.engaged and ls.answer("offboard", 140, 0.2) is None
+def test_messages_act_together_at_the_tick_their_answer_names() -> None:
+    """What the client sent before an answer acts at the answered tick's delivery + the
+    delay, in its order, however late the answer came in vehicle time."""
+    ls = _engaged()
+    ls.note_tick(20_000_000, 0.02, 0.02)
+    ls.note_tick(40_000_000, 0.04, 0.04)
+    for m in ("setpoint", "command"):
+        ls.hold("offboard", m, now=0.0)
+    assert ls.answer("offboard", 20_000_000, 0.04) == (pytest.approx(0.04), ["setpoint",
+                                                                            "command"])
+    ls.hold("offboard", "setpoint 2", now=0.0)
+    # an answer to the later tick answers the earlier ones too
+    assert ls.answer("offboard", 40_000_000, 0.04) == (pytest.approx(0.05), ["setpoint 2"])
 
 
-# ------------------------------------------------------------------ process tests
+def test_a_stale_or_foreign_answer_is_no_boundary() -> None:
+    ls = _engaged()
+    ls.note_tick(20_000_000, 0.02, 0.02)
+    assert ls.answer("offboard", 10_000_000, 0.02) is None      # answers no pending tick
+    assert ls.answer("gcs", 20_000_000, 0.02) is None           # another link
+    assert ls.gate(0.02) and ls.stats.stale == 1
+
+
+def test_a_lost_tick_is_not_waited_for_and_ticks_come_at_least_every_tick_max() -> None:
+    ls = _engaged()
+    assert ls.tick_due(0.0)
+    ls.note_tick(1, 0.0, None)                 # lost on the way (the link model)
+    assert not ls.gate(1.0) and not ls.tick_due(TICK_MAX_S / 2) and ls.tick_due(TICK_MAX_S)
+
+
+def test_release_serves_what_was_held_and_is_for_good() -> None:
+    ls = _engaged()
+    ls.note_tick(20_000_000, 0.02, 0.02)
+    ls.hold("offboard", "setpoint", now=0.0)
+    assert ls.release("no answer") == [("offboard", ["setpoint"])]
+    assert ls.free and not ls.engaged and not ls.gate(0.02) and not ls.holds("offboard")
+    assert ls.answer("offboard", HELLO_TS1, 0.02) is None and ls.release("again") == []
+    assert ls.stats.released == {"no answer": 1}
+
+
+def test_a_reboot_forgets_the_old_boots_ticks_and_stays_engaged() -> None:
+    ls = _engaged()
+    ls.note_tick(20_000_000, 0.02, 0.02)
+    ls.reset()
+    assert ls.engaged and not ls.gate(0.02) and ls.tick_due(0.0)
 
 
 def _setpoint(c: RawClient, sysid: int, thrust: float, stamp_ms: int = 0) -> None:
@@ -130,7 +153,7 @@ def test_a_starved_mock_slows_its_clock_and_acts_on_the_newest_setpoint(
     setpoints: on waking, vehicle time does not race ahead (the clock gives way), the 60
     are read before the next step and only the newest acts (the rest are superseded), and
     no setpoint waited more than a step of vehicle time for its use."""
-    with rel_mock(tmp_path, 30, 5.0) as mock:
+    with rel_mock(tmp_path, 30, 5.0, lockstep=False) as mock:
         c = RawClient(mock.client_port, (LOCAL, mock.offboard_port))
         try:
             c.wait(lambda m: m.get_type() == "HEARTBEAT", 10)
@@ -182,88 +205,53 @@ def cpu_hogs(n: int) -> Iterator[list[subprocess.Popen[bytes]]]:
             p.wait()
 
 
+def _short_flight(mission: Path, out: Path, seed: int) -> tuple[dict[str, Any], bytes, bytes]:
+    from ibsmc_offboard.demo import run_flight
+
+    res = run_flight(mission, out, speed=0.0, lockstep=True, seed=seed, quiet=True,
+                     timeout_s=240.0)
+    assert res["exit_code"] == 0, (res.get("reason"), res["mock_clock"])
+    paths = res["paths"]
+    return res, Path(paths["truth"]).read_bytes(), Path(paths["log"]).read_bytes()
+
+
 @pytest.mark.e2e
-def test_lockstep_flights_agree_idle_and_beside_two_cpu_hogs(tmp_path: Path) -> None:
-    """The stadium with one seed, in lockstep, flown on the idle machine and beside two
-    CPU-bound processes: the tracking RMS agree within 5 % and the vehicle never climbs
-    over the mission's height limit (the free-running mock once climbed to 140 m so)."""
-    from ibsmc_offboard.demo import STADIUM, run_flight
-    from ibsmc_offboard.mission import load_mission
+def test_one_seed_one_flight_idle_and_beside_two_cpu_hogs(tmp_path: Path) -> None:
+    """A short mission with one seed in lockstep, flat out (--speed 0), flown on the idle
+    machine and beside two CPU-bound processes: the mock's truth and ibsmc-fly's flight
+    log are the same bytes (GPS noise on: any shift of a noise stream or of a command's
+    vehicle time shows). Another seed flies other bytes (the comparison can fail)."""
+    from flight_rig import hover_mission
 
-    limit = load_mission(STADIUM).limits.max_height_m
-    results = {}
-    for name in ("idle", "loaded"):
-        with cpu_hogs(HOGS if name == "loaded" else 0):
-            # a ceiling of 5x: flat out, the free-running preflight of an idle host runs
-            # past --start-at (the flights then start at different vehicle times and meet
-            # different noise); at 5x both reach vehicle time 12 s before they start
-            res = run_flight(STADIUM, tmp_path / name, speed=5.0, lockstep=True, seed=7,
-                             quiet=True, timeout_s=300.0, fly_args=["--start-at", "12"])
-        assert res["exit_code"] == 0, (name, res.get("reason"), res["mock_clock"])
-        assert res["true_height_max_m"] <= limit + 1.0, (name, res["true_height_max_m"])
-        assert "lockstep engaged" in res["mock_clock"] or "lockstep free" in res["mock_clock"]
-        results[name] = res
-        print(f"\n[{name}] tracking RMS 3-D {res['summary']['tracking']['rms_3d_m']:.4f} m, "
-              f"true height max {res['true_height_max_m']:.2f} m; mock: {res['mock_clock']}")
-    a = results["idle"]["summary"]["tracking"]["rms_3d_m"]
-    b = results["loaded"]["summary"]["tracking"]["rms_3d_m"]
-    assert math.isfinite(a) and math.isfinite(b)
-    assert abs(a - b) <= 0.05 * a, (a, b)
+    mission = hover_mission(tmp_path, hold_s=2.0)     # one file: its path is in the log
+    runs = {}
+    for name, hogs, seed in (("idle", 0, 7), ("loaded", HOGS, 7), ("other seed", 0, 8)):
+        with cpu_hogs(hogs):
+            res, truth, log = _short_flight(mission, tmp_path / name.replace(" ", "_"), seed)
+        assert "released: none" in res["mock_clock"], res["mock_clock"]
+        runs[name] = (truth, log)
+        print(f"\n[{name}] truth {len(truth)} B, log {len(log)} B; mock: {res['mock_clock']}")
+    assert runs["idle"][0] == runs["loaded"][0], "truth differs"
+    assert runs["idle"][1] == runs["loaded"][1], "flight log differs"
+    assert runs["idle"][0] != runs["other seed"][0] and runs["idle"][1] != runs["other seed"][1]
 
 
-def test_after_a_release_on_purpose_the_link_engages_only_after_the_grace() -> None:
-    ls = Lockstep(LockstepConfig(grace_s=2.0))
-    ls.note_sample("offboard", 100, 0.1)
-    ls.answer("offboard", 100, 0.1, now=10.0)
-    ls.release("disarmed", 10.0, on_purpose=True)
-    ls.note_sample("offboard", 120, 0.12)
-    assert ls.answer("offboard", 120, 0.12, now=11.0) is None and not ls.engaged
-    ls.note_sample("offboard", 140, 0.14)
-    assert ls.answer("offboard", 140, 0.14, now=12.5) is not None and ls.engaged
+def test_a_client_that_does_not_answer_the_hello_gets_a_free_running_mock(
+        tmp_path: Path) -> None:
+    """A pymavlink client on a lockstep mock: it hears the hello (a HEARTBEAT at t = 0),
+    speaks, never answers, and the mock free-runs after --lockstep-grace, saying why."""
+    with rel_mock(tmp_path, 31, 20.0, "--lockstep-grace", "0.5") as mock:
+        c = RawClient(mock.client_port, (LOCAL, mock.offboard_port))
+        try:
+            hb = c.wait(lambda m: m.get_type() == "HEARTBEAT", 10)
+            assert hb is not None
+            assert mock.ctl.status()["t"] == 0.0           # waiting at t = 0
+            c.send(c.mav.heartbeat_encode(6, 8, 0, 0, 4))
+            st = mock.ctl.wait(lambda s: s["t"] > 1.0, timeout_s=10, what="free-running")
+        finally:
+            c.close()
+    lock = st["clock"]["lockstep"]
+    assert lock["free"] and not lock["engaged"] and lock["hellos"] >= 1, lock
+    assert any("does not answer" in why for why in lock["released"]), lock
 
 
-def test_a_sample_left_unanswered_is_passed_over_and_the_lockstep_stays() -> None:
-    ls = Lockstep(LockstepConfig(delay_s=0.0, grace_s=2.0, answer_wait_s=0.3))
-    ls.note_sample("offboard", 100, 0.1)
-    ls.answer("offboard", 100, 0.1, now=10.0)
-    ls.note_sample("offboard", 120, 0.12)
-    assert ls.gate(0.12)
-    ls.pass_over()                                # the client chose not to answer it
-    assert not ls.gate(0.12) and ls.engaged and ls.stats.passed_over == 1
-    ls.note_sample("offboard", 140, 0.14)
-    assert ls.answer("offboard", 140, 0.14, now=10.4) == pytest.approx(0.14)
-    assert ls.last_answer_wall == 10.4
-
-
-def test_a_burst_of_samples_the_client_never_got_costs_one_wait() -> None:
-    """Samples lost in a flooded client socket (the kernel drops the newest) are owed no
-    answer each in turn: one wait without an answer passes over every sample delivered
-    by the vehicle time the wait holds (the fleet test's stalled preflight: 0.3 s of
-    standing vehicle time per lost sample, no telemetry meanwhile, the client's 0.75 s
-    watchdog tripped). A sample not yet delivered (a link latency) is still owed."""
-    ls = Lockstep(LockstepConfig(delay_s=0.0, grace_s=2.0, answer_wait_s=0.3))
-    ls.note_sample("offboard", 100, 0.10)
-    for k in range(1, 8):                      # free-running ahead: 7 more delivered
-        ls.note_sample("offboard", 100 + 20 * k, 0.10 + 0.02 * k)
-    ls.note_sample("offboard", 260, 0.30)      # on its way (delivered later)
-    assert ls.answer("offboard", 100, 0.24, now=10.0) is not None and ls.engaged
-    ls.answer("offboard", 140, 0.24, now=10.01)                # the client got these ...
-    assert ls.gate(0.24)                       # ... 160..240 it never got
-    ls.wait_began(10.01)
-    assert ls.quiet_s(10.2) == pytest.approx(0.19)
-    ls.pass_over(0.24)
-    assert not ls.gate(0.24) and ls.engaged and ls.stats.passed_over == 5
-    assert ls.gate(0.30)                       # 260 is owed once delivered
-    assert ls.answer("offboard", 260, 0.30, now=10.5) == pytest.approx(0.30)
-
-
-def test_the_answer_wait_counts_from_the_last_answer() -> None:
-    """A client answering its backlog (slowly, on a busy host) is not passed over."""
-    ls = Lockstep(LockstepConfig(delay_s=0.0, grace_s=2.0, answer_wait_s=0.3))
-    for k in range(5):
-        ls.note_sample("offboard", 100 + 20 * k, 0.10 + 0.02 * k)
-    ls.answer("offboard", 100, 0.18, now=10.0)
-    ls.wait_began(10.0)
-    ls.answer("offboard", 120, 0.18, now=10.25)
-    assert ls.waited(10.4) == pytest.approx(0.4) and ls.quiet_s(10.4) == pytest.approx(0.15)
-    assert ls.quiet_s(10.6) == pytest.approx(0.35)
