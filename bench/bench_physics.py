@@ -19,12 +19,12 @@ from collections.abc import Callable, Sequence
 import numpy as np
 
 from bench.bench_core import time_interleaved_us
-from bench.physics_reference import ReferenceWorld, ref_rk4_step
+from bench.physics_reference import ReferenceWorld, ref_rk4_step, reference_world
 from ibsmc_offboard.flightlog import _format, _format_row
 from ibsmc_offboard.model import hover_state, rk4_step
 from ibsmc_offboard.params import load_airframe
 from sitl_mock.config import DEFAULT_AIRFRAME
-from sitl_mock.world import WindConfig, World
+from sitl_mock.world import NoiseStreams, WindConfig, World
 
 AIRFRAME = load_airframe(DEFAULT_AIRFRAME)
 DT = 0.002      # the mock's 500 Hz (sitl_mock/config.py physics_rate_hz)
@@ -34,8 +34,8 @@ def _worlds() -> tuple[ReferenceWorld, World]:
     """Both worlds airborne in a campaign-like draw: wind, turbulence, a weak motor, the
     paper's disturbances on."""
     kw = {"wind": WindConfig((3.0, -2.0, 0.0), 0.6), "paper_disturbances": True}
-    a = ReferenceWorld(AIRFRAME, DT, np.random.default_rng(5), **kw)  # type: ignore[arg-type]
-    b = World(AIRFRAME, DT, np.random.default_rng(5), **kw)  # type: ignore[arg-type]
+    a = reference_world(AIRFRAME, DT, 5, **kw)
+    b = World(AIRFRAME, DT, NoiseStreams(5), **kw)  # type: ignore[arg-type]
     climb = (AIRFRAME.hover_rotor_speed_rad_s * 1.15,) * 4
     for w in (a, b):
         w.set_motor_efficiency(1, 0.85)

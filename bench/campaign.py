@@ -188,11 +188,9 @@ def fly(draw: Draw, controller: str, *, mission: Path = STADIUM, out: Path | Non
         res = run_flight_client_first(
             mission, out, speed=speed, controller=controller, seed=draw.seed,
             timeout_s=FLIGHT_TIMEOUT_S, mock_args=draw.mock_args(),
-            # the loop-delay check measures command round trips in vehicle time while
-            # the preflight free-runs: on a busy host that is the host's speed, not the
-            # loop's; in lockstep the vehicle meets the modelled delay (ibsmc-sim
-            # --lockstep-delay)
-            fly_args=["--start-at", f"{start_at_s:g}", "--quiet", "--no-delay-check"])
+            # the loop-delay check on, as in every user's flight: in lockstep the loop
+            # delay is the modelled one (ibsmc-sim --lockstep-delay), on any host
+            fly_args=["--start-at", f"{start_at_s:g}", "--quiet"])
         wall = time.monotonic() - t0
         res["offboard_t_s"] = first_flight_time(out / "flight.csv")
         row = outcome(res, max_height_m)
@@ -233,7 +231,8 @@ def run_flight_client_first(mission: Path, out: Path, *, speed: float, controlle
     mock_cpu = math.nan
     with open(out / "fly.log", "w") as fly_out:
         proc = subprocess.Popen(fly_command(mission, log, summary, port=port,
-                                            controller=controller, extra=fly_args),
+                                            controller=controller, extra=fly_args,
+                                            lockstep=True),
                                 stdout=subprocess.PIPE, stderr=fly_out, text=True, env=env)
         try:
             with launch_mock(out, name="mock", speed=speed, seed=seed, lockstep=True,
@@ -250,7 +249,19 @@ def run_flight_client_first(mission: Path, out: Path, *, speed: float, controlle
                 proc.stdout.close()
     result = flight_result(out, proc.returncode, stdout, STADIUM_HOME)
     result["mock_cpu_s"] = mock_cpu
+    result["streams"] = mock_streams_line(out / "mock.log")
     return result
+
+
+def mock_streams_line(path: Path) -> str:
+    """The mock's random streams by vehicle time (its "ibsmc-sim: streams" line: ``t:digest``
+    every 10 s), '' when there is none."""
+    try:
+        lines = [ln for ln in path.read_text(errors="replace").splitlines()
+                 if ln.startswith("ibsmc-sim: streams ")]
+    except OSError:
+        return ""
+    return lines[-1].removeprefix("ibsmc-sim: streams ").strip() if lines else ""
 
 
 def process_cpu_s(pid: int) -> float:
@@ -304,7 +315,36 @@ def outcome(res: dict[str, Any], max_height_m: float) -> dict[str, Any]:
         "offboard_t_s": started,
         "mock_clock": str(res.get("mock_clock") or "").removeprefix("ibsmc-sim: "),
         "mock_cpu_s": round(_num(res.get("mock_cpu_s")), 2),
+        "lockstep_held": lockstep_held(str(res.get("mock_clock") or "")),
+        "sim_s": _stopped_at(str(res.get("mock_clock") or "")),
+        "streams": str(res.get("streams") or ""),
     }
+
+
+def lockstep_held(clock: str) -> bool:
+    """Whether the mock's closing line says the lockstep held to the end: engaged, and
+    released only by the client's goodbye (not by a wait it gave up on)."""
+    if "engaged 1" not in clock or "released: " not in clock:
+        return False
+    why = clock.rsplit("released: ", 1)[1].split(")", 1)[0]
+    return why in ("none", "the client said goodbye 1")
+
+
+def _stopped_at(clock: str) -> float:
+    """The vehicle time the mock stopped at, from its closing line (NaN: none)."""
+    head = clock.removeprefix("ibsmc-sim: ").removeprefix("stopped at t=")
+    return _num(head.split(" ", 1)[0]) if head != clock else math.nan
+
+
+def streams_agree(a: str, b: str) -> bool | None:
+    """Whether two flights met the same random streams: their digests at every vehicle
+    time both reached agree (None: a flight without the mock's streams line)."""
+    da = dict(x.split(":", 1) for x in a.split() if ":" in x)
+    db = dict(x.split(":", 1) for x in b.split() if ":" in x)
+    common = set(da) & set(db)
+    if not common:
+        return None
+    return all(da[t] == db[t] for t in common)
 
 
 # ------------------------------------------------------------------------ statistics
@@ -388,6 +428,14 @@ def summarize(rows: Sequence[dict[str, Any]], seed: int = 0) -> dict[str, Any]:
     # ran past --start-at): they met different noise
     starts = pairs(rows, "offboard_t_s")
     out["pairs_started_apart"] = sum(1 for _, a, b in starts if abs(a - b) > 0.05)
+    by = {(int(r["index"]), str(r["controller"])): r for r in rows}
+    agree = [streams_agree(str(by[(i, "ibsmc")].get("streams") or ""),
+                           str(by[(i, "px4")].get("streams") or ""))
+             for i in sorted({k[0] for k in by}) if (i, "ibsmc") in by and (i, "px4") in by]
+    out["pairs_streams"] = {"pairs": len(agree), "equal": sum(1 for x in agree if x),
+                            "differ": sum(1 for x in agree if x is False),
+                            "unknown": sum(1 for x in agree if x is None)}
+    out["left_lockstep"] = sum(1 for r in rows if not _bool(r.get("lockstep_held", True)))
     for key in ("rms_3d_m", "est_rms_3d_m"):
         p = pairs(rows, key)
         g, lo, hi = ratio_ci([x[1] for x in p], [x[2] for x in p], seed=seed)
@@ -466,15 +514,21 @@ def plot_cdf(rows: Sequence[dict[str, Any]], path: Path) -> None:
 # ------------------------------------------------------------------------ running
 
 
+#: results.csv: what a flight did, the same bytes for the same campaign seed with any
+#: --jobs, on Dask, on any host load (the flights run in lockstep)
 FIELDS = [*Draw.__dataclass_fields__, "controller", "exit_code", "reason", "landed",
           "failsafe", "failed", "true_height_max_m", "rms_3d_m", "max_3d_m", "est_rms_3d_m",
           "est_max_3d_m", "estimate_error_rms_m", "samples", "all_waypoints_passed",
-          "offboard_t_s", "wall_s", "mock_cpu_s", "done_s", "mock_clock", "fly_tail"]
+          "offboard_t_s", "sim_s", "lockstep_held", "streams", "fly_tail"]
+#: timing.csv: how the host ran it (wall, CPU, the mock's clock): not judged
+TIMING_FIELDS = ["index", "controller", "wall_s", "mock_cpu_s", "sim_s", "done_s",
+                 "mock_clock"]
 
 
-def write_csv(rows: Sequence[dict[str, Any]], path: Path) -> None:
+def write_csv(rows: Sequence[dict[str, Any]], path: Path,
+              fields: Sequence[str] = FIELDS) -> None:
     with open(path, "w", newline="") as f:
-        w = csv.DictWriter(f, fieldnames=FIELDS, extrasaction="ignore")
+        w = csv.DictWriter(f, fieldnames=fields, extrasaction="ignore")
         w.writeheader()
         for r in sorted(rows, key=lambda r: (r["index"], r["controller"])):
             w.writerow(r)
@@ -562,7 +616,12 @@ def run_campaign(*, out: Path, draws: int, seed: int, n_jobs: int = 2,
     load1 = os.getloadavg()
     cpu1 = _cpu_times()
     write_csv(rows, out / "results.csv")
+    write_csv(rows, out / "timing.csv", TIMING_FIELDS)
     s = summarize(rows, seed=seed)
+    sim_total = sum(x for x in (_num(r.get("sim_s")) for r in rows) if math.isfinite(x))
+    s["sim_s"] = round(sim_total, 1)
+    s["rtf"] = round(sim_total / wall, 2) if wall > 0 else math.nan
+    s["rtf_per_core"] = round(s["rtf"] / max(1, min(n_jobs, os.cpu_count() or 1)), 2)
     s["cpu"] = cpu_per_flight(rows, cpu1[0] - cpu0[0], cpu1[1] - cpu0[1],
                               local=not (dask or scheduler is not None))
     s.update({"flights": len(rows), "draws": draws, "campaign_seed": seed,
@@ -616,9 +675,15 @@ def write_report(rows: Sequence[dict[str, Any]], s: dict[str, Any], out: Path) -
         table += (f"CPU per flight: {cpu['total_s']:.2f} s (the mock {cpu['mock_s']:.2f} s, "
                   f"ibsmc-fly {cpu['client_s']:.2f} s, the campaign's own "
                   f"{cpu['campaign_s']:.2f} s)\n")
-    if s["pairs_started_apart"]:
-        table += (f"{s['pairs_started_apart']} pairs did not start at the same vehicle time "
-                  "(a handshake past --start-at): they met different noise\n")
+    if math.isfinite(_num(s.get("rtf"))):
+        table += (f"vehicle time {s['sim_s']:.0f} s in {wall:.0f} s of wall: real-time factor "
+                  f"{s['rtf']:.1f} ({s['rtf_per_core']:.1f} per core)\n")
+    table += (f"pairs that started apart (a handshake past --start-at): "
+              f"{s['pairs_started_apart']}; ")
+    ps = s.get("pairs_streams") or {}
+    table += (f"pairs whose random streams agree: {ps.get('equal', 0)} of "
+              f"{ps.get('pairs', 0)} (differ {ps.get('differ', 0)}); flights that left the "
+              f"lockstep: {s.get('left_lockstep', 0)}\n")
     (out / "table.md").write_text(table)
     (out / "campaign.json").write_text(json.dumps(s, indent=2, default=str))
     plot_cdf(rows, out / "cdf.png")

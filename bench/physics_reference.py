@@ -20,7 +20,7 @@ from ibsmc_offboard import frames
 from ibsmc_offboard.model import PaperDisturbance, PlantState
 from ibsmc_offboard.model.plant import FloatArray, VecLike, Wrench, _Consts, _consts, _vec3
 from ibsmc_offboard.params import Airframe
-from sitl_mock.world import Noise, WindConfig
+from sitl_mock.world import Noise, NoiseStreams, WindConfig
 
 Vec3 = tuple[float, float, float]
 
@@ -143,8 +143,23 @@ def ref_rk4_step(state: PlantState, omega_cmd: Sequence[float] | FloatArray, dt:
     return _pack(s1, rotor_next)
 
 
+def reference_world(airframe: Airframe, dt: float, seed: int, **kw: object
+                    ) -> ReferenceWorld:
+    """The frozen world drawing from the streams the mock's World draws from now
+    (sitl_mock.world.NoiseStreams: turbulence and the paper's disturbances apart; the
+    frozen code drew both from one generator): the physics compared, not the seeding."""
+    streams = NoiseStreams(seed)
+    w = ReferenceWorld(airframe, dt, streams.rngs["gust"], **kw)  # type: ignore[arg-type]
+    w.noise = streams.gust
+    if w.paper is not None:
+        w.paper = PaperDisturbance(streams.rngs["paper"], frame="ned")
+    return w
+
+
 class ReferenceWorld:
-    """sitl_mock.world.World as of d8b4f39 (the timing and the results to match)."""
+    """sitl_mock.world.World as of d8b4f39 (the timing and the results to match); one
+    change since, as World: the turbulence steps while resting too (its stream drawn on
+    vehicle time alone)."""
 
     def __init__(self, airframe: Airframe, dt: float, rng: np.random.Generator,
                  wind: WindConfig | None = None, paper_disturbances: bool = False,
@@ -217,18 +232,24 @@ class ReferenceWorld:
 
     # ------------------------------------------------------------------ disturbances
 
+    def _gust_step(self) -> None:
+        """The turbulence one step on (first order, sigma ``gust_sigma_m_s``): every step,
+        resting or not, so that its stream is drawn on vehicle time alone."""
+        w = self.wind
+        a = math.exp(-self.dt / w.gust_tau_s)
+        b = w.gust_sigma_m_s * math.sqrt(1.0 - a * a)
+        g = self._gust
+        g[0] = a * g[0] + b * self.noise.normal()
+        g[1] = a * g[1] + b * self.noise.normal()
+        g[2] = a * g[2] + 0.5 * b * self.noise.normal()
+
     def _external(self, t: float) -> tuple[Vec3, Vec3]:
         fx = fy = fz = 0.0
         tx = ty = tz = 0.0
         if self._has_wind:
             w = self.wind
             if w.gust_sigma_m_s > 0.0:
-                a = math.exp(-self.dt / w.gust_tau_s)
-                b = w.gust_sigma_m_s * math.sqrt(1.0 - a * a)
-                g = self._gust
-                g[0] = a * g[0] + b * self.noise.normal()
-                g[1] = a * g[1] + b * self.noise.normal()
-                g[2] = a * g[2] + 0.5 * b * self.noise.normal()
+                self._gust_step()
             kx, ky, kz = self._k_wind
             dx, dy, dz = self.gust_now(t) if self.gusts else (0.0, 0.0, 0.0)
             fx = kx * (w.wind_ned_m_s[0] + self._gust[0] + dx)
@@ -255,6 +276,8 @@ class ReferenceWorld:
                 s = self.state = PlantState(p=s.p, v=s.v, q=s.q, w=s.w, rotor=np.zeros(4))
             if not s.rotor.any():
                 self.skipped_steps += 1
+                if self.wind.gust_sigma_m_s > 0.0:
+                    self._gust_step()    # drawn on vehicle time alone
                 self.accel_ned = (0.0, 0.0, 0.0)
                 return
         force, torque = self._external(t)

@@ -173,6 +173,14 @@ class PX4MissionFlight:
                 if self.state.pinned and msg.get_srcSystem() == self.state.system_id:
                     self._on_message(msg, kind)
                     self._msgs.put_nowait(msg)
+                if self.config.lockstep and msg.get_type() == "TIMESYNC" and msg.tc1 == 0:
+                    # a lockstep simulator's tick (sitl_mock.clock): answered once the
+                    # tasks this telemetry woke have run. PX4's mission flight keeps its
+                    # wall-clock waits, so it is held to the vehicle's time but not
+                    # made deterministic by it
+                    await asyncio.sleep(0)
+                    self.send(self.codec.mav.timesync_encode(max(1, time.monotonic_ns()),
+                                                             msg.ts1))
 
     def _on_message(self, msg: Any, kind: str | None) -> None:
         t = msg.get_type()

@@ -254,6 +254,9 @@ async def run(cfg: SimConfig, *, ready: bool = True) -> int:
         if started:   # one closing line with the counters (stderr; stdout had "ready")
             print(f"ibsmc-sim: stopped at t={sim.vehicle.t:.2f} s, {sim.summary()}",
                   file=sys.stderr, flush=True)
+            # the random streams met, by vehicle time (a campaign pairs flights on them)
+            marks = " ".join(f"{t:g}:{h}" for t, h in sim.stream_checkpoints)
+            print(f"ibsmc-sim: streams {marks or '-'}", file=sys.stderr, flush=True)
     return 0
 
 

@@ -18,10 +18,10 @@ decide when the next step may run:
   process's first step. The contract, in vehicle time only:
 
   1. At t = 0 the mock runs nothing. It says hello (a HEARTBEAT and a TIMESYNC request
-     with ``ts1`` 0) every :data:`HELLO_PERIOD_S` of wall time on every link, so that a
-     client listening for it finds it, until a client answers that request (TIMESYNC
-     ``tc1`` != 0, ``ts1`` 0, as PX4's own requests are answered: MAVSDK and MAVROS do).
-     That link is the lockstep link from then on.
+     with ``ts1`` 0) every :data:`HELLO_PERIOD_S` of wall time on the offboard link (the
+     TCP or serial link when there is none), so that a client listening for it finds
+     it, until a client answers that request (TIMESYNC ``tc1`` != 0, ``ts1`` 0, as PX4's
+     own requests are answered: MAVSDK and MAVROS do).
   2. On the lockstep link every LOCAL_POSITION_NED sample is followed in the same
      datagram by a TIMESYNC request whose ``ts1`` is the vehicle's boot time in ns: a
      *tick* (one every :data:`TICK_MAX_S` at least, should the client have turned the
@@ -38,12 +38,19 @@ decide when the next step may run:
   loaded host: the same seed gives the same flight, byte for byte. Every other link is
   served as it is read (a ground station's commands act when they arrive).
 
+  A client that leaves says so (a HEARTBEAT with ``system_status`` MAV_STATE_POWEROFF,
+  "will shut down now", after its last answer: ``ibsmc-fly --lockstep`` does): the
+  lockstep flight ends at the next tick's delivery, the same vehicle time in every run;
+  the ground truth stops there (what follows is not deterministic) and the mock
+  free-runs.
+
   The lockstep is released for good (the mock free-runs with PX4's rules, offboard loss
   after ``COM_OF_LOSS_T`` included, and says so in its status and closing line: the
   run is no longer deterministic) when the client leaves a tick unanswered for
   :attr:`LockstepConfig.grace_s` of wall time (a frozen, crashed or finished client),
-  when a client that has spoken on a link does not answer the hello within ``grace_s``
-  (it does not speak the lockstep: pymavlink scripts, QGroundControl), or when no client
+  when a client that has spoken on that link does not answer the hello within
+  :data:`HELLO_ANSWER_S` (it does not speak the lockstep: pymavlink scripts,
+  QGroundControl), or when no client
   answers within :attr:`LockstepConfig.wait_s` of the start.
 """
 
@@ -70,6 +77,9 @@ DEFAULT_LOCKSTEP_GRACE_S = 5.0
 DEFAULT_LOCKSTEP_WAIT_S = 120.0
 #: wall time between two hellos while the mock waits at t = 0
 HELLO_PERIOD_S = 0.5
+#: wall time a client that has spoken on the lockstep link may take to answer the hello
+#: before it is taken for one that does not speak the lockstep (pymavlink, QGroundControl)
+HELLO_ANSWER_S = 2.0
 #: vehicle time between two ticks at most (a tick of its own when no sample was sent)
 TICK_MAX_S = 0.1
 #: the hello's TIMESYNC ts1 (vehicle time 0): answered, it engages the lockstep
@@ -145,9 +155,12 @@ class Lockstep:
     answer to :meth:`answer`, notes each tick sent (:meth:`note_tick`) and stops while
     :meth:`gate` says so."""
 
-    def __init__(self, cfg: LockstepConfig) -> None:
+    def __init__(self, cfg: LockstepConfig, link: str = "offboard") -> None:
         self.cfg = cfg
         self.stats = LockstepStats()
+        #: the link the lockstep is offered on (the offboard link: a ground station's
+        #: MAVSDK would answer the hello too, and must not take the clock)
+        self.offered = link
         self.link: str | None = None            # the lockstep link, once engaged
         self.free = False                       # released for good
         self._ticks: deque[tuple[int, float]] = deque()   # (ts1 ns, vehicle t delivered)
@@ -158,6 +171,10 @@ class Lockstep:
         self.first_heard: dict[str, float] = {}
         self._waiting_since = math.nan
         self.last_hello_wall = -math.inf
+        #: the client said goodbye (a HEARTBEAT with MAV_STATE_POWEROFF on the lockstep
+        #: link): at the next tick's delivery, the one it will not answer, the lockstep
+        #: flight ends
+        self.goodbye = False
 
     @property
     def engaged(self) -> bool:
@@ -169,12 +186,10 @@ class Lockstep:
         return self.link is None and not self.free
 
     def holds(self, link: str) -> bool:
-        """Messages from ``link`` are held to the lockstep (the lockstep link; before a
-        client answered, every link, so that its first messages act at the vehicle time
-        its answer gives them)."""
-        if self.free:
-            return False
-        return self.link is None or link == self.link
+        """Messages from ``link`` are held to the lockstep: the link it is offered on,
+        from the start (a client's first messages act at the vehicle time its answer to
+        the hello gives them); every other link is served as it is read."""
+        return not self.free and link == self.offered
 
     def hold(self, link: str, msg: Any, now: float) -> None:
         self.windows.setdefault(link, []).append(msg)
@@ -187,14 +202,14 @@ class Lockstep:
         it answers no tick (a stale or foreign answer: an ordinary message)."""
         if self.free:
             return None
+        if link != self.offered:
+            return None
         if self.link is None:
             if ts1 != HELLO_TS1:
                 return None
             self.link = link
             self.stats.engaged += 1
             return max(t + self.cfg.delay_s, t), self.windows.pop(link, [])
-        if link != self.link:
-            return None
         ticks = self._ticks
         delivered = None
         while ticks and ticks[0][0] <= ts1:

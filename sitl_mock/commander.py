@@ -194,7 +194,9 @@ class Commander:
 
     def __init__(self, vehicle: CommandedVehicle) -> None:
         self.v = vehicle
-        #: the clock of the data-link rules (the simulator sets it: sitl_mock.sim)
+        #: the clock of the onboard computer's link rule (COM_OBC_LOSS_T): in lockstep the
+        #: vehicle's (the simulator sets it: sitl_mock.sim); a ground station's
+        #: (COM_DL_LOSS_T) is the wall clock, which real ground stations beat in
         self.link_clock: Callable[[], float] = time.monotonic
         self.armed = False
         self.user_mode = PX4Mode.AUTO_LOITER
@@ -289,7 +291,7 @@ class Commander:
 
     def gcs_connected(self, t: float) -> bool:
         """A GCS heartbeat within PX4's 2.5 s (wall clock: clients beat in wall time)."""
-        return self.link_clock() - self.gcs_last_heartbeat < 2.5   # HEARTBEAT_TIMEOUT_US
+        return time.monotonic() - self.gcs_last_heartbeat < 2.5   # HEARTBEAT_TIMEOUT_US
 
     def gcs_heartbeat(self, now: float) -> None:
         """A type-GCS heartbeat (Commander::dataLinkCheck, heartbeat_type_gcs)."""
@@ -309,14 +311,15 @@ class Commander:
         """Commander::dataLinkCheck: the ground station lost COM_DL_LOSS_T after its last
         heartbeat (only once one was heard), the onboard computer COM_OBC_LOSS_T after
         its last."""
-        now = self.link_clock()
+        now = time.monotonic()
         if not self.gcs_connection_lost and self.gcs_last_heartbeat > -1e9 \
                 and now - self.gcs_last_heartbeat > self.v.params.get("COM_DL_LOSS_T"):
             self.gcs_connection_lost = True
             self.gcs_lost_count += 1
             self.text(Severity.INFO, "Connection to ground station lost")
         if not self.obc_lost and self.obc_last_heartbeat > -1e9 \
-                and now - self.obc_last_heartbeat > self.v.params.get("COM_OBC_LOSS_T"):
+                and self.link_clock() - self.obc_last_heartbeat \
+                > self.v.params.get("COM_OBC_LOSS_T"):
             self.obc_lost = True
             self.text(Severity.CRITICAL, "Connection to mission computer lost")
 

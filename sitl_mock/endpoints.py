@@ -113,6 +113,14 @@ class MavEndpoint:
             self.tx.set_spec(spec)
             self.rx.set_spec(spec)
 
+    def send_now(self, msg: Any) -> None:
+        """Encode and hand to the transport at once, outside vehicle time and the link
+        model (the lockstep's hello, sent while vehicle time stands at 0)."""
+        frame = self.codec.encode(msg)
+        self.stats.frames_out += 1
+        self.stats.bytes_out += len(frame)
+        self.link.send(frame)
+
     def send_frame(self, frame: bytes, t: float) -> float | None:
         self.stats.frames_out += 1
         self.stats.bytes_out += len(frame)

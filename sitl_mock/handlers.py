@@ -21,6 +21,7 @@ from __future__ import annotations
 
 import logging
 import math
+import time
 from collections import deque
 from collections.abc import Callable
 from dataclasses import dataclass
@@ -172,14 +173,14 @@ class MessageHandlers:
         the ground-station link (NAV_DLL_ACT), ONBOARD_CONTROLLER -> the onboard computer
         (COM_OBC_LOSS_T); Commander::dataLinkCheck watches both."""
         if msg.type == MAV_TYPE_GCS or msg.get_srcSystem() == self.sysid:
-            now = rx.ep.link_clock()
-            rx.ep.gcs_heartbeat_wall = now
+            rx.ep.gcs_heartbeat_wall = rx.ep.link_clock()
             log.debug("heartbeat type %d on %s from %d/%d", msg.type, rx.ep.name,
                       msg.get_srcSystem(), msg.get_srcComponent())
+            c = self.vehicle.commander
             if msg.type == MAV_TYPE_GCS:
-                self.vehicle.commander.gcs_heartbeat(now)
+                c.gcs_heartbeat(time.monotonic())         # ground stations beat in wall time
             elif msg.type == MAV_TYPE_ONBOARD_CONTROLLER:
-                self.vehicle.commander.onboard_heartbeat(now)
+                c.onboard_heartbeat(c.link_clock())
         self._maybe_forward(rx, msg)
 
     def _ack(self, ep: MavEndpoint, msg: Any, command: int, result: int) -> None:

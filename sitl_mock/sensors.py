@@ -38,7 +38,7 @@ from dataclasses import dataclass
 from ibsmc_offboard.frames import quat_rotate_inverse
 from ibsmc_offboard.geodesy import project, reproject
 
-from .world import Noise
+from .world import NoiseStreams
 
 Vec3 = tuple[float, float, float]
 Quat = tuple[float, float, float, float]
@@ -90,10 +90,15 @@ class EstimatorOutput:
 class Sensors:
     """GPS, IMU and the estimator; call :meth:`update` at the estimator rate."""
 
-    def __init__(self, home_lat: float, home_lon: float, home_alt: float, noise: Noise,
+    def __init__(self, home_lat: float, home_lon: float, home_alt: float,
+                 noise: NoiseStreams,
                  *, gps_noise: bool = True, gps_rate_hz: float = 10.0, warmup_s: float = 2.0,
                  req_gps_h_s: float = 0.5, attitude_init_s: float = 0.5) -> None:
         self.home_lat, self.home_lon, self.home_alt = home_lat, home_lon, home_alt
+        # one stream each (sitl_mock.world.STREAMS): GPS errors, the gyro, the attitude
+        # estimate's error, the estimator's accelerometer noise
+        self._n_gps, self._n_imu = noise.gps, noise.imu
+        self._n_att, self._n_est = noise.attitude, noise.estimator
         self.noise = noise
         self.gps_noise = gps_noise
         self.gps_period = 1.0 / gps_rate_hz
@@ -164,7 +169,7 @@ class Sensors:
     # --------------------------------------------------------------------------- GPS
 
     def _gps(self, t: float, p: Vec3, v: Vec3) -> GpsFix:
-        n = self.noise
+        n = self._n_gps
         if t < self.warmup_s:
             return GpsFix(t, 0.0, 0.0, 0.0, (0.0, 0.0, 0.0), 1, 3, 99.0, 99.0, 99.99, 99.99)
         if self._gps_off_from <= t < self._gps_off_until:
@@ -194,10 +199,10 @@ class Sensors:
                w_true: Vec3, accel_ned: Vec3, g: float) -> None:
         """Advance sensors and estimate to time ``t`` (s); truth in the world frame."""
         out = self.out
-        n = self.noise
         noisy = self.gps_noise
         # IMU
         if noisy:
+            n = self._n_imu
             self.gyro = (w_true[0] + 0.003 * n.normal(), w_true[1] + 0.003 * n.normal(),
                          w_true[2] + 0.003 * n.normal())
         else:
@@ -211,6 +216,7 @@ class Sensors:
         if noisy:
             a = math.exp(-dt / 5.0)
             b = math.radians(0.1) * math.sqrt(1.0 - a * a)
+            n = self._n_att
             e = self._att_err
             e[0] = a * e[0] + b * n.normal()
             e[1] = a * e[1] + b * n.normal()
@@ -277,6 +283,7 @@ class Sensors:
             vx, vy, vz = out.v
             lv = self._last_v_true
             s = 0.05 * dt
+            n = self._n_est
             vx += v_true[0] - lv[0] + s * n.normal()
             vy += v_true[1] - lv[1] + s * n.normal()
             vz += v_true[2] - lv[2] + s * n.normal()

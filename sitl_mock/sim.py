@@ -32,15 +32,13 @@ import time
 from collections import deque
 from typing import Any
 
-import numpy as np
-
 from ibsmc_offboard.errors import IbsmcError, LinkError
 from ibsmc_offboard.mavlink.codec import MavCodec
 from ibsmc_offboard.mavlink.transport import Link, TcpServerEndpoint
 from ibsmc_offboard.params import load_airframe
 
 from . import status as report
-from .clock import HELLO_PERIOD_S, HELLO_TS1, SLEEP_MIN_S, Lockstep, Pacer
+from .clock import HELLO_ANSWER_S, HELLO_PERIOD_S, HELLO_TS1, SLEEP_MIN_S, Lockstep, Pacer
 from .config import SimConfig
 from .controlport import ControlProtocol, open_control_port
 from .endpoints import STATUSTEXT_MAX_AGE_S, MavEndpoint
@@ -54,13 +52,18 @@ from .status import SimStats
 from .streams import NORMAL_RATES, ONBOARD_RATES, Telemetry
 from .truth import TruthWriter
 from .vehicle import Vehicle
+from .world import NoiseStreams
 
 log = logging.getLogger("sitl_mock")
 
 NAN = float("nan")
+#: MAVLink MAV_STATE_POWEROFF: "will shut down now" (a lockstep client's goodbye)
+MAV_STATE_POWEROFF = 7
 #: a lockstep run's Unix time at boot: 2021-11-01 00:00:00 UTC (the paper's publication
 #: month), so that nothing it sends depends on when it ran
 LOCKSTEP_UNIX_EPOCH_US = 1_635_724_800_000_000
+#: how often (vehicle s) the digest of the random streams is noted
+STREAM_CHECKPOINT_S = 10.0
 #: STATUSTEXT, signing state and paced parameter lists are served this often (vehicle s)
 SERVICE_PERIOD_S = 0.01
 #: the run loop lets the event loop run (control port, TCP and pty links) this often (wall s)
@@ -76,9 +79,10 @@ class Simulator:
     def __init__(self, cfg: SimConfig) -> None:
         self.cfg = cfg
         self.airframe = load_airframe(cfg.airframe)
-        seeds = np.random.SeedSequence(cfg.seed).spawn(3)
-        self.vehicle = Vehicle(cfg, self.airframe, np.random.default_rng(seeds[0]))
-        self._link_rng = np.random.default_rng(seeds[1])
+        # every random stream seeded on its own from the run's seed (sitl_mock.world)
+        self.streams = NoiseStreams(cfg.seed)
+        self.vehicle = Vehicle(cfg, self.airframe, self.streams)
+        self._link_rng = self.streams.rngs["link"]
         self.sysid = cfg.system_id
         self.telemetry = Telemetry(self.vehicle, MavCodec(self.sysid, COMP_ID).mav)
         if cfg.lockstep is not None:
@@ -96,6 +100,10 @@ class Simulator:
         self._held: list[tuple[float, int, MavEndpoint, Any]] = []
         self._held_seq = 0
         self._hello_since = math.nan     # wall time the lockstep's hello began
+        #: (vehicle time, digest of every random stream drawn so far) every
+        #: STREAM_CHECKPOINT_S: two runs that met the same noise agree on them
+        self.stream_checkpoints: list[tuple[float, str]] = []
+        self._next_checkpoint_t = STREAM_CHECKPOINT_S
         self._rx_event = asyncio.Event()
         self._arrival_t = NAN       # vehicle time the bytes being handled arrived at
         self._step_walls: deque[float] = deque(maxlen=256)   # when the last steps ended
@@ -146,6 +154,18 @@ class Simulator:
             await self._add("serial", PtyMasterLink(self.pty.master_fd, "pty",
                                                     exclusive_fd=self.pty.keeper_fd),
                             ONBOARD_RATES, datagram=False, forwarding=False)
+        if self.lockstep is not None:
+            # offered on the offboard link (an offboard client's); without one, the
+            # TCP or serial link
+            names = [ep.name for ep in self.endpoints]
+            others = [n for n in names if n not in ("offboard", "gcs")]
+            self.lockstep.offered = "offboard" if "offboard" in names else \
+                (others[0] if others else names[0] if names else "offboard")
+            # the lockstep link's rules on vehicle time (its client beats in it); every
+            # other link's on the wall clock, which real ground stations beat in
+            for ep in self.endpoints:
+                ep.link_clock = self._vehicle_clock if ep.name == self.lockstep.offered \
+                    else time.monotonic
         if cfg.control_port is not None:
             try:
                 self._control, self._control_proto = await open_control_port(
@@ -168,7 +188,6 @@ class Simulator:
         self.signing.attach(name, codec.signing)
         ep = MavEndpoint(name, link, codec, rates, self.cfg.links.get(name), self._link_rng,
                          datagram=datagram, forwarding=forwarding)
-        ep.link_clock = self.link_clock
         self.endpoints.append(ep)
         link.on_received(self._rx_event.set)     # wakes a lockstep wait
 
@@ -255,6 +274,9 @@ class Simulator:
                     pacer.hold(mono(), t)
                     continue
                 if ls.gate(t):
+                    if ls.goodbye:
+                        self._goodbye(t)
+                        continue
                     await self._lockstep_wait(t)
                     pacer.hold(mono(), t)       # vehicle time stood still meanwhile
                     continue
@@ -301,6 +323,9 @@ class Simulator:
                         self._tick(ep, t)
             if truth is not None and t + 1e-9 >= truth.next_t:
                 truth.write(v)
+            if t + 1e-9 >= self._next_checkpoint_t:
+                self.stream_checkpoints.append((round(t, 3), self.streams.digests()["all"]))
+                self._next_checkpoint_t += STREAM_CHECKPOINT_S
             k += 1
             if k % service_every == 0:
                 faults.watch(t)
@@ -365,7 +390,7 @@ class Simulator:
         if not math.isfinite(self._hello_since):
             self._hello_since = now
         for link, heard in list(ls.first_heard.items()):
-            if now - heard >= ls.cfg.grace_s:
+            if now - heard >= min(HELLO_ANSWER_S, ls.cfg.grace_s):
                 self._release(f"{link} client does not answer the lockstep hello", t)
                 return
         if now - self._hello_since >= ls.cfg.wait_s:
@@ -376,10 +401,13 @@ class Simulator:
             ls.stats.hellos += 1
             m = self.telemetry.m
             for ep in self.endpoints:
-                ep.send(self.telemetry.build("HEARTBEAT", ep.streams) or
-                        m.heartbeat_encode(2, 12, 0, 0, 3), t)
-                ep.send(m.timesync_encode(0, HELLO_TS1), t)
-            self._flush(t)
+                # outside vehicle time, no link model; the heartbeat on every link (a
+                # ground station's MAVSDK speaks only once it has heard the vehicle),
+                # the TIMESYNC request only where the lockstep is offered
+                ep.send_now(self.telemetry.build("HEARTBEAT", ep.streams) or
+                            m.heartbeat_encode(2, 12, 0, 0, 3))
+                if ep.name == ls.offered:
+                    ep.send_now(m.timesync_encode(0, HELLO_TS1))
         self._rx_event.clear()
         self._inputs(t)
         if not ls.waiting:
@@ -402,12 +430,21 @@ class Simulator:
             return
         self._rx_event.clear()
         self._inputs(t)                      # anything that came while we were busy
-        if not ls.gate(t):
+        if not ls.gate(t) or ls.goodbye:
             return
         with contextlib.suppress(asyncio.TimeoutError):
             await asyncio.wait_for(self._rx_event.wait(), 0.05)
 
-    def _release(self, why: str, t: float) -> None:
+    def _goodbye(self, t: float) -> None:
+        """The lockstep client has left (its goodbye): the lockstep flight ends at this
+        tick, the ground truth with it, and the mock free-runs."""
+        if self.truth is not None:
+            self.truth.next_t = math.inf
+        log.info("t=%.2f the lockstep client said goodbye: the lockstep flight (and the "
+                 "ground truth) end here", t)
+        self._release("the client said goodbye", t, warn=False)
+
+    def _release(self, why: str, t: float, *, warn: bool = True) -> None:
         """Free-running for good: what was held is served now."""
         ls = self.lockstep
         if ls is None or ls.free:
@@ -421,8 +458,9 @@ class Simulator:
                 continue
             for msg in msgs:
                 self._dispatch(ep, msg, held_to=t)
-        log.warning("t=%.2f lockstep released (%s): free-running, no longer "
-                    "deterministic", t, why)
+        log.log(logging.WARNING if warn else logging.INFO,
+                "t=%.2f lockstep released (%s): free-running, no longer deterministic",
+                t, why)
 
     def _schedule(self, ep: MavEndpoint, msgs: list[Any], due: float, t: float) -> None:
         """Client messages held to the lockstep, to act at vehicle time ``due``, in their
@@ -505,6 +543,8 @@ class Simulator:
                             for name, msgs in ls.other_windows():
                                 self._schedule(by_name[name], msgs, t, t)
                         continue
+                if msg.get_type() == "HEARTBEAT" and msg.system_status == MAV_STATE_POWEROFF:
+                    ls.goodbye = True
                 ls.hold(ep.name, msg, time.monotonic())
                 continue
             if ep.rx is not None:
@@ -575,17 +615,15 @@ class Simulator:
         return self.vehicle.t
 
     def _on_statustext(self, severity: int, text: str) -> None:
-        now = self.link_clock()
         for ep in self.endpoints:
-            ep.texts.append((now, severity, text))
+            ep.texts.append((ep.link_clock(), severity, text))
 
     def texts_now(self, t: float) -> None:
         """Send pending STATUSTEXT on links with a GCS or onboard computer (PX4's rule)."""
-        now = self.link_clock()
         for ep in self.endpoints:
             if ep.texts and ep.gcs_connected():
                 while ep.texts:
                     t0, sev, text = ep.texts.popleft()
-                    if now - t0 <= STATUSTEXT_MAX_AGE_S:
+                    if ep.link_clock() - t0 <= STATUSTEXT_MAX_AGE_S:
                         for m in self.telemetry.statustext(sev, text):
                             ep.send(m, t)

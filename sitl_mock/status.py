@@ -18,6 +18,7 @@ from .endpoints import MavEndpoint
 from .faults import FaultInjector
 from .signing import VehicleSigning
 from .vehicle import Vehicle
+from .world import NoiseStreams
 
 
 @dataclass
@@ -51,6 +52,8 @@ class StatusSource(Protocol):
     stats: SimStats
     pacer: Pacer
     lockstep: Lockstep | None
+    streams: NoiseStreams
+    stream_checkpoints: list[tuple[float, str]]
     signing: VehicleSigning
     faults: FaultInjector
     acted: dict[int, dict[str, int]]
@@ -152,6 +155,8 @@ def status(sim: StatusSource) -> dict[str, Any]:
         "nav_events": [{"t": e[0], "mode": e[1], "failsafe": e[2],
                         "last_setpoint_t": finite(e[3])} for e in v.nav_events],
         "faults": [e.as_dict() for e in sim.faults.events],
+        "streams": {"digests": sim.streams.digests(),
+                    "checkpoints": [list(c) for c in sim.stream_checkpoints]},
         "pending_faults": len(sim.faults.pending),
         "acted": {str(k): dict(x) for k, x in sim.acted.items()},
         "stats": {"rejected_setpoints": stats.rejected_setpoints,

@@ -28,8 +28,6 @@ import math
 from collections import deque
 from dataclasses import dataclass, replace
 
-import numpy as np
-
 from ibsmc_offboard.control.ppid import PX4PositionControl, PX4PosParams
 from ibsmc_offboard.errors import UsageError
 from ibsmc_offboard.frames import euler_to_quat, quat_to_euler
@@ -43,7 +41,7 @@ from .mission import MissionStore, StoredItem
 from .navigator import NAN, ManualInput, MissionFlight, Navigator, TrajectorySetpoint
 from .params import ParamStore, default_params
 from .sensors import Battery, Sensors
-from .world import WindConfig, World
+from .world import NoiseStreams, WindConfig, World
 
 Vec3 = tuple[float, float, float]
 Quat = tuple[float, float, float, float]
@@ -89,7 +87,7 @@ def yaw_of(q: Quat) -> float:
 class Vehicle:
     """The whole simulated autopilot and airframe, stepped in vehicle time."""
 
-    def __init__(self, cfg: SimConfig, airframe: Airframe, rng: np.random.Generator) -> None:
+    def __init__(self, cfg: SimConfig, airframe: Airframe, streams: NoiseStreams) -> None:
         self.cfg = cfg
         self.airframe = airframe
         self.dt = 1.0 / cfg.physics_rate_hz
@@ -109,9 +107,9 @@ class Vehicle:
         # MPC_THR_HOVER default and allocation stay the airframe's)
         plant = airframe if cfg.mass_scale == 1.0 else \
             replace(airframe, mass_kg=airframe.mass_kg * cfg.mass_scale)
-        self.world = World(plant, self.dt, rng, wind, cfg.paper_disturbances,
+        self.world = World(plant, self.dt, streams, wind, cfg.paper_disturbances,
                            yaw0=math.radians(cfg.yaw_deg))
-        self.sensors = Sensors(cfg.home[0], cfg.home[1], cfg.home[2], self.world.noise,
+        self.sensors = Sensors(cfg.home[0], cfg.home[1], cfg.home[2], streams,
                                gps_noise=cfg.gps_noise, gps_rate_hz=cfg.gps_rate_hz)
         self.battery = Battery()
         self.att = AttitudeControl()
@@ -191,7 +189,7 @@ class Vehicle:
         t = self.t
         cfg = self.cfg
         old_sensors, old_commander = self.sensors, self.commander
-        s = Sensors(cfg.home[0], cfg.home[1], cfg.home[2], self.world.noise,
+        s = Sensors(cfg.home[0], cfg.home[1], cfg.home[2], self.world.streams,
                     gps_noise=cfg.gps_noise, gps_rate_hz=cfg.gps_rate_hz,
                     warmup_s=t + 2.0, attitude_init_s=t + 0.5)
         # the GPS receiver and the sky it sees are not the autopilot's: a glitch or an

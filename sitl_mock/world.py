@@ -28,6 +28,7 @@ proportional to the speed squared, scale by ``eff``, at full throttle too); disc
 
 from __future__ import annotations
 
+import hashlib
 import math
 from collections.abc import Sequence
 from dataclasses import dataclass, replace
@@ -49,20 +50,63 @@ Vec3 = tuple[float, float, float]
 
 
 class Noise:
-    """Standard normal samples drawn in blocks from a numpy Generator (fast scalar access)."""
+    """Standard normal samples drawn in blocks from a numpy Generator (fast scalar access),
+    with a digest of the values consumed (:meth:`digest`)."""
 
     def __init__(self, rng: np.random.Generator, block: int = 4096) -> None:
         self._rng = rng
         self._block = block
         self._buf: list[float] = []
+        self._drawn: np.ndarray | None = None     # the current block as drawn
+        self._hash = hashlib.blake2b(digest_size=16)   # the blocks consumed in full
+        self.consumed = 0
 
     def normal(self) -> float:
         if not self._buf:
-            self._buf = self._rng.standard_normal(self._block).tolist()
+            if self._drawn is not None:
+                self._hash.update(self._drawn.tobytes())
+            self._drawn = self._rng.standard_normal(self._block)
+            self._buf = self._drawn.tolist()
+        self.consumed += 1
         return self._buf.pop()
 
-    def uniform(self) -> float:
-        return float(self._rng.random())
+    def digest(self) -> str:
+        """A digest of every value consumed so far (in the order drawn), and their count:
+        two runs that met the same stretch of this stream give the same digest."""
+        h = self._hash.copy()
+        if self._drawn is not None:
+            used = self._block - len(self._buf)      # consumed from the block's end
+            h.update(self._drawn[self._block - used:].tobytes())
+        h.update(str(self.consumed).encode())
+        return h.hexdigest()
+
+
+#: the mock's random streams, each seeded on its own from the run's seed (a child of
+#: ``SeedSequence(seed)``, by its index here, so a stream added later shifts none) and
+#: drawn on a schedule of vehicle time only (a physics step, an estimator update, a GPS
+#: fix): one more message or a slower host shifts no stream, and turning one off (GPS
+#: noise) leaves the others as they were
+STREAMS = ("gps", "imu", "attitude", "estimator", "gust", "paper", "link")
+
+
+class NoiseStreams:
+    """One :class:`Noise` per stream of :data:`STREAMS` (``paper`` and ``link``: the
+    numpy Generators their users draw from), seeded from ``seed``."""
+
+    def __init__(self, seed: int) -> None:
+        children = np.random.SeedSequence(seed).spawn(len(STREAMS))
+        self.rngs = {name: np.random.default_rng(c) for name, c in zip(STREAMS, children,
+                                                                          strict=True)}
+        self.gps, self.imu, self.attitude, self.estimator, self.gust = (
+            Noise(self.rngs[n]) for n in ("gps", "imu", "attitude", "estimator", "gust"))
+
+    def digests(self) -> dict[str, str]:
+        """Each noise stream's :meth:`Noise.digest`, and ``all``: of them together."""
+        out = {n: getattr(self, n).digest()
+               for n in ("gps", "imu", "attitude", "estimator", "gust")}
+        out["all"] = hashlib.blake2b("".join(out.values()).encode(),
+                                     digest_size=8).hexdigest()
+        return out
 
 
 @dataclass(frozen=True)
@@ -76,18 +120,20 @@ class WindConfig:
 class World:
     """Plant state, ground contact and the disturbances; stepped at a fixed ``dt``."""
 
-    def __init__(self, airframe: Airframe, dt: float, rng: np.random.Generator,
+    def __init__(self, airframe: Airframe, dt: float, streams: NoiseStreams,
                  wind: WindConfig | None = None, paper_disturbances: bool = False,
                  yaw0: float = 0.0) -> None:
         self.airframe = airframe
         self.dt = dt
-        self.noise = Noise(rng)
+        self.streams = streams
+        self.noise = streams.gust
         self.wind = wind or WindConfig()
         k = airframe.translational_drag_n_s_m
         self._k_wind = k if any(k) else (self.wind.wind_drag_n_s_m,) * 3
         self._gust = [0.0, 0.0, 0.0]
         self._has_wind = any(self.wind.wind_ned_m_s) or self.wind.gust_sigma_m_s > 0.0
-        self.paper = PaperDisturbance(rng, frame="ned") if paper_disturbances else None
+        self.paper = PaperDisturbance(streams.rngs["paper"], frame="ned") \
+            if paper_disturbances else None
         self.paper_t0: float | None = None       # set when the experiment clock starts
         cy, sy = math.cos(yaw0 / 2.0), math.sin(yaw0 / 2.0)
         self._c = consts_for(airframe, "ned")
@@ -151,18 +197,24 @@ class World:
 
     # ------------------------------------------------------------------ disturbances
 
+    def _gust_step(self) -> None:
+        """The turbulence one step on (first order, sigma ``gust_sigma_m_s``): every step,
+        resting or not, so that its stream is drawn on vehicle time alone."""
+        w = self.wind
+        a = math.exp(-self.dt / w.gust_tau_s)
+        b = w.gust_sigma_m_s * math.sqrt(1.0 - a * a)
+        g = self._gust
+        g[0] = a * g[0] + b * self.noise.normal()
+        g[1] = a * g[1] + b * self.noise.normal()
+        g[2] = a * g[2] + 0.5 * b * self.noise.normal()
+
     def _external(self, t: float) -> tuple[Vec3, Vec3]:
         fx = fy = fz = 0.0
         tx = ty = tz = 0.0
         if self._has_wind:
             w = self.wind
             if w.gust_sigma_m_s > 0.0:
-                a = math.exp(-self.dt / w.gust_tau_s)
-                b = w.gust_sigma_m_s * math.sqrt(1.0 - a * a)
-                g = self._gust
-                g[0] = a * g[0] + b * self.noise.normal()
-                g[1] = a * g[1] + b * self.noise.normal()
-                g[2] = a * g[2] + 0.5 * b * self.noise.normal()
+                self._gust_step()
             kx, ky, kz = self._k_wind
             dx, dy, dz = self.gust_now(t) if self.gusts else (0.0, 0.0, 0.0)
             fx = kx * (w.wind_ned_m_s[0] + self._gust[0] + dx)
@@ -221,6 +273,8 @@ class World:
                 self._state = None
             if not (r[0] or r[1] or r[2] or r[3]):
                 self.skipped_steps += 1
+                if self.wind.gust_sigma_m_s > 0.0:
+                    self._gust_step()    # drawn on vehicle time alone
                 self.accel_ned = (0.0, 0.0, 0.0)
                 return
         force, torque = self._external(t)

@@ -321,6 +321,8 @@ def soak(tmp: Path, *, mission: Path, laps: int, speed: float, instance: int,
         gcs = RawClient(mock.gcs_remote or free_udp_port(), (LOCAL, mock.gcs_port),
                         sysid=245)
         fly = start_fly(mission, mock.client_port, tmp, *fly_args, name="soak")
+        if lockstep:     # vehicle time stands at 0 until ibsmc-fly answers the hello
+            mock.ctl.wait(lambda s: s["t"] > 0.5, timeout_s=60, what="the lockstep")
         samples: list[tuple[float, int | None, int | None]] = []
         pings = {"sent": 0, "acked": 0, "attempts": []}
         stop = threading.Event()

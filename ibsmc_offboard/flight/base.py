@@ -62,6 +62,7 @@ from .config import (
     DELAY_GRACE_S,
     DELAY_GRACE_WALL_S,
     LOCKSTEP_SILENCE_S,
+    LOCKSTEP_STALL_S,
     MAV_AUTOPILOT_INVALID,
     MAV_STATE_ACTIVE,
     MAX_BEHIND,
@@ -141,6 +142,11 @@ class FlightBase:
         self._clock_last = 0.0              # the lockstep clock (:meth:`clock`)
         self._clock_offset = 0.0
         self._last_rx_wall = time.monotonic()
+        self._loop_alive_wall = time.monotonic()    # the lockstep watch's last round
+        self._stall_gap_s = 0.0                     # the longest stall seen (lockstep)
+        self._stall_told = False
+        self._stall_seen_wall = math.inf
+        self._stall_clock0: tuple[float, float] | None = None
         self.supervisor = Supervisor(FailsafeConfig(
             telemetry_timeout_s=config.telemetry_timeout_s,
             stale_action=Action.LAND if config.failsafe == "land" else Action.HOLD,
@@ -236,6 +242,11 @@ class FlightBase:
         lockstep flight runs on what the vehicle did, not on how fast the host was."""
         if not self.config.lockstep:
             return time.monotonic()
+        if self._stall_clock0 is not None:
+            # after a stall the simulator has left the lockstep: the flight's clock runs
+            # on at the wall's rate from the vehicle time it had, so what was held ages
+            c0, w0 = self._stall_clock0
+            return c0 + (time.monotonic() - w0)
         t = self.state.newest_time_s()
         t = t if t > 0.0 else 0.0
         if t < self._clock_last - 1.0:       # a reboot: the clock runs on from where it was
@@ -267,17 +278,19 @@ class FlightBase:
                 if silent > LOCKSTEP_SILENCE_S:
                     raise LinkTimeout(f"the lockstep vehicle has sent nothing for "
                                       f"{silent:.0f} s (wall) while waiting for {what}")
-                remaining = 0.1
             # a plain future and a timer, not asyncio.wait_for: on Python 3.11 wait_for
             # loses a cancellation that arrives as its future completes, and _notify
-            # completes these futures on every datagram
+            # completes these futures on every datagram (in lockstep no timer: the
+            # lockstep watch wakes them on the wall clock, _lockstep_watch)
             fut: asyncio.Future[None] = loop.create_future()
             self._waiters.append(fut)
-            timer = loop.call_later(min(remaining, 0.1), _resolve, fut)
+            timer = None if self.config.lockstep else \
+                loop.call_later(min(remaining, 0.1), _resolve, fut)
             try:
                 await fut
             finally:
-                timer.cancel()
+                if timer is not None:
+                    timer.cancel()
 
     def _on_mode(self, hb: Any) -> None:
         """A heartbeat still showing the mode this flight engaged confirms the rows up to
@@ -388,9 +401,38 @@ class FlightBase:
     def _supervise(self, now: float) -> None:
         if not self._watch:
             return
+        if self.config.lockstep and self._stalled(time.monotonic(),
+                                                  decide=self.link.backlog == 0):
+            return
         d = self.supervisor.check(self.view, now)
         if d is not None:
             self._trigger(d)
+
+    def _stalled(self, wall: float, *, decide: bool = True) -> bool:
+        """In lockstep: True (and, ``decide``, the stale decision taken) once this
+        process's own loop has been seen not running for LOCKSTEP_STALL_S of wall time
+        (stopped or starved: the simulator has flown on without it, and what it holds is
+        old). The reader decides, having read what waits for it first (the newest
+        heartbeat says whether PX4 has already chosen a mode of its own); the watch only
+        notes the gap, and decides itself when the reader hears nothing."""
+        gap = wall - self._loop_alive_wall
+        if gap > LOCKSTEP_STALL_S:
+            if self._stall_gap_s <= 0.0:
+                self._stall_seen_wall = wall
+                self._stall_clock0 = (self.clock(), wall)
+            self._stall_gap_s = max(self._stall_gap_s, gap)
+        if self._stall_gap_s <= 0.0:
+            return False
+        if not decide and wall - self._stall_seen_wall < 1.0:
+            return True
+        if self._watch and not self._stall_told:
+            self._stall_told = True
+            self._trigger(Decision(
+                self.supervisor.config.stale_action,
+                f"telemetry stale: this process did not run for {self._stall_gap_s:.1f} s "
+                "(wall); the lockstep simulator has flown on without it", "stale",
+                EXIT_LINK))
+        return True
 
     def _trigger(self, d: Decision) -> None:
         if d.action != Action.CONTROLLED_LAND:

@@ -126,6 +126,14 @@ PUMP_MAX_SLEEP_S = 0.05
 #: in lockstep, wall seconds without a datagram from the vehicle before the link counts
 #: as lost (the flight's clock is the vehicle's, which a dead simulator stops)
 LOCKSTEP_SILENCE_S = 10.0
+#: MAVLink MAV_STATE_POWEROFF: the heartbeat's "will shut down now" (a lockstep goodbye)
+MAV_STATE_POWEROFF = 7
+#: in lockstep, a wall-clock gap this long in this process's own event loop (it was
+#: stopped or starved) means the simulator has given up waiting for it (ibsmc-sim
+#: --lockstep-grace, 5 s) and flown on: the telemetry held is stale
+LOCKSTEP_STALL_S = 4.0
+#: in lockstep, how often (wall s) the loop notes that it runs and wakes the waits
+LOCKSTEP_WATCH_S = 0.25
 #: in lockstep, loop iterations a settle may take at most (sitl_mock.clock: a tick is
 #: answered once what it set off has run)
 SETTLE_MAX_ROUNDS = 200

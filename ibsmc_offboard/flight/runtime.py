@@ -53,6 +53,9 @@ from .config import (
     DELAY_SAMPLES_WAIT_S,
     DELAY_SETTLE_S,
     INTERRUPT_SIGNALS,
+    LOCKSTEP_WATCH_S,
+    MAV_AUTOPILOT_INVALID,
+    MAV_STATE_POWEROFF,
     MIN_RTT_SAMPLES,
     PREFLIGHT_STREAM_S,
     SETTLE_MAX_ROUNDS,
@@ -73,8 +76,8 @@ class Flight(Preflight, FailsafeRunner):
     # ========================================================= the tasks
 
     async def _reader(self) -> None:
-        lockstep = self.config.lockstep
         while True:
+            lockstep = self.config.lockstep
             data = await self.link.recv()
             self._last_rx_wall = time.monotonic()
             # the arrival is when the event loop read the datagram: with a fleet the other
@@ -92,6 +95,9 @@ class Flight(Preflight, FailsafeRunner):
             self._supervise(now)
             # datagram links: a frame cut off at a datagram's end is dropped at once, so it
             # cannot swallow the next datagram's first frame
+            # after a stall of this process the simulator has left the lockstep: the
+            # backlog is read as without it (the newest state first, nothing flown on it)
+            lockstep = self.config.lockstep and self._stall_gap_s <= 0.0
             for msg in self.codec.decode(data, datagram=self.link.datagram):
                 if lockstep:
                     t = self.clock()
@@ -108,6 +114,8 @@ class Flight(Preflight, FailsafeRunner):
                             max(1, int(round(self.clock() * 1e9))), ts1))
                     self._ts_requests.clear()
             self._notify()
+            if self.config.lockstep and self._stall_gap_s > 0.0 and self.link.backlog:
+                continue    # after a stall: the backlog read through before any decision
             # recv() does not suspend while datagrams are queued: yield, or a backlog
             # would starve the watchdogs, the command retries and the failsafe handling
             await asyncio.sleep(0)
@@ -143,6 +151,29 @@ class Flight(Preflight, FailsafeRunner):
             st = state.statustexts[-1]
             if st.severity <= 4:
                 self._vehicle_says(st.text, t)
+
+    def _goodbye(self) -> None:
+        """In lockstep, leaving: the ticks taken answered, then a HEARTBEAT with
+        MAV_STATE_POWEROFF ("will shut down now"): the simulator ends the lockstep flight
+        at its next tick instead of waiting out its grace (sitl_mock.clock)."""
+        with contextlib.suppress(Exception):    # a link already gone: nothing to tell
+            for ts1 in self._ts_requests:
+                self._send(self.codec.mav.timesync_encode(
+                    max(1, int(round(self.clock() * 1e9))), ts1))
+            self._ts_requests.clear()
+            if self.state.system_id is not None:
+                self._send(self.codec.mav.heartbeat_encode(
+                    self._own_type, MAV_AUTOPILOT_INVALID, 0, 0, MAV_STATE_POWEROFF))
+
+    async def _lockstep_watch(self) -> None:
+        """In lockstep, on the wall clock: note that the event loop runs (a gap says
+        this process was stalled: :meth:`_supervise`) and wake the waits, which check
+        for a silent vehicle."""
+        while True:
+            self._stalled(time.monotonic(), decide=False)    # a gap since its last round
+            self._loop_alive_wall = time.monotonic()
+            self._notify()
+            await asyncio.sleep(LOCKSTEP_WATCH_S)
 
     async def _settle(self) -> None:
         """Let every task that the last message made ready run (and what they set off in
@@ -287,6 +318,8 @@ class Flight(Preflight, FailsafeRunner):
         if not self.config.lockstep:     # in lockstep the reader does their work
             tasks += [asyncio.create_task(self._heartbeat(), name="heartbeat"),
                       asyncio.create_task(self._pump(), name="pump")]
+        else:
+            tasks.append(asyncio.create_task(self._lockstep_watch(), name="watch"))
         handled: list[signal.Signals] = []
         if self.config.handle_sigint:
             for sig in INTERRUPT_SIGNALS:
@@ -323,6 +356,8 @@ class Flight(Preflight, FailsafeRunner):
                 return await self._conclude(d)
         finally:
             self.streaming = False
+            if self.config.lockstep:
+                self._goodbye()
             for sig in handled:
                 loop.remove_signal_handler(sig)
             for t in [*tasks, seq]:

@@ -29,6 +29,10 @@ def test_flights_run_as_dask_tasks_on_the_local_cluster(tmp_path: Path) -> None:
         assert int(r["seed"]) == draw.seed and float(r["mass_scale"]) == draw.mass_scale
         assert r["exit_code"] == "0" and r["landed"] == "True", r["reason"]
         assert math.isfinite(float(r["rms_3d_m"])) and int(r["samples"]) > 0
-        assert "engaged 1" in r["mock_clock"]          # the flight flew in lockstep
+        assert r["lockstep_held"] == "True", r       # in lockstep, and never left it
         assert float(r["offboard_t_s"]) > 0.0                # when it left the ground
     assert (tmp_path / "cdf.png").stat().st_size > 0 and (tmp_path / "table.md").exists()
+    # the same bytes as the same draw flown on this process's threads
+    cp.run_campaign(out=tmp_path / "threads", draws=1, seed=11, n_jobs=2, mission=HOVER)
+    assert (tmp_path / "results.csv").read_bytes() == \
+        (tmp_path / "threads" / "results.csv").read_bytes()

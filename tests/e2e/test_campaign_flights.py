@@ -18,26 +18,49 @@ from bench import campaign as cp
 HOVER = Path(__file__).resolve().parents[2] / "missions" / "hover.yaml"
 
 
+def _rows(path: Path) -> list[dict[str, str]]:
+    with open(path, newline="") as f:
+        return list(csv.DictReader(f))
+
+
 @pytest.mark.e2e
-def test_both_flights_of_a_draw_start_at_the_start_time(tmp_path: Path) -> None:
-    s = cp.run_campaign(out=tmp_path, draws=1, seed=11, n_jobs=2, mission=HOVER)
+def test_a_draws_two_flights_meet_one_world_and_the_results_do_not_depend_on_jobs(
+        tmp_path: Path) -> None:
+    """One draw flown by both controllers, two flights at a time, then one at a time: both
+    switch to OFFBOARD at --start-at, meet the same random streams (the mock's digests
+    agree at every 10 s both reached) and the same estimator error, with the loop-delay
+    check on; results.csv is the same bytes with --jobs 2 and --jobs 1."""
+    s = cp.run_campaign(out=tmp_path / "j2", draws=1, seed=11, n_jobs=2, mission=HOVER)
     assert s["engine"] == "threads" and s["flights"] == 2
-    with open(tmp_path / "results.csv", newline="") as f:
-        rows = list(csv.DictReader(f))
+    rows = _rows(tmp_path / "j2" / "results.csv")
     starts = []
     for r in rows:
         assert r["exit_code"] == "0" and r["landed"] == "True", r["reason"]
-        assert "engaged 1" in r["mock_clock"]
+        assert r["lockstep_held"] == "True" and r["streams"], r
         starts.append(float(r["offboard_t_s"]))       # its first row past the preflight
-        assert 0.0 < float(r["mock_cpu_s"]) < 60.0
-    # OFFBOARD at START_AT_S, then the arming: the first flying row a few s later (a
-    # handshake that ran past --start-at would start later, and the two apart)
+    # OFFBOARD at START_AT_S, then the arming: the first flying row a few s later
     assert all(cp.START_AT_S < t < cp.START_AT_S + 3.0 for t in starts), starts
-    assert abs(starts[0] - starts[1]) <= 0.05, starts
-    assert s["pairs_started_apart"] == 0
-    cpu = json.loads((tmp_path / "campaign.json").read_text())["cpu"]
+    assert starts[0] == starts[1], starts
+    assert s["pairs_started_apart"] == 0 and s["left_lockstep"] == 0
+    assert s["pairs_streams"] == {"pairs": 1, "equal": 1, "differ": 0, "unknown": 0}
+    assert cp.streams_agree(rows[0]["streams"], rows[1]["streams"])
+    e = [float(r["estimate_error_rms_m"]) for r in rows]
+    assert abs(e[0] - e[1]) <= 0.02 * max(e), e
+    timing = _rows(tmp_path / "j2" / "timing.csv")
+    assert all(0.0 < float(r["mock_cpu_s"]) < 60.0 and "engaged 1" in r["mock_clock"]
+               for r in timing), timing
+    cpu = json.loads((tmp_path / "j2" / "campaign.json").read_text())["cpu"]
     assert cpu["flights"] == 2
     assert all(math.isfinite(cpu[k]) and cpu[k] > 0.0
                for k in ("total_s", "mock_s", "client_s", "campaign_s")), cpu
-    assert cpu["total_s"] > cpu["mock_s"] + cpu["client_s"] - 0.01
-    assert "CPU per flight" in (tmp_path / "table.md").read_text()
+    table = (tmp_path / "j2" / "table.md").read_text()
+    assert "CPU per flight" in table and "real-time factor" in table
+    cp.run_campaign(out=tmp_path / "j1", draws=1, seed=11, n_jobs=1, mission=HOVER)
+    a = (tmp_path / "j2" / "results.csv").read_bytes()
+    assert a == (tmp_path / "j1" / "results.csv").read_bytes()
+
+
+def test_streams_agree_compares_the_times_both_reached() -> None:
+    assert cp.streams_agree("10:aa 20:bb 30:cc", "10:aa 20:bb")
+    assert cp.streams_agree("10:aa 20:bb", "10:aa 20:bx") is False
+    assert cp.streams_agree("", "10:aa") is None

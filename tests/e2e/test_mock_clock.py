@@ -21,6 +21,7 @@ from typing import Any
 import pytest
 from _relrig import LOCAL, RawClient, rel_mock
 
+from bench.campaign import lockstep_held
 from sitl_mock.clock import (
     HELLO_TS1,
     MAX_CATCH_UP_S,
@@ -69,14 +70,14 @@ def test_pacer_hold_restarts_from_a_lockstep_wait() -> None:
 
 
 def test_lockstep_waits_at_t0_and_engages_on_the_answered_hello() -> None:
-    ls = Lockstep(LockstepConfig(delay_s=0.01))
-    assert ls.waiting and ls.holds("offboard") and ls.holds("gcs")
+    ls = Lockstep(LockstepConfig(delay_s=0.01), link="offboard")
+    assert ls.waiting and ls.holds("offboard") and not ls.holds("gcs")
     ls.hold("offboard", "heartbeat", now=1.0)
-    ls.hold("gcs", "gcs heartbeat", now=1.0)
     assert ls.answer("offboard", 12345, 0.0) is None       # not the hello's ts1
+    # a ground station's MAVSDK answers the hello too: it does not take the clock
+    assert ls.answer("gcs", HELLO_TS1, 0.0) is None and ls.waiting
     got = ls.answer("offboard", HELLO_TS1, 0.0)
     assert got == (0.01, ["heartbeat"]) and ls.engaged and ls.link == "offboard"
-    assert not ls.holds("gcs") and ls.other_windows() == [("gcs", ["gcs heartbeat"])]
     assert ls.stats.engaged == 1
 
 
@@ -228,7 +229,7 @@ def test_one_seed_one_flight_idle_and_beside_two_cpu_hogs(tmp_path: Path) -> Non
     for name, hogs, seed in (("idle", 0, 7), ("loaded", HOGS, 7), ("other seed", 0, 8)):
         with cpu_hogs(hogs):
             res, truth, log = _short_flight(mission, tmp_path / name.replace(" ", "_"), seed)
-        assert "released: none" in res["mock_clock"], res["mock_clock"]
+        assert lockstep_held(res["mock_clock"]), res["mock_clock"]
         runs[name] = (truth, log)
         print(f"\n[{name}] truth {len(truth)} B, log {len(log)} B; mock: {res['mock_clock']}")
     assert runs["idle"][0] == runs["loaded"][0], "truth differs"
@@ -245,13 +246,15 @@ def test_a_client_that_does_not_answer_the_hello_gets_a_free_running_mock(
         try:
             hb = c.wait(lambda m: m.get_type() == "HEARTBEAT", 10)
             assert hb is not None
-            assert mock.ctl.status()["t"] == 0.0           # waiting at t = 0
             c.send(c.mav.heartbeat_encode(6, 8, 0, 0, 4))
             st = mock.ctl.wait(lambda s: s["t"] > 1.0, timeout_s=10, what="free-running")
         finally:
             c.close()
+        log = mock.proc.stderr()
     lock = st["clock"]["lockstep"]
     assert lock["free"] and not lock["engaged"] and lock["hellos"] >= 1, lock
     assert any("does not answer" in why for why in lock["released"]), lock
+    # it had waited at t = 0 until then
+    assert "t=0.00 lockstep released (offboard client does not answer" in log, log
 
 

@@ -132,7 +132,9 @@ def test_reboot_command_refused_while_armed_accepted_on_the_ground(tmp_path: Pat
 ], ids=["direct", "after-stale"])
 def test_reboot_in_flight_stops_within_a_heartbeat_and_never_re_engages(
         tmp_path: Path, speed: float, fault: str, stale_first: bool) -> None:
-    with rel_mock(tmp_path, INSTANCE, speed, "--fault", fault) as mock:
+    # free-running: the stale case is a silence of the wall clock (in lockstep the flight's
+    # clock is the vehicle's, which a powered-off autopilot does not advance)
+    with rel_mock(tmp_path, INSTANCE, speed, "--fault", fault, lockstep=False) as mock:
         fly = fly_hover(tmp_path, mock.client_port, hold_s=20.0, height_m=3.0)
         at_exit = _wait_exit(fly, mock)
         rc, out, err = finish(fly, 30)
@@ -168,7 +170,7 @@ def test_reboot_during_the_pre_flight_handshake_stops(tmp_path: Path) -> None:
     """Streaming its pre-flight setpoints, waiting for ``--start-at``: the vehicle reboots.
     The handshake (stream rates, parameters, origin, plan) is stale: ibsmc-fly stops and
     says so rather than carry on; it never asks for OFFBOARD or arming."""
-    with rel_mock(tmp_path, INSTANCE, 6.0) as mock:
+    with rel_mock(tmp_path, INSTANCE, 6.0, lockstep=False) as mock:   # a wall-clock fault
         fly = fly_hover(tmp_path, mock.client_port, "--start-at", "80", hold_s=5.0)
         mock.ctl.wait(lambda s: s["acted"].get(str(mock.sysid), {}).get("setpoint", 0) > 20,
                       timeout_s=60, what="the pre-flight setpoint stream")

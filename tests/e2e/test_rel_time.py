@@ -291,7 +291,7 @@ def test_frames_captured_before_a_sigkill_are_refused_by_the_restarted_mock(
     client: RawClient | None = None
     try:
         with rel_mock(tmp_path, 36, 5.0, "--signing-key", str(key),
-                      client_port=cport) as m:
+                      client_port=cport, lockstep=False) as m:
             client = RawClient(cport, (LOCAL, m.offboard_port), sysid=205, key=KEY,
                                link_id=9)
             client.wait(lambda x: x.get_type() == "HEARTBEAT" and x._signed,
@@ -309,7 +309,7 @@ def test_frames_captured_before_a_sigkill_are_refused_by_the_restarted_mock(
             m.proc.proc.wait(10)
         time.sleep(0.5)
         with rel_mock(tmp_path, 36, 5.0, "--signing-key", str(key),
-                      client_port=cport) as m2:
+                      client_port=cport, lockstep=False) as m2:
             client.remote = (LOCAL, m2.offboard_port)     # its new (free) port
             for f in captured:
                 client.send_bytes(f)

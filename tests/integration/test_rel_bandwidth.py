@@ -57,8 +57,9 @@ def test_a_signed_flight_fits_half_a_57600_baud_radio(tmp_path: Path) -> None:
     key = tmp_path / "k.key"
     write_signing_key(key, KEY)
     gains = str(ROOT / "configs" / "gains_radio.yaml")
+    # free-running: a radio's budget is a real flight's, without the lockstep's answers
     with rel_mock(tmp_path, 38, SPEED, "--signing-key", str(key), "--link-offboard",
-                  f"baud={BAUD}") as mock:
+                  f"baud={BAUD}", lockstep=False) as mock:
         fly = fly_hover(tmp_path, mock.client_port, "--signing-key", str(key), "--rate",
                         "20", "--link-baud", str(BAUD), "--gains", gains, hold_s=12.0)
         try:

@@ -94,8 +94,9 @@ def test_gps_glitch_loss_estimator_reset_battery_mode_and_motor_faults(
     """D1 (single and held glitch), D3 (reset counter), D4 (GPS loss), battery, a pilot's
     mode switch and a weak motor, all from --fault and the control channel."""
     faults = ["--fault", "t=4:gps_glitch,n=10", "--fault", "t=5:estimator_reset,n=2,e=-1"]
+    # no offboard client: free-running (a lockstep mock would wait at t = 0 for one)
     with rel_mock(tmp_path, 36, 10.0, "--gps-noise", "off", "--param",
-                  "COM_DISARM_PRFLT=-1", *faults) as mock:
+                  "COM_DISARM_PRFLT=-1", *faults, lockstep=False) as mock:
         ctl = mock.ctl
         st = ctl.wait(lambda s: s["t"] > 5.5, what="t = 5.5 s")
         p = st["estimate"]["p"]

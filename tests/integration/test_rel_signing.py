@@ -63,8 +63,9 @@ def test_gen_key_cli_writes_a_private_key_and_never_prints_it(tmp_path: Path) ->
 def test_signing_required_mock_accepts_no_unsigned_command_and_survives_forgery(
         tmp_path: Path) -> None:
     key_path = _key_file(tmp_path, "vehicle.key", KEY_A)
+    # pymavlink clients that do not answer the lockstep: free-running
     with rel_mock(tmp_path, 30, 5.0, "--signing-key", str(key_path), "--log-level",
-                  "debug") as mock:
+                  "debug", lockstep=False) as mock:
         assert f"signing required (key {key_fingerprint(KEY_A)})" in mock.proc.ready
         remote = (LOCAL, mock.offboard_port)
         good = RawClient(mock.client_port, remote, sysid=203, key=KEY_A, link_id=7)

@@ -20,6 +20,7 @@ from sitl_mock.control import Allocator, AttitudeControl, RateControl
 from sitl_mock.linkmodel import LinkModel
 from sitl_mock.params import INT32, ParamStore, default_params
 from sitl_mock.vehicle import Vehicle, yaw_of
+from sitl_mock.world import NoiseStreams
 
 NAN = float("nan")
 AIRFRAME = load_airframe(DEFAULT_AIRFRAME)
@@ -27,7 +28,7 @@ AIRFRAME = load_airframe(DEFAULT_AIRFRAME)
 
 def make(**kw: object) -> Vehicle:
     cfg = SimConfig(**kw)  # type: ignore[arg-type]
-    return Vehicle(cfg, AIRFRAME, np.random.default_rng(cfg.seed))
+    return Vehicle(cfg, AIRFRAME, NoiseStreams(cfg.seed))
 
 
 def run(v: Vehicle, seconds: float, watch: list[tuple[float, ...]] | None = None) -> None:
@@ -509,14 +510,14 @@ def test_world_steps_give_the_floats_of_the_plantstate_form_bit_for_bit() -> Non
     counters, step after step, through resting (skipped steps), take-off, flight with a
     steady wind, turbulence, a 1-cosine gust, a weak motor and the paper's disturbances,
     and touchdowns (the ground constraint)."""
-    from bench.physics_reference import ReferenceWorld
+    from bench.physics_reference import reference_world
     from sitl_mock.world import WindConfig, World
 
     hover = AIRFRAME.hover_rotor_speed_rad_s
     for kw in ({}, {"wind": WindConfig((3.0, -2.0, 0.0), 0.7)},
                {"paper_disturbances": True, "wind": WindConfig((1.0, 0.0, 0.0), 0.3)}):
-        a = ReferenceWorld(AIRFRAME, 0.002, np.random.default_rng(5), **kw)  # type: ignore[arg-type]
-        b = World(AIRFRAME, 0.002, np.random.default_rng(5), **kw)  # type: ignore[arg-type]
+        a = reference_world(AIRFRAME, 0.002, 5, **kw)
+        b = World(AIRFRAME, 0.002, NoiseStreams(5), **kw)  # type: ignore[arg-type]
         rng = np.random.default_rng(3)
         airborne = 0
         for i in range(12000):
