@@ -11,12 +11,14 @@ grid search) is the library's: :mod:`ibsmc_offboard.control.gain_design`, which
 offline on the mock's loop: attitude P (MC_ROLL_P 6.5) around the rate loop, identified
 from the mock's own PX4 attitude + rate loops and allocation on airframe_x (``identify``,
 a 5 deg roll step: 76 rad/s), the motor lag of airframe_x (20 ms), a 50 Hz zero-order
-hold and 20 ms of telemetry/estimator latency (``--latency``).
+hold and 20 ms of telemetry/estimator latency (``--latency``, the median loop delay) with
+its 95th percentile at 110 ms (``--p95``: a radio's jitter and a loaded host's stalls).
 
-**Rule** (the library's :class:`~ibsmc_offboard.control.gain_design.MarginRule`): per axis
-the stiffest grid point (largest position gain Kp) with phase margin >= 30 deg, gain
-margin >= 2, peak sensitivity <= 2.5 and a delay margin of at least 150 ms (and half the
-modelled delay) beyond the modelled delay. (A 60 ms delay margin was tried first: the
+**Rule** (the library's one :class:`~ibsmc_offboard.control.gain_design.MarginRule`): per
+axis the stiffest grid point (largest position gain Kp) with phase margin >= 30 deg, gain
+margin >= 2, peak sensitivity <= 2.5, stable at 1.5 times the worst delay measured (p95
++ latency jitter + zero-order hold): for that link a delay margin of 150 ms beyond the
+modelled 30 ms. The flight set is that design. (A 60 ms delay margin was tried first: the
 vertical loop then limit-cycled against the mock at 20x, where every millisecond of
 wall-clock latency is 20 ms of simulated delay; an RFD900 radio adds 30-70 ms of its own.)
 The ``sweep`` then flies the candidates against the mock (sensor noise on) and prints the
@@ -40,6 +42,7 @@ from ibsmc_offboard.control.gain_design import (
     InnerLoop,
     MarginRule,
     Margins,
+    MeasuredLoop,
     design_gains,
     pid_of,
 )
@@ -67,10 +70,11 @@ def margins(A: float, J: float, Q: float, eps: float, delta: float, *, axis: str
 
 
 def describe(name: str, A: float, J: float, Q: float, eps: float, delta: float,
-             axis: str, rate_hz: float, latency_s: float) -> str:
+             axis: str, rate_hz: float, latency_s: float, p95_s: float) -> str:
     m = margins(A, J, Q, eps, delta, axis=axis, rate_hz=rate_hz, latency_s=latency_s)
     Kd, Kp, Ki = pid_of(A, J, Q, eps, delta)
-    ok = m.meets(MarginRule(), 0.5 / rate_hz + latency_s)
+    rule = MarginRule()
+    ok = m.meets(rule, rule.delay_margin_s(MeasuredLoop(latency_s, p95_s), rate_hz))
     verdict = "OK" if ok else ("UNSTABLE" if m.phase_margin_deg <= 0 or m.gain_margin < 1
                                else "thin margins")
     A, J, Q = (float(x) for x in (A, J, Q))
@@ -132,7 +136,8 @@ def analyse(args: argparse.Namespace) -> None:
               f"63 % rise {rise * 1e3:.0f} ms")
     print(f"model: attitude P {MC_ROLL_P}, rate loop {omega:.0f} rad/s, motor lag "
           f"{MOTOR_TAU_S * 1e3:.0f} ms, ZOH {0.5e3 / args.rate:.0f} ms + latency "
-          f"{args.latency * 1e3:.0f} ms; rule {MarginRule().describe()}")
+          f"{args.latency * 1e3:.0f} ms (p95 {args.p95 * 1e3:.0f} ms); rule "
+          f"{MarginRule().describe()}")
     for name, path in (("Table 2", ROOT / "configs" / "gains_paper.yaml"),
                        ("flight", ROOT / "configs" / "gains_flight.yaml")):
         if not path.exists():
@@ -140,10 +145,10 @@ def analyse(args: argparse.Namespace) -> None:
         loops = load_loop(path)
         for i, axis in ((0, "xy"), (2, "z")):
             print(describe(name, *loops[i], axis=axis, rate_hz=args.rate,
-                           latency_s=args.latency))
+                           latency_s=args.latency, p95_s=args.p95))
     if args.grid:
-        d = design_gains(mock_loop(omega), args.latency, rate_hz=args.rate, eps=args.eps,
-                         delta=args.delta)
+        d = design_gains(mock_loop(omega), MeasuredLoop(args.latency, args.p95),
+                         rate_hz=args.rate, eps=args.eps, delta=args.delta)
         print("design (ibsmc_offboard.control.gain_design.design_gains):")
         print("  " + d.format().replace("\n", "\n  "))
 
@@ -211,7 +216,8 @@ def main(argv: list[str] | None = None) -> int:
     sub = p.add_subparsers(dest="cmd", required=True)
     a = sub.add_parser("analyse")
     a.add_argument("--rate", type=float, default=50.0)
-    a.add_argument("--latency", type=float, default=0.02)
+    a.add_argument("--latency", type=float, default=0.02, help="median loop delay, s")
+    a.add_argument("--p95", type=float, default=0.11, help="its 95th percentile, s")
     a.add_argument("--grid", action="store_true", help="and the library's design for it")
     a.add_argument("--identify", action="store_true",
                    help="re-identify omega_rate from the mock's inner loops first")

@@ -3,10 +3,13 @@
 Three steps, each printed (and the last one logged beside the flight log):
 
 1. **Before OFFBOARD** (:meth:`AutoGains.prior`): PX4's ``MC_*`` attitude and rate
-   parameters and the loop delay the flight measures anyway (the median TIMESYNC answer
-   in vehicle time, ``Flight._check_loop_delay``) give a first design, with the rate
-   loop assumed slow (:data:`~ibsmc_offboard.identify.PRIOR_RATE_BW_RAD_S`); it flies the
-   take-off. If even it cannot keep the margins the flight is refused, nothing armed.
+   parameters and the loop as the flight measures it (its TIMESYNC answers since the
+   setpoint stream began, in vehicle time, and the telemetry-to-setpoint latency:
+   :class:`~ibsmc_offboard.control.gain_design.MeasuredLoop`) give a first design, with
+   the rate loop assumed slow (:data:`~ibsmc_offboard.identify.PRIOR_RATE_BW_RAD_S`),
+   and its schedule along the delay (:mod:`ibsmc_offboard.control.gain_schedule`); it
+   flies the take-off. If even it cannot keep the margins the flight is refused, nothing
+   armed. ``ibsmc-fly --gains auto --show-design`` stops here: prints, exits 0.
 2. **In the hover at the take-off height** (:class:`IdentifyingController`, which wraps
    the flight's controller): a small doublet on roll, then on pitch (3 deg, 0.4 s steps),
    is added to the attitude setpoints while the tilt PX4 reports flying
@@ -16,14 +19,20 @@ Three steps, each printed (and the last one logged beside the flight log):
    identified loop and the measured delay runs in a worker thread (0.1-0.5 s of numpy
    on large arrays, which releases the GIL: the control keeps running on the take-off
    gains meanwhile), and its gains
-   replace the take-off gains before the first leg. A fit that does not explain the
-   record or a design that cannot keep the margins ends the flight: PX4 lands it, and
-   the reason is printed (exit 5).
+   replace the take-off gains before the first leg, blended in over
+   :data:`~ibsmc_offboard.control.gain_schedule.BLEND_S`. A fit that does not explain
+   the record or a design that cannot keep the margins ends the flight: PX4 lands it,
+   and the reason is printed (exit 5).
+4. **In flight** (:meth:`AutoGains.watch_delay`, from each TIMESYNC answer) the gains
+   follow the link along the schedule: a delay out of the flown design's range moves to
+   the rung that holds it, blended; no rung holding it for the grace time stops the
+   flight.
 """
 
 from __future__ import annotations
 
 import asyncio
+import contextlib
 import json
 import math
 from collections.abc import Awaitable, Callable, Sequence
@@ -31,7 +40,14 @@ from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any, TypeVar
 
-from .control.gain_design import GainDesign, InnerLoop, MarginRule, design_gains, pid_of
+from .control.gain_design import (
+    GainDesign,
+    InnerLoop,
+    MarginRule,
+    MeasuredLoop,
+    pid_of,
+)
+from .control.gain_schedule import GainSchedule, build_schedule
 from .errors import FlightAborted
 from .frames import euler_to_quat, quat_multiply, quat_to_euler
 from .identify import PARAM_DEFAULTS, PARAMS, excitation, fit_attitude_loop, loop_from_params
@@ -41,7 +57,7 @@ from .params import Gains, LoopGains
 T = TypeVar("T")
 
 __all__ = ["AUTO_PARAMS", "AUTO_PARAM_DEFAULTS", "ID_HOLD_S", "AutoGains",
-           "IdentifyingController", "setup"]
+           "IdentifyingController", "design_schedule", "setup"]
 
 #: The PX4 parameters read at start with ``--gains auto`` (and their PX4 defaults).
 AUTO_PARAMS = PARAMS
@@ -54,7 +70,7 @@ SETTLE_S = 0.8
 STEP_S = 0.4
 TAIL_S = 0.6
 AMPLITUDE_RAD = math.radians(3.0)
-#: The loop delay assumed when too few TIMESYNC answers were seen to measure it (s).
+#: The loop delay assumed when no TIMESYNC answer was seen to measure it (s).
 DELAY_UNMEASURED_S = 0.05
 
 
@@ -75,59 +91,95 @@ class AutoGains:
     rule: MarginRule = field(default_factory=MarginRule)
     report: Callable[[str], None] = print
     params: dict[str, float] = field(default_factory=dict)
-    delay_s: float = math.nan
+    measured: MeasuredLoop | None = None
     prior_design: GainDesign | None = None
     design: GainDesign | None = None
+    #: the gains flown and the rungs they move along (the take-off's, then the design's)
+    schedule: GainSchedule | None = None
     fit: Any = None
     failed: str = ""
+    _written: Path | None = None          # the log the record is written beside
+
+    @property
+    def delay_s(self) -> float:
+        return self.measured.delay_s if self.measured is not None else math.nan
 
     def take_params(self, values: dict[str, float]) -> None:
         for name in PARAMS:
             self.params[name] = values.get(name, PARAM_DEFAULTS[name])
 
-    async def prior_apart(self, loop_delay_s: float, base: LoopGains) -> LoopGains:
-        """:meth:`prior` with its design computed in a worker thread (see
+    async def prior_apart(self, delays_s: Sequence[float], latencies_s: Sequence[float],
+                          base: LoopGains) -> LoopGains:
+        """:meth:`prior` with its designs computed in a worker thread (see
         :func:`run_apart`): the event loop keeps answering the vehicle meanwhile."""
-        self._delay(loop_delay_s)
+        self._measure(delays_s, latencies_s)
         loop = loop_from_params(self.params, self.motor_tau_s)
-        d = await run_apart(_design, loop, self.delay_s, self.rate_hz, self.rule)
-        return self._takeoff(d, base)
+        sched = await run_apart(design_schedule, loop, self.measured, self.rate_hz,
+                                self.rule, base)
+        return self._takeoff(sched, base)
 
-    def prior(self, loop_delay_s: float, base: LoopGains) -> LoopGains:
+    def prior(self, delays_s: Sequence[float], base: LoopGains,
+              latencies_s: Sequence[float] = ()) -> LoopGains:
         """The take-off gains (FlightAborted with the reason when none keep the margins):
         per axis the softer (smaller position gain) of the design for the loop assumed
         from the parameters and ``base`` (the gains file's set): the take-off, with the
         motors spooling up under a climbing reference, drives the thrust into its limits,
         where the linear margins say little; it never flies stiffer than a proven set."""
-        self._delay(loop_delay_s)
+        self._measure(delays_s, latencies_s)
         loop = loop_from_params(self.params, self.motor_tau_s)
-        return self._takeoff(_design(loop, self.delay_s, self.rate_hz, self.rule), base)
+        return self._takeoff(design_schedule(loop, self.measured, self.rate_hz, self.rule,
+                                             base), base)
 
-    def _delay(self, loop_delay_s: float) -> None:
-        if math.isfinite(loop_delay_s):
-            self.delay_s = loop_delay_s
+    def _measure(self, delays_s: Sequence[float], latencies_s: Sequence[float]) -> None:
+        if len(delays_s):
+            self.measured = MeasuredLoop.of(delays_s, latencies_s)
         else:
-            self.delay_s = DELAY_UNMEASURED_S
+            self.measured = MeasuredLoop(DELAY_UNMEASURED_S)
             self.report(f"gains auto: loop delay not measured; assuming "
                         f"{DELAY_UNMEASURED_S * 1e3:.0f} ms")
 
-    def _takeoff(self, d: GainDesign, base: LoopGains) -> LoopGains:
+    def _takeoff(self, sched: GainSchedule, base: LoopGains) -> LoopGains:
+        d = sched.first
         self.prior_design = d
         for line in d.format().splitlines():
             self.report(f"gains auto (take-off): {line}")
-        if not d.ok:
+        if not sched.ok:
             raise FlightAborted(f"gains auto: no gains keep the margins for this vehicle "
                                 f"and link: {d.why}")
-        flown = softer(d.translational(), base)
+        self.schedule = sched
+        self.report(f"gains auto (take-off): schedule of {len(sched.rungs)} designs for "
+                    f"loop delays up to {sched.rungs[-1].worst_s * 1e3:.0f} ms")
+        flown = sched.gains
         if flown != d.translational():
             self.report("gains auto (take-off): flying per axis the softer of that and the "
                         f"gains file's set: A {flown.A}, J {flown.J}, Q {flown.Q}")
         return flown
 
+    def watch_delay(self, t_s: float, delay_s: float, wall_s: float, grace_s: float,
+                    grace_wall_s: float) -> str:
+        """One in-flight loop-delay measurement (vehicle time ``t_s``): the gains follow
+        it along the schedule (said, and kept for the record); the reason the flight must
+        stop when no design keeps the margins, else empty."""
+        if self.schedule is None:
+            return ""
+        v = self.schedule.observe(t_s, delay_s, wall_s, grace_s=grace_s,
+                                  grace_wall_s=grace_wall_s)
+        if v.note:
+            self.report(v.note)
+        if v.stop:
+            self.failed = v.stop
+        if (v.note or v.stop) and self._written is not None:
+            with contextlib.suppress(OSError):      # the switch beside the log too
+                self.write(self._written)
+        return v.stop
+
     def result(self) -> dict[str, Any]:
-        """What was designed, for the flight's result and the log beside it."""
+        """What was designed, for the flight's result, the log's header and the file
+        beside the log."""
         out: dict[str, Any] = {"params": dict(self.params), "loop_delay_s": self.delay_s,
                                "rule": self.rule.describe()}
+        if self.measured is not None:
+            out["measured"] = self.measured.to_dict()
         if self.prior_design is not None:
             out["takeoff"] = self.prior_design.to_dict()
         if self.fit is not None:
@@ -136,6 +188,9 @@ class AutoGains:
                           "span_s": f.span_s, "excitation_rad": f.excitation_rad}
         if self.design is not None:
             out["design"] = self.design.to_dict()
+        if self.schedule is not None:
+            out["schedule"] = self.schedule.summary()
+            out["switches"] = list(self.schedule.events)
         if self.failed:
             out["failed"] = self.failed
         return out
@@ -144,6 +199,7 @@ class AutoGains:
         """``flight.csv`` -> ``flight.gains.json`` (nothing without a log)."""
         if log_path is None:
             return
+        self._written = log_path
         path = log_path.with_suffix(".gains.json")
         path.write_text(json.dumps(self.result(), indent=2, default=float,
                                    allow_nan=True) + "\n")
@@ -204,6 +260,8 @@ class IdentifyingController:
     def update(self, ref: Any, p_ned: Sequence[float], v_ned: Sequence[float],
                R_ned_frd: Any, tilt_rad: float, dt: float, *, airborne: bool,
                **kwargs: Any) -> Any:
+        if self.auto.schedule is not None:      # the gains along the link, blended
+            self.inner.gains = self.auto.schedule.advance(dt)
         # every other option of the flight's controller passes through as it is
         sp = self.inner.update(ref, p_ned, v_ned, R_ned_frd, tilt_rad, dt,
                                airborne=airborne, **kwargs)
@@ -257,7 +315,7 @@ class IdentifyingController:
         auto = self.auto
         kp = min(auto.params["MC_ROLL_P"], auto.params["MC_PITCH_P"])
         args = (list(self._rec_t), list(self._rec_r), list(self._att_t), list(self._att_y),
-                kp, auto.motor_tau_s, auto.delay_s, auto.rate_hz, auto.rule)
+                kp, auto.motor_tau_s, auto.measured, auto.rate_hz, auto.rule)
         self._job = asyncio.ensure_future(run_apart(_identify_and_design, *args))
         self._job.add_done_callback(self._designed)
 
@@ -271,7 +329,8 @@ class IdentifyingController:
             auto.failed = f"gains auto: identification failed: {exc}"
             self._on_done(auto.failed)
             return
-        fit, design = fut.result()
+        fit, sched = fut.result()
+        design = sched.first
         auto.fit = fit
         self.auto.report(f"gains auto: {fit.format()}")
         if not fit.trusted:
@@ -287,7 +346,17 @@ class IdentifyingController:
                            f"{design.why}")
             self._on_done(auto.failed)
             return
-        self.inner.gains = design.translational()
+        old = auto.schedule
+        seen = old.observed_s() if old is not None else math.nan
+        at = sched.fitting(seen) if math.isfinite(seen) else 0
+        sched.index = at if at is not None else len(sched.rungs) - 1
+        if old is not None:      # the delays seen so far judge the new rungs too
+            sched.carry_on_from(old)
+        sched.start_from(self.inner.gains)
+        auto.schedule = sched
+        if sched.index:
+            auto.report(f"gains auto: the loop delay now ({seen * 1e3:.0f} ms) is out of "
+                        f"that design's range: flying rung {sched.index} of the schedule")
         self._on_done("")
 
 
@@ -297,14 +366,22 @@ def run_apart(fn: Callable[..., T], *args: Any) -> Awaitable[T]:
     return asyncio.get_running_loop().run_in_executor(None, fn, *args)
 
 
-def _design(loop: InnerLoop, delay_s: float, rate_hz: float, rule: MarginRule) -> GainDesign:
-    return design_gains(loop, delay_s, rate_hz=rate_hz, rule=rule)
+def design_schedule(loop: InnerLoop, measured: MeasuredLoop | None, rate_hz: float,
+                    rule: MarginRule | None = None, base: LoopGains | None = None
+                    ) -> GainSchedule:
+    """What ``--gains auto`` flies for ``loop`` behind the loop as ``measured``: the
+    design and its schedule along the delay under the one rule (the rotorpy bench flies
+    it too); ``base``: per axis never stiffer than this set (the take-off)."""
+    assert measured is not None
+    cap = (lambda g: softer(g, base)) if base is not None else None
+    return build_schedule(loop, measured, rate_hz=rate_hz, rule=rule or MarginRule(),
+                          cap=cap)
+
 
 
 def _identify_and_design(t_tgt: list[float], tgt: list[tuple[float, float]],
                          t_att: list[float], att: list[tuple[float, float]], kp: float,
-                         motor_tau_s: float, delay_s: float, rate_hz: float,
-                         rule: MarginRule) -> tuple[Any, GainDesign]:
+                         motor_tau_s: float, measured: MeasuredLoop | None, rate_hz: float,
+                         rule: MarginRule) -> tuple[Any, GainSchedule]:
     fit = fit_attitude_loop(t_tgt, tgt, t_att, att, attitude_p=kp, motor_tau_s=motor_tau_s)
-    loop: InnerLoop = fit.loop
-    return fit, design_gains(loop, delay_s, rate_hz=rate_hz, rule=rule)
+    return fit, design_schedule(fit.loop, measured, rate_hz, rule)

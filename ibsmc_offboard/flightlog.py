@@ -115,8 +115,13 @@ class FlightLogWriter:
     def __init__(self, path: str | Path, metadata: Mapping[str, Any],
                  flush_period_s: float = FLUSH_PERIOD_S, *,
                  on_error: Callable[[OSError], None] | None = None,
-                 max_buffered_rows: int = MAX_BUFFERED_ROWS) -> None:
+                 max_buffered_rows: int = MAX_BUFFERED_ROWS,
+                 header_later: bool = False) -> None:
         self.path = Path(path)
+        #: the header (and so the rows) waits for :meth:`write_header`: metadata known
+        #: only after the log opened (``--gains auto``'s design); close writes it anyway
+        self._header_later = header_later
+        self._header_done = False
         self._metadata = dict(metadata)
         self._flush_period_s = flush_period_s
         self._file: TextIO | None = None
@@ -137,13 +142,33 @@ class FlightLogWriter:
     def open(self) -> FlightLogWriter:
         self.path.parent.mkdir(parents=True, exist_ok=True)
         self._file = open(self.path, "w", newline="", encoding="utf-8")  # noqa: SIM115
-        self._file.write("# " + json.dumps(self._metadata, sort_keys=True,
-                                           default=_json_default) + "\n")
         self._writer = csv.writer(self._file, lineterminator="\n")
-        self._writer.writerow(COLUMNS)
-        self._file.flush()
+        if not self._header_later:
+            self._write_header()
         self._last_flush = time.monotonic()
         return self
+
+    def _write_header(self) -> None:
+        assert self._file is not None
+        self._header_done = True
+        self._file.write("# " + json.dumps(self._metadata, sort_keys=True,
+                                           default=_json_default) + "\n")
+        self._writer.writerow(COLUMNS)
+        self._file.flush()
+
+    def write_header(self, extra: Mapping[str, Any]) -> None:
+        """The metadata completed with ``extra`` and the header written now, then the
+        rows held for it (``header_later``). A write error is kept as :meth:`flush`
+        keeps one."""
+        if self._file is None or self._header_done:
+            raise RuntimeError("flight log header already written or log not open")
+        self._metadata.update(extra)
+        try:
+            self._write_header()
+        except OSError as exc:
+            self._failed(exc)
+            return
+        self.flush()
 
     def __enter__(self) -> FlightLogWriter:
         return self.open()
@@ -178,7 +203,7 @@ class FlightLogWriter:
     def flush(self) -> None:
         """Write the pending rows. A write error never escapes: it is kept in
         :attr:`error`, reported once to ``on_error``, and the flight goes on."""
-        if self._file is None:
+        if self._file is None or not self._header_done:
             return
         if self.error is not None:
             self._hold(self._pending)
@@ -190,15 +215,23 @@ class FlightLogWriter:
                 self._pending.clear()
             self._file.flush()
         except OSError as exc:
-            self.error = exc
-            self._hold(self._pending)
-            self._pending.clear()
-            if self._on_error is not None:
-                self._on_error(exc)
+            self._failed(exc)
+
+    def _failed(self, exc: OSError) -> None:
+        self.error = exc
+        self._hold(self._pending)
+        self._pending.clear()
+        if self._on_error is not None:
+            self._on_error(exc)
 
     def close(self) -> None:
         if self._file is None:
             return
+        if not self._header_done:
+            try:
+                self._write_header()
+            except OSError as exc:
+                self._failed(exc)
         self.flush()
         f, self._file = self._file, None
         try:

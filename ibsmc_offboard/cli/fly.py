@@ -90,6 +90,10 @@ def build_parser() -> argparse.ArgumentParser:
                         "configs/gains_paper.yaml is Table 2), or 'auto': design them for "
                         "this vehicle's attitude loop (identified in a short hover after "
                         "take-off) and the loop delay measured before OFFBOARD")
+    p.add_argument("--show-design", action="store_true",
+                   help="with --gains auto: connect, measure the loop, design the gains "
+                        "(for PX4's MC_* parameters: the hover identification needs a "
+                        "flight), print the design and exit 0; nothing is armed")
     p.add_argument("--rate", type=number("--rate", 5, 500), default=50.0, metavar="HZ",
                    help="control rate, Hz (default 50)")
     p.add_argument("--log", type=output_path("--log"), default=None, metavar="CSV",
@@ -222,10 +226,13 @@ def main(argv: Sequence[str] | None = None) -> int:
         if auto and not CONTROLLERS[args.controller].designs_gains:
             raise UsageError("--gains auto designs IB-SMC gains: not with --controller "
                              f"{args.controller}")
+        if args.show_design and not auto:
+            raise UsageError("--show-design shows the design of --gains auto: give it too")
         config = FlightConfig(
             mission=args.mission[0], connect=connects[0], airframe=args.airframe,
             gains=CONFIG_DIR / "gains_flight.yaml" if auto else args.gains,
-            auto_gains=auto, rate_hz=args.rate, log_path=args.log,
+            auto_gains=auto, show_design=args.show_design, rate_hz=args.rate,
+            log_path=args.log,
             controller=args.controller, telemetry_timeout_s=args.telemetry_timeout,
             failsafe=args.failsafe, timeout_s=args.timeout, battery_min_pct=args.battery_min,
             max_error_m=args.max_error, start_at_s=args.start_at,
@@ -237,6 +244,8 @@ def main(argv: Sequence[str] | None = None) -> int:
         config.signing_config()          # an unusable key fails before any link opens
         config.check_link_budget()       # and so does a rate the radio cannot carry
         if wants_fleet(args):
+            if args.show_design:
+                raise UsageError("--show-design designs for one vehicle: give one --connect")
             fleet = fleet_config(config, args)
     except (IbsmcError, ValueError, OSError) as exc:
         return error_exit(PROG, exc, sys.stderr)

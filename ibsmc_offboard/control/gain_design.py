@@ -25,17 +25,21 @@ broken at the acceleration command is
 
     L(s) = (Kd s^2 + Kp s + Ki) / s^3 * H(s) e^{-s tau}
 
-**The rule** (:class:`MarginRule`): per axis, the largest position gain Kp on a grid over
-(A, J, Q) whose phase margin, gain margin, peak sensitivity Ms = max |1/(1+L)| and delay
-margin hold. The delay margin asked for is ``max(delay_margin_min_s, delay_safety *
-delay)``: a loop designed for the measured delay stays stable for 150 ms more and for
-1.5 times the delay (a radio's delay jitters in proportion to it; a mock running 10x
-faster than real time turns each millisecond of host stall into 10 ms of vehicle time).
+**The rule** (:class:`MarginRule`, the one rule: ``ibsmc-fly --gains auto``, its
+in-flight schedule and the benches design with it): per axis, the largest position gain
+Kp on a grid over (A, J, Q) whose phase margin, gain margin, peak sensitivity Ms = max
+|1/(1+L)| and delay margin hold. The delay margin comes from the loop as measured
+(:class:`MeasuredLoop`): the design models the median delay, and must stay stable at
+``delay_safety`` (1.5) times the worst delay measured, the 95th percentile of the
+TIMESYNC delays plus the jitter of the telemetry-to-setpoint latency (its 99th
+percentile less its median), each with the zero-order hold added. A link measured exactly
+(no spread) asks for half the modelled delay; a jittery one for its spread on top.
 """
 
 from __future__ import annotations
 
 import math
+from collections.abc import Sequence
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -47,6 +51,7 @@ __all__ = [
     "GainDesign",
     "InnerLoop",
     "MarginRule",
+    "MeasuredLoop",
     "Margins",
     "design_axis",
     "design_gains",
@@ -91,6 +96,72 @@ class InnerLoop:
             -s * self.attitude_delay_s)
 
 
+#: The percentile of the measured loop delays a design must hold against.
+DELAY_PERCENTILE = 95.0
+#: The percentile of the telemetry-to-setpoint latency its jitter is read at.
+JITTER_PERCENTILE = 99.0
+
+
+@dataclass(frozen=True)
+class MeasuredLoop:
+    """The loop delay as measured before the flight (s).
+
+    ``delay_s``: the median loop delay (TIMESYNC, vehicle time: a position sample's time
+    to PX4 receiving the request sent after its setpoint); the design models it.
+    ``high_s``: the 95th percentile of the same answers. ``jitter_s``: the
+    telemetry-to-setpoint latency's 99th percentile less its median (the host's
+    processing, wall time). ``samples``: the TIMESYNC answers it is made of (0: given).
+    """
+
+    delay_s: float
+    high_s: float = math.nan             # NaN: the delay itself (measured exactly)
+    jitter_s: float = 0.0
+    samples: int = 0
+
+    def __post_init__(self) -> None:
+        if not math.isfinite(self.high_s):
+            object.__setattr__(self, "high_s", self.delay_s)
+        for name in ("delay_s", "high_s", "jitter_s"):
+            v = getattr(self, name)
+            if not (math.isfinite(v) and v >= 0):
+                raise ValueError(f"{name} must be >= 0 s, got {v}")
+        if self.high_s < self.delay_s:
+            raise ValueError(f"high_s {self.high_s} below the median {self.delay_s}")
+
+    @classmethod
+    def of(cls, delays_s: Sequence[float], latencies_s: Sequence[float] = ()
+           ) -> MeasuredLoop:
+        """From TIMESYNC delays and telemetry-to-setpoint latencies (s)."""
+        d = np.asarray(list(delays_s), dtype=float)
+        if d.size == 0:
+            raise ValueError("no delays measured")
+        lat = np.asarray(list(latencies_s), dtype=float)
+        jitter = (float(np.percentile(lat, JITTER_PERCENTILE) - np.median(lat))
+                  if lat.size else 0.0)
+        med = float(np.median(d))
+        return cls(med, max(med, float(np.percentile(d, DELAY_PERCENTILE))),
+                   max(0.0, jitter), int(d.size))
+
+    @property
+    def worst_s(self) -> float:
+        """The worst loop delay measured: the high percentile plus the jitter."""
+        return self.high_s + self.jitter_s
+
+    def shifted(self, more_s: float) -> MeasuredLoop:
+        """The same link ``more_s`` slower (the in-flight schedule's rungs)."""
+        return MeasuredLoop(self.delay_s + more_s, self.high_s + more_s, self.jitter_s,
+                            self.samples)
+
+    def format(self) -> str:
+        n = f" of {self.samples} TIMESYNC answers" if self.samples else ""
+        return (f"loop delay median {self.delay_s * 1e3:.1f} ms, p95 {self.high_s * 1e3:.1f}"
+                f" ms{n}, latency jitter {self.jitter_s * 1e3:.1f} ms")
+
+    def to_dict(self) -> dict[str, float]:
+        return {"delay_s": self.delay_s, "high_s": self.high_s, "jitter_s": self.jitter_s,
+                "samples": self.samples}
+
+
 @dataclass(frozen=True)
 class MarginRule:
     """The margins every designed axis keeps (README, docs/flight_gains.md)."""
@@ -98,17 +169,23 @@ class MarginRule:
     phase_margin_deg: float = 30.0
     gain_margin: float = 2.0                 # factor (6 dB)
     peak_sensitivity: float = 2.5            # Ms
-    delay_margin_min_s: float = 0.15         # at least this much more delay
-    delay_safety: float = 0.5                # and at least this fraction of the delay
+    #: stable at this many times the worst delay measured (docs/flight_gains.md)
+    delay_safety: float = 1.5
 
-    def delay_margin_s(self, delay_s: float) -> float:
-        """The delay margin asked for over a modelled delay of ``delay_s``."""
-        return max(self.delay_margin_min_s, self.delay_safety * delay_s)
+    def hold_s(self, measured: MeasuredLoop, rate_hz: float) -> float:
+        """The modelled delay a design for ``measured`` must stay stable at: the safety
+        factor times the worst delay measured with the zero-order hold."""
+        return self.delay_safety * (measured.worst_s + 0.5 / rate_hz)
+
+    def delay_margin_s(self, measured: MeasuredLoop, rate_hz: float) -> float:
+        """The delay margin asked for beyond the modelled (median) delay."""
+        return max(0.0, self.hold_s(measured, rate_hz)
+                   - (measured.delay_s + 0.5 / rate_hz))
 
     def describe(self) -> str:
         return (f"PM >= {self.phase_margin_deg:g} deg, GM >= {self.gain_margin:g}, "
-                f"Ms <= {self.peak_sensitivity:g}, DM >= max({self.delay_margin_min_s * 1e3:.0f}"
-                f" ms, {self.delay_safety:g} x delay)")
+                f"Ms <= {self.peak_sensitivity:g}, stable at {self.delay_safety:g} x "
+                "(p95 delay + latency jitter + ZOH)")
 
 
 @dataclass(frozen=True)
@@ -119,13 +196,15 @@ class Margins:
     delay_margin_s: float
     peak_sensitivity: float       # Ms = max |1 / (1 + L)|
 
-    def meets(self, rule: MarginRule, delay_s: float) -> bool:
+    def meets(self, rule: MarginRule, need_s: float) -> bool:
+        """The rule's margins, with a delay margin of at least ``need_s``
+        (:meth:`MarginRule.delay_margin_s`)."""
         return (self.phase_margin_deg >= rule.phase_margin_deg
                 and self.gain_margin >= rule.gain_margin
                 and self.peak_sensitivity <= rule.peak_sensitivity
-                and self.delay_margin_s >= rule.delay_margin_s(delay_s))
+                and self.delay_margin_s >= need_s)
 
-    def shortfalls(self, rule: MarginRule, delay_s: float) -> list[str]:
+    def shortfalls(self, rule: MarginRule, need_s: float) -> list[str]:
         """What this set misses, one phrase each (empty: it meets the rule)."""
         out = []
         if not self.phase_margin_deg >= rule.phase_margin_deg:
@@ -135,7 +214,7 @@ class Margins:
             out.append(f"gain margin {self.gain_margin:.2f} < {rule.gain_margin:g}")
         if not self.peak_sensitivity <= rule.peak_sensitivity:
             out.append(f"Ms {self.peak_sensitivity:.2f} > {rule.peak_sensitivity:g}")
-        need = rule.delay_margin_s(delay_s)
+        need = need_s
         if not self.delay_margin_s >= need:
             out.append(f"delay margin {self.delay_margin_s * 1e3:.0f} < {need * 1e3:.0f} ms")
         return out
@@ -244,7 +323,7 @@ BATCH = 384
 
 
 def design_axis(loop: InnerLoop | None, *, motor_tau_s: float, tau_s: float,
-                rule: MarginRule, delay_s: float, eps: float = 0.5, delta: float = 1.0
+                rule: MarginRule, need_s: float, eps: float = 0.5, delta: float = 1.0
                 ) -> tuple[AxisDesign | None, str]:
     """The stiffest (largest Kp) grid point meeting ``rule``; (None, why) if none does.
 
@@ -259,7 +338,7 @@ def design_axis(loop: InnerLoop | None, *, motor_tau_s: float, tau_s: float,
     Qe = Q + eps / delta
     Kd, Kp, Ki = A + J + Qe, A * J + Qe * (A + J), Qe * A * J
     order = np.argsort(Kp, kind="stable")
-    need = rule.delay_margin_s(delay_s)
+    need = need_s
     best_i, best_m = -1, None
     tolerant: tuple[float, Margins] | None = None
     empty = 0
@@ -288,8 +367,9 @@ def design_axis(loop: InnerLoop | None, *, motor_tau_s: float, tau_s: float,
         # the most delay-tolerant point's shortfalls say why
         assert tolerant is not None
         return None, (f"no gains on the grid keep {rule.describe()} over a {tau_s * 1e3:.0f}"
-                      f" ms delay; the most delay-tolerant set misses: "
-                      + "; ".join(tolerant[1].shortfalls(rule, delay_s) or ["(none)"]))
+                      f" ms delay (delay margin {need_s * 1e3:.0f} ms); the most "
+                      "delay-tolerant set misses: "
+                      + "; ".join(tolerant[1].shortfalls(rule, need_s) or ["(none)"]))
     i = best_i
     return AxisDesign(float(A[i]), float(J[i]), float(Q[i]), best_m, float(Kp[i])), ""
 
@@ -299,8 +379,8 @@ class GainDesign:
     """The outcome of :func:`design_gains`: the gains and their margins, or why not."""
 
     loop: InnerLoop
-    delay_s: float                 # the loop delay designed for (measured), s
-    tau_s: float                   # modelled pure delay: zero-order hold + delay_s
+    measured: MeasuredLoop         # the loop delay designed for
+    tau_s: float                   # modelled pure delay: zero-order hold + median delay
     rate_hz: float
     rule: MarginRule
     xy: AxisDesign | None
@@ -314,6 +394,16 @@ class GainDesign:
     def ok(self) -> bool:
         return self.xy is not None and self.z is not None
 
+    @property
+    def delay_s(self) -> float:
+        """The median loop delay designed for (s)."""
+        return self.measured.delay_s
+
+    @property
+    def need_s(self) -> float:
+        """The delay margin the rule asked for (s)."""
+        return self.rule.delay_margin_s(self.measured, self.rate_hz)
+
     def translational(self) -> LoopGains:
         """The designed position-loop gains (NED: north, east from xy; down from z)."""
         if self.xy is None or self.z is None:
@@ -325,7 +415,8 @@ class GainDesign:
 
     @property
     def loop_delay_max_s(self) -> float:
-        """The longest loop delay the design flies with (delay + the smaller margin)."""
+        """The longest loop delay the design stays stable with (delay + the smaller
+        margin)."""
         assert self.xy is not None and self.z is not None
         return self.delay_s + min(self.xy.margins.delay_margin_s,
                                   self.z.margins.delay_margin_s)
@@ -336,10 +427,10 @@ class GainDesign:
         lines = [f"inner loop ({lp.source}): attitude P {lp.attitude_p:.2f} 1/s, rate loop "
                  f"{lp.rate_bw_rad_s:.0f} rad/s, attitude delay "
                  f"{lp.attitude_delay_s * 1e3:.0f} ms, motor lag {lp.motor_tau_s * 1e3:.0f} ms",
-                 f"delay: loop {self.delay_s * 1e3:.0f} ms + zero-order hold "
-                 f"{0.5e3 / self.rate_hz:.0f} ms = {self.tau_s * 1e3:.0f} ms; rule "
-                 f"{self.rule.describe()} (DM >= {self.rule.delay_margin_s(self.tau_s) * 1e3:.0f}"
-                 " ms)"]
+                 f"measured: {self.measured.format()}",
+                 f"delay modelled {self.tau_s * 1e3:.0f} ms (median + zero-order hold "
+                 f"{0.5e3 / self.rate_hz:.0f} ms); rule {self.rule.describe()}: DM >= "
+                 f"{self.need_s * 1e3:.0f} ms"]
         for name, ax in (("xy", self.xy), ("z", self.z)):
             if ax is None:
                 continue
@@ -362,31 +453,36 @@ class GainDesign:
         return {"loop": {"attitude_p": lp.attitude_p, "rate_bw_rad_s": lp.rate_bw_rad_s,
                          "motor_tau_s": lp.motor_tau_s,
                          "attitude_delay_s": lp.attitude_delay_s, "source": lp.source},
-                "delay_s": self.delay_s, "tau_s": self.tau_s, "rate_hz": self.rate_hz,
-                "rule": self.rule.describe(), "eps": self.eps, "delta": self.delta,
+                "measured": self.measured.to_dict(), "delay_s": self.delay_s,
+                "tau_s": self.tau_s, "rate_hz": self.rate_hz, "rule": self.rule.describe(),
+                "delay_margin_needed_s": self.need_s, "eps": self.eps, "delta": self.delta,
                 "xy": ax(self.xy), "z": ax(self.z), "ok": self.ok, "why": self.why}
 
 
-def design_gains(loop: InnerLoop, delay_s: float, *, rate_hz: float = 50.0,
+def design_gains(loop: InnerLoop, measured: MeasuredLoop | float, *, rate_hz: float = 50.0,
                  rule: MarginRule | None = None, eps: float = 0.5, delta: float = 1.0
                  ) -> GainDesign:
-    """Design the translational gains for ``loop`` behind a loop delay of ``delay_s``.
+    """Design the translational gains for ``loop`` behind the loop delay ``measured``.
 
-    ``delay_s``: from a position sample to its setpoint taking effect (s, vehicle time;
-    ``ibsmc-fly`` measures it before OFFBOARD); half a control period at ``rate_hz`` is
-    added for the zero-order hold. Never raises for an impossible loop: the result's
-    ``ok`` is False and ``why`` says what the most delay-tolerant set misses.
+    ``measured``: the loop as measured (:class:`MeasuredLoop`), or a delay known exactly
+    (s: from a position sample to its setpoint taking effect, vehicle time); half a
+    control period at ``rate_hz`` is added for the zero-order hold. Never raises for an
+    impossible loop: the result's ``ok`` is False and ``why`` says what the most
+    delay-tolerant set misses.
     """
-    if not (math.isfinite(delay_s) and delay_s >= 0):
-        raise ValueError(f"delay must be >= 0 s, got {delay_s}")
+    if not isinstance(measured, MeasuredLoop):
+        if not (math.isfinite(measured) and measured >= 0):
+            raise ValueError(f"delay must be >= 0 s, got {measured}")
+        measured = MeasuredLoop(float(measured))
     if not (math.isfinite(rate_hz) and rate_hz > 0):
         raise ValueError(f"rate must be > 0 Hz, got {rate_hz}")
     rule = rule or MarginRule()
-    tau = delay_s + 0.5 / rate_hz
+    tau = measured.delay_s + 0.5 / rate_hz
+    need = rule.delay_margin_s(measured, rate_hz)
     xy, why_xy = design_axis(loop, motor_tau_s=loop.motor_tau_s, tau_s=tau, rule=rule,
-                             delay_s=tau, eps=eps, delta=delta)
+                             need_s=need, eps=eps, delta=delta)
     z, why_z = design_axis(None, motor_tau_s=loop.motor_tau_s, tau_s=tau, rule=rule,
-                           delay_s=tau, eps=eps, delta=delta)
+                           need_s=need, eps=eps, delta=delta)
     why = "; ".join(f"{n}: {w}" for n, w in (("horizontal", why_xy), ("vertical", why_z))
                     if w)
-    return GainDesign(loop, delay_s, tau, rate_hz, rule, xy, z, eps, delta, why)
+    return GainDesign(loop, measured, tau, rate_hz, rule, xy, z, eps, delta, why)

@@ -561,6 +561,13 @@ class FlightBase:
             return
         delay = max(0.0, delay)
         self.delays_s.append((t_vehicle, delay))
+        if self.autogains is not None and self.supervisor.in_flight and self.streaming:
+            # --gains auto: the gains follow the link (AutoGains.watch_delay, i23)
+            stop = self.autogains.watch_delay(t_vehicle, delay, time.monotonic(),
+                                              DELAY_GRACE_S, DELAY_GRACE_WALL_S)
+            if stop and self.config.delay_check:
+                self._trigger(Decision(self.supervisor.config.stale_action, stop, "delay",
+                                       EXIT_LINK))
         limit = self.gains.loop_delay_max_s
         # judged before OFFBOARD by _check_loop_delay; watched from arming on
         if not (self.supervisor.in_flight and self.streaming and self.config.delay_check

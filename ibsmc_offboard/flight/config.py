@@ -166,6 +166,8 @@ class FlightConfig:
     #: design the position gains for this vehicle and link (``--gains auto``,
     #: :mod:`ibsmc_offboard.autogains`); ``gains`` then only gives the rotational set
     auto_gains: bool = False
+    #: with auto_gains: measure the loop, design, print, exit 0 before OFFBOARD (i23)
+    show_design: bool = False
     #: what ibsmc-fly says it is: "onboard" (the vehicle's system id, component 191,
     #: MAV_TYPE_ONBOARD_CONTROLLER) or "gcs" (255/190, MAV_TYPE_GCS: a bench without any
     #: ground station where NAV_DLL_ACT > 0 would deny arming; it masks PX4's

@@ -359,8 +359,9 @@ class Preflight(FlightBase):
                      "peak_tilt_deg": plan.peak_tilt_deg},
             "time_s": "vehicle time since boot, s (time_boot_ms / 1000)",
         }
-        self.log = FlightLogWriter(self.config.log_path, meta,
-                                   on_error=self._log_failed).open()
+        # --gains auto: the header waits for the design (FlightLogWriter.write_header)
+        self.log = FlightLogWriter(self.config.log_path, meta, on_error=self._log_failed,
+                                   header_later=self.autogains is not None).open()
 
     def _log_failed(self, exc: OSError) -> None:
         """A flight-log write failed (a full disk): said once; the flight goes on, rows

@@ -188,9 +188,16 @@ class Flight(Preflight, FailsafeRunner):
         if self._origin_error is not None:
             raise FlightAborted(self._origin_error + ": refusing to fly")
         if self.autogains is not None and self.controller is not None:
-            # a few hundred ms of numpy: in a worker process, the stream keeps going
+            # a second of numpy: in a worker thread, the stream keeps going; the loop as
+            # measured since the stream began (MeasuredLoop: TIMESYNC and latency)
+            start = self.tracker.stream_start_s
             self.controller.gains = await self.autogains.prior_apart(
-                self.loop_delay_s, self.gains.translational)
+                [d for t, d in self.delays_s if t >= start] or [d for _, d in self.delays_s],
+                list(self.latency_s), self.gains.translational)
+            if self.log is not None:
+                self.log.write_header({"gain_design": self.autogains.result()})
+            if cfg.show_design:
+                return self._result(0, "gains auto --show-design: designed, nothing armed")
         self.report(f"streaming {cfg.controller} setpoints; switching to OFFBOARD")
         await self.set_mode(PX4Mode.OFFBOARD, "OFFBOARD")
         await self._until(lambda: self.state.heartbeat is not None

@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import json
 import math
+import re
 from pathlib import Path
 
 import numpy as np
@@ -14,6 +15,7 @@ from ibsmc_offboard.autogains import softer
 from ibsmc_offboard.control.gain_design import (
     InnerLoop,
     MarginRule,
+    MeasuredLoop,
     design_gains,
     margins,
     pid_of,
@@ -50,7 +52,8 @@ def test_table2_is_unstable_behind_px4() -> None:
     z = margins(*_axis(t2, 2), loop=None, motor_tau_s=0.02, tau_s=0.03)
     assert xy.phase_margin_deg == pytest.approx(-75, abs=3)
     assert z.phase_margin_deg == pytest.approx(-41, abs=3)
-    assert not xy.meets(MarginRule(), 0.03)
+    rule = MarginRule()
+    assert not xy.meets(rule, rule.delay_margin_s(MeasuredLoop(0.02), 50.0))
 
 
 def test_pid_of_is_the_law_inside_the_boundary_layer() -> None:
@@ -58,24 +61,65 @@ def test_pid_of_is_the_law_inside_the_boundary_layer() -> None:
     assert pid_of(2.0, 0.5, 1.0, 0.5, 1.0) == pytest.approx((4.0, 1.0 + 1.5 * 2.5, 1.5))
 
 
-def test_design_for_the_mocks_loop_lands_near_the_flight_set() -> None:
-    d = design_gains(MOCK_LOOP, 0.02, rate_hz=50.0)
+def test_the_flight_set_is_the_rules_design_for_a_jittery_link() -> None:
+    # docs/flight_gains.md: the shipped set is the one rule's design for the mock's loop
+    # behind a link measured at a median of 20 ms and a 95th percentile of 110 ms
+    d = design_gains(MOCK_LOOP, MeasuredLoop(0.02, 0.11), rate_hz=50.0)
     assert d.ok, d.why
-    rule = d.rule
+    # stable at 1.5 x (110 + 10) ms = 180 ms: 150 ms beyond the modelled 30 ms
+    assert d.need_s == pytest.approx(0.15)
     for ax in (d.xy, d.z):
         assert ax is not None
-        assert ax.margins.meets(rule, d.tau_s)
+        assert ax.margins.meets(d.rule, d.need_s)
         assert ax.margins.delay_margin_s >= 0.15
-    kp_flight_xy = pid_of(*_axis(FLIGHT, 0))[1]
-    kp_flight_z = pid_of(*_axis(FLIGHT, 2))[1]
-    assert d.xy is not None and d.z is not None
-    assert 0.7 < d.xy.kp / kp_flight_xy < 1.4
-    assert 0.7 < d.z.kp / kp_flight_z < 1.4
     g = d.translational()
     assert g.A[0] == g.A[1] == d.xy.A and g.A[2] == d.z.A
-    # the shipped set was chosen by this rule for this model (20 ms latency): the same
     assert (g.A, g.J, g.Q, g.eps, g.delta) == (FLIGHT.A, FLIGHT.J, FLIGHT.Q, FLIGHT.eps,
                                                FLIGHT.delta)
+
+
+def test_the_delay_margin_comes_from_the_measured_loop() -> None:
+    rule = MarginRule()
+    # measured exactly (no spread): stable at 1.5 x the modelled delay
+    exact = MeasuredLoop.of([0.02] * 20)
+    assert (exact.delay_s, exact.high_s, exact.jitter_s) == (0.02, 0.02, 0.0)
+    assert rule.delay_margin_s(exact, 50.0) == pytest.approx(0.5 * 0.03)
+    # a spread: the 95th percentile of the delays and the latency's p99 - median on top
+    delays = [0.02] * 18 + [0.06, 0.10]
+    lat = [0.001] * 98 + [0.011, 0.021]
+    m = MeasuredLoop.of(delays, lat)
+    assert m.delay_s == pytest.approx(0.02)
+    assert m.high_s == pytest.approx(float(np.percentile(delays, 95)))
+    assert m.jitter_s == pytest.approx(float(np.percentile(lat, 99)) - 0.001)
+    assert m.samples == 20
+    need = rule.delay_margin_s(m, 50.0)
+    assert need == pytest.approx(1.5 * (m.high_s + m.jitter_s + 0.01) - 0.03)
+    # the wider the link's spread, the larger the margin asked and the softer the gains
+    a, b = design_gains(MOCK_LOOP, exact), design_gains(MOCK_LOOP, m)
+    assert a.ok and b.ok and a.xy is not None and b.xy is not None
+    assert a.z is not None and b.z is not None
+    assert b.need_s > a.need_s
+    assert b.xy.kp <= a.xy.kp and b.z.kp < a.z.kp
+    assert b.z.margins.delay_margin_s >= b.need_s
+    with pytest.raises(ValueError, match="no delays"):
+        MeasuredLoop.of([])
+    with pytest.raises(ValueError, match="below the median"):
+        MeasuredLoop(0.05, 0.01)
+
+
+def test_no_second_rule_in_the_code() -> None:
+    # the old rule kept a flat 150 ms delay-margin floor, and the bench a rule without
+    # it: neither constant nor a rule of the bench's own is left anywhere
+    import bench.bench_rotorpy as rp
+
+    root = Path(__file__).resolve().parents[2]
+    for sub in ("ibsmc_offboard", "bench"):
+        for path in (root / sub).rglob("*.py"):
+            text = path.read_text()
+            assert "delay_margin_min" not in text, path
+            # a rule of its own: MarginRule with other margins than the one rule's
+            assert not re.search(r"MarginRule\(\s*\w", text), path
+    assert not hasattr(rp, "RULE")
 
 
 def test_longer_delay_softer_gains_and_then_a_refusal() -> None:
@@ -229,7 +273,8 @@ def test_gains_auto_flies_the_stadium_against_the_mock(tmp_path: Path) -> None:
     for axis in ("xy", "z"):
         a = design[axis]
         assert a["phase_margin_deg"] >= 30 and a["gain_margin"] >= 2
-        assert a["delay_margin_s"] >= 0.15 and a["peak_sensitivity"] <= 2.5
+        assert a["delay_margin_s"] >= design["delay_margin_needed_s"]
+        assert a["peak_sensitivity"] <= 2.5
     side = json.loads((tmp_path / "flight.gains.json").read_text())
     assert side["design"]["xy"]["A"] == design["xy"]["A"]
 
@@ -250,10 +295,10 @@ def test_autogains_prior_refuses_a_delay_no_gains_can_fly() -> None:
     auto.take_params({})                        # PX4's defaults
     assert auto.params["MC_ROLL_P"] == 6.5
     with pytest.raises(FlightAborted, match="no gains keep the margins.*misses"):
-        auto.prior(0.8, FLIGHT)
+        auto.prior([0.8] * 5, FLIGHT)
     assert any("gains auto (take-off)" in s for s in said)
     # a short delay: the take-off flies, per axis, the softer of the design and the file
-    flown = auto.prior(0.01, FLIGHT)
+    flown = auto.prior([0.01] * 5, FLIGHT)
     for i in range(3):
         assert pid_of(*_axis(flown, i))[1] <= pid_of(*_axis(FLIGHT, i))[1] + 1e-9
 
@@ -272,3 +317,129 @@ def test_gains_auto_refuses_a_link_too_slow_before_offboard(tmp_path: Path) -> N
     assert "gains auto: no gains keep the margins" in last and "delay margin" in last
     assert "Traceback" not in err
     assert not st["armed"] and "OFFBOARD" not in [e["mode"] for e in st["nav_events"]]
+
+
+def test_the_schedule_follows_the_delay_smoothly_and_stops_past_its_end() -> None:
+    from ibsmc_offboard.autogains import design_schedule
+    from ibsmc_offboard.control.gain_schedule import BLEND_S, RELAX_S
+
+    measured = MeasuredLoop(0.01)
+    sched = design_schedule(MOCK_LOOP, measured, 50.0)
+    # the first rung is the design for the loop as measured; the rest for slower links
+    assert sched.rungs[0].gains == design_gains(MOCK_LOOP, measured).translational()
+    worst = [r.worst_s for r in sched.rungs]
+    assert worst == sorted(worst) and worst[0] == 0.01 and worst[-1] > 0.2
+    assert sched.rungs[-1].design.need_s > sched.rungs[0].design.need_s
+
+    def delay(t: float) -> float:        # 10 ms, up to 120 ms at 5-7 s, back at 15 s
+        return 0.12 if 7.0 <= t < 15.0 else 0.01 + 0.11 * max(0.0, t - 5.0) / 2.0 \
+            if 5.0 <= t < 7.0 else 0.01
+
+    dt, flown, rung_at = 0.02, [], {}
+    for k in range(int(30.0 / dt)):
+        t = k * dt
+        if k % 5 == 0:                                  # every 0.1 s, as TIMESYNC
+            assert not sched.observe(t, delay(t), t).stop
+        flown.append(sched.advance(dt))
+        rung_at[round(t, 2)] = sched.index
+    assert rung_at[4.9] == 0
+    r = rung_at[14.0]
+    assert sched.rungs[r].upper_s >= 0.12 > sched.rungs[r - 1].upper_s
+    # a rung flies up to halfway to the next one's design point
+    assert sched.rungs[0].upper_s == pytest.approx(0.5 * (worst[0] + worst[1]))
+    assert rung_at[5.1] == 0                            # 15.5 ms: within rung 0's range
+    assert rung_at[15.0 + RELAX_S + 2.5] == 0           # back once the delay fell
+    kinds = [e["why"] for e in sched.events]
+    assert "softer" in kinds and kinds[-1] == "stiffer"
+    # no jump: between two updates no gain moves by more than a blend step allows
+    every = [r.gains for r in sched.rungs]
+    span = {n: max(max(getattr(g, n)[i] for g in every) - min(getattr(g, n)[i] for g in every)
+                   for i in range(3)) for n in ("A", "J", "Q")}
+    for a, b in zip(flown, flown[1:], strict=False):
+        for n in ("A", "J", "Q"):
+            for i in range(3):
+                assert abs(getattr(b, n)[i] - getattr(a, n)[i]) \
+                    <= span[n] * dt / BLEND_S + 1e-9, (n, i)
+    # beyond the softest rung: the softest flies, and after the grace the flight stops
+    stops = [sched.observe(30.0 + 0.1 * i, 0.6, 100.0 + 0.1 * i, grace_s=0.3,
+                           grace_wall_s=0.5).stop for i in range(10)]
+    assert sched.index == len(sched.rungs) - 1
+    assert not stops[0] and not stops[4] and stops[-1]
+    assert "no gains keep the margins" in stops[-1]
+
+
+def _printed_gains(out: str, axis: str) -> tuple[float, float, float]:
+    m = re.search(rf"^  {axis:2s} A (\S+) J (\S+) Q (\S+): crossover", out, re.M)
+    assert m is not None, out
+    return float(m.group(1)), float(m.group(2)), float(m.group(3))
+
+
+@pytest.mark.e2e
+def test_show_design_prints_the_librarys_design_and_arms_nothing(tmp_path: Path) -> None:
+    # the CLI, the library and the bench design the same gains for the same measured loop
+    from _relrig import fly_hover, rel_mock
+    from flight_rig import finish, summary
+
+    import bench.bench_rotorpy as rp
+    from ibsmc_offboard.autogains import design_schedule
+    from ibsmc_offboard.flightlog import read_flight_log
+
+    with rel_mock(tmp_path, 39, 5.0) as mock:
+        rc, out, err = finish(fly_hover(tmp_path, mock.client_port, "--gains", "auto",
+                                        "--show-design", hold_s=2.0), 90)
+        st = mock.ctl.status()
+    assert rc == 0, err[-3000:]
+    assert "Traceback" not in err
+    assert not st["armed"] and "OFFBOARD" not in [e["mode"] for e in st["nav_events"]]
+    gd = summary(tmp_path)["gain_design"]
+    d = gd["takeoff"]
+    m = MeasuredLoop(**d["measured"])
+    assert m.samples >= 3 and m == MeasuredLoop(**gd["measured"])
+    loop = InnerLoop(**d["loop"])
+    lib = design_gains(loop, m, rate_hz=d["rate_hz"])
+    assert lib.ok, lib.why
+    bench = rp.design_for(loop, m).first
+    assert bench.translational() == lib.translational()
+    assert design_schedule(loop, m, d["rate_hz"]).first.translational() \
+        == lib.translational()
+    for name, ax in (("xy", lib.xy), ("z", lib.z)):
+        assert ax is not None
+        assert _printed_gains(out, name) == (ax.A, ax.J, ax.Q)
+        assert d[name]["A"] == ax.A and d[name]["Q"] == ax.Q
+        assert d[name]["delay_margin_s"] >= d["delay_margin_needed_s"]
+    assert "gains auto (before flight): loop delay" in out and "schedule:" in out
+    assert "designed, nothing armed (exit 0)" in out
+    # the flight log's header carries the design
+    header = read_flight_log(tmp_path / "fly.csv").metadata["gain_design"]
+    assert header["takeoff"]["xy"]["A"] == lib.xy.A if lib.xy else False
+    assert header["measured"] == gd["measured"]
+
+
+def test_show_design_needs_gains_auto(capsys: pytest.CaptureFixture[str]) -> None:
+    from ibsmc_offboard.cli.fly import main
+
+    assert main(["missions/hover.yaml", "--show-design"]) == 2
+    err = capsys.readouterr().err
+    assert "--show-design" in err and "--gains auto" in err and "Traceback" not in err
+
+
+@pytest.mark.e2e
+def test_gains_auto_follows_a_link_that_slows_in_flight(tmp_path: Path) -> None:
+    # the offboard link's delay grows by 2 x 60 ms once the designed gains fly: the
+    # schedule moves to softer gains (blended, logged), the flight lands
+    from _relrig import fly_hover, rel_mock
+    from flight_rig import finish, summary
+
+    with rel_mock(tmp_path, 37, 5.0, "--fault",
+                  "t=arm+24:link,latency=60ms,link=offboard") as mock:
+        rc, out, err = finish(fly_hover(tmp_path, mock.client_port, "--gains", "auto",
+                                        hold_s=26.0), 150)
+    assert rc == 0, err[-3000:]
+    assert "flying the designed gains" in err
+    gd = summary(tmp_path)["gain_design"]
+    sw = gd["switches"]
+    assert gd["design"]["ok"]
+    assert sw and sw[-1]["why"] == "softer" and sw[-1]["delay_s"] >= 0.1, sw
+    assert "softer gains, rung" in err and "blended over" in err
+    side = json.loads((tmp_path / "fly.gains.json").read_text())
+    assert side["switches"] == sw

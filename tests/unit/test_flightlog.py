@@ -208,3 +208,27 @@ def test_row_formatting_is_the_plain_format_of_every_value() -> None:
         values.append(struct.unpack("d", struct.pack("Q", rnd.getrandbits(64)))[0])
     assert _format_row(values) == [_format(v) for v in values]
     assert _format_row([12.5, 1e-5, 3.0]) == ["12.5", "1e-05", "3.0"]
+
+
+def test_a_header_made_later_comes_first_and_keeps_every_row(tmp_path: Path) -> None:
+    # --gains auto designs after the log opened: the header waits for the design
+    path = tmp_path / "f.csv"
+    w = FlightLogWriter(path, {"m": 1}, flush_period_s=0.0, header_later=True).open()
+    for i in range(5):
+        w.write(row(i * 0.02, "preflight"))
+    assert path.read_text() == ""                  # nothing before the header
+    w.write_header({"gain_design": {"xy": {"A": 2.25}}})
+    w.write(row(0.1, "preflight"))
+    log = read_flight_log(path)
+    assert log.metadata == {"m": 1, "gain_design": {"xy": {"A": 2.25}}}
+    assert len(log.rows) == 6
+    with pytest.raises(RuntimeError):
+        w.write_header({})
+    w.close()
+    # never given: close writes the header as it is, with the rows
+    path2 = tmp_path / "g.csv"
+    w2 = FlightLogWriter(path2, {"m": 2}, header_later=True).open()
+    w2.write(row(0.0, "preflight"))
+    w2.close()
+    log2 = read_flight_log(path2)
+    assert log2.metadata == {"m": 2} and len(log2.rows) == 1
