@@ -18,8 +18,9 @@ Sections (each row is a median with its spread, measured side by side in this ru
     mock     the mock's real-time factor, default physics rate, every stream on
     stadium  the stadium mission end to end at the highest --speed that still tracks
     fleet    the largest fleet one ibsmc-fly process holds at 50 Hz (p99 < 5 ms)
-    rotorpy  the IB-SMC with gains designed for rotorpy's loop against rotorpy's SE3 on
-             rotorpy's Hummingbird: circle, lemniscate, stadium, wind, 150 ms delay
+    rotorpy  the IB-SMC with what --gains auto flies for rotorpy's loop against rotorpy's
+             SE3 on rotorpy's Hummingbird: circle, lemniscate, stadium, wind, gusts,
+             150 ms delay, a delay growing in flight
     peers    the same loop written with MAVSDK-Python, and ibsmc-fly on uvloop, each
              against ibsmc-fly on the default event loop, same mock, same mission
 

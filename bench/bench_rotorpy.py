@@ -356,7 +356,10 @@ def run(quick: bool = False) -> list[Row]:
         detail = (f"IB-SMC {ib['rms_m']:.3f} m {_steady(ib)}, tilt {ib['tilt_deg']:.0f} "
                   f"deg; SE3 {se3['rms_m']:.3f} m {_steady(se3)}, tilt "
                   f"{se3['tilt_deg']:.0f} deg"
-                  + (f"; gains switched {switches}" if switches else "")
+                  + (f"; gains switched {switches}; ended on rung {sched.index} (designed "
+                     f"for {sched.rungs[sched.index].worst_s * 1e3:.0f} ms, flown "
+                     f"{_lower_s(sched) * 1e3:.0f}-{sched.rungs[sched.index].upper_s * 1e3:.0f}"
+                     f" ms, xy position gain {_kp(sched):.2f})" if switches else "")
                   + (f"; STOPPED: {ib['stop']}" if ib["stop"] else ""))
         what = f"{name}: IB-SMC (auto gains) / rotorpy SE3, 3-D RMS"
         # a flight that diverged is a row that failed, not one without samples
@@ -374,6 +377,15 @@ def run(quick: bool = False) -> list[Row]:
 
 
 OSC_STEADY_M = 0.05
+
+
+def _lower_s(sched: GainSchedule) -> float:
+    return sched.rungs[sched.index - 1].upper_s if sched.index else 0.0
+
+
+def _kp(sched: GainSchedule) -> float:
+    xy = sched.rungs[sched.index].design.xy
+    return xy.kp if xy is not None else math.nan
 
 
 def _steady(r: dict[str, float]) -> str:

@@ -153,7 +153,7 @@ class MeasuredLoop:
                             self.samples)
 
     def format(self) -> str:
-        n = f" of {self.samples} TIMESYNC answers" if self.samples else ""
+        n = f" ({self.samples} samples)" if self.samples else ""
         return (f"loop delay median {self.delay_s * 1e3:.1f} ms, p95 {self.high_s * 1e3:.1f}"
                 f" ms{n}, latency jitter {self.jitter_s * 1e3:.1f} ms")
 

@@ -411,7 +411,7 @@ def test_show_design_prints_the_librarys_design_and_arms_nothing(tmp_path: Path)
     assert "designed, nothing armed (exit 0)" in out
     # the flight log's header carries the design
     header = read_flight_log(tmp_path / "fly.csv").metadata["gain_design"]
-    assert header["takeoff"]["xy"]["A"] == lib.xy.A if lib.xy else False
+    assert lib.xy is not None and header["takeoff"]["xy"]["A"] == lib.xy.A
     assert header["measured"] == gd["measured"]
 
 
