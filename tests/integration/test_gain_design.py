@@ -421,6 +421,10 @@ def test_show_design_needs_gains_auto(capsys: pytest.CaptureFixture[str]) -> Non
     assert main(["missions/hover.yaml", "--show-design"]) == 2
     err = capsys.readouterr().err
     assert "--show-design" in err and "--gains auto" in err and "Traceback" not in err
+    assert main(["missions/hover.yaml", "--gains", "auto", "--show-design", "--fleet",
+                 "2"]) == 2
+    err = capsys.readouterr().err
+    assert "--show-design designs for one vehicle" in err and "Traceback" not in err
 
 
 @pytest.mark.e2e
