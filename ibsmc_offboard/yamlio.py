@@ -31,6 +31,9 @@ from .fileio import MAX_YAML_BYTES, read_text
 
 #: Deepest nesting of mappings and lists accepted (the project's files use 4).
 MAX_DEPTH = 32
+#: Longest integer accepted, in digits (no value of the project's files needs more than a
+#: few; CPython refuses to convert more than 4,300).
+MAX_INT_DIGITS = 400
 _LOOKS_NUMERIC = re.compile(r"^[-+]?(\d+\.?\d*|\.\d+)[eE][-+]?\d+$")
 
 KeyPath = tuple[str | int, ...]
@@ -95,6 +98,34 @@ class _BoundedLoader(yaml.SafeLoader):
         finally:
             self._depth -= 1
 
+    def construct_object(self, node: yaml.Node, deep: bool = False) -> Any:
+        """PyYAML's, but a scalar its constructor cannot build (``2001-13-45``,
+        ``!!float abc``, ``!!timestamp x``: a bare ``ValueError`` or ``AttributeError``
+        from inside PyYAML) refused as YAML at its line."""
+        try:
+            return super().construct_object(node, deep)
+        except yaml.YAMLError:
+            raise
+        except (ValueError, TypeError, AttributeError, OverflowError, IndexError) as exc:
+            what = str(exc).splitlines()[0][:80] if str(exc) else type(exc).__name__
+            raise yaml.constructor.ConstructorError(
+                None, None, f"cannot read the value as {node.tag.rsplit(':', 1)[-1]} "
+                f"({what})", node.start_mark) from None
+
+    def construct_yaml_int(self, node: yaml.ScalarNode) -> int:
+        """PyYAML's integer, but one of more than :data:`MAX_INT_DIGITS` digits refused at
+        its line: ``int()`` of a longer text raises a bare ``ValueError`` (CPython's
+        integer-to-string limit, 4,300 digits) that names nothing."""
+        digits = sum(ch.isdigit() for ch in str(node.value))
+        if digits > MAX_INT_DIGITS:
+            raise yaml.constructor.ConstructorError(
+                None, None, f"an integer of {digits} digits (at most {MAX_INT_DIGITS})",
+                node.start_mark)
+        return super().construct_yaml_int(node)  # type: ignore[no-any-return]
+
+
+_BoundedLoader.add_constructor("tag:yaml.org,2002:int", _BoundedLoader.construct_yaml_int)
+
 
 def _walk(loader: _BoundedLoader, node: yaml.Node, prefix: KeyPath,
           lines: dict[KeyPath, int], path: str, error_type: type[ConfigError]) -> None:
@@ -138,6 +169,18 @@ def parse_text(text: str, path: str, *, error_type: type[ConfigError] = ConfigEr
     except yaml.MarkedYAMLError as exc:
         mark = exc.problem_mark
         line = mark.line + 1 if mark is not None else None
+        if isinstance(exc, yaml.constructor.ConstructorError) and line is not None:
+            # a value refused while built: name the key that stands on its line
+            keys = [kp for kp, ln in lines.items() if ln == line]
+            common = keys[0] if keys else ()
+            for kp in keys[1:]:       # several on the line ([1, 2]): what they share
+                n = 0
+                while n < min(len(kp), len(common)) and kp[n] == common[n]:
+                    n += 1
+                common = common[:n]
+            if common:
+                raise error_type(f"{exc.problem}", file=path, line=line,
+                                 key=format_keypath(common)) from None
         raise error_type(f"not valid YAML: {exc.problem}", file=path, line=line) from None
     except yaml.YAMLError as exc:
         raise error_type(f"not valid YAML: {exc}", file=path) from None
@@ -173,8 +216,10 @@ def check_header(doc: Document, expected_type: str, versions: Iterable[int]) -> 
     if doc.data["type"] != expected_type:
         raise doc.error(("type",), f"expected type '{expected_type}', found "
                         f"'{doc.data['type']}'")
-    if isinstance(doc.data.get("version"), bool):     # True == 1 in Python
-        raise doc.error(("version",), f"must be an integer, got {doc.data['version']!r}")
+    version = doc.data.get("version")
+    if "version" in doc.data and (isinstance(version, bool) or not isinstance(version, int)):
+        # True == 1 and 1.0 == 1 in Python: the schema's version is the integer
+        raise doc.error(("version",), f"must be an integer, got {_short(version)}")
     if "version" not in doc.data:
         raise doc.error_type(f"missing 'version:' (supported: {', '.join(map(str, vs))})",
                              file=doc.path, line=1, key="version")

@@ -116,11 +116,13 @@ def default_params(system_id: int, hover_thrust: float) -> list[Param]:
         ("NAV_DLL_ACT", 0, i, 0, 6),
         ("NAV_RCL_ACT", 2, i, 0, 6),
         ("NAV_MC_ALT_RAD", 0.8, f, 0.05, 200.0),
-        # navigator (NAV_ACC_RAD: rc.mc_defaults sets 2 m for multicopters)
+        # navigator: NAV_ACC_RAD 2 m, RTL_RETURN_ALT 30 m and RTL_DESCEND_ALT 10 m are what
+        # ROMFS/px4fmu_common/init.d/rc.mc_defaults sets for multicopters
+        # (``param set-default``), not the parameters' own defaults (10, 60 and 30 m)
         ("MIS_TAKEOFF_ALT", 2.5, f, 0.0, 1000.0),
         ("NAV_ACC_RAD", 2.0, f, 0.05, 200.0),
-        ("RTL_RETURN_ALT", 60.0, f, 0.0, 1000.0),
-        ("RTL_DESCEND_ALT", 30.0, f, 0.0, 1000.0),
+        ("RTL_RETURN_ALT", 30.0, f, 0.0, 1000.0),
+        ("RTL_DESCEND_ALT", 10.0, f, 0.0, 1000.0),
         ("RTL_LAND_DELAY", 0.0, f, -1.0, 300.0),
         # estimator gates (src/modules/ekf2/params_gnss.yaml; SITL sets EKF2_REQ_GPS_H 0.5)
         ("EKF2_REQ_EPH", 3.0, f, 0.0, 100.0),

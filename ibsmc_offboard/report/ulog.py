@@ -263,6 +263,39 @@ def ulog_cut_at(data: bytes) -> int | None:
 
 
 
+class _ReadBudgetSpent(Exception):
+    """Raised by :class:`_BoundedReader`: not one of the kinds pyulog catches."""
+
+
+class _BoundedReader(io.BytesIO):
+    """The ULog's bytes for pyulog, with a bound on the reading.
+
+    pyulog 1.x's ``_read_file_definitions`` steps back ``2 + msg_size`` bytes after a
+    corrupt header (``_check_packet_corruption``), but near the end of the file it read
+    fewer than ``msg_size``, so it steps back before where it began and loops for ever
+    (3,000 random bytes behind the magic did). A sound file is read about once; a
+    corrupt one is scanned a byte at a time, each step reading at most one message
+    (< 64 KiB). So: at most 4 reads per byte and 8 times the file plus 64 MiB read."""
+
+    def __init__(self, data: bytes) -> None:
+        super().__init__(data)
+        self._reads_left = 4 * len(data) + 10_000
+        self._bytes_left = 8 * len(data) + (64 << 20)
+
+    def read(self, size: int | None = -1, /) -> bytes:
+        self._reads_left -= 1
+        out = super().read(size)
+        self._bytes_left -= len(out)
+        if self._reads_left < 0 or self._bytes_left < 0:
+            raise _ReadBudgetSpent
+        return out
+
+
+def _one_line(exc: BaseException) -> str:
+    text = " ".join(str(exc).split()) or type(exc).__name__
+    return text if len(text) <= 160 else text[:157] + "..."
+
+
 @dataclass(frozen=True)
 class ULogRead:
     """A ULog file read as flight-log rows, with what to tell the user about it."""
@@ -285,10 +318,20 @@ def read_ulog(p: Path, data: bytes) -> ULogRead:
     chatter = io.StringIO()
     try:
         with contextlib.redirect_stdout(chatter):  # pyulog prints its warnings
-            ulog = ULog(io.BytesIO(data), list(_ULOG_TOPICS))
+            ulog = ULog(_BoundedReader(data), list(_ULOG_TOPICS))
+    except _ReadBudgetSpent:
+        raise FlightLogError("not a readable ULog: corrupt (its message headers lead the "
+                             "reader back over the same bytes without end)",
+                             file=name) from None
     except Exception as exc:  # pyulog raises many kinds on a bad file
-        raise FlightLogError(f"not a readable ULog: {exc}", file=name) from None
-    converted = ulog_to_rows(ulog, name)
+        raise FlightLogError(f"not a readable ULog: {_one_line(exc)}", file=name) from None
+    try:
+        converted = ulog_to_rows(ulog, name)
+    except FlightLogError:
+        raise
+    except (KeyError, ValueError, TypeError, IndexError, OverflowError) as exc:
+        # topics present but not as PX4 logs them (a hostile or damaged definition)
+        raise FlightLogError(f"not a usable ULog: {_one_line(exc)}", file=name) from None
     notes = list(converted.notes)
     cut = ulog_cut_at(data)
     if cut is not None:
