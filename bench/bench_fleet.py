@@ -466,8 +466,10 @@ def echo_floor(seconds: float = 10.0, period_s: float = 0.02) -> np.ndarray:
 
 
 def run(quick: bool = False, sizes: list[int] | None = None, log: Any = None,
-        fifo: int | None = FLY_FIFO, farms: int | None = None) -> list[Row]:
-    """The fleet section. ``farms`` (None: 2 when the client has its core at SCHED_FIFO,
+        fifo: int | None = FLY_FIFO, farms: int | None = None,
+        hold_s: float | None = None) -> list[Row]:
+    """The fleet section; ``hold_s`` each vehicle's hover hold (None: 5 s quick, else
+    10 s). ``farms`` (None: 2 when the client has its core at SCHED_FIFO,
     else 1): the mock processes, see :func:`fly_fleet`; one farm on core 1 fell behind
     real time at 30 vehicles (0.94x) while the client used 39 % of core 0."""
     if farms is None:
@@ -476,7 +478,7 @@ def run(quick: bool = False, sizes: list[int] | None = None, log: Any = None,
         return [missing(SECTION, "largest fleet at 50 Hz, p99 < 5 ms", "vehicles",
                         "needs two cores and sched_setaffinity (Linux)")]
     sizes = sizes or ([2, 10] if quick else [1, 2, 5, 10, 15, 20, 25, 30, 40])
-    hold = 5.0 if quick else 10.0
+    hold = hold_s if hold_s is not None else (5.0 if quick else 10.0)
     rows: list[Row] = []
     best, tried = 0, []
     farm_limit = ""             # the farm, not the client, ended the sizes (why)
@@ -580,7 +582,8 @@ def main(argv: list[str] | None = None) -> int:
     r.add_argument("--out", type=Path, required=True)
     s = sub.add_parser("run", help="fly fleets of these sizes and print the rows")
     s.add_argument("--sizes", default="2,10")
-    s.add_argument("--hold", type=float, default=10.0)
+    s.add_argument("--hold", type=float, default=None, metavar="S",
+                   help="each vehicle's hover hold, s (default 10)")
     s.add_argument("--farms", type=int, default=None, choices=(1, 2),
                    help="mock processes: 1 on core 1, or 2, one on each core (default 2: "
                         "the client runs at SCHED_FIFO)")
@@ -598,7 +601,8 @@ def main(argv: list[str] | None = None) -> int:
 
     with contextlib.suppress(KeyboardInterrupt):
         print(format_table(run(sizes=[int(x) for x in args.sizes.split(",")],
-                               log=lambda t: print(t, file=sys.stderr), farms=args.farms)))
+                               log=lambda t: print(t, file=sys.stderr), farms=args.farms,
+                               hold_s=args.hold)))
     return 0
 
 

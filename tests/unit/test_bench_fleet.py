@@ -65,3 +65,32 @@ def test_the_slowest_mock_of_either_farm_decides() -> None:
     holds, passes, why = verdict({**_run(3, landed=3), "farm": farm})
     assert not passes and "real-time factor of 0.90" in why and "3 times" in why
     assert merge_farms([]) == {}
+
+
+def test_hold_reaches_the_fleets_flights(monkeypatch: Any) -> None:
+    """``bench_fleet run --hold S`` flies each vehicle's hover for S s (it was accepted
+    and ignored: every fleet held 10 s)."""
+    import numpy as np
+
+    from bench import bench_fleet
+
+    holds: list[float] = []
+    seen: dict[str, Any] = {}
+
+    def fake_fly(n: int, *, hold_s: float, **kw: Any) -> Any:
+        holds.append(hold_s)
+        raise RuntimeError("not flown here")
+
+    monkeypatch.setattr(bench_fleet, "fly_fleet", fake_fly)
+    monkeypatch.setattr(bench_fleet, "client_alone", lambda *a: {})
+    monkeypatch.setattr(bench_fleet, "echo_floor", lambda s: np.array([0.1]))
+    monkeypatch.setattr(bench_fleet.os, "cpu_count", lambda: 2)
+    monkeypatch.setattr(bench_fleet.os, "sched_setaffinity", lambda *a: None, raising=False)
+    bench_fleet.run(sizes=[2], hold_s=3.5)
+    bench_fleet.run(sizes=[2], quick=True)
+    assert holds == [3.5, 5.0]
+    real_run = bench_fleet.run
+    monkeypatch.setattr(bench_fleet, "run",
+                        lambda **kw: seen.update(kw) or real_run(**kw))
+    assert bench_fleet.main(["run", "--sizes", "2", "--hold", "2.5"]) == 0
+    assert seen["hold_s"] == 2.5 and holds[-1] == 2.5
