@@ -45,8 +45,6 @@ from .frames import quat_to_euler
 from .geodesy import reproject
 from .mavlink.codec import MavCodec
 from .mavlink.px4 import (
-    MAV_COMP_ID_MISSIONPLANNER,
-    QGC_SYSTEM_ID,
     MavCmd,
     PX4Mode,
     do_set_mode_params,
@@ -62,8 +60,8 @@ if TYPE_CHECKING:
 log = logging.getLogger(__name__)
 
 NAN = float("nan")
-GCS_SYSTEM_ID = QGC_SYSTEM_ID            # a ground station's ids, QGroundControl's
-GCS_COMPONENT_ID = MAV_COMP_ID_MISSIONPLANNER
+MAV_AUTOPILOT_INVALID = 8
+MAV_STATE_ACTIVE = 4
 MAV_FRAME_GLOBAL_INT = 5
 MAV_FRAME_MISSION = 2
 MAV_CMD_NAV_WAYPOINT = 16
@@ -143,8 +141,12 @@ class PX4MissionFlight:
         self.mission = mission
         self.airframe = airframe
         self.report = report or (lambda _s: None)
-        self.codec = MavCodec(GCS_SYSTEM_ID, GCS_COMPONENT_ID,
-                              signing=config.signing_config())
+        # the ids and MAV_TYPE ibsmc-fly's other controllers send as (FlightConfig.own_ids:
+        # onboard, the vehicle's system id once pinned, component 191, type 18), so PX4
+        # files this client as its onboard computer, not as a ground station (type 6
+        # would hide a real ground station's loss from NAV_DLL_ACT)
+        own_sys, own_comp, self._own_type = config.own_ids(None)
+        self.codec = MavCodec(own_sys, own_comp, signing=config.signing_config())
         self.state = VehicleState(system_id=config.system_id)
         self.writer: FlightLogWriter | None = None
         self.waypoints: list[tuple[str, float, float, float]] = []
@@ -185,10 +187,18 @@ class PX4MissionFlight:
         elif kind == "LOCAL_POSITION_NED":
             self._row()
 
+    def _take_identity(self) -> None:
+        """Once the vehicle is pinned: send as its onboard controller (its system id)."""
+        sysid, compid, _ = self.config.own_ids(self.state.system_id)
+        self.codec.mav.srcSystem, self.codec.mav.srcComponent = sysid, compid
+
+    def _heartbeat(self) -> None:
+        self.send(self.codec.mav.heartbeat_encode(self._own_type, MAV_AUTOPILOT_INVALID,
+                                                  0, 0, MAV_STATE_ACTIVE))
+
     async def _beat(self) -> None:
-        m = self.codec.mav
         while True:
-            self.send(m.heartbeat_encode(6, 8, 0, 0, 4))
+            self._heartbeat()
             await asyncio.sleep(1.0)
 
     async def _wait(self, pred: Callable[[Any], bool], timeout_s: float, what: str) -> Any:
@@ -347,7 +357,11 @@ class PX4MissionFlight:
         try:
             await self._until(lambda: self.state.pinned, cfg.timeout_s,
                               f"a PX4 heartbeat on {cfg.connect}")
-            self.report(f"PX4 autopilot {self.state.system_id}/{self.state.component_id}")
+            self._take_identity()
+            self._heartbeat()
+            self.report(f"PX4 autopilot {self.state.system_id}/{self.state.component_id}; "
+                        f"ibsmc-fly is {self.codec.mav.srcSystem}/"
+                        f"{self.codec.mav.srcComponent}")
             rate_us = 1e6 / cfg.rate_hz
             for msg_id, interval in ((MSG_LOCAL_POSITION_NED, rate_us),
                                      (MSG_ATTITUDE_QUATERNION, rate_us),

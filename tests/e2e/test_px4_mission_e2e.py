@@ -45,3 +45,23 @@ def test_px4_mission_flies_the_square_and_logs_px4s_setpoint(tmp_path: Path) -> 
     # PX4's attitude setpoint and thrust are logged too
     assert all(math.isfinite(r["thrust_sp_norm"]) and math.isfinite(r["q_sp_w"])
                for r in rows)
+
+
+def test_px4_mission_heartbeats_as_the_onboard_controller(tmp_path: Path) -> None:
+    """The px4-mission flight says what the other controllers say (onboard: the vehicle's
+    system id, component 191, MAV_TYPE_ONBOARD_CONTROLLER): PX4 (the mock, as
+    MavlinkReceiver::handle_message_heartbeat) files it as the onboard computer and the
+    ground-station link stays lost. It heartbeat as a ground station (type 6), hiding a
+    real ground station's loss from NAV_DLL_ACT."""
+    from _relrig import fly_hover, rel_mock
+    from flight_rig import finish
+
+    with rel_mock(tmp_path, 44, 10.0) as mock:
+        fly = fly_hover(tmp_path, mock.client_port, "--controller", "px4-mission",
+                        hold_s=3.0)
+        st = mock.ctl.wait(lambda s: s["armed"], timeout_s=60, what="armed")
+        rc, out, err = finish(fly, 120)
+    assert rc == 0, err[-2000:]
+    assert st["data_link"]["obc_heard"], st["data_link"]
+    assert st["data_link"]["gcs_connection_lost"], st["data_link"]
+    assert f"ibsmc-fly is {mock.sysid}/191" in err + out
