@@ -29,9 +29,11 @@ refused (``/dev/full`` would accept the open and fail every write).
 
 from __future__ import annotations
 
+import contextlib
 import errno
 import os
 import stat
+from collections.abc import Callable
 from pathlib import Path
 
 from .errors import ConfigError, UsageError
@@ -142,3 +144,74 @@ def check_writable(path: str | os.PathLike[str], option: str) -> None:
         raise UsageError(f"{option} {p}: {parent} is not a folder")
     if not os.access(parent, os.W_OK | os.X_OK):
         raise UsageError(f"{option} {p}: folder {parent} is not writable")
+
+
+class LineFile:
+    """Text lines appended to a file that a full disk cannot break (``ibsmc-sim --truth``,
+    ``ibsmc-gcs --record``).
+
+    Lines wait in memory and go out whole at :meth:`flush`. A write that fails (ENOSPC, or
+    EFBIG past RLIMIT_FSIZE) never escapes: the file is cut back to the end of the last
+    whole line written (so it holds whole lines only, each as written), the error is kept in
+    :attr:`error` and told once to ``on_error``, and every line after it is counted in
+    :attr:`lines_lost`, not written (the lines of the failing flush that went out whole
+    are kept). Opening raises ``OSError`` (the caller says which
+    option failed)."""
+
+    def __init__(self, path: str | os.PathLike[str],
+                 on_error: Callable[[OSError], None] | None = None) -> None:
+        self.path = Path(path)
+        self._fd: int | None = os.open(self.path, os.O_WRONLY | os.O_CREAT | os.O_TRUNC,
+                                       0o644)
+        self._pending: list[str] = []
+        self._good = 0                  # bytes of whole flushes on disk
+        self.lines_kept = 0
+        self.lines_lost = 0
+        self.last_kept: str | None = None       # the last line on disk
+        self.error: OSError | None = None
+        self._on_error = on_error
+
+    def add(self, line: str) -> None:
+        """One line (without its newline)."""
+        if self.error is not None:
+            self.lines_lost += 1
+        else:
+            self._pending.append(line)
+
+    def flush(self) -> None:
+        if self._fd is None or not self._pending:
+            return
+        lines, self._pending = self._pending, []
+        data = ("\n".join(lines) + "\n").encode("utf-8")
+        view = memoryview(data)
+        try:
+            while view:
+                n = os.write(self._fd, view)
+                view = view[n:]
+        except OSError as exc:
+            # the lines that went out whole stay; the file is cut after the last of them
+            whole = data.rfind(b"\n", 0, len(data) - len(view)) + 1
+            kept = data.count(b"\n", 0, whole)
+            self.lines_kept += kept
+            if kept:
+                self.last_kept = lines[kept - 1]
+            self.lines_lost += len(lines) - kept
+            self._good += whole
+            self.error = exc
+            with contextlib.suppress(OSError):
+                os.ftruncate(self._fd, self._good)
+                os.lseek(self._fd, self._good, os.SEEK_SET)
+            if self._on_error is not None:
+                self._on_error(exc)
+            return
+        self._good += len(data)
+        self.lines_kept += len(lines)
+        self.last_kept = lines[-1]
+
+    def close(self) -> None:
+        if self._fd is None:
+            return
+        self.flush()
+        fd, self._fd = self._fd, None
+        with contextlib.suppress(OSError):
+            os.close(fd)

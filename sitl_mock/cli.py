@@ -13,6 +13,7 @@ import contextlib
 import logging
 import math
 import signal
+import socket
 import sys
 from collections.abc import Callable, Sequence
 from pathlib import Path
@@ -28,7 +29,7 @@ from ibsmc_offboard.cli import (
     output_path,
     port,
 )
-from ibsmc_offboard.errors import IbsmcError, UsageError
+from ibsmc_offboard.errors import IbsmcError, LinkError, UsageError
 
 from .clock import DEFAULT_LOCKSTEP_DELAY_S, DEFAULT_LOCKSTEP_GRACE_S, LockstepConfig
 from .config import (
@@ -108,7 +109,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--paper-disturbances", action="store_true",
                    help="add the paper's d1 (0-5 s) and d2 (5-10 s) from the first OFFBOARD")
     p.add_argument("--truth", type=output_path("--truth"), metavar="FILE",
-                   help="write ground truth CSV to FILE")
+                   help="write ground truth CSV to FILE (a full disk: the rows so far kept, "
+                        "one warning, the simulation goes on; exit 6 at the end)")
     p.add_argument("--truth-rate", type=number("--truth-rate", 0.1, 20000.0), default=50.0,
                    metavar="HZ",
                    help="ground truth rows per simulated second (default 50)")
@@ -190,6 +192,22 @@ def parse_param(item: str) -> tuple[str, float]:
     return name, value
 
 
+#: The exit code when an output file (``--truth``) could not be written in full (a full
+#: disk), as ibsmc-fly's 6 for its flight log: the simulation itself ran to its end.
+EXIT_OUTPUT_INCOMPLETE = 6
+
+
+def check_remote_host(host: str) -> None:
+    """The host the links send to before a peer is heard must resolve, as ibsmc-fly's and
+    ibsmc-gcs's ``udpout://`` hosts must (a :class:`LinkError`, exit 3, one line): a name
+    that does not (``999.1.1.1``) would start a mock that sends its telemetry nowhere."""
+    try:
+        socket.getaddrinfo(host, None, type=socket.SOCK_DGRAM)
+    except (OSError, UnicodeError) as exc:
+        why = getattr(exc, "strerror", None) or exc
+        raise LinkError(f"--remote-host: cannot resolve {host[:60]!r}: {why}") from None
+
+
 def config_from_args(args: argparse.Namespace) -> SimConfig:
     base = parse_link_spec(args.link) if args.link else None
     links: dict[str, LinkSpec] = {}
@@ -202,6 +220,7 @@ def config_from_args(args: argparse.Namespace) -> SimConfig:
     params = {name: value for name, value in map(parse_param, args.param)}
     for text in args.fault:
         parse_fault(text)                     # one clear line (exit 2) if a spec is bad
+    check_remote_host(args.remote_host)
     return SimConfig(
         airframe=args.config, speed=args.speed, physics_rate_hz=args.physics_rate,
         control_rate_hz=min(args.control_rate, args.physics_rate), seed=args.seed,
@@ -230,6 +249,7 @@ async def run(cfg: SimConfig, *, ready: bool = True) -> int:
         with contextlib.suppress(NotImplementedError, RuntimeError):
             loop.add_signal_handler(sig, sim.stop)
     started = False
+    incomplete: str | None = None
     try:
         await sim.start()
         started = True
@@ -238,10 +258,12 @@ async def run(cfg: SimConfig, *, ready: bool = True) -> int:
         await sim.run()
     finally:
         await sim.close()
+        truth = getattr(sim, "truth", None)
+        incomplete = truth.incomplete() if truth is not None else None
         if started:   # one closing line with the counters (stderr; stdout had "ready")
-            print(f"ibsmc-sim: stopped at t={sim.vehicle.t:.2f} s, {sim.summary()}",
-                  file=sys.stderr, flush=True)
-    return 0
+            print(f"ibsmc-sim: stopped at t={sim.vehicle.t:.2f} s, {sim.summary()}"
+                  + (f"; {incomplete}" if incomplete else ""), file=sys.stderr, flush=True)
+    return EXIT_OUTPUT_INCOMPLETE if incomplete else 0
 
 
 def _gen_key(path: Path) -> int:

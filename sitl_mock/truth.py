@@ -4,14 +4,23 @@
 velocity are the plant's, NED about the home point given to the mock, ground at z = 0
 (not about EKF2's origin, which sits where the first GPS fix put it); ``q`` body FRD ->
 NED; body rates FRD; the four actual rotor speeds; ``mode`` PX4's name of the active mode
-(e.g. ``OFFBOARD``, ``AUTO.LOITER``); ``armed`` 0/1. Flushed about once a second.
+(e.g. ``OFFBOARD``, ``AUTO.LOITER``); ``armed`` 0/1. Flushed about once a second, whole
+rows only.
+
+A full disk never stops the simulation: the file keeps every row written before the
+failing write (cut back to a whole row, :class:`ibsmc_offboard.fileio.LineFile`), the mock
+says so once on stderr, stops writing the truth and flies on; its closing line says how
+many rows were kept and how many lost, and it exits 6.
 """
 
 from __future__ import annotations
 
+import sys
 import time
 from pathlib import Path
 from typing import TYPE_CHECKING, TextIO
+
+from ibsmc_offboard.fileio import LineFile
 
 if TYPE_CHECKING:
     from .vehicle import Vehicle
@@ -22,34 +31,60 @@ COLUMNS = ("time_s", "north_m", "east_m", "down_m", "vn_m_s", "ve_m_s", "vd_m_s"
 
 
 class TruthWriter:
-    def __init__(self, path: Path, rate_hz: float) -> None:
+    def __init__(self, path: Path, rate_hz: float, err: TextIO | None = None) -> None:
         self.path = path
         self.period = 1.0 / rate_hz
         self.next_t = 0.0
-        self._f: TextIO = open(path, "w", encoding="utf-8", newline="")  # noqa: SIM115
-        self._f.write(",".join(COLUMNS) + "\n")
+        self._err = err
+        self._file = LineFile(path, on_error=self._failed)
+        self._file.add(",".join(COLUMNS))
+        self._file.flush()
         self._last_flush = time.monotonic()
         self.rows = 0
+
+    @property
+    def error(self) -> OSError | None:
+        return self._file.error
+
+    def _failed(self, exc: OSError) -> None:
+        print(f"ibsmc-sim: warning: --truth {self.path} cannot be written "
+              f"({exc.strerror or exc}): the ground truth stops after "
+              f"{max(0, self._file.lines_kept - 1)} rows (vehicle time {self._t_kept():.2f} "
+              "s); the simulation goes on", file=self._err or sys.stderr, flush=True)
+
+    def _t_kept(self) -> float:
+        """Vehicle time of the last row kept (0 if none)."""
+        try:
+            return float((self._file.last_kept or "").split(",", 1)[0])
+        except ValueError:          # the header
+            return 0.0
 
     def write(self, v: Vehicle) -> None:
         s = v.world.state
         p, vel, q, w, r = (s.p.tolist(), s.v.tolist(), s.q.tolist(), s.w.tolist(),
                            s.rotor.tolist())
-        self._f.write(
+        self._file.add(
             f"{v.t:.4f},{p[0]:.5f},{p[1]:.5f},{p[2]:.5f},{vel[0]:.5f},{vel[1]:.5f},"
             f"{vel[2]:.5f},{q[0]:.7f},{q[1]:.7f},{q[2]:.7f},{q[3]:.7f},{w[0]:.6f},"
             f"{w[1]:.6f},{w[2]:.6f},{r[0]:.3f},{r[1]:.3f},{r[2]:.3f},{r[3]:.3f},"
-            f"{v.commander.nav_state.px4_name},{int(v.commander.armed)}\n")
+            f"{v.commander.nav_state.px4_name},{int(v.commander.armed)}")
         self.rows += 1
         self.next_t += self.period
         if self.next_t <= v.t:
             self.next_t = v.t + self.period
         now = time.monotonic()
         if now - self._last_flush > 1.0:
-            self._f.flush()
+            self._file.flush()
             self._last_flush = now
 
+    def incomplete(self) -> str | None:
+        """None if every row reached the file, else what to say about it."""
+        if self._file.error is None:
+            return None
+        why = self._file.error.strerror or self._file.error
+        return (f"--truth {self.path} incomplete ({why}): "
+                f"{max(0, self._file.lines_kept - 1)} rows kept, "
+                f"{self._file.lines_lost} lost")
+
     def close(self) -> None:
-        if not self._f.closed:
-            self._f.flush()
-            self._f.close()
+        self._file.close()

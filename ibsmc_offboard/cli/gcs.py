@@ -5,7 +5,8 @@ A thin argparse layer over :func:`ibsmc_offboard.gcs.run_live` and
 
     0  live view quit (q, --duration) / abort ACCEPTED     3  link error, no vehicle, no ack
     2  usage error (bad URL, option, record file)           4  abort refused by the vehicle
-    130 interrupted (Ctrl-C)
+    6  live view ran to its end, but --record is incomplete (a full disk; the rows written
+       before are kept, the view went on)                   130 interrupted (Ctrl-C)
 """
 
 from __future__ import annotations
@@ -31,7 +32,7 @@ def build_parser() -> argparse.ArgumentParser:
                     "of the vehicle and of the IB-SMC's tracking (keys: h hold, l land, "
                     "r return, q quit), one-shot aborts, and a telemetry CSV of its own.",
         epilog="exit codes: 0 ok / abort accepted, 2 usage, 3 link / no vehicle / no ack, "
-               "4 abort refused, 130 Ctrl-C")
+               "4 abort refused, 6 --record incomplete (full disk), 130 Ctrl-C")
     p.add_argument("--connect", default="udp://:14550", metavar="URL",
                    help="vehicle GCS link: udp://:14550 (listen, default), "
                         "udpout://host:port, tcp://host:port, serial:///dev/ttyUSB0:57600")

@@ -7,6 +7,7 @@ import contextlib
 import math
 import os
 import signal
+import sys
 import time
 from typing import IO, Any, TextIO
 
@@ -42,7 +43,8 @@ async def run_live(cfg: GcsConfig, out: TextIO, inp: IO[str] | None) -> int:
     recorder: TelemetryRecorder | None = None
     if cfg.record is not None:
         recorder = TelemetryRecorder(cfg.record, {"url": cfg.url, "version": __version__,
-                                                  "started_unix_s": round(time.time(), 3)})
+                                                  "started_unix_s": round(time.time(), 3)},
+                                     on_error=_say)
     pending: set[asyncio.Task[Any]] = set()
     interrupted = False
 
@@ -118,4 +120,20 @@ async def run_live(cfg: GcsConfig, out: TextIO, inp: IO[str] | None) -> int:
             loop.remove_signal_handler(signal.SIGINT)
         if recorder is not None:
             recorder.close()
-    return 130 if interrupted else 0
+    incomplete = recorder.incomplete() if recorder is not None else None
+    if incomplete:
+        _say(incomplete)
+    if interrupted:
+        return 130
+    return EXIT_RECORD_INCOMPLETE if incomplete else 0
+
+
+#: ``ibsmc-gcs`` ran to its end but the ``--record`` file could not be written in full (a
+#: full disk), as ibsmc-fly's exit 6 for its flight log.
+EXIT_RECORD_INCOMPLETE = 6
+
+
+def _say(text: str) -> None:
+    """One line on stderr (the live view draws on stdout); never raises."""
+    with contextlib.suppress(OSError, ValueError):
+        print(f"ibsmc-gcs: {text}", file=sys.stderr, flush=True)

@@ -3,14 +3,16 @@
 from __future__ import annotations
 
 import csv
+import io
 import json
 import math
 import time
-from collections.abc import Mapping
+from collections.abc import Callable, Mapping, Sequence
 from pathlib import Path
-from typing import Any, TextIO
+from typing import Any
 
 from ..errors import UsageError
+from ..fileio import LineFile
 from .state import IbStatus, LinkMonitor, VehicleView
 
 nan = math.nan
@@ -67,39 +69,70 @@ def record_row(view: VehicleView, link: LinkMonitor, ib: IbStatus, now_s: float,
 
 class TelemetryRecorder:
     """The GCS's telemetry CSV: a ``#`` JSON metadata line, the header, one row per call;
-    flushed at least every ``flush_period_s`` (monotonic), so a crash loses at most that."""
+    flushed at least every ``flush_period_s`` (monotonic), so a crash loses at most that.
+
+    A full disk never stops the ground station: the file keeps every whole row written
+    before the failing write (:class:`ibsmc_offboard.fileio.LineFile`), ``on_error`` is told
+    once, later rows are counted as lost; :meth:`incomplete` says what to tell the user at
+    the end (``ibsmc-gcs`` then exits 6)."""
 
     def __init__(self, path: str | Path, metadata: Mapping[str, Any],
-                 flush_period_s: float = 1.0) -> None:
+                 flush_period_s: float = 1.0,
+                 on_error: Callable[[str], None] | None = None) -> None:
         self.path = Path(path)
         self.flush_period_s = flush_period_s
+        self._on_error = on_error
         try:
             self.path.parent.mkdir(parents=True, exist_ok=True)
-            self._file: TextIO | None = open(self.path, "w", newline="",  # noqa: SIM115
-                                             encoding="utf-8")
+            self._file: LineFile | None = LineFile(self.path, on_error=self._failed)
         except OSError as exc:
             raise UsageError(f"{self.path}: cannot record: {exc.strerror or exc}") from None
-        self._file.write("# " + json.dumps(dict(metadata), sort_keys=True) + "\n")
-        self._writer = csv.writer(self._file, lineterminator="\n")
-        self._writer.writerow(RECORD_COLUMNS)
+        self._buf = io.StringIO()
+        self._writer = csv.writer(self._buf, lineterminator="")
+        self._file.add("# " + json.dumps(dict(metadata), sort_keys=True))
+        self._add(RECORD_COLUMNS)
         self._file.flush()
         self._last_flush = time.monotonic()
         self.rows = 0
 
+    def _add(self, cells: Sequence[str]) -> None:
+        assert self._file is not None
+        self._buf.seek(0)
+        self._buf.truncate()
+        self._writer.writerow(cells)
+        self._file.add(self._buf.getvalue())
+
+    @property
+    def error(self) -> OSError | None:
+        return None if self._file is None else self._file.error
+
+    def _kept(self) -> int:
+        return 0 if self._file is None else max(0, self._file.lines_kept - 2)
+
+    def _failed(self, exc: OSError) -> None:
+        if self._on_error is not None:
+            self._on_error(f"warning: --record {self.path} cannot be written "
+                           f"({exc.strerror or exc}): recording stops after {self._kept()} "
+                           "rows; the ground station goes on")
+
     def write(self, row: Mapping[str, Any]) -> None:
         if self._file is None:
             return
-        self._writer.writerow([_cell(row.get(c)) for c in RECORD_COLUMNS])
+        self._add([_cell(row.get(c)) for c in RECORD_COLUMNS])
         self.rows += 1
         now = time.monotonic()
         if now - self._last_flush >= self.flush_period_s:
             self._file.flush()
             self._last_flush = now
 
+    def incomplete(self) -> str | None:
+        """None if every row reached the file, else the closing line's text."""
+        if self._file is None or self._file.error is None:
+            return None
+        err = self._file.error
+        return (f"--record {self.path} incomplete ({err.strerror or err}): "
+                f"{self._kept()} rows kept, {self._file.lines_lost} lost")
+
     def close(self) -> None:
         if self._file is not None:
-            self._file.flush()
             self._file.close()
-            self._file = None
-
-
