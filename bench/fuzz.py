@@ -14,6 +14,15 @@
    PARAM_SET (accepted: goal 0); then one forged frame with timestamp 2^48-1 on a genuine
    sender's stream followed by 100 genuine frames (accepted: goal 100 of 100).
 
+4. **Properties** (``--minutes M``): every input surface of ``tests/fuzz_surfaces.py`` and
+   ``tests/fuzz_links.py`` (mission, gains, airframe, flight-log and ULog files, key
+   files, URLs, every CLI option, hostile MAVLink frames into ibsmc-fly's state and into
+   the mock, the setpoint envelope) under the suite's own hypothesis properties, in turn,
+   for M minutes; per surface the inputs tried, accepted and refused (each refusal one
+   line) and the failures (a traceback, a second line, a setpoint or state from bad
+   data), with the first falsifying input. With ``--minutes`` only this part runs unless
+   ``--only`` names others.
+
 Mock instances 37-39 and free ports. Prints a table; ``--json FILE`` writes the figures.
 """
 
@@ -221,16 +230,87 @@ def codec_forgery() -> dict[str, Any]:
     return {"ours_accepted": ours, "pymavlink_accepted": theirs, "genuine": len(genuine)}
 
 
+def _run_slice(surface: Any, fig: dict[str, Any], stop: float, rng: Any) -> None:
+    """Hypothesis on one surface until ``stop`` (monotonic), in runs of 25 examples each
+    with a fresh seed (a run is never cut: hypothesis would take the cut for a failure
+    and shrink it); a failure is counted, its first input kept."""
+    from hypothesis import HealthCheck, Verbosity, given, seed, settings
+
+    while time.monotonic() < stop:
+        @seed(rng.getrandbits(64))
+        @settings(max_examples=25, deadline=None, database=None, verbosity=Verbosity.quiet,
+                  suppress_health_check=list(HealthCheck))
+        @given(surface.strategy)
+        def prop(value: Any) -> None:
+            fig["tried"] += 1
+            fig[surface.check(value)] += 1
+
+        try:
+            prop()
+        except Exception as exc:        # a property broke (the input shrunk by hypothesis)
+            fig["failures"] += 1
+            if fig["first_failure"] is None:
+                subs = getattr(exc, "exceptions", None) or [exc]
+                fig["first_failure"] = " | ".join(
+                    " ".join(f"{type(e).__name__}: {e}".split())[:400] for e in subs)
+
+
+def properties(minutes: float, *, slice_s: float = 10.0, seed: int = 26
+               ) -> dict[str, dict[str, Any]]:
+    """The surfaces' properties in turn, ``slice_s`` each, for ``minutes``."""
+    import random
+
+    from fuzz_surfaces import all_surfaces
+
+    surfaces = all_surfaces()
+    out: dict[str, dict[str, Any]] = {
+        s.name: {"tried": 0, "accepted": 0, "refused": 0, "failures": 0,
+                 "first_failure": None, "seconds": 0.0} for s in surfaces}
+    rng = random.Random(seed)
+    end = time.monotonic() + 60.0 * minutes
+    while time.monotonic() < end:
+        for surface in surfaces:
+            now = time.monotonic()
+            if now >= end:
+                break
+            _run_slice(surface, out[surface.name], min(end, now + slice_s), rng)
+            out[surface.name]["seconds"] += time.monotonic() - now
+    return out
+
+
+def print_properties(res: dict[str, dict[str, Any]], minutes: float) -> None:
+    print(f"\n4. Properties for {minutes:g} min (tests/fuzz_surfaces.py, tests/fuzz_links.py)")
+    print(f"   {'surface':14s} {'tried':>9s} {'accepted':>9s} {'refused':>9s} "
+          f"{'failures':>9s} {'s':>6s}")
+    for name, f in res.items():
+        print(f"   {name:14s} {f['tried']:9d} {f['accepted']:9d} {f['refused']:9d} "
+              f"{f['failures']:9d} {f['seconds']:6.0f}")
+    total = sum(f["tried"] for f in res.values())
+    bad = sum(f["failures"] for f in res.values())
+    print(f"   all surfaces: {total} inputs tried, {bad} failures")
+    for name, f in res.items():
+        if f["first_failure"]:
+            print(f"   {name}: first failure: {f['first_failure']}")
+
+
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--frames", type=int, default=10_000, help="frames per corpus / kind")
     ap.add_argument("--rate", type=float, default=2000.0, help="fuzz datagrams per second")
     ap.add_argument("--json", type=Path, help="write the figures to this file")
-    ap.add_argument("--only", choices=("mock", "client", "signing"), action="append")
+    ap.add_argument("--only", choices=("mock", "client", "signing", "props"),
+                    action="append")
+    ap.add_argument("--minutes", type=float, default=None,
+                    help="run the input surfaces' properties for this long (part 4)")
     ap.add_argument("--keep", type=Path, help="keep the logs in this directory")
     args = ap.parse_args(argv)
-    parts = args.only or ["mock", "client", "signing"]
+    parts = args.only or (["props"] if args.minutes else ["mock", "client", "signing"])
     figures: dict[str, Any] = {"frames_per_corpus": args.frames}
+    if "props" in parts:
+        minutes = args.minutes if args.minutes else 1.0
+        res = properties(minutes)
+        figures["properties"] = {"minutes": minutes, "surfaces": res}
+        print_properties(res, minutes)
     with tempfile.TemporaryDirectory(prefix="bench-fuzz-") as d:
         tmp = Path(d) if args.keep is None else args.keep
         tmp.mkdir(parents=True, exist_ok=True)

@@ -251,7 +251,10 @@ def _parse_value(column: str, text: str) -> Any:
     if text == "":
         return math.nan if column not in _INT_COLUMNS else -1
     if column in _INT_COLUMNS:
-        return int(float(text))
+        v = float(text)
+        if not math.isfinite(v):            # int(inf) would be an OverflowError
+            raise ValueError(f"{column} {text[:20]!r} is not an integer")
+        return int(v)
     return float(text)
 
 
@@ -274,6 +277,8 @@ def parse_flight_log(text: str, name: str = "<flight log>") -> FlightLog:
         header = next(reader)
     except StopIteration:
         raise FlightLogError("no header row", file=name, line=2) from None
+    except csv.Error as exc:
+        raise FlightLogError(f"not a flight log CSV: {exc}", file=name, line=2) from None
     if tuple(header) != COLUMNS:
         missing = [c for c in COLUMNS if c not in header]
         raise FlightLogError(
@@ -281,7 +286,11 @@ def parse_flight_log(text: str, name: str = "<flight log>") -> FlightLog:
             + (f" (missing {', '.join(missing[:4])})" if missing else " (order differs)"),
             file=name, line=2)
     rows: list[dict[str, Any]] = []
-    records = list(reader)
+    try:
+        records = list(reader)
+    except csv.Error as exc:                # a field over the csv module's size limit
+        raise FlightLogError(f"not a flight log CSV: {exc}", file=name,
+                             line=reader.line_num + 1) from None
     for i, record in enumerate(records):
         lineno = i + 3
         last = i == len(records) - 1

@@ -159,7 +159,12 @@ def _walk(loader: _BoundedLoader, node: yaml.Node, prefix: KeyPath,
 def parse_text(text: str, path: str, *, error_type: type[ConfigError] = ConfigError) -> Document:
     """Parse YAML text once into a :class:`Document` (a mapping at the top is required);
     aliases, deep nesting and duplicate keys refused (module docstring)."""
-    loader = _BoundedLoader(text)
+    try:
+        loader = _BoundedLoader(text)
+    except yaml.reader.ReaderError as exc:    # a control character: refused at once
+        at = text.count("\n", 0, max(0, exc.position)) + 1
+        raise error_type(f"not valid YAML: character #x{exc.character:04x} is not allowed "
+                         "(a control character)", file=path, line=at) from None
     lines: dict[KeyPath, int] = {}
     try:
         node = loader.get_single_node()
@@ -183,7 +188,7 @@ def parse_text(text: str, path: str, *, error_type: type[ConfigError] = ConfigEr
                                  key=format_keypath(common)) from None
         raise error_type(f"not valid YAML: {exc.problem}", file=path, line=line) from None
     except yaml.YAMLError as exc:
-        raise error_type(f"not valid YAML: {exc}", file=path) from None
+        raise error_type(f"not valid YAML: {' '.join(str(exc).split())}", file=path) from None
     except RecursionError:
         raise error_type("not valid YAML: nested too deeply", file=path) from None
     finally:

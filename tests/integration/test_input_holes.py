@@ -100,3 +100,35 @@ def test_the_mock_rtl_heights_are_px4s_multicopter_defaults() -> None:
     vehicle; a multicopter boots with these)."""
     p = {x.name: x.value for x in default_params(1, 0.5)}
     assert (p["RTL_RETURN_ALT"], p["RTL_DESCEND_ALT"], p["NAV_ACC_RAD"]) == (30.0, 10.0, 2.0)
+
+
+# ------------------------------------------------- found by the fuzzing (tests/fuzz_*.py)
+
+
+def test_a_control_character_in_a_yaml_file_is_one_error(tmp_path: Path) -> None:
+    """PyYAML's Reader refuses it in the loader's constructor, before any parsing: that
+    ReaderError (two lines) escaped as a traceback."""
+    text = HOVER.replace("name: hover", "name: hov\x1fer")
+    with pytest.raises(MissionError) as exc:
+        load_mission(_mission(tmp_path, text))
+    assert "\n" not in str(exc.value)
+    assert "character #x001f is not allowed" in str(exc.value) and ":5:" in str(exc.value)
+
+
+@pytest.mark.parametrize("cell", ["inf", "1e999", "9" * 5000])
+def test_a_flight_log_with_an_infinite_integer_is_one_error(cell: str) -> None:
+    """int(float('inf')) of time_boot_ms was an OverflowError: ibsmc-report's traceback."""
+    from ibsmc_offboard.flightlog import COLUMNS, parse_flight_log
+
+    cells = ["0.0", cell, "track", "0"] + ["0.0"] * (len(COLUMNS) - 4)
+    text = "# {}\n" + ",".join(COLUMNS) + "\n" + ",".join(cells) + "\n"
+    with pytest.raises(FlightLogError, match="time_boot_ms .* is not an integer"):
+        parse_flight_log(text, "f.csv")
+
+
+def test_a_flight_log_field_over_the_csv_limit_is_one_error() -> None:
+    from ibsmc_offboard.flightlog import COLUMNS, parse_flight_log
+
+    text = "# {}\n" + ",".join(COLUMNS) + "\n" + '"' + "a" * 200_000 + '"\n'
+    with pytest.raises(FlightLogError, match="field larger than field limit"):
+        parse_flight_log(text, "f.csv")
