@@ -25,6 +25,7 @@ from pathlib import Path
 from typing import Any
 
 import pytest
+from _reactions import observe
 from flight_rig import (
     Gcs,
     UdpProxy,
@@ -167,6 +168,9 @@ def test_ctrl_c_lands_under_control(tmp_path: Path, sig: signal.Signals) -> None
     assert rows[-1][2] == 0                                  # disarmed on the ground
     t_ob = next(t for t, m, _ in rows if m == OFFBOARD)
     assert HOLD not in modes_after(rows, t_ob)                 # we landed it ourselves
+    observe("signal", f"{sig.name}" + (" (its stderr closed)" if sig == signal.SIGHUP
+                                       else "") + ": landed and disarmed, no Hold; exit "
+                      f"{code}")
 
 
 def test_a_refusal_is_shown_with_its_reason(tmp_path: Path) -> None:
@@ -226,6 +230,8 @@ def test_second_ctrl_c_holds_and_exits(tmp_path: Path, first: signal.Signals,
     assert "controlled landing" in err and "holding" in err
     rows = truth_modes(tmp_path, inst)
     assert rows[-1][1] == HOLD and rows[-1][2] == 1          # hovering in Hold, armed
+    observe("signal", f"{first.name} then {second.name}: controlled descent, then Hold, "
+                      f"armed; exit {code}")
 
 
 def test_a_disk_that_fills_mid_flight_never_ends_the_flight(tmp_path: Path) -> None:
@@ -254,3 +260,6 @@ def test_a_disk_that_fills_mid_flight_never_ends_the_flight(tmp_path: Path) -> N
     t_ob = next(t for t, m, _ in rows if m == OFFBOARD)
     assert set(modes_after(rows, t_ob)) <= {OFFBOARD}   # no Hold, no Land: ours to the end
     assert "landed" in out and "exit 6" in out
+    observe("disk_fly", f"warned once; landed and disarmed, no Hold or Land; the log "
+                        f"readable ({len(log.rows)} rows, {log_path.stat().st_size:,} B); "
+                        f"exit {code}")

@@ -14,6 +14,7 @@ from pathlib import Path
 
 import pytest
 from _mockproc import ROOT
+from _reactions import observe
 from _relrig import fly_hover, rel_mock
 from flight_rig import finish, summary
 
@@ -61,6 +62,9 @@ def test_gains_that_cannot_fly_the_measured_delay_are_refused_before_offboard(
         assert 2 * ONE_WAY_S * 1e3 <= _measured_ms(err) <= 2 * ONE_WAY_S * 1e3 + 150
         # nothing was armed or engaged
         assert not st["armed"] and "OFFBOARD" not in [e["mode"] for e in st["nav_events"]]
+        observe("delay", f"measured {_measured_ms(err):.0f} ms for 2 x "
+                         f"{ONE_WAY_S * 1e3:.0f} ms: refused before OFFBOARD (exit {rc}), "
+                         "nothing armed; the radio gains fly it")
         # the radio gains (designed for 300 ms) take the same link
         gains = str(ROOT / "configs" / "gains_radio.yaml")
         rc, out, err = finish(fly_hover(tmp_path, mock.client_port, "--gains", gains,

@@ -14,6 +14,7 @@ from pathlib import Path
 from typing import Any
 
 import pytest
+from _reactions import observe
 from _relrig import LOCAL, fly_hover, rel_mock, send_datagrams
 from flight_rig import finish
 from fuzz_corpora import CORPORA, corpus
@@ -94,3 +95,7 @@ def test_fuzzing_the_mock_ports_during_a_flight_acts_on_nothing(tmp_path: Path) 
         >= N_PER_CORPUS // 4
     assert during["mode"] == "OFFBOARD" and during["armed"]
     assert not any(e["failsafe"] for e in after["nav_events"])
+    refused = after["stats"]["rejected_setpoints"] - before["stats"]["rejected_setpoints"]
+    observe("fuzz_mock", f"{sum(sent.values()):,} datagrams (2 ports): 0 acted on, 0 "
+                         f"handler or decode errors, {refused} setpoints refused, no "
+                         f"failsafe; the flight landed (exit {rc})")

@@ -16,6 +16,7 @@ import time
 from pathlib import Path
 
 import pytest
+from _reactions import observe
 from _relrig import FuzzProxy, fly_hover, free_udp_port, rel_mock
 from flight_rig import finish, summary
 
@@ -116,3 +117,6 @@ def test_spoofed_heartbeats_take_neither_the_pin_nor_the_flight(tmp_path: Path) 
     assert px.injected >= 1000
     assert res["link"]["telemetry_foreign"] >= 0.5 * px.injected
     assert not any(e["failsafe"] for e in st["nav_events"])
+    observe("spoof", f"{px.injected} spoofs injected: pinned {res['vehicle']}, landed "
+                     f"(exit {rc}); {res['link']['telemetry_foreign']} foreign frames "
+                     "ignored")

@@ -17,6 +17,7 @@ from pathlib import Path
 from typing import Any
 
 import pytest
+from _reactions import observe
 from _relrig import (
     LOCAL,
     FuzzProxy,
@@ -116,6 +117,17 @@ def test_short_drop_reset_and_glitches_ride_through_without_a_manoeuvre(
     assert abs(b["pitch_sp_rad"] - a["pitch_sp_rad"]) < math.radians(3)
     assert abs(b["roll_sp_rad"] - a["roll_sp_rad"]) < math.radians(3)
     assert "estimator reset" in err and res["link"]["estimate_resets"] == 3
+    observe("drop_short", f"no failsafe; across the gap: error step "
+                          f"{math.dist(err3(a), err3(b)):.2f} m, thrust step "
+                          f"{abs(b['thrust_sp_norm'] - a['thrust_sp_norm']):.3f}; vehicle "
+                          f"moved {moves['link drop']:.3f} m; exit {rc}")
+    observe("reset", f"re-based within {math.dist(steps[0], expect[0]):.3f} m of the step; "
+                     f"vehicle moved {moves['estimator reset']:.3f} m")
+    observe("glitch_single", f"vehicle moved {moves['single glitch']:.3f} m")
+    held = max(math.dist(g, w) for g, w in zip(steps[1:], expect[1:], strict=True))
+    observe("glitch_held", f"2 resets re-based (within {held:.3f} m); vehicle moved "
+                           f"{moves['held glitch']:.3f} m, "
+                           f"{moves['glitch end']:.3f} m at its end")
 
 
 @pytest.mark.parametrize("drop_s", [1.5, 15.0])
@@ -146,6 +158,9 @@ def test_long_drop_leaves_it_to_px4_and_never_re_engages(tmp_path: Path,
     assert end["offboard_setpoint_t"] <= fs[0]["t"]
     truth = read_truth(truth_path)
     assert truth["time_s"][-1] > fs[0]["t"] + drop_s      # still flying on PX4's own
+    observe("drop_long", f"{drop_s:g} s: PX4 failsafe {reaction:.2f} s after the last "
+                         f"setpoint -> {fs[0]['mode']}, kept; OFFBOARD never again; "
+                         f"ibsmc-fly exit {rc}")
 
 
 def test_low_battery_lands_and_a_pilot_mode_switch_is_a_takeover(tmp_path: Path) -> None:
@@ -156,6 +171,7 @@ def test_low_battery_lands_and_a_pilot_mode_switch_is_a_takeover(tmp_path: Path)
     assert rc == 5 and "FAILSAFE: low battery: 1" in err, err[-2000:]
     assert "Land accepted" in err
     assert "AUTO.LAND" in [e["mode"] for e in st["nav_events"]]
+    observe("battery_low", f"Land commanded and accepted; landed, disarmed; exit {rc}")
     with rel_mock(tmp_path, 34, SPEED, "--fault", "t=arm+7:mode=posctl") as mock:
         fly = fly_hover(tmp_path, mock.client_port, hold_s=15.0, name="fly2")
         rc, out, err = finish(fly, 90)
@@ -167,6 +183,8 @@ def test_low_battery_lands_and_a_pilot_mode_switch_is_a_takeover(tmp_path: Path)
     # about a second (docs/reliability.md F1 and MAVSDK: within 3 s); PX4 uses none of them
     assert st["mode"] == "POSCTL" and st["offboard_setpoint_t"] <= t_sw + 3.0
     assert "OFFBOARD" not in [e["mode"] for e in st["nav_events"] if e["t"] > t_sw]
+    observe("pilot_switch", f"last setpoint at {st['offboard_setpoint_t'] - t_sw:+.2f} s "
+                            f"from the switch; POSCTL kept, OFFBOARD never again; exit {rc}")
 
 
 def test_gps_loss_lands_before_px4_falls_back(tmp_path: Path) -> None:
@@ -182,6 +200,8 @@ def test_gps_loss_lands_before_px4_falls_back(tmp_path: Path) -> None:
     assert "Land accepted" in err
     modes = [e["mode"] for e in st["nav_events"]]
     assert "AUTO.LAND" in modes and not any(e["failsafe"] for e in st["nav_events"]), modes
+    observe("gps_loss", f"position estimate lost: Land accepted, landed and disarmed in "
+                        f"AUTO.LAND; no PX4 failsafe needed; exit {rc}")
 
 
 def test_weak_motor_and_a_gust_are_flown_through(tmp_path: Path) -> None:
@@ -211,6 +231,8 @@ def test_weak_motor_and_a_gust_are_flown_through(tmp_path: Path) -> None:
     print(f"weak motor: hold error max {motor:.3f} m; 4.5 m/s gust: {gust:.3f} m, "
           f"2 s after it {after:.3f} m")
     assert motor < 0.3 and gust < 1.0 and after < 0.15      # 0.3 m: PX4's acceptance radius
+    observe("motor_gust", f"hold error max {motor:.2f} m with the weak motor, {gust:.2f} m "
+                          f"in the gust, {after:.2f} m 2 s after; landed (exit {rc})")
     assert summary(tmp_path)["summary"]["tracking"]["samples"] >= 0
 
 
@@ -243,6 +265,11 @@ def test_fuzzing_ibsmc_flys_link_acts_on_nothing_and_sends_nothing_non_finite(
     assert link["telemetry_non_finite"] + link["telemetry_implausible"] >= n // 2
     assert link["foreign_in"] >= 0.9 * n         # the stranger's datagrams, dropped
     assert link["codec_bad_data"] >= 3 * n
+    observe("fuzz_client", f"{px.injected} datagrams injected: landed (exit {rc}); "
+                           f"{px.out_frames} frames sent, {px.out_non_finite} non-finite; "
+                           f"{link['telemetry_non_finite']} non-finite and "
+                           f"{link['telemetry_implausible']} implausible samples refused; "
+                           f"{link['foreign_in']} stranger datagrams dropped")
 
 
 def test_signed_flight_end_to_end_and_no_unsigned_command_accepted(tmp_path: Path) -> None:
@@ -279,3 +306,6 @@ def test_signed_flight_end_to_end_and_no_unsigned_command_accepted(tmp_path: Pat
     assert link["signing_accepted"] > 300
     assert key.hex() not in out + err
     assert (tmp_path / "fleet.key.ibsmc-fly.ts").exists()
+    rejected = st["links"]["offboard"]["codec"]["rejected_unsigned"]
+    observe("signed_rogue", f"0 of 600 rogue frames acted on ({rejected} unsigned "
+                            f"rejected); signed flight landed (exit {rc})")

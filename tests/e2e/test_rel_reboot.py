@@ -24,6 +24,7 @@ from typing import Any
 
 import pytest
 from _mockproc import Client
+from _reactions import observe
 from _relrig import LOCAL, RelMock, fly_hover, rel_mock
 from flight_rig import finish, summary
 
@@ -162,6 +163,9 @@ def test_reboot_in_flight_stops_within_a_heartbeat_and_never_re_engages(
     res = summary(tmp_path)
     assert res["exit_code"] == 5 and res["link"]["telemetry_reboots"] == 1
     assert res["link"]["telemetry_stale_dropped"] >= 3
+    observe("reboot", f"{speed:g}x: told at time_boot {to_s:.3f} s of the new boot; exit "
+                      f"{rc} {delay:.2f} s (vehicle) after the boot; nothing sent to the "
+                      "new boot")
 
 
 def test_reboot_during_the_pre_flight_handshake_stops(tmp_path: Path) -> None:

@@ -14,6 +14,7 @@ import time
 from pathlib import Path
 
 import pytest
+from _reactions import observe
 from _relrig import fly_hover, rel_mock
 from flight_rig import finish
 
@@ -67,3 +68,5 @@ def test_a_frozen_client_leaves_it_to_px4_and_flies_on_nothing_when_it_wakes(
     # nothing computed from the stale backlog ever reached the vehicle
     assert end["offboard_setpoint_t"] <= fs["t"], (end["offboard_setpoint_t"], fs["t"])
     assert end["armed"] and not end["landed"]          # still flying, on PX4's own
+    observe("frozen", f"last setpoint at the freeze; PX4 failsafe {reaction:.2f} s later -> "
+                      f"{fs['mode']}, kept; no setpoint after it; ibsmc-fly exit {rc}")

@@ -22,6 +22,7 @@ from pathlib import Path
 from typing import Any
 
 import pytest
+from _reactions import observe
 from _relrig import LOCAL, RawClient, rel_mock
 from flight_rig import (
     UdpProxy,
@@ -255,6 +256,8 @@ def test_forged_samples_stamped_ahead_never_end_a_flight(tmp_path: Path) -> None
     assert s["landed"] and s["disarmed"]
     assert s["link"]["telemetry_ahead_held"] >= 2
     assert "telemetry gap" not in err and "Traceback" not in err
+    observe("ahead", f"landed and disarmed (exit {code}); "
+                     f"{s['link']['telemetry_ahead_held']} held; no telemetry gap")
 
 
 @pytest.mark.e2e
@@ -276,6 +279,9 @@ def test_an_unsigned_forged_heartbeat_cannot_end_a_signed_flight(tmp_path: Path)
     assert s["link"]["telemetry_unsigned_heartbeats"] == 3
     assert "left OFFBOARD" not in err
     assert "POSCTL" not in {m for _, m, _ in truth_modes(tmp_path, inst)}
+    observe("unsigned_hb", f"landed and disarmed (exit {code}); "
+                           f"{s['link']['telemetry_unsigned_heartbeats']} of 3 ignored, "
+                           "warned once")
 
 
 @pytest.mark.e2e
@@ -322,6 +328,8 @@ def test_frames_captured_before_a_sigkill_are_refused_by_the_restarted_mock(
             client.wait(lambda x: x.get_type() == "HEARTBEAT" and x._signed,
                         what="the new run's heartbeat")
             assert client.command(m2.sysid, 512, 148) == 0
+            observe("replay_restart", "0 of 200 replays acted on (200 counted "
+                                      "previous_run); the genuine client answered")
     finally:
         if client is not None:
             client.close()

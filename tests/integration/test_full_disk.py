@@ -17,6 +17,7 @@ from pathlib import Path
 
 import pytest
 from _mockproc import mock_process
+from _reactions import observe
 from _relrig import LOCAL, free_udp_port
 
 from ibsmc_offboard.fileio import LineFile
@@ -90,6 +91,8 @@ def test_sim_truth_on_a_full_disk_keeps_its_rows_and_the_sim_runs_on(tmp_path: P
     assert truth.stat().st_size <= limit and len(rows) > 50
     assert f"incomplete (File too large): {len(rows)} rows kept" in r.stderr
     assert float(rows[-1]["time_s"]) < 1.0
+    observe("disk_truth", f"warned once; ran to t=6.00 s; {len(rows)} whole rows kept "
+                          f"({truth.stat().st_size:,} B); exit {r.returncode}")
 
 
 def test_gcs_record_on_a_full_disk_keeps_its_rows_and_the_view_runs_on(
@@ -113,6 +116,8 @@ def test_gcs_record_on_a_full_disk_keeps_its_rows_and_the_view_runs_on(
     assert f"incomplete (File too large): {len(rows)} rows kept" in r.stderr
     # the plain view (stdout is a pipe: one status line a second) went on to --duration
     assert len([ln for ln in r.stdout.splitlines() if ln.strip()]) >= 3, r.stdout
+    observe("disk_record", f"warned once; the view ran its 4 s; {len(rows)} whole rows kept "
+                           f"({record.stat().st_size:,} B); exit {r.returncode}")
 
 
 def test_recorder_says_so_once_and_never_raises(tmp_path: Path) -> None:

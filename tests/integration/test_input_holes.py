@@ -132,3 +132,13 @@ def test_a_flight_log_field_over_the_csv_limit_is_one_error() -> None:
     text = "# {}\n" + ",".join(COLUMNS) + "\n" + '"' + "a" * 200_000 + '"\n'
     with pytest.raises(FlightLogError, match="field larger than field limit"):
         parse_flight_log(text, "f.csv")
+
+
+def test_a_flight_log_integer_reads_back_exactly(tmp_path: Path) -> None:
+    """Found by the log_write surface: int(float(text)) rounded 2**53 + 1."""
+    from ibsmc_offboard.flightlog import FlightLogWriter, read_flight_log
+
+    p = tmp_path / "log.csv"
+    with FlightLogWriter(p, {}) as w:
+        w.write({"time_s": 0.0, "time_boot_ms": 2**53 + 1, "phase": "track"})
+    assert read_flight_log(p).rows[0]["time_boot_ms"] == 2**53 + 1

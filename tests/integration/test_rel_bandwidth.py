@@ -14,6 +14,7 @@ from pathlib import Path
 
 import pytest
 from _mockproc import ROOT
+from _reactions import observe
 from _relrig import fly_hover, rel_mock
 from flight_rig import finish, hover_mission
 
@@ -94,3 +95,7 @@ def test_a_signed_flight_fits_half_a_57600_baud_radio(tmp_path: Path) -> None:
     gaps = [t1 - t0 for t0, t1 in zip(times, times[1:], strict=False)]
     print(f"setpoints: {len(times)}, largest gap {max(gaps):.3f} s")
     assert max(gaps) <= 0.5
+    observe("radio", f"--rate 20: {rate:.0f} setpoints/s (the stream slowed), uplink "
+                     f"{up / 1e3:.2f} kB/s = {100 * up / CAPACITY:.0f} % of "
+                     f"{CAPACITY / 1e3:.2f} kB/s; largest setpoint gap {max(gaps):.2f} s; "
+                     f"landed (exit {rc})")
