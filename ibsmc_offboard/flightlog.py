@@ -11,6 +11,7 @@ tests measure tracking), in metres, NED.
 
 from __future__ import annotations
 
+import contextlib
 import csv
 import io
 import json
@@ -251,6 +252,9 @@ def _parse_value(column: str, text: str) -> Any:
     if text == "":
         return math.nan if column not in _INT_COLUMNS else -1
     if column in _INT_COLUMNS:
+        if len(text) < 30:
+            with contextlib.suppress(ValueError):
+                return int(text)            # exact (float() rounds beyond 2**53)
         v = float(text)
         if not math.isfinite(v):            # int(inf) would be an OverflowError
             raise ValueError(f"{column} {text[:20]!r} is not an integer")

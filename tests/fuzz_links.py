@@ -197,8 +197,7 @@ def frames(names: list[str], target: int) -> st.SearchStrategy[list[Any]]:
 def _encode(codec: Any, msg: Any) -> bytes | None:
     try:
         return bytes(codec.encode(msg))
-    except (ValueError, TypeError, OverflowError, AttributeError, UnicodeError,
-            Exception):       # a value pymavlink cannot pack: not a frame on the wire
+    except Exception:       # a value pymavlink cannot pack (struct.error, ...): no frame
         return None
 
 
@@ -330,7 +329,7 @@ def check_frames_mock(msgs: list[Any]) -> str:
 
 def _finite_setpoint(sp: Any) -> None:
     vals: dict[str, Any] = {k: getattr(sp, k) for k in ("q", "thrust", "rates", "p", "v", "a",
-                                                        "yaw", "yawspeed", "yawspeed")
+                                                        "yaw", "yawspeed")
                             if getattr(sp, k, None) is not None}
     flat = {k: (list(v) if isinstance(v, (tuple, list)) or hasattr(v, "tolist") else [v])
             for k, v in vals.items()}

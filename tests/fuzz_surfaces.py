@@ -9,7 +9,8 @@ and returns ``"accepted"`` or ``"refused"``; it raises :class:`Violation` (an
 ``AssertionError``) when the property breaks, and any other exception is a failure too.
 
 Surfaces (:data:`SURFACES`): ``mission``, ``gains``, ``airframe`` (YAML files, hostile
-edits of the shipped ones), ``flight_log`` (CSV read by ibsmc-report), ``ulog`` (ULog
+edits of the shipped ones), ``flight_log`` (CSV read by ibsmc-report), ``log_write``
+(ibsmc-fly's flight log written with hostile values and read back: no row lost), ``ulog`` (ULog
 files read by ibsmc-report: hostile edits of a valid one), ``key`` (signing key files),
 ``url`` (link URLs), ``cli`` (every option of every command, parsed and, for ibsmc-sim,
 turned into its configuration), ``frames_client`` (MAVLink frames with a valid CRC and
@@ -198,6 +199,55 @@ def check_flight_log(text: str) -> str:
 
 
 @st.composite
+def log_rows(draw: Any) -> list[dict[str, Any]]:
+    """Rows for ibsmc-fly's flight log: any float (NaN, infinities, 1e308, -0.0,
+    subnormals), any int of the integer columns, the phases."""
+    from ibsmc_offboard.flightlog import COLUMNS
+
+    ints = {"time_boot_ms", "waypoint_index", "saturated"}
+    out = []
+    for _ in range(draw(st.integers(1, 5))):
+        row: dict[str, Any] = {}
+        for c in COLUMNS:
+            if c == "phase":
+                row[c] = draw(st.sampled_from(["takeoff", "track", "hold", "land",
+                                               "landed", "failsafe", "preflight"]))
+            elif c == "controller":
+                row[c] = draw(st.sampled_from(["ibsmc", "px4", "px4-mission"]))
+            elif c in ints:
+                row[c] = draw(st.integers(-2**63, 2**63 - 1))
+            else:
+                row[c] = draw(st.floats())
+        out.append(row)
+    return out
+
+
+def check_log_write(rows: list[dict[str, Any]]) -> str:
+    """What ibsmc-fly writes, ibsmc-report reads back: every row, every value (floats to
+    the log's 6 decimals), none lost."""
+    from ibsmc_offboard.flightlog import FlightLogWriter, read_flight_log
+
+    path = _TMP / "log.csv"
+    with FlightLogWriter(path, {"mission": "fuzz"}) as w:
+        for r in rows:
+            w.write(r)
+    back = read_flight_log(path).rows
+    if len(back) != len(rows):
+        raise Violation(f"{len(rows)} rows written, {len(back)} read back")
+    for a, b in zip(rows, back, strict=True):
+        for k, v in a.items():
+            w_ = b[k]
+            if isinstance(v, float):
+                same = (math.isnan(v) and math.isnan(w_)) or v == w_ or (
+                    math.isfinite(v) and abs(w_ - v) <= 5e-7 * max(1.0, abs(v)))
+            else:
+                same = v == w_
+            if not same:
+                raise Violation(f"{k}: wrote {v!r}, read back {w_!r}")
+    return "accepted"
+
+
+@st.composite
 def ulog_bytes(draw: Any) -> bytes:
     from ulog_writer import make_ulog
 
@@ -325,6 +375,7 @@ SURFACES_A: list[Surface] = [
     Surface("gains", yaml_edit(GAINS), lambda t: _check_config(t, "gains")),
     Surface("airframe", yaml_edit(AIRFRAMES), lambda t: _check_config(t, "airframe")),
     Surface("flight_log", flight_log_text(), check_flight_log),
+    Surface("log_write", log_rows(), check_log_write),
     Surface("ulog", ulog_bytes(), check_ulog),
     Surface("key", key_bytes(), check_key),
     Surface("url", url_text(), check_url),

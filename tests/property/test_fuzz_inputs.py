@@ -38,7 +38,8 @@ def test_surface_property(name: str) -> None:
 
 
 def test_every_surface_is_fuzzed() -> None:
-    assert set(SURFACES) == {"mission", "gains", "airframe", "flight_log", "ulog", "key",
+    assert set(SURFACES) == {"mission", "gains", "airframe", "flight_log", "log_write",
+                             "ulog", "key",
                              "url", "cli", "frames_client", "frames_mock", "envelope"}
 
 
