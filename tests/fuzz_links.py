@@ -177,16 +177,39 @@ def _classes(names: list[str]) -> list[Any]:
     return [by[n] for n in names if n in by]
 
 
+#: commands a sane frame carries (arm, mode, land, takeoff, RTL, reboot, intervals, ...)
+COMMANDS = [400, 176, 21, 22, 20, 246, 511, 512, 179, 192, 300, 3000, 17, 183, 519]
+
+
+def _sane(ftype: str, n: int, name: str, target: int) -> st.SearchStrategy[Any]:
+    """What a plausible frame holds: small numbers, a known command."""
+    if ftype == "char" or name in ("target_system", "target_component"):
+        return _field(ftype, n, name, target)
+    if name == "command":
+        one: st.SearchStrategy[Any] = st.sampled_from(COMMANDS)
+    elif ftype in ("float", "double"):
+        one = st.sampled_from([0.0, 0.5, 1.0, -1.0, 0.1, 2.0])
+    else:
+        one = st.sampled_from([0, 1, 2, 3, 4, 7, 8])
+    return st.lists(one, min_size=n, max_size=n) if n else one
+
+
 @st.composite
 def hostile_message(draw: Any, names: list[str], target: int) -> Any:
+    """A message of the dialect (mostly one that side reads): every field hostile, or a
+    plausible frame with one or two hostile fields (what gets past the first checks)."""
     from ibsmc_offboard.mavlink.codec import mavlink2
 
     pool = _classes(names) if draw(st.integers(0, 5)) else list(mavlink2.mavlink_map.values())
     cls = draw(st.sampled_from(sorted(pool, key=lambda c: c.msgname)))
+    fields = list(zip(cls.fieldnames, cls.fieldtypes, strict=True))
+    bad = set(range(len(fields))) if draw(st.booleans()) else set(
+        draw(st.lists(st.integers(0, len(fields) - 1), min_size=1, max_size=2)))
     values = []
-    for name, ftype in zip(cls.fieldnames, cls.fieldtypes, strict=True):
+    for i, (name, ftype) in enumerate(fields):
         n = cls.array_lengths[cls.ordered_fieldnames.index(name)]
-        values.append(draw(_field(ftype, n, name, target)))
+        maker = _field if i in bad else _sane
+        values.append(draw(maker(ftype, n, name, target)))
     return cls(*values)
 
 

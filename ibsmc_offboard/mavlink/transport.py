@@ -111,7 +111,7 @@ def _bad(url: str, what: str) -> UsageError:
 
 
 def _parse_port(url: str, text: str, *, allow_zero: bool) -> int:
-    if not text.isdigit():
+    if not (text.isascii() and text.isdigit()):     # "¹" is a digit to isdigit(), not int()
         return _raise(_bad(url, f"port {text!r} is not a number"))
     port = int(text)
     low = 0 if allow_zero else 1
@@ -199,7 +199,7 @@ def _parse_serial(url: str, rest: str) -> Endpoint:
     device, baud = rest, DEFAULT_BAUD
     if ":" in rest:
         device, baud_text = rest.rsplit(":", 1)
-        if not baud_text.isdigit():
+        if not (baud_text.isascii() and baud_text.isdigit()):
             raise _bad(url, f"baud {baud_text!r} is not a number")
         baud = int(baud_text)
         if not MIN_BAUD <= baud <= MAX_BAUD:

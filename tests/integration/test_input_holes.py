@@ -142,3 +142,15 @@ def test_a_flight_log_integer_reads_back_exactly(tmp_path: Path) -> None:
     with FlightLogWriter(p, {}) as w:
         w.write({"time_s": 0.0, "time_boot_ms": 2**53 + 1, "phase": "track"})
     assert read_flight_log(p).rows[0]["time_boot_ms"] == 2**53 + 1
+
+
+@pytest.mark.parametrize("url", ["udp://:\u00b9", "udpout://127.0.0.1:\u0661\u0664",
+                                 "serial:///dev/ttyUSB0:\uff15\uff17\uff16\uff10\uff10"])
+def test_a_port_or_baud_of_non_ascii_digits_is_a_bad_url(url: str) -> None:
+    """Found by the url surface: str.isdigit() takes '¹' and Arabic-Indic or full-width
+    digits, int() does not (a bare ValueError)."""
+    from ibsmc_offboard.errors import UsageError
+    from ibsmc_offboard.mavlink.transport import parse_url
+
+    with pytest.raises(UsageError, match="is not a number"):
+        parse_url(url)
