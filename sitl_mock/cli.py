@@ -109,6 +109,10 @@ def build_parser() -> argparse.ArgumentParser:
                    help="add the paper's d1 (0-5 s) and d2 (5-10 s) from the first OFFBOARD")
     p.add_argument("--truth", type=output_path("--truth"), metavar="FILE",
                    help="write ground truth CSV to FILE")
+    p.add_argument("--truth-ulog", type=output_path("--truth-ulog"), metavar="FILE.ulg",
+                   help="also write the ground truth as a ULog (PX4 SITL's *_groundtruth "
+                        "topics), converted from the truth CSV when the mock stops "
+                        "(without --truth, the CSV goes beside it)")
     p.add_argument("--truth-rate", type=number("--truth-rate", 0.1, 20000.0), default=50.0,
                    metavar="HZ",
                    help="ground truth rows per simulated second (default 50)")
@@ -272,8 +276,16 @@ def main(argv: Sequence[str] | None = None) -> int:
                             stream=sys.stderr)
         if args.gen_key is not None:
             return _gen_key(args.gen_key)
+        if args.truth_ulog is not None and args.truth is None:
+            args.truth = args.truth_ulog.with_suffix(".csv")
         cfg = config_from_args(args)
-        return asyncio.run(run(cfg))
+        try:
+            return asyncio.run(run(cfg))
+        finally:
+            if args.truth_ulog is not None and args.truth.exists():
+                from ibsmc_offboard.ulogwrite import truth_to_ulog
+
+                truth_to_ulog(args.truth, args.truth_ulog, cfg.home)
     except (IbsmcError, ValueError, OSError) as exc:
         return error_exit("ibsmc-sim", exc, sys.stderr)
     except KeyboardInterrupt:

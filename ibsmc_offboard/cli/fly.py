@@ -77,7 +77,8 @@ def build_parser() -> argparse.ArgumentParser:
     p = OneLineParser(prog=PROG, description="Fly a mission with the IB-SMC (or PX4's own "
                 "position controller) over MAVLink, PX4 offboard.")
     p.add_argument("mission", type=Path, nargs="+",
-                   help="mission YAML (type: mission); several: one per vehicle (fleet)")
+                   help="mission YAML (type: mission), or a QGroundControl .plan or "
+                        "QGC WPL file; several: one per vehicle (fleet)")
     p.add_argument("--connect", action="append", default=None, metavar="URL",
                    help="MAVLink link: udp://:14540 (listen, default), udpout://host:port, "
                         "tcp://host:port, serial:///dev/ttyACM0:57600; repeat it to fly "
@@ -123,7 +124,19 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--dry-run", action="store_true",
                    help="print the plan as one JSON object and exit; needs --origin")
     p.add_argument("--origin", default=None, metavar="LAT,LON,ALT",
-                   help="local origin for --dry-run (decimal degrees or DMS, m AMSL)")
+                   help="local origin for --dry-run (decimal degrees or DMS, m AMSL), and "
+                        "the plan's home for --export-plan")
+    p.add_argument("--export-plan", type=output_path("--export-plan"), default=None,
+                   metavar="OUT.plan",
+                   help="write the mission as a QGroundControl .plan and exit (local "
+                        "waypoints need --origin)")
+    p.add_argument("--export-mission", type=output_path("--export-mission"), default=None,
+                   metavar="OUT.yaml",
+                   help="write the mission (e.g. a .plan) as mission YAML and exit")
+    p.add_argument("--ulog", type=output_path("--ulog"), default=None, metavar="FILE.ulg",
+                   help="also write the flight log as a ULog (PX4's topics; PlotJuggler, "
+                        "Flight Review, pyulog), converted from the CSV log after the "
+                        "flight (without --log, the CSV goes beside it)")
     p.add_argument("--nice", type=integer("--nice", -20, 19), default=None, metavar="N",
                    help="scheduling priority change for this process (e.g. -10 raises it, "
                         "as a control process on a busy companion computer should run; "
@@ -203,6 +216,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     fleet = None
     try:
         connects: list[str] = args.connect or ["udp://:14540"]
+        if args.export_plan is not None or args.export_mission is not None:
+            return export(args)
         if args.dry_run:
             if args.origin is None:
                 raise UsageError("--dry-run needs --origin lat,lon,alt")
@@ -212,8 +227,13 @@ def main(argv: Sequence[str] | None = None) -> int:
             print(json.dumps(dry_run(args.mission[0], origin), default=float))
             return 0
         if args.origin is not None:
-            raise UsageError("--origin is only for --dry-run (in flight the vehicle's own "
-                             "local origin is used)")
+            raise UsageError("--origin is only for --dry-run and --export-plan (in flight "
+                             "the vehicle's own local origin is used)")
+        if args.ulog is not None:
+            if wants_fleet(args):
+                raise UsageError("--ulog writes one vehicle's flight: not with a fleet")
+            if args.log is None:
+                args.log = args.ulog.with_suffix(".csv")
         from ..mavlink.transport import parse_url
 
         for url in connects:
@@ -248,7 +268,40 @@ def main(argv: Sequence[str] | None = None) -> int:
                   file=sys.stderr)
     if fleet is not None:
         return run_fleet(fleet, summary_json=args.summary_json, quiet=args.quiet)
-    return run(config, summary_json=args.summary_json, quiet=args.quiet)
+    code = run(config, summary_json=args.summary_json, quiet=args.quiet)
+    if args.ulog is not None:
+        code = _write_ulog(args.log, args.ulog, code)
+    return code
+
+
+def export(args: argparse.Namespace) -> int:
+    """``--export-plan`` / ``--export-mission``: convert the mission and exit."""
+    from ..mission import load_mission
+    from ..mission.dump import write_mission_yaml
+    from ..mission.qgc import write_plan
+
+    if len(args.mission) > 1:
+        raise UsageError("--export-plan / --export-mission take one mission")
+    mission = load_mission(args.mission[0])
+    if args.export_plan is not None:
+        origin = parse_origin(args.origin) if args.origin is not None else None
+        write_plan(mission, args.export_plan, origin)
+    if args.export_mission is not None:
+        write_mission_yaml(mission, args.export_mission)
+    return 0
+
+
+def _write_ulog(csv_path: Path, ulog_path: Path, code: int) -> int:
+    """The flight's CSV log converted to a ULog (after the flight: a crash leaves the CSV,
+    which converts as well: ``python -m ibsmc_offboard.ulogwrite LOG.csv OUT.ulg``)."""
+    from ..ulogwrite import csv_to_ulog
+
+    try:
+        csv_to_ulog(csv_path, ulog_path)
+    except (IbsmcError, OSError, ValueError) as exc:
+        print(f"{PROG}: warning: the ULog was not written: {exc}", file=sys.stderr)
+        return EXIT_LOG_INCOMPLETE if code == 0 else code
+    return code
 
 
 if __name__ == "__main__":

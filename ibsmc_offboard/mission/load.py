@@ -33,6 +33,7 @@ from ..yamlio import (
     read_text_file,
     reject_unknown,
 )
+from . import qgc
 from .placement import preflight
 from .schema import (
     _LAND_KEYS,
@@ -70,25 +71,26 @@ def _number(doc: Document, mapping: dict[str, Any], key: str, keypath: KeyPath =
 
 
 def load_mission(path: str | Path) -> Mission:
-    """Read and validate a mission file; every fault is one :class:`MissionError`."""
+    """Read and validate a mission file (YAML, or a QGroundControl ``.plan`` / ``QGC WPL``
+    file: :mod:`.qgc`); every fault is one :class:`MissionError`."""
     return parse_mission(read_text_file(path, MissionError), str(path))
 
 
 def parse_mission(text: str, path: str = "<mission>") -> Mission:
-    """Validate mission YAML given as text (``path`` names it in errors)."""
+    """Validate a mission given as text (``path`` names it in errors)."""
+    if qgc.is_qgc(path, text):
+        doc, src = qgc.parse_qgc(text, path)
+        try:
+            mission = _mission_from_document(doc)
+            preflight(mission)
+        except MissionError as exc:
+            raise qgc.relabel(src, exc) from None
+        return mission
     doc = parse_text(text, path, error_type=MissionError)   # duplicate keys refused there
     check_header(doc, "mission", (1,))
     mission = _mission_from_document(doc)
     preflight(mission)
     return mission
-
-
-
-
-
-
-
-
 
 
 def _limits(doc: Document) -> MissionLimits:

@@ -2,7 +2,10 @@
 is judged by the same code as a simulated one: ``vehicle_local_position`` against
 ``trajectory_setpoint`` (else ``vehicle_local_position_setpoint``), ``vehicle_attitude``
 against ``vehicle_attitude_setpoint``, ``vehicle_status`` for the phase (armed and
-``nav_state`` 14, OFFBOARD, is the tracking phase)."""
+``nav_state`` 14, OFFBOARD, is the tracking phase). A ULog that ``ibsmc-fly --ulog``
+wrote (:mod:`ibsmc_offboard.ulogwrite`) also holds the ``ibsmc_status`` topic: its phase,
+waypoint and IB-SMC terms are then the flight log's own, so the report gives the numbers
+the CSV gives."""
 
 from __future__ import annotations
 
@@ -16,7 +19,7 @@ from typing import Any
 
 import numpy as np
 
-from ..flightlog import TRACK_PHASE, FlightLogError
+from ..flightlog import PHASES, TRACK_PHASE, FlightLogError
 from ..frames import quat_to_euler
 
 ULOG_MAGIC = b"ULog\x01\x12\x35"
@@ -101,7 +104,8 @@ def _phase_of(armed: bool, nav_state: float, failsafe: bool, was_armed: bool) ->
 
 _ULOG_TOPICS = ("vehicle_local_position", "trajectory_setpoint",
                 "vehicle_local_position_setpoint", "vehicle_attitude",
-                "vehicle_attitude_setpoint", "vehicle_status", "hover_thrust_estimate")
+                "vehicle_attitude_setpoint", "vehicle_status", "hover_thrust_estimate",
+                "ibsmc_status")
 
 
 def _ulog_datasets(ulog: Any) -> dict[str, Any]:
@@ -211,6 +215,11 @@ def ulog_to_rows(ulog: Any, name: str = "<ulog>") -> ULogRows:
     else:
         notes.append(f"{name}: no vehicle_status topic: every sample counted as in flight")
 
+    own = _ibsmc_status(ds, t)
+    if own is not None:
+        phases = [PHASES[int(c)] if math.isfinite(c) and int(c) < len(PHASES) else "hold"
+                  for c in own[:, 0]]
+    controller = str(getattr(ulog, "msg_info_dict", {}).get("ibsmc_controller", "ulog"))
     rows: list[dict[str, Any]] = []
     nan = math.nan
     for i in range(len(t)):
@@ -230,13 +239,37 @@ def ulog_to_rows(ulog: Any, name: str = "<ulog>") -> ULogRows:
             "q_sp_w": a[3], "q_sp_x": a[4], "q_sp_y": a[5], "q_sp_z": a[6],
             "thrust_sp_norm": a[7], "thrust_sp_n": nan, "hover_thrust_norm": hover[i],
             "s2_n": nan, "s2_e": nan, "s2_d": nan, "chi_n": nan, "chi_e": nan, "chi_d": nan,
-            "saturated": 0, "controller": "ulog",
+            "saturated": 0, "controller": controller,
         })
+        if own is not None:
+            o = own[i]
+            rows[-1].update({
+                "waypoint_index": int(o[1]) if math.isfinite(o[1]) else -1,
+                "an_cmd_m_s2": o[2], "ae_cmd_m_s2": o[3], "ad_cmd_m_s2": o[4],
+                "s2_n": o[5], "s2_e": o[6], "s2_d": o[7],
+                "chi_n": o[8], "chi_e": o[9], "chi_d": o[10],
+                "thrust_sp_n": o[11], "saturated": int(o[12]) if math.isfinite(o[12]) else 0})
     for r in rows:  # plain floats, as parse_flight_log gives
         for k, v in r.items():
             if isinstance(v, np.floating):
                 r[k] = float(v)
     return ULogRows(rows=rows, notes=notes, setpoint_topic=sp_name)
+
+
+def _ibsmc_status(ds: dict[str, Any], t: FloatArray) -> FloatArray | None:
+    """``ibsmc_status`` held onto ``t``: phase, waypoint, a_cmd, s2, chi, thrust N,
+    saturated (13 columns), or None when the ULog has no such topic."""
+    if "ibsmc_status" not in ds:
+        return None
+    st = ds["ibsmc_status"]
+    cols = [_ulog_field(st, n) for n in ("phase", "waypoint_index")]
+    for base in ("a_cmd", "s2", "chi"):
+        cols += [_ulog_field(st, f"{base}[{k}]") for k in range(3)]
+    cols += [_ulog_field(st, "thrust_n"), _ulog_field(st, "saturated")]
+    if any(c is None for c in cols):
+        return None
+    return _hold(np.asarray(st.data["timestamp"], float) / 1e6,
+                 np.column_stack(cols), t, None)  # type: ignore[arg-type]
 
 
 def _ulog_vector4(dataset: Any, base: str) -> FloatArray | None:
