@@ -7,7 +7,10 @@ BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
 BENCH_STAMP := $(VENV)/.installed-bench
 
-.PHONY: venv demo test lint typecheck pytest bench replicate clean
+MAVSDK3 := .venv-mavsdk3
+MAVSDK3_STAMP := $(MAVSDK3)/.installed
+
+.PHONY: venv venv-mavsdk3 demo test lint typecheck pytest bench replicate clean
 
 $(STAMP): pyproject.toml
 	test -x $(BIN)/python || $(PY) -m venv $(VENV)
@@ -16,6 +19,15 @@ $(STAMP): pyproject.toml
 	touch $(STAMP)
 
 venv: $(STAMP)
+
+# MAVSDK-Python 3.x (gRPC System()) in a venv of its own: the tests fly the 3.x examples
+# (examples/mavsdk3/) with it, the project itself needs the native 4.x binding
+$(MAVSDK3_STAMP): requirements-mavsdk3.txt
+	test -x $(MAVSDK3)/bin/python || $(PY) -m venv $(MAVSDK3)
+	$(MAVSDK3)/bin/python -m pip install --quiet -r requirements-mavsdk3.txt
+	touch $(MAVSDK3_STAMP)
+
+venv-mavsdk3: $(MAVSDK3_STAMP)
 
 demo: $(STAMP)
 	$(BIN)/python -m ibsmc_offboard.demo --out out/demo
@@ -31,7 +43,7 @@ typecheck: $(STAMP)
 
 # two workers (pytest-xdist): most of the suite's time is flights waiting on the mock's
 # clock, so two run side by side on two cores; worksteal evens out the long tests
-pytest: $(STAMP)
+pytest: $(STAMP) $(MAVSDK3_STAMP)
 	$(BIN)/python -m pytest -q -n 2 --dist worksteal tests
 
 test: lint typecheck pytest
@@ -45,4 +57,4 @@ bench: $(BENCH_STAMP)
 	$(BIN)/python -m bench
 
 clean:
-	rm -rf $(VENV) out .pytest_cache .mypy_cache .ruff_cache
+	rm -rf $(VENV) $(MAVSDK3) out .pytest_cache .mypy_cache .ruff_cache

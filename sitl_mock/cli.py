@@ -116,8 +116,10 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--truth-rate", type=number("--truth-rate", 0.1, 20000.0), default=50.0,
                    metavar="HZ",
                    help="ground truth rows per simulated second (default 50)")
-    p.add_argument("--gps-noise", choices=("on", "off"), default="on",
-                   help="GPS and sensor noise (default on); off: the estimate is the truth")
+    p.add_argument("--gps-noise", choices=("sitl", "m8n", "on", "off"), default="sitl",
+                   help="GPS and sensor noise: sitl (default: PX4 SITL's simulated GPS, "
+                        "cm-level, as PX4's SensorGpsSim), m8n (a NEO-M8N's 0.5-1 m drift; "
+                        "'on' is the same), off (the estimate is the truth)")
     p.add_argument("--gps-rate", type=number("--gps-rate", 0.1, 100.0), default=10.0,
                    metavar="HZ",
                    help="GPS fix rate (default 10 Hz; a NEO-M8N does 5-10)")
@@ -215,7 +217,8 @@ def config_from_args(args: argparse.Namespace) -> SimConfig:
         gcs_remote_port=args.gcs_remote_port, gcs=not args.no_gcs, tcp_port=args.tcp,
         serial=args.serial, wind_ned_m_s=args.wind, gust_sigma_m_s=args.gust,
         paper_disturbances=args.paper_disturbances, truth_path=args.truth,
-        truth_rate_hz=args.truth_rate, gps_noise=args.gps_noise == "on",
+        truth_rate_hz=args.truth_rate, gps_noise=args.gps_noise != "off",
+        gps_profile="sitl" if args.gps_noise == "sitl" else "m8n",
         gps_rate_hz=args.gps_rate, links=links,
         duration_s=args.duration, params=params, signing_key=args.signing_key,
         signing_require=args.signing_require, signing_timestamp=args.signing_timestamp,

@@ -69,6 +69,9 @@ class SimConfig:
     truth_path: Path | None = None
     truth_rate_hz: float = 50.0
     gps_noise: bool = True
+    #: "m8n" (a NEO-M8N's metre-level drift) or "sitl" (PX4 SITL's simulated GPS, a few
+    #: cm: sitl_mock/sensors.py); ibsmc-sim's --gps-noise defaults to sitl
+    gps_profile: str = "m8n"
     gps_rate_hz: float = 10.0           # NEO-M8N: 5-10 Hz
     links: dict[str, LinkSpec] = field(default_factory=dict)   # offboard/gcs/tcp/serial
     duration_s: float | None = None

@@ -5,7 +5,13 @@
   Gauss-Markov drift (horizontal sigma 0.3 m white + 0.6 m drift with a 30 s time
   constant): about 0.5-1 m, a NEO-M8N's short-term behaviour. Height as EKF2 gets it with
   the barometer fused: 0.2 m white + 0.4 m drift.
-  Velocity noise 0.05 m/s. ``noise=False`` gives exact fixes.
+  Velocity noise 0.05 m/s. ``noise=False`` gives exact fixes. ``gps_profile="sitl"``
+  (``ibsmc-sim``'s default) is PX4 SITL's simulated GPS instead (PX4
+  ``src/modules/simulation/sensor_gps_sim/SensorGpsSim.cpp`` ``Run``: a first-order
+  Gauss-Markov error per axis, per 8 Hz sample ``n = 0.76 n + 0.02 * 0.8 * w``, vertical
+  x1.5; velocity ``0.54``, ``0.4 * 0.05``, vertical x1.2; eph 0.9, epv 1.78), rate-corrected
+  to ``gps_rate_hz``: about 2.5 cm horizontally, 3.7 cm vertically, 0.46 s correlation,
+  which is why PX4 SITL holds a hover within centimetres.
 * **Estimator** (EKF2's role): the local origin is the first fix that passes EKF2's gates
   (``EKF2_REQ_EPH``, ``_EPV``, ``_NSATS``) for ``EKF2_REQ_GPS_H`` seconds (SITL: 0.5 s);
   its lat/lon and altitude become the reference (``project`` about it, ``z = -(alt -
@@ -92,10 +98,12 @@ class Sensors:
 
     def __init__(self, home_lat: float, home_lon: float, home_alt: float, noise: Noise,
                  *, gps_noise: bool = True, gps_rate_hz: float = 10.0, warmup_s: float = 2.0,
-                 req_gps_h_s: float = 0.5, attitude_init_s: float = 0.5) -> None:
+                 req_gps_h_s: float = 0.5, attitude_init_s: float = 0.5,
+                 gps_profile: str = "m8n") -> None:
         self.home_lat, self.home_lon, self.home_alt = home_lat, home_lon, home_alt
         self.noise = noise
         self.gps_noise = gps_noise
+        self.gps_profile = gps_profile
         self.gps_period = 1.0 / gps_rate_hz
         self.warmup_s = warmup_s
         self.req_gps_h_s = req_gps_h_s
@@ -170,7 +178,10 @@ class Sensors:
         if self._gps_off_from <= t < self._gps_off_until:
             return GpsFix(t, 0.0, 0.0, 0.0, (0.0, 0.0, 0.0), 0, 0, 99.0, 99.0, 99.99, 99.99)
         gl = self._glitch_now(t)
-        if self.gps_noise:
+        if self.gps_noise and self.gps_profile == "sitl":
+            ex, ey, ez, vel = self._sitl_gps_error(v)
+            eph, epv, hdop, vdop = 0.9, 1.78, 0.7, 1.1      # SensorGpsSim's
+        elif self.gps_noise:
             a = math.exp(-self.gps_period / 30.0)
             b = math.sqrt(1.0 - a * a)
             g = self._gm
@@ -187,6 +198,24 @@ class Sensors:
         lat, lon = reproject(p[0] + ex + gl[0], p[1] + ey + gl[1], self.home_lat, self.home_lon)
         alt = self.home_alt - (p[2] + ez + gl[2])
         return GpsFix(t, lat, lon, alt, vel, 3, 12, eph, epv, hdop, vdop, gl)
+
+    def _sitl_gps_error(self, v: Vec3) -> tuple[float, float, float, Vec3]:
+        """PX4 SensorGpsSim's Gauss-Markov GPS error (module docstring), its per-sample
+        constants (at 8 Hz, SIH) turned into a time constant and a stationary sigma."""
+        n, g = self.noise, self._gm
+        sim_dt = 1.0 / 8.0
+        out = []
+        for k, (markov, step, scale) in enumerate(((0.76, 0.02 * 0.8, 1.0),
+                                                   (0.76, 0.02 * 0.8, 1.0),
+                                                   (0.76, 0.02 * 0.8, 1.5))):
+            tau = -sim_dt / math.log(markov)
+            sigma = step * scale / math.sqrt(1.0 - markov * markov)
+            a = math.exp(-self.gps_period / tau)
+            g[k] = a * g[k] + sigma * math.sqrt(1.0 - a * a) * n.normal()
+            out.append(g[k])
+        vs = 0.4 * 0.05 / math.sqrt(1.0 - 0.54 * 0.54)    # white at 10 Hz (0.16 s tau)
+        vel = (v[0] + vs * n.normal(), v[1] + vs * n.normal(), v[2] + 1.2 * vs * n.normal())
+        return out[0], out[1], out[2], vel
 
     # --------------------------------------------------------------------- estimator
 

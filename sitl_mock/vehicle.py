@@ -112,7 +112,8 @@ class Vehicle:
         self.world = World(plant, self.dt, rng, wind, cfg.paper_disturbances,
                            yaw0=math.radians(cfg.yaw_deg))
         self.sensors = Sensors(cfg.home[0], cfg.home[1], cfg.home[2], self.world.noise,
-                               gps_noise=cfg.gps_noise, gps_rate_hz=cfg.gps_rate_hz)
+                               gps_noise=cfg.gps_noise, gps_rate_hz=cfg.gps_rate_hz,
+                               gps_profile=cfg.gps_profile)
         self.battery = Battery()
         self.att = AttitudeControl()
         self.rate = RateControl()
@@ -193,7 +194,7 @@ class Vehicle:
         old_sensors, old_commander = self.sensors, self.commander
         s = Sensors(cfg.home[0], cfg.home[1], cfg.home[2], self.world.noise,
                     gps_noise=cfg.gps_noise, gps_rate_hz=cfg.gps_rate_hz,
-                    warmup_s=t + 2.0, attitude_init_s=t + 0.5)
+                    gps_profile=cfg.gps_profile, warmup_s=t + 2.0, attitude_init_s=t + 0.5)
         # the GPS receiver and the sky it sees are not the autopilot's: a glitch or an
         # outage in progress, and the receiver's slowly drifting error, go on
         for name in ("glitch", "_glitch_until", "_glitch_fixes", "_gps_off_from",

@@ -131,7 +131,8 @@ def mock(instance: int, tmp: Path, *, speed: float = 20.0, seed: int = 1,
     default, as tests/_relrig.py's ``rel_mock``), its truth in
     ``tmp/truth{instance}.csv``; ``instance`` sets its system id."""
     args = ["--seed", str(seed), "--truth", str(tmp / f"truth{instance}.csv"),
-            "--truth-rate", "50", "--home", ",".join(repr(x) for x in STADIUM_HOME)]
+            "--truth-rate", "50", "--home", ",".join(repr(x) for x in STADIUM_HOME),
+            "--gps-noise", "m8n"]    # the flights the README's figures come from: M8N noise
     if client_port is not None:
         args += ["--offboard-remote-port", str(client_port)]
     if gcs:

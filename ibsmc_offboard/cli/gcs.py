@@ -76,6 +76,23 @@ def build_parser() -> argparse.ArgumentParser:
     return p
 
 
+def check_mavsdk() -> None:
+    """ibsmc-gcs is written for MAVSDK-Python 4.x, the native binding (``Mavsdk``,
+    ``mavsdk.asyncio``); 3.x (gRPC ``System()``) in this environment is one clear error."""
+    try:
+        from mavsdk import LogLevel, Mavsdk, log_subscribe  # noqa: F401
+    except ImportError:
+        import importlib.metadata as md
+
+        try:
+            version = md.version("mavsdk")
+        except md.PackageNotFoundError:
+            version = "not installed"
+        raise UsageError(f"ibsmc-gcs needs mavsdk 4.x, the native binding (found "
+                         f"{version}): pip install 'mavsdk>=4.1,<5'; the 3.x gRPC API goes "
+                         "in a venv of its own (requirements-mavsdk3.txt)") from None
+
+
 def _route_mavsdk_logs() -> None:
     """MAVSDK's C++ logging would scribble over the screen: send it to our logger."""
     from mavsdk import LogLevel, log_subscribe
@@ -122,6 +139,7 @@ def main(argv: Sequence[str] | None = None) -> int:
             signing_timestamp=args.signing_timestamp)
         if cfg.abort is not None and cfg.record is not None:
             raise UsageError("--record goes with the live view, not with --abort")
+        check_mavsdk()
         _route_mavsdk_logs()
         if cfg.abort is not None:
             outcome = asyncio.run(run_abort(cfg))
