@@ -71,6 +71,7 @@ import numpy as np
 
 from ibsmc_offboard.demo import FLY_NICE, stop_process
 from ibsmc_offboard.mavlink.framing import msgid_of, split_frames
+from ibsmc_offboard.progress import Progress
 
 from .bench_flight import _pinned, hover_mission, wait_sampling
 from .table import Row, missing, row
@@ -480,6 +481,7 @@ def run(quick: bool = False, sizes: list[int] | None = None, log: Any = None,
     rows: list[Row] = []
     best, tried = 0, []
     farm_limit = ""             # the farm, not the client, ended the sizes (why)
+    progress = Progress(len(sizes), "fleet bench")     # stderr: one line, or every tenth
     for n in sizes:
         tried.append(n)
         try:
@@ -511,6 +513,7 @@ def run(quick: bool = False, sizes: list[int] | None = None, log: Any = None,
                   + ("; 2nd try" if attempt == 2 else ""))
         if log is not None:
             log(f"fleet of {n}: {'pass' if passes else 'FAIL'}: {detail}")
+        progress.step(f"fleet of {n}: {'pass' if passes else 'FAIL'}")
         stats = [lat.get(k, math.nan) for k in ("median_ms", "p25_ms", "p75_ms")]
         rows.append(Row(SECTION, f"fleet of {n}: telemetry->setpoint latency", stats[0],
                         stats[1], stats[2], "IQR", "ms", int(lat.get("n", 0)), detail,
@@ -521,6 +524,7 @@ def run(quick: bool = False, sizes: list[int] | None = None, log: Any = None,
             if not farm_rtf(r) >= FARM_RTF_MIN:
                 farm_limit = f"real-time factor {farm_rtf(r):.2f} at {n}"
             break
+    progress.close()
     # the client alone: the same flights fed canned telemetry at 50 Hz in one process
     # pinned as the client is, no mocks: which side limits the fleet
     client_best, last_why = 0, ""

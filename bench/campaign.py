@@ -66,6 +66,8 @@ from typing import Any
 
 import numpy as np
 
+from ibsmc_offboard.progress import Progress
+
 ROOT = Path(__file__).resolve().parent.parent
 STADIUM = ROOT / "missions" / "stadium.yaml"
 CONTROLLERS = ("ibsmc", "px4")
@@ -544,13 +546,16 @@ def run_campaign(*, out: Path, draws: int, seed: int, n_jobs: int = 2,
             "mission": str(mission), "command": " ".join(sys.argv)}
     (out / "campaign.json").write_text(json.dumps(meta, indent=2))
 
+    progress = Progress(len(jobs), "campaign")      # stderr: one line, or every tenth
+
     def on_row(r: dict[str, Any]) -> None:
         r["done_s"] = round(time.monotonic() - t0, 1)
         rows.append(r)
         if log is not None:
-            log(f"[{len(rows)}/{len(jobs)}] draw {r['index']} {r['controller']}: "
-                f"RMS {r['rms_3d_m']:.3f} m, max {r['max_3d_m']:.3f} m, "
-                f"{'FAILED ' if r['failed'] else ''}{r['reason']} ({r['wall_s']:.0f} s)")
+            progress.step(f"draw {r['index']} {r['controller']}: "
+                          f"RMS {r['rms_3d_m']:.3f} m, max {r['max_3d_m']:.3f} m, "
+                          f"{'FAILED ' if r['failed'] else ''}{r['reason']} "
+                          f"({r['wall_s']:.0f} s)")
         if len(rows) % 20 == 0:
             write_csv(rows, out / "results.csv")
 
@@ -558,6 +563,7 @@ def run_campaign(*, out: Path, draws: int, seed: int, n_jobs: int = 2,
         run_dask(jobs, n_jobs, mission, scheduler, on_row)
     else:
         run_local(jobs, n_jobs, mission, out / "flights" if keep else None, on_row)
+    progress.close()
     wall = time.monotonic() - t0
     load1 = os.getloadavg()
     cpu1 = _cpu_times()

@@ -24,9 +24,10 @@ import time
 from collections.abc import Sequence
 from concurrent.futures import ProcessPoolExecutor
 from pathlib import Path
-from typing import Any
+from typing import Any, TextIO
 
 from .errors import UsageError
+from .progress import Progress
 from .replicate import (
     PAPER_ERROR_AT_5S_M,
     PAPER_THRUST_AS_PRINTED,
@@ -195,8 +196,8 @@ def write_page(summaries: Sequence[dict[str, Any]], files: Sequence[str],
 
 
 def all_readings(out_dir: str | Path, figures: bool = True, jobs: int | None = None,
-                 names: Sequence[str] = READING_NAMES, **overrides: Any
-                 ) -> tuple[list[dict[str, Any]], list[str], float]:
+                 names: Sequence[str] = READING_NAMES, progress_stream: TextIO | None = None,
+                 **overrides: Any) -> tuple[list[dict[str, Any]], list[str], float]:
     """Run every reading (or those in ``names``) with ``overrides``, write its directory,
     the table and the page; (summaries in ``names`` order, files, wall time in s).
 
@@ -212,14 +213,23 @@ def all_readings(out_dir: str | Path, figures: bool = True, jobs: int | None = N
         raise UsageError(f"cannot write to {out}: {exc.strerror or exc}") from None
     n_jobs = min(2, os.cpu_count() or 1) if jobs is None else jobs
     args = [(n, overrides, str(out), figures) for n in names]
+    progress = Progress(len(args), "ibsmc-replicate", progress_stream)
     if n_jobs <= 1:
-        done = [_run_and_write(*a) for a in args]
+        done = []
+        for a in args:
+            done.append(_run_and_write(*a))
+            progress.step(f"reading {a[0]}")
     else:
         # spawn, not fork: a caller with threads (a test runner, an application) cannot
         # hand a worker a lock some other thread held at the fork
         with ProcessPoolExecutor(max_workers=n_jobs,
                                  mp_context=multiprocessing.get_context("spawn")) as pool:
-            done = list(pool.map(_run_and_write, *zip(*args, strict=True)))
+            futs = [pool.submit(_run_and_write, *a) for a in args]
+            for fut, a in zip(futs, args, strict=True):   # in order: the outputs' order
+                fut.result()
+                progress.step(f"reading {a[0]}")
+            done = [f.result() for f in futs]
+    progress.close()
     summaries = [d[0] for d in done]
     files = [f for d in done for f in d[1]]
     files += write_page(summaries, files, out, started=t0)

@@ -36,6 +36,8 @@ FIGURES: tuple[tuple[str, str], ...] = (
     ("fig6_attitude", "Figure 6: attitude and its setpoint"),
     ("fig7_thrust", "Figure 7: collective thrust setpoint"),
     ("fig11_position_response", "Figure 11: position response (north, east, height)"),
+    ("path_vs_plan", "Path against the plan: top view, the mission's waypoints marked"),
+    ("error_3d", "3-D tracking error (desired minus estimate) over time"),
 )
 
 AXES_XYZ = ("x", "y", "z")
@@ -454,7 +456,51 @@ def figure_thrust(flights: Sequence[LoadedFlight]) -> Figure:
                          shading=shading, height=6.0 if have_n else 3.8)
 
 
+def figure_path_vs_plan(flights: Sequence[LoadedFlight]) -> Figure:
+    """Top view (east right, north up): the plan's waypoints (the flight log's
+    ``waypoints_ned``), the desired path and each flown path."""
+    fig = new_figure(7.0, 6.0)
+    ax = fig.add_subplot(1, 1, 1)
+    for k, f in enumerate(flights):
+        ax.plot(f.column("east_d_m"), f.column("north_d_m"), **_desired_style(k),
+                label=f"desired ({f.label})")
+        ax.plot(f.column("east_m"), f.column("north_m"), color=_COLORS[k], lw=1.2,
+                label=f"flown ({f.label})")
+        wps = f.metadata.get("waypoints_ned") or []
+        for w in wps if isinstance(wps, list) else []:
+            try:
+                e, n, name = float(w["east_m"]), float(w["north_m"]), str(w["name"])
+            except (KeyError, TypeError, ValueError):
+                continue
+            ax.plot([e], [n], "o", color=_COLORS[k], mfc="none", ms=9)
+            ax.annotate(name, (e, n), textcoords="offset points", xytext=(6, 6),
+                        fontsize=8, color=_COLORS[k])
+    ax.set_xlabel("east (m)")
+    ax.set_ylabel("north (m)")
+    ax.set_aspect("equal", adjustable="datalim")
+    ax.grid(True, alpha=0.3)
+    ax.set_title("path against the plan (waypoints circled)")
+    _legend(ax, fontsize=8)
+    return fig
+
+
+def figure_error_3d(flights: Sequence[LoadedFlight]) -> Figure:
+    lines = []
+    for k, f in enumerate(flights):
+        err = np.sqrt(sum((f.column(d) - f.column(c)) ** 2
+                          for c, d, _s, _n in POSITION_AXES))
+        lines.append(Line(f.time_since_start(), err, {"color": _COLORS[k], "lw": 1.0,
+                                                      "label": f.label}))
+    shading = [(_COLORS[k], _track_spans(f.time_since_start(), f.phases))
+               for k, f in enumerate(flights)]
+    return panels_figure([Panel("3-D error (m)", lines)], "time since takeoff (s)",
+                         "tracking error, tracking phase shaded", shading=shading,
+                         height=3.4)
+
+
 FIGURE_FUNCS = {
+    "path_vs_plan": figure_path_vs_plan,
+    "error_3d": figure_error_3d,
     "fig4_track_3d": figure_track_3d,
     "fig5_position_error": figure_position_error,
     "fig6_attitude": figure_attitude,

@@ -8,6 +8,8 @@ said in :attr:`LoadedFlight.notes`.
 
 from __future__ import annotations
 
+import contextlib
+import json
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -104,8 +106,13 @@ def _load_csv(p: Path, data: bytes) -> LoadedFlight:
 
 def _load_ulog(p: Path, data: bytes) -> LoadedFlight:
     read = read_ulog(p, data)
+    meta = dict(read.metadata)
+    own = read.metadata.get("ulog_info", {}).get("ibsmc_metadata")
+    if own:                           # written by ibsmc-fly --ulog: the CSV's metadata line
+        with contextlib.suppress(ValueError):
+            meta = {**json.loads(own), **meta}
     return LoadedFlight(path=p, kind="ulog", label=f"{p.name} (PX4 ULog)",
-                        metadata=read.metadata, rows=read.rows, summary=summarize(read.rows),
+                        metadata=meta, rows=read.rows, summary=summarize(read.rows),
                         notes=read.notes)
 
 

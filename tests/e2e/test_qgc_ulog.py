@@ -20,6 +20,7 @@ import pytest
 from flight_rig import MISSIONS, finish, mock, start_fly
 
 from ibsmc_offboard.report import load_flight
+from ibsmc_offboard.report.figures import FIGURES
 
 ROOT = Path(__file__).resolve().parents[2]
 QGC_DOCS_PLAN = ROOT / "tests" / "data" / "qgc" / "qgc_docs_example.plan"
@@ -84,10 +85,15 @@ def test_ulog_out_reads_back_with_pyulog_and_gives_the_csvs_numbers(tmp_path: Pa
     assert abs(a.duration_s - b.duration_s) < 1e-6
     assert abs(a.peak_tilt_deg - b.peak_tilt_deg) < 1e-3
     assert abs(a.thrust_max_norm - b.thrust_max_norm) < 1e-6
-    rep = subprocess.run([str(BIN / "ibsmc-report"), str(tmp_path / "fly.ulg"), "--out",
-                          str(tmp_path / "report"), "-q"],
+    rep = subprocess.run([str(BIN / "ibsmc-report"), str(tmp_path / "fly.csv"),
+                          str(tmp_path / "fly.ulg"), "--out", str(tmp_path / "report"), "-q"],
                          capture_output=True, text=True, timeout=120, cwd=tmp_path)
     assert rep.returncode == 0, rep.stderr
+    page = (tmp_path / "report" / "report.html").read_text()
+    assert page.count("data:image/png;base64,") == len(FIGURES) >= 7
+    for caption in ("Path against the plan", "3-D tracking error", "attitude",
+                    "collective thrust"):
+        assert caption in page
 
     truth = ULog(str(tmp_path / "truth.ulg"))
     tnames = {d.name for d in truth.data_list}
