@@ -176,10 +176,13 @@ def _plan_items(data: dict[str, Any], path: str, lines: dict[KeyPath, int]
     home = None
     hp = m.get("plannedHomePosition")
     if hp is not None:
-        if (not isinstance(hp, list) or len(hp) != 3
-                or not all(_finite(v) for v in hp)):
-            raise err(("mission", "plannedHomePosition"), "must be [lat, lon, alt AMSL]")
-        home = (float(hp[0]), float(hp[1]), float(hp[2]))
+        # QGroundControl writes the altitude as null when it has none (no vehicle, no
+        # terrain data): heights above home need none, AMSL ones are then refused
+        if (not isinstance(hp, list) or len(hp) != 3 or not all(_finite(v) for v in hp[:2])
+                or not (hp[2] is None or _finite(hp[2]))):
+            raise err(("mission", "plannedHomePosition"), "must be [lat, lon, alt AMSL "
+                      "or null]")
+        home = (float(hp[0]), float(hp[1]), math.nan if hp[2] is None else float(hp[2]))
     hover = m.get("hoverSpeed")
     if hover is not None and not (_finite(hover) and hover > 0):
         raise err(("mission", "hoverSpeed"), f"must be a speed > 0 m/s, got {hover!r}")
@@ -289,7 +292,7 @@ def _to_mission(items: list[_Item], home: tuple[float, float, float] | None,
         if it.frame in REL_FRAMES:
             return it.p[6]
         if it.frame in AMSL_FRAMES:
-            if home is None:
+            if home is None or not math.isfinite(home[2]):
                 raise err(it, f"MAV_FRAME {it.frame} (AMSL) needs the plan's home altitude "
                           "(plannedHomePosition)")
             return it.p[6] - home[2]
@@ -465,7 +468,10 @@ def export_plan(mission: Mission, origin: tuple[float, float, float] | None = No
         else:
             assert origin is not None and w.north_m is not None and w.east_m is not None
             pts.append(reproject(w.north_m, w.east_m, origin[0], origin[1]))
-    home = origin if origin is not None else (pts[0][0], pts[0][1], 0.0)
+    # no origin: home at the first waypoint, its altitude unknown (null, as QGroundControl
+    # writes it without a vehicle)
+    home: tuple[float, float, float | None] = origin if origin is not None else (
+        pts[0][0], pts[0][1], None)
     items: list[dict[str, Any]] = []
 
     def item(cmd: int, frame: int, params: list[float | None], alt: float | None = None

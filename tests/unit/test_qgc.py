@@ -199,3 +199,15 @@ def test_export_plan_cli_writes_what_qgroundcontrol_documents(tmp_path: Path) ->
     r = subprocess.run([str(fly), str(ROOT / "missions" / "hover.yaml"), "--export-plan",
                         str(out)], capture_output=True, text=True, timeout=60)
     assert r.returncode == 2 and "needs --origin" in r.stderr and "Traceback" not in r.stderr
+
+
+def test_a_home_altitude_of_null_as_qgroundcontrol_saves_it_without_a_vehicle() -> None:
+    doc = a_plan(item(22, [0, 0, 0, None, 0, 0, 10]),
+                 item(16, [0, 0, 0, None, *north_of_home(30), 10]),
+                 item(20, [0, 0, 0, 0, 0, 0, 0], frame=2))
+    doc["mission"]["plannedHomePosition"] = [HOME[0], HOME[1], None]
+    m = parse(doc)
+    assert [w.name for w in m.waypoints] == ["item 2", "item 3"]
+    doc["mission"]["items"][1]["frame"] = 0           # AMSL needs the home's altitude
+    with pytest.raises(MissionError, match=r"items\[1\].*needs the plan's home altitude"):
+        parse(doc)
