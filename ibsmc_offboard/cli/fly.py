@@ -296,6 +296,8 @@ def _write_ulog(csv_path: Path, ulog_path: Path, code: int) -> int:
     which converts as well: ``python -m ibsmc_offboard.ulogwrite LOG.csv OUT.ulg``)."""
     from ..ulogwrite import csv_to_ulog
 
+    if not csv_path.exists():          # no flight began (no vehicle, a refused start)
+        return code
     try:
         csv_to_ulog(csv_path, ulog_path)
     except (IbsmcError, OSError, ValueError) as exc:

@@ -90,10 +90,20 @@ SAME_POINT_M = 0.01
 
 
 def is_qgc(path: str, text: str) -> bool:
-    """A QGroundControl mission (by its suffix or its first bytes), not a YAML mission."""
+    """A QGroundControl mission, not a YAML mission: by its suffix, the ``QGC WPL``
+    header, or JSON text holding a ``fileType`` (a YAML mission in flow style also starts
+    with ``{``, and stays YAML)."""
     head = text.lstrip()[:16]
-    return (Path(path).suffix.lower() in (".plan", ".waypoints", ".mission")
-            or head.startswith("QGC WPL") or head.startswith("{"))
+    if Path(path).suffix.lower() in (".plan", ".waypoints", ".mission") \
+            or head.startswith("QGC WPL"):
+        return True
+    if not head.startswith("{"):
+        return False
+    try:
+        data = json.loads(text)
+    except (ValueError, RecursionError):
+        return False
+    return isinstance(data, dict) and "fileType" in data
 
 
 def parse_qgc(text: str, path: str) -> tuple[Document, dict[int, _Item]]:

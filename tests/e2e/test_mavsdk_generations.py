@@ -9,8 +9,9 @@
 
 Judged on the mock's ground truth. PX4's behaviour the mock must show (PX4 SITL with its
 simulated GPS: the mock's default ``--gps-noise sitl``): the takeoff reaches
-``MIS_TAKEOFF_ALT`` (2.5 m) within ``NAV_MC_ALT_RAD`` and holds it; the hover in Hold stays
-within a few centimetres horizontally (PX4 SensorGpsSim's GPS error is about 2.5 cm).
+``MIS_TAKEOFF_ALT`` (2.5 m) within 0.25 m and holds it; the hover in Hold stays within
+centimetres horizontally (RMS < 6 cm, max < 15 cm about its mean; PX4 SensorGpsSim's GPS
+error is about 2.5 cm per axis).
 """
 
 from __future__ import annotations
@@ -28,8 +29,10 @@ from _mockproc import mock_process
 ROOT = Path(__file__).resolve().parents[2]
 VENV3 = ROOT / ".venv-mavsdk3" / "bin" / "python"
 SPEED = 5.0
+#: the scripts' waits are wall time: divided by less than the mock's speed, so that a mock
+#: slowed by a busy host (it gives way rather than run ahead) still hovers long enough
+TIME_SCALE = 2.5
 MIS_TAKEOFF_ALT_M = 2.5      # PX4 navigator_params.c default
-NAV_MC_ALT_RAD_M = 0.8       # PX4 navigator_params.c default: takeoff / waypoint altitude
 
 pytestmark = pytest.mark.e2e
 
@@ -54,7 +57,7 @@ def wait_disarmed(path: Path, timeout_s: float) -> list[dict[str, float | str]]:
 
 def run_script(python: Path | str, script: Path, port: int, timeout_s: float = 90.0) -> str:
     r = subprocess.run([str(python), "-W", "ignore", str(script), f"udpin://0.0.0.0:{port}",
-                        "--time-scale", str(SPEED)], capture_output=True, text=True,
+                        "--time-scale", str(TIME_SCALE)], capture_output=True, text=True,
                        timeout=timeout_s, cwd=ROOT)
     assert r.returncode == 0, r.stdout + r.stderr
     return r.stdout
@@ -66,16 +69,22 @@ def check_takeoff_and_hover(rows: list[dict[str, float | str]]) -> tuple[float, 
     hold = [r for r in rows[took_off[-1]:] if r["mode"] == "AUTO.LOITER" and r["armed"] == 1.0]
     assert hold, "never in Hold after the takeoff"
     t0 = float(hold[0]["time_s"])
-    settled = [r for r in hold if float(r["time_s"]) > t0 + 3.0]   # the climb has ended
+    settled = [r for r in hold if float(r["time_s"]) > t0 + 2.0]   # the climb has ended
+    assert len(settled) >= 50, f"{len(settled)} settled Hold rows (50 Hz): hover too short"
     heights = [-float(r["down_m"]) for r in settled]
     peak = max(-float(r["down_m"]) for r in rows)
     assert abs(peak - MIS_TAKEOFF_ALT_M) < 0.25, peak
     assert all(abs(h - MIS_TAKEOFF_ALT_M) < 0.25 for h in heights), (min(heights), max(heights))
-    n0, e0 = float(settled[0]["north_m"]), float(settled[0]["east_m"])
-    drift = max(math.hypot(float(r["north_m"]) - n0, float(r["east_m"]) - e0) for r in settled)
-    assert drift < 0.10, drift                     # PX4 SITL: centimetres
+    n0 = sum(float(r["north_m"]) for r in settled) / len(settled)
+    e0 = sum(float(r["east_m"]) for r in settled) / len(settled)
+    dist = [math.hypot(float(r["north_m"]) - n0, float(r["east_m"]) - e0) for r in settled]
+    drift, rms = max(dist), math.sqrt(sum(d * d for d in dist) / len(dist))
+    # PX4 SITL holds within centimetres (its GPS error is ~2.5 cm per axis); the mock's old
+    # M8N-level estimate wandered 0.3-0.55 m
+    assert drift < 0.15 and rms < 0.06, (drift, rms)
     print(f"\n[takeoff] peak {peak:.3f} m (MIS_TAKEOFF_ALT {MIS_TAKEOFF_ALT_M}), hover "
-          f"{min(heights):.3f}-{max(heights):.3f} m, horizontal drift {drift:.3f} m")
+          f"{min(heights):.3f}-{max(heights):.3f} m, horizontal: max {drift:.3f} m, RMS "
+          f"{rms:.3f} m about its mean")
     return peak, drift
 
 

@@ -211,3 +211,12 @@ def test_a_home_altitude_of_null_as_qgroundcontrol_saves_it_without_a_vehicle() 
     doc["mission"]["items"][1]["frame"] = 0           # AMSL needs the home's altitude
     with pytest.raises(MissionError, match=r"items\[1\].*needs the plan's home altitude"):
         parse(doc)
+
+
+def test_a_yaml_mission_in_flow_style_stays_yaml() -> None:
+    text = ("{type: mission, version: 1, limits: {geofence_radius_m: 10, max_height_m: 5},"
+            " waypoints: [{north_m: 0, east_m: 0, height_m: 2}]}")
+    assert parse_mission(text, "flow.yaml").waypoints[0].height_m == 2.0
+    assert parse(a_plan(item(16, [0, 0, 0, None, *north_of_home(5), 5]))).kind == "geodetic"
+    as_json = json.dumps(a_plan(item(16, [0, 0, 0, None, *north_of_home(5), 5])))
+    assert parse_mission(as_json, "no_suffix").waypoints[0].name == "item 1"
