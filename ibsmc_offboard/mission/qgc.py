@@ -189,7 +189,8 @@ def _plan_items(data: dict[str, Any], path: str, lines: dict[KeyPath, int]
         # QGroundControl writes the altitude as null when it has none (no vehicle, no
         # terrain data): heights above home need none, AMSL ones are then refused
         if (not isinstance(hp, list) or len(hp) != 3 or not all(_finite(v) for v in hp[:2])
-                or not (hp[2] is None or _finite(hp[2]))):
+                or not (hp[2] is None or _finite(hp[2])) or not -90 <= hp[0] <= 90
+                or not -180 <= hp[1] <= 180 or not (hp[2] is None or abs(hp[2]) < 1e5)):
             raise err(("mission", "plannedHomePosition"), "must be [lat, lon, alt AMSL "
                       "or null]")
         home = (float(hp[0]), float(hp[1]), math.nan if hp[2] is None else float(hp[2]))

@@ -37,7 +37,7 @@ def test_the_plan_from_qgroundcontrols_docs_flies_on_the_mock(tmp_path: Path) ->
                                 timeout_s=150.0)
     assert code == 0, err
     summary = json.loads((tmp_path / "fly.json").read_text())
-    # the takeoff item: 50 m above home, then to its position 94 m away (PX4's reading)
+    # the takeoff item: 50 m above home, then to its position 93 m away (PX4's reading)
     log = load_flight(tmp_path / "fly.csv")
     heights = [-r["down_m"] for r in log.rows]
     assert 49.0 < max(heights) < 51.5

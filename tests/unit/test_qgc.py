@@ -220,3 +220,28 @@ def test_a_yaml_mission_in_flow_style_stays_yaml() -> None:
     assert parse(a_plan(item(16, [0, 0, 0, None, *north_of_home(5), 5]))).kind == "geodetic"
     as_json = json.dumps(a_plan(item(16, [0, 0, 0, None, *north_of_home(5), 5])))
     assert parse_mission(as_json, "no_suffix").waypoints[0].name == "item 1"
+
+
+@pytest.mark.parametrize("mutate", [
+    lambda d: d["mission"].__setitem__("plannedHomePosition", [1e9, 8.5, 400]),
+    lambda d: d["mission"].__setitem__("plannedHomePosition", [47.0, 8.5, 1e300]),
+    lambda d: d["mission"].__setitem__("hoverSpeed", 1e308),
+    lambda d: d["mission"]["items"][1]["params"].__setitem__(6, 1e308),
+    lambda d: d["mission"]["items"][1]["params"].__setitem__(4, float("nan")),
+    lambda d: d["mission"]["items"][1]["params"].__setitem__(0, float("inf")),
+    lambda d: d["mission"]["items"][1].__setitem__("params", [0] * 6),
+    lambda d: d["mission"]["items"][1].__setitem__("command", "16"),
+    lambda d: d["mission"]["items"].append({"type": "SimpleItem"}),
+    lambda d: d["mission"]["items"].insert(1, item(178, [1, float("inf"), 0, 0, 0, 0, 0], 2)),
+])
+def test_hostile_values_are_one_line_errors_or_harmless(mutate: Any) -> None:
+    doc = a_plan(item(22, [0, 0, 0, None, 0, 0, 5]),
+                 item(16, [0, 0, 0, None, *north_of_home(20), 5]))
+    mutate(doc)
+    try:
+        m = parse_mission(json.dumps(doc), "p.plan")     # json writes NaN/Infinity
+    except MissionError as exc:
+        assert "\n" not in str(exc) and str(exc).startswith("p.plan:")
+    else:
+        assert all(math.isfinite(w.speed_m_s) and math.isfinite(w.height_m)
+                   for w in m.waypoints)
