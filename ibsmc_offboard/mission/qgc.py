@@ -21,8 +21,10 @@ What each item means is PX4's multicopter reading of it (PX4
   (used as the blend radius; 0: the mission default), param4 its yaw (NaN/null: heading
   along the leg, PX4's ``MPC_YAW_MODE`` 0).
 * ``NAV_LOITER_TIME`` (19): a waypoint held param1 s. Its loiter radius (param3) is a
-  fixed-wing orbit; a multicopter holds the point (PX4 ``MissionBlock`` sets
-  ``loiter_radius`` for fixed-wing position control only), so it is read and not flown.
+  fixed-wing orbit: PX4's ``MissionBlock::mission_item_to_position_setpoint`` copies it
+  into the position setpoint's ``loiter_radius``, which fixed-wing position control
+  circles and a multicopter's FlightTaskAuto does not (it holds the point), so it is
+  read and not flown.
 * ``NAV_LOITER_TO_ALT`` (31): a waypoint. ``NAV_DELAY`` (93): param1 s added to the hold
   of the waypoint before it (or to the takeoff hold).
 * ``DO_CHANGE_SPEED`` (178): param2 (m/s, > 0) is the speed of the legs after it (speed
