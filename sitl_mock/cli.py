@@ -116,11 +116,17 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--truth", type=output_path("--truth"), metavar="FILE",
                    help="write ground truth CSV to FILE (a full disk: the rows so far kept, "
                         "one warning, the simulation goes on; exit 6 at the end)")
+    p.add_argument("--truth-ulog", type=output_path("--truth-ulog"), metavar="FILE.ulg",
+                   help="also write the ground truth as a ULog (PX4 SITL's *_groundtruth "
+                        "topics), converted from the truth CSV when the mock stops "
+                        "(without --truth, the CSV goes beside it)")
     p.add_argument("--truth-rate", type=number("--truth-rate", 0.1, 20000.0), default=50.0,
                    metavar="HZ",
                    help="ground truth rows per simulated second (default 50)")
-    p.add_argument("--gps-noise", choices=("on", "off"), default="on",
-                   help="GPS and sensor noise (default on); off: the estimate is the truth")
+    p.add_argument("--gps-noise", choices=("sitl", "m8n", "on", "off"), default="sitl",
+                   help="GPS and sensor noise: sitl (default: PX4 SITL's simulated GPS, "
+                        "cm-level, as PX4's SensorGpsSim), m8n (a NEO-M8N's 0.5-1 m drift; "
+                        "'on' is the same), off (the estimate is the truth)")
     p.add_argument("--gps-rate", type=number("--gps-rate", 0.1, 100.0), default=10.0,
                    metavar="HZ",
                    help="GPS fix rate (default 10 Hz; a NEO-M8N does 5-10)")
@@ -242,7 +248,8 @@ def config_from_args(args: argparse.Namespace) -> SimConfig:
         gcs_remote_port=args.gcs_remote_port, gcs=not args.no_gcs, tcp_port=args.tcp,
         serial=args.serial, wind_ned_m_s=args.wind, gust_sigma_m_s=args.gust,
         paper_disturbances=args.paper_disturbances, truth_path=args.truth,
-        truth_rate_hz=args.truth_rate, gps_noise=args.gps_noise == "on",
+        truth_rate_hz=args.truth_rate, gps_noise=args.gps_noise != "off",
+        gps_profile="sitl" if args.gps_noise == "sitl" else "m8n",
         gps_rate_hz=args.gps_rate, links=links,
         duration_s=args.duration, params=params, signing_key=args.signing_key,
         signing_require=args.signing_require, signing_timestamp=args.signing_timestamp,
@@ -310,8 +317,16 @@ def main(argv: Sequence[str] | None = None) -> int:
                             stream=sys.stderr)
         if args.gen_key is not None:
             return _gen_key(args.gen_key)
+        if args.truth_ulog is not None and args.truth is None:
+            args.truth = args.truth_ulog.with_suffix(".csv")
         cfg = config_from_args(args)
-        return asyncio.run(run(cfg))
+        try:
+            return asyncio.run(run(cfg))
+        finally:
+            if args.truth_ulog is not None and args.truth.exists():
+                from ibsmc_offboard.ulogwrite import truth_to_ulog
+
+                truth_to_ulog(args.truth, args.truth_ulog, cfg.home)
     except (IbsmcError, ValueError, OSError) as exc:
         return error_exit("ibsmc-sim", exc, sys.stderr)
     except KeyboardInterrupt:
