@@ -138,13 +138,16 @@ class LockstepStats:
     waits: int = 0               # times the mock had to wait (the client was slower)
     wait_wall_s: float = 0.0     # wall time spent waiting, in all
     wait_wall_max_s: float = 0.0
+    released_t: float = math.nan  # vehicle time of the release (the lockstep's last instant)
 
     def as_dict(self) -> dict[str, Any]:
         return {"engaged": self.engaged, "released": dict(self.released),
                 "hellos": self.hellos, "ticks": self.ticks, "answered": self.answered,
                 "held": self.held, "stale": self.stale, "waits": self.waits,
                 "wait_wall_s": round(self.wait_wall_s, 3),
-                "wait_wall_max_s": round(self.wait_wall_max_s, 3)}
+                "wait_wall_max_s": round(self.wait_wall_max_s, 3),
+                "released_t": None if math.isnan(self.released_t)
+                else round(self.released_t, 3)}
 
 
 class Lockstep:
@@ -264,11 +267,13 @@ class Lockstep:
         self.stats.wait_wall_max_s = max(self.stats.wait_wall_max_s, w)
         self._waiting_since = math.nan
 
-    def release(self, why: str) -> list[tuple[str, list[Any]]]:
-        """Free-running for good; the messages still held, per link (to be served now)."""
+    def release(self, why: str, t: float) -> list[tuple[str, list[Any]]]:
+        """Free-running for good from vehicle time ``t``; the messages still held, per
+        link (to be served now)."""
         if self.free:
             return []
         self.free = True
+        self.stats.released_t = t
         self._ticks.clear()
         self._waiting_since = math.nan
         self.stats.released[why] = self.stats.released.get(why, 0) + 1

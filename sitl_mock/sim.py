@@ -18,6 +18,11 @@ Signing (:mod:`sitl_mock.signing`): with a key every link signs and (by default)
 signatures; SETUP_SIGNING provisions, changes or removes the key as PX4 v1.18 does.
 Faults (:mod:`sitl_mock.faults`) come from ``--fault`` and from the JSON control channel
 (:mod:`sitl_mock.controlport`), which also reports the vehicle's state to tests.
+
+Size: over 600 lines because the run loop and its lockstep side (hello, tick, wait,
+release, goodbye: ``_lockstep_*``, ``_tick``, ``_release``, ``_goodbye``) act on the loop's
+state step by step (the pacer, the endpoints, the messages held to a tick); the lockstep's
+bookkeeping itself is :mod:`sitl_mock.clock`.
 """
 
 from __future__ import annotations
@@ -103,6 +108,7 @@ class Simulator:
         #: (vehicle time, digest of every random stream drawn so far) every
         #: STREAM_CHECKPOINT_S: two runs that met the same noise agree on them
         self.stream_checkpoints: list[tuple[float, str]] = []
+        self._truth_until_disarm = False    # a goodbye in the air: the truth runs on
         self._next_checkpoint_t = STREAM_CHECKPOINT_S
         self._rx_event = asyncio.Event()
         self._arrival_t = NAN       # vehicle time the bytes being handled arrived at
@@ -323,7 +329,9 @@ class Simulator:
                         self._tick(ep, t)
             if truth is not None and t + 1e-9 >= truth.next_t:
                 truth.write(v)
-            if t + 1e-9 >= self._next_checkpoint_t:
+            # the streams' digests while the flight is deterministic (in lockstep, until
+            # its release: after it, where they go depends on when the mock is stopped)
+            if t + 1e-9 >= self._next_checkpoint_t and (ls is None or not ls.free):
                 self.stream_checkpoints.append((round(t, 3), self.streams.digests()["all"]))
                 self._next_checkpoint_t += STREAM_CHECKPOINT_S
             k += 1
@@ -391,7 +399,10 @@ class Simulator:
             self._hello_since = now
         for link, heard in list(ls.first_heard.items()):
             if now - heard >= min(HELLO_ANSWER_S, ls.cfg.grace_s):
-                self._release(f"{link} client does not answer the lockstep hello", t)
+                self._release(f"{link} client does not answer the lockstep hello"
+                              if link == ls.offered else
+                              f"a client on the {link} link (the lockstep is offered on "
+                              f"the {ls.offered} link)", t)
                 return
         if now - self._hello_since >= ls.cfg.wait_s:
             self._release(f"no lockstep client within {ls.cfg.wait_s:g} s", t)
@@ -437,11 +448,19 @@ class Simulator:
 
     def _goodbye(self, t: float) -> None:
         """The lockstep client has left (its goodbye): the lockstep flight ends at this
-        tick, the ground truth with it, and the mock free-runs."""
+        tick and the mock free-runs. The ground truth ends here too when the vehicle is
+        disarmed (a flight that landed: the same bytes whenever the mock is stopped);
+        while it is still armed (the client gave up in the air, PX4's failsafe flies it)
+        the truth goes on until it disarms, what PX4 did being the point of the file."""
         if self.truth is not None:
-            self.truth.next_t = math.inf
-        log.info("t=%.2f the lockstep client said goodbye: the lockstep flight (and the "
-                 "ground truth) end here", t)
+            if self.vehicle.commander.armed:
+                self._truth_until_disarm = True
+            else:
+                self.truth.next_t = math.inf
+        log.info("t=%.2f the lockstep client said goodbye: the lockstep flight ends here%s",
+                 t, "" if self.truth is None else
+                 "; the ground truth goes on until disarmed" if self._truth_until_disarm
+                 else ", the ground truth with it")
         self._release("the client said goodbye", t, warn=False)
 
     def _release(self, why: str, t: float, *, warn: bool = True) -> None:
@@ -449,7 +468,7 @@ class Simulator:
         ls = self.lockstep
         if ls is None or ls.free:
             return
-        held = ls.release(why)
+        held = ls.release(why, t)
         self.pacer.hold(time.monotonic(), t)
         by_name = {ep.name: ep for ep in self.endpoints}
         for name, msgs in held:
@@ -476,6 +495,10 @@ class Simulator:
 
     def _service(self, t: float, steps: int) -> None:
         """End of a chunk: STATUSTEXT, paced parameter lists, then flush every link."""
+        if self._truth_until_disarm and not self.vehicle.commander.armed \
+                and self.truth is not None:
+            self._truth_until_disarm = False
+            self.truth.next_t = math.inf          # after a goodbye in the air: landed now
         self.texts_now(t)
         self.signing.sync()
         powered = self.vehicle.powered
@@ -529,6 +552,11 @@ class Simulator:
             self._arrival_t = ta - late * self.vehicle.dt
         ls = self.lockstep
         for msg in ep.decode(data):
+            if ls is not None and ls.waiting and ep.name not in (ls.offered, "gcs") \
+                    and msg.get_type() != "HEARTBEAT":
+                # a client flying on another link (TCP, serial) while the lockstep waits
+                # for one on its own: it is not coming there; released after the grace
+                ls.first_heard.setdefault(ep.name, time.monotonic())
             if ls is not None and ls.holds(ep.name):
                 # the lockstep: a client's messages act together, at the vehicle time
                 # the answer that follows them gives (the answered tick's delivery +

@@ -7,6 +7,8 @@ narrow view so that this module does not import the simulator.
 
 from __future__ import annotations
 
+import math
+
 from collections import deque
 from dataclasses import dataclass
 from typing import Any, Protocol
@@ -77,8 +79,9 @@ def clock_summary(sim: StatusSource) -> str:
         st = ls.stats
         rel = ", ".join(f"{k} {n}" for k, n in sorted(st.released.items())) or "none"
         state = "engaged" if ls.engaged else "waiting" if ls.waiting else "free"
+        until = "" if math.isnan(st.released_t) else f", until t={st.released_t:.2f}"
         text += (f", lockstep {state} (engaged {st.engaged}, ticks {st.ticks}, answered "
-                 f"{st.answered}, held {st.held}, waits {st.waits}, released: {rel})")
+                 f"{st.answered}, held {st.held}, waits {st.waits}{until}, released: {rel})")
     return text
 
 

@@ -66,10 +66,11 @@ from .controllers import CONTROLLERS
 from .failsafe_runner import FailsafeRunner
 from .preflight import Preflight
 from .result import EXIT_LOG_INCOMPLETE, FlightResult
+from .timing import Timing
 from .tracker import Phase
 
 
-class Flight(Preflight, FailsafeRunner):
+class Flight(Preflight, FailsafeRunner, Timing):
     """One flight over one open link (see the module docstring): the asyncio tasks
     (reader, heartbeat, pump), the sequence and ``run()``."""
 

@@ -129,9 +129,9 @@ def test_release_serves_what_was_held_and_is_for_good() -> None:
     ls = _engaged()
     ls.note_tick(20_000_000, 0.02, 0.02)
     ls.hold("offboard", "setpoint", now=0.0)
-    assert ls.release("no answer") == [("offboard", ["setpoint"])]
+    assert ls.release("no answer", 0.02) == [("offboard", ["setpoint"])]
     assert ls.free and not ls.engaged and not ls.gate(0.02) and not ls.holds("offboard")
-    assert ls.answer("offboard", HELLO_TS1, 0.02) is None and ls.release("again") == []
+    assert ls.answer("offboard", HELLO_TS1, 0.02) is None and ls.release("again", 0.02) == []
     assert ls.stats.released == {"no answer": 1}
 
 

@@ -318,7 +318,8 @@ def test_setup_signing_provisions_changes_and_disables_the_key_as_px4(tmp_path: 
 
 def test_ibsmc_gcs_signs_for_mavsdk_against_a_signing_required_mock(tmp_path: Path) -> None:
     key_path = _key_file(tmp_path, "k.key", KEY_A)
-    with rel_mock(tmp_path, 32, 5.0, "--signing-key", str(key_path), gcs=True) as mock:
+    with rel_mock(tmp_path, 32, 5.0, "--signing-key", str(key_path), gcs=True,
+                  lockstep=False) as mock:   # no flight: the GCS on wall time
         url = f"udp://{LOCAL}:{mock.gcs_remote}"      # listen where the GCS link sends
         gcs = str(VENV_BIN / "ibsmc-gcs")
         unsigned = subprocess.run([gcs, "--connect", url, "--abort", "hold", "--timeout",

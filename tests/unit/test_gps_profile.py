@@ -12,13 +12,13 @@ import numpy as np
 from ibsmc_offboard.geodesy import project
 from sitl_mock.cli import build_parser, config_from_args
 from sitl_mock.sensors import Sensors
-from sitl_mock.world import Noise
+from sitl_mock.world import NoiseStreams
 
 HOME = (24.9683056, 121.1903333, 30.0)
 
 
 def errors(profile: str, n: int = 3000) -> tuple[list[float], list[float]]:
-    s = Sensors(*HOME, Noise(np.random.default_rng(3)), gps_profile=profile)
+    s = Sensors(*HOME, NoiseStreams(3), gps_profile=profile)
     horiz, vert = [], []
     for k in range(n):
         fix = s._gps(3.0 + 0.1 * k, (0.0, 0.0, -2.0), (0.0, 0.0, 0.0))
