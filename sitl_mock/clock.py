@@ -40,9 +40,11 @@ decide when the next step may run:
 
   A client that leaves says so (a HEARTBEAT with ``system_status`` MAV_STATE_POWEROFF,
   "will shut down now", after its last answer: ``ibsmc-fly --lockstep`` does): the
-  lockstep flight ends at the next tick's delivery, the same vehicle time in every run;
-  the ground truth stops there (what follows is not deterministic) and the mock
-  free-runs.
+  lockstep flight ends at the next tick's delivery, the same vehicle time in every run
+  (the closing line's ``until t=``), and the mock free-runs. The ground truth stops there
+  when the vehicle is disarmed (a landed flight: the same bytes whenever the mock is
+  stopped); a client that left in the air (PX4's failsafe flies on) has the truth go on
+  until the vehicle disarms, what PX4 did then being the point of the file.
 
   The lockstep is released for good (the mock free-runs with PX4's rules, offboard loss
   after ``COM_OF_LOSS_T`` included, and says so in its status and closing line: the
@@ -50,8 +52,10 @@ decide when the next step may run:
   :attr:`LockstepConfig.grace_s` of wall time (a frozen, crashed or finished client),
   when a client that has spoken on that link does not answer the hello within
   :data:`HELLO_ANSWER_S` (it does not speak the lockstep: pymavlink scripts,
-  QGroundControl), or when no client
-  answers within :attr:`LockstepConfig.wait_s` of the start.
+  QGroundControl), when a client speaks (more than heartbeats) on another link but the
+  ground station's for :data:`HELLO_ANSWER_S` (an ``ibsmc-fly`` over ``--tcp`` without
+  ``--lockstep``), or when no client answers within :attr:`LockstepConfig.wait_s` of
+  the start.
 """
 
 from __future__ import annotations
