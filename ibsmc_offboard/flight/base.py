@@ -131,7 +131,9 @@ class FlightBase:
         self.loop_delay_s = math.nan                       # measured before OFFBOARD
         self.loop_delay_max_s = math.nan                   # the largest in flight
         self.preflight_rate_hz = math.nan                 # setpoints/s before OFFBOARD
-        self._waiters: list[asyncio.Future[None]] = []
+        #: the waits of _until: (future, predicate in lockstep, deadline on the clock)
+        self._waiters: list[tuple[asyncio.Future[None], Callable[[], bool] | None,
+                                  float]] = []
         #: TIMESYNC requests of the vehicle's to answer (ts1), and when the last datagram
         #: came (monotonic: the lockstep's one wall-clock rule, a silent vehicle)
         self._ts_requests: list[int] = []
@@ -257,11 +259,24 @@ class FlightBase:
     def _send(self, msg: Any) -> None:
         self.link.send(self.codec.encode(msg))
 
-    def _notify(self) -> None:
+    def _notify(self, *, all_waiters: bool = False) -> None:
+        """Wake the waits of :meth:`_until`. In lockstep only those whose predicate now
+        holds or whose deadline has passed (``all_waiters``: every one, for its wall-clock
+        checks): a wait woken to find its predicate still false would cost an event-loop
+        round per message, most of a lockstep flight's CPU."""
         waiters, self._waiters = self._waiters, []
-        for w in waiters:
-            if not w.done():
-                w.set_result(None)
+        keep = self._waiters
+        now = math.nan
+        for w, predicate, deadline in waiters:
+            if w.done():
+                continue
+            if predicate is not None and not all_waiters:
+                if now != now:
+                    now = self.clock()
+                if now < deadline and not predicate():
+                    keep.append((w, predicate, deadline))
+                    continue
+            w.set_result(None)
 
     async def _until(self, predicate: Callable[[], bool], timeout_s: float, what: str) -> None:
         """Wait (``timeout_s`` of the flight's :meth:`clock`) until ``predicate()`` holds
@@ -283,7 +298,8 @@ class FlightBase:
             # completes these futures on every datagram (in lockstep no timer: the
             # lockstep watch wakes them on the wall clock, _lockstep_watch)
             fut: asyncio.Future[None] = loop.create_future()
-            self._waiters.append(fut)
+            self._waiters.append((fut, predicate if self.config.lockstep else None,
+                                  deadline))
             timer = None if self.config.lockstep else \
                 loop.call_later(min(remaining, 0.1), _resolve, fut)
             try:

@@ -115,6 +115,9 @@ class Flight(Preflight, FailsafeRunner, Timing):
                             max(1, int(round(self.clock() * 1e9))), ts1))
                     self._ts_requests.clear()
             self._notify()
+            if self.config.lockstep and self.link.backlog == 0 and self._stall_gap_s <= 0.0:
+                continue    # in lockstep what was made ready has run (_settle), and the
+                # next recv() suspends: no extra event-loop round per datagram
             if self.config.lockstep and self._stall_gap_s > 0.0 and self.link.backlog:
                 continue    # after a stall: the backlog read through before any decision
             # recv() does not suspend while datagrams are queued: yield, or a backlog
@@ -173,7 +176,7 @@ class Flight(Preflight, FailsafeRunner, Timing):
         while True:
             self._stalled(time.monotonic(), decide=False)    # a gap since its last round
             self._loop_alive_wall = time.monotonic()
-            self._notify()
+            self._notify(all_waiters=True)
             await asyncio.sleep(LOCKSTEP_WATCH_S)
 
     async def _settle(self) -> None:
