@@ -110,7 +110,8 @@ class Simulator:
         self.stream_checkpoints: list[tuple[float, str]] = []
         self._truth_until_disarm = False    # a goodbye in the air: the truth runs on
         self._next_checkpoint_t = STREAM_CHECKPOINT_S
-        self._rx_event = asyncio.Event()
+        self._rx_seen = False              # a datagram came since the last _rx_clear
+        self._rx_wake: asyncio.Future[None] | None = None
         self._arrival_t = NAN       # vehicle time the bytes being handled arrived at
         self._step_walls: deque[float] = deque(maxlen=256)   # when the last steps ended
         self.vehicle.commander.on_statustext = self._on_statustext
@@ -195,7 +196,7 @@ class Simulator:
         ep = MavEndpoint(name, link, codec, rates, self.cfg.links.get(name), self._link_rng,
                          datagram=datagram, forwarding=forwarding)
         self.endpoints.append(ep)
-        link.on_received(self._rx_event.set)     # wakes a lockstep wait
+        link.on_received(self._on_rx)     # wakes a lockstep wait
 
     def ready_line(self) -> str:
         parts = [f"ibsmc-sim ready: sysid {self.sysid}"]
@@ -419,12 +420,11 @@ class Simulator:
                             m.heartbeat_encode(2, 12, 0, 0, 3))
                 if ep.name == ls.offered:
                     ep.send_now(m.timesync_encode(0, HELLO_TS1))
-        self._rx_event.clear()
+        self._rx_seen = False
         self._inputs(t)
         if not ls.waiting:
             return
-        with contextlib.suppress(asyncio.TimeoutError):
-            await asyncio.wait_for(self._rx_event.wait(), 0.05)
+        await self._wait_rx(0.05)
 
     async def _lockstep_wait(self, t: float) -> None:
         """Vehicle time stands at ``t`` until the lockstep client answers the tick it
@@ -439,12 +439,31 @@ class Simulator:
             ls.wait_ended(now)
             self._release(f"no answer within {ls.cfg.grace_s:g} s", t)
             return
-        self._rx_event.clear()
+        self._rx_seen = False
         self._inputs(t)                      # anything that came while we were busy
         if not ls.gate(t) or ls.goodbye:
             return
-        with contextlib.suppress(asyncio.TimeoutError):
-            await asyncio.wait_for(self._rx_event.wait(), 0.05)
+        await self._wait_rx(0.05)
+
+    def _on_rx(self) -> None:
+        self._rx_seen = True
+        w = self._rx_wake
+        if w is not None and not w.done():
+            w.set_result(None)
+
+    async def _wait_rx(self, timeout_s: float) -> None:
+        """Until a datagram arrives on any link (or ``timeout_s`` of wall): a future and
+        a timer, no task per wait (a lockstep flight waits thousands of times)."""
+        if self._rx_seen:
+            return
+        loop = asyncio.get_running_loop()
+        w = self._rx_wake = loop.create_future()
+        timer = loop.call_later(timeout_s, _resolve, w)
+        try:
+            await w
+        finally:
+            timer.cancel()
+            self._rx_wake = None
 
     def _goodbye(self, t: float) -> None:
         """The lockstep client has left (its goodbye): the lockstep flight ends at this
@@ -655,3 +674,8 @@ class Simulator:
                     if ep.link_clock() - t0 <= STATUSTEXT_MAX_AGE_S:
                         for m in self.telemetry.statustext(sev, text):
                             ep.send(m, t)
+
+
+def _resolve(fut: asyncio.Future[None]) -> None:
+    if not fut.done():
+        fut.set_result(None)
