@@ -58,6 +58,7 @@ from ..vehicle import (
     VehicleState,
 )
 from .config import (
+    CORK_BYTES,
     LOCKSTEP_SILENCE_S,
     MAV_AUTOPILOT_INVALID,
     MAV_STATE_ACTIVE,
@@ -131,6 +132,8 @@ class FlightBase:
         self.loop_delay_s = math.nan                       # measured before OFFBOARD
         self.loop_delay_max_s = math.nan                   # the largest in flight
         self.preflight_rate_hz = math.nan                 # setpoints/s before OFFBOARD
+        #: frames gathered while the lockstep reader takes a datagram (None: send at once)
+        self._corked: list[bytes] | None = None
         #: the waits of _until: (future, predicate in lockstep, deadline on the clock)
         self._waiters: list[tuple[asyncio.Future[None], Callable[[], bool] | None,
                                   float]] = []
@@ -257,7 +260,28 @@ class FlightBase:
         return self._clock_offset + t
 
     def _send(self, msg: Any) -> None:
-        self.link.send(self.codec.encode(msg))
+        self._send_bytes(self.codec.encode(msg))
+
+    def _send_bytes(self, data: bytes) -> None:
+        """To the vehicle at once, or, while the lockstep reader takes a datagram
+        (:attr:`_corked`), with the rest of its answer: the frames one datagram, the tick's
+        answer last (the vehicle holds them all to that answer anyway; one datagram
+        instead of two or three wakes its process once)."""
+        if self._corked is not None:
+            self._corked.append(data)
+            if sum(len(b) for b in self._corked) < CORK_BYTES:
+                return
+            data = b"".join(self._corked)
+            self._corked.clear()
+        self.link.send(data)
+
+    def _uncork(self, *, keep: bool = False) -> None:
+        """Send what the lockstep reader gathered (:meth:`_send_bytes`); ``keep``: and go
+        on gathering."""
+        corked = self._corked
+        self._corked = [] if keep and corked is not None else None
+        if corked:
+            self.link.send(b"".join(corked))
 
     def _notify(self, *, all_waiters: bool = False) -> None:
         """Wake the waits of :meth:`_until`. In lockstep only those whose predicate now
@@ -561,7 +585,7 @@ class FlightBase:
             # one datagram for the lot: each send wakes the vehicle's process
             msgs = publish.status_messages(self.codec.mav, pos.time_boot_ms, step.phase,
                                            step.error, step.desired)
-            self.link.send(b"".join(self.codec.encode(m) for m in msgs))
+            self._send_bytes(b"".join(self.codec.encode(m) for m in msgs))
         for note in step.notes:
             self.report(note)
 

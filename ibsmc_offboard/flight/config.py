@@ -126,6 +126,9 @@ PUMP_MAX_SLEEP_S = 0.05
 #: in lockstep, wall seconds without a datagram from the vehicle before the link counts
 #: as lost (the flight's clock is the vehicle's, which a dead simulator stops)
 LOCKSTEP_SILENCE_S = 10.0
+#: in lockstep, the frames of one answer gathered into a datagram up to this size (bytes;
+#: under an Ethernet MTU of 1500 less the IP and UDP headers)
+CORK_BYTES = 1200
 #: MAVLink MAV_STATE_POWEROFF: the heartbeat's "will shut down now" (a lockstep goodbye)
 MAV_STATE_POWEROFF = 7
 #: in lockstep, a wall-clock gap this long in this process's own event loop (it was

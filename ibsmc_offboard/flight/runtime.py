@@ -99,21 +99,12 @@ class Flight(Preflight, FailsafeRunner, Timing):
             # after a stall of this process the simulator has left the lockstep: the
             # backlog is read as without it (the newest state first, nothing flown on it)
             lockstep = self.config.lockstep and self._stall_gap_s <= 0.0
-            for msg in self.codec.decode(data, datagram=self.link.datagram):
-                if lockstep:
-                    t = self.clock()
-                self._take(msg, t)
-                if lockstep:
-                    # each message's consequences run before the next is taken, and a
-                    # tick is answered only then: the flight is a function of the
-                    # messages, not of how they were batched or how fast this host is
-                    self._notify()
-                    await self._settle()
-                    self._chores()
-                    for ts1 in self._ts_requests:
-                        self._send(self.codec.mav.timesync_encode(
-                            max(1, int(round(self.clock() * 1e9))), ts1))
-                    self._ts_requests.clear()
+            if lockstep:
+                self._corked = []      # what this datagram sets off goes out as one
+            try:
+                await self._take_datagram(data, t, lockstep)
+            finally:
+                self._uncork()
             self._notify()
             if self.config.lockstep and self.link.backlog == 0 and self._stall_gap_s <= 0.0:
                 continue    # in lockstep what was made ready has run (_settle), and the
@@ -123,6 +114,27 @@ class Flight(Preflight, FailsafeRunner, Timing):
             # recv() does not suspend while datagrams are queued: yield, or a backlog
             # would starve the watchdogs, the command retries and the failsafe handling
             await asyncio.sleep(0)
+
+    async def _take_datagram(self, data: bytes, t: float, lockstep: bool) -> None:
+        """One datagram's messages, each taken (in lockstep with its consequences run and
+        the ticks it brought answered before the next)."""
+        for msg in self.codec.decode(data, datagram=self.link.datagram):
+            if lockstep:
+                t = self.clock()
+            self._take(msg, t)
+            if lockstep:
+                # each message's consequences run before the next is taken, and a tick
+                # is answered only then: the flight is a function of the messages, not
+                # of how they were batched or how fast this host is
+                self._notify()
+                await self._settle()
+                self._chores()
+                if self._ts_requests:
+                    for ts1 in self._ts_requests:
+                        self._send(self.codec.mav.timesync_encode(
+                            max(1, int(round(self.clock() * 1e9))), ts1))
+                    self._ts_requests.clear()
+                    self._uncork(keep=True)     # the answer, with what it answers for
 
     def _take(self, msg: Any, t: float) -> None:
         """One message from the vehicle, arrived at ``t`` (the flight's clock)."""
@@ -161,6 +173,7 @@ class Flight(Preflight, FailsafeRunner, Timing):
         MAV_STATE_POWEROFF ("will shut down now"): the simulator ends the lockstep flight
         at its next tick instead of waiting out its grace (sitl_mock.clock)."""
         with contextlib.suppress(Exception):    # a link already gone: nothing to tell
+            self._uncork()
             for ts1 in self._ts_requests:
                 self._send(self.codec.mav.timesync_encode(
                     max(1, int(round(self.clock() * 1e9))), ts1))
