@@ -76,6 +76,9 @@ YIELD_EVERY_S = 0.002
 #: datagrams read from one UDP link before one physics step, at most (a flood beyond it
 #: waits in the socket; its buffer, not the mock, drops the excess)
 POLL_LIMIT = 2048
+#: in an engaged lockstep the links are read every this many physics steps (and at every
+#: tick's wait), not before each: what the lockstep link sends waits for its answer
+LOCKSTEP_POLL_STEPS = 5
 
 
 class Simulator:
@@ -274,7 +277,10 @@ class Simulator:
         step_walls = self._step_walls
         while not self._stop.is_set():
             t = v.t
-            self._inputs(t)
+            # the links read before every step; in an engaged lockstep every 5th (10 ms)
+            # and at each tick's wait: the lockstep link's messages are held to the
+            # answers anyway, the other links are on the wall clock
+            self._inputs(t, poll=ls is None or not ls.engaged or k % LOCKSTEP_POLL_STEPS == 0)
             if ls is not None and not ls.free:
                 if ls.waiting:
                     await self._lockstep_hello(t)
@@ -356,14 +362,15 @@ class Simulator:
                 last_yield = mono()
         self._flush(v.t)
 
-    def _inputs(self, t: float) -> None:
-        """Read every link now and act on what is due at vehicle time ``t``."""
+    def _inputs(self, t: float, *, poll: bool = True) -> None:
+        """Read every link now (``poll``) and act on what is due at vehicle time ``t``."""
         for ep in self.endpoints:
             link = ep.link
-            if isinstance(link, UdpPeerEndpoint):
-                link.poll(POLL_LIMIT)
-            for data, arrival in link.take_all():
-                self.on_data(ep, data, t, arrival)
+            if poll:
+                if isinstance(link, UdpPeerEndpoint):
+                    link.poll(POLL_LIMIT)
+                for data, arrival in link.take_all():
+                    self.on_data(ep, data, t, arrival)
             if ep.rx is not None:
                 for ep_msg in ep.rx.due(t):
                     if ep.blocked(t):      # in flight when the link went down
