@@ -16,8 +16,9 @@ files read by ibsmc-report: hostile edits of a valid one), ``key`` (signing key 
 turned into its configuration), ``frames_client`` (MAVLink frames with a valid CRC and
 hostile fields from the vehicle's ids into ibsmc-fly's codec and VehicleState),
 ``frames_mock`` (the same toward the mock, in process, flying OFFBOARD) and ``envelope``
-(the last gate before a setpoint is sent). QGroundControl plan files are not read by the
-project yet (issue 26 leaves them out).
+(the last gate before a setpoint is sent), ``plan`` (QGroundControl ``.plan`` JSON and
+``QGC WPL`` text: hostile edits of QGroundControl's documented example plan, read by the
+mission loader every command uses).
 """
 
 from __future__ import annotations
@@ -124,14 +125,16 @@ def _finite(*xs: float) -> bool:
     return all(isinstance(x, (int, float)) and math.isfinite(x) for x in xs)
 
 
-def check_mission(text: str) -> str:
+def check_mission(text: str, name: str = "mission.yaml",
+                  origin: tuple[float, float, float] = (24.9683056, 121.1903333, 30.0)
+                  ) -> str:
     from ibsmc_offboard.errors import ConfigError
     from ibsmc_offboard.mission import load_mission, plan
 
-    path = _file("mission.yaml", text)
+    path = _file(name, text)
     try:
         mission = load_mission(path)
-        p = plan(mission, 24.9683056, 121.1903333, 30.0, (0.0, 0.0, 0.0))
+        p = plan(mission, *origin, (0.0, 0.0, 0.0))
     except ConfigError as exc:           # MissionError included
         one_line(exc, "mission")
         return "refused"
@@ -161,6 +164,78 @@ def _check_config(text: str, kind: str) -> str:
     if bad:
         raise Violation(f"{kind} accepted with non-finite {bad}")
     return "accepted"
+
+
+# ------------------------------------------------------- QGroundControl plans
+
+QGC_PLAN = ROOT / "tests" / "data" / "qgc" / "qgc_docs_example.plan"
+HOSTILE_JSON: list[Any] = [
+    math.nan, math.inf, -math.inf, 1e308, -1e308, 5e-324, 0, -1, 2**63, -(2**63), 10**400,
+    "", "x", "1", None, True, False, [], {}, [1, 2], [None] * 7, [math.nan] * 7,
+    {"a": 1}, 16, 22, 21, 20, 178, 2000, 3, 10, 65535,
+]
+
+
+def _json_value() -> st.SearchStrategy[Any]:
+    return st.one_of(st.sampled_from(HOSTILE_JSON), st.floats(),
+                     st.integers(min_value=-10**20, max_value=10**20), st.text(max_size=12))
+
+
+def _paths(node: Any, at: tuple[Any, ...] = ()) -> list[tuple[Any, ...]]:
+    out = [at]
+    if isinstance(node, dict):
+        for k, v in node.items():
+            out += _paths(v, at + (k,))
+    elif isinstance(node, list):
+        for i, v in enumerate(node):
+            out += _paths(v, at + (i,))
+    return out
+
+
+@st.composite
+def plan_text(draw: Any) -> tuple[str, str]:
+    """QGroundControl's example plan with a few hostile edits (a value replaced, a key
+    dropped, an item doubled, the text cut), as ``.plan`` JSON or, one time in three, as
+    ``QGC WPL 110`` text with hostile fields; (text, file name)."""
+    import json
+
+    data = json.loads(QGC_PLAN.read_text())
+    if draw(st.integers(0, 2)) == 0:
+        items = data["mission"]["items"]
+        rows = ["QGC WPL 110", "0\t1\t0\t16\t0\t0\t0\t0\t47.3977419\t8.545594\t488\t1"]
+        for i, it in enumerate(it for it in items if "command" in it):
+            f = [i + 1, 0, it.get("frame", 3), it["command"], *it.get("params", [0] * 7), 1]
+            if draw(st.booleans()):
+                f[draw(st.integers(0, len(f) - 1))] = draw(st.sampled_from(
+                    HOSTILE_TEXT + ["nan", "inf", "-inf", ""]))
+            rows.append("\t".join(str(x) for x in f))
+        if draw(st.booleans()):
+            rows.insert(draw(st.integers(0, len(rows))), draw(st.text(max_size=30)))
+        return "\n".join(rows) + "\n", "mission.waypoints"
+    for _ in range(draw(st.integers(1, 4))):
+        paths = _paths(data)[1:]
+        if not paths:
+            break
+        at = draw(st.sampled_from(paths))
+        parent = data
+        for k in at[:-1]:
+            parent = parent[k]
+        op = draw(st.sampled_from(["value", "value", "value", "drop", "dup"]))
+        if op == "value":
+            parent[at[-1]] = draw(_json_value())
+        elif op == "drop":
+            del parent[at[-1]]
+        elif isinstance(parent, list):
+            parent.insert(at[-1], parent[at[-1]])
+    text = json.dumps(data, indent=4)
+    if draw(st.integers(0, 5)) == 0:
+        text = text[:draw(st.integers(0, len(text)))]
+    return text, "mission.plan"
+
+
+def check_plan(case: tuple[str, str]) -> str:
+    """Loaded and planned about the example plan's own home (Zurich) as the origin."""
+    return check_mission(case[0], case[1], origin=(47.3977419, 8.545594, 487.989))
 
 
 # ------------------------------------------------------------------------- logs
@@ -379,6 +454,7 @@ SURFACES_A: list[Surface] = [
     Surface("ulog", ulog_bytes(), check_ulog),
     Surface("key", key_bytes(), check_key),
     Surface("url", url_text(), check_url),
+    Surface("plan", plan_text(), check_plan),
 ]
 
 

@@ -238,8 +238,9 @@ def _simple(it: Any, key: KeyPath, seq: int, err: Any) -> _Item:
     for k, v in enumerate(params):
         if v is None:
             p.append(math.nan)
-        elif isinstance(v, (int, float)) and not isinstance(v, bool):
-            p.append(float(v))
+        elif isinstance(v, (int, float)) and not isinstance(v, bool) \
+                and (isinstance(v, float) or abs(v) < 10**300):
+            p.append(float(v))       # (an integer past float's range is refused)
         else:
             raise err((*key, "params", k), f"must be a number or null, got {v!r}")
     return _Item(cmd, frame, p, key, seq)

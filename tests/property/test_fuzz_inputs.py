@@ -39,7 +39,7 @@ def test_surface_property(name: str) -> None:
 
 def test_every_surface_is_fuzzed() -> None:
     assert set(SURFACES) == {"mission", "gains", "airframe", "flight_log", "log_write",
-                             "ulog", "key",
+                             "ulog", "key", "plan",
                              "url", "cli", "frames_client", "frames_mock", "envelope"}
 
 

@@ -115,6 +115,14 @@ def test_an_item_it_cannot_fly_is_one_line_naming_the_item(items: list[Any], nee
     assert line > 1                                 # the item's own line in the file
 
 
+def test_an_integer_past_floats_range_is_one_line_naming_the_param() -> None:
+    """Found by the fuzz bench's plan surface (an OverflowError traceback before)."""
+    with pytest.raises(MissionError) as ei:
+        parse(a_plan(item(16, [0, 0, 0, None, *north_of_home(5), 10**400])))
+    text = str(ei.value)
+    assert "\n" not in text and "items[0].params[6]: must be a number or null" in text, text
+
+
 def test_bad_plan_files_are_one_line_errors() -> None:
     for text, needle in (("{", "not valid JSON"), ('{"fileType": "Mission"}', "fileType"),
                          (json.dumps({**a_plan(), "version": 3}), "plan file version 3"),
