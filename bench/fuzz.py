@@ -33,6 +33,7 @@ import json
 import sys
 import tempfile
 import time
+import traceback
 from pathlib import Path
 from typing import Any
 
@@ -243,7 +244,18 @@ def _run_slice(surface: Any, fig: dict[str, Any], stop: float, rng: Any) -> None
         @given(surface.strategy)
         def prop(value: Any) -> None:
             fig["tried"] += 1
-            fig[surface.check(value)] += 1
+            try:
+                fig[surface.check(value)] += 1
+            except Exception as exc:
+                if fig.get("first_input") is None:   # the input and where it broke
+                    frames = [f for f in traceback.extract_tb(exc.__traceback__)
+                              if "/ibsmc_offboard/" in f.filename
+                              or "/sitl_mock/" in f.filename]
+                    at = frames[-1] if frames else None
+                    fig["first_input"] = repr(value)[:600]
+                    fig["first_at"] = (f"{Path(at.filename).name}:{at.lineno} {at.name}"
+                                       if at is not None else None)
+                raise
 
         try:
             prop()
@@ -290,7 +302,10 @@ def print_properties(res: dict[str, dict[str, Any]], minutes: float) -> None:
     print(f"   all surfaces: {total} inputs tried, {bad} failures")
     for name, f in res.items():
         if f["first_failure"]:
-            print(f"   {name}: first failure: {f['first_failure']}")
+            print(f"   {name}: first failure: {f['first_failure']}"
+                  + (f" (at {f['first_at']})" if f.get("first_at") else ""))
+            if f.get("first_input"):
+                print(f"   {name}: its input: {f['first_input']}")
 
 
 def main(argv: list[str] | None = None) -> int:

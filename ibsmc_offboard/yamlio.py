@@ -133,11 +133,14 @@ def _walk(loader: _BoundedLoader, node: yaml.Node, prefix: KeyPath,
     if isinstance(node, yaml.MappingNode):
         seen: dict[Any, int] = {}
         for knode, vnode in node.value:
-            key = knode.value
             line = knode.start_mark.line + 1
+            if not isinstance(knode, yaml.ScalarNode):    # [1, 2]: x, ? {a: 1} : x
+                raise error_type("a key must be a plain name, not a list or a mapping",
+                                 file=path, line=line,
+                                 key=format_keypath(prefix) if prefix else None)
+            key = knode.value
             kp = (*prefix, key)
-            ident = loader.construct_object(knode, deep=True) \
-                if isinstance(knode, yaml.ScalarNode) else repr(key)
+            ident = loader.construct_object(knode, deep=True)
             try:
                 first = seen.get(ident)
             except TypeError:           # an unhashable key: the constructor says so

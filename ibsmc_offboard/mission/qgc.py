@@ -182,7 +182,7 @@ def _plan_items(data: dict[str, Any], path: str, lines: dict[KeyPath, int]
         raise err(("mission", "version"), f"mission version {m.get('version')!r}: "
                   "QGroundControl writes version 2")
     vt = m.get("vehicleType", MAV_TYPE_QUADROTOR)
-    if vt not in MULTICOPTER_TYPES:
+    if not isinstance(vt, int) or isinstance(vt, bool) or vt not in MULTICOPTER_TYPES:
         raise err(("mission", "vehicleType"), f"MAV_TYPE {vt!r} is not a multicopter: "
                   "ibsmc-fly flies multicopters")
     home = None
@@ -238,9 +238,8 @@ def _simple(it: Any, key: KeyPath, seq: int, err: Any) -> _Item:
     for k, v in enumerate(params):
         if v is None:
             p.append(math.nan)
-        elif isinstance(v, (int, float)) and not isinstance(v, bool) \
-                and (isinstance(v, float) or abs(v) < 10**300):
-            p.append(float(v))       # (an integer past float's range is refused)
+        elif _finite(v) or (isinstance(v, float) and not isinstance(v, bool)):
+            p.append(float(v))       # (NaN and infinities pass: checked per command)
         else:
             raise err((*key, "params", k), f"must be a number or null, got {v!r}")
     return _Item(cmd, frame, p, key, seq)
@@ -282,7 +281,11 @@ def _read_wpl(text: str, path: str
 
 
 def _finite(v: Any) -> bool:
-    return isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v)
+    """A JSON number a float holds (an integer past float's range is not: JSON has no
+    limit, and math.isfinite would raise on it)."""
+    if isinstance(v, bool) or not isinstance(v, (int, float)):
+        return False
+    return math.isfinite(v) if isinstance(v, float) else abs(v) < 10**300
 
 
 # ------------------------------------------------------------------- items -> mission

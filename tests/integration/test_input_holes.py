@@ -154,3 +154,16 @@ def test_a_port_or_baud_of_non_ascii_digits_is_a_bad_url(url: str) -> None:
 
     with pytest.raises(UsageError, match="is not a number"):
         parse_url(url)
+
+
+@pytest.mark.parametrize("extra,key", [("[1, 2]: 3", ""), ("? {a: 1}\n: 2", ""),
+                                       ("x: {[1]: 2}", "x: "), ("x: !!omap [[1]: 2]", "x[0]: ")])
+def test_a_list_or_mapping_as_a_key_is_one_error(extra: str, key: str) -> None:
+    """Found by the fuzz bench (bench.fuzz --minutes 10): a YAML key that is a list or a
+    mapping was a TypeError (unhashable type) in the key-path walk."""
+    text = HOVER + "\n" + extra + "\n"
+    line = len(HOVER.splitlines()) + 2
+    with pytest.raises(ConfigError) as exc:
+        parse_text(text, "m.yaml")
+    assert str(exc.value) == f"m.yaml:{line}: {key}a key must be a plain name, not a list " \
+                             "or a mapping"

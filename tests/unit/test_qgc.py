@@ -123,6 +123,22 @@ def test_an_integer_past_floats_range_is_one_line_naming_the_param() -> None:
     assert "\n" not in text and "items[0].params[6]: must be a number or null" in text, text
 
 
+@pytest.mark.parametrize("where,value,needle", [
+    ("vehicleType", {}, "vehicleType: MAV_TYPE {} is not a multicopter"),
+    ("hoverSpeed", 10**400, "hoverSpeed: must be a speed > 0 m/s"),
+    ("plannedHomePosition", [10**400, 8.5, 400.0], "plannedHomePosition: must be"),
+])
+def test_hostile_plan_fields_found_by_the_fuzz_bench_are_one_line(where: str, value: Any,
+                                                                 needle: str) -> None:
+    """A dict for vehicleType was a TypeError, a 401-digit number an OverflowError."""
+    doc = a_plan(item(16, [0, 0, 0, None, *north_of_home(5), 5]))
+    doc["mission"][where] = value
+    with pytest.raises(MissionError) as ei:
+        parse(doc)
+    text = str(ei.value)
+    assert "\n" not in text and needle in text, text
+
+
 def test_bad_plan_files_are_one_line_errors() -> None:
     for text, needle in (("{", "not valid JSON"), ('{"fileType": "Mission"}', "fileType"),
                          (json.dumps({**a_plan(), "version": 3}), "plan file version 3"),
