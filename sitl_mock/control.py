@@ -30,45 +30,35 @@ from collections.abc import Sequence
 
 import numpy as np
 
-from ibsmc_offboard.frames import quat_multiply, quat_normalize
 from ibsmc_offboard.model import mixer_matrix
 from ibsmc_offboard.params import Airframe
 
+from .px4_math import (
+    FLT_EPSILON,
+    acos_nan,
+    asin_nan,
+    px4_constrain,
+    px4_max,
+    px4_min,
+    q_between,
+    q_canonical,
+    q_dcm_z,
+    q_inversed,
+    q_mul,
+    q_normalized,
+)
+
 Vec3 = tuple[float, float, float]
 Quat = tuple[float, float, float, float]
-FLT_EPSILON = 1.1920929e-07
-
-
-def _dcm_z(q: Quat) -> Vec3:
-    """Third column of R(q): the body z axis in the world frame."""
-    w, x, y, z = q
-    return (2.0 * (x * z + w * y), 2.0 * (y * z - w * x), 1.0 - 2.0 * (x * x + y * y))
-
-
-def _quat_between(src: Vec3, dst: Vec3) -> Quat:
-    """PX4 ``Quaternion(src, dst)``: the shortest rotation taking src onto dst (world)."""
-    cx = src[1] * dst[2] - src[2] * dst[1]
-    cy = src[2] * dst[0] - src[0] * dst[2]
-    cz = src[0] * dst[1] - src[1] * dst[0]
-    dot = src[0] * dst[0] + src[1] * dst[1] + src[2] * dst[2]
-    if math.sqrt(cx * cx + cy * cy + cz * cz) < 1e-5 and dot < 0.0:
-        ax, ay, az = abs(src[0]), abs(src[1]), abs(src[2])
-        if ax < ay:
-            v = (1.0, 0.0, 0.0) if ax < az else (0.0, 0.0, 1.0)
-        else:
-            v = (0.0, 1.0, 0.0) if ay < az else (0.0, 0.0, 1.0)
-        cx = src[1] * v[2] - src[2] * v[1]
-        cy = src[2] * v[0] - src[0] * v[2]
-        cz = src[0] * v[1] - src[1] * v[0]
-        w = 0.0
-    else:
-        w = dot + math.sqrt((src[0] ** 2 + src[1] ** 2 + src[2] ** 2)
-                            * (dst[0] ** 2 + dst[1] ** 2 + dst[2] ** 2))
-    return quat_normalize((w, cx, cy, cz))
 
 
 class AttitudeControl:
-    """PX4's quaternion attitude P controller; gains from MC_* parameters (rad, rad/s)."""
+    """PX4's quaternion attitude P controller; gains from MC_* parameters (rad, rad/s).
+
+    PX4 src/modules/mc_att_control/AttitudeControl/AttitudeControl.cpp/.hpp, function by
+    function (``setProportionalGain``, ``setRateLimit``, ``setAttitudeSetpoint``,
+    ``update``), with the matrix library's quaternion rules (:mod:`sitl_mock.px4_math`).
+    """
 
     def __init__(self, roll_p: float = 6.5, pitch_p: float = 6.5, yaw_p: float = 2.8,
                  yaw_weight: float = 0.4, rate_max_deg: Vec3 = (220.0, 220.0, 200.0)) -> None:
@@ -76,48 +66,62 @@ class AttitudeControl:
 
     def set_gains(self, roll_p: float, pitch_p: float, yaw_p: float, yaw_weight: float,
                   rate_max_deg: Vec3) -> None:
-        self.yaw_w = min(1.0, max(0.0, yaw_weight))
-        # PX4 setProportionalGain: the yaw gain compensates the yaw weighting
+        """``setProportionalGain`` and ``setRateLimit(radians(MC_*RATE_MAX))``."""
+        self.yaw_w = px4_constrain(yaw_weight, 0.0, 1.0)
+        # the yaw gain compensates the yaw weighting, only above 1e-4 (setProportionalGain)
         self.gain = (roll_p, pitch_p, yaw_p / self.yaw_w if self.yaw_w > 1e-4 else yaw_p)
-        self.rate_max = tuple(math.radians(r) for r in rate_max_deg)
+        self.rate_max = tuple(r * math.pi / 180.0 for r in rate_max_deg)
 
     def update(self, q: Quat, q_d: Quat, yawspeed_ff: float = float("nan")) -> Vec3:
-        """Body rate setpoint (rad/s, FRD) for attitude ``q`` and setpoint ``q_d``."""
-        qd = q_d
-        e_z = _dcm_z(q)
-        e_z_d = _dcm_z(qd)
-        qd_red = _quat_between(e_z, e_z_d)
+        """Body rate setpoint (rad/s, FRD) for attitude ``q`` and setpoint ``q_d``.
+
+        ``q_d`` is normalised first (``setAttitudeSetpoint``); ``q`` is used as given;
+        ``yawspeed_ff`` (rad/s about the world z axis, NaN: none) is
+        ``yaw_sp_move_rate``."""
+        qd = q_normalized(q_d)
+        e_z = q_dcm_z(q)
+        e_z_d = q_dcm_z(qd)
+        qd_red = q_between(e_z, e_z_d)
         if abs(qd_red[1]) > 1.0 - 1e-5 or abs(qd_red[2]) > 1.0 - 1e-5:
+            # vehicle and thrust exactly opposite: full attitude control
             qd_red = qd
         else:
-            qd_red = quat_multiply(qd_red, q)
-        # q_mix = qd_red^-1 * qd, canonical
-        inv = (qd_red[0], -qd_red[1], -qd_red[2], -qd_red[3])
-        qm = quat_multiply(inv, qd)
-        if qm[0] < 0.0:
-            qm = (-qm[0], -qm[1], -qm[2], -qm[3])
-        w0 = min(1.0, max(-1.0, qm[0]))
-        w3 = min(1.0, max(-1.0, qm[3]))
+            # rotation from the current to the desired thrust axis, in the world frame
+            qd_red = q_mul(qd_red, q)
+        # mix the full and the reduced desired attitude: weighted yaw part
+        qm = q_canonical(q_mul(q_inversed(qd_red), qd))
+        w0 = px4_constrain(qm[0], -1.0, 1.0)
+        w3 = px4_constrain(qm[3], -1.0, 1.0)
         yw = self.yaw_w
-        q_yaw = (math.cos(yw * math.acos(w0)), 0.0, 0.0, math.sin(yw * math.asin(w3)))
-        qd = quat_multiply(qd_red, q_yaw)
-        # qe = q^-1 * qd; e = 2 imag(canonical(qe))
-        qe = quat_multiply((q[0], -q[1], -q[2], -q[3]), qd)
-        s = 2.0 if qe[0] >= 0.0 else -2.0
+        qd = q_mul(qd_red, (math.cos(yw * acos_nan(w0)), 0.0, 0.0,
+                            math.sin(yw * asin_nan(w3))))
+        # qe rotates q onto qd; e = 2 imag(canonical(qe))
+        qe = q_canonical(q_mul(q_inversed(q), qd))
         kx, ky, kz = self.gain
-        rx, ry, rz = s * qe[1] * kx, s * qe[2] * ky, s * qe[3] * kz
-        if yawspeed_ff == yawspeed_ff:  # finite yaw-rate feed-forward about world z
-            w, x, y, z = q
-            # world z expressed in the body frame: third row of R = R^T e_z
-            rx += 2.0 * (x * z - w * y) * yawspeed_ff
-            ry += 2.0 * (y * z + w * x) * yawspeed_ff
-            rz += (1.0 - 2.0 * (x * x + y * y)) * yawspeed_ff
+        rx, ry, rz = 2.0 * qe[1] * kx, 2.0 * qe[2] * ky, 2.0 * qe[3] * kz
+        if math.isfinite(yawspeed_ff):
+            # world z expressed in the body frame: dcm_z of q^-1
+            zx, zy, zz = q_dcm_z(q_inversed(q))
+            rx += zx * yawspeed_ff
+            ry += zy * yawspeed_ff
+            rz += zz * yawspeed_ff
         mx, my, mz = self.rate_max
-        return (min(mx, max(-mx, rx)), min(my, max(-my, ry)), min(mz, max(-mz, rz)))
+        return (px4_constrain(rx, -mx, mx), px4_constrain(ry, -my, my),
+                px4_constrain(rz, -mz, mz))
+
+
+#: RateControl::updateIntegral: ``math::radians(400.f)``, the i_factor's rate scale
+_I_FACTOR_RATE = 400.0 * math.pi / 180.0
 
 
 class RateControl:
-    """PX4's body-rate PID in normalised torque units (state: integral, filters)."""
+    """PX4's body-rate PID in normalised torque units (state: integral, filters).
+
+    PX4 src/lib/rate_control/rate_control.cpp (``update``, ``updateIntegral``) with the
+    glue around it: the gyro derivative of ``VehicleAngularVelocity`` (an ``AlphaFilter``
+    whose alpha is fixed by the sample rate at reset, :attr:`filter_sample_rate_hz`) and
+    the yaw-torque low-pass of ``MulticopterRateControl`` (``MC_YAW_TQ_CUTOFF``).
+    """
 
     def __init__(self) -> None:
         self.p: Vec3 = (0.15, 0.15, 0.2)
@@ -127,6 +131,8 @@ class RateControl:
         self.int_lim: Vec3 = (0.3, 0.3, 0.3)
         self.yaw_tq_cutoff_hz = 2.0
         self.dgyro_cutoff_hz = 30.0       # IMU_DGYRO_CUTOFF (angular acceleration filter)
+        #: the gyro rate PX4's derivative filter is set up with (the mock's control rate)
+        self.filter_sample_rate_hz = 250.0
         self.sat_pos = [False, False, False]
         self.sat_neg = [False, False, False]
         self.reset()
@@ -147,22 +153,35 @@ class RateControl:
         self._accel = [0.0, 0.0, 0.0]
         self._yaw_tq = 0.0
 
-    def update(self, rate: Vec3, rate_sp: Vec3, dt: float, landed: bool) -> Vec3:
-        """Normalised torque (roll, pitch, yaw) for body rates ``rate`` (rad/s, FRD).
+    def dgyro_alpha(self) -> float:
+        """``VehicleAngularVelocity::ResetFilters``: ``AlphaFilter::setCutoffFreq(fs, fc)``
+        gives alpha = (1/fs) / (1/fs + 1/(2 pi fc)); it rejects fc <= 0 or fc >= fs/2,
+        and the filter then passes the raw derivative (alpha 1)."""
+        fs, fc = self.filter_sample_rate_hz, self.dgyro_cutoff_hz
+        if fs <= 0.0 or fc <= 0.0 or fc >= fs / 2.0:
+            return 1.0
+        ts = 1.0 / fs
+        return ts / (ts + 1.0 / (2.0 * math.pi * fc))
 
-        A NaN component of ``rate_sp`` is replaced by the current rate (no correction on
-        that axis, as ``mc_rate_control`` does for offboard rate setpoints).
-        """
-        sp = tuple(r if s != s else s for r, s in zip(rate, rate_sp, strict=True))
-        # angular acceleration: derivative of the gyro, low-passed (IMU_DGYRO_CUTOFF)
-        if self._rate_prev is None:
-            acc = self._accel
-        else:
-            a = dt / (dt + 1.0 / (2.0 * math.pi * self.dgyro_cutoff_hz))
-            acc = self._accel
+    def angular_accel(self, rate: Vec3, dt: float) -> Vec3:
+        """The gyro derivative (rad/s^2): raw = (rate - rate_prev) / dt, low-passed with the
+        sample-rate alpha; the reset state 0 on the first step."""
+        acc = self._accel
+        if self._rate_prev is not None:
+            a = self.dgyro_alpha()
             for k in range(3):
                 acc[k] += a * ((rate[k] - self._rate_prev[k]) / dt - acc[k])
         self._rate_prev = rate
+        return (acc[0], acc[1], acc[2])
+
+    def update(self, rate: Vec3, rate_sp: Vec3, dt: float, landed: bool) -> Vec3:
+        """Normalised torque (roll, pitch, yaw) for body rates ``rate`` (rad/s, FRD).
+
+        A non-finite component of ``rate_sp`` is replaced by the current rate (no
+        correction on that axis, ``MulticopterRateControl``: ``PX4_ISFINITE``).
+        """
+        sp = tuple(s if math.isfinite(s) else r for r, s in zip(rate, rate_sp, strict=True))
+        acc = self.angular_accel(rate, dt)
         out = [0.0, 0.0, 0.0]
         integ = self.integral
         for k in range(3):
@@ -170,19 +189,23 @@ class RateControl:
             out[k] = self.p[k] * e + integ[k] - self.d[k] * acc[k] + self.ff[k] * sp[k]
             if not landed:
                 if self.sat_pos[k]:
-                    e = min(e, 0.0)
+                    e = px4_min(e, 0.0)
                 if self.sat_neg[k]:
-                    e = max(e, 0.0)
-                f = e / 6.981317007977318  # radians(400)
-                i_factor = max(0.0, 1.0 - f * f)
+                    e = px4_max(e, 0.0)
+                f = e / _I_FACTOR_RATE
+                i_factor = px4_max(0.0, 1.0 - f * f)
                 ri = integ[k] + i_factor * self.i[k] * e * dt
-                if ri == ri:
+                if math.isfinite(ri):
                     lim = self.int_lim[k]
-                    integ[k] = min(lim, max(-lim, ri))
-        if self.yaw_tq_cutoff_hz > 0.0:
-            a = dt / (dt + 1.0 / (2.0 * math.pi * self.yaw_tq_cutoff_hz))
+                    integ[k] = px4_constrain(ri, -lim, lim)
+        # AlphaFilter::update(tq_z, dt), time constant 1 / (2 pi MC_YAW_TQ_CUTOFF), 0 when
+        # the cutoff is <= FLT_EPSILON: alpha = dt / (tau + dt)
+        tau = 1.0 / (2.0 * math.pi * self.yaw_tq_cutoff_hz) \
+            if self.yaw_tq_cutoff_hz > FLT_EPSILON else 0.0
+        if tau + dt > FLT_EPSILON:
+            a = dt / (tau + dt)
             self._yaw_tq += a * (out[2] - self._yaw_tq)
-            out[2] = self._yaw_tq
+        out[2] = self._yaw_tq
         return (out[0], out[1], out[2])
 
 

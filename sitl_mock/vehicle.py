@@ -115,6 +115,7 @@ class Vehicle:
         self.battery = Battery()
         self.att = AttitudeControl()
         self.rate = RateControl()
+        self.rate.filter_sample_rate_hz = 1.0 / self.dt_ctrl   # the gyro rate
         self.alloc = Allocator(airframe)
         self.pos = PX4PositionControl(PX4PosParams())
         #: the stored mission (PX4's dataman: kept across reboots)
@@ -203,6 +204,7 @@ class Vehicle:
         self.sensors = s
         self.att = AttitudeControl()
         self.rate = RateControl()
+        self.rate.filter_sample_rate_hz = 1.0 / self.dt_ctrl   # the gyro rate
         self.alloc = Allocator(self.airframe)
         self.pos = PX4PositionControl(PX4PosParams())
         self.nav = Navigator(self.params)
