@@ -54,7 +54,10 @@ from dataclasses import dataclass
 from enum import IntEnum
 from typing import Protocol
 
-from ibsmc_offboard.mavlink.px4 import (
+from .mission import MissionStore
+from .navigator import Navigator
+from .params import ParamStore
+from .px4_defs import (
     ARM_FORCE_MAGIC,
     MAV_COMP_ID_MISSIONPLANNER,
     MavCmd,
@@ -63,10 +66,6 @@ from ibsmc_offboard.mavlink.px4 import (
     PX4Mode,
     mode_from_do_set_mode,
 )
-
-from .mission import MissionStore
-from .navigator import Navigator
-from .params import ParamStore
 from .sensors import Battery, Sensors
 
 log = logging.getLogger(__name__)

@@ -55,10 +55,10 @@ from dataclasses import dataclass, field
 from typing import Any, Protocol
 
 from ibsmc_offboard.errors import UsageError
-from ibsmc_offboard.mavlink.px4 import mode_from_name
 
 from .config import LinkSpec, parse_link_spec
 from .endpoints import MavEndpoint
+from .px4_defs import mode_from_name
 from .vehicle import Vehicle
 
 log = logging.getLogger(__name__)

@@ -28,15 +28,6 @@ from dataclasses import dataclass
 from typing import Any
 
 from ibsmc_offboard.mavlink.codec import mavlink2 as mav
-from ibsmc_offboard.mavlink.px4 import (
-    MAV_TYPE_GCS,
-    MAV_TYPE_ONBOARD_CONTROLLER,
-    MavCmd,
-    MavResult,
-    float_to_param_value,
-    param_id_str,
-    param_value_to_float,
-)
 from ibsmc_offboard.mavlink.signing import SigningState
 
 from .commander import Severity
@@ -45,6 +36,15 @@ from .endpoints import MavEndpoint
 from .mission import MISSION_MESSAGES, MissionProtocol
 from .params import INT32
 from .power import PowerCycle
+from .px4_defs import (
+    MAV_TYPE_GCS,
+    MAV_TYPE_ONBOARD_CONTROLLER,
+    MavCmd,
+    MavResult,
+    param_from_wire,
+    param_id_str,
+    param_to_wire,
+)
 from .setpoints import (
     MAX_RATE_RAD_S,
     all_finite,
@@ -466,7 +466,7 @@ class MessageHandlers:
         store = self.vehicle.params
         prm = store.by_index(index)
         assert prm is not None
-        value = float_to_param_value(prm.value, prm.ptype)
+        value = param_to_wire(prm.value, prm.ptype)
         return self.telemetry.m.param_value_encode(prm.name.encode("ascii"), value, prm.ptype,
                                                    len(store), index)
 
@@ -500,7 +500,7 @@ class MessageHandlers:
         if name not in store:
             log.info("PARAM_SET for unknown parameter %r ignored", name)
             return
-        value = param_value_to_float(msg.param_value, msg.param_type)
+        value = param_from_wire(msg.param_value, msg.param_type)
         if store.param(name).ptype == INT32 and msg.param_type != INT32 \
                 and not float(value).is_integer():
             log.info("PARAM_SET %s: %r is not an integer", name, value)

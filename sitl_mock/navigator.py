@@ -39,8 +39,6 @@ import math
 from collections.abc import Callable
 from dataclasses import dataclass
 
-from ibsmc_offboard.mavlink.px4 import PX4Mode
-
 from .mission import (
     DO_CHANGE_SPEED,
     NAV_LAND,
@@ -54,6 +52,7 @@ from .mission import (
     StoredItem,
 )
 from .params import ParamStore
+from .px4_defs import PX4Mode
 
 NAN = float("nan")
 Vec3 = tuple[float, float, float]

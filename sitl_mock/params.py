@@ -4,7 +4,8 @@ Names, types and defaults are PX4's (v1.14-v1.16; their *_params.c/yaml), except
 where the airframe decides: ``MPC_THR_HOVER`` defaults to the airframe's hover thrust
 (weight / maximum thrust), so PX4's linear thrust model is exact for the plant.
 PX4 sends INT32 parameters byte-wise: the integer's four bytes in the float field
-(``px4.float_to_param_value``); clients that know PX4 (MAVSDK, QGroundControl) decode it.
+(:func:`sitl_mock.px4_defs.param_to_wire`); clients that know PX4 (MAVSDK,
+QGroundControl) decode it.
 The list is sorted by name, as PX4 indexes its used parameters.
 """
 
@@ -14,7 +15,7 @@ import math
 from collections.abc import Callable, Iterable
 from dataclasses import dataclass
 
-from ibsmc_offboard.mavlink.px4 import MAV_PARAM_TYPE_INT32, MAV_PARAM_TYPE_REAL32
+from .px4_defs import MAV_PARAM_TYPE_INT32, MAV_PARAM_TYPE_REAL32
 
 INT32 = MAV_PARAM_TYPE_INT32
 REAL32 = MAV_PARAM_TYPE_REAL32

@@ -48,6 +48,14 @@ def _f3(v: Sequence[float] | None) -> Vec3:
     return NAN3 if v is None else (float(v[0]), float(v[1]), float(v[2]))
 
 
+def setpoint_valid(p_sp: Sequence[float], v_sp: Sequence[float], a_sp: Sequence[float]
+                   ) -> bool:
+    """The setpoint half of ``PositionControl::_inputValid``: every axis x, y, z has some
+    finite setpoint, and x and y come in pairs for position, velocity and acceleration."""
+    valid = all(_finite(p_sp[i]) or _finite(v_sp[i]) or _finite(a_sp[i]) for i in range(3))
+    return valid and all(_finite(vec[0]) == _finite(vec[1]) for vec in (p_sp, v_sp, a_sp))
+
+
 class PositionControl:
     """PX4 ``PositionControl``: P position, PID velocity, acceleration to thrust."""
 
@@ -147,11 +155,8 @@ class PositionControl:
         """``PositionControl::_inputValid``: every axis has some setpoint, x and y come in
         pairs, and a controlled state has a finite estimate (position for a position
         setpoint; velocity and its derivative for a velocity setpoint)."""
-        ps, vs, acs = self.pos_sp, self.vel_sp, self.acc_sp
-        valid = all(_finite(ps[i]) or _finite(vs[i]) or _finite(acs[i]) for i in range(3))
-        valid = valid and _finite(ps[0]) == _finite(ps[1])
-        valid = valid and _finite(vs[0]) == _finite(vs[1])
-        valid = valid and _finite(acs[0]) == _finite(acs[1])
+        ps, vs = self.pos_sp, self.vel_sp
+        valid = setpoint_valid(ps, vs, self.acc_sp)
         for i in range(3):
             if _finite(ps[i]):
                 valid = valid and _finite(self.pos[i])
@@ -296,6 +301,27 @@ class PositionParams:
     acc_decouple: bool      # MPC_ACC_DECOUPLE
 
 
+    def __post_init__(self) -> None:
+        """The ranges the mock accepts (an inconsistent set is refused by the vehicle,
+        which keeps its last good one): gains and limits finite and >= 0,
+        ``MPC_XY_VEL_P_ACC`` > 0 (it scales the anti-windup), a tilt limit in (0, 89] deg,
+        ``0 <= MPC_THR_MIN < MPC_THR_MAX <= 1`` and ``0 < MPC_THR_HOVER < 1``."""
+        for name in ("xy_p", "z_p", "xy_vel_p", "xy_vel_i", "xy_vel_d", "z_vel_p", "z_vel_i",
+                     "z_vel_d", "xy_vel_max", "z_vel_max_up", "z_vel_max_dn", "thr_min",
+                     "thr_xy_margin", "veld_lp_hz"):
+            value = getattr(self, name)
+            if not (math.isfinite(value) and value >= 0.0):
+                raise ValueError(f"{name} must be finite and >= 0, got {value}")
+        if not self.xy_vel_p > 0.0:
+            raise ValueError("xy_vel_p (MPC_XY_VEL_P_ACC) must be > 0")
+        if not 0.0 < self.tilt_max_rad <= math.radians(89.0):
+            raise ValueError("tilt_max_rad must be in (0, 89 deg]")
+        if not 0.0 <= self.thr_min < self.thr_max <= 1.0:
+            raise ValueError("need 0 <= thr_min < thr_max <= 1")
+        if not 0.0 < self.thr_hover < 1.0:
+            raise ValueError(f"thr_hover must be in (0, 1), got {self.thr_hover}")
+
+
 def configure(ctl: PositionControl, p: PositionParams) -> None:
     """MulticopterPositionControl::parameters_update: the setters (hover thrust aside)."""
     ctl.set_position_gains((p.xy_p, p.xy_p, p.z_p))
@@ -307,3 +333,89 @@ def configure(ctl: PositionControl, p: PositionParams) -> None:
     ctl.set_thrust_limits(p.thr_min, p.thr_max)
     ctl.set_horizontal_thrust_margin(p.thr_xy_margin)
     ctl.decouple_horizontal_and_vertical_acceleration(p.acc_decouple)
+
+
+#: MulticopterPositionControl.cpp parameter defaults (mc_pos_control_params.c / *.yaml)
+DEFAULT_PARAMS = PositionParams(
+    xy_p=0.95, z_p=1.0, xy_vel_p=1.8, xy_vel_i=0.4, xy_vel_d=0.2, z_vel_p=4.0, z_vel_i=2.0,
+    z_vel_d=0.0, xy_vel_max=12.0, z_vel_max_up=3.0, z_vel_max_dn=1.5,
+    tilt_max_rad=math.radians(45.0), thr_min=0.12, thr_max=1.0, thr_hover=0.5,
+    thr_xy_margin=0.3, veld_lp_hz=5.0, acc_decouple=True)
+
+
+@dataclass(frozen=True)
+class PositionOutput:
+    """One step of the module, as the rest of the mock reads it (NED, normalised)."""
+
+    a_ned: Vec3             # acceleration setpoint, m/s^2
+    q_d: Quat               # attitude setpoint (w, x, y, z), FRD -> NED
+    thrust_norm: float      # collective normalised thrust, -thrust_body[2]
+    v_sp: Vec3              # constrained velocity setpoint, m/s (NaN: none)
+    yaw_sp: float           # yaw commanded, rad
+    valid: bool             # PositionControl::update returned true
+
+
+class PositionModule:
+    """``MulticopterPositionControl::Run`` around :class:`PositionControl`, as the mock's
+    modes use it: the dt clamp, the velocity derivative, the limits that change around
+    takeoff (``thr_min``, ``tilt_max_rad``, ``vel_max_up``, ``vel_max_dn`` per step), the
+    hover-thrust update. When ``update`` fails (an invalid setpoint or estimate) the mock
+    commands level hover thrust at the current yaw and leaves the integral alone: its
+    stand-in for the module's ``failsafe`` setpoint, which its modes never reach because
+    the setpoints are checked on arrival (:mod:`sitl_mock.setpoints`)."""
+
+    def __init__(self, params: PositionParams = DEFAULT_PARAMS) -> None:
+        self.ctl = PositionControl()
+        self.deriv = VelocityDerivative()
+        self.last: PositionOutput | None = None
+        self._params = params
+        self.params = params
+
+    @property
+    def params(self) -> PositionParams:
+        return self._params
+
+    @params.setter
+    def params(self, p: PositionParams) -> None:
+        self._params = p
+        configure(self.ctl, p)
+        self.ctl.set_hover_thrust(p.thr_hover)
+
+    def reset(self) -> None:
+        """``PositionControl::resetIntegral``."""
+        self.ctl.reset_integral()
+
+    def set_hover_thrust(self, thr_hover: float) -> None:
+        """A new ``MPC_THR_HOVER``: ``updateHoverThrust`` (the thrust stays continuous)."""
+        self.ctl.update_hover_thrust(thr_hover)
+
+    def update(self, dt: float, p: Sequence[float], v: Sequence[float],
+               p_sp: Sequence[float] | None, v_sp: Sequence[float] | None,
+               a_sp: Sequence[float] | None, yaw_sp: float = NAN, *, yaw: float = NAN,
+               thr_min: float | None = None, tilt_max_rad: float | None = None,
+               vel_max_up: float | None = None, vel_max_dn: float | None = None
+               ) -> PositionOutput:
+        """One loop: estimate ``p``, ``v`` (NED, m, m/s) and heading ``yaw`` (rad); a
+        ``trajectory_setpoint`` (NaN or None: not set)."""
+        pr = self._params
+        ctl = self.ctl
+        dt = clamp_dt(float(dt))
+        ctl.set_thrust_limits(pr.thr_min if thr_min is None else thr_min, pr.thr_max)
+        ctl.set_tilt_limit(pr.tilt_max_rad if tilt_max_rad is None else tilt_max_rad)
+        ctl.set_velocity_limits(pr.xy_vel_max,
+                                pr.z_vel_max_up if vel_max_up is None else vel_max_up,
+                                pr.z_vel_max_dn if vel_max_dn is None else vel_max_dn)
+        vel = _f3(v)
+        vel_dot = self.deriv.update(vel, dt, pr.veld_lp_hz)
+        ctl.set_state(_f3(p), vel, vel_dot, yaw)
+        ctl.set_input_setpoint(_f3(p_sp), _f3(v_sp), _f3(a_sp), float(yaw_sp))
+        if ctl.update(dt):
+            q_d, tz = ctl.attitude_setpoint()
+            out = PositionOutput(ctl.acc_sp, q_d, -tz, ctl.vel_sp, ctl.yaw_sp, True)
+        else:
+            hold = yaw if math.isfinite(yaw) else 0.0
+            hover = ctl.hover_thrust
+            q_d, tz = thrust_to_attitude((0.0, 0.0, -hover), hold)
+            out = PositionOutput((0.0, 0.0, 0.0), q_d, -tz, NAN3, hold, False)
+        self.last = out
+        return out

@@ -16,11 +16,10 @@ from collections import deque
 from collections.abc import Callable
 from typing import Any
 
-from ibsmc_offboard.mavlink.px4 import MavResult
-
 from .endpoints import MavEndpoint
 from .faults import DEFAULT_BOOT_S
 from .mission import MissionProtocol
+from .px4_defs import MavResult
 from .signing import VehicleSigning
 from .streams import StreamState, Telemetry
 from .vehicle import Vehicle

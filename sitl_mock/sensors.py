@@ -41,9 +41,7 @@ import math
 import time
 from dataclasses import dataclass
 
-from ibsmc_offboard.frames import quat_rotate_inverse
-from ibsmc_offboard.geodesy import project, reproject
-
+from .geo import project, quat_rotate_inverse, reproject
 from .world import NoiseStreams
 
 Vec3 = tuple[float, float, float]

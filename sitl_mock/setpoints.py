@@ -13,7 +13,7 @@ import math
 import struct
 from typing import Any
 
-from ibsmc_offboard.control.ppid import setpoint_valid
+from .position_control import setpoint_valid
 
 NAN = float("nan")
 MAX_POS_M = 1e4

@@ -21,9 +21,10 @@ import time
 from collections.abc import Callable
 from typing import TYPE_CHECKING, Any
 
-from ibsmc_offboard.frames import quat_to_euler
 from ibsmc_offboard.mavlink.codec import mavlink2 as mav
-from ibsmc_offboard.mavlink.px4 import (
+
+from .geo import quat_to_euler
+from .px4_defs import (
     MAV_AUTOPILOT_PX4,
     MAV_TYPE_QUADROTOR,
     MavLandedState,
@@ -31,7 +32,6 @@ from ibsmc_offboard.mavlink.px4 import (
     PX4Mode,
     reported_base_mode,
 )
-
 from .sensors import pressure_pa
 
 if TYPE_CHECKING:

@@ -28,18 +28,18 @@ import math
 from collections import deque
 from dataclasses import dataclass, replace
 
-from ibsmc_offboard.control.ppid import PX4PositionControl, PX4PosParams
 from ibsmc_offboard.errors import UsageError
-from ibsmc_offboard.frames import euler_to_quat, quat_to_euler
-from ibsmc_offboard.mavlink.px4 import PX4Mode
 from ibsmc_offboard.params import Airframe
 
 from .commander import Commander
 from .config import SimConfig
 from .control import Allocator, AttitudeControl, RateControl
+from .geo import euler_to_quat, quat_to_euler
 from .mission import MissionStore, StoredItem
 from .navigator import NAN, ManualInput, MissionFlight, Navigator, TrajectorySetpoint
 from .params import ParamStore, default_params
+from .position_control import PositionModule, PositionParams
+from .px4_defs import PX4Mode
 from .sensors import Battery, Sensors
 from .world import NoiseStreams, WindConfig, World
 
@@ -117,7 +117,7 @@ class Vehicle:
         self.rate = RateControl()
         self.rate.filter_sample_rate_hz = 1.0 / self.dt_ctrl   # the gyro rate
         self.alloc = Allocator(airframe)
-        self.pos = PX4PositionControl(PX4PosParams())
+        self.pos = PositionModule()
         #: the stored mission (PX4's dataman: kept across reboots)
         self.missions = MissionStore()
         self.nav = Navigator(self.params)
@@ -206,7 +206,7 @@ class Vehicle:
         self.rate = RateControl()
         self.rate.filter_sample_rate_hz = 1.0 / self.dt_ctrl   # the gyro rate
         self.alloc = Allocator(self.airframe)
-        self.pos = PX4PositionControl(PX4PosParams())
+        self.pos = PositionModule()
         self.nav = Navigator(self.params)
         self._attach_nav()
         self.commander = Commander(self)
@@ -257,13 +257,14 @@ class Vehicle:
             (p("MC_RR_INT_LIM"), p("MC_PR_INT_LIM"), p("MC_YR_INT_LIM")),
             p("MC_YAW_TQ_CUTOFF"))
         try:
-            pp = PX4PosParams(
+            pp = PositionParams(
                 xy_p=p("MPC_XY_P"), z_p=p("MPC_Z_P"), xy_vel_p=p("MPC_XY_VEL_P_ACC"),
                 xy_vel_i=p("MPC_XY_VEL_I_ACC"), xy_vel_d=p("MPC_XY_VEL_D_ACC"),
                 z_vel_p=p("MPC_Z_VEL_P_ACC"), z_vel_i=p("MPC_Z_VEL_I_ACC"),
                 z_vel_d=p("MPC_Z_VEL_D_ACC"), xy_vel_max=p("MPC_XY_VEL_MAX"),
                 z_vel_max_up=p("MPC_Z_VEL_MAX_UP"), z_vel_max_dn=p("MPC_Z_VEL_MAX_DN"),
-                tilt_max_deg=min(89.0, p("MPC_TILTMAX_AIR")), thr_min=p("MPC_THR_MIN"),
+                tilt_max_rad=math.radians(min(89.0, p("MPC_TILTMAX_AIR"))),
+                thr_min=p("MPC_THR_MIN"),
                 thr_max=p("MPC_THR_MAX"), thr_hover=p("MPC_THR_HOVER"),
                 thr_xy_margin=p("MPC_THR_XY_MARG"), veld_lp_hz=p("MPC_VELD_LP"),
                 acc_decouple=self.params.get_int("MPC_ACC_DECOUPLE") != 0)
