@@ -1,8 +1,9 @@
 """Setpoints of the mock's own modes: PX4's navigator and flight tasks, simplified.
 
 Each mode produces a PX4 ``trajectory_setpoint`` (position, velocity, acceleration with
-NaN for "not set", yaw, yaw rate) that the P-PID cascade (:mod:`ibsmc_offboard.control.ppid`)
-flies, plus ``want_takeoff`` for mc_pos_control's takeoff handling:
+NaN for "not set", yaw, yaw rate) that the P-PID cascade
+(:mod:`sitl_mock.position_control`) flies, plus ``want_takeoff`` for mc_pos_control's
+takeoff handling:
 
 * **Hold** (AUTO.LOITER): brake to a stop, then hold that point and heading; a
   ``DO_REPOSITION`` target is flown to in a straight line at ``MPC_XY_CRUISE``.

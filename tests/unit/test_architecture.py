@@ -295,3 +295,90 @@ def test_the_flight_rooms_stay_small() -> None:
     assert {"tracker.py", "controllers.py", "base.py", "preflight.py", "failsafe_runner.py",
             "runtime.py", "config.py", "result.py"} <= set(sizes)
     assert {n: s for n, s in sizes.items() if s > 600} == {}
+
+
+# ------------------------------------------------------------------ the mock, a witness
+
+#: The wire package: the only part of the client the mock may import (issue 25). The
+#: MAVLink codec and framing (the dialect, the frames and their CRCs), MAVLink 2 signing
+#: (the signature and the key file), the link base (transport), and what these import
+#: themselves: the exception hierarchy the links raise and the bounded file reading of
+#: the key store. PX4's numbers and rules are not in it: the mock has its own
+#: (sitl_mock/px4_defs.py, position_control.py, px4_math.py, control.py) and the client
+#: its own (mavlink/px4.py, control/ppid.py), so a mistake on either side shows up as a
+#: disagreement in an end-to-end test. docs/architecture.md states the rule.
+WIRE = {"ibsmc_offboard.mavlink.codec", "ibsmc_offboard.mavlink.framing",
+        "ibsmc_offboard.mavlink.signing", "ibsmc_offboard.mavlink.transport",
+        "ibsmc_offboard.errors", "ibsmc_offboard.fileio"}
+
+#: What the mock still imports from the client beyond the wire, each with its reason.
+#: None of them is a PX4 behaviour; the list may only shrink (a stale entry fails).
+MOCK_IMPORTS_NOT_YET_CUT: dict[str, str] = {
+    "ibsmc_offboard.params": "Airframe, load_airframe, CONFIG_DIR: the vehicle's physical "
+                             "description (mass, inertia, rotors) from the airframe YAML, "
+                             "which the mock simulates and the client designs for; "
+                             "sim.py, which another change owns, calls load_airframe",
+    "ibsmc_offboard.model": "the rigid-body plant, mixer geometry and the paper's "
+                            "disturbance: the physics the mock integrates (world.py, and "
+                            "the allocator's effectiveness in control.py)",
+    "ibsmc_offboard.model.plant": "as ibsmc_offboard.model (the plant's step functions)",
+    "ibsmc_offboard.cli": "argument-parser helpers (one-line errors, port/host types, the "
+                          "signing flags) so both command lines read alike",
+    "ibsmc_offboard.geodesy": "parse_angle: decimal or DMS degrees for --home",
+    "ibsmc_offboard.ulogwrite": "truth_to_ulog: writes the truth log as ULog for the user's "
+                                "tools, after the flight",
+}
+
+#: Client modules that hold PX4's behaviour as the client understands it: the mock must
+#: never import them (this is what issue 25 is about).
+CLIENT_PX4_KNOWLEDGE = ("ibsmc_offboard.control", "ibsmc_offboard.mavlink.px4",
+                        "ibsmc_offboard.mavlink.commands", "ibsmc_offboard.failsafe",
+                        "ibsmc_offboard.frames", "ibsmc_offboard.flight",
+                        "ibsmc_offboard.px4mission", "ibsmc_offboard.vehicle")
+
+
+def _mock_imports_of_the_client(graph: dict[str, set[str]]) -> dict[str, set[str]]:
+    """Client module -> the mock modules that import it."""
+    out: dict[str, set[str]] = {}
+    for m, deps in graph.items():
+        if m.split(".")[0] == "sitl_mock":
+            for d in deps:
+                if d.split(".")[0] == "ibsmc_offboard":
+                    out.setdefault(d, set()).add(m)
+    return out
+
+
+def _witness_violations(graph: dict[str, set[str]]) -> dict[str, list[str]]:
+    """Client modules the mock imports that are neither the wire nor a listed exception,
+    and any import of the client's PX4 knowledge (even if listed)."""
+    used = _mock_imports_of_the_client(graph)
+    return {d: sorted(ms) for d, ms in used.items()
+            if (d not in WIRE and d not in MOCK_IMPORTS_NOT_YET_CUT)
+            or any(d == k or d.startswith(k + ".") for k in CLIENT_PX4_KNOWLEDGE)}
+
+
+def test_the_mock_imports_nothing_from_the_client_but_the_wire() -> None:
+    graph = import_graph()
+    assert _witness_violations(graph) == {}
+    stale = sorted(set(MOCK_IMPORTS_NOT_YET_CUT) - set(_mock_imports_of_the_client(graph)))
+    assert stale == [], "cut: remove from MOCK_IMPORTS_NOT_YET_CUT"
+
+
+def test_the_wire_imports_nothing_else_of_the_client() -> None:
+    graph = import_graph()
+    assert set(graph) >= WIRE
+    reached = set().union(*(_closure(graph, w) for w in WIRE))
+    assert {m for m in reached if m.split(".")[0] == "ibsmc_offboard"} <= WIRE
+
+
+def test_the_witness_rule_sees_a_forbidden_import() -> None:
+    """The rule refuses the imports this issue cut: the client's P-PID, its PX4 modes, its
+    quaternions; and accepts the wire."""
+    graph = {"sitl_mock.vehicle": {"ibsmc_offboard.control.ppid", "ibsmc_offboard.errors"},
+             "sitl_mock.streams": {"ibsmc_offboard.mavlink.px4",
+                                   "ibsmc_offboard.mavlink.codec"},
+             "sitl_mock.sensors": {"ibsmc_offboard.frames", "sitl_mock.geo"}}
+    assert _witness_violations(graph) == {
+        "ibsmc_offboard.control.ppid": ["sitl_mock.vehicle"],
+        "ibsmc_offboard.mavlink.px4": ["sitl_mock.streams"],
+        "ibsmc_offboard.frames": ["sitl_mock.sensors"]}
