@@ -73,17 +73,14 @@ class PositionControl:
         self.lim_tilt = 0.0
         self.hover_thrust = 0.0
         self.decouple = True
-        self.pos: Vec3 = NAN3
-        self.vel: Vec3 = NAN3
-        self.vel_dot: Vec3 = NAN3
-        self.yaw = NAN
-        self.pos_sp: Vec3 = NAN3
-        self.vel_sp: Vec3 = NAN3
-        self.acc_sp: Vec3 = NAN3
-        self.thr_sp: Vec3 = NAN3
-        self.yaw_sp = NAN
-        self.yawspeed_sp = NAN
-        self.vel_int: Vec3 = (0.0, 0.0, 0.0)
+        # PositionControl.hpp: states and setpoints are matrix::Vector3f and float{}
+        # members, zero until set (so updateHoverThrust before the first step sees a_z = 0)
+        zero: Vec3 = (0.0, 0.0, 0.0)
+        self.pos, self.vel, self.vel_dot, self.yaw = zero, zero, zero, 0.0
+        self.pos_sp, self.vel_sp, self.acc_sp, self.thr_sp = zero, zero, zero, zero
+        self.yaw_sp = 0.0
+        self.yawspeed_sp = 0.0
+        self.vel_int: Vec3 = zero
 
     # -------------------------------------------------------------- setters (.hpp/.cpp)
 
