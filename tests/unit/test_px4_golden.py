@@ -183,9 +183,7 @@ def run_rate_sequence(line: dict[str, Any]) -> list[dict[str, Any]]:
     for s in line["steps"]:
         rc.sat_pos = list(s["saturation_positive"])
         rc.sat_neg = list(s["saturation_negative"])
-        acc_before = list(rc._accel)
         torque = rc.update(_v3(s["rates"]), _v3(s["rates_sp"]), s["dt"], s["landed"])
-        del acc_before
         out.append({"torque_sp": list(torque), "rate_int": list(rc.integral),
                     "angular_accel": list(rc._accel)})
     return out
