@@ -40,8 +40,7 @@ DT_MIN_S, DT_MAX_S = 0.002, 0.04
 NAN3: Vec3 = (NAN, NAN, NAN)
 
 
-def _finite(x: float) -> bool:
-    return math.isfinite(x)
+_finite = math.isfinite      # PX4_ISFINITE
 
 
 def _f3(v: Sequence[float] | None) -> Vec3:
@@ -52,8 +51,12 @@ def setpoint_valid(p_sp: Sequence[float], v_sp: Sequence[float], a_sp: Sequence[
                    ) -> bool:
     """The setpoint half of ``PositionControl::_inputValid``: every axis x, y, z has some
     finite setpoint, and x and y come in pairs for position, velocity and acceleration."""
-    valid = all(_finite(p_sp[i]) or _finite(v_sp[i]) or _finite(a_sp[i]) for i in range(3))
-    return valid and all(_finite(vec[0]) == _finite(vec[1]) for vec in (p_sp, v_sp, a_sp))
+    f = _finite
+    return ((f(p_sp[0]) or f(v_sp[0]) or f(a_sp[0]))
+            and (f(p_sp[1]) or f(v_sp[1]) or f(a_sp[1]))
+            and (f(p_sp[2]) or f(v_sp[2]) or f(a_sp[2]))
+            and f(p_sp[0]) == f(p_sp[1]) and f(v_sp[0]) == f(v_sp[1])
+            and f(a_sp[0]) == f(a_sp[1]))
 
 
 class PositionControl:
@@ -146,7 +149,8 @@ class PositionControl:
             self._velocity_control(dt)
             self.yawspeed_sp = self.yawspeed_sp if _finite(self.yawspeed_sp) else 0.0
             self.yaw_sp = self.yaw_sp if _finite(self.yaw_sp) else self.yaw
-        return valid and all(_finite(x) for x in (*self.acc_sp, *self.thr_sp))
+        a, t, f = self.acc_sp, self.thr_sp, _finite
+        return valid and f(a[0]) and f(a[1]) and f(a[2]) and f(t[0]) and f(t[1]) and f(t[2])
 
     def input_valid(self) -> bool:
         """``PositionControl::_inputValid``: every axis has some setpoint, x and y come in
