@@ -58,8 +58,6 @@ from ..vehicle import (
     VehicleState,
 )
 from .config import (
-    CORK_BYTES,
-    LOCKSTEP_SILENCE_S,
     MAV_AUTOPILOT_INVALID,
     MAV_STATE_ACTIVE,
     MAX_BEHIND,
@@ -70,15 +68,11 @@ from .config import (
     FlightConfig,
 )
 from .controllers import CONTROLLERS
+from .flightio import FlightIO
 from .tracker import Sample, Step, Tracker
 from .view import EstimateView
 
 log = logging.getLogger(__name__)
-
-
-def _resolve(fut: asyncio.Future[None]) -> None:
-    if not fut.done():
-        fut.set_result(None)
 
 
 async def _cancel_and_wait(task: asyncio.Task[Any], timeout_s: float = 5.0) -> None:
@@ -90,7 +84,7 @@ async def _cancel_and_wait(task: asyncio.Task[Any], timeout_s: float = 5.0) -> N
         task.exception()        # retrieved: no "exception was never retrieved" warning
 
 
-class FlightBase:
+class FlightBase(FlightIO):
     """One flight over one open link: its state and its I/O (see the module docstring)."""
 
     def __init__(self, config: FlightConfig, link: Link, mission: Mission, airframe: Airframe,
@@ -240,97 +234,6 @@ class FlightBase:
     # the flight's time, in a room of its own (flight/timing.py, Timing)
     _stalled: Callable[..., bool]
     _send_timesync: Callable[[float], None]
-
-    def clock(self) -> float:
-        """The flight's clock (s): the monotonic clock; in lockstep the vehicle's time (the
-        newest ``time_boot_ms`` held), so that every timeout, retry and watchdog of a
-        lockstep flight runs on what the vehicle did, not on how fast the host was."""
-        if not self.config.lockstep:
-            return time.monotonic()
-        if self._stall_clock0 is not None:
-            # after a stall the simulator has left the lockstep: the flight's clock runs
-            # on at the wall's rate from the vehicle time it had, so what was held ages
-            c0, w0 = self._stall_clock0
-            return c0 + (time.monotonic() - w0)
-        t = self.state.newest_time_s()
-        t = t if t > 0.0 else 0.0
-        if t < self._clock_last - 1.0:       # a reboot: the clock runs on from where it was
-            self._clock_offset += self._clock_last
-        self._clock_last = t
-        return self._clock_offset + t
-
-    def _send(self, msg: Any) -> None:
-        self._send_bytes(self.codec.encode(msg))
-
-    def _send_bytes(self, data: bytes) -> None:
-        """To the vehicle at once, or, while the lockstep reader takes a datagram
-        (:attr:`_corked`), with the rest of its answer: the frames one datagram, the tick's
-        answer last (the vehicle holds them all to that answer anyway; one datagram
-        instead of two or three wakes its process once)."""
-        if self._corked is not None:
-            self._corked.append(data)
-            if sum(len(b) for b in self._corked) < CORK_BYTES:
-                return
-            data = b"".join(self._corked)
-            self._corked.clear()
-        self.link.send(data)
-
-    def _uncork(self, *, keep: bool = False) -> None:
-        """Send what the lockstep reader gathered (:meth:`_send_bytes`); ``keep``: and go
-        on gathering."""
-        corked = self._corked
-        self._corked = [] if keep and corked is not None else None
-        if corked:
-            self.link.send(b"".join(corked))
-
-    def _notify(self, *, all_waiters: bool = False) -> None:
-        """Wake the waits of :meth:`_until`. In lockstep only those whose predicate now
-        holds or whose deadline has passed (``all_waiters``: every one, for its wall-clock
-        checks): a wait woken to find its predicate still false would cost an event-loop
-        round per message, most of a lockstep flight's CPU."""
-        waiters, self._waiters = self._waiters, []
-        keep = self._waiters
-        now = math.nan
-        for w, predicate, deadline in waiters:
-            if w.done():
-                continue
-            if predicate is not None and not all_waiters:
-                if now != now:
-                    now = self.clock()
-                if now < deadline and not predicate():
-                    keep.append((w, predicate, deadline))
-                    continue
-            w.set_result(None)
-
-    async def _until(self, predicate: Callable[[], bool], timeout_s: float, what: str) -> None:
-        """Wait (``timeout_s`` of the flight's :meth:`clock`) until ``predicate()`` holds
-        after some update. In lockstep a vehicle silent for LOCKSTEP_SILENCE_S of wall time
-        ends the wait too: its clock has stopped."""
-        deadline = self.clock() + timeout_s
-        loop = asyncio.get_running_loop()
-        while not predicate():
-            remaining = deadline - self.clock()
-            if remaining <= 0:
-                raise LinkTimeout(f"timed out after {timeout_s:.1f} s waiting for {what}")
-            if self.config.lockstep:
-                silent = time.monotonic() - self._last_rx_wall
-                if silent > LOCKSTEP_SILENCE_S:
-                    raise LinkTimeout(f"the lockstep vehicle has sent nothing for "
-                                      f"{silent:.0f} s (wall) while waiting for {what}")
-            # a plain future and a timer, not asyncio.wait_for: on Python 3.11 wait_for
-            # loses a cancellation that arrives as its future completes, and _notify
-            # completes these futures on every datagram (in lockstep no timer: the
-            # lockstep watch wakes them on the wall clock, _lockstep_watch)
-            fut: asyncio.Future[None] = loop.create_future()
-            self._waiters.append((fut, predicate if self.config.lockstep else None,
-                                  deadline))
-            timer = None if self.config.lockstep else \
-                loop.call_later(min(remaining, 0.1), _resolve, fut)
-            try:
-                await fut
-            finally:
-                if timer is not None:
-                    timer.cancel()
 
     def _on_mode(self, hb: Any) -> None:
         """A heartbeat still showing the mode this flight engaged confirms the rows up to

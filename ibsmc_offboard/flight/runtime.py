@@ -48,7 +48,7 @@ from ..mavlink.px4 import (
 )
 from ..mavlink.transport import open_link
 from ..params import load_airframe, load_gains
-from .base import _cancel_and_wait, _resolve
+from .base import _cancel_and_wait
 from .config import (
     DELAY_SAMPLES_WAIT_S,
     DELAY_SETTLE_S,
@@ -64,6 +64,7 @@ from .config import (
 )
 from .controllers import CONTROLLERS
 from .failsafe_runner import FailsafeRunner
+from .flightio import _resolve
 from .preflight import Preflight
 from .result import EXIT_LOG_INCOMPLETE, FlightResult
 from .timing import Timing
