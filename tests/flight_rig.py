@@ -132,7 +132,7 @@ def mock(instance: int, tmp: Path, *, speed: float = 20.0, seed: int = 1,
     ``tmp/truth{instance}.csv``; ``instance`` sets its system id."""
     args = ["--seed", str(seed), "--truth", str(tmp / f"truth{instance}.csv"),
             "--truth-rate", "50", "--home", ",".join(repr(x) for x in STADIUM_HOME),
-            "--gps-noise", "m8n"]    # the flights the README's figures come from: M8N noise
+            "--gps-noise", "m8n"]    # the suite's judged flights: M8N noise (metre-level)
     if client_port is not None:
         args += ["--offboard-remote-port", str(client_port)]
     if gcs:
