@@ -1,0 +1,254 @@
+"""Can the rotors fly this path? The wrench a reference needs against what the rotors give.
+
+For every sample of a reference (a planned mission's trajectory), the force the rotors
+must make is, in NED (docs/math.md §2, eq 10 with the wind as an external force):
+
+    m a = F_rotors + m g e3 + F_ext      so      F_rotors = -(m (g e3 - a) + F_ext)
+    F_ext = k_wind (w + gust) - k_drag v  (+ the paper's d1 while it acts, docs/math.md §6)
+
+as the mock applies them (``sitl_mock.world``: the wind as the force ``k (v_wind + gust)``
+with ``k`` the airframe's k1..k3, or 0.25 N s/m when those are zero, the plant's own
+``-k v`` drag as configured). The collective thrust is ``T = |F_rotors|`` and the tilt is
+the angle of ``F_rotors`` from straight up. The body torque needed is the paper's d2
+while it acts (its mean: the rate loop's integral carries the mean, its noise averages
+over the motors' lag), zero otherwise: the plant has no rotational drag (k4..k6 = 0) and
+no rotor inertia (Ir = 0) by default, so steady flight needs no torque at all.
+
+A quadrotor has four rotors and four things to make (T and three torques), so the rotor
+thrusts are unique: ``f = E^-1 [T, Mx, My, Mz]`` with ``E`` the airframe's mixer
+(:func:`~ibsmc_offboard.model.mixer_matrix`, per unit rotor thrust). Rotor ``i`` gives at
+most ``eff_i kt Omega_max^2`` (a weak motor's efficiency scales its thrust, as the mock's
+motor fault does). The yaw torque is part of the wrench on purpose: with no yaw drag, a
+yaw torque the rotors do not balance spins the vehicle up without bound, so a wrench that
+keeps roll and pitch only by giving up yaw is not flyable. That makes one weak motor the
+bound on every rotor: with zero torque all four make ``T/4`` (``T <= 4 eff_min F_max``).
+
+PX4's allocation with airmode off (``ControlAllocationSequentialDesaturation``; the
+mock's :class:`sitl_mock.control.Allocator`) answers a wrench it cannot make by lowering
+the collective thrust to keep roll and pitch: an over-demand shows as lost altitude.
+Above what the rotors give the path is *infeasible* for any controller; within it the
+feedback needs headroom to correct errors, which the caller asks for as a margin.
+
+The *utilisation* of a sample is ``max_i f_i / f_max_i`` (a rotor asked for a negative
+thrust counts as above 1 by the shortfall); a path's is its worst sample's. Slowing a path
+down by a time scale ``s`` (t -> t / s) scales its velocity by ``s`` and its acceleration
+by ``s^2``: :func:`max_time_scale` finds the largest ``s`` that keeps a utilisation.
+
+Pure: no clock, no file, no logging.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from .model import mixer_matrix
+from .model.disturbance import D1_STATIC_N, D1_WINDOW_S, D2_STATIC_N_M, D2_WINDOW_S
+from .paramtypes import Airframe
+from .trajectory.base import Trajectory
+
+__all__ = [
+    "DEFAULT_WIND_DRAG_N_S_M",
+    "GUST_SIGMAS",
+    "PREFLIGHT_MARGIN",
+    "Conditions",
+    "Feasibility",
+    "assess",
+    "max_time_scale",
+    "rotor_thrusts",
+    "segment_name",
+]
+
+#: the mock's wind force coefficient when the airframe has no translational drag
+#: (``sitl_mock.world.WindConfig.wind_drag_n_s_m``): 0.25 N s/m
+DEFAULT_WIND_DRAG_N_S_M = 0.25
+#: gusts are bounded at this many standard deviations (a first-order Gauss-Markov
+#: process per axis: about 95 % of the time within 2 sigma)
+GUST_SIGMAS = 2.0
+#: the share of the rotors' capacity a mission may plan to use before takeoff
+#: (``ibsmc-fly`` refuses above 1 - this): the feedback's headroom over the feed-forward.
+#: The project's choice (neither PX4 nor the paper gives one): 0.2 leaves the IB-SMC's
+#: integral room to absorb a 20 % hover-thrust error (the campaign's MPC_THR_HOVER range)
+PREFLIGHT_MARGIN = 0.2
+#: the reference is sampled this often (s) for the check
+SAMPLE_DT_S = 0.05
+
+
+@dataclass(frozen=True)
+class Conditions:
+    """What the world holds against the vehicle (SI, NED).
+
+    ``mass_kg`` None: the airframe's. ``motor_eff``: each rotor's share of its full thrust
+    (PX4's motor order). ``paper_disturbances``: the paper's d1/d2 (docs/math.md §6),
+    their clock ``t_exp = t_ref / time_scale + disturbance_offset_s``.
+    ``thrust_max_norm``: PX4's MPC_THR_MAX (the collective is at most this share).
+    ``tilt_max_rad``: the flight's tilt limit (None: none)."""
+
+    mass_kg: float | None = None
+    motor_eff: tuple[float, float, float, float] = (1.0, 1.0, 1.0, 1.0)
+    wind_ned_m_s: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    gust_sigma_m_s: float = 0.0
+    wind_drag_n_s_m: float = DEFAULT_WIND_DRAG_N_S_M
+    paper_disturbances: bool = False
+    disturbance_offset_s: float = 0.0
+    thrust_max_norm: float = 1.0
+    tilt_max_rad: float | None = None
+
+    def __post_init__(self) -> None:
+        if len(self.motor_eff) != 4 or not all(0.0 <= e <= 1.0 for e in self.motor_eff):
+            raise ValueError("motor_eff: four efficiencies within 0..1")
+        if self.mass_kg is not None and not (math.isfinite(self.mass_kg)
+                                             and self.mass_kg > 0):
+            raise ValueError("mass_kg must be finite and > 0")
+        if not 0.0 < self.thrust_max_norm <= 1.0:
+            raise ValueError("thrust_max_norm must be within (0, 1]")
+
+
+@dataclass(frozen=True)
+class Feasibility:
+    """A path's verdict. ``utilisation``: its worst sample's (see the module docstring);
+    ``tilt_deg``: the largest tilt it needs; ``binding``: "thrust" (a rotor at its
+    limit) or "tilt" (the tilt limit) at the worst sample; ``worst_t_s``, ``phase``,
+    ``waypoint_index``: where."""
+
+    utilisation: float
+    tilt_deg: float
+    binding: str
+    worst_t_s: float
+    phase: str
+    waypoint_index: int
+    hover_utilisation: float         # the same still in the air, no path, no wind
+    samples: int = field(default=0, compare=False)
+
+    def ok(self, margin: float = 0.0) -> bool:
+        """Within the rotors' capacity less ``margin`` (0..1) and within the tilt limit."""
+        return self.utilisation <= 1.0 - margin and self.binding != "tilt"
+
+
+def _unmix_per_thrust(airframe: Airframe) -> np.ndarray:
+    """(4, 4): rotor thrusts (N) of [T, Mx, My, Mz] (NED/FRD), the mixer's inverse."""
+    E = mixer_matrix(airframe, "ned") / airframe.thrust_coeff_n_s2
+    return np.linalg.inv(E)
+
+
+def rotor_thrusts(airframe: Airframe, thrust_n: float, torque_frd_n_m: Sequence[float]
+                  ) -> np.ndarray:
+    """The four rotor thrusts (N, PX4's order) that make ``thrust_n`` and the body torque."""
+    u = np.array([thrust_n, *torque_frd_n_m], dtype=float)
+    out: np.ndarray = _unmix_per_thrust(airframe) @ u
+    return out
+
+
+def _utilisation(f: np.ndarray, f_max: np.ndarray, f_min: float, f_full: float) -> float:
+    util = float(np.max(f / np.maximum(f_max, 1e-12)))
+    low = float(np.min(f - f_min))
+    if low < 0.0:
+        util = max(util, 1.0 - low / f_full)
+    return util
+
+
+def segment_name(phase: str, waypoint_index: int, names: Sequence[str]) -> str:
+    """A mission segment in words: "takeoff to P1", "P1 -> P2", "hold at P2", "land"."""
+    def name(i: int) -> str:
+        return names[i] if 0 <= i < len(names) else f"waypoint {i}"
+
+    if phase == "takeoff":
+        return f"takeoff to {name(0)}" if names else "takeoff"
+    if phase == "track":
+        return f"{name(waypoint_index - 1)} -> {name(waypoint_index)}" \
+            if waypoint_index >= 1 else f"to {name(waypoint_index)}"
+    if phase == "hold":
+        return f"hold at {name(waypoint_index)}"
+    return phase
+
+
+def assess(trajectory: Trajectory, airframe: Airframe, cond: Conditions | None = None, *,
+           time_scale: float = 1.0, dt_s: float = SAMPLE_DT_S) -> Feasibility:
+    """The wrench ``trajectory`` needs at ``time_scale`` (1: as planned) against the
+    rotors of ``airframe`` under ``cond`` (see the module docstring)."""
+    cond = cond or Conditions()
+    if not time_scale > 0:
+        raise ValueError("time_scale must be > 0")
+    m = airframe.mass_kg if cond.mass_kg is None else cond.mass_kg
+    g = airframe.gravity_m_s2
+    f_full = airframe.thrust_coeff_n_s2 * airframe.rotor_speed_max_rad_s ** 2
+    f_min = airframe.thrust_coeff_n_s2 * airframe.rotor_speed_min_rad_s ** 2
+    # MPC_THR_MAX caps the collective: every rotor's share of it
+    f_max = np.array([e * f_full for e in cond.motor_eff]) * cond.thrust_max_norm
+    unmix = _unmix_per_thrust(airframe)
+    kd = np.asarray(airframe.translational_drag_n_s_m, dtype=float)
+    kw = kd if np.any(kd) else np.full(3, cond.wind_drag_n_s_m)
+    w = np.asarray(cond.wind_ned_m_s, dtype=float)
+    gust = GUST_SIGMAS * cond.gust_sigma_m_s * kw
+    d1 = np.array([D1_STATIC_N, -D1_STATIC_N, -D1_STATIC_N])        # NED (frame flip)
+    d2 = np.array([D2_STATIC_N_M, -D2_STATIC_N_M, -D2_STATIC_N_M])  # FRD
+
+    hover = unmix @ np.array([m * g, 0.0, 0.0, 0.0])
+    hover_util = _utilisation(hover, np.full(4, f_full), f_min, f_full)
+    dur = float(trajectory.duration_s)
+    n = max(2, int(math.ceil(dur / dt_s)) + 1)
+    util_worst = -math.inf
+    at_util: tuple[float, str, int] = (0.0, "", 0)
+    at_tilt: tuple[float, str, int] | None = None
+    tilt_worst = 0.0
+    cos_lim = math.cos(cond.tilt_max_rad) if cond.tilt_max_rad is not None else -1.0
+    for k in range(n):
+        tau = min(dur, k * dt_s)
+        s = trajectory.sample(tau)
+        v = np.asarray(s.v, dtype=float) * time_scale
+        a = np.asarray(s.a, dtype=float) * time_scale ** 2
+        t_exp = tau / time_scale + cond.disturbance_offset_s
+        f_ext = kw * w - kd * v
+        torque = np.zeros(3)
+        if cond.paper_disturbances:
+            if D1_WINDOW_S[0] <= t_exp < D1_WINDOW_S[1]:
+                f_ext = f_ext + d1
+            if D2_WINDOW_S[0] <= t_exp < D2_WINDOW_S[1]:
+                torque = d2
+        need = m * (np.array([0.0, 0.0, g]) - a) + f_ext     # -F_rotors
+        # gusts: their bound added where it hurts (the horizontal push, and downward)
+        if gust[0] > 0.0 or gust[2] > 0.0:
+            h = math.hypot(float(need[0]), float(need[1]))
+            ux, uy = (need[0] / h, need[1] / h) if h > 1e-9 else (1.0, 0.0)
+            need = need + np.array([gust[0] * ux, gust[1] * uy, gust[2]])
+        thrust = float(np.linalg.norm(need))
+        cos_tilt = float(need[2]) / thrust if thrust > 0 else 1.0
+        tilt_worst = max(tilt_worst, math.degrees(math.acos(max(-1.0, min(1.0, cos_tilt)))))
+        util = _utilisation(unmix @ np.array([thrust, *torque]), f_max, f_min, f_full)
+        where = (tau, str(s.phase), int(s.waypoint_index))
+        if cos_tilt < cos_lim and at_tilt is None:
+            at_tilt = where
+        if util > util_worst:
+            util_worst, at_util = util, where
+    binding = "thrust" if at_tilt is None or util_worst > 1.0 else "tilt"
+    at = at_util if binding == "thrust" else at_tilt
+    assert at is not None
+    return Feasibility(utilisation=util_worst, tilt_deg=tilt_worst, binding=binding,
+                       worst_t_s=at[0], phase=at[1], waypoint_index=at[2],
+                       hover_utilisation=hover_util, samples=n)
+
+
+def max_time_scale(trajectory: Trajectory, airframe: Airframe, cond: Conditions | None = None,
+                   *, margin: float = 0.0, upper: float = 1.0, iterations: int = 16,
+                   dt_s: float = SAMPLE_DT_S) -> float:
+    """The largest time scale in (0, ``upper``] at which the path is feasible with
+    ``margin`` (bisection; the need grows with the scale); 0 when even hovering in the
+    wind is not (the vehicle cannot fly this at any speed)."""
+    cond = cond or Conditions()
+    if assess(trajectory, airframe, cond, time_scale=upper, dt_s=dt_s).ok(margin):
+        return upper
+    lo, hi = 0.0, upper
+    tiny = 1e-3 * upper
+    if not assess(trajectory, airframe, cond, time_scale=tiny, dt_s=dt_s).ok(margin):
+        return 0.0
+    lo = tiny
+    for _ in range(iterations):
+        mid = 0.5 * (lo + hi)
+        if assess(trajectory, airframe, cond, time_scale=mid, dt_s=dt_s).ok(margin):
+            lo = mid
+        else:
+            hi = mid
+    return lo
