@@ -8,7 +8,6 @@ narrow view so that this module does not import the simulator.
 from __future__ import annotations
 
 import math
-
 from collections import deque
 from dataclasses import dataclass
 from typing import Any, Protocol
