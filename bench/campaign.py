@@ -68,6 +68,8 @@ import numpy as np
 
 from ibsmc_offboard.progress import Progress
 
+from . import campaign_classes as classes
+
 ROOT = Path(__file__).resolve().parent.parent
 STADIUM = ROOT / "missions" / "stadium.yaml"
 CONTROLLERS = ("ibsmc", "px4")
@@ -204,7 +206,8 @@ def fly(draw: Draw, controller: str, *, mission: Path = STADIUM, out: Path | Non
     finally:
         if tmp is not None:
             shutil.rmtree(tmp, ignore_errors=True)
-    return {**asdict(draw), "controller": controller, **row}
+    return {**asdict(draw), **classes.draw_feasibility(draw, mission),
+            "controller": controller, **row}
 
 
 def run_flight_client_first(mission: Path, out: Path, *, speed: float, controller: str,
@@ -448,6 +451,9 @@ def summarize(rows: Sequence[dict[str, Any]], seed: int = 0) -> dict[str, Any]:
         wins = sum(1 for _, va, vb in p if va < vb)
         out[f"ratio_{key}"] = {"pairs": len(p), "geomean": g, "lo": lo, "hi": hi,
                                "ibsmc_better": wins}
+    # the draws told apart (infeasible / marginal / flyable) and the noise classes
+    out["classes"] = classes.by_class(rows, CONTROLLERS, seed=seed)
+    out["noise"] = classes.by_noise(rows, ratio_ci, pairs, seed=seed)
     return out
 
 
@@ -483,6 +489,8 @@ def format_table(s: dict[str, Any]) -> str:
                      f"{q['lo']:.3f}-{q['hi']:.3f}; geometric mean of {q['pairs']} paired "
                      f"draws; IB-SMC lower in {q['ibsmc_better']} of them)")
         lines.append("")
+    if s.get("classes"):
+        lines.append(classes.format_classes(s))
     return "\n".join(lines).rstrip() + "\n"
 
 
@@ -525,7 +533,8 @@ def plot_cdf(rows: Sequence[dict[str, Any]], path: Path) -> None:
 FIELDS = [*Draw.__dataclass_fields__, "controller", "exit_code", "reason", "landed",
           "failsafe", "failed", "true_height_max_m", "rms_3d_m", "max_3d_m", "est_rms_3d_m",
           "est_max_3d_m", "estimate_error_rms_m", "samples", "all_waypoints_passed",
-          "offboard_t_s", "sim_s", "lockstep_held", "streams", "fly_tail"]
+          "offboard_t_s", "sim_s", "lockstep_held", "streams", "fly_tail",
+          *classes.FIELDS]
 #: timing.csv: how the host ran it (wall, CPU, the mock's clock): not judged
 TIMING_FIELDS = ["index", "controller", "wall_s", "mock_cpu_s", "sim_s", "done_s",
                  "mock_clock"]
@@ -699,6 +708,16 @@ def write_report(rows: Sequence[dict[str, Any]], s: dict[str, Any], out: Path) -
     plot_cdf(rows, out / "cdf.png")
 
 
+def draw_of_row(r: dict[str, Any]) -> Draw:
+    """The draw a results.csv row was flown on."""
+    def conv(name: str, kind: Any) -> Any:
+        v = r[name]
+        return _bool(v) if kind in (bool, "bool") else (int(v) if kind in (int, "int")
+                                                         else float(v))
+
+    return Draw(**{name: conv(name, f.type) for name, f in Draw.__dataclass_fields__.items()})
+
+
 def read_csv(path: Path) -> list[dict[str, Any]]:
     with open(path, newline="") as f:
         return list(csv.DictReader(f))
@@ -727,7 +746,10 @@ def main(argv: Sequence[str] | None = None) -> int:
                         "figures of its campaign.json kept: wall time, load)")
     args = p.parse_args(argv)
     if args.from_csv is not None:
-        rows = read_csv(args.from_csv)
+        # rows of a campaign before the draw classes: classified now (from their draws)
+        rows = [r if r.get("feas_class") else
+                {**r, **classes.draw_feasibility(draw_of_row(r), args.mission)}
+                for r in read_csv(args.from_csv)]
         meta_path = args.from_csv.parent / "campaign.json"
         meta = json.loads(meta_path.read_text()) if meta_path.exists() else {}
         s = summarize(rows, seed=int(meta.get("campaign_seed", args.seed)))

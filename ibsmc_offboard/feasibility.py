@@ -12,7 +12,9 @@ with ``k`` the airframe's k1..k3, or 0.25 N s/m when those are zero, the plant's
 the angle of ``F_rotors`` from straight up. The body torque needed is the paper's d2
 while it acts (its mean: the rate loop's integral carries the mean, its noise averages
 over the motors' lag), zero otherwise: the plant has no rotational drag (k4..k6 = 0) and
-no rotor inertia (Ir = 0) by default, so steady flight needs no torque at all.
+no rotor inertia (Ir = 0) by default, so steady flight needs no torque at all. d2's
+yaw part is let go (the vehicle yaws while it acts): PX4's allocation desaturates yaw
+first, and a yaw torque of 5 s turns the vehicle, it does not bring it down.
 
 A quadrotor has four rotors and four things to make (T and three torques), so the rotor
 thrusts are unique: ``f = E^-1 [T, Mx, My, Mz]`` with ``E`` the airframe's mixer
@@ -150,6 +152,30 @@ def _utilisation(f: np.ndarray, f_max: np.ndarray, f_min: float, f_full: float) 
     return util
 
 
+def _util_yaw_free(f: np.ndarray, yaw_col: np.ndarray, f_max: np.ndarray, f_min: float,
+                   f_full: float, yaw_n_m: float) -> float:
+    """The least utilisation over the yaw torque actually made, between none and the one
+    asked (``f`` makes ``yaw_n_m``; ``yaw_col`` the rotor thrusts per N m of yaw): the
+    utilisation is convex in it, so a golden-section search finds the least."""
+    def u(frac: float) -> float:
+        return _utilisation(f - frac * yaw_n_m * yaw_col, f_max, f_min, f_full)
+
+    lo, hi = 0.0, 1.0
+    r = (math.sqrt(5.0) - 1.0) / 2.0
+    a, b = hi - r * (hi - lo), lo + r * (hi - lo)
+    ua, ub = u(a), u(b)
+    for _ in range(30):
+        if ua <= ub:
+            hi, b, ub = b, a, ua
+            a = hi - r * (hi - lo)
+            ua = u(a)
+        else:
+            lo, a, ua = a, b, ub
+            b = lo + r * (hi - lo)
+            ub = u(b)
+    return min(ua, ub, u(0.0), u(1.0))
+
+
 def segment_name(phase: str, waypoint_index: int, names: Sequence[str]) -> str:
     """A mission segment in words: "takeoff to P1", "P1 -> P2", "hold at P2", "land"."""
     def name(i: int) -> str:
@@ -217,7 +243,14 @@ def assess(trajectory: Trajectory, airframe: Airframe, cond: Conditions | None =
         thrust = float(np.linalg.norm(need))
         cos_tilt = float(need[2]) / thrust if thrust > 0 else 1.0
         tilt_worst = max(tilt_worst, math.degrees(math.acos(max(-1.0, min(1.0, cos_tilt)))))
-        util = _utilisation(unmix @ np.array([thrust, *torque]), f_max, f_min, f_full)
+        f = unmix @ np.array([thrust, *torque])
+        if torque[2] != 0.0:
+            # a passing yaw torque (d2) PX4's allocation lets go first (yaw desaturated
+            # last: ControlAllocationSequentialDesaturation): the vehicle yaws for a
+            # while, it does not fall; the rotors then make whatever yaw is best
+            util = _util_yaw_free(f, unmix[:, 3], f_max, f_min, f_full, torque[2])
+        else:
+            util = _utilisation(f, f_max, f_min, f_full)
         where = (tau, str(s.phase), int(s.waypoint_index))
         if cos_tilt < cos_lim and at_tilt is None:
             at_tilt = where

@@ -124,3 +124,70 @@ def test_summary_counts_failsafes_failures_and_the_table_says_them() -> None:
     table = cp.format_table(s)
     assert "| IB-SMC | 4 | 0.250 |" in table and "| P-PID (PX4) | 4 | failed |" in table
     assert "0.500 (bootstrap" in table
+
+
+# ------------------------------------------------------------------ the draw classes
+
+
+def _draw(**kw: object) -> cp.Draw:
+    base = dict(index=0, seed=1, wind_m_s=0.0, wind_from_deg=0.0, gust_sigma_m_s=0.0,
+                mass_scale=1.0, hover_scale=1.0, motor_index=0, motor_eff=1.0,
+                gps_noise=False, paper_disturbances=False)
+    base.update(kw)
+    return cp.Draw(**base)  # type: ignore[arg-type]
+
+
+def test_a_draw_is_classed_from_its_airframe_payload_motor_and_wind() -> None:
+    """Golden classes on the stadium: a sound vehicle is flyable; 120 % payload on a 68 %
+    rotor asks more of it than it gives at the planned takeoff (infeasible), and says
+    how much slower it would fly; 115 % on a 72 % rotor is within, under 10 % headroom."""
+    from bench import campaign_classes as cl
+
+    ok = cl.draw_feasibility(_draw(), cp.STADIUM)
+    assert ok["feas_class"] == "flyable" and ok["feas_util"] == pytest.approx(0.571, abs=0.01)
+    bad = cl.draw_feasibility(_draw(mass_scale=1.2, motor_eff=0.68, motor_index=2),
+                              cp.STADIUM)
+    assert bad["feas_class"] == "infeasible" and bad["feas_segment"] == "takeoff to P1"
+    assert 0.3 < bad["feas_time_scale"] < 1.0
+    mid = cl.draw_feasibility(_draw(mass_scale=1.15, motor_eff=0.72, motor_index=1),
+                              cp.STADIUM)
+    assert mid["feas_class"] == "marginal", mid
+    windy = cl.draw_feasibility(_draw(wind_m_s=5.0, gust_sigma_m_s=1.0, mass_scale=0.8),
+                                cp.STADIUM)
+    assert windy["feas_class"] == "marginal" and windy["feas_binding"] == "tilt", windy
+
+
+def test_failures_are_counted_by_the_draws_class_and_noise_class() -> None:
+    rows = []
+    for i in range(6):
+        cls = ("flyable", "infeasible", "marginal")[i % 3]
+        for c, rms, fail in (("ibsmc", 0.1, i == 1), ("px4", 0.2, i in (0, 1))):
+            rows.append({"index": i, "controller": c, "rms_3d_m": rms, "max_3d_m": rms,
+                         "est_rms_3d_m": rms / 2, "failsafe": False, "failed": str(fail),
+                         "offboard_t_s": 22.0, "feas_class": cls, "gps_noise": i < 3,
+                         "estimate_error_rms_m": 0.5 if i < 3 else 0.0})
+    s = cp.summarize(rows)
+    ib, px = s["classes"]["ibsmc"], s["classes"]["px4"]
+    assert ib["failures_by_class"] == {"flyable": 0, "marginal": 0, "infeasible": 1,
+                                       "unknown": 0}
+    assert ib["controller_failures"] == 0 and ib["successes"] == 5
+    assert px["failures_by_class"]["flyable"] == 1 and px["controller_failures"] == 1
+    assert px["flights_by_class"]["flyable"] == 2
+    assert ib["rms_3d_m_median"] == pytest.approx(0.1)
+    # the pairs both of whose flights went through (draws 0 and 1 failed one)
+    assert s["noise"]["on"]["ratio_rms_3d_m"]["pairs"] == 1
+    assert s["noise"]["off"]["ratio_est_rms_3d_m"]["geomean"] == pytest.approx(0.5)
+    assert s["noise"]["on"]["estimate_error_median_m_ibsmc"] == pytest.approx(0.5)
+    assert s["noise"]["on"]["pairs_same_estimate"] == 1
+    table = cp.format_table(s)
+    assert "| IB-SMC | 6 | 5 | 1 of 2 | 0 of 2 | 0 of 2 | 0 |" in table, table
+    assert "| on | 6 |" in table
+
+
+def test_the_median_and_its_bootstrap_interval() -> None:
+    from bench import campaign_classes as cl
+
+    med, lo, hi = cl.median_ci([1.0, 2.0, 3.0, 4.0, 100.0])
+    assert med == 3.0 and lo <= med <= hi and hi <= 100.0
+    assert cl.median_ci([1.0, math.inf, math.inf])[0] == math.inf
+    assert all(math.isnan(x) for x in cl.median_ci([]))
