@@ -44,6 +44,7 @@ from __future__ import annotations
 import math
 from collections.abc import Sequence
 from dataclasses import dataclass, field
+from typing import Any
 
 import numpy as np
 
@@ -60,6 +61,7 @@ __all__ = [
     "Feasibility",
     "assess",
     "max_time_scale",
+    "preflight_refusal",
     "rotor_thrusts",
     "segment_name",
 ]
@@ -75,8 +77,9 @@ GUST_SIGMAS = 2.0
 #: The project's choice (neither PX4 nor the paper gives one): 0.2 leaves the IB-SMC's
 #: integral room to absorb a 20 % hover-thrust error (the campaign's MPC_THR_HOVER range)
 PREFLIGHT_MARGIN = 0.2
-#: the reference is sampled this often (s) for the check
-SAMPLE_DT_S = 0.05
+#: the reference is sampled this often (s) for the check: a jerk-limited peak of
+#: acceleration is missed by at most jerk * dt / 2 (0.02 m/s^2 at 2 m/s^3)
+SAMPLE_DT_S = 0.02
 
 
 @dataclass(frozen=True)
@@ -285,3 +288,65 @@ def max_time_scale(trajectory: Trajectory, airframe: Airframe, cond: Conditions 
         else:
             hi = mid
     return lo
+
+
+def _segment_key(mission: Any, phase: str, waypoint_index: int) -> tuple[Any, ...]:
+    """The mission file's key that sets the speed of a segment (for the error's line)."""
+    doc = getattr(mission, "document", None)
+    data = doc.data if doc is not None and isinstance(doc.data, dict) else {}
+    if phase == "takeoff":
+        return ("takeoff", "climb_speed_m_s")
+    if phase == "land":
+        return ("land", "descent_speed_m_s")
+    items = data.get("waypoints")
+    i = max(0, waypoint_index)
+    if isinstance(items, list) and i < len(items) and isinstance(items[i], dict) \
+            and "speed_m_s" in items[i]:
+        return ("waypoints", i, "speed_m_s")
+    return ("speed_m_s",) if "speed_m_s" in data else ("waypoints", i)
+
+
+def preflight_refusal(plan: Any, airframe: Airframe, *, hover_thrust_norm: float | None = None,
+                      tilt_max_rad: float | None = None, thrust_max_norm: float = 1.0,
+                      margin: float = PREFLIGHT_MARGIN) -> Exception | None:
+    """Why ``plan`` (a :class:`~ibsmc_offboard.mission.Plan`) must not be flown by this
+    airframe, as the mission's own :class:`~ibsmc_offboard.errors.MissionError` naming
+    the segment (and the file's key that sets its speed) and the speed it can fly; None
+    when it may.
+
+    ``hover_thrust_norm``: the vehicle's measured hover thrust (MPC_THR_HOVER), when known:
+    the weight it says, ``hover * kt Omega_max^2 * 4``, stands for the airframe's mass (a
+    payload, weaker rotors and a sagging battery all show in it). The plan may use at most
+    ``1 - margin`` of the rotors (:data:`PREFLIGHT_MARGIN`) and ``tilt_max_rad``."""
+    mass = None
+    if hover_thrust_norm is not None and math.isfinite(hover_thrust_norm) \
+            and hover_thrust_norm > 0:
+        mass = hover_thrust_norm * airframe.max_thrust_n / airframe.gravity_m_s2
+    cond = Conditions(mass_kg=mass, thrust_max_norm=thrust_max_norm, tilt_max_rad=tilt_max_rad)
+    traj = plan.trajectory
+    f = assess(traj, airframe, cond)
+    if f.ok(margin):
+        return None
+    mission = plan.mission
+    names = [w[0] for w in plan.waypoints_ned]
+    seg = segment_name(f.phase, f.waypoint_index, names)
+    what = (f"{f.utilisation:.0%} of the rotors' thrust" if f.binding == "thrust" else
+            f"{f.tilt_deg:.1f} deg of tilt, above the limit "
+            f"{math.degrees(tilt_max_rad or 0.0):.1f} deg")
+    src = ("MPC_THR_HOVER " f"{hover_thrust_norm:.3f}" if mass is not None
+           else f"the airframe's hover thrust {airframe.hover_thrust_norm:.3f}")
+    head = (f"segment {seg} (t={f.worst_t_s:.1f} s) needs {what}; {airframe.name} may plan "
+            f"for {1.0 - margin:.0%} ({src})")
+    s = max_time_scale(traj, airframe, cond, margin=margin)
+    if s <= 0.0:
+        msg = (f"{head}: it cannot fly this mission at any speed (hovering needs "
+               f"{f.hover_utilisation:.0%})")
+    else:
+        lim = mission.limits
+        speed = max(w.speed_m_s for w in mission.waypoints)
+        msg = (f"{head}: fly it {1.0 / s:.2f} times slower: speed_m_s <= {s * speed:.2f}, "
+               f"takeoff.climb_speed_m_s <= {s * mission.climb_speed_m_s:.2f}, "
+               f"limits.max_accel_m_s2 <= {s * s * lim.max_accel_m_s2:.2f}, "
+               f"limits.max_jerk_m_s3 <= {s ** 3 * lim.max_jerk_m_s3:.2f}")
+    err: Exception = mission.error(_segment_key(mission, f.phase, f.waypoint_index), msg)
+    return err

@@ -48,6 +48,9 @@ from .fleet import add_fleet_arguments, fleet_config, run_fleet, wants_fleet
 from .results import format_result, result_json, write_summary
 
 PROG = "ibsmc-fly"
+#: PX4's MPC_TILTMAX_AIR default (multicopter_position_control_params.c), deg: the tilt
+#: a dry run allows when the mission allows more (in flight: the vehicle's own value)
+MPC_TILTMAX_AIR_DEG = 45.0
 
 
 def parse_origin(text: str) -> tuple[float, float, float]:
@@ -186,12 +189,26 @@ def build_parser() -> argparse.ArgumentParser:
     return p
 
 
-def dry_run(mission_path: Path, origin: tuple[float, float, float]) -> dict[str, Any]:
-    """The plan about ``origin`` as one JSON-able dict (no vehicle)."""
+def dry_run(mission_path: Path, origin: tuple[float, float, float],
+            airframe_path: Path | None = None) -> dict[str, Any]:
+    """The plan about ``origin`` as one JSON-able dict (no vehicle). With an airframe, a
+    plan its rotors cannot fly with the margin is refused (MissionError) as in flight,
+    from the airframe's own hover thrust (no vehicle to measure MPC_THR_HOVER)."""
+    from ..feasibility import assess, preflight_refusal
     from ..mission import load_mission, plan
+    from ..params import load_airframe
 
     mission = load_mission(mission_path)
-    result: dict[str, Any] = plan(mission, *origin).to_json_dict()
+    p = plan(mission, *origin)
+    result: dict[str, Any] = p.to_json_dict()
+    if airframe_path is not None:
+        airframe = load_airframe(airframe_path)
+        tilt = math.radians(min(float(mission.limits.max_tilt_deg), MPC_TILTMAX_AIR_DEG))
+        refusal = preflight_refusal(p, airframe, tilt_max_rad=tilt)
+        if refusal is not None:
+            raise refusal
+        result["peak_rotor_utilisation"] = round(assess(p.trajectory, airframe).utilisation,
+                                                 4)
     return result
 
 
@@ -234,7 +251,8 @@ def main(argv: Sequence[str] | None = None) -> int:
             if len(args.mission) > 1:
                 raise UsageError("--dry-run takes one mission")
             origin = parse_origin(args.origin)
-            print(json.dumps(dry_run(args.mission[0], origin), default=float))
+            print(json.dumps(dry_run(args.mission[0], origin, args.airframe),
+                             default=float))
             return 0
         if args.origin is not None:
             raise UsageError("--origin is only for --dry-run and --export-plan (in flight "

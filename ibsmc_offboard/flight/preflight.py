@@ -26,6 +26,7 @@ from ..failsafe import (
     Decision,
     FailsafeConfig,
 )
+from ..feasibility import preflight_refusal
 from ..flightcontrol import (
     Envelope,
     IbsmcOffboardController,
@@ -291,6 +292,14 @@ class Preflight(FlightBase):
         radii = [float(w.blend_radius_m) + self.config.waypoint_radius_m
                  for w in self.mission.waypoints]
         envelope = self._envelope()
+        # a mission the rotors cannot fly with the margin is refused before arming, from
+        # the airframe and the hover thrust the vehicle says (MPC_THR_HOVER, when read)
+        measured = self.params.get("MPC_THR_HOVER")
+        refusal = preflight_refusal(self.plan, self.airframe, hover_thrust_norm=measured,
+                                    tilt_max_rad=envelope.tilt_max_rad,
+                                    thrust_max_norm=envelope.thrust_max_norm)
+        if refusal is not None:
+            raise refusal
         self.supervisor.config = FailsafeConfig(
             telemetry_timeout_s=self.config.telemetry_timeout_s,
             stale_action=self.supervisor.config.stale_action,

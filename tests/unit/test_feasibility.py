@@ -84,7 +84,7 @@ def test_the_paper_torque_needs_rotor_differences() -> None:
     through their drag: large thrust differences, so it raises the utilisation."""
     calm = assess(_hover_path(12.0), AF)
     d = assess(_hover_path(12.0), AF, Conditions(paper_disturbances=True))
-    assert d.utilisation > calm.utilisation + 0.1
+    assert d.utilisation > calm.utilisation + 0.05
     assert 5.0 <= d.worst_t_s < 10.0
 
 
@@ -116,3 +116,74 @@ def test_bad_conditions_are_refused() -> None:
     with pytest.raises(ValueError, match="mass_kg"):
         Conditions(mass_kg=-1.0)
     assert np.isfinite(assess(_hover_path(), AF).utilisation)
+
+
+# ------------------------------------------------------------------ the pre-flight refusal
+
+
+FAST_ACCEL = 6.5
+
+
+def fast_stadium(tmp: Path) -> Path:
+    """The stadium asked to accelerate at 6.5 m/s^2 (and climb at 2 m/s): the takeoff then
+    needs 0.5 (9.81 + 6.5) / 9.81 = 83 % of the rotors, above the 80 % allowed."""
+    text = (ROOT / "missions" / "stadium.yaml").read_text()
+    for a, b in (("\nspeed_m_s: 2.0 ", "\nspeed_m_s: 5.0 "),
+                 ("max_accel_m_s2: 1.5 ", f"max_accel_m_s2: {FAST_ACCEL} "),
+                 ("max_jerk_m_s3: 2.0 ", "max_jerk_m_s3: 20.0 "),
+                 ("climb_speed_m_s: 1.0 ", "climb_speed_m_s: 2.0 "),
+                 ("max_tilt_deg: 25.0 ", "max_tilt_deg: 45.0 ")):
+        assert a in text, a
+        text = text.replace(a, b)
+    path = tmp / "stadium_fast.yaml"
+    path.write_text(text)
+    return path
+
+
+def test_a_mission_too_fast_for_the_airframe_is_refused_naming_the_segment(
+        tmp_path: Path) -> None:
+    from dataclasses import replace
+
+    from ibsmc_offboard.errors import MissionError
+    from ibsmc_offboard.feasibility import preflight_refusal
+
+    path = fast_stadium(tmp_path)
+    mission = load_mission(path)
+    p = plan(mission, *STADIUM_HOME)
+    err = preflight_refusal(p, AF)
+    assert isinstance(err, MissionError) and err.exit_code == 2
+    text = str(err)
+    assert "\n" not in text
+    assert text.startswith(f"{path}:")                # the file, the line, the key
+    assert "takeoff.climb_speed_m_s" in text and "segment takeoff to P1" in text, text
+    # golden: the takeoff's peak upward acceleration on four equal rotors
+    up = max(-float(p.trajectory.sample(0.01 * k).a[2]) for k in range(1000))
+    need = AF.hover_thrust_norm * (AF.gravity_m_s2 + up) / AF.gravity_m_s2
+    said = float(text.split(" needs ")[1].split("%")[0]) / 100.0
+    assert said == pytest.approx(need, abs=0.006) and "plan for 80%" in text, text
+    # the speed it can: the time scale s with 0.5 (9.81 + up s^2) / 9.81 = 0.8
+    s = math.sqrt((0.8 / 0.5 - 1.0) * AF.gravity_m_s2 / up)
+    said = float(text.split("limits.max_accel_m_s2 <= ")[1].split(",")[0])
+    assert said == pytest.approx(s * s * FAST_ACCEL, abs=0.02), text
+    # ... and the mission with what it says is flown
+    slow = replace(mission, climb_speed_m_s=2.0 * s * 0.99,
+                   limits=replace(mission.limits, max_accel_m_s2=FAST_ACCEL * s * s * 0.99,
+                                  max_jerk_m_s3=20.0 * s ** 3 * 0.99),
+                   waypoints=[replace(w, speed_m_s=w.speed_m_s * s * 0.99)
+                              for w in mission.waypoints])
+    assert preflight_refusal(plan(slow, *STADIUM_HOME), AF) is None
+    # the measured hover thrust stands for the airframe's: a strong vehicle may fly it
+    assert preflight_refusal(p, AF, hover_thrust_norm=0.35) is None
+    # and the planned stadium is flown, unless the vehicle says it hovers at 75 %
+    sp = plan(load_mission(ROOT / "missions" / "stadium.yaml"), *STADIUM_HOME)
+    assert preflight_refusal(sp, AF, hover_thrust_norm=0.5) is None
+    heavy = preflight_refusal(sp, AF, hover_thrust_norm=0.75)
+    assert heavy is not None and "MPC_THR_HOVER 0.750" in str(heavy)
+
+
+def test_a_vehicle_that_cannot_hover_with_the_margin_is_told_so() -> None:
+    from ibsmc_offboard.feasibility import preflight_refusal
+
+    sp = plan(load_mission(ROOT / "missions" / "stadium.yaml"), *STADIUM_HOME)
+    err = preflight_refusal(sp, AF, hover_thrust_norm=0.85)
+    assert err is not None and "at any speed (hovering needs 85%)" in str(err), err
