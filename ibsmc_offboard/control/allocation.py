@@ -14,7 +14,9 @@ Limits, in PX4's order (``PositionControl::_accelerationControl``): the tilt of 
 axis is limited first, keeping the vertical component of the needed force (altitude has
 priority, as PX4 does); then the thrust is normalised through the hover thrust,
 ``thrust_norm = T / (m g) * hover_thrust`` (PX4 maps acceleration to thrust linearly
-through ``MPC_THR_HOVER``), and clamped to ``[MPC_THR_MIN, MPC_THR_MAX]``.
+through ``MPC_THR_HOVER``), and clamped to ``[MPC_THR_MIN, MPC_THR_MAX]``: the vertical
+part first, the horizontal within what is left (``PositionControl::_velocityControl``:
+``thrust_max_xy = sqrt(thr_max^2 - thr_z^2)``).
 ``saturated`` says a limit was hit; ``a_achieved`` is the acceleration the limited
 command gives at the current attitude (``g e3 - T/m R e3`` in NED), for anti-windup.
 """
@@ -75,14 +77,17 @@ def _limit_tilt(bx: float, by: float, bz: float, tilt_max: float
 
 def allocate_ned(a_ned: Vec, yaw_d: float, R_ned_frd: FloatArray | None, mass_kg: float,
                  g: float, hover_thrust_norm: float, tilt_max_rad: float | None = None,
-                 thrust_min_norm: float = 0.0, thrust_max_norm: float = 1.0
-                 ) -> AttitudeThrust:
+                 thrust_min_norm: float = 0.0, thrust_max_norm: float = 1.0,
+                 prioritise_vertical: bool = True) -> AttitudeThrust:
     """docs/math.md §3 in NED/FRD: desired acceleration (m/s^2, gravity excluded) -> attitude +
     thrust.
 
     ``R_ned_frd`` is the current attitude; the thrust is the projection of the needed force
     on its body z axis. ``None`` means "assume the desired attitude is reached" (thrust =
     the force's magnitude). ``hover_thrust_norm`` in (0, 1] is PX4's ``MPC_THR_HOVER``.
+    ``prioritise_vertical``: a force above the thrust limit keeps its vertical part and
+    gives up horizontal, as PX4's position control does (else: its direction is kept and
+    its magnitude clamped, altitude lost with the rest).
     """
     if not hover_thrust_norm > 0:
         raise ValueError("hover_thrust_norm must be > 0")
@@ -104,6 +109,23 @@ def allocate_ned(a_ned: Vec, yaw_d: float, R_ned_frd: FloatArray | None, mass_kg
             # keep the vertical component of the needed force (PX4: altitude first)
             n = max(fz, 0.0) / bz
             fx, fy, fz = bx * n, by * n, bz * n
+    xy_limited = False
+    fz_max = thrust_max_norm * g / hover_thrust_norm
+    if prioritise_vertical and fz > 0.0 and fx * fx + fy * fy + fz * fz > fz_max * fz_max:
+        # PX4 PositionControl::_velocityControl (src/modules/mc_pos_control/
+        # PositionControl/PositionControl.cpp): above the maximum thrust the vertical part
+        # is saturated first (to MPC_THR_MAX), then the horizontal is cut to what is left,
+        # thrust_max_xy = sqrt(thr_max^2 - thr_z^2), keeping its direction; in specific
+        # force (m/s^2) through the hover thrust, as PositionControl::_accelerationControl
+        # scales acceleration to thrust (thrust = a * MPC_THR_HOVER / g)
+        fz = min(fz, fz_max)
+        h = math.hypot(fx, fy)
+        h_max = math.sqrt(max(fz_max * fz_max - fz * fz, 0.0))
+        if h > h_max:
+            fx, fy = (fx * h_max / h, fy * h_max / h) if h > 1e-12 else (0.0, 0.0)
+        xy_limited = True
+        n = math.sqrt(fx * fx + fy * fy + fz * fz)
+        bx, by, bz = fx / n, fy / n, fz / n
     yaw = wrap_pi(yaw_d)
     cy, sy = math.cos(yaw), math.sin(yaw)
     roll = math.asin(max(-1.0, min(1.0, bx * sy - by * cy)))
@@ -115,7 +137,7 @@ def allocate_ned(a_ned: Vec, yaw_d: float, R_ned_frd: FloatArray | None, mass_kg
     weight = mass_kg * g
     norm = t_n / weight * hover_thrust_norm
     clamped = min(thrust_max_norm, max(thrust_min_norm, norm))
-    thrust_limited = clamped != norm
+    thrust_limited = clamped != norm or xy_limited
     t_n = clamped / hover_thrust_norm * weight
     k = t_n / mass_kg
     a_ach = np.array((-k * u[0], -k * u[1], g - k * u[2]))

@@ -161,7 +161,8 @@ def test_thrust_is_the_projection_on_the_current_body_z(
     assert zup.thrust_n == pytest.approx(M_KG * float((a + [0, 0, G]) @ R[:, 2]),
                                          rel=1e-12, abs=1e-12)
     # attitude does not depend on the current attitude
-    assert ned.q_d == allocate_ned(a, yaw, None, M_KG, G, 0.5).q_d
+    assert ned.q_d == allocate_ned(a, yaw, None, M_KG, G, 0.5, thrust_min_norm=-math.inf,
+                                   thrust_max_norm=math.inf).q_d
 
 
 
@@ -186,6 +187,13 @@ def test_ned_allocation_respects_every_limit(ax: float, ay: float, az: float, ya
     if not out.saturated:
         assert np.allclose(out.a_achieved, a, atol=1e-9)
     assert out.saturated == (out.tilt_limited or out.thrust_limited)
+    if out.thrust_limited and G - az > 0 and out.thrust_norm >= 1.0 - 1e-12:
+        # above MPC_THR_MAX the vertical part comes first, the horizontal gets what is left
+        # (PX4 PositionControl::_velocityControl): the vertical need is met when the
+        # maximum can meet it, and the horizontal is not reversed
+        f_max = 1.0 / hover * G
+        assert -(out.a_achieved[2] - G) == pytest.approx(min(G - az, f_max), rel=1e-9)
+        assert out.a_achieved[0] * ax >= -1e-9 and out.a_achieved[1] * ay >= -1e-9
 
 
 

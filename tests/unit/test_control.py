@@ -197,6 +197,25 @@ def test_tilt_limit_keeps_the_azimuth() -> None:
     assert out.a_achieved[0] == pytest.approx(out.a_achieved[1])
 
 
+def test_above_the_maximum_thrust_the_vertical_comes_first() -> None:
+    """PX4 PositionControl::_velocityControl: the vertical thrust is saturated first, the
+    horizontal gets sqrt(thr_max^2 - thr_z^2). Climbing at 8 m/s^2 and accelerating north
+    at 12 m/s^2 on a hover thrust of 0.5 (at most 2 g of specific force): the climb is met
+    in full (17.81 m/s^2 up), the north part is cut to sqrt(19.62^2 - 17.81^2) = 8.23, not
+    both scaled down together (which loses 1.6 m/s^2 of the climb: altitude first)."""
+    a = [12.0, 0.0, -8.0]
+    out = allocate_ned(a, 0.0, None, M_KG, G, 0.5, thrust_max_norm=1.0)
+    assert out.thrust_limited and out.saturated and out.thrust_norm == pytest.approx(1.0)
+    assert G - out.a_achieved[2] == pytest.approx(G + 8.0)
+    assert -out.a_achieved[0] == pytest.approx(-math.sqrt((2 * G) ** 2 - (G + 8.0) ** 2))
+    old = allocate_ned(a, 0.0, None, M_KG, G, 0.5, thrust_max_norm=1.0,
+                       prioritise_vertical=False)
+    assert G - old.a_achieved[2] < G + 8.0 - 1.5
+    # within the maximum nothing changes
+    assert np.allclose(allocate_ned([3.0, 0.0, -2.0], 0.0, None, M_KG, G, 0.5).a_achieved,
+                       [3.0, 0.0, -2.0])
+
+
 # --- differentiator ---------------------------------------------------------------------
 
 def test_differentiator_is_exact_on_ramps_and_parabolas() -> None:
