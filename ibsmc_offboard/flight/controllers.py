@@ -231,6 +231,9 @@ class IbsmcControl:
 
     name = "ibsmc"
     follows_descent_on_ground = False
+    #: the tracker slows the reference down when the command saturates or the vehicle
+    #: falls behind (ibsmc_offboard.trajectory.pacing)
+    paces_reference = True
 
     def __init__(self, law: IbsmcOffboardController) -> None:
         self.law = law
@@ -255,6 +258,8 @@ class Px4PassThrough:
 
     name = "px4"
     follows_descent_on_ground = True
+    #: PX4's own position controller does not slow its setpoints (it falls behind)
+    paces_reference = False
 
     def __init__(self, hover_thrust_norm: float, weight_n: float) -> None:
         self.hover_thrust_norm = hover_thrust_norm

@@ -32,6 +32,7 @@ from ..failsafe import EXIT_ABORTED, EXIT_LINK, Action, Decision, Supervisor
 from ..flightcontrol import Envelope
 from ..frames import wrap_pi
 from ..trajectory import DescentPlan, HoldReference, Trajectory
+from ..trajectory.pacing import ReferencePacer, scaled_sample
 from ..vehicle import (
     MAV_LANDED_STATE_IN_AIR,
     MAV_LANDED_STATE_ON_GROUND,
@@ -185,6 +186,9 @@ class Tracker:
         self.ground_since: float | None = None
         self.seen_airborne = False
         self.waypoints = WaypointBook()
+        #: the reference's time-scaling (controllers that pace it: the IB-SMC), else None
+        self.pacer: ReferencePacer | None = None
+        self._slowed = False
 
     # ------------------------------------------------------------------ set-up
 
@@ -203,6 +207,8 @@ class Tracker:
         self.controller = controller
         self.descent_speed_m_s = float(min(max(descent_speed_m_s, 0.2), 1.0))
         self.hover_thrust_norm = hover_thrust_norm
+        self.pacer = ReferencePacer() if getattr(controller, "paces_reference", False) \
+            else None
 
     def start_stream(self, tv: float) -> None:
         """OFF -> IDLE: setpoints (ground idle) stream from the sample at ``tv``."""
@@ -217,6 +223,8 @@ class Tracker:
         period later."""
         self.t0 = tv + 1.0 / self.rate_hz
         self.phase = Phase.TRAJECTORY
+        if self.pacer is not None:
+            self.pacer.start(self.t0)
         if self.controller is not None:
             self.controller.reset_integral()
 
@@ -283,12 +291,15 @@ class Tracker:
         if self.phase == Phase.TRAJECTORY:
             traj = self.trajectory
             assert traj is not None
-            tau = tv - self.t0
+            pacer = self.pacer
+            tau = tv - self.t0 if pacer is None else pacer.at(tv)
             if tau >= float(traj.duration_s):
                 end = traj.sample(float(traj.duration_s))
                 self._start_descent(tv, end, press=True)
             else:
                 s = traj.sample(tau)
+                if pacer is not None:
+                    s = scaled_sample(s, pacer.sigma)
                 return s, str(s.phase), True, False
         if self.phase == Phase.DESCENT:
             assert self.descent is not None
@@ -361,9 +372,29 @@ class Tracker:
                         phase=phase, refused=True)
         step = self.row(sample, ref, phase, cmd.columns())
         step.command = cmd
+        if self.pacer is not None and self.phase == Phase.TRAJECTORY:
+            self._pace(step, cmd, dt, airborne, tv)
         if self.streaming:
             self._touchdown_check(sample, step)
         return step
+
+    def _pace(self, step: Step, cmd: Command, dt: float, airborne: bool, tv: float) -> None:
+        """Feed the pacer what this command said (saturated in the air, the position
+        error) and tell when the path slows down and when it is back to speed."""
+        pacer = self.pacer
+        assert pacer is not None
+        err = math.sqrt(sum(e * e for e in step.error))
+        saturated = airborne and bool(getattr(cmd.setpoint, "saturated", False))
+        sigma = pacer.feed(dt, saturated=saturated, error_m=err)
+        if sigma < 0.9 and not self._slowed:
+            self._slowed = True
+            step.notes.append(f"path slowed to {sigma:.2f} of its speed at "
+                              f"t={tv - self.t0:.1f} s ({'saturated' if saturated else ''}"
+                              f"{', ' if saturated and err > pacer.error_slow_m else ''}"
+                              f"{f'{err:.2f} m behind' if err > pacer.error_slow_m else ''})")
+        elif sigma >= 0.99 and self._slowed:
+            self._slowed = False
+            step.notes.append(f"path back to full speed at t={tv - self.t0:.1f} s")
 
     def row(self, sample: Sample, ref: Reference, phase: str, columns: dict[str, Any]
             ) -> Step:

@@ -1,0 +1,95 @@
+"""Time-scaling of a reference: slow down along the path when the vehicle cannot keep up.
+
+A reference flown at a time scale ``sigma`` (in ``[sigma_min, 1]``) is sampled at a path
+time ``tau`` that advances as ``d tau / dt = sigma``; its velocity is then ``sigma v(tau)``
+and its acceleration ``sigma^2 a(tau)`` (the ``d sigma / dt`` term is left out: sigma
+changes slowly, at most ``down_per_s`` per second). The vehicle stays on the planned path
+and only falls behind in time, instead of falling behind along it until a tracking-error
+failsafe.
+
+``sigma`` falls while the controller's command is saturated (its thrust or tilt limit hit,
+:class:`~ibsmc_offboard.control.allocation.AttitudeThrust`), and while the position error
+is above ``error_slow_m`` it is brought down to ``error_slow_m / error``; otherwise it
+returns to 1 at ``up_per_s``. Neither PX4 nor the paper slows its reference: PX4's
+position controller lets the vehicle fall behind (its velocity-integral anti-windup,
+``PositionControl::_velocityControl``), and the paper's reference is a fixed function of
+time. The rates are the project's choice: the slow-down in about a second, the return
+over about four.
+
+Pure: the caller passes the vehicle time; nothing here reads a clock.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, replace
+from typing import Any
+
+import numpy as np
+
+__all__ = ["ReferencePacer", "scaled_sample"]
+
+
+def scaled_sample(s: Any, sigma: float) -> Any:
+    """A reference sample flown at time scale ``sigma``: velocity (and yaw rate) times
+    sigma, acceleration times sigma^2; the position and yaw are the path's."""
+    if sigma == 1.0:
+        return s
+    out = replace(s, v=np.asarray(s.v, dtype=float) * sigma,
+                  a=np.asarray(s.a, dtype=float) * (sigma * sigma))
+    if hasattr(s, "yaw_rate"):
+        out = replace(out, yaw_rate=float(s.yaw_rate) * sigma)
+    return out
+
+
+@dataclass
+class ReferencePacer:
+    """The path time and its rate (see the module docstring); start with :meth:`start`."""
+
+    sigma_min: float = 0.3
+    error_slow_m: float = 1.0
+    down_per_s: float = 0.8
+    up_per_s: float = 0.25
+    sigma: float = 1.0
+    tau: float = 0.0
+    t_last: float = math.nan
+    slowest: float = 1.0             # the smallest sigma of the flight
+    slowed_s: float = 0.0            # vehicle time flown with sigma < 1
+
+    def __post_init__(self) -> None:
+        if not 0.0 < self.sigma_min <= 1.0:
+            raise ValueError("sigma_min must be within (0, 1]")
+        if not (self.error_slow_m > 0 and self.down_per_s > 0 and self.up_per_s > 0):
+            raise ValueError("error_slow_m, down_per_s and up_per_s must be > 0")
+
+    def start(self, t0: float) -> None:
+        """The path starts (tau 0, full speed) at vehicle time ``t0``."""
+        self.t_last, self.tau, self.sigma = t0, 0.0, 1.0
+
+    def at(self, t: float) -> float:
+        """The path time at vehicle time ``t`` (advanced at the current rate; before the
+        start, or for an earlier ``t``, it does not move)."""
+        if math.isnan(self.t_last):
+            self.start(t)
+        dt = t - self.t_last
+        if dt > 0:
+            self.tau += self.sigma * dt
+            self.t_last = t
+            if self.sigma < 1.0:
+                self.slowed_s += dt
+        return self.tau
+
+    def feed(self, dt: float, *, saturated: bool, error_m: float) -> float:
+        """What the last command said (its saturation, the position error in m) over
+        ``dt`` s; returns the new sigma."""
+        target = 1.0
+        if math.isfinite(error_m) and error_m > self.error_slow_m:
+            target = max(self.sigma_min, self.error_slow_m / error_m)
+        if saturated:
+            target = self.sigma_min
+        if target < self.sigma:
+            self.sigma = max(target, self.sigma - self.down_per_s * dt)
+        else:
+            self.sigma = min(target, self.sigma + self.up_per_s * dt)
+        self.slowest = min(self.slowest, self.sigma)
+        return self.sigma

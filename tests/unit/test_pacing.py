@@ -1,0 +1,86 @@
+"""The reference's time-scaling (ibsmc_offboard/trajectory/pacing.py) and the tracker's use
+of it: a vehicle that falls behind slows the path down, and stays on it."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+from test_tracker import DT, Line, Recording, fly_to, make, sample
+
+from ibsmc_offboard.flight.controllers import IbsmcControl, Px4PassThrough
+from ibsmc_offboard.flight.tracker import Phase
+from ibsmc_offboard.flightcontrol import Envelope, IbsmcOffboardController
+from ibsmc_offboard.params import CONFIG_DIR, load_airframe, load_gains
+from ibsmc_offboard.trajectory.pacing import ReferencePacer, scaled_sample
+from ibsmc_offboard.vehicle import MAV_LANDED_STATE_IN_AIR
+
+
+def test_the_path_time_runs_at_sigma_and_sigma_follows_the_error() -> None:
+    p = ReferencePacer()
+    p.start(10.0)
+    assert p.at(11.0) == pytest.approx(1.0)
+    # 2 m behind: sigma falls (at most down_per_s per s) to error_slow_m / error = 0.5
+    for _ in range(100):
+        p.feed(0.02, saturated=False, error_m=2.0)
+    assert p.sigma == pytest.approx(0.5)
+    assert p.at(12.0) == pytest.approx(1.5)          # 1 s at 0.5
+    # saturated: down to sigma_min; then back up at up_per_s
+    for _ in range(100):
+        p.feed(0.02, saturated=True, error_m=0.0)
+    assert p.sigma == pytest.approx(p.sigma_min)
+    p.feed(1.0, saturated=False, error_m=0.0)
+    assert p.sigma == pytest.approx(p.sigma_min + p.up_per_s)
+    assert p.slowest == pytest.approx(p.sigma_min) and p.slowed_s == pytest.approx(1.0)
+    assert p.at(11.5) == p.tau                       # time never runs back
+    with pytest.raises(ValueError):
+        ReferencePacer(sigma_min=0.0)
+
+
+def test_a_slowed_sample_is_the_same_point_slower() -> None:
+    s = Line().sample(4.0)
+    h = scaled_sample(s, 0.5)
+    assert np.allclose(h.p, s.p) and np.allclose(h.v, 0.5 * np.asarray(s.v))
+    assert np.allclose(h.a, 0.25 * np.asarray(s.a)) and scaled_sample(s, 1.0) is s
+
+
+def _ibsmc() -> IbsmcControl:
+    af = load_airframe(CONFIG_DIR / "airframe_x.yaml")
+    gains = load_gains(CONFIG_DIR / "gains_flight.yaml").translational
+    return IbsmcControl(IbsmcOffboardController(gains, af, Envelope(), 0.5))
+
+
+def test_a_vehicle_left_behind_slows_the_ibsmc_path_not_px4s() -> None:
+    """The vehicle stays on the ground while the reference climbs at 1 m/s: with the
+    IB-SMC the path slows down (the reference waits near the vehicle: after 3 s it is
+    about 1 m up, not 2 m and beyond), with PX4's pass-through it runs on in time."""
+    tr, _ = make(controller=_ibsmc(), max_error_m=50.0)
+    tr.step(sample(0.0))
+    tr.start_stream(0.0)
+    tr.take_off(0.0)
+    _, steps = fly_to(tr, 3.0, 0.0, ref_follow=False, landed=MAV_LANDED_STATE_IN_AIR)
+    assert tr.phase == Phase.TRAJECTORY and tr.pacer is not None
+    up = -steps[-1].desired[2]
+    assert 0.8 < up < 1.5, up
+    assert tr.pacer.sigma < 0.8 and any("path slowed" in n for s in steps for n in s.notes)
+    px, _ = make(controller=Recording(Px4PassThrough(0.5, 10.0)), max_error_m=50.0)
+    px.step(sample(0.0))
+    px.start_stream(0.0)
+    px.take_off(0.0)
+    _, steps = fly_to(px, 3.0, 0.0, ref_follow=False)
+    assert px.pacer is None and -steps[-1].desired[2] == pytest.approx(2.0, abs=DT)
+
+
+def test_a_vehicle_on_the_path_flies_it_at_full_speed() -> None:
+    """Following the reference exactly, the IB-SMC's path is never slowed: the same
+    reference times as without the pacer (the tracking figures do not change)."""
+    tr, _ = make(controller=_ibsmc(), max_error_m=50.0)
+    tr.step(sample(0.0))
+    tr.start_stream(0.0)
+    tr.take_off(0.0)
+    t, steps = fly_to(tr, 9.0, 0.0)
+    assert tr.pacer is not None and tr.pacer.slowest == 1.0
+    assert tr.pacer.at(t) == pytest.approx(t - tr.t0)
+    assert not any("path slowed" in n for s in steps for n in s.notes)
+    assert math.isfinite(steps[-1].desired[0])
