@@ -4,11 +4,14 @@ Every draw is judged before it flies, from the airframe, the draw's payload, its
 motor, its wind and gusts and the paper's disturbances, by
 :func:`ibsmc_offboard.feasibility.assess` on the mission's planned reference:
 
-* ``infeasible``: some rotor would have to give more than it can (utilisation above 1):
-  no controller flies this path at its planned speed;
-* ``marginal``: within the rotors, but with less than :data:`MARGIN` of headroom for the
-  feedback, or needing more tilt than the mission's ``limits.max_tilt_deg`` (the limit the
-  IB-SMC keeps; PX4's own position controller keeps MPC_TILTMAX_AIR, 45 deg);
+* ``infeasible``: the rotors cannot hover the vehicle, or the path asks more of some rotor
+  than it gives for long enough to leave the vehicle more than :data:`LAG_MAX_M` behind
+  (the lag of :class:`~ibsmc_offboard.feasibility.Feasibility`): no controller flies
+  this path at its planned speed and stays on it;
+* ``marginal``: within the rotors (or above them only briefly), but with less than
+  :data:`MARGIN` of headroom for the feedback, or needing more tilt than the mission's
+  ``limits.max_tilt_deg`` (the limit the IB-SMC keeps; PX4's own position controller
+  keeps MPC_TILTMAX_AIR, 45 deg);
 * ``flyable``: the rest.
 
 A failure on an infeasible draw is the draw's; on a flyable or marginal one it is the
@@ -32,11 +35,14 @@ CLASSES = ("flyable", "marginal", "infeasible")
 #: the feedback's headroom asked of a flyable draw: a tenth of the rotors' capacity (the
 #: project's choice; the stadium's corrections at 1.5 m/s^2 use less than that)
 MARGIN = 0.1
+#: a path whose over-demand leaves the vehicle this far behind (m) is infeasible: the
+#: IB-SMC's reference starts slowing down there (ibsmc_offboard.trajectory.pacing)
+LAG_MAX_M = 1.0
 #: the estimator errors of a pair's two flights agree within this share (issue 22)
 PAIR_ESTIMATE_TOL = 0.02
 #: the feasibility columns of results.csv
 FIELDS = ["feas_class", "feas_util", "feas_tilt_deg", "feas_binding", "feas_segment",
-          "feas_time_scale"]
+          "feas_time_scale", "feas_lag_m"]
 
 ROOT = Path(__file__).resolve().parent.parent
 
@@ -67,7 +73,7 @@ def draw_feasibility(draw: Any, mission: Path) -> dict[str, Any]:
                       paper_disturbances=bool(draw.paper_disturbances),
                       tilt_max_rad=math.radians(tilt_deg))
     f = assess(traj, af, cond)
-    if f.utilisation > 1.0:
+    if f.hover_utilisation > 1.0 or f.lag_m > LAG_MAX_M:
         cls = "infeasible"
     elif not f.ok(MARGIN):          # under the headroom, or above the tilt limit
         cls = "marginal"
@@ -77,7 +83,7 @@ def draw_feasibility(draw: Any, mission: Path) -> dict[str, Any]:
     return {"feas_class": cls, "feas_util": round(f.utilisation, 4),
             "feas_tilt_deg": round(f.tilt_deg, 2), "feas_binding": f.binding,
             "feas_segment": segment_name(f.phase, f.waypoint_index, names),
-            "feas_time_scale": round(scale, 3)}
+            "feas_time_scale": round(scale, 3), "feas_lag_m": round(f.lag_m, 3)}
 
 
 def _bool(x: Any) -> bool:
@@ -184,9 +190,10 @@ def format_classes(s: dict[str, Any]) -> str:
             f"{_f(d['rms_3d_m_median'])} [{_f(d['rms_3d_m_median_lo'])}-"
             f"{_f(d['rms_3d_m_median_hi'])}] |")
     lines += ["", "Draw classes (ibsmc_offboard/feasibility.py, bench/campaign_classes.py): "
-              "infeasible = some rotor would have to give more than it can at the planned "
-              f"speed; marginal = within the rotors but under {MARGIN:.0%} headroom, or more "
-              "tilt than the mission's limit; flyable = the rest.", ""]
+              "infeasible = the rotors cannot hover it, or the planned path asks more of a "
+              f"rotor than it gives for long enough to fall {LAG_MAX_M:g} m behind; "
+              f"marginal = under {MARGIN:.0%} headroom (or above the rotors only briefly), "
+              "or more tilt than the mission's limit; flyable = the rest.", ""]
     noise = s.get("noise") or {}
     if noise:
         lines += ["| GPS noise | flights | IB-SMC/P-PID vs truth [95 %] | IB-SMC/P-PID vs "

@@ -117,7 +117,10 @@ class Feasibility:
     """A path's verdict. ``utilisation``: its worst sample's (see the module docstring);
     ``tilt_deg``: the largest tilt it needs; ``binding``: "thrust" (a rotor at its
     limit) or "tilt" (the tilt limit) at the worst sample; ``worst_t_s``, ``phase``,
-    ``waypoint_index``: where."""
+    ``waypoint_index``: where. ``lag_m``: how far behind the reference the vehicle falls
+    while the path asks more than the rotors give, at best (the shortfall of acceleration,
+    ``(1 - 1/utilisation) T / m``, integrated twice over each run above the rotors; a
+    short peak leaves centimetres, a sustained one metres)."""
 
     utilisation: float
     tilt_deg: float
@@ -125,7 +128,8 @@ class Feasibility:
     worst_t_s: float
     phase: str
     waypoint_index: int
-    hover_utilisation: float         # the same still in the air, no path, no wind
+    hover_utilisation: float         # hovering still in calm air (payload and motors)
+    lag_m: float = 0.0               # the largest lag the rotors' shortfall leaves (m)
     samples: int = field(default=0, compare=False)
 
     def ok(self, margin: float = 0.0) -> bool:
@@ -216,13 +220,17 @@ def assess(trajectory: Trajectory, airframe: Airframe, cond: Conditions | None =
     d2 = np.array([D2_STATIC_N_M, -D2_STATIC_N_M, -D2_STATIC_N_M])  # FRD
 
     hover = unmix @ np.array([m * g, 0.0, 0.0, 0.0])
-    hover_util = _utilisation(hover, np.full(4, f_full), f_min, f_full)
+    hover_util = _utilisation(hover, f_max, f_min, f_full)
     dur = float(trajectory.duration_s)
     n = max(2, int(math.ceil(dur / dt_s)) + 1)
     util_worst = -math.inf
     at_util: tuple[float, str, int] = (0.0, "", 0)
     at_tilt: tuple[float, str, int] | None = None
     tilt_worst = 0.0
+    # the lag an over-demand leaves: the shortfall of acceleration integrated twice over
+    # each run of samples above the rotors (the run's end: spare thrust to catch up)
+    v_lag = p_lag = lag_max = 0.0
+    step = dur / (n - 1)
     cos_lim = math.cos(cond.tilt_max_rad) if cond.tilt_max_rad is not None else -1.0
     for k in range(n):
         tau = min(dur, k * dt_s)
@@ -254,6 +262,12 @@ def assess(trajectory: Trajectory, airframe: Airframe, cond: Conditions | None =
             util = _util_yaw_free(f, unmix[:, 3], f_max, f_min, f_full, torque[2])
         else:
             util = _utilisation(f, f_max, f_min, f_full)
+        if util > 1.0:
+            v_lag += (1.0 - 1.0 / util) * thrust / m * step / time_scale
+            p_lag += v_lag * step / time_scale
+            lag_max = max(lag_max, p_lag)
+        else:
+            v_lag = p_lag = 0.0
         where = (tau, str(s.phase), int(s.waypoint_index))
         if cos_tilt < cos_lim and at_tilt is None:
             at_tilt = where
@@ -264,7 +278,7 @@ def assess(trajectory: Trajectory, airframe: Airframe, cond: Conditions | None =
     assert at is not None
     return Feasibility(utilisation=util_worst, tilt_deg=tilt_worst, binding=binding,
                        worst_t_s=at[0], phase=at[1], waypoint_index=at[2],
-                       hover_utilisation=hover_util, samples=n)
+                       hover_utilisation=hover_util, lag_m=lag_max, samples=n)
 
 
 def max_time_scale(trajectory: Trajectory, airframe: Airframe, cond: Conditions | None = None,

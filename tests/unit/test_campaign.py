@@ -138,20 +138,27 @@ def _draw(**kw: object) -> cp.Draw:
 
 
 def test_a_draw_is_classed_from_its_airframe_payload_motor_and_wind() -> None:
-    """Golden classes on the stadium: a sound vehicle is flyable; 120 % payload on a 68 %
-    rotor asks more of it than it gives at the planned takeoff (infeasible), and says
-    how much slower it would fly; 115 % on a 72 % rotor is within, under 10 % headroom."""
+    """Golden classes on the stadium: a sound vehicle is flyable; 120 % payload on a 55 %
+    rotor cannot even hover (infeasible, at any speed); on a 68 % rotor the takeoff's
+    peak asks 2 % more than the rotor gives, for a moment: centimetres of lag, so within
+    reach but without headroom (marginal; such a draw flew the stadium with 0.04 m RMS);
+    a 5 m/s wind with 1 m/s gusts on a light vehicle needs more tilt than the mission's
+    25 deg (marginal, tilt)."""
     from bench import campaign_classes as cl
 
     ok = cl.draw_feasibility(_draw(), cp.STADIUM)
     assert ok["feas_class"] == "flyable" and ok["feas_util"] == pytest.approx(0.571, abs=0.01)
-    bad = cl.draw_feasibility(_draw(mass_scale=1.2, motor_eff=0.68, motor_index=2),
+    bad = cl.draw_feasibility(_draw(mass_scale=1.2, motor_eff=0.55, motor_index=2),
                               cp.STADIUM)
-    assert bad["feas_class"] == "infeasible" and bad["feas_segment"] == "takeoff to P1"
-    assert 0.3 < bad["feas_time_scale"] < 1.0
+    assert bad["feas_class"] == "infeasible" and bad["feas_time_scale"] == 0.0, bad
+    peak = cl.draw_feasibility(_draw(mass_scale=1.2, motor_eff=0.68, motor_index=2),
+                               cp.STADIUM)
+    assert peak["feas_class"] == "marginal" and peak["feas_util"] > 1.0, peak
+    assert 0.0 <= peak["feas_lag_m"] < 0.1 and peak["feas_segment"] == "takeoff to P1"
+    assert 0.3 < peak["feas_time_scale"] < 1.0
     mid = cl.draw_feasibility(_draw(mass_scale=1.15, motor_eff=0.72, motor_index=1),
                               cp.STADIUM)
-    assert mid["feas_class"] == "marginal", mid
+    assert mid["feas_class"] == "marginal" and mid["feas_lag_m"] == 0.0, mid
     windy = cl.draw_feasibility(_draw(wind_m_s=5.0, gust_sigma_m_s=1.0, mass_scale=0.8),
                                 cp.STADIUM)
     assert windy["feas_class"] == "marginal" and windy["feas_binding"] == "tilt", windy

@@ -79,6 +79,17 @@ def test_too_heavy_to_hover_is_infeasible_at_any_speed() -> None:
     assert max_time_scale(_hover_path(), AF, c) == 0.0
 
 
+def test_a_sustained_shortfall_leaves_the_vehicle_behind() -> None:
+    """Golden lag: a hover at 120 % of the rotors (payload 1.2 on a 50 % rotor) falls
+    behind by the shortfall (1 - 1/1.2) g integrated twice: 1.635 t^2 / 2 = 20.4 m in 5 s;
+    at 100 % or below there is no lag."""
+    c = Conditions(mass_kg=1.2 * AF.mass_kg, motor_eff=(0.5, 1.0, 1.0, 1.0))
+    f = assess(_hover_path(5.0), AF, c)
+    assert f.hover_utilisation == pytest.approx(1.2, rel=1e-4)
+    assert f.lag_m == pytest.approx((1.0 - 1.0 / 1.2) * AF.gravity_m_s2 * 25.0 / 2, rel=0.02)
+    assert assess(_hover_path(5.0), AF).lag_m == 0.0
+
+
 def test_the_paper_torque_needs_rotor_differences() -> None:
     """d2 (0.1 N m per axis, docs/math.md §6) needs a yaw torque the rotors make only
     through their drag: large thrust differences, so it raises the utilisation."""
