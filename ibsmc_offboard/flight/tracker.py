@@ -385,14 +385,18 @@ class Tracker:
         assert pacer is not None
         err = math.sqrt(sum(e * e for e in step.error))
         saturated = airborne and bool(getattr(cmd.setpoint, "saturated", False))
+        was = pacer.degraded
         sigma = pacer.feed(dt, saturated=saturated, error_m=err)
+        if pacer.degraded and not was:
+            step.notes.append(f"lost effectiveness at t={tv - self.t0:.1f} s: "
+                              f"{pacer.degraded}")
         if sigma < 0.9 and not self._slowed:
             self._slowed = True
             step.notes.append(f"path slowed to {sigma:.2f} of its speed at "
                               f"t={tv - self.t0:.1f} s ({'saturated' if saturated else ''}"
                               f"{', ' if saturated and err > pacer.error_slow_m else ''}"
                               f"{f'{err:.2f} m behind' if err > pacer.error_slow_m else ''})")
-        elif sigma >= 0.99 and self._slowed:
+        elif sigma >= 0.99 * pacer.cap and self._slowed and pacer.cap == 1.0:
             self._slowed = False
             step.notes.append(f"path back to full speed at t={tv - self.t0:.1f} s")
 

@@ -16,6 +16,13 @@ position controller lets the vehicle fall behind (its velocity-integral anti-win
 time. The rates are the project's choice: the slow-down in about a second, the return
 over about four.
 
+A command saturated for much of the recent flight says the vehicle has less thrust than
+it was planned with (a weak motor, a payload: lost effectiveness): when the saturated
+share of the last ``duty_tau_s`` (an exponential average) passes ``duty_limit``, the
+pacer caps sigma at ``degraded_sigma`` for the rest of the flight (:attr:`degraded`
+says why, once): at half speed the path's accelerations are a quarter, and a corner no
+longer asks for thrust the rotors do not have.
+
 Pure: the caller passes the vehicle time; nothing here reads a clock.
 """
 
@@ -55,6 +62,12 @@ class ReferencePacer:
     t_last: float = math.nan
     slowest: float = 1.0             # the smallest sigma of the flight
     slowed_s: float = 0.0            # vehicle time flown with sigma < 1
+    duty_tau_s: float = 5.0
+    duty_limit: float = 0.3
+    degraded_sigma: float = 0.5
+    duty: float = 0.0                # the saturated share of the last duty_tau_s
+    cap: float = 1.0                 # sigma's ceiling (degraded_sigma once degraded)
+    degraded: str = ""               # why the path was slowed for good ("": it was not)
 
     def __post_init__(self) -> None:
         if not 0.0 < self.sigma_min <= 1.0:
@@ -82,9 +95,16 @@ class ReferencePacer:
     def feed(self, dt: float, *, saturated: bool, error_m: float) -> float:
         """What the last command said (its saturation, the position error in m) over
         ``dt`` s; returns the new sigma."""
-        target = 1.0
+        k = min(1.0, dt / self.duty_tau_s) if dt > 0 else 0.0
+        self.duty += k * ((1.0 if saturated else 0.0) - self.duty)
+        if self.duty > self.duty_limit and not self.degraded:
+            self.cap = self.degraded_sigma
+            self.degraded = (f"saturated {self.duty:.0%} of the last {self.duty_tau_s:g} s: "
+                             f"less thrust than planned (a weak motor or a payload?); "
+                             f"the path flown at {self.degraded_sigma:g} of its speed")
+        target = self.cap
         if math.isfinite(error_m) and error_m > self.error_slow_m:
-            target = max(self.sigma_min, self.error_slow_m / error_m)
+            target = min(target, max(self.sigma_min, self.error_slow_m / error_m))
         if saturated:
             target = self.sigma_min
         if target < self.sigma:

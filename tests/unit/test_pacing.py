@@ -18,7 +18,7 @@ from ibsmc_offboard.vehicle import MAV_LANDED_STATE_IN_AIR
 
 
 def test_the_path_time_runs_at_sigma_and_sigma_follows_the_error() -> None:
-    p = ReferencePacer()
+    p = ReferencePacer(duty_limit=2.0)          # (never degraded: the next test's rule)
     p.start(10.0)
     assert p.at(11.0) == pytest.approx(1.0)
     # 2 m behind: sigma falls (at most down_per_s per s) to error_slow_m / error = 0.5
@@ -84,3 +84,24 @@ def test_a_vehicle_on_the_path_flies_it_at_full_speed() -> None:
     assert tr.pacer.at(t) == pytest.approx(t - tr.t0)
     assert not any("path slowed" in n for s in steps for n in s.notes)
     assert math.isfinite(steps[-1].desired[0])
+
+
+def test_sustained_saturation_slows_the_path_for_good() -> None:
+    """Saturated 2 s out of 2: the saturated share of the last 5 s passes 30 %, the path
+    is flown at half speed from then on (a weak motor or a payload), and said once; a
+    short saturation (0.5 s) does not."""
+    short = ReferencePacer()
+    short.start(0.0)
+    for _ in range(25):
+        short.feed(0.02, saturated=True, error_m=0.0)
+    for _ in range(500):
+        short.feed(0.02, saturated=False, error_m=0.0)
+    assert not short.degraded and short.sigma == pytest.approx(1.0)
+    p = ReferencePacer()
+    p.start(0.0)
+    for _ in range(100):
+        p.feed(0.02, saturated=True, error_m=0.0)
+    assert "saturated" in p.degraded and p.cap == 0.5
+    for _ in range(1000):
+        p.feed(0.02, saturated=False, error_m=0.0)
+    assert p.sigma == pytest.approx(0.5)
