@@ -95,6 +95,9 @@ class AttitudeSetpoint:
     chi: Vec3
     hover_thrust_norm: float
     idle: bool = False       # ground idle (thrust below MPC_THR_MIN allowed)
+    #: the thrust limit (MPC_THR_MIN/MAX, or the horizontal cut to what MPC_THR_MAX
+    #: leaves) among the limits hit; ``saturated`` alone may be the tilt limit
+    thrust_limited: bool = False
 
 
 @dataclass(frozen=True)
@@ -310,7 +313,7 @@ class IbsmcOffboardController:
             roll_rad=float(at.roll_d), pitch_rad=float(at.pitch_d), yaw_rad=float(at.yaw_d),
             thrust_n=float(at.thrust_n), a_cmd_ned=_v3(out.alpha4),
             saturated=bool(at.saturated), s2=_v3(out.S2), chi=_v3(self.state.chi),
-            hover_thrust_norm=self.hover.value)
+            hover_thrust_norm=self.hover.value, thrust_limited=bool(at.thrust_limited))
 
     def idle(self, yaw_rad: float) -> AttitudeSetpoint:
         """Ground idle: level at ``yaw_rad``, zero thrust (before takeoff, after touchdown)."""

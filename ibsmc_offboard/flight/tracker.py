@@ -362,10 +362,10 @@ class Tracker:
         ref, phase, integrate_ok, idle = self.reference(tv)
         airborne = self._airborne(sample)
         assert self.controller is not None
+        low = self._near_ground(sample, phase)
         cmd = self.controller.command(ControlInput(
             ref, pos, att, sample.attitude_target, dt, idle, self.idle_p, self.idle_yaw,
-            integrate_ok, airborne, self._near_ground(sample, phase),
-            self._tilt_land_rad, self.guard.offset))
+            integrate_ok, airborne, low, self._tilt_land_rad, self.guard.offset))
         why = cmd.check(self.envelope)
         if why is not None:
             return Step(decisions=[self._decide(self.supervisor.setpoint_rejected(why))],
@@ -373,20 +373,27 @@ class Tracker:
         step = self.row(sample, ref, phase, cmd.columns())
         step.command = cmd
         if self.pacer is not None and self.phase == Phase.TRAJECTORY:
-            self._pace(step, cmd, dt, airborne, tv)
+            self._pace(step, cmd, dt, airborne, tv, low)
         if self.streaming:
             self._touchdown_check(sample, step)
         return step
 
-    def _pace(self, step: Step, cmd: Command, dt: float, airborne: bool, tv: float) -> None:
+    def _pace(self, step: Step, cmd: Command, dt: float, airborne: bool, tv: float,
+              low: bool) -> None:
         """Feed the pacer what this command said (saturated in the air, the position
-        error) and tell when the path slows down and when it is back to speed."""
+        error) and tell when the path slows down and when it is back to speed. Near the
+        ground the tilt limit is MPC_TILTMAX_LND, PX4's on purpose, not the vehicle's:
+        there only the thrust limit slows the path (slowed by the tilt limit or the drift
+        it lets the wind cause, a takeoff would stay longer where it cannot lean into
+        the wind), though every saturation counts toward lost effectiveness."""
         pacer = self.pacer
         assert pacer is not None
         err = math.sqrt(sum(e * e for e in step.error))
-        saturated = airborne and bool(getattr(cmd.setpoint, "saturated", False))
+        sp = cmd.setpoint
+        saturated = airborne and bool(getattr(sp, "saturated", False))
+        may_slow = not low or bool(getattr(sp, "thrust_limited", False))
         was = pacer.degraded
-        sigma = pacer.feed(dt, saturated=saturated, error_m=err)
+        sigma = pacer.feed(dt, saturated=saturated, error_m=err, may_slow=may_slow)
         if pacer.degraded and not was:
             step.notes.append(f"lost effectiveness at t={tv - self.t0:.1f} s: "
                               f"{pacer.degraded}")

@@ -92,9 +92,11 @@ class ReferencePacer:
                 self.slowed_s += dt
         return self.tau
 
-    def feed(self, dt: float, *, saturated: bool, error_m: float) -> float:
+    def feed(self, dt: float, *, saturated: bool, error_m: float,
+             may_slow: bool = True) -> float:
         """What the last command said (its saturation, the position error in m) over
-        ``dt`` s; returns the new sigma."""
+        ``dt`` s; returns the new sigma. ``may_slow`` False: neither the saturation nor
+        the error slows the path now (it still counts toward lost effectiveness)."""
         k = min(1.0, dt / self.duty_tau_s) if dt > 0 else 0.0
         self.duty += k * ((1.0 if saturated else 0.0) - self.duty)
         if self.duty > self.duty_limit and not self.degraded:
@@ -103,9 +105,9 @@ class ReferencePacer:
                              f"less thrust than planned (a weak motor or a payload?); "
                              f"the path flown at {self.degraded_sigma:g} of its speed")
         target = self.cap
-        if math.isfinite(error_m) and error_m > self.error_slow_m:
+        if may_slow and math.isfinite(error_m) and error_m > self.error_slow_m:
             target = min(target, max(self.sigma_min, self.error_slow_m / error_m))
-        if saturated:
+        if may_slow and saturated:
             target = self.sigma_min
         if target < self.sigma:
             self.sigma = max(target, self.sigma - self.down_per_s * dt)

@@ -105,3 +105,23 @@ def test_sustained_saturation_slows_the_path_for_good() -> None:
     for _ in range(1000):
         p.feed(0.02, saturated=False, error_m=0.0)
     assert p.sigma == pytest.approx(0.5)
+
+
+def test_near_the_ground_the_landing_tilt_limit_does_not_slow_the_path() -> None:
+    """may_slow False (the tracker: below 1 m under MPC_TILTMAX_LND, the thrust not
+    limited): neither the saturation nor the error slows the path, but the saturation
+    still counts toward lost effectiveness. A takeoff in a 4.9 m/s wind (campaign seed
+    2021, draw 2) slowed there stayed low, drifted and met the 5 m Hold."""
+    p = ReferencePacer()
+    p.start(0.0)
+    for _ in range(50):                                  # 1 s saturated, 3 m behind
+        p.feed(0.02, saturated=True, error_m=3.0, may_slow=False)
+    assert p.sigma == 1.0 and p.duty > 0.15
+    for _ in range(150):                                 # 3 s more: degraded, capped
+        p.feed(0.02, saturated=True, error_m=3.0, may_slow=False)
+    assert p.degraded and p.sigma == pytest.approx(p.degraded_sigma)
+    q = ReferencePacer()
+    q.start(0.0)
+    for _ in range(50):
+        q.feed(0.02, saturated=True, error_m=3.0)        # in the air: slowed at once
+    assert q.sigma < 0.3 + 1e-9
