@@ -16,11 +16,11 @@ random draws. A draw is everything the world holds against the vehicle:
 
 The draws come from one campaign seed (``--seed``): the same seed gives the same draws,
 whatever the order the flights run in or the machine. Both controllers start at the same
-vehicle time (``ibsmc-fly --start-at``), so in lockstep they meet the same noise; each pair
-is flown side by side (two flights in parallel, ``--jobs``, one per core). ``ibsmc-fly`` is
-started before the mock (:func:`run_flight_client_first`), so that the mock's free-running
-preflight does not run on while the client imports and the handshake ends before
-``--start-at``.
+vehicle time (``ibsmc-fly --start-at``), and in lockstep from the mock's first step they
+meet the same noise (the mock's stream digests, in ``results.csv``, say so); each pair is
+flown side by side (two flights in parallel, ``--jobs``, one per core), the loop-delay
+check on as in every user's flight. ``ibsmc-fly`` is started first, listening, and the
+mock second (:func:`run_flight_client_first`): the mock waits at t = 0 for its answer.
 
 Out (``--out DIR``): ``results.csv`` (one row per flight: the draw and the outcome),
 ``table.md`` (median, 95th percentile and worst tracking RMS and max against the mock's

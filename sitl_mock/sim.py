@@ -90,7 +90,6 @@ class Simulator:
         # every random stream seeded on its own from the run's seed (sitl_mock.world)
         self.streams = NoiseStreams(cfg.seed)
         self.vehicle = Vehicle(cfg, self.airframe, self.streams)
-        self._link_rng = self.streams.rngs["link"]
         self.sysid = cfg.system_id
         self.telemetry = Telemetry(self.vehicle, MavCodec(self.sysid, COMP_ID).mav)
         if cfg.lockstep is not None:
@@ -196,7 +195,8 @@ class Simulator:
             raise
         codec = MavCodec(self.sysid, COMP_ID, signing=self.signing.config_for(name))
         self.signing.attach(name, codec.signing)
-        ep = MavEndpoint(name, link, codec, rates, self.cfg.links.get(name), self._link_rng,
+        ep = MavEndpoint(name, link, codec, rates, self.cfg.links.get(name),
+                         self.streams.link_rng(name),
                          datagram=datagram, forwarding=forwarding)
         self.endpoints.append(ep)
         link.on_received(self._on_rx)     # wakes a lockstep wait

@@ -97,8 +97,17 @@ class NoiseStreams:
         children = np.random.SeedSequence(seed).spawn(len(STREAMS))
         self.rngs = {name: np.random.default_rng(c) for name, c in zip(STREAMS, children,
                                                                           strict=True)}
+        self._link_seq = children[STREAMS.index("link")]
         self.gps, self.imu, self.attitude, self.estimator, self.gust = (
             Noise(self.rngs[n]) for n in ("gps", "imu", "attitude", "estimator", "gust"))
+
+    def link_rng(self, name: str) -> np.random.Generator:
+        """The link model's generator of the link ``name``: one per link, so that a
+        ground station's traffic on the wall clock cannot shift the lockstep link's
+        losses and delays (the ``link`` stream's seed and the name's bytes)."""
+        key = int.from_bytes(hashlib.blake2b(name.encode(), digest_size=4).digest(), "big")
+        return np.random.default_rng(np.random.SeedSequence(
+            self._link_seq.entropy, spawn_key=(*self._link_seq.spawn_key, key)))
 
     def digests(self) -> dict[str, str]:
         """Each noise stream's :meth:`Noise.digest`, and ``all``: of them together."""
