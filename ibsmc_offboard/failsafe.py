@@ -123,6 +123,9 @@ class Decision:
 @dataclass(frozen=True)
 class FailsafeConfig:
     telemetry_timeout_s: float = 0.5
+    #: no heartbeat for this long is stale telemetry (PX4's HEARTBEAT_TIMEOUT_US 2.5 s;
+    #: over a lossy radio up to COM_OBC_LOSS_T, 5 s: two heartbeats lost in a row)
+    heartbeat_timeout_s: float = HEARTBEAT_TIMEOUT_S
     stale_action: Action = Action.HOLD
     geofence_radius_m: float = math.inf    # horizontal, about the local origin
     height_max_m: float = math.inf         # above the local origin
@@ -132,6 +135,8 @@ class FailsafeConfig:
     def __post_init__(self) -> None:
         if not self.telemetry_timeout_s > 0:
             raise ValueError("telemetry_timeout_s must be > 0")
+        if not self.heartbeat_timeout_s > 0:
+            raise ValueError("heartbeat_timeout_s must be > 0")
         if self.stale_action not in (Action.HOLD, Action.LAND):
             raise ValueError("stale_action must be HOLD or LAND")
 
@@ -199,7 +204,7 @@ class Supervisor:
                 "time while the attitude still arrives", "estimate_lost", EXIT_LINK))
         hb_age = state.age_s("heartbeat", now_s)
         hb = state.heartbeat
-        hb_limit = max(HEARTBEAT_TIMEOUT_S, cfg.telemetry_timeout_s)
+        hb_limit = max(cfg.heartbeat_timeout_s, cfg.telemetry_timeout_s)
         if hb_age > hb_limit:
             # PX4 sends its heartbeat at 1 Hz of its own clock: while the rest of the
             # telemetry keeps coming, a vehicle clock slower than the wall (a simulator in

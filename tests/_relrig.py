@@ -314,7 +314,10 @@ def soak(tmp: Path, *, mission: Path, laps: int, speed: float, instance: int,
     from flight_rig import finish, start_fly
 
     args = ["--seed", str(seed), "--link", link]
-    fly_args = ["--laps", str(laps)]
+    # over a 5 % lossy link two heartbeats in a row are lost about once in 400 s of
+    # flight: the 2.5 s default would Hold there; a radio user raises it to PX4's own
+    # COM_OBC_LOSS_T (5 s), which the other telemetry's 0.75 s still backs
+    fly_args = ["--laps", str(laps), "--heartbeat-timeout", "5"]
     if gains is not None:
         fly_args += ["--gains", str(gains)]
     with rel_mock(tmp, instance, speed, *args, gcs=True, lockstep=lockstep) as mock:

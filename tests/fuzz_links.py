@@ -287,7 +287,7 @@ class MockHarness:
 
         self.sim = Simulator(SimConfig(gps_noise=False))
         self.ep = MavEndpoint("offboard", _Drop(), MavCodec(1, 1), {}, None,  # type: ignore[arg-type]
-                              self.sim._link_rng, datagram=True, forwarding=True)
+                              self.sim.streams.link_rng("offboard"), datagram=True, forwarding=True)
         self.sim.endpoints.append(self.ep)
         self.client = MavCodec(250, 190)
         self.v = self.sim.vehicle

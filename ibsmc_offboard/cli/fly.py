@@ -114,6 +114,11 @@ def build_parser() -> argparse.ArgumentParser:
                    default=0.75, metavar="S",
                    help="failsafe when the position estimate is older than this (wall s, "
                         "default 0.75: a 0.5 s link drop rides through)")
+    p.add_argument("--heartbeat-timeout", type=number("--heartbeat-timeout", 1.5, 10),
+                   default=2.5, metavar="S",
+                   help="failsafe when no vehicle heartbeat came for this long (default 2.5, "
+                        "PX4's HEARTBEAT_TIMEOUT_US; over a lossy radio up to 5, "
+                        "COM_OBC_LOSS_T: PX4 sends one a second)")
     p.add_argument("--failsafe", choices=("hold", "land"), default="hold",
                    help="PX4 mode to hand over to on stale telemetry (default hold)")
     p.add_argument("--timeout", type=number("--timeout", 0.1, 3600), default=30.0,
@@ -278,6 +283,7 @@ def main(argv: Sequence[str] | None = None) -> int:
             auto_gains=auto, show_design=args.show_design, rate_hz=args.rate,
             log_path=args.log,
             controller=args.controller, telemetry_timeout_s=args.telemetry_timeout,
+            heartbeat_timeout_s=args.heartbeat_timeout,
             failsafe=args.failsafe, timeout_s=args.timeout, battery_min_pct=args.battery_min,
             max_error_m=args.max_error, start_at_s=args.start_at,
             estimate_hover=not args.no_hover_estimate, laps=args.laps,

@@ -26,7 +26,6 @@ from ..autogains import AutoGains
 from ..errors import LinkTimeout
 from ..estimate import EstimateGuard
 from ..failsafe import (
-    HEARTBEAT_TIMEOUT_S,
     Action,
     Decision,
     FailsafeConfig,
@@ -144,6 +143,7 @@ class FlightBase(FlightIO):
         self._stall_clock0: tuple[float, float] | None = None
         self.supervisor = Supervisor(FailsafeConfig(
             telemetry_timeout_s=config.telemetry_timeout_s,
+            heartbeat_timeout_s=config.heartbeat_timeout_s,
             stale_action=Action.LAND if config.failsafe == "land" else Action.HOLD,
             battery_min_pct=config.battery_min_pct, tracking_error_max_m=config.max_error_m),
             mode_name=mode_name)
@@ -284,7 +284,8 @@ class FlightBase(FlightIO):
             if self.estimate is not None:
                 wake = min(wake, self.estimate.arrival_s + limit)
             if st.heartbeat is not None:
-                wake = min(wake, st.heartbeat.arrival_s + max(HEARTBEAT_TIMEOUT_S, limit))
+                wake = min(wake, st.heartbeat.arrival_s
+                           + max(self.config.heartbeat_timeout_s, limit))
         return wake
 
     def _retry_allowed(self, mode: int) -> Callable[[float], bool]:

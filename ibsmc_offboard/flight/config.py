@@ -12,6 +12,7 @@ from typing import Literal
 
 from .. import publish
 from ..errors import UsageError
+from ..failsafe import HEARTBEAT_TIMEOUT_S
 from ..mavlink.codec import MavCodec
 from ..mavlink.px4 import (
     MAV_COMP_ID_MISSIONPLANNER,
@@ -158,6 +159,7 @@ class FlightConfig:
     # 0.75 s (wall): a 0.5 s link drop rides through even at real time; PX4's own
     # COM_OF_LOSS_T (1 s, vehicle time) is the backstop
     telemetry_timeout_s: float = 0.75
+    heartbeat_timeout_s: float = HEARTBEAT_TIMEOUT_S
     failsafe: Literal["hold", "land"] = "hold"
     timeout_s: float = 30.0            # wall: find the vehicle, preflight
     battery_min_pct: float = 20.0
@@ -204,6 +206,8 @@ class FlightConfig:
             raise ValueError(f"control rate {self.rate_hz} Hz outside 5..500 Hz")
         if not (math.isfinite(self.telemetry_timeout_s) and self.telemetry_timeout_s > 0):
             raise ValueError("telemetry timeout must be > 0 s")
+        if not (math.isfinite(self.heartbeat_timeout_s) and self.heartbeat_timeout_s > 0):
+            raise ValueError("heartbeat timeout must be > 0 s")
         if not (math.isfinite(self.timeout_s) and self.timeout_s > 0):
             raise ValueError("timeout must be > 0 s")
         if not self.max_error_m > 0:

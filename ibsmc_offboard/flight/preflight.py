@@ -302,6 +302,7 @@ class Preflight(FlightBase):
             raise refusal
         self.supervisor.config = FailsafeConfig(
             telemetry_timeout_s=self.config.telemetry_timeout_s,
+            heartbeat_timeout_s=self.config.heartbeat_timeout_s,
             stale_action=self.supervisor.config.stale_action,
             geofence_radius_m=envelope.geofence_radius_m,
             height_max_m=envelope.height_max_m,

@@ -277,6 +277,24 @@ def test_heartbeat_loss_is_judged_in_wall_and_vehicle_time() -> None:
     assert 2.5 < vt_age <= 2.6 and wall_age > 2.5
 
 
+@pytest.mark.parametrize("limit", [2.5, 5.0])
+def test_the_heartbeat_timeout_is_the_users(limit: float) -> None:
+    """--heartbeat-timeout (default PX4's HEARTBEAT_TIMEOUT_US, 2.5 s; a lossy radio: up to
+    COM_OBC_LOSS_T, 5 s): two heartbeats lost in a row (3 s) stop only the default."""
+    sup = supervisor(telemetry_timeout_s=0.75, heartbeat_timeout_s=limit)
+    s, veh = pinned_state(0.0)
+    s.update(veh.heartbeat(OFFBOARD, True), 0.0)
+    for k in range(1, 151):                       # 3 s of samples, no heartbeat
+        s.update(veh.position(20 * k), 0.02 * k)
+        d = sup.check(s, 0.02 * k)
+        if d is not None:
+            break
+    if limit == 2.5:
+        assert d is not None and "no heartbeat" in d.reason and 2.5 < 0.02 * k <= 2.6
+    else:
+        assert d is None
+
+
 def test_position_loss_needs_an_attitude_that_kept_coming() -> None:
     """The position stopping while the attitude flows is an estimate lost (GPS); the
     attitude arriving first after a gap in the whole link is not (the gap rule's)."""

@@ -36,7 +36,7 @@ class Harness:
         self.sim = Simulator(SimConfig(gps_noise=False, **cfg))
         self.link = RecordingLink()
         self.ep = MavEndpoint("offboard", self.link, MavCodec(1, 1), {}, None,  # type: ignore[arg-type]
-                              self.sim._link_rng, datagram=True, forwarding=True)
+                              self.sim.streams.link_rng("offboard"), datagram=True, forwarding=True)
         self.sim.endpoints.append(self.ep)
         self.client = MavCodec(250, 190)
         self.v = self.sim.vehicle
