@@ -39,7 +39,7 @@ this machine sets for any process: the same path with a trivial UDP echo in plac
 ``ibsmc-fly`` (:func:`echo_floor`). On a shared VM both are dominated by the host's
 scheduling of the virtual CPUs (tens of milliseconds a few times a second).
 
-Size: about 600 lines, one subject: the fleet benchmark, whose three parts (the mocks'
+Size: about 610 lines, one subject: the fleet benchmark, whose three parts (the mocks'
 farm process, the client alone on canned telemetry, and the run that pins, flies, merges
 the farms' reports and judges which side limits) run as one command and share its
 figures' definitions.
