@@ -115,13 +115,14 @@ def read_text(path: str | os.PathLike[str], *, max_bytes: int, what: str = "file
 def check_writable(path: str | os.PathLike[str], option: str) -> None:
     """Refuse an output path that cannot be written, before anything runs.
 
-    ``option`` names the command-line option in the :class:`UsageError`. The folder is
-    created if missing (as the writers do); the file itself is not created or changed.
+    ``option`` names the command-line option in the :class:`UsageError`. Nothing is
+    created or changed: a missing folder must be creatable (:func:`check_creatable_dir`),
+    and the writer creates it when it writes (:func:`make_parent`).
     """
     p = Path(path)
     try:
         st = p.stat()
-    except FileNotFoundError:
+    except (FileNotFoundError, NotADirectoryError):    # the folder's check says which
         st = None
     except OSError as exc:
         raise UsageError(f"{option} {p}: {exc.strerror or exc}") from None
@@ -134,16 +135,39 @@ def check_writable(path: str | os.PathLike[str], option: str) -> None:
         if not os.access(p, os.W_OK):
             raise UsageError(f"{option} {p}: {os.strerror(errno.EACCES)}")
         return
-    parent = p.parent
-    try:
-        parent.mkdir(parents=True, exist_ok=True)
-    except OSError as exc:
-        raise UsageError(f"{option} {p}: cannot create its folder: "
-                         f"{exc.strerror or exc}") from None
-    if not parent.is_dir():
-        raise UsageError(f"{option} {p}: {parent} is not a folder")
-    if not os.access(parent, os.W_OK | os.X_OK):
-        raise UsageError(f"{option} {p}: folder {parent} is not writable")
+    check_creatable_dir(p.parent, f"{option} {p}")
+
+
+def check_creatable_dir(folder: str | os.PathLike[str], what: str) -> None:
+    """Refuse a folder that can neither be written nor created, without creating it.
+
+    The check has no side effect: a command refused later (a bad mission, a bad link) leaves
+    no folder behind. The writers create the folder when they first write
+    (:func:`make_parent`). ``what`` starts the :class:`UsageError`'s message.
+    """
+    folder = Path(folder)
+    probe = folder
+    while True:
+        try:
+            st = probe.stat()
+            break
+        except (FileNotFoundError, NotADirectoryError):
+            if probe.parent == probe:
+                raise UsageError(f"{what}: no such folder {folder}") from None
+            probe = probe.parent
+        except OSError as exc:
+            raise UsageError(f"{what}: {probe}: {exc.strerror or exc}") from None
+    if not stat.S_ISDIR(st.st_mode):
+        raise UsageError(f"{what}: {probe} is not a folder")
+    if not os.access(probe, os.W_OK | os.X_OK):
+        raise UsageError(f"{what}: folder {probe} is not writable")
+
+
+def make_parent(path: str | os.PathLike[str]) -> Path:
+    """Create the folder a file is about to be written into (what a writer calls first)."""
+    p = Path(path)
+    p.parent.mkdir(parents=True, exist_ok=True)
+    return p
 
 
 class LineFile:
@@ -160,7 +184,7 @@ class LineFile:
 
     def __init__(self, path: str | os.PathLike[str],
                  on_error: Callable[[OSError], None] | None = None) -> None:
-        self.path = Path(path)
+        self.path = make_parent(path)
         self._fd: int | None = os.open(self.path, os.O_WRONLY | os.O_CREAT | os.O_TRUNC,
                                        0o644)
         self._pending: list[str] = []

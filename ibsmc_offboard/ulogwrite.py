@@ -41,6 +41,7 @@ from pathlib import Path
 from typing import Any, BinaryIO
 
 from . import __version__
+from .fileio import make_parent
 from .flightlog import PHASES, read_flight_log
 from .frames import euler_to_quat
 
@@ -260,7 +261,7 @@ def _status(phase: str, controller: str) -> tuple[int, int, bool]:
 def csv_to_ulog(csv_path: str | Path, ulog_path: str | Path) -> int:
     """Convert ``ibsmc-fly``'s flight log CSV to a ULog; the rows written."""
     log = read_flight_log(csv_path)
-    with open(ulog_path, "wb") as out:
+    with open(make_parent(ulog_path), "wb") as out:
         return write_flight_ulog(out, log.rows, log.metadata)
 
 
@@ -271,7 +272,7 @@ def truth_to_ulog(csv_path: str | Path, ulog_path: str | Path,
     with open(csv_path, encoding="utf-8", newline="") as f:
         rows = [r for r in csv.DictReader(f) if r.get("armed") not in (None, "")]
     t0 = int(round(float(rows[0]["time_s"]) * 1e6)) if rows else 0
-    with open(ulog_path, "wb") as out:
+    with open(make_parent(ulog_path), "wb") as out:
         w = ULogWriter(out, t0)
         _header(w, {}, "truth")
         for name, fields in (("vehicle_local_position_groundtruth", LOCAL_POSITION),

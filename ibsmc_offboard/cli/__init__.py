@@ -10,7 +10,6 @@ from __future__ import annotations
 
 import argparse
 import math
-import os
 from collections.abc import Callable
 from pathlib import Path
 from typing import NoReturn, TextIO
@@ -147,17 +146,16 @@ def output_path(option: str) -> Callable[[str], Path]:
 
 def output_dir(option: str) -> Callable[[str], Path]:
     """A folder the command will write into: an existing writable folder, or one that
-    can be created (it is created now, before anything runs)."""
+    can be created; it is not created here (a command refused later leaves nothing
+    behind): the writers create it."""
     def conv(text: str) -> Path:
-        p = Path(text)
+        from ..fileio import check_creatable_dir
+
         try:
-            p.mkdir(parents=True, exist_ok=True)
-        except OSError as exc:
-            raise argparse.ArgumentTypeError(f"{option} {text}: cannot create the folder: "
-                                             f"{exc.strerror or exc}") from None
-        if not os.access(p, os.W_OK | os.X_OK):
-            raise argparse.ArgumentTypeError(f"{option} {text}: folder is not writable")
-        return p
+            check_creatable_dir(text, f"{option} {text}")
+        except UsageError as exc:
+            raise argparse.ArgumentTypeError(str(exc)) from None
+        return Path(text)
     conv.__name__ = "folder"
     return conv
 

@@ -125,7 +125,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     from ..gcs import Abort, GcsConfig, WarningLimits, run_abort, run_live
 
     if args.log is not None:
-        logging.basicConfig(filename=args.log, level=logging.DEBUG,
+        from ..fileio import make_parent
+
+        logging.basicConfig(filename=make_parent(args.log), level=logging.DEBUG,
                             format="%(asctime)s %(levelname)s %(name)s: %(message)s")
     try:
         if args.setup_signing is not None:

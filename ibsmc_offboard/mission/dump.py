@@ -12,6 +12,7 @@ from typing import Any
 
 import yaml
 
+from ..fileio import make_parent
 from .schema import Mission
 
 
@@ -56,4 +57,4 @@ def mission_yaml(mission: Mission) -> str:
 
 
 def write_mission_yaml(mission: Mission, out: str | Path) -> None:
-    Path(out).write_text(mission_yaml(mission), encoding="utf-8")
+    make_parent(out).write_text(mission_yaml(mission), encoding="utf-8")

@@ -57,6 +57,7 @@ from pathlib import Path
 from typing import Any
 
 from ..errors import MissionError
+from ..fileio import make_parent
 from ..geodesy import project, reproject
 from ..yamlio import Document, KeyPath, format_keypath, parse_text
 from .schema import Mission
@@ -540,5 +541,5 @@ def export_plan(mission: Mission, origin: tuple[float, float, float] | None = No
 def write_plan(mission: Mission, out: str | Path,
                origin: tuple[float, float, float] | None = None) -> None:
     """Write :func:`export_plan` to ``out`` (JSON, indented as QGroundControl writes it)."""
-    Path(out).write_text(json.dumps(export_plan(mission, origin), indent=4) + "\n",
+    make_parent(out).write_text(json.dumps(export_plan(mission, origin), indent=4) + "\n",
                          encoding="utf-8")

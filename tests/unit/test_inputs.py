@@ -14,7 +14,7 @@ from pathlib import Path
 import pytest
 
 from ibsmc_offboard.errors import ConfigError, MissionError
-from ibsmc_offboard.fileio import MAX_YAML_BYTES, check_writable, read_bytes
+from ibsmc_offboard.fileio import MAX_YAML_BYTES, LineFile, check_writable, read_bytes
 from ibsmc_offboard.flightlog import read_flight_log
 from ibsmc_offboard.mavlink.signing import TimestampStore, load_signing_key
 from ibsmc_offboard.mission import (
@@ -144,15 +144,48 @@ def test_signing_timestamp_file_from_dev_zero_is_refused(tmp_path):
 
 
 def test_output_paths_are_checked_before_anything_runs(tmp_path):
-    check_writable(tmp_path / "new" / "log.csv", "--log")      # folder created
-    assert (tmp_path / "new").is_dir()
+    check_writable(tmp_path / "new" / "deeper" / "log.csv", "--log")   # creatable: fine
+    assert not (tmp_path / "new").exists()                              # and not created
     for path, why in (("/dev/full", "not a regular file"), (tmp_path, "is a directory")):
         with pytest.raises(ValueError, match=why):
             check_writable(path, "--summary-json")
     blocker = tmp_path / "file"
     blocker.write_text("")
-    with pytest.raises(ValueError, match="Not a directory|cannot create its folder"):
+    with pytest.raises(ValueError, match=r"--truth .*file is not a folder"):
         check_writable(blocker / "x.csv", "--truth")
+    with pytest.raises(ValueError, match=r"--truth .*file is not a folder"):
+        check_writable(blocker / "sub" / "x.csv", "--truth")
+    ro = tmp_path / "ro"
+    ro.mkdir()
+    ro.chmod(0o500)
+    try:
+        if not os.access(ro, os.W_OK):                  # root writes anywhere
+            with pytest.raises(ValueError, match="not writable"):
+                check_writable(ro / "a" / "x.csv", "--log")
+    finally:
+        ro.chmod(0o700)
+
+
+def test_a_refused_command_leaves_no_folder_behind(tmp_path, monkeypatch):
+    """Arguments are checked with no side effect: the folders of --log, --summary-json,
+    --out ... appear only when something is written into them."""
+    from ibsmc_offboard.cli.fly import main as fly_main
+    from ibsmc_offboard.cli.report import main as report_main
+
+    monkeypatch.chdir(tmp_path)
+    bad = tmp_path / "bad.yaml"
+    bad.write_text("type: mission\nversion: 1\nwaypoints: 3\n")
+    assert fly_main([str(bad), "--log", "a/b/log.csv", "--summary-json", "c/s.json",
+                     "--ulog", "d/f.ulg"]) != 0
+    assert report_main(["missing.csv", "--out", "e/f"]) != 0
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["bad.yaml"]
+
+
+def test_writers_create_their_folder(tmp_path):
+    lf = LineFile(tmp_path / "x" / "y" / "t.csv")
+    lf.add("a")
+    lf.close()
+    assert (tmp_path / "x" / "y" / "t.csv").read_text() == "a\n"
 
 
 # ------------------------------------------------------------------------------ YAML
