@@ -29,6 +29,7 @@ from pathlib import Path
 from typing import Any
 
 from .data import MISSIONS_DIR
+from .flight.controllers import CONTROLLERS
 from .geodesy import project, reproject
 from .simproc import launch_mock, mock_args, stop_process
 
@@ -246,7 +247,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     p.add_argument("--free-run", action="store_true",
                    help="no lockstep: the mock runs on the wall clock and the client keeps up "
                         "as it can (what a client that does not stamp its setpoints gets)")
-    p.add_argument("--controller", choices=("ibsmc", "px4", "px4-mission"),
+    p.add_argument("--controller", choices=tuple(CONTROLLERS),
                    default="ibsmc")
     p.add_argument("--disturbance", action="store_true", help="the paper's d1/d2 (docs/math.md §6)")
     p.add_argument("--seed", type=int, default=1)

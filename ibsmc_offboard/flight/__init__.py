@@ -4,7 +4,8 @@ over MAVLink. The rooms:
 - :mod:`.config`: :class:`FlightConfig` and the constants the flight runs by;
 - :mod:`.result`: :class:`FlightResult` (also built by :mod:`ibsmc_offboard.px4mission`);
 - :mod:`.controllers`: the :class:`~.controllers.Controller` protocol (IB-SMC, PX4
-  pass-through; PX4's mission mode in the table ``CONTROLLERS``) and the setpoints as
+  pass-through; PX4's mission mode) and their registry ``CONTROLLERS``, which builds
+  the law and is the one list of their names; the setpoints as
   commands that know their MAVLink message;
 - :mod:`.tracker`: the pure core, one sample in, one setpoint or decision and one log row
   out (phase, estimate guard, reference, touchdown, waypoints);

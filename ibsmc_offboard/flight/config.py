@@ -24,7 +24,7 @@ from ..mavlink.px4 import (
 from ..mavlink.signing import SigningConfig, load_signing_key
 from ..mavlink.transport import parse_url
 from ..params import CONFIG_DIR
-from .controllers import CONTROLLERS, longest_setpoint_message
+from .controllers import CONTROLLERS, controller_names, longest_setpoint_message
 from .tracker import COM_OF_LOSS_T_DEFAULT_S, MPC_TILTMAX_LND_DEFAULT_DEG
 
 #: ``--identity gcs``: a ground station's ids (QGroundControl's own 255/190)
@@ -142,7 +142,8 @@ LOCKSTEP_WATCH_S = 0.25
 #: answered once what it set off has run)
 SETTLE_MAX_ROUNDS = 200
 
-ControllerName = Literal["ibsmc", "px4", "px4-mission"]
+#: a name of the controller registry (:data:`.controllers.CONTROLLERS`)
+ControllerName = str
 
 
 @dataclass(frozen=True)
@@ -214,7 +215,7 @@ class FlightConfig:
             raise ValueError("max error must be > 0 m")
         if self.controller not in CONTROLLERS:
             raise ValueError(f"unknown controller {self.controller!r} "
-                             "(ibsmc, px4 or px4-mission)")
+                             f"({controller_names()})")
         if self.failsafe not in ("hold", "land"):
             raise ValueError(f"unknown failsafe {self.failsafe!r} (hold or land)")
         if not 1 <= self.laps <= 10_000:

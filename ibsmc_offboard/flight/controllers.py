@@ -1,4 +1,9 @@
-"""The controllers a flight can be flown with, behind one :class:`Controller` protocol.
+"""The controllers a flight can be flown with, behind one :class:`Controller` protocol,
+and their registry :data:`CONTROLLERS`, the one list of their names: the command line's
+choices, the configuration's check, the uplink budget, the preflight's streams and the
+report's labels all read it, and the preflight builds the law from its entry
+(:attr:`ControllerKind.build`). A new law is its class and one :func:`register` call
+(tests/unit/test_controller_registry.py flies one).
 
 - ``ibsmc``: :class:`IbsmcControl`, the IB-SMC position loop and allocation
   (:class:`~ibsmc_offboard.flightcontrol.IbsmcOffboardController`, docs/math.md) sending
@@ -16,9 +21,9 @@ that knows its envelope check, its MAVLink message and its log columns.
 from __future__ import annotations
 
 import math
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
-from typing import Any, Protocol
+from typing import Any, Protocol, cast
 
 from ..flightcontrol import (
     AttitudeSetpoint,
@@ -33,6 +38,7 @@ from ..flightcontrol import (
 )
 from ..frames import quat_to_euler, quat_to_matrix
 from ..mavlink.px4 import ATTITUDE_THRUST_MASK
+from ..paramtypes import Airframe, Gains
 from ..vehicle import AttitudeSample, AttitudeTargetSample, PositionSample
 
 MAV_FRAME_LOCAL_NED = 1
@@ -43,40 +49,6 @@ SETPOINT_COLUMNS = (
     "an_cmd_m_s2", "ae_cmd_m_s2", "ad_cmd_m_s2", "roll_sp_rad", "pitch_sp_rad",
     "yaw_sp_rad", "q_sp_w", "q_sp_x", "q_sp_y", "q_sp_z", "thrust_sp_norm",
     "thrust_sp_n", "hover_thrust_norm", "s2_n", "s2_e", "s2_d", "chi_n", "chi_e", "chi_d")
-
-
-@dataclass(frozen=True)
-class ControllerKind:
-    """What the flight must know of a controller before it exists."""
-
-    name: str
-    #: PX4 flies the mission itself (no setpoint stream, :mod:`ibsmc_offboard.px4mission`)
-    runs_mission: bool = False
-    #: ATTITUDE_TARGET's stream rate the controller needs (Hz; None: off unless the gain
-    #: design needs it)
-    attitude_target_hz: float | None = None
-    #: the setpoint message it streams (for the uplink budget), None: none
-    setpoint: str | None = None
-    #: it runs its own position loop, whose gains ``--gains auto`` designs
-    designs_gains: bool = False
-
-
-CONTROLLERS: dict[str, ControllerKind] = {
-    "ibsmc": ControllerKind("ibsmc", setpoint="SET_ATTITUDE_TARGET", designs_gains=True),
-    "px4": ControllerKind("px4", attitude_target_hz=10.0,
-                          setpoint="SET_POSITION_TARGET_LOCAL_NED"),
-    "px4-mission": ControllerKind("px4-mission", runs_mission=True,
-                                  setpoint="SET_POSITION_TARGET_LOCAL_NED"),
-}
-
-
-def longest_setpoint_message(mav: Any, kind: ControllerKind) -> Any:
-    """The controller's setpoint message at its longest (every field non-zero, so nothing
-    is trimmed from a MAVLink 2 payload): the uplink budget's unit."""
-    if kind.setpoint == "SET_ATTITUDE_TARGET":
-        return mav.set_attitude_target_encode(1, 1, 1, 7, [0.9, 0.1, 0.1, 0.1], 0.1, 0.1,
-                                              0.1, 0.5)
-    return mav.set_position_target_local_ned_encode(1, 1, 1, 1, 7, *([1.0] * 11))
 
 
 #: A reference sample as the tracker gives it: a trajectory's
@@ -147,6 +119,13 @@ class AttitudeCommand:
             time_boot_ms & 0xFFFFFFFF, target_system, target_component, ATTITUDE_THRUST_MASK,
             [q[0], q[1], q[2], q[3]], 0.0, 0.0, 0.0, sp.thrust_norm)
 
+    @staticmethod
+    def longest_message(mav: Any) -> Any:
+        """The message at its longest (every field non-zero, so nothing is trimmed from a
+        MAVLink 2 payload): the uplink budget's unit."""
+        return mav.set_attitude_target_encode(1, 1, 1, 7, [0.9, 0.1, 0.1, 0.1], 0.1, 0.1,
+                                              0.1, 0.5)
+
     def columns(self) -> dict[str, Any]:
         sp = self.setpoint
         q = sp.q_ned_frd
@@ -190,6 +169,11 @@ class PositionCommand:
         return mav.set_position_target_local_ned_encode(
             time_boot_ms & 0xFFFFFFFF, target_system, target_component, MAV_FRAME_LOCAL_NED,
             POSITION_MASK_YAW_RATE_IGNORE, *p_px4, *psp.v_ned, *psp.a_ned, psp.yaw_rad, 0.0)
+
+    @staticmethod
+    def longest_message(mav: Any) -> Any:
+        """As :meth:`AttitudeCommand.longest_message`."""
+        return mav.set_position_target_local_ned_encode(1, 1, 1, 1, 7, *([1.0] * 11))
 
     def columns(self) -> dict[str, Any]:
         """PX4 flies its own cascade: log its attitude target as it reports it."""
@@ -275,3 +259,85 @@ class Px4PassThrough:
 
     def reset_integral(self) -> None:
         pass
+
+
+# ------------------------------------------------------------------ the registry
+
+
+@dataclass(frozen=True)
+class LawInputs:
+    """What a law is built from, at the plan (:mod:`.preflight`): the vehicle, the gains
+    file, the envelope the mission and PX4's parameters allow, the hover thrust, and (a
+    law that ``designs_gains``, ``--gains auto``) the gain design's wrapper of its core."""
+
+    airframe: Airframe
+    gains: Gains
+    envelope: Envelope
+    hover_thrust_norm: float
+    estimate_hover: bool = True
+    identify: Callable[[Any], Any] | None = None
+
+
+@dataclass(frozen=True)
+class ControllerKind:
+    """A controller law as the flight knows it: what it must know before the law exists
+    (streams, the uplink budget, the gain design) and how to build it."""
+
+    name: str
+    #: its name in the report's figures and tables
+    label: str
+    #: the law, built at the plan; None: PX4 flies the mission itself (``runs_mission``)
+    build: Callable[[LawInputs], Controller] | None = None
+    #: PX4 flies the mission itself (no setpoint stream, :mod:`ibsmc_offboard.px4mission`)
+    runs_mission: bool = False
+    #: ATTITUDE_TARGET's stream rate the controller needs (Hz; None: off unless the gain
+    #: design needs it)
+    attitude_target_hz: float | None = None
+    #: the command it streams (its longest message is the uplink budget's unit)
+    setpoint: type[AttitudeCommand] | type[PositionCommand] = PositionCommand
+    #: it runs its own position loop, whose gains ``--gains auto`` designs
+    designs_gains: bool = False
+
+
+#: The registry: every controller a flight can be flown with, by name (:func:`register`).
+CONTROLLERS: dict[str, ControllerKind] = {}
+
+
+def register(kind: ControllerKind) -> ControllerKind:
+    """Add a law to :data:`CONTROLLERS` (a name taken twice is a mistake)."""
+    if kind.name in CONTROLLERS:
+        raise ValueError(f"controller {kind.name!r} is registered already")
+    if (kind.build is None) != kind.runs_mission:
+        raise ValueError(f"controller {kind.name!r}: a law streams setpoints (build) or "
+                         "PX4 flies the mission (runs_mission), one of the two")
+    CONTROLLERS[kind.name] = kind
+    return kind
+
+
+def controller_names() -> str:
+    """The registered names, for a message: ``ibsmc, px4 or px4-mission``."""
+    names = list(CONTROLLERS)
+    return names[0] if len(names) == 1 else f"{', '.join(names[:-1])} or {names[-1]}"
+
+
+def longest_setpoint_message(mav: Any, kind: ControllerKind) -> Any:
+    """The controller's setpoint message at its longest: the uplink budget's unit."""
+    return kind.setpoint.longest_message(mav)
+
+
+def _build_ibsmc(u: LawInputs) -> Controller:
+    law = IbsmcOffboardController(u.gains.translational, u.airframe, u.envelope,
+                                  u.hover_thrust_norm, estimate_hover=u.estimate_hover)
+    if u.identify is not None:
+        law = cast(IbsmcOffboardController, u.identify(law))
+    return IbsmcControl(law)
+
+
+def _build_px4(u: LawInputs) -> Controller:
+    return Px4PassThrough(u.hover_thrust_norm, u.airframe.weight_n)
+
+
+register(ControllerKind("ibsmc", "IB-SMC", _build_ibsmc, setpoint=AttitudeCommand,
+                        designs_gains=True))
+register(ControllerKind("px4", "PX4 P-PID", _build_px4, attitude_target_hz=10.0))
+register(ControllerKind("px4-mission", "PX4 mission", runs_mission=True))

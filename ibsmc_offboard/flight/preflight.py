@@ -10,7 +10,6 @@ from __future__ import annotations
 import contextlib
 import math
 from dataclasses import asdict
-from typing import cast
 
 from .. import __version__
 from ..autogains import AUTO_PARAM_DEFAULTS, AUTO_PARAMS, IdentifyingController
@@ -29,7 +28,6 @@ from ..failsafe import (
 from ..feasibility import preflight_refusal
 from ..flightcontrol import (
     Envelope,
-    IbsmcOffboardController,
 )
 from ..flightlog import FlightLogWriter
 from ..geodesy import geodetic_to_ned
@@ -58,7 +56,7 @@ from .config import (
     UNUSED_STREAMS,
     WRONG_KEY_FRAMES,
 )
-from .controllers import CONTROLLERS, Controller, IbsmcControl, Px4PassThrough
+from .controllers import CONTROLLERS, LawInputs
 
 
 class Preflight(FlightBase):
@@ -308,18 +306,17 @@ class Preflight(FlightBase):
             height_max_m=envelope.height_max_m,
             battery_min_pct=self.config.battery_min_pct,
             tracking_error_max_m=self.config.max_error_m)
-        control: Controller
-        if CONTROLLERS[self.config.controller].designs_gains:
-            self.controller = IbsmcOffboardController(
-                self.gains.translational, self.airframe, envelope,
-                self.hover_thrust_norm, estimate_hover=self.config.estimate_hover)
-            if self.autogains is not None:
-                self.controller = cast(IbsmcOffboardController, IdentifyingController(
-                    self.controller, self.autogains, lambda: (
-                        self.state.attitude_target, self.state.attitude), self._auto_done))
-            control = IbsmcControl(self.controller)
-        else:
-            control = Px4PassThrough(self.hover_thrust_norm, self.airframe.weight_n)
+        kind = CONTROLLERS[self.config.controller]
+        assert kind.build is not None
+        auto = self.autogains
+        control = kind.build(LawInputs(
+            self.airframe, self.gains, envelope, self.hover_thrust_norm,
+            estimate_hover=self.config.estimate_hover,
+            identify=None if auto is None else lambda law: IdentifyingController(
+                law, auto, lambda: (self.state.attitude_target, self.state.attitude),
+                self._auto_done)))
+        #: the law's core whose gains the design sets (a law that designs its gains)
+        self.controller = getattr(control, "law", None) if kind.designs_gains else None
         self.tracker.plan(self.plan.trajectory, pos, att.yaw_rad, wps, radii,
                           envelope=envelope, controller=control,
                           descent_speed_m_s=float(self.mission.descent_speed_m_s),

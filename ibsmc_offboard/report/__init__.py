@@ -45,14 +45,15 @@ from .figures import (
     figure_thrust,
     figure_track_3d,
 )
-from .load import CONTROLLER_LABELS, LoadedFlight, label_flights, load_flight
+from .load import LoadedFlight, controller_label, label_flights, load_flight
 from .metrics import format_metrics, metrics_table
 from .page import ReportConfig, ReportResult, run
 from .ulog import ULOG_MAGIC, ULogRows, ulog_cut_at, ulog_to_rows
 
 __all__ = [
-    "CONTROLLER_LABELS", "FIGURES", "FIGURE_FUNCS", "POSITION_AXES", "ULOG_MAGIC",
-    "LoadedFlight", "ReportConfig", "ReportResult", "ULogRows", "figure_attitude",
+    "FIGURES", "FIGURE_FUNCS", "POSITION_AXES", "ULOG_MAGIC",
+    "LoadedFlight", "ReportConfig", "ReportResult", "ULogRows", "controller_label",
+    "figure_attitude",
     "figure_position_error", "figure_position_response", "figure_thrust", "figure_track_3d",
     "format_metrics", "label_flights", "load_flight", "metrics_table", "run", "ulog_cut_at",
     "ulog_to_rows",

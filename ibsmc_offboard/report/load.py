@@ -18,6 +18,7 @@ from typing import Any
 import numpy as np
 
 from ..fileio import MAX_FLIGHT_LOG_BYTES, MAX_ULOG_BYTES, read_bytes
+from ..flight.controllers import CONTROLLERS
 from ..flightlog import (
     COLUMNS,
     FLIGHT_PHASES,
@@ -30,8 +31,17 @@ from ..flightlog import (
 )
 from .ulog import ULOG_MAGIC, FloatArray, read_ulog
 
-CONTROLLER_LABELS = {"ibsmc": "IB-SMC", "px4": "PX4 P-PID", "px4-mission": "PX4 mission",
-                     "ulog": "PX4 ULog"}
+#: a PX4 ULog's label (the flight logs' labels are the controller registry's)
+ULOG_LABEL = "PX4 ULog"
+
+
+def controller_label(name: str | None) -> str | None:
+    """A controller's label in the figures (:data:`~ibsmc_offboard.flight.controllers.
+    CONTROLLERS`), ``ulog``'s, or None for a name no law has."""
+    if name == "ulog":
+        return ULOG_LABEL
+    kind = CONTROLLERS.get(name or "")
+    return None if kind is None else kind.label
 
 
 @dataclass
@@ -99,7 +109,7 @@ def _load_csv(p: Path, data: bytes) -> LoadedFlight:
                      f"{len(COLUMNS)} fields), ignored")
     _check_phases(log.rows, name)
     summary = summarize(log.rows)
-    label = CONTROLLER_LABELS.get(summary.controller, summary.controller or p.stem)
+    label = controller_label(summary.controller) or summary.controller or p.stem
     return LoadedFlight(path=p, kind="csv", label=label, metadata=log.metadata, rows=log.rows,
                         summary=summary, notes=notes)
 
