@@ -59,7 +59,6 @@ from ..vehicle import (
 from .config import (
     MAV_AUTOPILOT_INVALID,
     MAV_STATE_ACTIVE,
-    MAX_BEHIND,
     PUMP_MAX_SLEEP_S,
     RADIO_TIMESYNC_PERIOD_S,
     STATUS_PERIOD_S,
@@ -104,10 +103,8 @@ class FlightBase(FlightIO):
         #: what the flight and its failsafe rules read of the vehicle: the telemetry, with
         #: the estimate guard's last admitted position (:attr:`estimate`) in place of the
         #: raw one, which stays in ``state`` as received
-        self.view = EstimateView(self.state)
+        self.view: EstimateView
         self._says: deque[tuple[float, str]] = deque()  # vehicle texts reported, last 1 s
-        self._skipped = 0                 # control ticks skipped in a row (a backlog)
-        self.ticks_skipped = 0
         self.texts_suppressed = 0
         self.commands = CommandClient(
             lambda req: self._send(command_long(self.codec.mav, req)),
@@ -157,6 +154,7 @@ class FlightBase(FlightIO):
         self.params: dict[str, float] = {}
         self.tracker = Tracker(self.supervisor, rate_hz=config.rate_hz, params=self.params,
                                controller_name=config.controller)
+        self.view = EstimateView(self.state, self.tracker)
         self._last_send_wall: float | None = None
         self._last_status_s = -math.inf
         self._last_hb_wall = -math.inf
@@ -215,11 +213,16 @@ class FlightBase(FlightIO):
         """The last position sample the estimate guard admitted, in the flight's frame
         (with its vehicle time and arrival): what the flight controls on and its
         failsafe rules judge; ``state.position`` is the telemetry's newest, raw."""
-        return self.view.position
+        return self.tracker.estimate
 
     @estimate.setter
     def estimate(self, pos: PositionSample | None) -> None:
-        self.view.position = pos
+        self.tracker.estimate = pos
+
+    @property
+    def ticks_skipped(self) -> int:
+        """Control ticks skipped for a backlog (the tracker's backlog rule)."""
+        return self.tracker.ticks_skipped
 
     @property
     def guard(self) -> EstimateGuard:
@@ -391,75 +394,59 @@ class FlightBase(FlightIO):
     # ====================================================== control tick
 
     def _on_position(self, t_arrival: float) -> None:
-        """A LOCAL_POSITION_NED sample ``state`` has just taken (raw): the estimate guard
-        admits it (corrected into the flight's frame: :attr:`estimate`), holds or refuses
-        it; then the supervision and, streaming, the control tick."""
+        """A LOCAL_POSITION_NED sample ``state`` has just taken (raw): one tracker step
+        (:meth:`Tracker.step`: the estimate guard, the supervision, the control) decides,
+        and :meth:`_enact` sends and carries out what it decided."""
         pos = self.state.position
         assert pos is not None
-        tv = pos.time_s
-        tr = self.tracker
-        adm = tr.admit(pos, engaged=self.supervisor.expected_mode is not None)
-        if adm.decision is not None:
-            self._trigger(adm.decision)
-        if adm.note is not None:
-            self.report(adm.note)
+        judge = self._watch and not (self.config.lockstep and self._stalled(
+            time.monotonic(), decide=self.link.backlog == 0))
+        step = self.tracker.step(
+            self._sample(pos, backlog=0 if self.config.lockstep else self.link.backlog),
+            engaged=self.supervisor.expected_mode is not None,
+            view=self.view if judge else None, now_s=t_arrival,
+            on_refused=self.state.retract_position)
+        self._enact(step, t_arrival)
+
+    def _enact(self, step: Step, t_arrival: float) -> None:
+        """A tracker step carried out: its command sent at once, its row held for the
+        log, its decisions taken, its notes reported; then the heartbeat and TIMESYNC
+        the telemetry's time calls for."""
+        adm = step.admission
+        assert adm is not None
+        if step.command is not None:
+            self._send_command(step, t_arrival)   # then its row, decisions, notes
+        else:
+            if step.controlled:                    # refused by the envelope check
+                self.setpoints_refused += 1
+            for d in step.decisions:
+                self._trigger(d)
+            for note in step.notes:
+                self.report(note)
         if adm.position is None:
-            # a held or refused sample is not an estimate: nothing downstream (the
-            # supervisor's geofence, the controller) sees it, and its age keeps running:
-            # the estimate stays the last one admitted. The telemetry is told, so the
-            # genuine samples after it are judged against the last good one, not it
-            self.state.retract_position(pos)
-            self._supervise(t_arrival)
             return
-        self.estimate = adm.position
-        self._supervise(t_arrival)
-        if tr.streaming and not self._behind():
-            dt = tr.due(tv)
-            if dt is not None:
-                self._tick(dt, t_arrival)
+        tv = adm.position.time_s
         if tv - self._last_hb_vehicle >= 1.0:   # vehicle time running faster than the wall
             self._send_heartbeat(t_arrival, tv)
         if tv - self._ts_last_vehicle >= self._ts_period_s and (
                 self.link.backlog == 0 or self.config.lockstep):
             # only from the newest sample: one taken from a backlog (this process fell
-            # behind, see _behind) measures the backlog, which the control skips
+            # behind, the tracker's backlog rule) measures the backlog, which the control
+            # skips
             self._send_timesync(tv)
 
-    def _behind(self) -> bool:
-        """True while received datagrams wait in the link's inbox (this process fell
-        behind the telemetry, e.g. starved of CPU): the control then runs on the newest
-        sample only, instead of on each stale one in turn, which added the backlog to
-        the loop delay (2.5 s of vehicle time in a soak on a loaded machine, and the
-        vehicle diverged). At most MAX_BEHIND samples in a row are skipped."""
-        if self.config.lockstep:
-            return False        # a lockstep vehicle waits: there is never a backlog
-        if self.link.backlog > 0 and self._skipped < MAX_BEHIND:
-            self._skipped += 1
-            self.ticks_skipped += 1
-            return True
-        self._skipped = 0
-        return False
-
-    def _sample(self, pos: PositionSample | None = None, att: AttitudeSample | None = None
-                ) -> Sample:
+    def _sample(self, pos: PositionSample | None = None, att: AttitudeSample | None = None,
+                *, backlog: int = 0) -> Sample:
         st = self.state
         pos = pos if pos is not None else self.estimate
         assert pos is not None
         return Sample(pos, att if att is not None else st.attitude, st.landed_state,
-                      st.attitude_target)
+                      st.attitude_target, backlog)
 
-    def _tick(self, dt: float, t_arrival: float) -> None:
-        """One control update (:meth:`Tracker.control`): its setpoint sent at once, then
-        its row and decisions."""
+    def _send_command(self, step: Step, t_arrival: float) -> None:
+        """A step's command sent at once, then its row and status."""
         st = self.state
-        step = self.tracker.control(self._sample(), dt)
-        if step is None:
-            return
-        if step.command is None:            # refused by the envelope check: not sent
-            self.setpoints_refused += 1
-            for d in step.decisions:
-                self._trigger(d)
-            return
+        assert step.command is not None
         pos = self.estimate
         assert pos is not None
         self._send(step.command.message(self.codec.mav, pos.time_boot_ms,

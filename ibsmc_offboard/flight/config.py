@@ -57,9 +57,6 @@ MSG_EXTENDED_SYS_STATE = 245
 UNUSED_STREAMS = (30, 105, 33, 141, 74, 111, 85, 230, 62, 36, 24, 87)
 MSG_ODOMETRY = 331
 ODOMETRY_RATE_HZ = 5.0
-#: While telemetry waits in the inbox, the control skips up to this many samples in a row
-#: to control on the newest (see Flight._behind).
-MAX_BEHIND = 25
 #: Before a failsafe command, read what waits in the inbox for at most this long (wall):
 #: the newest heartbeat says whether PX4 has already left OFFBOARD by itself.
 CATCH_UP_S = 0.5

@@ -13,10 +13,14 @@ rules it consults (tracking error, a refused setpoint) are the pure
     OFF --start_stream--> IDLE --take_off--> TRAJECTORY --reference ended--> DESCENT
     TRAJECTORY/DESCENT --controlled_landing--> DESCENT --touchdown--> GROUND
 
-A sample reaches the controller in two halves, because the runtime's watchdog (which
-reads the vehicle's whole state) runs between them: :meth:`Tracker.admit` (the estimate
-guard) and :meth:`Tracker.control` (rate, reference, setpoint, row, touchdown).
-:meth:`Tracker.step` is the two in turn.
+One position sample takes one route, :meth:`Tracker.step`, the path that flies and the
+one the tests drive: :meth:`Tracker.admit` (the estimate guard: the sample admitted is
+:attr:`Tracker.estimate`), the supervision of the whole vehicle (the pure
+:meth:`~ibsmc_offboard.failsafe.Supervisor.check` on the runtime's view, which reads the
+estimate from here), the backlog rule (a process behind its telemetry controls on the
+newest sample only), then :meth:`Tracker.control` (rate, reference, setpoint, row,
+touchdown). The runtime sends the step's command and carries out its decisions
+(:meth:`~.base.FlightBase._enact`).
 """
 
 from __future__ import annotations
@@ -28,7 +32,7 @@ from enum import Enum
 from typing import Any
 
 from ..estimate import EstimateGuard, GuardResult
-from ..failsafe import EXIT_ABORTED, EXIT_LINK, Action, Decision, Supervisor
+from ..failsafe import EXIT_ABORTED, EXIT_LINK, Action, Decision, Supervisor, VehicleView
 from ..flightcontrol import Envelope
 from ..frames import wrap_pi
 from ..trajectory import DescentPlan, HoldReference, Trajectory
@@ -64,6 +68,9 @@ PRESS_DEPTH_M = 3.0             # the landing reference may go this far below th
 #: (multicopter_position_control_params.c)
 COM_OF_LOSS_T_DEFAULT_S = 1.0
 MPC_TILTMAX_LND_DEFAULT_DEG = 12.0
+#: While telemetry waits in the inbox, the control skips up to this many samples in a row
+#: to control on the newest (the backlog rule, :meth:`Tracker._behind`).
+MAX_BEHIND = 25
 
 
 class Phase(Enum):
@@ -86,6 +93,9 @@ class Sample:
     attitude: AttitudeSample | None
     landed_state: int = MAV_LANDED_STATE_UNDEFINED
     attitude_target: AttitudeTargetSample | None = None
+    #: datagrams waiting in the link's inbox when it was taken (0 in lockstep: the
+    #: vehicle waits)
+    backlog: int = 0
 
     @property
     def time_s(self) -> float:
@@ -119,6 +129,8 @@ class Step:
     phase: str = ""
     refused: bool = False            # a setpoint was computed and refused
     admission: Admission | None = None
+    #: the control ran on this sample (its command, or its refusal, is in the step)
+    controlled: bool = False
 
 
 class WaypointBook:
@@ -189,6 +201,11 @@ class Tracker:
         #: the reference's time-scaling (controllers that pace it: the IB-SMC), else None
         self.pacer: ReferencePacer | None = None
         self._slowed = False
+        #: the last sample the estimate guard admitted (in the flight's frame), None
+        #: before one: what the flight controls on and its failsafe rules judge
+        self.estimate: PositionSample | None = None
+        self._skipped = 0                 # samples skipped in a row (a backlog)
+        self.ticks_skipped = 0
 
     # ------------------------------------------------------------------ set-up
 
@@ -338,20 +355,58 @@ class Tracker:
             return period if last is None else min(max(tv - last, 1e-3), 0.1)
         return None
 
-    def step(self, sample: Sample, *, engaged: bool = False) -> Step:
-        """:meth:`admit`, then (streaming, the control due) :meth:`control`."""
+    def step(self, sample: Sample, *, engaged: bool = False, view: VehicleView | None = None,
+             now_s: float = math.nan,
+             on_refused: Callable[[PositionSample], None] | None = None) -> Step:
+        """One position sample, the whole route (module docstring): :meth:`admit`; with a
+        ``view`` (the rules are watched and the runtime is not stalled) the supervision at
+        ``now_s`` (the sample's arrival); then, streaming, not behind and the control due,
+        :meth:`control`. The step's ``decisions`` come in the order they were taken,
+        ``notes`` likewise; ``admission.position`` None: held or refused, and then
+        ``on_refused`` is told the raw sample before the supervision reads the telemetry
+        (the runtime's: the telemetry judges the samples after it against the last good
+        one, :meth:`~ibsmc_offboard.vehicle.VehicleState.retract_position`)."""
         adm = self.admit(sample.position, engaged=engaged)
-        if adm.position is None or not self.streaming:
-            return Step(decisions=[adm.decision] if adm.decision else [], admission=adm,
-                        notes=[adm.note] if adm.note else [])
-        admitted = replace(sample, position=adm.position)
-        dt = self.due(admitted.time_s)
-        out = self.control(admitted, dt) if dt is not None else None
-        out = out or Step()
-        out.admission = adm
-        if adm.note:
-            out.notes.insert(0, adm.note)
-        return out
+        out = Step(admission=adm)
+        if adm.decision is not None:
+            out.decisions.append(adm.decision)
+        if adm.note is not None:
+            out.notes.append(adm.note)
+        if adm.position is not None:
+            # the estimate is the last one admitted; a held or refused sample is not one:
+            # nothing downstream sees it and the estimate's age keeps running
+            self.estimate = adm.position
+        elif on_refused is not None:
+            on_refused(sample.position)
+        if view is not None:
+            d = self.supervisor.check(view, now_s)
+            if d is not None:
+                out.decisions.append(self._decide(d))
+        if adm.position is None or not self.streaming or self._behind(sample.backlog):
+            return out
+        dt = self.due(sample.time_s)
+        ctl = self.control(replace(sample, position=adm.position), dt) \
+            if dt is not None else None
+        if ctl is None:
+            return out
+        ctl.admission = adm
+        ctl.decisions[:0] = out.decisions
+        ctl.notes[:0] = out.notes
+        ctl.controlled = True
+        return ctl
+
+    def _behind(self, backlog: int) -> bool:
+        """True while received datagrams wait in the link's inbox (the process fell behind
+        the telemetry, e.g. starved of CPU): the control then runs on the newest sample
+        only, instead of on each stale one in turn, which added the backlog to the loop
+        delay (2.5 s of vehicle time in a soak on a loaded machine, and the vehicle
+        diverged). At most :data:`MAX_BEHIND` samples in a row are skipped."""
+        if backlog > 0 and self._skipped < MAX_BEHIND:
+            self._skipped += 1
+            self.ticks_skipped += 1
+            return True
+        self._skipped = 0
+        return False
 
     def control(self, sample: Sample, dt: float) -> Step | None:
         """One control update on an admitted sample (None: no attitude estimate yet)."""

@@ -5,9 +5,9 @@ in place of the raw position.
 ``VehicleState.position`` is the newest LOCAL_POSITION_NED sample the telemetry gave,
 raw. The flight controls on what the tracker's estimate guard admits
 (:meth:`~.tracker.Tracker.admit`: estimator resets re-based, a departure held, an outlier
-refused): :attr:`EstimateView.position`, set by the flight (:meth:`~.base.FlightBase.
-_on_position`, the plan's offset fold in :mod:`.preflight`). A sample the guard holds or
-refuses leaves the previous admitted one in place, and its age
+refused): :attr:`EstimateView.position`, the tracker's estimate (set by its
+:meth:`~.tracker.Tracker.step`, and by the plan's offset fold in :mod:`.preflight`). A
+sample the guard holds or refuses leaves the previous admitted one in place, and its age
 (:meth:`EstimateView.age_s`, from that sample's arrival) keeps running, so the failsafe
 rules (:class:`~ibsmc_offboard.failsafe.Supervisor`, which reads this view as its
 :class:`~ibsmc_offboard.failsafe.VehicleView`) see no estimate newer than the last one
@@ -17,6 +17,7 @@ flown on. Everything else is the telemetry's, read through.
 from __future__ import annotations
 
 import math
+from typing import Protocol
 
 from ..vehicle import (
     AttitudeSample,
@@ -29,17 +30,29 @@ from ..vehicle import (
 )
 
 
+class Estimated(Protocol):
+    """What holds the admitted estimate (the flight's tracker)."""
+
+    @property
+    def estimate(self) -> PositionSample | None: ...
+
+
 class EstimateView:
     """A :class:`VehicleState` with the flight's admitted position (see the module
     docstring); a :class:`~ibsmc_offboard.failsafe.VehicleView`."""
 
-    __slots__ = ("position", "state")
+    __slots__ = ("estimate", "state")
 
-    def __init__(self, state: VehicleState) -> None:
+    def __init__(self, state: VehicleState, estimate: Estimated) -> None:
         self.state = state
-        #: the last sample the estimate guard admitted (corrected into the flight's
-        #: frame), with its vehicle time and arrival; None before the first
-        self.position: PositionSample | None = None
+        self.estimate = estimate
+
+    @property
+    def position(self) -> PositionSample | None:
+        """The last sample the estimate guard admitted (corrected into the flight's
+        frame), with its vehicle time and arrival; None before the first (the tracker's
+        :attr:`~.tracker.Tracker.estimate`)."""
+        return self.estimate.estimate
 
     @property
     def attitude(self) -> AttitudeSample | None:

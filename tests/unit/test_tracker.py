@@ -574,3 +574,78 @@ def test_px4_pass_through_logs_px4s_attitude_target() -> None:
     assert out.command is not None
     assert out.command.message(MavCodec(255, 190).mav, 20, 1, 1).get_type() \
         == "SET_POSITION_TARGET_LOCAL_NED"
+
+
+# ------------------------------------------------------------------ the one route
+
+
+class StaleView:
+    """A vehicle view whose heartbeat and attitude are fine and whose position, the one
+    the tracker admitted, is as old as ``age_s`` says (the supervisor's staleness rule)."""
+
+    def __init__(self, tr: Tracker, age_s: float) -> None:
+        self.tr, self.age = tr, age_s
+        self.attitude = attitude(0.0)
+        self.attitude_since_s = 0.0
+        self.heartbeat = None
+        self.battery = None
+        self.origin = None
+
+    @property
+    def position(self) -> PositionSample | None:
+        return self.tr.estimate
+
+    def age_s(self, kind: str, now_s: float) -> float:
+        return self.age if kind == "position" else 0.0
+
+    def newest_time_s(self) -> float:
+        return 0.0
+
+    def estimate_problem(self, now_s: float, max_age_s: float) -> str | None:
+        return None
+
+
+def test_the_step_supervises_between_admission_and_control() -> None:
+    """The supervision the flight runs on each sample is inside the step: a stale view
+    stops the stream before the control, and the sample admitted is the estimate the
+    view reads."""
+    tr, ctl = streaming()
+    fresh = tr.step(sample(0.02), view=StaleView(tr, 0.0), now_s=1.0)  # type: ignore[arg-type]
+    assert fresh.controlled and fresh.command is not None and fresh.decisions == []
+    assert tr.estimate is not None and tr.estimate.time_s == 0.02
+    n = len(ctl.inputs)
+    out = tr.step(sample(0.04), view=StaleView(tr, 10.0), now_s=2.0)  # type: ignore[arg-type]
+    assert [d.cause for d in out.decisions] == ["stale"]
+    assert out.command is None and not out.controlled and not tr.streaming
+    assert len(ctl.inputs) == n                       # the controller was not asked
+
+
+def test_a_refused_sample_is_told_before_the_supervision() -> None:
+    tr, _ = streaming()
+    tr.step(sample(0.02), engaged=True)
+    order: list[str] = []
+
+    class Watching(StaleView):
+        def age_s(self, kind: str, now_s: float) -> float:
+            order.append("supervised")
+            return 0.0
+
+    # far outside what a vehicle can move in 20 ms: the guard refuses it
+    out = tr.step(sample(0.04, (500.0, 0.0, 0.0)), engaged=True,
+                  view=Watching(tr, 0.0), now_s=1.0,  # type: ignore[arg-type]
+                  on_refused=lambda pos: order.append(f"refused {pos.p_ned[0]:g}"))
+    assert out.admission is not None and out.admission.position is None
+    assert order[:2] == ["refused 500", "supervised"]
+    assert tr.estimate is not None and tr.estimate.time_s == 0.02
+
+
+def test_a_backlog_skips_the_control_at_most_max_behind_times() -> None:
+    from ibsmc_offboard.flight.tracker import MAX_BEHIND
+    tr, _ = streaming()
+    controlled = []
+    for i in range(MAX_BEHIND + 1):
+        s = sample(0.02 * (i + 1))
+        out = tr.step(Sample(s.position, s.attitude, s.landed_state, None, backlog=3))
+        controlled.append(out.controlled)
+    assert controlled == [False] * MAX_BEHIND + [True]
+    assert tr.ticks_skipped == MAX_BEHIND
