@@ -2,7 +2,7 @@
 over MAVLink. The rooms:
 
 - :mod:`.config`: :class:`FlightConfig` and the constants the flight runs by;
-- :mod:`.result`: :class:`FlightResult` (also built by :mod:`ibsmc_offboard.px4mission`);
+- :mod:`.result`: :class:`FlightResult` (also built by :mod:`.mission_mode`);
 - :mod:`.controllers`: the :class:`~.controllers.Controller` protocol (IB-SMC, PX4
   pass-through; PX4's mission mode) and their registry ``CONTROLLERS``, which builds
   the law and is the one list of their names; the setpoints as

@@ -12,7 +12,7 @@ report's labels all read it, and the preflight builds the law from its entry
   SET_POSITION_TARGET_LOCAL_NED for PX4's own cascade (the P-PID of
   MulticopterPositionControl);
 - ``px4-mission``: no setpoints at all, PX4's navigator flies an uploaded mission
-  (:mod:`ibsmc_offboard.px4mission`); :data:`CONTROLLERS` says so.
+  (:mod:`.mission_mode`); :data:`CONTROLLERS` says so.
 
 Each setpoint comes out as a command (:class:`AttitudeCommand`, :class:`PositionCommand`)
 that knows its envelope check, its MAVLink message and its log columns.
@@ -288,7 +288,7 @@ class ControllerKind:
     label: str
     #: the law, built at the plan; None: PX4 flies the mission itself (``runs_mission``)
     build: Callable[[LawInputs], Controller] | None = None
-    #: PX4 flies the mission itself (no setpoint stream, :mod:`ibsmc_offboard.px4mission`)
+    #: PX4 flies the mission itself (no setpoint stream, :mod:`.mission_mode`)
     runs_mission: bool = False
     #: ATTITUDE_TARGET's stream rate the controller needs (Hz; None: off unless the gain
     #: design needs it)

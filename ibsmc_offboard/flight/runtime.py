@@ -47,6 +47,7 @@ from ..mavlink.px4 import (
     PX4Mode,
 )
 from ..mavlink.transport import open_link
+from ..mission import load_mission
 from ..params import load_airframe, load_gains
 from .base import _cancel_and_wait
 from .config import (
@@ -65,6 +66,7 @@ from .config import (
 from .controllers import CONTROLLERS
 from .failsafe_runner import FailsafeRunner
 from .flightio import _resolve
+from .mission_mode import fly_px4_mission
 from .preflight import Preflight
 from .result import EXIT_LOG_INCOMPLETE, FlightResult
 from .timing import Timing
@@ -399,8 +401,6 @@ class Flight(Preflight, FailsafeRunner, Timing):
 async def fly(config: FlightConfig, *, report: Callable[[str], None] | None = None
               ) -> FlightResult:
     """Load the mission and configs (all errors before any link opens), open the link, fly."""
-    from ..mission import load_mission
-
     mission = load_mission(config.mission)
     if config.laps > 1:                  # the waypoints again and again (soak flights)
         mission = replace(mission, waypoints=list(mission.waypoints) * config.laps)
@@ -415,7 +415,6 @@ async def fly(config: FlightConfig, *, report: Callable[[str], None] | None = No
     link = await open_link(config.connect)
     try:
         if CONTROLLERS[config.controller].runs_mission:   # PX4's own mission mode flies it
-            from ..px4mission import fly_px4_mission
             return await fly_px4_mission(config, link, mission, airframe, report)
         flight = Flight(config, link, mission, airframe, gains, report=report)
         return await flight.run()

@@ -52,7 +52,11 @@ def import_graph() -> dict[str, set[str]]:
     """Module -> the project modules it imports, read with :mod:`ast`: every ``import`` and
     ``from ... import`` anywhere in the file (at the top, inside a function, under
     ``TYPE_CHECKING``), relative ones resolved; ``from p import name`` is an edge to
-    ``p.name`` when that is a module, else to ``p``."""
+    ``p.name`` when that is a module, else to ``p``. Importing a module of another
+    package runs that package's ``__init__`` first: an edge to each of its packages that
+    does not hold the importer too (so a loop through a package's ``__init__``, such as
+    ``px4mission`` -> ``flight.config`` -> ``flight`` -> ``flight.runtime`` ->
+    ``px4mission``, is a circle here, as it is for Python)."""
     mods = _modules()
     graph: dict[str, set[str]] = {}
     for name, path in mods.items():
@@ -78,6 +82,12 @@ def import_graph() -> dict[str, set[str]]:
                 for a in node.names:
                     sub = f"{target}.{a.name}"
                     edges.add(sub if sub in mods else target)
+        for target in list(edges):
+            parts = target.split(".")
+            for k in range(2, len(parts)):
+                pkg = ".".join(parts[:k])
+                if pkg in mods and not name.startswith(pkg + ".") and name != pkg:
+                    edges.add(pkg)
         edges.discard(name)
         graph[name] = edges
     return graph
@@ -124,6 +134,9 @@ def test_the_graph_reader_sees_a_circle() -> None:
     assert "ibsmc_offboard.params" in graph["sitl_mock.config"]
     assert "ibsmc_offboard.cli" in graph["ibsmc_offboard.cli.fly"]      # from . import name
     assert "ibsmc_offboard.cli.fleet" in graph["ibsmc_offboard.cli.fly"]
+    # a module of another package: its package's __init__ runs first
+    assert "ibsmc_offboard.flight" in graph["ibsmc_offboard.cli.fly"]
+    assert "ibsmc_offboard.flight" not in graph["ibsmc_offboard.flight.runtime"]
 
 
 #: Circles known and not yet cut, each with its reason. None is left: the last one
@@ -307,7 +320,10 @@ def test_the_flight_rooms_stay_small() -> None:
 #: (sitl_mock/px4_defs.py, position_control.py, px4_math.py, control.py) and the client
 #: its own (mavlink/px4.py, control/ppid.py), so a mistake on either side shows up as a
 #: disagreement in an end-to-end test. docs/architecture.md states the rule.
-WIRE = {"ibsmc_offboard.mavlink.codec", "ibsmc_offboard.mavlink.framing",
+#: ``ibsmc_offboard.mavlink`` itself is in it because importing any of its modules runs
+#: the package's ``__init__`` (a docstring only: it may import nothing outside the wire).
+WIRE = {"ibsmc_offboard.mavlink", "ibsmc_offboard.mavlink.codec",
+        "ibsmc_offboard.mavlink.framing",
         "ibsmc_offboard.mavlink.signing", "ibsmc_offboard.mavlink.transport",
         "ibsmc_offboard.errors", "ibsmc_offboard.fileio"}
 
@@ -334,7 +350,7 @@ MOCK_IMPORTS_NOT_YET_CUT: dict[str, str] = {
 CLIENT_PX4_KNOWLEDGE = ("ibsmc_offboard.control", "ibsmc_offboard.mavlink.px4",
                         "ibsmc_offboard.mavlink.commands", "ibsmc_offboard.failsafe",
                         "ibsmc_offboard.frames", "ibsmc_offboard.flight",
-                        "ibsmc_offboard.px4mission", "ibsmc_offboard.vehicle")
+                        "ibsmc_offboard.vehicle")
 
 
 def _mock_imports_of_the_client(graph: dict[str, set[str]]) -> dict[str, set[str]]:

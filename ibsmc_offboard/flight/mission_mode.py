@@ -1,4 +1,5 @@
-"""``ibsmc-fly --controller px4-mission``: PX4's own mission mode flies the mission.
+"""``ibsmc-fly --controller px4-mission``: PX4's own mission mode flies the mission (the
+third flight kind, beside the two setpoint streams of :mod:`.runtime`).
 
 The third way to fly a mission, beside the IB-SMC and PX4's offboard P-PID: the same
 waypoints, placed about the vehicle's local origin as for the other two
@@ -34,28 +35,27 @@ import logging
 import math
 import time
 from collections.abc import Callable
-from typing import TYPE_CHECKING, Any
+from typing import Any
 
-from . import __version__
-from .errors import CommandRejected, FlightAborted, LinkError, LinkTimeout
-from .failsafe import EXIT_ABORTED, EXIT_LINK
-from .flight.result import FlightResult
-from .flightlog import FlightLogWriter, SummaryAccumulator
-from .frames import quat_to_euler
-from .geodesy import reproject
-from .mavlink.codec import MavCodec
-from .mavlink.px4 import (
+from .. import __version__
+from ..errors import CommandRejected, FlightAborted, LinkError, LinkTimeout
+from ..failsafe import EXIT_ABORTED, EXIT_LINK
+from ..flightlog import FlightLogWriter, SummaryAccumulator
+from ..frames import quat_to_euler
+from ..geodesy import reproject
+from ..mavlink.codec import MavCodec
+from ..mavlink.px4 import (
     MavCmd,
     PX4Mode,
     do_set_mode_params,
 )
-from .mavlink.transport import Link
-from .params import Airframe
-from .vehicle import VehicleState
-
-if TYPE_CHECKING:
-    from .flight.config import FlightConfig
-    from .mission import Mission, Plan
+from ..mavlink.transport import Link
+from ..mission import Mission, Plan
+from ..mission import plan as make_plan
+from ..params import Airframe
+from ..vehicle import VehicleState
+from .config import FlightConfig
+from .result import FlightResult
 
 log = logging.getLogger(__name__)
 
@@ -357,8 +357,6 @@ class PX4MissionFlight:
     # --------------------------------------------------------------------- run
 
     async def run(self) -> FlightResult:
-        from .mission import plan as make_plan
-
         cfg = self.config
         tasks = [asyncio.create_task(self._rx()), asyncio.create_task(self._beat())]
         result = FlightResult(EXIT_LINK, "no vehicle")
