@@ -13,7 +13,10 @@ over MAVLink. The rooms:
 - :mod:`.preflight`: the handshake and the plan, before OFFBOARD;
 - :mod:`.failsafe_runner`: how a flight ends (disarm, controlled landing, failsafe
   modes, a reboot) and its result;
-- :mod:`.runtime`: :class:`Flight` (the asyncio tasks and ``run()``) and :func:`fly`.
+- :mod:`.runtime`: :class:`Flight` (the asyncio tasks and ``run()``);
+- :mod:`.mission_mode`: :class:`~.mission_mode.MissionFlight`, PX4's mission mode on the
+  same runtime (the upload a strategy, :class:`~.mission_mode.MissionUpload`);
+- :mod:`.entry`: :func:`fly`, which picks the flight kind.
 
 What was public in the single ``flight.py`` is re-exported here.
 """
@@ -34,8 +37,9 @@ from .config import (
     max_rate_for,
     uplink_bytes_per_s,
 )
+from .entry import fly
 from .result import EXIT_LOG_INCOMPLETE, FlightResult, latency_stats, period_stats
-from .runtime import Flight, fly
+from .runtime import Flight
 
 __all__ = [
     "EXIT_LOG_INCOMPLETE", "GCS_COMPONENT_ID", "GCS_SYSTEM_ID", "INTERRUPT_SIGNALS",

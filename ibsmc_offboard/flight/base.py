@@ -247,6 +247,10 @@ class FlightBase(FlightIO):
             self._mode_ok_s = hb.vehicle_time_s
             self._commit_rows(self._mode_ok_s)
 
+    def _on_unhandled(self, msg: Any, t: float) -> None:
+        """A message from the pinned autopilot that the telemetry does not take (the
+        mission protocol's, for one): a flight kind that needs it reads it here."""
+
     def _vehicle_says(self, text: str, now: float) -> None:
         """Report a vehicle's warning, at most 5 a second and each text once a second:
         the report goes to a terminal or a pipe, whose writes block the event loop (a

@@ -17,6 +17,16 @@ blend radius, yaw = its yaw in ``waypoint`` / ``fixed`` yaw modes, else PX4's he
 along the leg); LAND at the last waypoint. Altitudes are AMSL (MAV_FRAME_GLOBAL_INT):
 the origin's altitude plus the height.
 
+It runs on the flight's own runtime (:class:`MissionFlight` is a
+:class:`~.runtime.Flight`): the one reader loop (in lockstep, on the vehicle's clock), the
+heartbeat as the vehicle's onboard controller (FlightConfig.own_ids), the pre-flight
+handshake, streams, parameters and estimate of :mod:`.preflight`, the estimate guard and
+the supervision of the tracker's step (no setpoint: the tracker never streams), and the
+command client with its retries. What is its own: the streams it asks for, the upload
+(:class:`MissionUpload`, the strategy that answers PX4's item requests), the log row of
+each sample, and how it ends: a decision (stale telemetry, Ctrl-C, a reboot) sends
+nothing, since PX4 flies on and its failsafes are its own.
+
 The flight log has the columns of the other controllers (docs/contracts.md). "Desired"
 is the setpoint PX4's position controller is flying, as POSITION_TARGET_LOCAL_NED
 reports it (position, velocity, acceleration); the attitude setpoint and thrust are
@@ -24,44 +34,37 @@ ATTITUDE_TARGET's. The phase follows MISSION_CURRENT: takeoff (items up to the t
 hold), track (the waypoints; ``waypoint_index`` the one flown to), land, landed. The
 client sends no setpoints: its failsafes are PX4's own. It stops (exit 5) when the
 vehicle leaves AUTO.MISSION for anything but PX4's own end of the mission, and gives up
-(exit 3) on a link silent for longer than ``telemetry_timeout_s``.
+(exit 3) on telemetry stale for longer than ``telemetry_timeout_s`` (the supervision).
 """
 
 from __future__ import annotations
 
-import asyncio
-import contextlib
 import logging
 import math
-import time
 from collections.abc import Callable
 from typing import Any
 
 from .. import __version__
 from ..errors import CommandRejected, FlightAborted, LinkError, LinkTimeout
-from ..failsafe import EXIT_ABORTED, EXIT_LINK
-from ..flightlog import FlightLogWriter, SummaryAccumulator
+from ..failsafe import EXIT_ABORTED, EXIT_LINK, Decision
+from ..flightlog import FlightLogWriter
 from ..frames import quat_to_euler
 from ..geodesy import reproject
-from ..mavlink.codec import MavCodec
 from ..mavlink.px4 import (
     MavCmd,
     PX4Mode,
-    do_set_mode_params,
 )
 from ..mavlink.transport import Link
 from ..mission import Mission, Plan
 from ..mission import plan as make_plan
-from ..params import Airframe
-from ..vehicle import VehicleState
+from ..params import Airframe, Gains
 from .config import FlightConfig
 from .result import FlightResult
+from .runtime import Flight
 
 log = logging.getLogger(__name__)
 
 NAN = float("nan")
-MAV_AUTOPILOT_INVALID = 8
-MAV_STATE_ACTIVE = 4
 MAV_FRAME_GLOBAL_INT = 5
 MAV_FRAME_MISSION = 2
 MAV_CMD_NAV_WAYPOINT = 16
@@ -69,16 +72,11 @@ MAV_CMD_NAV_LOITER_TIME = 19
 MAV_CMD_NAV_LAND = 21
 MAV_CMD_NAV_TAKEOFF = 22
 MAV_CMD_DO_CHANGE_SPEED = 178
-MAV_CMD_REQUEST_MESSAGE = 512
-MAV_CMD_SET_MESSAGE_INTERVAL = 511
 MSG_LOCAL_POSITION_NED = 32
 MSG_ATTITUDE_QUATERNION = 31
 MSG_POSITION_TARGET_LOCAL_NED = 85
 MSG_ATTITUDE_TARGET = 83
-MSG_GPS_GLOBAL_ORIGIN = 49
-MSG_HOME_POSITION = 242
 MSG_EXTENDED_SYS_STATE = 245
-ON_GROUND = 1
 #: MAVSDK's and QGC's retry pace for a mission item that does not come (wall s)
 ITEM_TIMEOUT_S = 1.5
 UPLOAD_ATTEMPTS = 5
@@ -131,120 +129,79 @@ def mission_items(mission: Mission, plan: Plan, start_ned: tuple[float, float, f
     return items
 
 
-class PX4MissionFlight:
-    """One PX4-mission flight over an open link."""
+class MissionUpload:
+    """The mission protocol's upload as a ground station runs it (MISSION_COUNT, then one
+    MISSION_ITEM_INT per MISSION_REQUEST(_INT), until MISSION_ACK): the mission flight's
+    upload strategy, sans-I/O. :meth:`on_message` takes each mission message of the
+    vehicle's and returns the item to send, if any; ``heard`` counts the answers (a
+    retry starts over when none comes for ITEM_TIMEOUT_S), ``ack`` is MISSION_ACK's
+    type once it came."""
+
+    KINDS = ("MISSION_REQUEST", "MISSION_REQUEST_INT", "MISSION_ACK")
+
+    def __init__(self, items: list[MissionItem], item_msg: Callable[[int], Any]) -> None:
+        self.items = items
+        self._item_msg = item_msg
+        self.heard = 0
+        self.ack: int | None = None
+
+    def on_message(self, msg: Any) -> Any | None:
+        if msg.get_type() not in self.KINDS or getattr(msg, "mission_type", 0) != 0 \
+                or self.ack is not None:
+            return None
+        self.heard += 1
+        if msg.get_type() == "MISSION_ACK":
+            self.ack = int(msg.type)
+            return None
+        if 0 <= msg.seq < len(self.items):
+            return self._item_msg(int(msg.seq))
+        return None
+
+
+class MissionFlight(Flight):
+    """One PX4-mission flight over an open link, on the flight runtime (module
+    docstring)."""
 
     def __init__(self, config: FlightConfig, link: Link, mission: Mission,
-                 airframe: Airframe, report: Callable[[str], None] | None = None) -> None:
-        self.config = config
-        self.link = link
-        self.mission = mission
-        self.airframe = airframe
-        self.report = report or (lambda _s: None)
-        # the ids and MAV_TYPE ibsmc-fly's other controllers send as (FlightConfig.own_ids:
-        # onboard, the vehicle's system id once pinned, component 191, type 18), so PX4
-        # files this client as its onboard computer, not as a ground station (type 6
-        # would hide a real ground station's loss from NAV_DLL_ACT)
-        own_sys, own_comp, self._own_type = config.own_ids(None)
-        self.codec = MavCodec(own_sys, own_comp, signing=config.signing_config())
-        self.state = VehicleState(system_id=config.system_id)
-        self.writer: FlightLogWriter | None = None
+                 airframe: Airframe, gains: Gains, *,
+                 report: Callable[[str], None] | None = None) -> None:
+        super().__init__(config, link, mission, airframe, gains, report=report)
         self.waypoints: list[tuple[str, float, float, float]] = []
-        self._msgs: asyncio.Queue[Any] = asyncio.Queue()
         self.mission_current = -1
         self.mission_total = -1
         self.reached: set[int] = set()
         self.target: Any = None          # the latest POSITION_TARGET_LOCAL_NED
         self.items: list[MissionItem] = []
-        self.acc = SummaryAccumulator()
         self.closest: list[float] = []
+        self._upload: MissionUpload | None = None
         self._last_row_t = -math.inf
         self._t0: float | None = None
+        self._airborne = False
 
-    # ------------------------------------------------------------------ link
+    # ------------------------------------------------------------------ the messages
 
-    def send(self, msg: Any) -> None:
-        self.link.send(self.codec.encode(msg))
+    def _streams(self) -> list[tuple[int, float]]:
+        rate = self.config.rate_hz
+        return [(MSG_LOCAL_POSITION_NED, rate), (MSG_ATTITUDE_QUATERNION, rate),
+                (MSG_POSITION_TARGET_LOCAL_NED, rate), (MSG_ATTITUDE_TARGET, rate),
+                (MSG_EXTENDED_SYS_STATE, 5.0)]
 
-    async def _rx(self) -> None:
-        while True:
-            data = await self.link.recv()
-            now = time.monotonic()
-            for msg in self.codec.decode(data, datagram=self.link.datagram):
-                kind = self.state.update(msg, now)
-                if self.state.pinned and msg.get_srcSystem() == self.state.system_id:
-                    self._on_message(msg, kind)
-                    self._msgs.put_nowait(msg)
-                if self.config.lockstep and msg.get_type() == "TIMESYNC" and msg.tc1 == 0:
-                    # a lockstep simulator's tick (sitl_mock.clock): answered once the
-                    # tasks this telemetry woke have run. PX4's mission flight keeps its
-                    # wall-clock waits, so it is held to the vehicle's time but not
-                    # made deterministic by it
-                    await asyncio.sleep(0)
-                    self.send(self.codec.mav.timesync_encode(max(1, time.monotonic_ns()),
-                                                             msg.ts1))
-
-    def _on_message(self, msg: Any, kind: str | None) -> None:
-        t = msg.get_type()
-        if t == "MISSION_CURRENT":
+    def _on_unhandled(self, msg: Any, t: float) -> None:
+        kind = msg.get_type()
+        if kind == "MISSION_CURRENT":
             self.mission_current, self.mission_total = int(msg.seq), int(msg.total)
-        elif t == "MISSION_ITEM_REACHED":
+        elif kind == "MISSION_ITEM_REACHED":
             self.reached.add(int(msg.seq))
-        elif t == "POSITION_TARGET_LOCAL_NED":
+        elif kind == "POSITION_TARGET_LOCAL_NED":
             self.target = msg
-        elif kind == "LOCAL_POSITION_NED":
-            self._row()
+        elif self._upload is not None:
+            reply = self._upload.on_message(msg)
+            if reply is not None:
+                self._send(reply)
 
-    def _take_identity(self) -> None:
-        """Once the vehicle is pinned: send as its onboard controller (its system id)."""
-        sysid, compid, _ = self.config.own_ids(self.state.system_id)
-        self.codec.mav.srcSystem, self.codec.mav.srcComponent = sysid, compid
-
-    def _heartbeat(self) -> None:
-        self.send(self.codec.mav.heartbeat_encode(self._own_type, MAV_AUTOPILOT_INVALID,
-                                                  0, 0, MAV_STATE_ACTIVE))
-
-    async def _beat(self) -> None:
-        while True:
-            self._heartbeat()
-            await asyncio.sleep(1.0)
-
-    async def _wait(self, pred: Callable[[Any], bool], timeout_s: float, what: str) -> Any:
-        end = time.monotonic() + timeout_s
-        while True:
-            left = end - time.monotonic()
-            if left <= 0:
-                raise LinkTimeout(f"timed out waiting for {what}")
-            try:
-                msg = await asyncio.wait_for(self._msgs.get(), left)
-            except asyncio.TimeoutError:
-                continue
-            if pred(msg):
-                return msg
-
-    async def _until(self, cond: Callable[[], bool], timeout_s: float, what: str) -> None:
-        end = time.monotonic() + timeout_s
-        while not cond():
-            if time.monotonic() > end:
-                raise LinkTimeout(f"timed out waiting for {what}")
-            await asyncio.sleep(0.02)
-
-    async def command(self, cmd: int, params: tuple[float, ...], what: str) -> None:
-        sysid, compid = self.state.system_id, self.state.component_id
-        assert sysid is not None and compid is not None
-        p = list(params) + [0.0] * (7 - len(params))
-        for attempt in range(self.config.command_retries):
-            sent = time.monotonic()
-            self.send(self.codec.mav.command_long_encode(sysid, compid, cmd, attempt, *p))
-            with contextlib.suppress(LinkTimeout):
-                ack = await self._wait(lambda m: m.get_type() == "COMMAND_ACK"
-                                       and m.command == cmd, self.config.command_timeout_s,
-                                       "COMMAND_ACK")
-                if ack.result == 0:
-                    return
-                reason = self.state.recent_statustext(sent - 0.05)
-                raise CommandRejected(cmd, int(ack.result), reason)
-        raise LinkTimeout(f"{what}: no COMMAND_ACK for command {cmd}")
+    def _on_position(self, t_arrival: float) -> None:
+        super()._on_position(t_arrival)     # the estimate guard and the supervision
+        self._row()
 
     # --------------------------------------------------------------- mission upload
 
@@ -259,28 +216,28 @@ class PX4MissionFlight:
             x, y, it.alt if it.frame != MAV_FRAME_MISSION else 0.0, 0)
 
     async def upload(self) -> None:
-        """The mission protocol's upload, as a ground station runs it."""
+        """The upload (:class:`MissionUpload`), started over with MISSION_COUNT when the
+        vehicle falls silent for ITEM_TIMEOUT_S, at most UPLOAD_ATTEMPTS times."""
         sysid, compid = self.state.system_id, self.state.component_id
         assert sysid is not None and compid is not None
-        n = len(self.items)
-        kinds = ("MISSION_REQUEST", "MISSION_REQUEST_INT", "MISSION_ACK")
-        for _attempt in range(UPLOAD_ATTEMPTS):
-            self.send(self.codec.mav.mission_count_encode(sysid, compid, n, 0))
-            try:
-                while True:
-                    msg = await self._wait(lambda m: m.get_type() in kinds
-                                           and getattr(m, "mission_type", 0) == 0,
-                                           ITEM_TIMEOUT_S, "a mission item request")
-                    if msg.get_type() == "MISSION_ACK":
-                        if msg.type == 0:
-                            return
-                        raise CommandRejected(0, int(msg.type),
-                                              f"mission upload refused: MISSION_ACK "
-                                              f"{int(msg.type)}")
-                    if 0 <= msg.seq < n:
-                        self.send(self._item_msg(int(msg.seq)))
-            except LinkTimeout:
-                continue                # start over with MISSION_COUNT
+        try:
+            for _attempt in range(UPLOAD_ATTEMPTS):
+                up = self._upload = MissionUpload(self.items, self._item_msg)
+                self._send(self.codec.mav.mission_count_encode(sysid, compid,
+                                                               len(self.items), 0))
+                try:
+                    while up.ack is None:
+                        heard = up.heard
+                        await self._until(lambda h=heard, u=up: u.heard > h,  # type: ignore[misc]
+                                          ITEM_TIMEOUT_S, "a mission item request")
+                except LinkTimeout:
+                    continue                # start over with MISSION_COUNT
+                if up.ack == 0:
+                    return
+                raise CommandRejected(0, up.ack, f"mission upload refused: MISSION_ACK "
+                                      f"{up.ack}")
+        finally:
+            self._upload = None
         raise LinkTimeout("mission upload: no answer from the vehicle")
 
     # --------------------------------------------------------------------- log
@@ -298,8 +255,8 @@ class PX4MissionFlight:
 
     def _row(self) -> None:
         st = self.state
-        pos, att = st.position, st.attitude
-        if pos is None or self.writer is None:
+        pos, att = self.estimate, st.attitude
+        if pos is None or self.log is None:
             return
         if pos.time_s - self._last_row_t < 1.0 / self.config.rate_hz - 1e-6:
             return
@@ -345,10 +302,10 @@ class PX4MissionFlight:
             "thrust_sp_norm": thrust, "thrust_sp_n": thrust_n,
             "hover_thrust_norm": hover_norm,
             "s2_n": NAN, "s2_e": NAN, "s2_d": NAN, "chi_n": NAN, "chi_e": NAN, "chi_d": NAN,
-            "saturated": 0, "controller": "px4-mission",
+            "saturated": 0, "controller": self.config.controller,
         }
-        self.writer.write(row)
-        self.acc.add(row)
+        self.log.write(row)
+        self.rows.add(row)
         if phase in ("track", "hold", "land"):
             for k, (_n, n, e, d) in enumerate(self.waypoints):
                 dist = math.dist(pos.p_ned, (n, e, d))
@@ -356,85 +313,110 @@ class PX4MissionFlight:
 
     # --------------------------------------------------------------------- run
 
-    async def run(self) -> FlightResult:
-        cfg = self.config
-        tasks = [asyncio.create_task(self._rx()), asyncio.create_task(self._beat())]
-        result = FlightResult(EXIT_LINK, "no vehicle")
+    async def _sequence(self) -> FlightResult:
         try:
-            await self._until(lambda: self.state.pinned, cfg.timeout_s,
-                              f"a PX4 heartbeat on {cfg.connect}")
-            self._take_identity()
-            self._heartbeat()
-            self.report(f"PX4 autopilot {self.state.system_id}/{self.state.component_id}; "
-                        f"ibsmc-fly is {self.codec.mav.srcSystem}/"
-                        f"{self.codec.mav.srcComponent}")
-            rate_us = 1e6 / cfg.rate_hz
-            for msg_id, interval in ((MSG_LOCAL_POSITION_NED, rate_us),
-                                     (MSG_ATTITUDE_QUATERNION, rate_us),
-                                     (MSG_POSITION_TARGET_LOCAL_NED, rate_us),
-                                     (MSG_ATTITUDE_TARGET, rate_us),
-                                     (MSG_EXTENDED_SYS_STATE, 2e5)):
-                await self.command(MAV_CMD_SET_MESSAGE_INTERVAL, (msg_id, interval),
-                                   "message interval")
-            self.send(self.codec.mav.param_request_read_encode(
-                self.state.system_id or 1, self.state.component_id or 1, b"MPC_THR_HOVER",
-                -1))
-            for msg_id in (MSG_GPS_GLOBAL_ORIGIN, MSG_HOME_POSITION):
-                with contextlib.suppress(CommandRejected, LinkTimeout):
-                    await self.command(MAV_CMD_REQUEST_MESSAGE, (msg_id,), "request")
-            await self._until(lambda: self.state.origin is not None
-                              and self.state.home is not None
-                              and self.state.position is not None, cfg.timeout_s,
-                              "the local origin, home and a position estimate")
-            origin = self.state.origin
-            pos = self.state.position
-            assert origin is not None and pos is not None
-            p = make_plan(self.mission, origin.lat_deg, origin.lon_deg, origin.alt_m,
-                          pos.p_ned)
-            self.waypoints = list(p.waypoints_ned)
-            self.closest = [math.inf] * len(self.waypoints)
-            self.items = mission_items(self.mission, p, pos.p_ned, cfg.waypoint_radius_m)
-            self.report(f"plan: {len(self.waypoints)} waypoints as {len(self.items)} PX4 "
-                        "mission items; uploading")
-            await self.upload()
-            meta = {"mission": self.mission.name, "source": self.mission.source,
-                    "controller": "px4-mission", "version": __version__,
-                    "origin": {"lat_deg": origin.lat_deg, "lon_deg": origin.lon_deg,
-                               "alt_m": origin.alt_m},
-                    "items": len(self.items)}
-            if cfg.log_path is not None:
-                self.writer = FlightLogWriter(cfg.log_path, meta).open()
-            if cfg.start_at_s is not None:   # the same vehicle time as the other flights
-                start = cfg.start_at_s
-                self.report(f"waiting for vehicle time {start:g} s")
-                await self._until(lambda: self.state.position is not None
-                                  and self.state.position.time_s >= start,
-                                  cfg.timeout_s + start, f"vehicle time {start:g} s")
-            await self.command(MavCmd.DO_SET_MODE, do_set_mode_params(PX4Mode.AUTO_MISSION),
-                               "AUTO.MISSION")
-            await self.command(MavCmd.COMPONENT_ARM_DISARM, (1.0,), "arm")
-            self.report("AUTO.MISSION, armed: PX4 flies the mission")
-            await self._until(lambda: self.state.armed, 5.0, "armed")
-            result = await self._follow()
+            return await self._fly()
         except CommandRejected as exc:
-            result = FlightResult(4, str(exc))
+            return self._result(4, str(exc))
         except FlightAborted as exc:
-            result = FlightResult(EXIT_ABORTED, str(exc))
+            return self._result(EXIT_ABORTED, str(exc))
         except (LinkTimeout, LinkError) as exc:
-            result = FlightResult(EXIT_LINK, str(exc))
-        finally:
-            for t in tasks:
-                t.cancel()
-            for t in tasks:
-                with contextlib.suppress(asyncio.CancelledError, Exception):
-                    await t
-            if self.writer is not None:
-                self.writer.close()
-        result.summary = self.acc.result() if len(self.acc) else None
-        result.log_path = cfg.log_path
-        result.vehicle = f"{self.state.system_id}/{self.state.component_id}"
-        result.rate_hz = cfg.rate_hz
-        radius = cfg.waypoint_radius_m
+            return self._result(EXIT_LINK, str(exc))
+
+    async def _fly(self) -> FlightResult:
+        cfg = self.config
+        await self._connect()
+        await self._set_intervals()
+        await self._read_params()
+        await self._wait_estimate()
+        sysid, compid = self.state.system_id or 0, self.state.component_id or 0
+        while self.state.home is None:      # the mission's altitudes are AMSL
+            self._request_origin(sysid, compid)
+            await self._until(lambda: self.state.home is not None, cfg.timeout_s, "home")
+        origin = self.origin
+        pos = self.estimate
+        assert origin is not None and pos is not None
+        pos = self.estimate = self.tracker.fold_offset(pos)
+        p = make_plan(self.mission, origin.lat_deg, origin.lon_deg, origin.alt_m,
+                      pos.p_ned)
+        self.waypoints = list(p.waypoints_ned)
+        self.closest = [math.inf] * len(self.waypoints)
+        self.items = mission_items(self.mission, p, pos.p_ned, cfg.waypoint_radius_m)
+        self.report(f"plan: {len(self.waypoints)} waypoints as {len(self.items)} PX4 "
+                    "mission items; uploading")
+        await self.upload()
+        meta = {"mission": self.mission.name, "source": self.mission.source,
+                "controller": cfg.controller, "version": __version__,
+                "origin": {"lat_deg": origin.lat_deg, "lon_deg": origin.lon_deg,
+                           "alt_m": origin.alt_m},
+                "items": len(self.items)}
+        if cfg.log_path is not None:
+            self.log = FlightLogWriter(cfg.log_path, meta).open()
+        if cfg.start_at_s is not None:   # the same vehicle time as the other flights
+            start = cfg.start_at_s
+            self.report(f"waiting for vehicle time {start:g} s")
+            await self._until(lambda: self.estimate is not None
+                              and self.estimate.time_s >= start,
+                              cfg.timeout_s + start, f"vehicle time {start:g} s")
+        await self.set_mode(PX4Mode.AUTO_MISSION, "AUTO.MISSION")
+        await self.command(MavCmd.COMPONENT_ARM_DISARM, (1.0,), "arm")
+        self.report("AUTO.MISSION, armed: PX4 flies the mission")
+        await self._until(lambda: self.state.armed, 5.0, "armed")
+        self._watch = True        # the supervision: stale telemetry ends the watch
+        end: list[FlightResult | FlightAborted] = []
+        await self._until(lambda: self._end(end), max(120.0, 3.0 * p.duration_s + 60.0),
+                          "the end of the mission")
+        if isinstance(end[0], FlightAborted):
+            raise end[0]
+        return end[0]
+
+    def _end(self, end: list[FlightResult | FlightAborted]) -> bool:
+        """PX4 flies: to the land item, touchdown and its auto-disarm (``end`` gets the
+        result, or why the flight stops)."""
+        if end:                          # decided (the wait asks once more)
+            return True
+        st = self.state
+        hb = st.heartbeat
+        if hb is None:
+            return False
+        land_seq = len(self.items) - 1
+        if not st.on_ground:
+            self._airborne = True
+        if not st.armed:
+            if self._airborne and st.on_ground and self.mission_current >= land_seq:
+                self.report("landed and disarmed (PX4's auto-disarm)")
+                end.append(self._result(0, "mission flown by PX4, landed", landed=True,
+                                        disarmed=True))
+            else:
+                end.append(FlightAborted("the vehicle disarmed before the end of the "
+                                         "mission"))
+            return True
+        mode = hb.custom_mode
+        if mode != int(PX4Mode.AUTO_MISSION) and self._airborne:
+            if mode == int(PX4Mode.AUTO_LOITER) and self.mission_current >= land_seq:
+                return False            # PX4's end of mission (not reached with a land)
+            end.append(FlightAborted(f"vehicle left AUTO.MISSION (custom mode {mode}): "
+                                     "pilot, ground station or PX4 failsafe"))
+            return True
+        return False
+
+    # ------------------------------------------------------------------ the end
+
+    async def _controlled_landing(self, d: Decision) -> FlightResult:
+        """Ctrl-C: the client stops watching; PX4 flies on (its mission, its failsafes)."""
+        return await self._conclude(d)
+
+    async def _conclude(self, d: Decision) -> FlightResult:
+        """A decision sends nothing: PX4 flies the mission and its failsafes are its own;
+        the flight only stops watching (a reboot ends it as a reboot)."""
+        if self._reboot is not None:
+            return self._reboot_result()
+        return self._result(d.exit_code, f"{d.reason}; PX4 flies on in its own mode")
+
+    def _result(self, exit_code: int, reason: str, *, landed: bool = False,
+                disarmed: bool = False) -> FlightResult:
+        result = super()._result(exit_code, reason, landed=landed, disarmed=disarmed)
+        radius = self.config.waypoint_radius_m
         result.waypoints = [
             {"name": name, "north_m": n, "east_m": e, "down_m": d,
              "closest_m": self.closest[k] if k < len(self.closest) else math.inf,
@@ -443,42 +425,3 @@ class PX4MissionFlight:
              <= (self.mission.waypoints[k].blend_radius_m or 0.0) + radius}
             for k, (name, n, e, d) in enumerate(self.waypoints)]
         return result
-
-    async def _follow(self) -> FlightResult:
-        """Watch PX4 fly: to the land item, touchdown and its auto-disarm."""
-
-        cfg = self.config
-        land_seq = len(self.items) - 1
-        last_seen = time.monotonic()
-        was_airborne = False
-        while True:
-            try:
-                await self._wait(lambda m: True, cfg.telemetry_timeout_s * 4, "telemetry")
-                last_seen = time.monotonic()
-            except LinkTimeout:
-                if time.monotonic() - last_seen > max(5.0, cfg.telemetry_timeout_s * 4):
-                    raise LinkTimeout("telemetry lost while PX4 flies the mission") from None
-            st = self.state
-            hb = st.heartbeat
-            if hb is None:
-                continue
-            if not st.on_ground:
-                was_airborne = True
-            if not st.armed:
-                if was_airborne and st.on_ground and self.mission_current >= land_seq:
-                    self.report("landed and disarmed (PX4's auto-disarm)")
-                    return FlightResult(0, "mission flown by PX4, landed", landed=True,
-                                        disarmed=True)
-                raise FlightAborted("the vehicle disarmed before the end of the mission")
-            mode = hb.custom_mode
-            if mode != int(PX4Mode.AUTO_MISSION) and was_airborne:
-                if mode == int(PX4Mode.AUTO_LOITER) and self.mission_current >= land_seq:
-                    continue            # PX4's end of mission (not reached with a land)
-                raise FlightAborted(f"vehicle left AUTO.MISSION (custom mode {mode}): "
-                                    "pilot, ground station or PX4 failsafe")
-
-
-async def fly_px4_mission(config: FlightConfig, link: Link, mission: Mission,
-                          airframe: Airframe, report: Callable[[str], None] | None = None
-                          ) -> FlightResult:
-    return await PX4MissionFlight(config, link, mission, airframe, report).run()

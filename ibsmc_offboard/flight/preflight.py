@@ -36,6 +36,7 @@ from ..mavlink.px4 import (
     mode_name,
 )
 from ..mavlink.transport import UdpListenLink, UdpOutLink
+from ..mission import plan as make_plan
 from .base import FlightBase
 from .config import (
     DELAY_JUDGED,
@@ -119,6 +120,20 @@ class Preflight(FlightBase):
         not use switched off: PX4's onboard link sends about 400 messages/s by default,
         about 16 kB/s, more than a 57600-baud radio carries (docs/math.md §7) and a large share of
         a companion computer's CPU; the flight needs about 120 messages/s."""
+        for msg_id, hz in self._streams():
+            interval_us = 1e6 / hz if hz > 0 else -1.0
+            what = f"SET_MESSAGE_INTERVAL {msg_id} " + (f"at {hz:.0f} Hz" if hz > 0 else "off")
+            try:
+                await self.command(MavCmd.SET_MESSAGE_INTERVAL, (float(msg_id), interval_us),
+                                   what)
+            except (CommandRejected, LinkTimeout) as exc:
+                if isinstance(exc, LinkTimeout):
+                    self._signing_mismatch()
+                if hz > 0:      # a stream we need; one we switch off may not exist at all
+                    self.report(f"warning: {what} not set: {exc}")
+
+    def _streams(self) -> list[tuple[int, float]]:
+        """(message id, Hz; -1: off) of the streams the flight sets (its kind's)."""
         rate = self.config.rate_hz
         wanted: list[tuple[int, float]] = [
             (MSG_LOCAL_POSITION_NED, rate), (MSG_ATTITUDE_QUATERNION, rate),
@@ -130,18 +145,7 @@ class Preflight(FlightBase):
             wanted.append((MSG_ATTITUDE_TARGET, rate))
         else:
             wanted.append((MSG_ATTITUDE_TARGET, -1.0))
-        wanted += [(msg_id, -1.0) for msg_id in UNUSED_STREAMS]
-        for msg_id, hz in wanted:
-            interval_us = 1e6 / hz if hz > 0 else -1.0
-            what = f"SET_MESSAGE_INTERVAL {msg_id} " + (f"at {hz:.0f} Hz" if hz > 0 else "off")
-            try:
-                await self.command(MavCmd.SET_MESSAGE_INTERVAL, (float(msg_id), interval_us),
-                                   what)
-            except (CommandRejected, LinkTimeout) as exc:
-                if isinstance(exc, LinkTimeout):
-                    self._signing_mismatch()
-                if hz > 0:      # a stream we need; one we switch off may not exist at all
-                    self.report(f"warning: {what} not set: {exc}")
+        return wanted + [(msg_id, -1.0) for msg_id in UNUSED_STREAMS]
 
     def _signing_mismatch(self) -> None:
         """A command went unanswered: when the two sides disagree on signing, say so at
@@ -274,8 +278,6 @@ class Preflight(FlightBase):
     # ============================================== the plan and the log
 
     def _make_plan(self) -> None:
-        from ..mission import plan as make_plan
-
         origin = self.origin
         pos = self.estimate
         att = self.state.attitude

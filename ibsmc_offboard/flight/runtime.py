@@ -30,11 +30,8 @@ import contextlib
 import math
 import signal
 import time
-from collections.abc import Callable
-from dataclasses import replace
 from typing import Any
 
-from ..autogains import setup as auto_gains_setup
 from ..errors import (
     FlightAborted,
     IbsmcError,
@@ -46,9 +43,6 @@ from ..mavlink.px4 import (
     MavCmd,
     PX4Mode,
 )
-from ..mavlink.transport import open_link
-from ..mission import load_mission
-from ..params import load_airframe, load_gains
 from .base import _cancel_and_wait
 from .config import (
     DELAY_SAMPLES_WAIT_S,
@@ -61,12 +55,9 @@ from .config import (
     PREFLIGHT_STREAM_S,
     SETTLE_MAX_ROUNDS,
     SIGNAL_NAMES,
-    FlightConfig,
 )
-from .controllers import CONTROLLERS
 from .failsafe_runner import FailsafeRunner
 from .flightio import _resolve
-from .mission_mode import fly_px4_mission
 from .preflight import Preflight
 from .result import EXIT_LOG_INCOMPLETE, FlightResult
 from .timing import Timing
@@ -151,6 +142,11 @@ class Flight(Preflight, FailsafeRunner, Timing):
                         "(the vehicle signs): ignored, as every unsigned frame "
                         "from now on (counted in telemetry_unsigned_ignored)")
         if kind is None:
+            if self._reboot is None and state.pinned \
+                    and msg.get_srcSystem() == state.system_id \
+                    and msg.get_srcComponent() == state.component_id \
+                    and not (state.seen_signing and not getattr(msg, "_signed", False)):
+                self._on_unhandled(msg, t)
             return
         if self._reboot is not None and kind not in ("COMMAND_ACK", "STATUSTEXT"):
             return    # the new boot's telemetry: nothing of it is flown on
@@ -393,30 +389,3 @@ class Flight(Preflight, FailsafeRunner, Timing):
                 self._flush_rows()
                 self.log.close()
             self.codec.close()          # persists the signing timestamp
-
-
-# ------------------------------------------------------------------------ entry
-
-
-async def fly(config: FlightConfig, *, report: Callable[[str], None] | None = None
-              ) -> FlightResult:
-    """Load the mission and configs (all errors before any link opens), open the link, fly."""
-    mission = load_mission(config.mission)
-    if config.laps > 1:                  # the waypoints again and again (soak flights)
-        mission = replace(mission, waypoints=list(mission.waypoints) * config.laps)
-    airframe = load_airframe(config.airframe)
-    gains = load_gains(config.gains)
-    if config.auto_gains:
-        mission, gains = auto_gains_setup(mission, gains)
-    if config.log_path is not None:      # a log that cannot be written fails before any link
-        config.log_path.parent.mkdir(parents=True, exist_ok=True)
-        with open(config.log_path, "a", encoding="utf-8"):
-            pass
-    link = await open_link(config.connect)
-    try:
-        if CONTROLLERS[config.controller].runs_mission:   # PX4's own mission mode flies it
-            return await fly_px4_mission(config, link, mission, airframe, report)
-        flight = Flight(config, link, mission, airframe, gains, report=report)
-        return await flight.run()
-    finally:
-        await link.close()

@@ -398,3 +398,28 @@ def test_the_witness_rule_sees_a_forbidden_import() -> None:
         "ibsmc_offboard.control.ppid": ["sitl_mock.vehicle"],
         "ibsmc_offboard.mavlink.px4": ["sitl_mock.streams"],
         "ibsmc_offboard.frames": ["sitl_mock.sensors"]}
+
+
+def _function_level_imports(path: Path) -> list[int]:
+    """Lines of the project imports made inside a function of ``path``."""
+    lines = []
+    for fn in ast.walk(ast.parse(path.read_text(), str(path))):
+        if isinstance(fn, ast.FunctionDef | ast.AsyncFunctionDef):
+            for node in ast.walk(fn):
+                names = [a.name for a in node.names] if isinstance(node, ast.Import) else \
+                    [node.module or ""] if isinstance(node, ast.ImportFrom) else []
+                if (isinstance(node, ast.ImportFrom) and node.level) \
+                        or any(n.split(".")[0] in PACKAGES for n in names):
+                    lines.append(node.lineno)
+    return sorted(set(lines))
+
+
+def test_the_flight_imports_at_the_top() -> None:
+    """No room of ``flight/`` imports the project inside a function: such an import hid
+    the loop ``px4mission`` -> ``flight`` -> ``flight.runtime`` -> ``px4mission`` from a
+    reader (issue 25, point 3); at the top, the circle test sees every arrow."""
+    mods = _modules()
+    assert _function_level_imports(mods["ibsmc_offboard.cli.fly"])     # the rule sees one
+    bad = {m: _function_level_imports(p) for m, p in mods.items()
+           if m.startswith("ibsmc_offboard.flight")}
+    assert {m: ls for m, ls in bad.items() if ls} == {}
