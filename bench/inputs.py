@@ -134,7 +134,7 @@ def cases(f: dict[str, str]) -> list[tuple[str, list[str]]]:
 
 def _argv(cmd: str) -> list[str]:
     if cmd == "keytool":
-        return [sys.executable, "-m", "ibsmc_offboard.mavlink.keytool"]
+        return [sys.executable, "-m", "ibsmc_offboard.cli.keytool"]
     return [str(BIN / cmd)]
 
 

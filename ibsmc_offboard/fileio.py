@@ -33,6 +33,7 @@ import contextlib
 import errno
 import os
 import stat
+import tempfile
 from collections.abc import Callable
 from pathlib import Path
 
@@ -215,3 +216,24 @@ class LineFile:
         fd, self._fd = self._fd, None
         with contextlib.suppress(OSError):
             os.close(fd)
+
+
+def atomic_write_text(path: str | os.PathLike[str], text: str, *, mode: int | None = None
+                      ) -> None:
+    """Replace ``path`` with ``text`` atomically (temporary file in the same folder,
+    fsync, rename): a power cut leaves the old or the new content, never a torn one.
+    ``mode``: the new file's permissions (set before any byte is written)."""
+    target = Path(path)
+    fd, tmp = tempfile.mkstemp(prefix=".tmp-", dir=target.parent)
+    try:
+        if mode is not None:
+            os.fchmod(fd, mode)
+        with os.fdopen(fd, "w", encoding="ascii") as f:
+            f.write(text)
+            f.flush()
+            os.fsync(f.fileno())
+        os.replace(tmp, target)
+    except BaseException:
+        with contextlib.suppress(OSError):
+            os.unlink(tmp)
+        raise

@@ -34,8 +34,7 @@ FAULTS = ["t=20:link_drop=1.5s", "t=arm+5:motor=0.7,index=2", "link,latency=50ms
 
 
 def _commands() -> dict[str, Callable[[], argparse.ArgumentParser]]:
-    from ibsmc_offboard.cli import fly, gcs, replicate, report
-    from ibsmc_offboard.mavlink import keytool
+    from ibsmc_offboard.cli import fly, gcs, keytool, replicate, report
     from sitl_mock import cli as sim
 
     return {"ibsmc-fly": fly.build_parser, "ibsmc-sim": sim.build_parser,

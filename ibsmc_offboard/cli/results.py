@@ -75,7 +75,7 @@ def result_json(result: FlightResult) -> dict[str, Any]:
 def write_summary(path: Path, data: dict[str, Any]) -> None:
     """The result as JSON, replacing ``path`` whole (a temporary file renamed over it):
     a disk that fills leaves the old file or none, never a cut one."""
-    from ..mavlink.signing import atomic_write_text
+    from ..fileio import atomic_write_text
 
     path.parent.mkdir(parents=True, exist_ok=True)
     atomic_write_text(path, json.dumps(data, indent=2, default=str, allow_nan=True) + "\n")

@@ -16,14 +16,12 @@ The key is never printed, logged or put in a repr.
 
 from __future__ import annotations
 
-import contextlib
 import hashlib
 import hmac
 import logging
 import os
 import secrets
 import struct
-import tempfile
 import threading
 import time
 from collections.abc import Callable
@@ -31,7 +29,14 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 from ibsmc_offboard.errors import ConfigError
-from ibsmc_offboard.fileio import MAX_KEY_BYTES, MAX_TIMESTAMP_BYTES, read_bytes
+
+# atomic_write_text is the file layer's (fileio); named here too for the mock's key store
+from ibsmc_offboard.fileio import (
+    MAX_KEY_BYTES,
+    MAX_TIMESTAMP_BYTES,
+    atomic_write_text,
+    read_bytes,
+)
 
 log = logging.getLogger(__name__)
 
@@ -116,27 +121,6 @@ def key_fingerprint(key: bytes) -> str:
 
 
 # ---------------------------------------------------------------------- timestamps
-
-
-def atomic_write_text(path: str | os.PathLike[str], text: str, *, mode: int | None = None
-                      ) -> None:
-    """Replace ``path`` with ``text`` atomically (temporary file in the same folder,
-    fsync, rename): a power cut leaves the old or the new content, never a torn one.
-    ``mode``: the new file's permissions (set before any byte is written)."""
-    target = Path(path)
-    fd, tmp = tempfile.mkstemp(prefix=".tmp-", dir=target.parent)
-    try:
-        if mode is not None:
-            os.fchmod(fd, mode)
-        with os.fdopen(fd, "w", encoding="ascii") as f:
-            f.write(text)
-            f.flush()
-            os.fsync(f.fileno())
-        os.replace(tmp, target)
-    except BaseException:
-        with contextlib.suppress(OSError):
-            os.unlink(tmp)
-        raise
 
 
 class TimestampStore:

@@ -20,8 +20,7 @@ from pathlib import Path
 
 import pytest
 
-from ibsmc_offboard.cli import fly, gcs, replicate, report
-from ibsmc_offboard.mavlink import keytool
+from ibsmc_offboard.cli import fly, gcs, keytool, replicate, report
 from ibsmc_offboard.params import CONFIG_DIR
 from sitl_mock import cli as sim
 
@@ -139,7 +138,7 @@ def test_bad_input_is_one_line_and_exit_2(cmd, kind, argv, files, capsys):
     lines = [ln for ln in captured.err.splitlines() if ln.strip()]
     assert code == 2, (code, captured.err)
     assert len(lines) == 1, captured.err
-    assert lines[0].startswith((f"{prog}: ", "python -m ibsmc_offboard.mavlink.keytool ")), \
+    assert lines[0].startswith((f"{prog}: ", "python -m ibsmc_offboard.cli.keytool ")), \
         lines[0]
     assert "Traceback" not in captured.err and "Traceback" not in captured.out
 

@@ -54,7 +54,7 @@ def test_gen_key_cli_writes_a_private_key_and_never_prints_it(tmp_path: Path) ->
                            capture_output=True, text=True, cwd=ROOT, timeout=30)
     assert again.returncode == 2 and "never overwritten" in again.stderr
     assert load_signing_key(path) == key
-    tool = subprocess.run([sys.executable, "-m", "ibsmc_offboard.mavlink.keytool",
+    tool = subprocess.run([sys.executable, "-m", "ibsmc_offboard.cli.keytool",
                            "fingerprint", str(path)], capture_output=True, text=True,
                           cwd=ROOT, timeout=30)
     assert tool.stdout.strip() == key_fingerprint(key)
@@ -244,7 +244,7 @@ def _send_packed(c: RawClient, frames: list[bytes], mtu: int = 1400) -> None:
 
 def _provision(url: str, new: Path | None, *, current: Path | None = None,
                timeout_s: float = 6.0, disable: bool = False) -> subprocess.CompletedProcess[str]:
-    cmd = [sys.executable, "-m", "ibsmc_offboard.mavlink.keytool",
+    cmd = [sys.executable, "-m", "ibsmc_offboard.cli.keytool",
            "disable" if disable else "provision"]
     if new is not None:
         cmd.append(str(new))

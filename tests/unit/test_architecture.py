@@ -325,6 +325,7 @@ def test_the_flight_rooms_stay_small() -> None:
 WIRE = {"ibsmc_offboard.mavlink", "ibsmc_offboard.mavlink.codec",
         "ibsmc_offboard.mavlink.framing",
         "ibsmc_offboard.mavlink.signing", "ibsmc_offboard.mavlink.transport",
+        "ibsmc_offboard.mavlink.urls",
         "ibsmc_offboard.errors", "ibsmc_offboard.fileio"}
 
 #: What the mock still imports from the client beyond the wire, each with its reason.
