@@ -31,10 +31,10 @@ from ibsmc_offboard import frames
 from ibsmc_offboard.control.allocation import allocate_ned
 from ibsmc_offboard.control.ibsmc import TranslationalState, translational_law
 from ibsmc_offboard.control.ppid import PX4PositionControl
-from ibsmc_offboard.demo import STADIUM, STADIUM_HOME
 from ibsmc_offboard.flightcontrol import Envelope, IbsmcOffboardController, tilt_of_quat
 from ibsmc_offboard.mission import load_mission, plan
 from ibsmc_offboard.params import CONFIG_DIR, load_airframe, load_gains
+from ibsmc_offboard.simflight import STADIUM, STADIUM_HOME
 
 from .bench_core import time_interleaved_us
 from .table import Row, missing, row

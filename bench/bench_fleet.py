@@ -69,9 +69,9 @@ from typing import Any
 
 import numpy as np
 
-from ibsmc_offboard.demo import FLY_NICE, stop_process
 from ibsmc_offboard.mavlink.framing import msgid_of, split_frames
 from ibsmc_offboard.progress import Progress
+from ibsmc_offboard.simflight import FLY_NICE, stop_process
 
 from .bench_flight import _pinned, hover_mission, wait_sampling
 from .table import Row, missing, row

@@ -30,7 +30,7 @@ import time
 from pathlib import Path
 from typing import Any
 
-from ibsmc_offboard.demo import FLY_NICE, mock_command, stop_process
+from ibsmc_offboard.simflight import FLY_NICE, mock_command, stop_process
 from ibsmc_offboard.simproc import free_udp_port
 
 ROOT = Path(__file__).resolve().parent.parent

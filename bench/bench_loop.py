@@ -24,12 +24,12 @@ from typing import Any
 import numpy as np
 
 from ibsmc_offboard import flight as fl
-from ibsmc_offboard.demo import STADIUM, STADIUM_HOME
 from ibsmc_offboard.errors import LinkError
 from ibsmc_offboard.frames import euler_to_quat
 from ibsmc_offboard.mavlink.codec import MavCodec
 from ibsmc_offboard.mission import load_mission
 from ibsmc_offboard.params import load_airframe, load_gains
+from ibsmc_offboard.simflight import STADIUM, STADIUM_HOME
 
 from .table import Row, row
 

@@ -44,8 +44,8 @@ from typing import Any
 
 import numpy as np
 
-from ibsmc_offboard.demo import FLY_NICE, mock_command, stop_process
 from ibsmc_offboard.mavlink.framing import msgid_of, split_frames
+from ibsmc_offboard.simflight import FLY_NICE, mock_command, stop_process
 
 from .bench_fleet import SO_TIMESTAMPNS, _free_ports, _start, fly_fleet, verdict
 from .bench_flight import _pinned, hover_mission, wait_sampling

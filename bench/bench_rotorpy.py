@@ -95,8 +95,8 @@ def lemniscate(r: float = 3.0, f: float = 0.1) -> Callable[[float], dict[str, An
 
 
 def stadium() -> tuple[Callable[[float], dict[str, Any]], float]:
-    from ibsmc_offboard.demo import STADIUM, STADIUM_HOME
     from ibsmc_offboard.mission import load_mission, plan
+    from ibsmc_offboard.simflight import STADIUM, STADIUM_HOME
 
     tr = plan(load_mission(STADIUM), *STADIUM_HOME, start_ned=(0.0, 0.0, 0.0),
               start_yaw_rad=0.0).trajectory

@@ -1,6 +1,6 @@
 """The stadium mission end to end, as fast as it still tracks: ``python -m bench --only stadium``.
 
-Each try is what CI's end-to-end test does (``demo.run_flight``): start ``python -m
+Each try is what CI's end-to-end test does (``simflight.run_flight``): start ``python -m
 sitl_mock`` (sensor noise on, seed 7, ground truth on) at ``--speed S``, fly
 ``missions/stadium.yaml`` with ``ibsmc-fly``, stop the mock. The wall time is from the
 mock's start to ``ibsmc-fly``'s exit. A speed passes the tracking test of
@@ -19,7 +19,7 @@ import time
 from pathlib import Path
 from typing import Any
 
-from ibsmc_offboard.demo import STADIUM, run_flight
+from ibsmc_offboard.simflight import STADIUM, run_flight
 
 from .table import Row, missing, row
 

@@ -167,7 +167,7 @@ def write_gains(path: Path, name: str, xy: tuple[float, float, float],
 
 def fly_once(gains: Path, instance: int, speed: float, extra: list[str], seed: int
              ) -> dict[str, object]:
-    from ibsmc_offboard.demo import run_flight
+    from ibsmc_offboard.simflight import run_flight
 
     with tempfile.TemporaryDirectory() as tmp:
         res = run_flight(ROOT / "missions" / "stadium.yaml", Path(tmp), instance=instance,

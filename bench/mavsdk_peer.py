@@ -54,8 +54,8 @@ async def fly(url: str, mission_path: Path, rate_hz: float, out: dict[str, Any])
     from mavsdk.asyncio.plugins.offboard import Attitude, OffboardAsync
     from mavsdk.asyncio.plugins.telemetry import TelemetryAsync
 
-    from ibsmc_offboard.demo import STADIUM_HOME
     from ibsmc_offboard.mission import load_mission, plan
+    from ibsmc_offboard.simflight import STADIUM_HOME
 
     af = load_airframe(CONFIG_DIR / "airframe_x.yaml")
     gains = load_gains(CONFIG_DIR / "gains_flight.yaml").translational

@@ -30,7 +30,7 @@ sys.path.insert(0, str(ROOT / "tests"))
 from _relrig import fly_hover, rel_mock  # noqa: E402
 from flight_rig import finish, summary  # noqa: E402
 
-from ibsmc_offboard.demo import read_truth  # noqa: E402
+from ibsmc_offboard.simflight import read_truth  # noqa: E402
 
 INSTANCE = 36
 

@@ -14,8 +14,8 @@ import argparse
 import sys
 from pathlib import Path
 
-from ibsmc_offboard.demo import run_flight
 from ibsmc_offboard.report import ReportConfig, format_metrics, run
+from ibsmc_offboard.simflight import run_flight
 
 ROOT = Path(__file__).resolve().parent.parent
 CONTROLLERS = ("ibsmc", "px4", "px4-mission")

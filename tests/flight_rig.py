@@ -22,8 +22,8 @@ from typing import Any
 
 from _mockproc import LOCKSTEP_CLIENT_PORTS, MockProc, mock_process
 
-from ibsmc_offboard.demo import FLY_NICE, STADIUM_HOME
 from ibsmc_offboard.mavlink.codec import MavCodec
+from ibsmc_offboard.simflight import FLY_NICE, STADIUM_HOME
 from ibsmc_offboard.simproc import free_udp_port, stop_process
 
 ROOT = Path(__file__).resolve().parent.parent

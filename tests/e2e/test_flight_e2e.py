@@ -16,9 +16,9 @@ from typing import Any
 import pytest
 from flight_rig import finish, hover_mission, mock, start_fly
 
-from ibsmc_offboard.demo import run_flight
 from ibsmc_offboard.flightlog import read_flight_log
 from ibsmc_offboard.params import CONFIG_DIR, load_airframe
+from ibsmc_offboard.simflight import run_flight
 
 pytestmark = pytest.mark.e2e
 

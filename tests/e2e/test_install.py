@@ -96,7 +96,7 @@ def test_installed_package_imports_from_the_venv(installed: tuple[Path, Path, Pa
               "from ibsmc_offboard.data import CONFIG_DIR, MISSIONS_DIR\n"
               "from ibsmc_offboard.params import load_airframe\n"
               "from sitl_mock.config import DEFAULT_AIRFRAME\n"
-              "from ibsmc_offboard.demo import STADIUM\n"
+              "from ibsmc_offboard.simflight import STADIUM\n"
               "print(json.dumps([ibsmc_offboard.__file__, sitl_mock.__file__, str(CONFIG_DIR),"
               " str(MISSIONS_DIR), str(DEFAULT_AIRFRAME), str(STADIUM),"
               " load_airframe().name]))"], work)

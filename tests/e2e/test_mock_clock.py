@@ -207,7 +207,7 @@ def cpu_hogs(n: int) -> Iterator[list[subprocess.Popen[bytes]]]:
 
 
 def _short_flight(mission: Path, out: Path, seed: int) -> tuple[dict[str, Any], bytes, bytes]:
-    from ibsmc_offboard.demo import run_flight
+    from ibsmc_offboard.simflight import run_flight
 
     res = run_flight(mission, out, speed=0.0, lockstep=True, seed=seed, quiet=True,
                      timeout_s=240.0)

@@ -8,8 +8,8 @@ from pathlib import Path
 
 import pytest
 
-from ibsmc_offboard.demo import run_flight
 from ibsmc_offboard.flightlog import read_flight_log
+from ibsmc_offboard.simflight import run_flight
 
 pytestmark = pytest.mark.e2e
 

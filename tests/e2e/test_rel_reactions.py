@@ -30,9 +30,9 @@ from _relrig import (
 from flight_rig import finish, summary
 from fuzz_corpora import CORPORA, corpus
 
-from ibsmc_offboard.demo import read_truth
 from ibsmc_offboard.flightlog import read_flight_log
 from ibsmc_offboard.mavlink.signing import write_signing_key
+from ibsmc_offboard.simflight import read_truth
 
 pytestmark = pytest.mark.e2e
 

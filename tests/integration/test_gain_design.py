@@ -251,7 +251,7 @@ def test_loop_from_params_takes_the_slower_axis() -> None:
 
 @pytest.mark.e2e
 def test_gains_auto_flies_the_stadium_against_the_mock(tmp_path: Path) -> None:
-    from ibsmc_offboard.demo import run_flight
+    from ibsmc_offboard.simflight import run_flight
 
     res = run_flight(Path(__file__).resolve().parents[2] / "missions" / "stadium.yaml",
                      tmp_path, instance=46, speed=5.0, fly_args=["--gains", "auto"],

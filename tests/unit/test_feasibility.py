@@ -9,7 +9,6 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from ibsmc_offboard.demo import STADIUM_HOME
 from ibsmc_offboard.feasibility import (
     Conditions,
     assess,
@@ -20,6 +19,7 @@ from ibsmc_offboard.feasibility import (
 from ibsmc_offboard.mission import load_mission, plan
 from ibsmc_offboard.model import mix
 from ibsmc_offboard.params import load_airframe
+from ibsmc_offboard.simflight import STADIUM_HOME
 from ibsmc_offboard.trajectory import HoldReference
 
 ROOT = Path(__file__).resolve().parents[2]

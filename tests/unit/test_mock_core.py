@@ -431,7 +431,7 @@ def test_reboot_fault_in_flight_drops_the_vehicle_and_boots_afresh(tmp_path: Pat
     clock from 0), its parameters kept."""
     import asyncio
 
-    from ibsmc_offboard.demo import read_truth
+    from ibsmc_offboard.simflight import read_truth
     from sitl_mock.sim import Simulator
 
     truth_path = tmp_path / "truth.csv"
