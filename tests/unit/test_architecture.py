@@ -150,6 +150,56 @@ def test_the_import_graph_has_no_circle() -> None:
     assert _cycles(import_graph()) == KNOWN_CIRCLES
 
 
+#: The client's floors, bottom first (docs/architecture.md, "The floors"): a module may
+#: import its own floor and those below, never one above (no upward arrow). Each room is
+#: ``ibsmc_offboard``'s module or package of that name; a new room must be given a floor.
+FLOORS: list[tuple[str, set[str]]] = [
+    ("base", {"ibsmc_offboard", "errors", "data", "frames", "paramtypes", "geodesy",
+              "progress"}),
+    ("files", {"fileio", "yamlio"}),
+    ("wire, plant and laws", {"mavlink", "model", "control", "trajectory", "params",
+                              "flightlog", "estimate", "publish", "failsafe", "identify",
+                              "flightcontrol", "simproc"}),
+    ("mission and telemetry", {"mission", "vehicle", "feasibility", "autogains",
+                               "ulogwrite"}),
+    ("flights", {"flight", "fleet", "gcs"}),
+    ("readers of flights", {"report", "replicate", "replicate_page", "simflight"}),
+    ("commands", {"cli", "demo"}),
+]
+
+
+def _room(module: str) -> str:
+    parts = module.split(".")
+    return parts[1] if len(parts) > 1 else parts[0]
+
+
+def _upward_arrows(graph: dict[str, set[str]]) -> list[str]:
+    floor = {room: k for k, (_, rooms) in enumerate(FLOORS) for room in rooms}
+    bad = []
+    for m, deps in graph.items():
+        if m.split(".")[0] != "ibsmc_offboard":
+            continue
+        for d in deps:
+            if d.split(".")[0] == "ibsmc_offboard" and floor[_room(d)] > floor[_room(m)]:
+                bad.append(f"{m} -> {d} ({FLOORS[floor[_room(m)]][0]} -> "
+                           f"{FLOORS[floor[_room(d)]][0]})")
+    return sorted(bad)
+
+
+def test_every_room_has_a_floor() -> None:
+    rooms = {_room(m) for m in import_graph() if m.split(".")[0] == "ibsmc_offboard"}
+    placed = set().union(*(r for _, r in FLOORS))
+    assert sorted(rooms - placed) == [] and sorted(placed - rooms) == []
+
+
+def test_no_upward_arrow() -> None:
+    assert _upward_arrows(import_graph()) == []
+    # the rule sees one: the failsafe rules reaching up to the flight
+    assert _upward_arrows({"ibsmc_offboard.failsafe": {"ibsmc_offboard.flight.runtime"}}) \
+        == ["ibsmc_offboard.failsafe -> ibsmc_offboard.flight.runtime "
+            "(wire, plant and laws -> flights)"]
+
+
 def test_nothing_in_ibsmc_offboard_imports_the_mock() -> None:
     bad = sorted((m, d) for m, deps in import_graph().items() if m.startswith("ibsmc_offboard")
                  for d in deps if d.split(".")[0] == "sitl_mock")
@@ -276,6 +326,13 @@ def _oversized(package: str) -> list[str]:
 def test_no_module_is_long_without_saying_why() -> None:
     assert _oversized("sitl_mock") == []
     assert _oversized("ibsmc_offboard") == []
+    bench = []
+    for path in sorted((REPO / "bench").rglob("*.py")):
+        text = path.read_text()
+        doc = ast.get_docstring(ast.parse(text, str(path))) or ""
+        if len(text.splitlines()) > MAX_LINES and not re.search(r"^Size: \S", doc, re.M):
+            bench.append(f"{path.name}: {len(text.splitlines())} lines")
+    assert bench == []
 
 
 def test_the_tracker_is_pure() -> None:
