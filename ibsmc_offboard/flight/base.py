@@ -28,7 +28,6 @@ from ..estimate import EstimateGuard
 from ..failsafe import (
     Action,
     Decision,
-    FailsafeConfig,
     Supervisor,
 )
 from ..flightcontrol import (
@@ -138,12 +137,7 @@ class FlightBase(FlightIO):
         self._stall_told = False
         self._stall_seen_wall = math.inf
         self._stall_clock0: tuple[float, float] | None = None
-        self.supervisor = Supervisor(FailsafeConfig(
-            telemetry_timeout_s=config.telemetry_timeout_s,
-            heartbeat_timeout_s=config.heartbeat_timeout_s,
-            stale_action=Action.LAND if config.failsafe == "land" else Action.HOLD,
-            battery_min_pct=config.battery_min_pct, tracking_error_max_m=config.max_error_m),
-            mode_name=mode_name)
+        self.supervisor = Supervisor(config.failsafe_config(), mode_name=mode_name)
         self._decision_fut: asyncio.Future[Decision] | None = None
         # a vehicle reboot (docs/reliability.md E3): the decision, set once, and its event
         self._reboot: Decision | None = None

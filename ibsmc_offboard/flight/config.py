@@ -12,7 +12,7 @@ from typing import Literal
 
 from .. import publish
 from ..errors import UsageError
-from ..failsafe import HEARTBEAT_TIMEOUT_S
+from ..failsafe import HEARTBEAT_TIMEOUT_S, Action, FailsafeConfig
 from ..mavlink.codec import MavCodec
 from ..mavlink.px4 import (
     MAV_COMP_ID_MISSIONPLANNER,
@@ -227,6 +227,18 @@ class FlightConfig:
             raise ValueError(f"component id {self.component_id} outside 1..255")
         if self.component_id == 1:
             raise ValueError("component id 1 is the autopilot's own (MAV_COMP_ID_AUTOPILOT1)")
+
+    def failsafe_config(self, *, geofence_radius_m: float = math.inf,
+                        height_max_m: float = math.inf) -> FailsafeConfig:
+        """The failsafe rules' settings (:class:`~ibsmc_offboard.failsafe.FailsafeConfig`),
+        built here only: at the start of a flight, and at the plan with the mission's
+        geofence and height limit (its envelope)."""
+        return FailsafeConfig(
+            telemetry_timeout_s=self.telemetry_timeout_s,
+            heartbeat_timeout_s=self.heartbeat_timeout_s,
+            stale_action=Action.LAND if self.failsafe == "land" else Action.HOLD,
+            geofence_radius_m=geofence_radius_m, height_max_m=height_max_m,
+            battery_min_pct=self.battery_min_pct, tracking_error_max_m=self.max_error_m)
 
     def own_ids(self, vehicle_system_id: int | None) -> tuple[int, int, int]:
         """(system id, component id, MAV_TYPE) ibsmc-fly sends as. Onboard: the vehicle's

@@ -23,7 +23,6 @@ from ..failsafe import (
     EXIT_ABORTED,
     Action,
     Decision,
-    FailsafeConfig,
 )
 from ..feasibility import preflight_refusal
 from ..flightcontrol import (
@@ -300,14 +299,8 @@ class Preflight(FlightBase):
                                     thrust_max_norm=envelope.thrust_max_norm)
         if refusal is not None:
             raise refusal
-        self.supervisor.config = FailsafeConfig(
-            telemetry_timeout_s=self.config.telemetry_timeout_s,
-            heartbeat_timeout_s=self.config.heartbeat_timeout_s,
-            stale_action=self.supervisor.config.stale_action,
-            geofence_radius_m=envelope.geofence_radius_m,
-            height_max_m=envelope.height_max_m,
-            battery_min_pct=self.config.battery_min_pct,
-            tracking_error_max_m=self.config.max_error_m)
+        self.supervisor.config = self.config.failsafe_config(
+            geofence_radius_m=envelope.geofence_radius_m, height_max_m=envelope.height_max_m)
         kind = CONTROLLERS[self.config.controller]
         assert kind.build is not None
         auto = self.autogains
