@@ -12,7 +12,7 @@ from typing import Literal
 
 from .. import publish
 from ..errors import UsageError
-from ..failsafe import HEARTBEAT_TIMEOUT_S
+from ..failsafe import HEARTBEAT_TIMEOUT_S, Action, FailsafeConfig
 from ..mavlink.codec import MavCodec
 from ..mavlink.px4 import (
     MAV_COMP_ID_MISSIONPLANNER,
@@ -24,7 +24,7 @@ from ..mavlink.px4 import (
 from ..mavlink.signing import SigningConfig, load_signing_key
 from ..mavlink.transport import parse_url
 from ..params import CONFIG_DIR
-from .controllers import CONTROLLERS, longest_setpoint_message
+from .controllers import CONTROLLERS, controller_names, longest_setpoint_message
 from .tracker import COM_OF_LOSS_T_DEFAULT_S, MPC_TILTMAX_LND_DEFAULT_DEG
 
 #: ``--identity gcs``: a ground station's ids (QGroundControl's own 255/190)
@@ -57,9 +57,6 @@ MSG_EXTENDED_SYS_STATE = 245
 UNUSED_STREAMS = (30, 105, 33, 141, 74, 111, 85, 230, 62, 36, 24, 87)
 MSG_ODOMETRY = 331
 ODOMETRY_RATE_HZ = 5.0
-#: While telemetry waits in the inbox, the control skips up to this many samples in a row
-#: to control on the newest (see Flight._behind).
-MAX_BEHIND = 25
 #: Before a failsafe command, read what waits in the inbox for at most this long (wall):
 #: the newest heartbeat says whether PX4 has already left OFFBOARD by itself.
 CATCH_UP_S = 0.5
@@ -142,7 +139,8 @@ LOCKSTEP_WATCH_S = 0.25
 #: answered once what it set off has run)
 SETTLE_MAX_ROUNDS = 200
 
-ControllerName = Literal["ibsmc", "px4", "px4-mission"]
+#: a name of the controller registry (:data:`.controllers.CONTROLLERS`)
+ControllerName = str
 
 
 @dataclass(frozen=True)
@@ -214,7 +212,7 @@ class FlightConfig:
             raise ValueError("max error must be > 0 m")
         if self.controller not in CONTROLLERS:
             raise ValueError(f"unknown controller {self.controller!r} "
-                             "(ibsmc, px4 or px4-mission)")
+                             f"({controller_names()})")
         if self.failsafe not in ("hold", "land"):
             raise ValueError(f"unknown failsafe {self.failsafe!r} (hold or land)")
         if not 1 <= self.laps <= 10_000:
@@ -229,6 +227,18 @@ class FlightConfig:
             raise ValueError(f"component id {self.component_id} outside 1..255")
         if self.component_id == 1:
             raise ValueError("component id 1 is the autopilot's own (MAV_COMP_ID_AUTOPILOT1)")
+
+    def failsafe_config(self, *, geofence_radius_m: float = math.inf,
+                        height_max_m: float = math.inf) -> FailsafeConfig:
+        """The failsafe rules' settings (:class:`~ibsmc_offboard.failsafe.FailsafeConfig`),
+        built here only: at the start of a flight, and at the plan with the mission's
+        geofence and height limit (its envelope)."""
+        return FailsafeConfig(
+            telemetry_timeout_s=self.telemetry_timeout_s,
+            heartbeat_timeout_s=self.heartbeat_timeout_s,
+            stale_action=Action.LAND if self.failsafe == "land" else Action.HOLD,
+            geofence_radius_m=geofence_radius_m, height_max_m=height_max_m,
+            battery_min_pct=self.battery_min_pct, tracking_error_max_m=self.max_error_m)
 
     def own_ids(self, vehicle_system_id: int | None) -> tuple[int, int, int]:
         """(system id, component id, MAV_TYPE) ibsmc-fly sends as. Onboard: the vehicle's

@@ -10,7 +10,6 @@ from __future__ import annotations
 import contextlib
 import math
 from dataclasses import asdict
-from typing import cast
 
 from .. import __version__
 from ..autogains import AUTO_PARAM_DEFAULTS, AUTO_PARAMS, IdentifyingController
@@ -24,12 +23,10 @@ from ..failsafe import (
     EXIT_ABORTED,
     Action,
     Decision,
-    FailsafeConfig,
 )
 from ..feasibility import preflight_refusal
 from ..flightcontrol import (
     Envelope,
-    IbsmcOffboardController,
 )
 from ..flightlog import FlightLogWriter
 from ..geodesy import geodetic_to_ned
@@ -38,6 +35,7 @@ from ..mavlink.px4 import (
     mode_name,
 )
 from ..mavlink.transport import UdpListenLink, UdpOutLink
+from ..mission import plan as make_plan
 from .base import FlightBase
 from .config import (
     DELAY_JUDGED,
@@ -58,7 +56,7 @@ from .config import (
     UNUSED_STREAMS,
     WRONG_KEY_FRAMES,
 )
-from .controllers import CONTROLLERS, Controller, IbsmcControl, Px4PassThrough
+from .controllers import CONTROLLERS, LawInputs
 
 
 class Preflight(FlightBase):
@@ -121,6 +119,20 @@ class Preflight(FlightBase):
         not use switched off: PX4's onboard link sends about 400 messages/s by default,
         about 16 kB/s, more than a 57600-baud radio carries (docs/math.md §7) and a large share of
         a companion computer's CPU; the flight needs about 120 messages/s."""
+        for msg_id, hz in self._streams():
+            interval_us = 1e6 / hz if hz > 0 else -1.0
+            what = f"SET_MESSAGE_INTERVAL {msg_id} " + (f"at {hz:.0f} Hz" if hz > 0 else "off")
+            try:
+                await self.command(MavCmd.SET_MESSAGE_INTERVAL, (float(msg_id), interval_us),
+                                   what)
+            except (CommandRejected, LinkTimeout) as exc:
+                if isinstance(exc, LinkTimeout):
+                    self._signing_mismatch()
+                if hz > 0:      # a stream we need; one we switch off may not exist at all
+                    self.report(f"warning: {what} not set: {exc}")
+
+    def _streams(self) -> list[tuple[int, float]]:
+        """(message id, Hz; -1: off) of the streams the flight sets (its kind's)."""
         rate = self.config.rate_hz
         wanted: list[tuple[int, float]] = [
             (MSG_LOCAL_POSITION_NED, rate), (MSG_ATTITUDE_QUATERNION, rate),
@@ -132,18 +144,7 @@ class Preflight(FlightBase):
             wanted.append((MSG_ATTITUDE_TARGET, rate))
         else:
             wanted.append((MSG_ATTITUDE_TARGET, -1.0))
-        wanted += [(msg_id, -1.0) for msg_id in UNUSED_STREAMS]
-        for msg_id, hz in wanted:
-            interval_us = 1e6 / hz if hz > 0 else -1.0
-            what = f"SET_MESSAGE_INTERVAL {msg_id} " + (f"at {hz:.0f} Hz" if hz > 0 else "off")
-            try:
-                await self.command(MavCmd.SET_MESSAGE_INTERVAL, (float(msg_id), interval_us),
-                                   what)
-            except (CommandRejected, LinkTimeout) as exc:
-                if isinstance(exc, LinkTimeout):
-                    self._signing_mismatch()
-                if hz > 0:      # a stream we need; one we switch off may not exist at all
-                    self.report(f"warning: {what} not set: {exc}")
+        return wanted + [(msg_id, -1.0) for msg_id in UNUSED_STREAMS]
 
     def _signing_mismatch(self) -> None:
         """A command went unanswered: when the two sides disagree on signing, say so at
@@ -276,8 +277,6 @@ class Preflight(FlightBase):
     # ============================================== the plan and the log
 
     def _make_plan(self) -> None:
-        from ..mission import plan as make_plan
-
         origin = self.origin
         pos = self.estimate
         att = self.state.attitude
@@ -300,26 +299,19 @@ class Preflight(FlightBase):
                                     thrust_max_norm=envelope.thrust_max_norm)
         if refusal is not None:
             raise refusal
-        self.supervisor.config = FailsafeConfig(
-            telemetry_timeout_s=self.config.telemetry_timeout_s,
-            heartbeat_timeout_s=self.config.heartbeat_timeout_s,
-            stale_action=self.supervisor.config.stale_action,
-            geofence_radius_m=envelope.geofence_radius_m,
-            height_max_m=envelope.height_max_m,
-            battery_min_pct=self.config.battery_min_pct,
-            tracking_error_max_m=self.config.max_error_m)
-        control: Controller
-        if CONTROLLERS[self.config.controller].designs_gains:
-            self.controller = IbsmcOffboardController(
-                self.gains.translational, self.airframe, envelope,
-                self.hover_thrust_norm, estimate_hover=self.config.estimate_hover)
-            if self.autogains is not None:
-                self.controller = cast(IbsmcOffboardController, IdentifyingController(
-                    self.controller, self.autogains, lambda: (
-                        self.state.attitude_target, self.state.attitude), self._auto_done))
-            control = IbsmcControl(self.controller)
-        else:
-            control = Px4PassThrough(self.hover_thrust_norm, self.airframe.weight_n)
+        self.supervisor.config = self.config.failsafe_config(
+            geofence_radius_m=envelope.geofence_radius_m, height_max_m=envelope.height_max_m)
+        kind = CONTROLLERS[self.config.controller]
+        assert kind.build is not None
+        auto = self.autogains
+        control = kind.build(LawInputs(
+            self.airframe, self.gains, envelope, self.hover_thrust_norm,
+            estimate_hover=self.config.estimate_hover,
+            identify=None if auto is None else lambda law: IdentifyingController(
+                law, auto, lambda: (self.state.attitude_target, self.state.attitude),
+                self._auto_done)))
+        #: the law's core whose gains the design sets (a law that designs its gains)
+        self.controller = getattr(control, "law", None) if kind.designs_gains else None
         self.tracker.plan(self.plan.trajectory, pos, att.yaw_rad, wps, radii,
                           envelope=envelope, controller=control,
                           descent_speed_m_s=float(self.mission.descent_speed_m_s),

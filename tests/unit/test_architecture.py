@@ -52,7 +52,11 @@ def import_graph() -> dict[str, set[str]]:
     """Module -> the project modules it imports, read with :mod:`ast`: every ``import`` and
     ``from ... import`` anywhere in the file (at the top, inside a function, under
     ``TYPE_CHECKING``), relative ones resolved; ``from p import name`` is an edge to
-    ``p.name`` when that is a module, else to ``p``."""
+    ``p.name`` when that is a module, else to ``p``. Importing a module of another
+    package runs that package's ``__init__`` first: an edge to each of its packages that
+    does not hold the importer too (so a loop through a package's ``__init__``, such as
+    ``px4mission`` -> ``flight.config`` -> ``flight`` -> ``flight.runtime`` ->
+    ``px4mission``, is a circle here, as it is for Python)."""
     mods = _modules()
     graph: dict[str, set[str]] = {}
     for name, path in mods.items():
@@ -78,6 +82,12 @@ def import_graph() -> dict[str, set[str]]:
                 for a in node.names:
                     sub = f"{target}.{a.name}"
                     edges.add(sub if sub in mods else target)
+        for target in list(edges):
+            parts = target.split(".")
+            for k in range(2, len(parts)):
+                pkg = ".".join(parts[:k])
+                if pkg in mods and not name.startswith(pkg + ".") and name != pkg:
+                    edges.add(pkg)
         edges.discard(name)
         graph[name] = edges
     return graph
@@ -124,6 +134,9 @@ def test_the_graph_reader_sees_a_circle() -> None:
     assert "ibsmc_offboard.params" in graph["sitl_mock.config"]
     assert "ibsmc_offboard.cli" in graph["ibsmc_offboard.cli.fly"]      # from . import name
     assert "ibsmc_offboard.cli.fleet" in graph["ibsmc_offboard.cli.fly"]
+    # a module of another package: its package's __init__ runs first
+    assert "ibsmc_offboard.flight" in graph["ibsmc_offboard.cli.fly"]
+    assert "ibsmc_offboard.flight" not in graph["ibsmc_offboard.flight.runtime"]
 
 
 #: Circles known and not yet cut, each with its reason. None is left: the last one
@@ -135,6 +148,56 @@ KNOWN_CIRCLES: list[list[str]] = []
 
 def test_the_import_graph_has_no_circle() -> None:
     assert _cycles(import_graph()) == KNOWN_CIRCLES
+
+
+#: The client's floors, bottom first (docs/architecture.md, "The floors"): a module may
+#: import its own floor and those below, never one above (no upward arrow). Each room is
+#: ``ibsmc_offboard``'s module or package of that name; a new room must be given a floor.
+FLOORS: list[tuple[str, set[str]]] = [
+    ("base", {"ibsmc_offboard", "errors", "data", "frames", "paramtypes", "geodesy",
+              "progress"}),
+    ("files", {"fileio", "yamlio"}),
+    ("wire, plant and laws", {"mavlink", "model", "control", "trajectory", "params",
+                              "flightlog", "estimate", "publish", "failsafe", "identify",
+                              "flightcontrol", "simproc"}),
+    ("mission and telemetry", {"mission", "vehicle", "feasibility", "autogains",
+                               "ulogwrite"}),
+    ("flights", {"flight", "fleet", "gcs"}),
+    ("readers of flights", {"report", "replicate", "replicate_page", "simflight"}),
+    ("commands", {"cli", "demo"}),
+]
+
+
+def _room(module: str) -> str:
+    parts = module.split(".")
+    return parts[1] if len(parts) > 1 else parts[0]
+
+
+def _upward_arrows(graph: dict[str, set[str]]) -> list[str]:
+    floor = {room: k for k, (_, rooms) in enumerate(FLOORS) for room in rooms}
+    bad = []
+    for m, deps in graph.items():
+        if m.split(".")[0] != "ibsmc_offboard":
+            continue
+        for d in deps:
+            if d.split(".")[0] == "ibsmc_offboard" and floor[_room(d)] > floor[_room(m)]:
+                bad.append(f"{m} -> {d} ({FLOORS[floor[_room(m)]][0]} -> "
+                           f"{FLOORS[floor[_room(d)]][0]})")
+    return sorted(bad)
+
+
+def test_every_room_has_a_floor() -> None:
+    rooms = {_room(m) for m in import_graph() if m.split(".")[0] == "ibsmc_offboard"}
+    placed = set().union(*(r for _, r in FLOORS))
+    assert sorted(rooms - placed) == [] and sorted(placed - rooms) == []
+
+
+def test_no_upward_arrow() -> None:
+    assert _upward_arrows(import_graph()) == []
+    # the rule sees one: the failsafe rules reaching up to the flight
+    assert _upward_arrows({"ibsmc_offboard.failsafe": {"ibsmc_offboard.flight.runtime"}}) \
+        == ["ibsmc_offboard.failsafe -> ibsmc_offboard.flight.runtime "
+            "(wire, plant and laws -> flights)"]
 
 
 def test_nothing_in_ibsmc_offboard_imports_the_mock() -> None:
@@ -263,6 +326,13 @@ def _oversized(package: str) -> list[str]:
 def test_no_module_is_long_without_saying_why() -> None:
     assert _oversized("sitl_mock") == []
     assert _oversized("ibsmc_offboard") == []
+    bench = []
+    for path in sorted((REPO / "bench").rglob("*.py")):
+        text = path.read_text()
+        doc = ast.get_docstring(ast.parse(text, str(path))) or ""
+        if len(text.splitlines()) > MAX_LINES and not re.search(r"^Size: \S", doc, re.M):
+            bench.append(f"{path.name}: {len(text.splitlines())} lines")
+    assert bench == []
 
 
 def test_the_tracker_is_pure() -> None:
@@ -307,8 +377,12 @@ def test_the_flight_rooms_stay_small() -> None:
 #: (sitl_mock/px4_defs.py, position_control.py, px4_math.py, control.py) and the client
 #: its own (mavlink/px4.py, control/ppid.py), so a mistake on either side shows up as a
 #: disagreement in an end-to-end test. docs/architecture.md states the rule.
-WIRE = {"ibsmc_offboard.mavlink.codec", "ibsmc_offboard.mavlink.framing",
+#: ``ibsmc_offboard.mavlink`` itself is in it because importing any of its modules runs
+#: the package's ``__init__`` (a docstring only: it may import nothing outside the wire).
+WIRE = {"ibsmc_offboard.mavlink", "ibsmc_offboard.mavlink.codec",
+        "ibsmc_offboard.mavlink.framing",
         "ibsmc_offboard.mavlink.signing", "ibsmc_offboard.mavlink.transport",
+        "ibsmc_offboard.mavlink.urls",
         "ibsmc_offboard.errors", "ibsmc_offboard.fileio"}
 
 #: What the mock still imports from the client beyond the wire, each with its reason.
@@ -334,7 +408,7 @@ MOCK_IMPORTS_NOT_YET_CUT: dict[str, str] = {
 CLIENT_PX4_KNOWLEDGE = ("ibsmc_offboard.control", "ibsmc_offboard.mavlink.px4",
                         "ibsmc_offboard.mavlink.commands", "ibsmc_offboard.failsafe",
                         "ibsmc_offboard.frames", "ibsmc_offboard.flight",
-                        "ibsmc_offboard.px4mission", "ibsmc_offboard.vehicle")
+                        "ibsmc_offboard.vehicle")
 
 
 def _mock_imports_of_the_client(graph: dict[str, set[str]]) -> dict[str, set[str]]:
@@ -382,3 +456,28 @@ def test_the_witness_rule_sees_a_forbidden_import() -> None:
         "ibsmc_offboard.control.ppid": ["sitl_mock.vehicle"],
         "ibsmc_offboard.mavlink.px4": ["sitl_mock.streams"],
         "ibsmc_offboard.frames": ["sitl_mock.sensors"]}
+
+
+def _function_level_imports(path: Path) -> list[int]:
+    """Lines of the project imports made inside a function of ``path``."""
+    lines = []
+    for fn in ast.walk(ast.parse(path.read_text(), str(path))):
+        if isinstance(fn, ast.FunctionDef | ast.AsyncFunctionDef):
+            for node in ast.walk(fn):
+                names = [a.name for a in node.names] if isinstance(node, ast.Import) else \
+                    [node.module or ""] if isinstance(node, ast.ImportFrom) else []
+                if (isinstance(node, ast.ImportFrom) and node.level) \
+                        or any(n.split(".")[0] in PACKAGES for n in names):
+                    lines.append(node.lineno)
+    return sorted(set(lines))
+
+
+def test_the_flight_imports_at_the_top() -> None:
+    """No room of ``flight/`` imports the project inside a function: such an import hid
+    the loop ``px4mission`` -> ``flight`` -> ``flight.runtime`` -> ``px4mission`` from a
+    reader (issue 25, point 3); at the top, the circle test sees every arrow."""
+    mods = _modules()
+    assert _function_level_imports(mods["ibsmc_offboard.cli.fly"])     # the rule sees one
+    bad = {m: _function_level_imports(p) for m, p in mods.items()
+           if m.startswith("ibsmc_offboard.flight")}
+    assert {m: ls for m, ls in bad.items() if ls} == {}
