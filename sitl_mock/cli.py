@@ -19,7 +19,9 @@ from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import TypeVar
 
-from ibsmc_offboard.cli import (
+from ibsmc_offboard.errors import IbsmcError, LinkError, UsageError
+
+from .cliargs import (
     OneLineParser,
     add_signing_arguments,
     error_exit,
@@ -29,8 +31,6 @@ from ibsmc_offboard.cli import (
     output_path,
     port,
 )
-from ibsmc_offboard.errors import IbsmcError, LinkError, UsageError
-
 from .clock import (
     DEFAULT_LOCKSTEP_DELAY_S,
     DEFAULT_LOCKSTEP_GRACE_S,
@@ -166,7 +166,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--duration", type=number("--duration", 0.0, 1e7), metavar="S",
                    help="stop after S simulated seconds")
     add_signing_arguments(
-        p, prog="ibsmc-sim",
+        p,
         key_help="the vehicle's MAVLink 2 signing key file (32 raw bytes or 64 hex "
                  "characters), PX4's mavlink-signing-key.bin: with a key every link signs "
                  "and requires signatures; a missing FILE means signing off until "
@@ -324,7 +324,7 @@ def main(argv: Sequence[str] | None = None) -> int:
             return asyncio.run(run(cfg))
         finally:
             if args.truth_ulog is not None and args.truth.exists():
-                from ibsmc_offboard.ulogwrite import truth_to_ulog
+                from .truthulog import truth_to_ulog
 
                 truth_to_ulog(args.truth, args.truth_ulog, cfg.home)
     except (IbsmcError, ValueError, OSError) as exc:

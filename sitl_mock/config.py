@@ -7,10 +7,10 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 from ibsmc_offboard.errors import UsageError
-from ibsmc_offboard.geodesy import parse_angle
-from ibsmc_offboard.params import CONFIG_DIR
 
 from .clock import LockstepConfig
+from .data import CONFIG_DIR
+from .geo import parse_angle
 
 #: The stadium's P1 (docs/math.md §7: 24 58'05.9"N 121 11'25.2"E). The paper gives no altitude;
 #: 30 m AMSL is assumed (the campus lies on the Taoyuan tableland, roughly 20-40 m).

@@ -30,9 +30,8 @@ from collections.abc import Sequence
 
 import numpy as np
 
-from ibsmc_offboard.model import mixer_matrix
-from ibsmc_offboard.params import Airframe
-
+from .airframe import Airframe
+from .plant import effectiveness
 from .px4_math import (
     FLT_EPSILON,
     acos_nan,
@@ -221,7 +220,7 @@ class Allocator:
         omax = airframe.rotor_speed_max_rad_s
         omin = airframe.rotor_speed_min_rad_s
         # effectiveness per unit normalised motor thrust u (u = Omega^2 / Omega_max^2)
-        E = mixer_matrix(airframe, "ned") * omax * omax      # rows T, Mx, My, Mz
+        E = np.array(effectiveness(airframe)) * omax * omax  # rows T, Mx, My, Mz
         mix = np.linalg.inv(E)                               # columns T, Mx, My, Mz
         col_t, col_r, col_p, col_y = mix[:, 0], mix[:, 1], mix[:, 2], mix[:, 3]
 

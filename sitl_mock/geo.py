@@ -5,11 +5,14 @@
   the estimator's origin, on a sphere of ``CONSTANTS_RADIUS_OF_EARTH`` (geo.h). The mock's
   own copy: the client has its geodesy for missions, and the two must not share it.
 * ZYX Euler angles and vector rotation by a unit quaternion (w, x, y, z), ``q_ned_frd``.
+* :func:`parse_angle`: the home's latitude or longitude as the command line gives it
+  (decimal degrees or degrees, minutes, seconds and a hemisphere letter).
 """
 
 from __future__ import annotations
 
 import math
+import re
 from collections.abc import Sequence
 
 #: PX4 ``CONSTANTS_RADIUS_OF_EARTH`` (src/lib/geo/geo.h), m
@@ -84,3 +87,40 @@ def quat_rotate_inverse(q_ned_frd: Sequence[float], v_ned: Sequence[float]
             + 2 * (qy * qz + qw * qx) * vz,
             2 * (qx * qz + qw * qy) * vx + 2 * (qy * qz - qw * qx) * vy
             + (1 - 2 * (qx * qx + qy * qy)) * vz)
+
+
+_DMS = re.compile(r"""^(?P<d>\d+(?:\.\d+)?)\s*(?:°|deg|d|\s)\s*
+                      (?:(?P<m>\d+(?:\.\d+)?)\s*(?:'|′|m|\s)\s*)?
+                      (?:(?P<s>\d+(?:\.\d+)?)\s*(?:"|″|''|s)?\s*)?
+                      (?P<h>[NSEWnsew])$""", re.VERBOSE)
+
+
+def parse_angle(text: str, axis: str) -> float:
+    """Degrees of a latitude (``axis`` "lat", within +-90) or longitude ("lon", +-180)
+    written as decimal degrees (``24.968``) or DMS with its hemisphere (``24°58'05.9"N``,
+    ``121 11 25.2 E``); ValueError with a one-line reason otherwise."""
+    t = text.strip()
+    try:
+        deg = float(t)
+    except ValueError:
+        m = _DMS.match(t)
+        if m is None:
+            raise ValueError(f"cannot read {axis} {text!r} (decimal degrees, or DMS like "
+                             "24°58'05.9\"N)") from None
+        minutes, seconds = float(m["m"] or 0.0), float(m["s"] or 0.0)
+        if minutes >= 60.0 or seconds >= 60.0:
+            raise ValueError(f"{axis} {text!r}: minutes and seconds must be below 60") \
+                from None
+        hem = m["h"].upper()
+        if hem not in ("NS" if axis == "lat" else "EW"):
+            raise ValueError(f"{axis} {text!r}: the hemisphere must be "
+                             f"{'N or S' if axis == 'lat' else 'E or W'}") from None
+        deg = float(m["d"]) + minutes / 60.0 + seconds / 3600.0
+        if hem in "SW":
+            deg = -deg
+    limit = 90.0 if axis == "lat" else 180.0
+    if not math.isfinite(deg):
+        raise ValueError(f"{axis} must be finite, got {text!r}")
+    if not -limit <= deg <= limit:
+        raise ValueError(f"{axis} {deg:g} is outside -{limit:g}..{limit:g} degrees")
+    return deg

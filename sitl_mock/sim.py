@@ -40,9 +40,9 @@ from typing import Any
 from ibsmc_offboard.errors import IbsmcError, LinkError
 from ibsmc_offboard.mavlink.codec import MavCodec
 from ibsmc_offboard.mavlink.transport import Link, TcpServerEndpoint
-from ibsmc_offboard.params import load_airframe
 
 from . import status as report
+from .airframe import load_airframe
 from .clock import HELLO_ANSWER_S, HELLO_PERIOD_S, HELLO_TS1, SLEEP_MIN_S, Lockstep, Pacer
 from .config import SimConfig
 from .controlport import ControlProtocol, open_control_port

@@ -336,7 +336,7 @@ class Telemetry:
         s = self.v.sensors
         a, g = s.accel_frd, s.gyro
         mag = s.magnetometer(s.out.q)
-        alt = self.v.cfg.home[2] - float(self.v.world.state.p[2])
+        alt = self.v.cfg.home[2] - self.v.world.x[2]
         return self.m.highres_imu_encode(self.time_usec, a[0], a[1], a[2], g[0], g[1], g[2],
                                          mag[0], mag[1], mag[2], pressure_pa(alt) / 100.0,
                                          0.0, float(alt), 25.0, 0x1BFF, 0)

@@ -60,13 +60,11 @@ class TruthWriter:
             return 0.0
 
     def write(self, v: Vehicle) -> None:
-        s = v.world.state
-        p, vel, q, w, r = (s.p.tolist(), s.v.tolist(), s.q.tolist(), s.w.tolist(),
-                           s.rotor.tolist())
+        x, r = v.world.x, v.world.rotor_speeds
         self._file.add(
-            f"{v.t:.4f},{p[0]:.5f},{p[1]:.5f},{p[2]:.5f},{vel[0]:.5f},{vel[1]:.5f},"
-            f"{vel[2]:.5f},{q[0]:.7f},{q[1]:.7f},{q[2]:.7f},{q[3]:.7f},{w[0]:.6f},"
-            f"{w[1]:.6f},{w[2]:.6f},{r[0]:.3f},{r[1]:.3f},{r[2]:.3f},{r[3]:.3f},"
+            f"{v.t:.4f},{x[0]:.5f},{x[1]:.5f},{x[2]:.5f},{x[3]:.5f},{x[4]:.5f},"
+            f"{x[5]:.5f},{x[6]:.7f},{x[7]:.7f},{x[8]:.7f},{x[9]:.7f},{x[10]:.6f},"
+            f"{x[11]:.6f},{x[12]:.6f},{r[0]:.3f},{r[1]:.3f},{r[2]:.3f},{r[3]:.3f},"
             f"{v.commander.nav_state.px4_name},{int(v.commander.armed)}")
         self.rows += 1
         self.next_t += self.period

@@ -29,8 +29,8 @@ from collections import deque
 from dataclasses import dataclass, replace
 
 from ibsmc_offboard.errors import UsageError
-from ibsmc_offboard.params import Airframe
 
+from .airframe import Airframe
 from .commander import Commander
 from .config import SimConfig
 from .control import Allocator, AttitudeControl, RateControl
@@ -230,8 +230,8 @@ class Vehicle:
         self.att_sp_t = -1.0
         self.ob_sp = None
         self.pos_target = None
-        q = self.world.state.q.tolist()
-        self._stab_yaw = yaw_of((q[0], q[1], q[2], q[3]))
+        x = self.world.x
+        self._stab_yaw = yaw_of((x[6], x[7], x[8], x[9]))
         self.u = [0.0, 0.0, 0.0, 0.0]
         self.omega_cmd = (0.0, 0.0, 0.0, 0.0)
         c = self.commander
@@ -325,7 +325,8 @@ class Vehicle:
     @property
     def thrust_n(self) -> float:
         kt = self.airframe.thrust_coeff_n_s2
-        return kt * sum(o * o for o in self.world.state.rotor.tolist())
+        r = self.world.rotor_speeds
+        return kt * sum((r[0] * r[0], r[1] * r[1], r[2] * r[2], r[3] * r[3]))
 
     # ------------------------------------------------------------------- events
 
@@ -404,13 +405,9 @@ class Vehicle:
         self.t = self.steps * self.dt
 
     def _slow(self, t: float) -> None:
-        st = self.world.state
-        p = st.p.tolist()
-        v = st.v.tolist()
-        q = st.q.tolist()
-        w = st.w.tolist()
-        self.sensors.update(t, self.dt_pos, (p[0], p[1], p[2]), (v[0], v[1], v[2]),
-                            (q[0], q[1], q[2], q[3]), (w[0], w[1], w[2]),
+        x = self.world.x
+        self.sensors.update(t, self.dt_pos, (x[0], x[1], x[2]), (x[3], x[4], x[5]),
+                            (x[6], x[7], x[8], x[9]), (x[10], x[11], x[12]),
                             self.world.accel_ned, self.g)
         armed = self.commander.armed
         self.battery.update(self.dt_pos, self.thrust_n, armed)

@@ -1,10 +1,10 @@
 """The simulated world: the paper's plant stepped in NED with ground, wind and disturbances.
 
-The plant is ``ibsmc_offboard.model.rk4_step`` in ``"ned"`` (the same code the flight side
-and the replication use), stepped in its plain-float form (``rk4_step_flat``: the same
-floats, no arrays per step); ``World.state`` is the PlantState, built when read. World
-frame: NED about the home point given on the command line, ground level at ``z = 0``
-(flat). The ground is a constraint applied after every step:
+The plant is the mock's own (:class:`sitl_mock.plant.Plant`: the paper's rigid body in
+NED on plain floats, no arrays per step); ``World.state`` is a :class:`TrueState` of
+arrays, built when read (tests, the status), ``World.x`` / ``rotor_speeds`` the floats the
+hot paths read. World frame: NED about the home point given on the command line,
+ground level at ``z = 0`` (flat). The ground is a constraint applied after every step:
 
 * the vehicle never goes below it (``z`` clamped to 0, downward velocity removed);
 * while it is pressed onto the ground (thrust below weight) it rests: no horizontal
@@ -34,19 +34,23 @@ from collections.abc import Sequence
 from dataclasses import dataclass, replace
 
 import numpy as np
+from numpy.typing import NDArray
 
-from ibsmc_offboard.model import PaperDisturbance, PlantState
-from ibsmc_offboard.model.plant import (
-    Flat,
-    Rotor,
-    consts_for,
-    flat_state,
-    plant_state,
-    rk4_step_flat,
-)
-from ibsmc_offboard.params import Airframe
+from .airframe import Airframe
+from .plant import Flat, PaperDisturbance, Plant, Rotor
 
 Vec3 = tuple[float, float, float]
+
+
+@dataclass(frozen=True)
+class TrueState:
+    """The plant's state as arrays (read by tests and the status, never per step)."""
+
+    p: NDArray[np.float64]       # (3,) position, NED, m
+    v: NDArray[np.float64]       # (3,) velocity, NED, m/s
+    q: NDArray[np.float64]       # (4,) attitude (w, x, y, z), FRD -> NED
+    w: NDArray[np.float64]       # (3,) body rate, FRD, rad/s
+    rotor: NDArray[np.float64]   # (4,) actual rotor speeds, rad/s
 
 
 class Noise:
@@ -141,16 +145,15 @@ class World:
         self._k_wind = k if any(k) else (self.wind.wind_drag_n_s_m,) * 3
         self._gust = [0.0, 0.0, 0.0]
         self._has_wind = any(self.wind.wind_ned_m_s) or self.wind.gust_sigma_m_s > 0.0
-        self.paper = PaperDisturbance(streams.rngs["paper"], frame="ned") \
-            if paper_disturbances else None
+        self.paper = PaperDisturbance(streams.rngs["paper"]) if paper_disturbances else None
         self.paper_t0: float | None = None       # set when the experiment clock starts
         cy, sy = math.cos(yaw0 / 2.0), math.sin(yaw0 / 2.0)
-        self._c = consts_for(airframe, "ned")
+        self._plant = Plant(airframe)
         # the plant state as plain floats (what each step works on) and, built when asked
-        # for, as a PlantState (see ``state``)
+        # for, as a TrueState (see ``state``)
         self._x: Flat = (0.0, 0.0, 0.0, 0.0, 0.0, 0.0, cy, 0.0, 0.0, sy, 0.0, 0.0, 0.0)
         self._rotor: Rotor = (0.0, 0.0, 0.0, 0.0)
-        self._state: PlantState | None = None
+        self._state: TrueState | None = None
         self.on_ground = True
         self.resting = True
         self.steps = 0
@@ -231,8 +234,8 @@ class World:
             fz = kz * (w.wind_ned_m_s[2] + self._gust[2] + dz)
         if self.paper is not None and self.paper_t0 is not None:
             tp = t - self.paper_t0
-            d1 = self.paper.force(tp).tolist()
-            d2 = self.paper.torque(tp).tolist()
+            d1 = self.paper.force(tp)
+            d2 = self.paper.torque(tp)
             fx, fy, fz = fx + d1[0], fy + d1[1], fz + d1[2]
             tx, ty, tz = d2[0], d2[1], d2[2]
         return (fx, fy, fz), (tx, ty, tz)
@@ -240,28 +243,31 @@ class World:
     # ------------------------------------------------------------------------ state
 
     @property
-    def state(self) -> PlantState:
+    def state(self) -> TrueState:
         """The plant state (arrays; built from the floats the steps work on when first
         asked for after a step, then the same object until the next step)."""
         st = self._state
         if st is None:
-            st = self._state = plant_state(self._x, self._rotor)
+            x = self._x
+            st = self._state = TrueState(np.array(x[0:3]), np.array(x[3:6]),
+                                         np.array(x[6:10]), np.array(x[10:13]),
+                                         np.array(self._rotor, dtype=float))
         return st
 
-    @state.setter
-    def state(self, s: PlantState) -> None:
-        self._x, self._rotor = flat_state(s)
-        self._state = s
+    @property
+    def x(self) -> Flat:
+        """The plant state as 13 floats: position, velocity (NED), quaternion, body rate."""
+        return self._x
 
     @property
     def position_ned(self) -> Vec3:
-        """The true position (m, NED), without building a PlantState."""
+        """The true position (m, NED), without building a TrueState."""
         x = self._x
         return (x[0], x[1], x[2])
 
     @property
     def rotor_speeds(self) -> Rotor:
-        """The actual rotor speeds (rad/s), without building a PlantState."""
+        """The actual rotor speeds (rad/s), without building a TrueState."""
         return self._rotor
 
     # ---------------------------------------------------------------------- stepping
@@ -269,9 +275,9 @@ class World:
     def step(self, omega_cmd: Sequence[float], t: float) -> None:
         """Advance by ``dt`` with rotor speed commands ``omega_cmd`` (rad/s) held.
 
-        On plain floats (:func:`ibsmc_offboard.model.plant.rk4_step_flat`): the same
-        floats as stepping the PlantState with ``rk4_step`` (bench/physics_reference.py
-        keeps that form; tests/unit/test_mock_core.py compares them step by step)."""
+        On plain floats (:meth:`sitl_mock.plant.Plant.step`): the same floats as the
+        client's plant stepped on the same inputs (bench/physics_reference.py keeps the
+        form this replaced; tests/unit/test_mock_core.py compares them step by step)."""
         self.steps += 1
         r = self._rotor
         if self.resting and max(omega_cmd) <= 0.0 \
@@ -299,7 +305,7 @@ class World:
                          omega_cmd[3] * ms[3]]
         self._state = None
         try:
-            x, r = rk4_step_flat(x0, r, omega_cmd, self.dt, self._c, force, torque)
+            x, r = self._plant.step(x0, r, omega_cmd, self.dt, force, torque)
         except (FloatingPointError, ValueError, OverflowError):
             # never crash: put the vehicle back on the ground at rest and count it
             self.resets += 1

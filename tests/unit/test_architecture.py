@@ -121,7 +121,7 @@ def _cycles(graph: dict[str, set[str]]) -> list[list[str]]:
 def test_the_graph_reader_sees_a_circle() -> None:
     assert _cycles({"a": {"b"}, "b": {"c"}, "c": {"a"}, "d": {"a"}}) == [["a", "b", "c"]]
     graph = import_graph()
-    assert "ibsmc_offboard.params" in graph["sitl_mock.config"]
+    assert "ibsmc_offboard.errors" in graph["sitl_mock.config"]
     assert "ibsmc_offboard.cli" in graph["ibsmc_offboard.cli.fly"]      # from . import name
     assert "ibsmc_offboard.cli.fleet" in graph["ibsmc_offboard.cli.fly"]
 
@@ -312,22 +312,12 @@ WIRE = {"ibsmc_offboard.mavlink.codec", "ibsmc_offboard.mavlink.framing",
         "ibsmc_offboard.errors", "ibsmc_offboard.fileio"}
 
 #: What the mock still imports from the client beyond the wire, each with its reason.
-#: None of them is a PX4 behaviour; the list may only shrink (a stale entry fails).
-MOCK_IMPORTS_NOT_YET_CUT: dict[str, str] = {
-    "ibsmc_offboard.params": "Airframe, load_airframe, CONFIG_DIR: the vehicle's physical "
-                             "description (mass, inertia, rotors) from the airframe YAML, "
-                             "which the mock simulates and the client designs for; "
-                             "sim.py, which another change owns, calls load_airframe",
-    "ibsmc_offboard.model": "the rigid-body plant, mixer geometry and the paper's "
-                            "disturbance: the physics the mock integrates (world.py, and "
-                            "the allocator's effectiveness in control.py)",
-    "ibsmc_offboard.model.plant": "as ibsmc_offboard.model (the plant's step functions)",
-    "ibsmc_offboard.cli": "argument-parser helpers (one-line errors, port/host types, the "
-                          "signing flags) so both command lines read alike",
-    "ibsmc_offboard.geodesy": "parse_angle: decimal or DMS degrees for --home",
-    "ibsmc_offboard.ulogwrite": "truth_to_ulog: writes the truth log as ULog for the user's "
-                                "tools, after the flight",
-}
+#: None is left: the mock reads its airframe file itself (sitl_mock/airframe.py), owns its
+#: physics (sitl_mock/plant.py: rigid body, rotors, mixer, the paper's disturbance), its
+#: command-line pieces (sitl_mock/cliargs.py), its angle parser (sitl_mock/geo.py) and its
+#: truth ULog writer (sitl_mock/truthulog.py). The list may only shrink (a stale entry
+#: fails).
+MOCK_IMPORTS_NOT_YET_CUT: dict[str, str] = {}
 
 #: Client modules that hold PX4's behaviour as the client understands it: the mock must
 #: never import them (this is what issue 25 is about).
