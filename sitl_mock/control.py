@@ -134,6 +134,8 @@ class RateControl:
         self.filter_sample_rate_hz = 250.0
         self.sat_pos = [False, False, False]
         self.sat_neg = [False, False, False]
+        self._alpha_key: tuple[float, float] | None = None
+        self._alpha = 1.0
         self.reset()
 
     def set_gains(self, p: Vec3, i: Vec3, d: Vec3, ff: Vec3, k: Vec3, int_lim: Vec3,
@@ -166,10 +168,15 @@ class RateControl:
         """The gyro derivative (rad/s^2): raw = (rate - rate_prev) / dt, low-passed with the
         sample-rate alpha; the reset state 0 on the first step."""
         acc = self._accel
-        if self._rate_prev is not None:
-            a = self.dgyro_alpha()
-            for k in range(3):
-                acc[k] += a * ((rate[k] - self._rate_prev[k]) / dt - acc[k])
+        prev = self._rate_prev
+        if prev is not None:
+            key = (self.filter_sample_rate_hz, self.dgyro_cutoff_hz)
+            if key != self._alpha_key:      # set up once, as PX4's ResetFilters does
+                self._alpha_key, self._alpha = key, self.dgyro_alpha()
+            a = self._alpha
+            acc[0] += a * ((rate[0] - prev[0]) / dt - acc[0])
+            acc[1] += a * ((rate[1] - prev[1]) / dt - acc[1])
+            acc[2] += a * ((rate[2] - prev[2]) / dt - acc[2])
         self._rate_prev = rate
         return (acc[0], acc[1], acc[2])
 
@@ -235,6 +242,9 @@ class Allocator:
         mixn = np.column_stack([col_r / s_rp, col_p / s_rp, col_y / s_y, -col_t / s_t])
         mixn[np.abs(mixn) < 1e-6] = 0.0
         self.mix = tuple(tuple(float(v) for v in row) for row in mixn)
+        m = self.mix
+        # the columns of the mix per axis (roll, pitch, yaw, thrust z), built once
+        self._cols = tuple(tuple(m[k][j] for k in range(4)) for j in range(4))
         self.effectiveness = tuple(tuple(float(v) for v in row) for row in np.linalg.inv(mixn))
         self.torque_scale_n_m: Vec3 = (1.0 / s_rp, 1.0 / s_rp, 1.0 / s_y)
         self.max_thrust_n = 1.0 / s_t
@@ -281,10 +291,7 @@ class Allocator:
         tz = -thrust_norm
         r, p, y = torque
         u = [m[k][0] * r + m[k][1] * p + m[k][3] * tz for k in range(4)]
-        col_tz = (m[0][3], m[1][3], m[2][3], m[3][3])
-        col_r = (m[0][0], m[1][0], m[2][0], m[3][0])
-        col_p = (m[0][1], m[1][1], m[2][1], m[3][1])
-        col_y = (m[0][2], m[1][2], m[2][2], m[3][2])
+        col_r, col_p, col_y, col_tz = self._cols
         lo, hi = 0.0, 1.0
         # airmode disabled: never raise thrust to unsaturate; then reduce roll/pitch
         self._desaturate(u, col_tz, lo, hi, increase_only=True)
