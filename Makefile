@@ -16,6 +16,9 @@ $(STAMP): pyproject.toml
 	test -x $(BIN)/python || $(PY) -m venv $(VENV)
 	$(BIN)/python -m pip install --quiet --upgrade pip
 	$(BIN)/python -m pip install --quiet -e '.[test]'
+	# the bytecode cache, as an installed wheel has it (an editable install has none, and
+	# a PYTHONDONTWRITEBYTECODE environment would make every process compile again)
+	$(BIN)/python -m compileall -q ibsmc_offboard sitl_mock
 	touch $(STAMP)
 
 venv: $(STAMP)

@@ -8,15 +8,24 @@ own, read before it stops) and of the whole pair (this process's children: the m
 ``ibsmc-fly``), and a digest of the truth and the flight log (the same seed must give the
 same bytes). Printed: the medians, and the real-time factor per core = vehicle time / CPU
 seconds of the pair (what one core flies when the pair fills it; a campaign with one
-pair per core flies that much per core).
+pair per core flies that much per core), with its split: the mock, ``ibsmc-fly``, and the
+start-up inside each (the CPU of a process that only imports what the command imports:
+``import sitl_mock.cli``, ``import ibsmc_offboard.cli.fly``; the interpreter's own start
+included).
+
+Before the runs the two packages are byte-compiled (``compileall``, as ``make venv`` and
+an installed wheel have them), so that a ``PYTHONDONTWRITEBYTECODE`` environment does not
+make every process compile its modules again (some 0.1-0.2 s of CPU a process).
 """
 
 from __future__ import annotations
 
 import argparse
+import compileall
 import hashlib
 import resource
 import statistics
+import subprocess
 import sys
 import tempfile
 import time
@@ -31,6 +40,17 @@ def _children_cpu_s() -> float:
     return c.ru_utime + c.ru_stime
 
 
+ROOT = Path(__file__).resolve().parent.parent
+STARTUP = {"mock": "import sitl_mock.cli", "fly": "import ibsmc_offboard.cli.fly"}
+
+
+def startup_cpu_s(code: str) -> float:
+    """CPU seconds (user + system) of a fresh interpreter running ``code``."""
+    cpu0 = _children_cpu_s()
+    subprocess.run([sys.executable, "-c", code], check=True, cwd=ROOT)
+    return _children_cpu_s() - cpu0
+
+
 def fly_once(mission: Path, out: Path, seed: int) -> dict[str, Any]:
     cpu0, t0 = _children_cpu_s(), time.monotonic()
     res = run_flight_client_first(mission, out, speed=0.0, controller="ibsmc", seed=seed,
@@ -40,9 +60,13 @@ def fly_once(mission: Path, out: Path, seed: int) -> dict[str, Any]:
     digest = hashlib.blake2b(digest_size=8)
     for name in ("truth.csv", "flight.csv"):
         digest.update((out / name).read_bytes())
-    return {"exit": res.get("exit_code"), "sim_s": sim, "wall_s": wall, "cpu_s": cpu,
+    out_ = {"exit": res.get("exit_code"), "sim_s": sim, "wall_s": wall, "cpu_s": cpu,
             "mock_cpu_s": float(res.get("mock_cpu_s", float("nan"))),
             "digest": digest.hexdigest(), "clock": res.get("mock_clock", "")}
+    out_["fly_cpu_s"] = out_["cpu_s"] - out_["mock_cpu_s"]
+    for name, code in STARTUP.items():
+        out_[f"{name}_start_s"] = startup_cpu_s(code)
+    return out_
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -52,6 +76,8 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--seed", type=int, default=7)
     p.add_argument("--mission", type=Path, default=STADIUM)
     args = p.parse_args(argv)
+    for pkg in ("ibsmc_offboard", "sitl_mock"):
+        compileall.compile_dir(ROOT / pkg, quiet=1)
     runs = []
     with tempfile.TemporaryDirectory() as tmp:
         for k in range(args.runs):
@@ -59,17 +85,21 @@ def main(argv: list[str] | None = None) -> int:
             runs.append(r)
             print(f"run {k + 1}: exit {r['exit']}, {r['sim_s']:.1f} s of vehicle time in "
                   f"{r['wall_s']:.1f} s wall, CPU {r['cpu_s']:.2f} s (mock "
-                  f"{r['mock_cpu_s']:.2f} s, ibsmc-fly {r['cpu_s'] - r['mock_cpu_s']:.2f} s),"
-                  f" per core {r['sim_s'] / r['cpu_s']:.1f}x, bytes {r['digest']}",
-                  flush=True)
+                  f"{r['mock_cpu_s']:.2f} s, ibsmc-fly {r['fly_cpu_s']:.2f} s; start-up "
+                  f"{r['mock_start_s']:.2f} + {r['fly_start_s']:.2f} s), per core "
+                  f"{r['sim_s'] / r['cpu_s']:.1f}x, bytes {r['digest']}", flush=True)
     med = {k: statistics.median(r[k] for r in runs)
-           for k in ("sim_s", "wall_s", "cpu_s", "mock_cpu_s")}
+           for k in ("sim_s", "wall_s", "cpu_s", "mock_cpu_s", "fly_cpu_s", "mock_start_s",
+                     "fly_start_s")}
+    factors = sorted(r["sim_s"] / r["cpu_s"] for r in runs)
     same = len({r["digest"] for r in runs}) == 1
     print(f"lockstep pair, {args.mission.name}, seed {args.seed}, {len(runs)} runs (medians):"
           f" vehicle {med['sim_s']:.1f} s, wall {med['wall_s']:.1f} s (real-time factor "
-          f"{med['sim_s'] / med['wall_s']:.1f}), CPU {med['cpu_s']:.2f} s (mock "
-          f"{med['mock_cpu_s']:.2f} s, ibsmc-fly {med['cpu_s'] - med['mock_cpu_s']:.2f} s): "
-          f"real-time factor per core {med['sim_s'] / med['cpu_s']:.1f}x; truth and log "
+          f"{med['sim_s'] / med['wall_s']:.1f}), CPU {med['cpu_s']:.2f} s = mock "
+          f"{med['mock_cpu_s']:.2f} s (start-up {med['mock_start_s']:.2f} s) + ibsmc-fly "
+          f"{med['fly_cpu_s']:.2f} s (start-up {med['fly_start_s']:.2f} s): real-time "
+          f"factor per core {med['sim_s'] / med['cpu_s']:.1f}x (runs {factors[0]:.1f}-"
+          f"{factors[-1]:.1f}x); truth and log "
           f"{'the same bytes in every run' if same else 'DIFFER between runs'}")
     return 0 if same and all(r["exit"] == 0 for r in runs) else 1
 
