@@ -90,10 +90,13 @@ def identify() -> tuple[float, float]:
     from ibsmc_offboard.frames import euler_to_quat, quat_to_euler
     from ibsmc_offboard.model import hover_state, rk4_step
     from ibsmc_offboard.params import CONFIG_DIR, load_airframe
+    from sitl_mock.airframe import load_airframe as mock_airframe
     from sitl_mock.control import Allocator, AttitudeControl, RateControl
 
     af = load_airframe(CONFIG_DIR / "airframe_x.yaml")
-    alloc, att, rc = Allocator(af), AttitudeControl(), RateControl()
+    # the mock's allocator on the mock's reading of the same file
+    alloc = Allocator(mock_airframe(CONFIG_DIR / "airframe_x.yaml"))
+    att, rc = AttitudeControl(), RateControl()
     hover = af.weight_n / alloc.max_thrust_n
     st = hover_state(af, frame="ned")
     dt, step_deg = 1.0 / 500, 5.0

@@ -28,6 +28,7 @@ from ibsmc_offboard.frames import quat_to_matrix
 from ibsmc_offboard.mission import load_mission, plan
 from ibsmc_offboard.model import hover_state, rk4_step
 from ibsmc_offboard.params import CONFIG_DIR, LoopGains, load_airframe, load_gains
+from sitl_mock.airframe import load_airframe as mock_airframe
 from sitl_mock.control import Allocator, AttitudeControl, RateControl
 
 ROOT = Path(__file__).resolve().parent.parent
@@ -47,7 +48,7 @@ def simulate(loop: LoopGains, *, rate_hz: float = 50.0, latency_s: float = 0.02,
     pl = plan(m, lat0, lon0, 0.0, start_ned=(0.0, 0.0, 0.0), start_yaw_rad=0.0)
     traj = pl.trajectory
     env = Envelope(tilt_max_rad=math.radians(35.0), thrust_min_norm=0.12, thrust_max_norm=1.0)
-    alloc = Allocator(af)
+    alloc = Allocator(mock_airframe(CONFIG_DIR / "airframe_x.yaml"))   # the mock's reading
     hover_norm = af.weight_n / alloc.max_thrust_n
     ctrl = IbsmcOffboardController(loop, af, env, hover_norm)
     att, rc = AttitudeControl(), RateControl()
