@@ -86,6 +86,13 @@ def test_wheel_holds_every_config_and_mission(installed: tuple[Path, Path, Path]
                 member = f"ibsmc_offboard/data/{folder}/{f.name}"
                 assert member in names, f"{member} missing from {wheel.name}"
                 assert z.read(member) == f.read_bytes(), member
+        # the mock's own copy of the airframe files (sitl_mock/data/configs, a link here)
+        airframes = sorted(TOP["configs"].glob("airframe_*.yaml"))
+        assert airframes
+        for f in airframes:
+            member = f"sitl_mock/data/configs/{f.name}"
+            assert member in names, f"{member} missing from {wheel.name}"
+            assert z.read(member) == f.read_bytes(), member
 
 
 @pytest.mark.e2e
