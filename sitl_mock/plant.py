@@ -27,8 +27,10 @@ from above), ``CA_ROTOR1`` rear left CCW, ``CA_ROTOR2`` front left CW (``KM -0.0
 rotor 1 on the nose, 2 on the right (the paper's z-up ``-y``), 3 on the tail, 4 on the
 left, 1/3 CCW. A CCW rotor (spin vector up, ``-z`` in FRD) puts
 ``+kd Omega^2`` on the body's FRD z axis (PX4 ActuatorEffectivenessRotors::
-computeEffectivenessMatrix: the moment ``-km ct axis`` with the axis ``(0, 0, -1)`` and
-``KM > 0`` counter-clockwise).
+computeEffectivenessMatrix: ``moment = ct position x axis - ct km axis`` with the axis
+``(0, 0, -1)``, and src/modules/control_allocator/module.yaml ``CA_ROTOR${i}_KM``: "a
+positive value for a rotor with CCW rotation"); the same cross product gives roll
+``-y ct`` and pitch ``x ct``.
 
 ``tests/unit/test_mock_plant.py`` checks it against the equations (hover, free fall,
 torque response, gyroscopic and drag terms) and against the client's plant on the same
