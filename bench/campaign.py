@@ -599,11 +599,19 @@ def run_dask(jobs: Sequence[tuple[Draw, str]], n_jobs: int, mission: Path,
 
 def run_campaign(*, out: Path, draws: int, seed: int, n_jobs: int = 2,
                  mission: Path = STADIUM, dask: bool = False, scheduler: str | None = None,
-                 keep: bool = False, log: Callable[[str], None] | None = None
-                 ) -> dict[str, Any]:
-    """Fly ``draws`` draws with both controllers; write the outputs; the summary dict."""
+                 keep: bool = False, log: Callable[[str], None] | None = None,
+                 draw_ids: Sequence[int] | None = None) -> dict[str, Any]:
+    """Fly ``draws`` draws with both controllers; write the outputs; the summary dict.
+
+    ``draw_ids``: fly only these draws of the campaign seed (draw ``i`` is the same
+    world as in the full campaign); ``draws`` is then their count."""
     out.mkdir(parents=True, exist_ok=True)
-    ds = make_draws(seed, draws)
+    if draw_ids:
+        every = make_draws(seed, max(draw_ids) + 1)
+        ds = [every[i] for i in sorted(set(draw_ids))]
+        draws = len(ds)
+    else:
+        ds = make_draws(seed, draws)
     jobs = jobs_of(ds)
     rows: list[dict[str, Any]] = []
     load0 = os.getloadavg()
@@ -731,6 +739,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     p.add_argument("--draws", type=int, default=100,
                    help="random worlds, each flown by both controllers (default 100: 200 "
                         "flights)")
+    p.add_argument("--draw-ids", metavar="I,J,...",
+                   help="fly only these draws of the campaign seed (e.g. 31,83: the same "
+                        "worlds as in the full campaign)")
     p.add_argument("--seed", type=int, default=2021, help="the campaign seed (draws)")
     p.add_argument("--jobs", type=int, default=2,
                    help="flights at a time (default 2: one per core of a 2-core machine)")
@@ -773,7 +784,17 @@ def main(argv: Sequence[str] | None = None) -> int:
         return 0
     if args.draws < 1 or args.jobs < 1:
         p.error("--draws and --jobs must be >= 1")
+    draw_ids: list[int] | None = None
+    if args.draw_ids:
+        try:
+            draw_ids = [int(x) for x in args.draw_ids.split(",") if x.strip()]
+        except ValueError:
+            p.error(f"--draw-ids: not a comma-separated list of draw numbers: "
+                    f"{args.draw_ids!r}")
+        if not draw_ids or min(draw_ids) < 0:
+            p.error("--draw-ids: draw numbers are >= 0")
     s = run_campaign(out=args.out, draws=args.draws, seed=args.seed, n_jobs=args.jobs,
+                     draw_ids=draw_ids,
                      mission=args.mission.resolve(), dask=args.dask, scheduler=args.scheduler,
                      keep=args.keep,
                      log=lambda m: print(f"campaign: {m}", file=sys.stderr, flush=True))
