@@ -48,6 +48,9 @@ Quat = tuple[float, float, float, float]
 NAN3: Vec3 = (NAN, NAN, NAN)
 
 LNDMC_TRIG_TIME_S = 1.0    # PX4 land detector trigger time (LNDMC_TRIG_TIME)
+#: MulticopterLandDetector.cpp, _get_ground_contact_state: "low thrust: 30% of throttle
+#: range between min and hover" (0.6 with a valid hover-thrust estimate; the mock has none)
+LNDMC_LOW_THR_PCT = 0.3
 _TAKEOFF_STATES = ("disarmed", "spoolup", "ready", "rampup", "flight")
 
 
@@ -414,8 +417,12 @@ class Vehicle:
                             self.world.accel_ned, self.g)
         armed = self.commander.armed
         self.battery.update(self.dt_pos, self.thrust_n, armed)
-        # land detector (ground contact from the world; trigger time as PX4's)
-        if self.world.on_ground:
+        # land detector: ground contact from the world, trigger time as PX4's, and PX4's
+        # low-throttle condition (MulticopterLandDetector::_get_ground_contact_state:
+        # "_has_low_throttle", the thrust at most MPC_THR_MIN + 30 % of the range up to
+        # MPC_THR_HOVER): a vehicle held on the ground at high thrust (a fall, a climb
+        # the rotors cannot lift) is not landed, and is not auto-disarmed by landing
+        if self.world.on_ground and self._low_throttle():
             if self._contact_since is None:
                 self._contact_since = t
         else:
@@ -430,6 +437,13 @@ class Vehicle:
         if self._slow_ticks % self.k_commander == 0:
             self.commander.update(t)
         self._setpoints(t)
+
+    def _low_throttle(self) -> bool:
+        """``MulticopterLandDetector::_get_ground_contact_state``'s ``_has_low_throttle``
+        (no hover-thrust estimate: the 30 % of the range MPC_THR_MIN..MPC_THR_HOVER)."""
+        p = self.params.get
+        thr_min = p("MPC_THR_MIN")
+        return self.thrust_sp <= thr_min + (p("MPC_THR_HOVER") - thr_min) * LNDMC_LOW_THR_PCT
 
     # ---------------------------------------------------------------- setpoints
 

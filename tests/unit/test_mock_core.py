@@ -359,11 +359,42 @@ def test_offboard_attitude_thrust_climbs_only_above_hover() -> None:
     for _ in range(40):
         v.offboard_attitude(v.t, (1.0, 0.0, 0.0, 0.0), 0.3, NAN)
         run(v, 0.05)
-    assert v.world.state.p[2] == 0.0 and v.landed       # below hover: stays down
+    # below hover: stays down, but above PX4's low throttle (MPC_THR_MIN + 30 % of the
+    # range to MPC_THR_HOVER): not landed (MulticopterLandDetector, ground contact)
+    assert v.world.state.p[2] == 0.0 and not v.landed
     for _ in range(20):
         v.offboard_attitude(v.t, (1.0, 0.0, 0.0, 0.0), 0.6, NAN)
         run(v, 0.05)
     assert v.world.state.p[2] < -0.5 and v.world.state.v[2] < -0.5
+
+
+def thrust_for(v: Vehicle, thrust: float, seconds: float) -> None:
+    for _ in range(int(round(seconds / 0.05))):
+        v.offboard_attitude(v.t, (1.0, 0.0, 0.0, 0.0), thrust, NAN)
+        run(v, 0.05)
+
+
+def test_land_detector_needs_low_throttle_and_auto_disarms_only_then() -> None:
+    """PX4's MulticopterLandDetector::_get_ground_contact_state: no ground contact, so no
+    landed and no COM_DISARM_LAND auto-disarm (Commander.cpp), while the thrust is above
+    MPC_THR_MIN + 30 % of the range to MPC_THR_HOVER: a vehicle held on the ground at high
+    thrust (fallen, or too heavy to climb) is not landed (campaign draw 83, P-PID: the
+    mock disarmed it "by landing" while its motors ran at full thrust). At low thrust it
+    lands, and COM_DISARM_LAND later it is disarmed."""
+    v = make(gps_noise=False, mass_scale=1.5)       # too heavy to lift at 0.6 thrust
+    run(v, 3.5)
+    c = v.commander
+    v.offboard_attitude(v.t, (1.0, 0.0, 0.0, 0.0), 0.6, NAN)
+    assert c.request_mode(PX4Mode.OFFBOARD, v.t)
+    assert c.arm(v.t).result == MavResult.ACCEPTED
+    thrust_for(v, 0.6, 6.0)                          # > COM_DISARM_LAND + LNDMC_TRIG_TIME
+    assert v.world.state.p[2] == 0.0 and not v.landed and c.armed
+    p = v.params.get
+    low = p("MPC_THR_MIN") + 0.3 * (p("MPC_THR_HOVER") - p("MPC_THR_MIN"))
+    thrust_for(v, low - 0.01, 1.5)                   # LNDMC_TRIG_TIME: landed
+    assert v.landed and c.armed
+    thrust_for(v, low - 0.01, 2.5)                   # then COM_DISARM_LAND
+    assert not c.armed and "Disarmed by landing" in texts(v)
 
 
 def test_return_to_launch_climbs_returns_and_lands_at_home() -> None:
