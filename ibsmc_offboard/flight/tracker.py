@@ -492,7 +492,14 @@ class Tracker:
         wall-clock wait for touchdown is the backstop it never was.)"""
         tv = sample.time_s
         pos = sample.position
-        if self.phase == Phase.DESCENT and self.seen_airborne:
+        # the trajectory's own landing segment counts too: with a GPS's vertical error the
+        # vehicle may touch the ground before the plan does (the estimate 0.8 m above it),
+        # and PX4 disarms COM_DISARM_LAND (2 s) after its land detector says landed
+        # (Commander.cpp, _auto_disarm_landed): a touchdown seen only when the plan ends
+        # came after that disarm, "disarmed in flight" (campaign draw 31)
+        landing = self.phase == Phase.DESCENT or (self.phase == Phase.TRAJECTORY
+                                                   and step.phase == "land")
+        if landing and self.seen_airborne:
             if sample.landed_state != MAV_LANDED_STATE_UNDEFINED:
                 down = sample.landed_state == MAV_LANDED_STATE_ON_GROUND
             else:

@@ -216,6 +216,44 @@ def test_descent_to_ground_after_on_ground_for_the_dwell() -> None:
     assert tr.idle_p[0] == pytest.approx(6.0)   # ground idle where it touched down
 
 
+@dataclass(frozen=True)
+class LineAndLand(Line):
+    """:class:`Line`, then its own landing segment: down from 2 m at 0.2 m/s (10-20 s)."""
+
+    duration_s: float = 20.0
+
+    def sample(self, t: float) -> RefSample:
+        if t < 10.0:
+            return super().sample(t)
+        t = min(t, self.duration_s)
+        return RefSample(t, np.array((6.0, 0.0, -2.0 + 0.2 * (t - 10.0))),
+                         np.array((0.0, 0.0, 0.2)), np.zeros(3), 0.0, "land", 1)
+
+
+@pytest.mark.parametrize("plan_phase", ["land", "hold"])
+def test_touchdown_in_the_trajectorys_own_landing_segment(plan_phase: str) -> None:
+    """The vehicle on the ground (ON_GROUND) while the plan's landing segment still
+    descends (a GPS's vertical error: the estimate above the ground) is a touchdown: it
+    must not wait for the plan's end, past PX4's COM_DISARM_LAND auto-disarm (campaign
+    draw 31: "vehicle disarmed in flight"). ON_GROUND before the landing segment (a
+    hover that ground effect or a bad estimate calls landed) is no touchdown."""
+    tr, _ = streaming()
+    tr.trajectory = LineAndLand()
+    tr.take_off(0.0)
+    t_land = 12.0 if plan_phase == "land" else 9.0
+    t, steps = fly_to(tr, tr.t0 + t_land, 0.0)
+    assert tr.phase == Phase.TRAJECTORY and steps[-1].row is not None
+    assert steps[-1].row["phase"] == plan_phase
+    p = (6.0, 0.0, -1.2)                        # the estimate 1.2 m above the ground
+    for _ in range(round(TOUCHDOWN_DWELL_S / DT) + 4):      # the dwell, and a few periods
+        t = round(t + DT, 6)
+        tr.step(sample(t, p, landed=MAV_LANDED_STATE_ON_GROUND), engaged=True)
+    if plan_phase == "land":
+        assert tr.phase == Phase.GROUND and tr.idle_p[:2] == pytest.approx(p[:2])
+    else:
+        assert tr.phase == Phase.TRAJECTORY and tr.ground_since is None
+
+
 def test_descent_to_ground_without_a_land_detector_at_the_ground_and_still() -> None:
     tr, _ = streaming()
     tr.take_off(0.0)
