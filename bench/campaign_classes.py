@@ -11,7 +11,8 @@ motor, its wind and gusts and the paper's disturbances, by
 * ``marginal``: within the rotors (or above them only briefly), but with less than
   :data:`MARGIN` of headroom for the feedback, or needing more tilt than the mission's
   ``limits.max_tilt_deg`` (the limit the IB-SMC keeps; PX4's own position controller
-  keeps MPC_TILTMAX_AIR, 45 deg);
+  keeps MPC_TILTMAX_AIR, 45 deg), or a yaw torque (the paper's d2) the rotors cannot
+  cancel: with no yaw drag the vehicle spins up while d2 acts (``feas_binding`` "yaw");
 * ``flyable``: the rest.
 
 A failure on an infeasible draw is the draw's; on a flyable or marginal one it is the
@@ -75,13 +76,16 @@ def draw_feasibility(draw: Any, mission: Path) -> dict[str, Any]:
     f = assess(traj, af, cond)
     if f.hover_utilisation > 1.0 or f.lag_m > LAG_MAX_M:
         cls = "infeasible"
-    elif not f.ok(MARGIN):          # under the headroom, or above the tilt limit
+    elif not f.ok(MARGIN) or not f.yaw_held():
+        # under the headroom, above the tilt limit, or d2's yaw beyond the rotors (the
+        # vehicle spins up while d2 acts)
         cls = "marginal"
     else:
         cls = "flyable"
+    binding = "yaw" if f.ok(MARGIN) and not f.yaw_held() else f.binding
     scale = 1.0 if cls == "flyable" else max_time_scale(traj, af, cond, margin=MARGIN)
     return {"feas_class": cls, "feas_util": round(f.utilisation, 4),
-            "feas_tilt_deg": round(f.tilt_deg, 2), "feas_binding": f.binding,
+            "feas_tilt_deg": round(f.tilt_deg, 2), "feas_binding": binding,
             "feas_segment": segment_name(f.phase, f.waypoint_index, names),
             "feas_time_scale": round(scale, 3), "feas_lag_m": round(f.lag_m, 3)}
 

@@ -9,12 +9,18 @@ must make is, in NED (docs/math.md §2, eq 10 with the wind as an external force
 as the mock applies them (``sitl_mock.world``: the wind as the force ``k (v_wind + gust)``
 with ``k`` the airframe's k1..k3, or 0.25 N s/m when those are zero, the plant's own
 ``-k v`` drag as configured). The collective thrust is ``T = |F_rotors|`` and the tilt is
-the angle of ``F_rotors`` from straight up. The body torque needed is the paper's d2
-while it acts (its mean: the rate loop's integral carries the mean, its noise averages
-over the motors' lag), zero otherwise: the plant has no rotational drag (k4..k6 = 0) and
-no rotor inertia (Ir = 0) by default, so steady flight needs no torque at all. d2's
-yaw part is let go (the vehicle yaws while it acts): PX4's allocation desaturates yaw
-first, and a yaw torque of 5 s turns the vehicle, it does not bring it down.
+the angle of ``F_rotors`` from straight up. The body torque the rotors must make is
+``-d2`` while the paper's d2 acts (``J w' = M_rotors + d2 = 0``; its mean: the rate
+loop's integral carries the mean, its noise averages over the motors' lag), zero
+otherwise: the plant has no rotational drag (k4..k6 = 0) and no rotor inertia (Ir = 0)
+by default, so steady flight needs no torque at all. (Until 2026-12-25 the rotors were
+asked for ``+d2``, the disturbance itself: the load fell on the wrong rotors, and the
+campaign's draws 34, 59, 76 of seed 2021, a weak motor 0 being the one that must work
+hardest against d2, were called flyable.) d2's yaw part is let go in the utilisation
+(PX4's allocation desaturates yaw first), but it is not harmless: with no yaw drag a yaw
+torque the rotors cannot make spins the vehicle up for d2's 5 s (those draws: 4-5 rad/s,
+then both controllers lost height and position). :attr:`Feasibility.yaw_utilisation`
+says what the worst sample asks of the rotors with d2's yaw made too.
 
 A quadrotor has four rotors and four things to make (T and three torques), so the rotor
 thrusts are unique: ``f = E^-1 [T, Mx, My, Mz]`` with ``E`` the airframe's mixer
@@ -131,6 +137,14 @@ class Feasibility:
     hover_utilisation: float         # hovering still in calm air (payload and motors)
     lag_m: float = 0.0               # the largest lag the rotors' shortfall leaves (m)
     samples: int = field(default=0, compare=False)
+    #: the worst utilisation with the paper's d2 yaw torque made too (0: no yaw torque
+    #: acts): above 1 the rotors cannot hold the heading while d2 acts, and with no yaw
+    #: drag the vehicle spins up
+    yaw_utilisation: float = 0.0
+
+    def yaw_held(self, margin: float = 0.0) -> bool:
+        """The rotors can cancel d2's yaw torque too, with ``margin`` (0..1) to spare."""
+        return self.yaw_utilisation <= 1.0 - margin
 
     def ok(self, margin: float = 0.0) -> bool:
         """Within the rotors' capacity less ``margin`` (0..1) and within the tilt limit."""
@@ -230,6 +244,7 @@ def assess(trajectory: Trajectory, airframe: Airframe, cond: Conditions | None =
     # the lag an over-demand leaves: the shortfall of acceleration integrated twice over
     # each run of samples above the rotors (the run's end: spare thrust to catch up)
     v_lag = p_lag = lag_max = 0.0
+    yaw_util_worst = 0.0
     step = dur / (n - 1)
     cos_lim = math.cos(cond.tilt_max_rad) if cond.tilt_max_rad is not None else -1.0
     for k in range(n):
@@ -244,7 +259,7 @@ def assess(trajectory: Trajectory, airframe: Airframe, cond: Conditions | None =
             if D1_WINDOW_S[0] <= t_exp < D1_WINDOW_S[1]:
                 f_ext = f_ext + d1
             if D2_WINDOW_S[0] <= t_exp < D2_WINDOW_S[1]:
-                torque = d2
+                torque = -d2        # the rotors cancel the disturbance
         need = m * (np.array([0.0, 0.0, g]) - a) + f_ext     # -F_rotors
         # gusts: their bound added where it hurts (the horizontal push, and downward)
         if gust[0] > 0.0 or gust[2] > 0.0:
@@ -260,6 +275,7 @@ def assess(trajectory: Trajectory, airframe: Airframe, cond: Conditions | None =
             # last: ControlAllocationSequentialDesaturation): the vehicle yaws for a
             # while, it does not fall; the rotors then make whatever yaw is best
             util = _util_yaw_free(f, unmix[:, 3], f_max, f_min, f_full, torque[2])
+            yaw_util_worst = max(yaw_util_worst, _utilisation(f, f_max, f_min, f_full))
         else:
             util = _utilisation(f, f_max, f_min, f_full)
         if util > 1.0:
@@ -278,7 +294,8 @@ def assess(trajectory: Trajectory, airframe: Airframe, cond: Conditions | None =
     assert at is not None
     return Feasibility(utilisation=util_worst, tilt_deg=tilt_worst, binding=binding,
                        worst_t_s=at[0], phase=at[1], waypoint_index=at[2],
-                       hover_utilisation=hover_util, lag_m=lag_max, samples=n)
+                       hover_utilisation=hover_util, lag_m=lag_max, samples=n,
+                       yaw_utilisation=yaw_util_worst)
 
 
 def max_time_scale(trajectory: Trajectory, airframe: Airframe, cond: Conditions | None = None,

@@ -4,6 +4,7 @@ pairing and the bootstrap interval of the paired ratio are right on cases worked
 
 from __future__ import annotations
 
+import dataclasses
 import math
 
 import numpy as np
@@ -162,6 +163,23 @@ def test_a_draw_is_classed_from_its_airframe_payload_motor_and_wind() -> None:
     windy = cl.draw_feasibility(_draw(wind_m_s=5.0, gust_sigma_m_s=1.0, mass_scale=0.8),
                                 cp.STADIUM)
     assert windy["feas_class"] == "marginal" and windy["feas_binding"] == "tilt", windy
+
+
+def test_a_d2_yaw_the_rotors_cannot_cancel_is_marginal() -> None:
+    """Campaign draw 34 of seed 2021 (payload 0.89, rotor 0 at 79 %, a 4.5 m/s wind, the
+    paper's disturbances): within the rotors with yaw let go (utilisation 0.84), but
+    cancelling d2's yaw too asks 1.15 of rotor 0, so the vehicle spins up while d2 acts
+    (both controllers reached 4-5 rad/s): marginal, binding "yaw". The same draw with
+    the weak motor on rotor 2 holds the yaw: flyable."""
+    from bench import campaign_classes as cl
+
+    d34 = cp.make_draws(2021, 35)[34]
+    assert d34.motor_index == 0 and d34.paper_disturbances
+    got = cl.draw_feasibility(d34, cp.STADIUM)
+    assert got["feas_class"] == "marginal" and got["feas_binding"] == "yaw", got
+    assert got["feas_util"] < 0.9
+    moved = cl.draw_feasibility(dataclasses.replace(d34, motor_index=2), cp.STADIUM)
+    assert moved["feas_class"] == "flyable", moved
 
 
 def test_failures_are_counted_by_the_draws_class_and_noise_class() -> None:

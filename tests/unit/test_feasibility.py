@@ -99,6 +99,26 @@ def test_the_paper_torque_needs_rotor_differences() -> None:
     assert 5.0 <= d.worst_t_s < 10.0
 
 
+def test_the_rotors_cancel_d2_so_the_weak_motor_that_matters_is_the_one_it_loads() -> None:
+    """The rotors must make -d2 (J w' = M_rotors + d2 = 0), not d2. Cancelling
+    d2 = 0.1 (1, -1, -1) N m (FRD, the mock's frame flip) loads rotor 0 (front right)
+    most: at hover it is asked for ~0.7 of its thrust with yaw let go, and ~0.95 with
+    yaw made. The flights agree: draw 59 of seed 2021 (rotor 0 at 75 %, d2 on) spun up
+    and fell into the 5 m Hold; the same draw landed without the paper's disturbances,
+    and landed again with the weak motor moved to rotor 2. Asked for +d2, the model
+    loaded rotors 2 and 3 instead and called that draw flyable."""
+    hover, m = _hover_path(12.0), 1.128 * AF.mass_kg
+    weak0 = assess(hover, AF, Conditions(mass_kg=m, motor_eff=(0.75, 1.0, 1.0, 1.0),
+                                         paper_disturbances=True))
+    weak2 = assess(hover, AF, Conditions(mass_kg=m, motor_eff=(1.0, 1.0, 0.75, 1.0),
+                                         paper_disturbances=True))
+    assert weak0.utilisation > weak2.utilisation + 0.1
+    assert 5.0 <= weak0.worst_t_s < 10.0
+    # the yaw d2 asks: not held with rotor 0 at 75 %, held with rotor 2 at 75 %
+    assert not weak0.yaw_held() and weak2.yaw_held()
+    assert assess(hover, AF).yaw_utilisation == 0.0        # no d2: no yaw asked
+
+
 def test_slowing_down_makes_the_stadium_flyable() -> None:
     """The stadium with a heavy payload and a weak motor: above the rotors at its planned
     speed, within them time-scaled by what max_time_scale finds (and not above)."""
