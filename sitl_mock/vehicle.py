@@ -35,6 +35,7 @@ from .commander import Commander
 from .config import SimConfig
 from .control import Allocator, AttitudeControl, RateControl
 from .geo import euler_to_quat, quat_to_euler
+from .land_detector import LandDetector
 from .mission import MissionStore, StoredItem
 from .navigator import NAN, ManualInput, MissionFlight, Navigator, TrajectorySetpoint
 from .params import ParamStore, default_params
@@ -47,10 +48,6 @@ Vec3 = tuple[float, float, float]
 Quat = tuple[float, float, float, float]
 NAN3: Vec3 = (NAN, NAN, NAN)
 
-LNDMC_TRIG_TIME_S = 1.0    # PX4 land detector trigger time (LNDMC_TRIG_TIME)
-#: MulticopterLandDetector.cpp, _get_ground_contact_state: "low thrust: 30% of throttle
-#: range between min and hover" (0.6 with a valid hover-thrust estimate; the mock has none)
-LNDMC_LOW_THR_PCT = 0.3
 _TAKEOFF_STATES = ("disarmed", "spoolup", "ready", "rampup", "flight")
 
 
@@ -134,7 +131,7 @@ class Vehicle:
         self._slow_ticks = 0
         self.landed = True
         self.ground_contact = True
-        self._contact_since: float | None = 0.0
+        self.land_detector = LandDetector()
         self.takeoff_state = "disarmed"
         self._ramp = 0.0
         self.manual = ManualInput()
@@ -219,9 +216,9 @@ class Vehicle:
         self.boots += 1
         self.powered = True
         self._slow_ticks = 0
+        self.land_detector.reset(t, self.world.on_ground)
         self.landed = True
         self.ground_contact = self.world.on_ground
-        self._contact_since = t if self.world.on_ground else None
         self.takeoff_state = "disarmed"
         self._ramp = 0.0
         self.control = "off"
@@ -417,33 +414,15 @@ class Vehicle:
                             self.world.accel_ned, self.g)
         armed = self.commander.armed
         self.battery.update(self.dt_pos, self.thrust_n, armed)
-        # land detector: ground contact from the world, trigger time as PX4's, and PX4's
-        # low-throttle condition (MulticopterLandDetector::_get_ground_contact_state:
-        # "_has_low_throttle", the thrust at most MPC_THR_MIN + 30 % of the range up to
-        # MPC_THR_HOVER): a vehicle held on the ground at high thrust (a fall, a climb
-        # the rotors cannot lift) is not landed, and is not auto-disarmed by landing
-        if self.world.on_ground and self._low_throttle():
-            if self._contact_since is None:
-                self._contact_since = t
-        else:
-            self._contact_since = None
-        self.ground_contact = self.world.on_ground
-        if not armed:
-            self.landed = True
-        else:
-            self.landed = self._contact_since is not None \
-                and (t - self._contact_since >= LNDMC_TRIG_TIME_S or self.landed)
+        # PX4's land detector (sitl_mock/land_detector.py: contact and low throttle)
+        ld = self.land_detector
+        self.landed = ld.update(t, on_ground=self.world.on_ground, armed=armed,
+                                thrust_sp=self.thrust_sp, param=self.params.get)
+        self.ground_contact = ld.ground_contact
         self._slow_ticks += 1
         if self._slow_ticks % self.k_commander == 0:
             self.commander.update(t)
         self._setpoints(t)
-
-    def _low_throttle(self) -> bool:
-        """``MulticopterLandDetector::_get_ground_contact_state``'s ``_has_low_throttle``
-        (no hover-thrust estimate: the 30 % of the range MPC_THR_MIN..MPC_THR_HOVER)."""
-        p = self.params.get
-        thr_min = p("MPC_THR_MIN")
-        return self.thrust_sp <= thr_min + (p("MPC_THR_HOVER") - thr_min) * LNDMC_LOW_THR_PCT
 
     # ---------------------------------------------------------------- setpoints
 
