@@ -64,3 +64,18 @@ def test_streams_agree_compares_the_times_both_reached() -> None:
     assert cp.streams_agree("10:aa 20:bb 30:cc", "10:aa 20:bb")
     assert cp.streams_agree("10:aa 20:bb", "10:aa 20:bx") is False
     assert cp.streams_agree("", "10:aa") is None
+
+
+@pytest.mark.e2e
+def test_a_touchdown_before_the_plans_end_is_a_landing_not_a_disarm_in_flight() -> None:
+    """Campaign draw 31 of seed 2021 (GPS noise on; the IB-SMC on the stadium): the
+    vehicle touches the ground while the estimate is still 0.8 m above it and the plan's
+    own landing segment still descends. PX4's COM_DISARM_LAND disarms it 2 s after its
+    land detector says landed (Commander.cpp); the flight must have seen the touchdown
+    by then (ON_GROUND in the plan's landing segment) and end landed and disarmed, not
+    "vehicle disarmed in flight" as it did before."""
+    draw = cp.make_draws(2021, 32)[31]
+    assert draw.gps_noise
+    row = cp.fly(draw, "ibsmc")
+    assert row["exit_code"] == 0 and row["landed"], row.get("fly_tail", row["reason"])
+    assert row["reason"] == "landed and disarmed" and row["lockstep_held"], row
