@@ -495,8 +495,8 @@ class Tracker:
         # the trajectory's own landing segment counts too: with a GPS's vertical error the
         # vehicle may touch the ground before the plan does (the estimate 0.8 m above it),
         # and PX4 disarms COM_DISARM_LAND (2 s) after its land detector says landed
-        # (Commander.cpp, _auto_disarm_landed): a touchdown seen only when the plan ends
-        # came after that disarm, "disarmed in flight" (campaign draw 31)
+        # (Commander::handleAutoDisarm, _auto_disarm_landed): a touchdown seen only when
+        # the plan ends came after that disarm, "disarmed in flight" (campaign draw 31)
         landing = self.phase == Phase.DESCENT or (self.phase == Phase.TRAJECTORY
                                                    and step.phase == "land")
         if landing and self.seen_airborne:
