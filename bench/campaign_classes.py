@@ -197,7 +197,8 @@ def format_classes(s: dict[str, Any]) -> str:
               "infeasible = the rotors cannot hover it, or the planned path asks more of a "
               f"rotor than it gives for long enough to fall {LAG_MAX_M:g} m behind; "
               f"marginal = under {MARGIN:.0%} headroom (or above the rotors only briefly), "
-              "or more tilt than the mission's limit; flyable = the rest.", ""]
+              "or more tilt than the mission's limit, or a d2 yaw the rotors cannot "
+              "cancel (it spins the vehicle up); flyable = the rest.", ""]
     noise = s.get("noise") or {}
     if noise:
         lines += ["| GPS noise | flights | IB-SMC/P-PID vs truth [95 %] | IB-SMC/P-PID vs "
