@@ -316,6 +316,7 @@ def outcome(res: dict[str, Any], max_height_m: float) -> dict[str, Any]:
         "rms_3d_m": _num(tvt.get("rms_3d_m")), "max_3d_m": _num(tvt.get("max_3d_m")),
         "est_rms_3d_m": _num(tk.get("rms_3d_m")), "est_max_3d_m": _num(tk.get("max_3d_m")),
         "estimate_error_rms_m": _num(est.get("rms_3d_m")),
+        "estimate_error_bins": str(truth.get("estimate_error_bins") or ""),
         "samples": int(tvt.get("samples") or 0),
         "all_waypoints_passed": bool(res.get("all_waypoints_passed")),
         "offboard_t_s": started,
@@ -534,7 +535,8 @@ def plot_cdf(rows: Sequence[dict[str, Any]], path: Path) -> None:
 FIELDS = [*Draw.__dataclass_fields__, "controller", "exit_code", "reason", "landed",
           "failsafe", "failed", "true_height_max_m", "rms_3d_m", "max_3d_m", "est_rms_3d_m",
           "est_max_3d_m", "estimate_error_rms_m", "samples", "all_waypoints_passed",
-          "offboard_t_s", "sim_s", "lockstep_held", "streams", "fly_tail",
+          "offboard_t_s", "sim_s", "lockstep_held", "streams", "estimate_error_bins",
+          "fly_tail",
           *classes.FIELDS]
 #: timing.csv: how the host ran it (wall, CPU, the mock's clock): not judged
 TIMING_FIELDS = ["index", "controller", "wall_s", "mock_cpu_s", "sim_s", "done_s",

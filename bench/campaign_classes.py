@@ -141,6 +141,28 @@ def by_class(rows: Sequence[dict[str, Any]], controllers: Sequence[str], seed: i
     return out
 
 
+def _estimate_pairs(rows: Sequence[dict[str, Any]]) -> list[tuple[float, float]]:
+    """Per draw flown by both controllers, their estimator error RMS over the same
+    vehicle time (:func:`ibsmc_offboard.demo.estimate_error_common`: the bins both flew);
+    a row without bins (an older results.csv) gives its own track-phase RMS."""
+    from ibsmc_offboard.demo import estimate_error_common
+
+    by = {(int(r["index"]), r["controller"]): r for r in rows}
+    out = []
+    for (i, c), ra in sorted(by.items()):
+        rb = by.get((i, "px4"))
+        if c != "ibsmc" or rb is None:
+            continue
+        a, b = str(ra.get("estimate_error_bins") or ""), str(rb.get("estimate_error_bins") or "")
+        if a and b:
+            ea, eb, _ = estimate_error_common(a, b)
+        else:
+            ea, eb = _num(ra.get("estimate_error_rms_m")), _num(rb.get("estimate_error_rms_m"))
+        if math.isfinite(ea) and math.isfinite(eb):
+            out.append((ea, eb))
+    return out
+
+
 def by_noise(rows: Sequence[dict[str, Any]], ratio_ci: Any, pairs: Any, seed: int = 0
              ) -> dict[str, Any]:
     """Per GPS-noise class ("off", "on"): the IB-SMC/P-PID ratio of the tracking RMS
@@ -163,8 +185,8 @@ def by_noise(rows: Sequence[dict[str, Any]], ratio_ci: Any, pairs: Any, seed: in
             e = [_num(r.get("estimate_error_rms_m")) for r in rs if r["controller"] == c]
             e = [x for x in e if math.isfinite(x)]
             d[f"estimate_error_median_m_{c}"] = float(np.median(e)) if e else math.nan
-        pe = pairs(ok, "estimate_error_rms_m")
-        d["pairs_same_estimate"] = sum(1 for _, a, b in pe
+        pe = _estimate_pairs(ok)
+        d["pairs_same_estimate"] = sum(1 for a, b in pe
                                        if abs(a - b) <= PAIR_ESTIMATE_TOL * max(a, b))
         d["pairs_estimate"] = len(pe)
         out[label] = d

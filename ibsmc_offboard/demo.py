@@ -117,20 +117,55 @@ def truth_errors(log_path: Path, truth_path: Path, home: tuple[float, float, flo
     track: list[tuple[float, float, float]] = []
     overall: list[tuple[float, float, float]] = []
     est: list[tuple[float, float, float]] = []
+    bins: dict[int, list[float]] = {}       # vehicle-time bin -> [sum of e^2, samples]
     for r in log.rows:
         if r["phase"] not in ("takeoff", "track", "hold", "land"):
             continue
-        p = true_local(float(r["time_s"]))
+        t = float(r["time_s"])
+        p = true_local(t)
         if p is None:
             continue
         err = (r["north_d_m"] - p[0], r["east_d_m"] - p[1], r["down_d_m"] - p[2])
         overall.append(err)
+        e = (r["north_m"] - p[0], r["east_m"] - p[1], r["down_m"] - p[2])
+        b = bins.setdefault(int(t // ESTIMATE_BIN_S), [0.0, 0.0])
+        b[0] += e[0] * e[0] + e[1] * e[1] + e[2] * e[2]
+        b[1] += 1.0
         if r["phase"] == "track":
             track.append(err)
-            est.append((r["north_m"] - p[0], r["east_m"] - p[1], r["down_m"] - p[2]))
+            est.append(e)
     return {"tracking_vs_truth": ErrorStats.of(track).__dict__,
             "overall_vs_truth": ErrorStats.of(overall).__dict__,
-            "estimate_minus_truth": ErrorStats.of(est).__dict__}
+            "estimate_minus_truth": ErrorStats.of(est).__dict__,
+            "estimate_error_bins": " ".join(f"{k}:{v[0]:.6g}:{int(v[1])}"
+                                            for k, v in sorted(bins.items()))}
+
+
+#: the estimator error's vehicle-time bins (s), airborne: two flights of one world are
+#: compared over the bins both flew (their track phases cover different vehicle times
+#: when one is slowed down, and the GPS's drift is slow)
+ESTIMATE_BIN_S = 5.0
+
+
+def estimate_error_common(a: str, b: str) -> tuple[float, float, int]:
+    """Two flights' estimator error RMS (m) over the vehicle-time bins both flew whole
+    (the same sample count: an edge bin one flight only began is left out), and how many
+    bins; from :func:`truth_errors`' ``estimate_error_bins``."""
+    def parse(text: str) -> dict[int, tuple[float, int]]:
+        out = {}
+        for item in text.split():
+            k, sq, n = item.split(":")
+            out[int(k)] = (float(sq), int(n))
+        return out
+
+    pa, pb = parse(a), parse(b)
+    common = [k for k in pa if k in pb and pa[k][1] == pb[k][1] and pa[k][1] > 0]
+    na = sum(pa[k][1] for k in common)
+    if not common or na == 0:
+        return math.nan, math.nan, 0
+    ra = math.sqrt(sum(pa[k][0] for k in common) / na)
+    rb = math.sqrt(sum(pb[k][0] for k in common) / na)
+    return ra, rb, len(common)
 
 
 def run_flight(mission: Path, out: Path, *, instance: int = 0, speed: float = 20.0,

@@ -216,3 +216,32 @@ def test_the_median_and_its_bootstrap_interval() -> None:
     assert med == 3.0 and lo <= med <= hi and hi <= 100.0
     assert cl.median_ci([1.0, math.inf, math.inf])[0] == math.inf
     assert all(math.isnan(x) for x in cl.median_ci([]))
+
+
+def test_a_pairs_estimator_error_is_compared_over_the_vehicle_time_both_flew() -> None:
+    """The two flights of a draw meet the same GPS noise at the same vehicle times, but
+    one slowed down flies longer: over their own track phases their estimator errors
+    differ (campaign draw 31: 13 %), over the 5 s bins both flew whole they agree. Bins
+    one flight only began (fewer samples) are left out; a row without bins falls back to
+    its own RMS."""
+    from ibsmc_offboard.demo import estimate_error_common
+
+    # the same error (1 m^2 per sample) over 4 common bins; the longer flight goes on at
+    # 4 m^2 for 3 more bins; the shorter one's last bin is cut short
+    short = "4:250:250 5:250:250 6:250:250 7:250:250 8:40:40"
+    long_ = "4:250:250 5:250:250 6:250:250 7:250:250 8:1000:250 9:1000:250 10:1000:250"
+    a, b, n = estimate_error_common(long_, short)
+    assert (a, b, n) == (pytest.approx(1.0), pytest.approx(1.0), 4)
+    assert math.isnan(estimate_error_common("", short)[0])
+
+    def row(i: int, c: str, bins: str, own: float) -> dict[str, object]:
+        return {"index": i, "controller": c, "rms_3d_m": 0.1, "max_3d_m": 0.1,
+                "est_rms_3d_m": 0.1, "failsafe": False, "failed": "False",
+                "offboard_t_s": 22.0, "feas_class": "flyable", "gps_noise": True,
+                "estimate_error_rms_m": own, "estimate_error_bins": bins}
+
+    rows = [row(0, "ibsmc", long_, 1.6), row(0, "px4", short, 1.0),      # same over bins
+            row(1, "ibsmc", "", 1.6), row(1, "px4", "", 1.0)]             # no bins: apart
+    s = cp.summarize(rows)
+    assert s["noise"]["on"]["pairs_estimate"] == 2
+    assert s["noise"]["on"]["pairs_same_estimate"] == 1
