@@ -21,6 +21,9 @@ battery below the limit     stop streaming, command Land               battery  
 tracking error (desired -   stop streaming, command Hold               tracking   5
 estimate) above the limit
 a setpoint fails its check  not sent; stop streaming, command Hold     setpoint   5
+lost effectiveness: > 3 m   controlled landing by the controller       effective- 5
+behind even the slowed      (descend in place, touchdown, disarm;      ness
+path for 2 s (IB-SMC)       flight/degrade.py)
 first Ctrl-C                controlled landing by the controller       interrupt  130
                             (descend in place, touchdown, disarm)
 second Ctrl-C               stop streaming, command Hold, exit         interrupt  130
@@ -259,6 +262,13 @@ class Supervisor:
                 Action.HOLD, f"tracking error {err_3d_m:.2f} m above the limit {limit:.2f} m:"
                 " holding", "tracking", EXIT_ABORTED))
         return None
+
+    def land_here(self, reason: str, cause: str) -> Decision | None:
+        """A controlled landing where the vehicle is (the flight's own judgment, e.g.
+        lost effectiveness: :mod:`ibsmc_offboard.flight.degrade`); ends as a failure."""
+        if self.decision is not None or not self.in_flight:
+            return None
+        return self._decide(Decision(Action.CONTROLLED_LAND, reason, cause, EXIT_ABORTED))
 
     def setpoint_rejected(self, why: str) -> Decision:
         """A computed setpoint failed its envelope check: it was not sent."""

@@ -42,6 +42,7 @@ from ..vehicle import (
     PositionSample,
 )
 from .controllers import SETPOINT_COLUMNS, Command, ControlInput, Controller, Reference
+from .degrade import EffectivenessWatch
 
 Vec3 = tuple[float, float, float]
 #: the phases of the log whose rows are tracking (the tracking-error rule, waypoints)
@@ -188,6 +189,7 @@ class Tracker:
         self.waypoints = WaypointBook()
         #: the reference's time-scaling (controllers that pace it: the IB-SMC), else None
         self.pacer: ReferencePacer | None = None
+        self.effectiveness = EffectivenessWatch()
         self._slowed = False
 
     # ------------------------------------------------------------------ set-up
@@ -397,6 +399,11 @@ class Tracker:
         if pacer.degraded and not was:
             step.notes.append(f"lost effectiveness at t={tv - self.t0:.1f} s: "
                               f"{pacer.degraded}")
+        why = self.effectiveness.check(tv, err, pacer.degraded)      # flight/degrade.py
+        if why is not None and self.streaming:
+            d = self.supervisor.land_here(why, "effectiveness")
+            if d is not None:
+                step.decisions.append(self._decide(d))
         if sigma < 0.9 and not self._slowed:
             self._slowed = True
             step.notes.append(f"path slowed to {sigma:.2f} of its speed at "

@@ -125,3 +125,38 @@ def test_near_the_ground_the_landing_tilt_limit_does_not_slow_the_path() -> None
     for _ in range(50):
         q.feed(0.02, saturated=True, error_m=3.0)        # in the air: slowed at once
     assert q.sigma < 0.3 + 1e-9
+
+
+def test_behind_even_the_slowed_path_lands_where_it_is() -> None:
+    """The vehicle cannot climb at all (it stays on the ground, though airborne by the
+    land detector): the IB-SMC's command saturates, the path slows for good ("lost
+    effectiveness"), and still the vehicle falls behind; more than 3 m behind for 2 s
+    the flight decides a controlled landing where it is (not the 5 m Hold), once, with
+    the reason. Short of the dwell, no landing; PX4's pass-through (no pacer) never."""
+    from ibsmc_offboard.failsafe import Action
+    from ibsmc_offboard.flight.degrade import EffectivenessWatch
+
+    tr, _ = make(controller=_ibsmc(), max_error_m=50.0)
+    tr.step(sample(0.0))
+    tr.start_stream(0.0)
+    tr.take_off(0.0)
+    _, steps = fly_to(tr, 30.0, 0.0, ref_follow=False, landed=MAV_LANDED_STATE_IN_AIR)
+    assert tr.pacer is not None and tr.pacer.degraded
+    lands = [(i, d) for i, s in enumerate(steps) for d in s.decisions]
+    assert len(lands) == 1, lands
+    i, d = lands[0]
+    assert d.action == Action.CONTROLLED_LAND and d.cause == "effectiveness"
+    assert "lost effectiveness" in d.reason and "landing where it is" in d.reason
+    behind = [math.dist(s.desired, (0.0, 0.0, 0.0)) for s in steps[:i + 1]]
+    assert behind[i] > 3.0 and max(behind) < 5.0
+    assert tr.streaming           # the runtime descends in place (as for Ctrl-C), streaming
+    w = EffectivenessWatch()
+    assert w.check(0.0, 4.0, "slow") is None and w.check(1.9, 4.0, "slow") is None
+    assert w.check(2.0, 2.9, "slow") is None                # back under 3 m: restarts
+    assert w.check(2.1, 4.0, "") is None                    # not degraded: never
+    px, _ = make(controller=Recording(Px4PassThrough(0.5, 10.0)), max_error_m=50.0)
+    px.step(sample(0.0))
+    px.start_stream(0.0)
+    px.take_off(0.0)
+    _, steps = fly_to(px, 30.0, 0.0, ref_follow=False)
+    assert not any(s.decisions for s in steps)
