@@ -23,7 +23,7 @@ estimate) above the limit
 a setpoint fails its check  not sent; stop streaming, command Hold     setpoint   5
 lost effectiveness: > 3 m   controlled landing by the controller       effective- 5
 behind even the slowed      (descend in place, touchdown, disarm;      ness
-path for 2 s (IB-SMC)       flight/degrade.py)
+path for 2 s (IB-SMC)       effectiveness.py)
 first Ctrl-C                controlled landing by the controller       interrupt  130
                             (descend in place, touchdown, disarm)
 second Ctrl-C               stop streaming, command Hold, exit         interrupt  130
@@ -265,7 +265,7 @@ class Supervisor:
 
     def land_here(self, reason: str, cause: str) -> Decision | None:
         """A controlled landing where the vehicle is (the flight's own judgment, e.g.
-        lost effectiveness: :mod:`ibsmc_offboard.flight.degrade`); ends as a failure."""
+        lost effectiveness: :mod:`ibsmc_offboard.effectiveness`); ends as a failure."""
         if self.decision is not None or not self.in_flight:
             return None
         return self._decide(Decision(Action.CONTROLLED_LAND, reason, cause, EXIT_ABORTED))

@@ -27,6 +27,7 @@ from dataclasses import dataclass, field, replace
 from enum import Enum
 from typing import Any
 
+from ..effectiveness import EffectivenessWatch
 from ..estimate import EstimateGuard, GuardResult
 from ..failsafe import EXIT_ABORTED, EXIT_LINK, Action, Decision, Supervisor
 from ..flightcontrol import Envelope
@@ -42,7 +43,6 @@ from ..vehicle import (
     PositionSample,
 )
 from .controllers import SETPOINT_COLUMNS, Command, ControlInput, Controller, Reference
-from .degrade import EffectivenessWatch
 
 Vec3 = tuple[float, float, float]
 #: the phases of the log whose rows are tracking (the tracking-error rule, waypoints)
@@ -399,7 +399,7 @@ class Tracker:
         if pacer.degraded and not was:
             step.notes.append(f"lost effectiveness at t={tv - self.t0:.1f} s: "
                               f"{pacer.degraded}")
-        why = self.effectiveness.check(tv, err, pacer.degraded)      # flight/degrade.py
+        why = self.effectiveness.check(tv, err, pacer.degraded)      # effectiveness.py
         if why is not None and self.streaming:
             d = self.supervisor.land_here(why, "effectiveness")
             if d is not None:

@@ -133,8 +133,8 @@ def test_behind_even_the_slowed_path_lands_where_it_is() -> None:
     effectiveness"), and still the vehicle falls behind; more than 3 m behind for 2 s
     the flight decides a controlled landing where it is (not the 5 m Hold), once, with
     the reason. Short of the dwell, no landing; PX4's pass-through (no pacer) never."""
+    from ibsmc_offboard.effectiveness import EffectivenessWatch
     from ibsmc_offboard.failsafe import Action
-    from ibsmc_offboard.flight.degrade import EffectivenessWatch
 
     tr, _ = make(controller=_ibsmc(), max_error_m=50.0)
     tr.step(sample(0.0))
