@@ -41,7 +41,7 @@ table reports what the flights did.
 
 Size: about 790 lines, one subject: the campaign end to end (the draws, one flight of a
 draw, the statistics, the table, CSV and CDF, and the Dask path), kept in one file so a
-study's rules can be read in one place; the flight itself is :mod:`ibsmc_offboard.demo`'s,
+study's rules can be read in one place; the flight itself is :mod:`ibsmc_offboard.simflight`'s,
 the draws' feasibility classes :mod:`bench.campaign_classes`.
 """
 
@@ -214,7 +214,7 @@ def fly(draw: Draw, controller: str, *, mission: Path = STADIUM, out: Path | Non
 def run_flight_client_first(mission: Path, out: Path, *, speed: float, controller: str,
                             seed: int, timeout_s: float, mock_args: Sequence[str],
                             fly_args: Sequence[str]) -> dict[str, Any]:
-    """:func:`ibsmc_offboard.demo.run_flight` (lockstep, the stadium's home), with
+    """:func:`ibsmc_offboard.simflight.run_flight` (lockstep, the stadium's home), with
     ``ibsmc-fly`` started first, listening on a free port, and the mock second, sending
     there: the same two processes and command lines, the same result dict.
 
@@ -227,7 +227,7 @@ def run_flight_client_first(mission: Path, out: Path, *, speed: float, controlle
     waiting for its heartbeat; the handshake then takes what the mock's own preflight
     takes (its GPS fix, some 15 s of vehicle time) and the stream begins before
     ``--start-at``."""
-    from ibsmc_offboard.demo import STADIUM_HOME, flight_outputs, flight_result, fly_command
+    from ibsmc_offboard.simflight import STADIUM_HOME, flight_outputs, flight_result, fly_command
     from ibsmc_offboard.simproc import free_udp_port, launch_mock, stop_process
 
     log, summary, truth = flight_outputs(out)
@@ -294,7 +294,7 @@ def first_flight_time(log: Path) -> float:
 
 
 def outcome(res: dict[str, Any], max_height_m: float) -> dict[str, Any]:
-    """A flight's result (:func:`ibsmc_offboard.demo.run_flight`) as the CSV's columns."""
+    """A flight's result (:func:`ibsmc_offboard.simflight.run_flight`) as the CSV's columns."""
     truth = res.get("truth") or {}
     tvt = truth.get("tracking_vs_truth") or {}
     est = truth.get("estimate_minus_truth") or {}
@@ -316,6 +316,7 @@ def outcome(res: dict[str, Any], max_height_m: float) -> dict[str, Any]:
         "rms_3d_m": _num(tvt.get("rms_3d_m")), "max_3d_m": _num(tvt.get("max_3d_m")),
         "est_rms_3d_m": _num(tk.get("rms_3d_m")), "est_max_3d_m": _num(tk.get("max_3d_m")),
         "estimate_error_rms_m": _num(est.get("rms_3d_m")),
+        "estimate_error_bins": str(truth.get("estimate_error_bins") or ""),
         "samples": int(tvt.get("samples") or 0),
         "all_waypoints_passed": bool(res.get("all_waypoints_passed")),
         "offboard_t_s": started,
@@ -534,7 +535,8 @@ def plot_cdf(rows: Sequence[dict[str, Any]], path: Path) -> None:
 FIELDS = [*Draw.__dataclass_fields__, "controller", "exit_code", "reason", "landed",
           "failsafe", "failed", "true_height_max_m", "rms_3d_m", "max_3d_m", "est_rms_3d_m",
           "est_max_3d_m", "estimate_error_rms_m", "samples", "all_waypoints_passed",
-          "offboard_t_s", "sim_s", "lockstep_held", "streams", "fly_tail",
+          "offboard_t_s", "sim_s", "lockstep_held", "streams", "estimate_error_bins",
+          "fly_tail",
           *classes.FIELDS]
 #: timing.csv: how the host ran it (wall, CPU, the mock's clock): not judged
 TIMING_FIELDS = ["index", "controller", "wall_s", "mock_cpu_s", "sim_s", "done_s",
@@ -599,11 +601,19 @@ def run_dask(jobs: Sequence[tuple[Draw, str]], n_jobs: int, mission: Path,
 
 def run_campaign(*, out: Path, draws: int, seed: int, n_jobs: int = 2,
                  mission: Path = STADIUM, dask: bool = False, scheduler: str | None = None,
-                 keep: bool = False, log: Callable[[str], None] | None = None
-                 ) -> dict[str, Any]:
-    """Fly ``draws`` draws with both controllers; write the outputs; the summary dict."""
+                 keep: bool = False, log: Callable[[str], None] | None = None,
+                 draw_ids: Sequence[int] | None = None) -> dict[str, Any]:
+    """Fly ``draws`` draws with both controllers; write the outputs; the summary dict.
+
+    ``draw_ids``: fly only these draws of the campaign seed (draw ``i`` is the same
+    world as in the full campaign); ``draws`` is then their count."""
     out.mkdir(parents=True, exist_ok=True)
-    ds = make_draws(seed, draws)
+    if draw_ids:
+        every = make_draws(seed, max(draw_ids) + 1)
+        ds = [every[i] for i in sorted(set(draw_ids))]
+        draws = len(ds)
+    else:
+        ds = make_draws(seed, draws)
     jobs = jobs_of(ds)
     rows: list[dict[str, Any]] = []
     load0 = os.getloadavg()
@@ -731,6 +741,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     p.add_argument("--draws", type=int, default=100,
                    help="random worlds, each flown by both controllers (default 100: 200 "
                         "flights)")
+    p.add_argument("--draw-ids", metavar="I,J,...",
+                   help="fly only these draws of the campaign seed (e.g. 31,83: the same "
+                        "worlds as in the full campaign)")
     p.add_argument("--seed", type=int, default=2021, help="the campaign seed (draws)")
     p.add_argument("--jobs", type=int, default=2,
                    help="flights at a time (default 2: one per core of a 2-core machine)")
@@ -773,7 +786,17 @@ def main(argv: Sequence[str] | None = None) -> int:
         return 0
     if args.draws < 1 or args.jobs < 1:
         p.error("--draws and --jobs must be >= 1")
+    draw_ids: list[int] | None = None
+    if args.draw_ids:
+        try:
+            draw_ids = [int(x) for x in args.draw_ids.split(",") if x.strip()]
+        except ValueError:
+            p.error(f"--draw-ids: not a comma-separated list of draw numbers: "
+                    f"{args.draw_ids!r}")
+        if not draw_ids or min(draw_ids) < 0:
+            p.error("--draw-ids: draw numbers are >= 0")
     s = run_campaign(out=args.out, draws=args.draws, seed=args.seed, n_jobs=args.jobs,
+                     draw_ids=draw_ids,
                      mission=args.mission.resolve(), dask=args.dask, scheduler=args.scheduler,
                      keep=args.keep,
                      log=lambda m: print(f"campaign: {m}", file=sys.stderr, flush=True))

@@ -11,7 +11,8 @@ motor, its wind and gusts and the paper's disturbances, by
 * ``marginal``: within the rotors (or above them only briefly), but with less than
   :data:`MARGIN` of headroom for the feedback, or needing more tilt than the mission's
   ``limits.max_tilt_deg`` (the limit the IB-SMC keeps; PX4's own position controller
-  keeps MPC_TILTMAX_AIR, 45 deg);
+  keeps MPC_TILTMAX_AIR, 45 deg), or a yaw torque (the paper's d2) the rotors cannot
+  cancel: with no yaw drag the vehicle spins up while d2 acts (``feas_binding`` "yaw");
 * ``flyable``: the rest.
 
 A failure on an infeasible draw is the draw's; on a flyable or marginal one it is the
@@ -49,9 +50,9 @@ ROOT = Path(__file__).resolve().parent.parent
 
 @lru_cache(maxsize=8)
 def _planned(mission: str) -> tuple[Any, Any, list[str], float]:
-    from ibsmc_offboard.demo import STADIUM_HOME
     from ibsmc_offboard.mission import load_mission, plan
     from ibsmc_offboard.params import load_airframe
+    from ibsmc_offboard.simflight import STADIUM_HOME
 
     m = load_mission(Path(mission))
     p = plan(m, *STADIUM_HOME)
@@ -75,13 +76,16 @@ def draw_feasibility(draw: Any, mission: Path) -> dict[str, Any]:
     f = assess(traj, af, cond)
     if f.hover_utilisation > 1.0 or f.lag_m > LAG_MAX_M:
         cls = "infeasible"
-    elif not f.ok(MARGIN):          # under the headroom, or above the tilt limit
+    elif not f.ok(MARGIN) or not f.yaw_held():
+        # under the headroom, above the tilt limit, or d2's yaw beyond the rotors (the
+        # vehicle spins up while d2 acts)
         cls = "marginal"
     else:
         cls = "flyable"
+    binding = "yaw" if f.ok(MARGIN) and not f.yaw_held() else f.binding
     scale = 1.0 if cls == "flyable" else max_time_scale(traj, af, cond, margin=MARGIN)
     return {"feas_class": cls, "feas_util": round(f.utilisation, 4),
-            "feas_tilt_deg": round(f.tilt_deg, 2), "feas_binding": f.binding,
+            "feas_tilt_deg": round(f.tilt_deg, 2), "feas_binding": binding,
             "feas_segment": segment_name(f.phase, f.waypoint_index, names),
             "feas_time_scale": round(scale, 3), "feas_lag_m": round(f.lag_m, 3)}
 
@@ -137,6 +141,28 @@ def by_class(rows: Sequence[dict[str, Any]], controllers: Sequence[str], seed: i
     return out
 
 
+def _estimate_pairs(rows: Sequence[dict[str, Any]]) -> list[tuple[float, float]]:
+    """Per draw flown by both controllers, their estimator error RMS over the same
+    vehicle time (:func:`ibsmc_offboard.simflight.estimate_error_common`: the bins both flew);
+    a row without bins (an older results.csv) gives its own track-phase RMS."""
+    from ibsmc_offboard.simflight import estimate_error_common
+
+    by = {(int(r["index"]), r["controller"]): r for r in rows}
+    out = []
+    for (i, c), ra in sorted(by.items()):
+        rb = by.get((i, "px4"))
+        if c != "ibsmc" or rb is None:
+            continue
+        a, b = str(ra.get("estimate_error_bins") or ""), str(rb.get("estimate_error_bins") or "")
+        if a and b:
+            ea, eb, _ = estimate_error_common(a, b)
+        else:
+            ea, eb = _num(ra.get("estimate_error_rms_m")), _num(rb.get("estimate_error_rms_m"))
+        if math.isfinite(ea) and math.isfinite(eb):
+            out.append((ea, eb))
+    return out
+
+
 def by_noise(rows: Sequence[dict[str, Any]], ratio_ci: Any, pairs: Any, seed: int = 0
              ) -> dict[str, Any]:
     """Per GPS-noise class ("off", "on"): the IB-SMC/P-PID ratio of the tracking RMS
@@ -159,8 +185,8 @@ def by_noise(rows: Sequence[dict[str, Any]], ratio_ci: Any, pairs: Any, seed: in
             e = [_num(r.get("estimate_error_rms_m")) for r in rs if r["controller"] == c]
             e = [x for x in e if math.isfinite(x)]
             d[f"estimate_error_median_m_{c}"] = float(np.median(e)) if e else math.nan
-        pe = pairs(ok, "estimate_error_rms_m")
-        d["pairs_same_estimate"] = sum(1 for _, a, b in pe
+        pe = _estimate_pairs(ok)
+        d["pairs_same_estimate"] = sum(1 for a, b in pe
                                        if abs(a - b) <= PAIR_ESTIMATE_TOL * max(a, b))
         d["pairs_estimate"] = len(pe)
         out[label] = d
@@ -193,7 +219,8 @@ def format_classes(s: dict[str, Any]) -> str:
               "infeasible = the rotors cannot hover it, or the planned path asks more of a "
               f"rotor than it gives for long enough to fall {LAG_MAX_M:g} m behind; "
               f"marginal = under {MARGIN:.0%} headroom (or above the rotors only briefly), "
-              "or more tilt than the mission's limit; flyable = the rest.", ""]
+              "or more tilt than the mission's limit, or a d2 yaw the rotors cannot "
+              "cancel (it spins the vehicle up); flyable = the rest.", ""]
     noise = s.get("noise") or {}
     if noise:
         lines += ["| GPS noise | flights | IB-SMC/P-PID vs truth [95 %] | IB-SMC/P-PID vs "

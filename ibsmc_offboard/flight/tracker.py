@@ -31,6 +31,7 @@ from dataclasses import dataclass, field, replace
 from enum import Enum
 from typing import Any
 
+from ..effectiveness import EffectivenessWatch
 from ..estimate import EstimateGuard, GuardResult
 from ..failsafe import EXIT_ABORTED, EXIT_LINK, Action, Decision, Supervisor, VehicleView
 from ..flightcontrol import Envelope
@@ -200,6 +201,7 @@ class Tracker:
         self.waypoints = WaypointBook()
         #: the reference's time-scaling (controllers that pace it: the IB-SMC), else None
         self.pacer: ReferencePacer | None = None
+        self.effectiveness = EffectivenessWatch()
         self._slowed = False
         #: the last sample the estimate guard admitted (in the flight's frame), None
         #: before one: what the flight controls on and its failsafe rules judge
@@ -452,6 +454,11 @@ class Tracker:
         if pacer.degraded and not was:
             step.notes.append(f"lost effectiveness at t={tv - self.t0:.1f} s: "
                               f"{pacer.degraded}")
+        why = self.effectiveness.check(tv, err, pacer.degraded)      # effectiveness.py
+        if why is not None and self.streaming:
+            d = self.supervisor.land_here(why, "effectiveness")
+            if d is not None:
+                step.decisions.append(self._decide(d))
         if sigma < 0.9 and not self._slowed:
             self._slowed = True
             step.notes.append(f"path slowed to {sigma:.2f} of its speed at "
@@ -547,7 +554,14 @@ class Tracker:
         wall-clock wait for touchdown is the backstop it never was.)"""
         tv = sample.time_s
         pos = sample.position
-        if self.phase == Phase.DESCENT and self.seen_airborne:
+        # the trajectory's own landing segment counts too: with a GPS's vertical error the
+        # vehicle may touch the ground before the plan does (the estimate 0.8 m above it),
+        # and PX4 disarms COM_DISARM_LAND (2 s) after its land detector says landed
+        # (Commander::handleAutoDisarm, _auto_disarm_landed): a touchdown seen only when
+        # the plan ends came after that disarm, "disarmed in flight" (campaign draw 31)
+        landing = self.phase == Phase.DESCENT or (self.phase == Phase.TRAJECTORY
+                                                   and step.phase == "land")
+        if landing and self.seen_airborne:
             if sample.landed_state != MAV_LANDED_STATE_UNDEFINED:
                 down = sample.landed_state == MAV_LANDED_STATE_ON_GROUND
             else:

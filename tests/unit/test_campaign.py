@@ -4,6 +4,7 @@ pairing and the bootstrap interval of the paired ratio are right on cases worked
 
 from __future__ import annotations
 
+import dataclasses
 import math
 
 import numpy as np
@@ -164,6 +165,23 @@ def test_a_draw_is_classed_from_its_airframe_payload_motor_and_wind() -> None:
     assert windy["feas_class"] == "marginal" and windy["feas_binding"] == "tilt", windy
 
 
+def test_a_d2_yaw_the_rotors_cannot_cancel_is_marginal() -> None:
+    """Campaign draw 34 of seed 2021 (payload 0.89, rotor 0 at 79 %, a 4.5 m/s wind, the
+    paper's disturbances): within the rotors with yaw let go (utilisation 0.84), but
+    cancelling d2's yaw too asks 1.15 of rotor 0, so the vehicle spins up while d2 acts
+    (both controllers reached 4-5 rad/s): marginal, binding "yaw". The same draw with
+    the weak motor on rotor 2 holds the yaw: flyable."""
+    from bench import campaign_classes as cl
+
+    d34 = cp.make_draws(2021, 35)[34]
+    assert d34.motor_index == 0 and d34.paper_disturbances
+    got = cl.draw_feasibility(d34, cp.STADIUM)
+    assert got["feas_class"] == "marginal" and got["feas_binding"] == "yaw", got
+    assert got["feas_util"] < 0.9
+    moved = cl.draw_feasibility(dataclasses.replace(d34, motor_index=2), cp.STADIUM)
+    assert moved["feas_class"] == "flyable", moved
+
+
 def test_failures_are_counted_by_the_draws_class_and_noise_class() -> None:
     rows = []
     for i in range(6):
@@ -198,3 +216,32 @@ def test_the_median_and_its_bootstrap_interval() -> None:
     assert med == 3.0 and lo <= med <= hi and hi <= 100.0
     assert cl.median_ci([1.0, math.inf, math.inf])[0] == math.inf
     assert all(math.isnan(x) for x in cl.median_ci([]))
+
+
+def test_a_pairs_estimator_error_is_compared_over_the_vehicle_time_both_flew() -> None:
+    """The two flights of a draw meet the same GPS noise at the same vehicle times, but
+    one slowed down flies longer: over their own track phases their estimator errors
+    differ (campaign draw 31: 13 %), over the 5 s bins both flew whole they agree. Bins
+    one flight only began (fewer samples) are left out; a row without bins falls back to
+    its own RMS."""
+    from ibsmc_offboard.simflight import estimate_error_common
+
+    # the same error (1 m^2 per sample) over 4 common bins; the longer flight goes on at
+    # 4 m^2 for 3 more bins; the shorter one's last bin is cut short
+    short = "4:250:250 5:250:250 6:250:250 7:250:250 8:40:40"
+    long_ = "4:250:250 5:250:250 6:250:250 7:250:250 8:1000:250 9:1000:250 10:1000:250"
+    a, b, n = estimate_error_common(long_, short)
+    assert (a, b, n) == (pytest.approx(1.0), pytest.approx(1.0), 4)
+    assert math.isnan(estimate_error_common("", short)[0])
+
+    def row(i: int, c: str, bins: str, own: float) -> dict[str, object]:
+        return {"index": i, "controller": c, "rms_3d_m": 0.1, "max_3d_m": 0.1,
+                "est_rms_3d_m": 0.1, "failsafe": False, "failed": "False",
+                "offboard_t_s": 22.0, "feas_class": "flyable", "gps_noise": True,
+                "estimate_error_rms_m": own, "estimate_error_bins": bins}
+
+    rows = [row(0, "ibsmc", long_, 1.6), row(0, "px4", short, 1.0),      # same over bins
+            row(1, "ibsmc", "", 1.6), row(1, "px4", "", 1.0)]             # no bins: apart
+    s = cp.summarize(rows)
+    assert s["noise"]["on"]["pairs_estimate"] == 2
+    assert s["noise"]["on"]["pairs_same_estimate"] == 1
