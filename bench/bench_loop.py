@@ -30,6 +30,7 @@ from ibsmc_offboard.mavlink.codec import MavCodec
 from ibsmc_offboard.mission import load_mission
 from ibsmc_offboard.params import load_airframe, load_gains
 from ibsmc_offboard.simflight import STADIUM, STADIUM_HOME
+from ibsmc_offboard.vehicle import PositionSample
 
 from .table import Row, row
 
@@ -77,8 +78,9 @@ def make_flight(n: int, log_path: Path | None) -> tuple[Any, _CannedLink]:
 
     def feed(*msgs: Any) -> None:
         for msg in f.codec.decode(b"".join(vehicle.encode(x) for x in msgs), datagram=True):
-            if f.state.update(msg, time.monotonic()) == "LOCAL_POSITION_NED":
-                f.estimate = f.state.position    # what the estimate guard admits first
+            taken = f.state.update(msg, time.monotonic())
+            if isinstance(taken, PositionSample) and taken.source == "LOCAL_POSITION_NED":
+                f.estimate = taken    # what the estimate guard admits first
 
     lat, lon, alt = STADIUM_HOME
     feed(m.heartbeat_encode(2, 12, 157, PX4_OFFBOARD, 4))

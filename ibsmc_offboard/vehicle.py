@@ -119,6 +119,7 @@ class AttitudeSample:
     yaw_rad: float
     omega_frd: Vec3          # body rates, rad/s
     arrival_s: float
+    source: str = "ATTITUDE_QUATERNION"     # or "ATTITUDE"
 
     def R_ned_frd(self) -> Any:
         return quat_to_matrix(self.q_ned_frd)
@@ -189,6 +190,32 @@ class StatusText:
 
 
 @dataclass(frozen=True)
+class TextChunk:
+    """A STATUSTEXT chunk taken, its text not complete yet (MAVLink 2 chunking)."""
+
+    text_id: int
+    arrival_s: float
+
+
+@dataclass(frozen=True)
+class LandedState:
+    """EXTENDED_SYS_STATE's landed state (MAV_LANDED_STATE_*)."""
+
+    landed_state: int
+    arrival_s: float
+
+
+@dataclass(frozen=True)
+class Timesync:
+    """A TIMESYNC from the vehicle: a request of its own (tc1 0) or an answer (tc1 its
+    boot time, ns; ts1 the request's)."""
+
+    tc1: int
+    ts1: int
+    arrival_s: float
+
+
+@dataclass(frozen=True)
 class CommandAck:
     command: int
     result: int
@@ -217,6 +244,13 @@ class ParamValue:
     value: float             # decoded: ints as their integer value
     param_type: int
     arrival_s: float
+
+
+#: What :meth:`VehicleState.update` returns for an accepted message: the typed sample it
+#: made (a position's and an attitude's ``source`` names the message).
+Telemetry = (HeartbeatSample | PositionSample | AttitudeSample | AttitudeTargetSample
+             | LandedState | Origin | BatterySample | StatusText | TextChunk | ParamValue
+             | CommandAck | Timesync)
 
 
 @dataclass
@@ -328,8 +362,9 @@ class VehicleState:
 
     # ------------------------------------------------------------------ update
 
-    def update(self, msg: Any, arrival_s: float) -> str | None:
-        """Take one decoded message; return its type if it was accepted, else None."""
+    def update(self, msg: Any, arrival_s: float) -> Telemetry | None:
+        """Take one decoded message; return the typed sample it made if it was accepted
+        (:data:`Telemetry`), else None."""
         if not self._from_autopilot(msg):
             self.stats.foreign += 1
             return None
@@ -348,13 +383,13 @@ class VehicleState:
             self.stats.ignored += 1
             self.last_arrival_s = arrival_s
             return None
-        ok = handler(self, msg, arrival_s)
-        if not ok:
+        taken: Telemetry | None = handler(self, msg, arrival_s)
+        if taken is None:
             return None
         self.last_arrival_s = arrival_s
         self.stats.accepted += 1
         self.stats.by_type[kind] = self.stats.by_type.get(kind, 0) + 1
-        return kind
+        return taken
 
     def _attitude_flow(self, time_s: float) -> None:
         """Track since when (vehicle time) the attitude has arrived without a gap."""
@@ -367,13 +402,11 @@ class VehicleState:
         times = [x.time_s for x in (self.position, self.attitude) if x is not None]
         return max(times) if times else math.nan
 
-    def _reject_non_finite(self) -> bool:
+    def _reject_non_finite(self) -> None:
         self.stats.non_finite += 1
-        return False
 
-    def _reject_implausible(self) -> bool:
+    def _reject_implausible(self) -> None:
         self.stats.implausible += 1
-        return False
 
     # ------------------------------------------------------------------ the clock
 
@@ -447,59 +480,65 @@ class VehicleState:
             else max(2.0 * self.clock_rate, MIN_CLOCK_RATE_BOUND)
         return FORWARD_TOLERANCE_S + max(0.0, t - self._newest_arrival_s) * rate
 
-    def _on_heartbeat(self, msg: Any, t: float) -> bool:
+    def _on_heartbeat(self, msg: Any, t: float) -> HeartbeatSample | None:
         if msg.autopilot != MAV_AUTOPILOT_PX4 or msg.type == MAV_TYPE_GCS:
             # not the autopilot's own, even from its ids (a GCS never is the autopilot):
             # the flight's mode and arming are read from the autopilot's alone (F2)
             self.stats.ignored += 1
-            return False
+            return None
         if decode_custom_mode(int(msg.custom_mode)) is None:
-            return self._reject_implausible()
+            self._reject_implausible()
+            return None
         self.heartbeat = HeartbeatSample(int(msg.base_mode), int(msg.custom_mode),
                                          int(msg.system_status), int(msg.type), t,
                                          self.newest_time_s())
-        return True
+        return self.heartbeat
 
-    def _on_local_position(self, msg: Any, t: float) -> bool:
+    def _on_local_position(self, msg: Any, t: float) -> PositionSample | None:
         vals = (msg.x, msg.y, msg.z, msg.vx, msg.vy, msg.vz)
         if not _all_finite(vals):
-            return self._reject_non_finite()
+            self._reject_non_finite()
+            return None
         if not plausible((msg.x, msg.y, msg.z), (msg.vx, msg.vy, msg.vz)):
-            return self._reject_implausible()
+            self._reject_implausible()
+            return None
         time_s = msg.time_boot_ms / 1000.0
         if not self._clock(time_s, "LOCAL_POSITION_NED", t):
-            return False
+            return None
         if self.position is not None and self.position.source == "LOCAL_POSITION_NED" \
                 and time_s <= self.position.time_s:
             self.stats.out_of_order += 1
-            return False
+            return None
         reset = self.odometry.reset_counter if self.odometry is not None else 0
         self._position_before = self.position
         self.position = PositionSample(time_s, (float(msg.x), float(msg.y), float(msg.z)),
                                        (float(msg.vx), float(msg.vy), float(msg.vz)), t,
                                        "LOCAL_POSITION_NED", reset)
         self._accepted_time(time_s, t)
-        return True
+        return self.position
 
-    def _on_odometry(self, msg: Any, t: float) -> bool:
+    def _on_odometry(self, msg: Any, t: float) -> PositionSample | None:
         q = tuple(float(c) for c in msg.q)
         vals = (msg.x, msg.y, msg.z, msg.vx, msg.vy, msg.vz, *q)
         if not _all_finite(vals):
-            return self._reject_non_finite()
+            self._reject_non_finite()
+            return None
         if not plausible((msg.x, msg.y, msg.z), (msg.vx, msg.vy, msg.vz)):
-            return self._reject_implausible()
+            self._reject_implausible()
+            return None
         if msg.frame_id != MAV_FRAME_LOCAL_NED:
             self.stats.ignored += 1
-            return False
+            return None
         time_s = msg.time_usec / 1e6
         body = msg.child_frame_id in (MAV_FRAME_BODY_FRD, MAV_FRAME_BODY_NED)
         if body and not any(q):
-            return self._reject_non_finite()
+            self._reject_non_finite()
+            return None
         if not self._clock(time_s, "ODOMETRY", t):
-            return False
+            return None
         if self.odometry is not None and time_s <= self.odometry.time_s:
             self.stats.out_of_order += 1
-            return False
+            return None
         v = (float(msg.vx), float(msg.vy), float(msg.vz))
         if body:
             R = quat_to_matrix(q)
@@ -509,67 +548,75 @@ class VehicleState:
         self.odometry = PositionSample(time_s, (float(msg.x), float(msg.y), float(msg.z)),
                                        v, t, "ODOMETRY", int(msg.reset_counter))
         self._accepted_time(time_s, t)
-        return True
+        return self.odometry
 
-    def _on_attitude(self, msg: Any, t: float) -> bool:
+    def _on_attitude(self, msg: Any, t: float) -> AttitudeSample | None:
         vals = (msg.roll, msg.pitch, msg.yaw, msg.rollspeed, msg.pitchspeed, msg.yawspeed)
         if not _all_finite(vals):
-            return self._reject_non_finite()
+            self._reject_non_finite()
+            return None
         if any(abs(x) > MAX_RATE_RAD_S for x in vals):
-            return self._reject_implausible()
+            self._reject_implausible()
+            return None
         time_s = msg.time_boot_ms / 1000.0
         if not self._clock(time_s, "ATTITUDE", t):
-            return False
+            return None
         if self.attitude is not None and time_s < self.attitude.time_s:
             self.stats.out_of_order += 1
-            return False
+            return None
         roll, pitch, yaw = float(msg.roll), float(msg.pitch), float(msg.yaw)
         self._attitude_flow(time_s)
         self.attitude = AttitudeSample(time_s, euler_to_quat(roll, pitch, yaw), roll, pitch,
                                        yaw, (float(msg.rollspeed), float(msg.pitchspeed),
-                                             float(msg.yawspeed)), t)
+                                             float(msg.yawspeed)), t, "ATTITUDE")
         self._accepted_time(time_s, t)
-        return True
+        return self.attitude
 
-    def _on_attitude_quaternion(self, msg: Any, t: float) -> bool:
+    def _on_attitude_quaternion(self, msg: Any, t: float) -> AttitudeSample | None:
         q = (float(msg.q1), float(msg.q2), float(msg.q3), float(msg.q4))
         rates = (float(msg.rollspeed), float(msg.pitchspeed), float(msg.yawspeed))
         if not _all_finite((*q, *rates)):
-            return self._reject_non_finite()
+            self._reject_non_finite()
+            return None
         if any(abs(x) > MAX_RATE_RAD_S for x in rates):
-            return self._reject_implausible()
+            self._reject_implausible()
+            return None
         norm = math.sqrt(sum(c * c for c in q))
         if not 0.5 < norm < 1.5:
-            return self._reject_non_finite()
+            self._reject_non_finite()
+            return None
         time_s = msg.time_boot_ms / 1000.0
         if not self._clock(time_s, "ATTITUDE_QUATERNION", t):
-            return False
+            return None
         if self.attitude is not None and time_s < self.attitude.time_s:
             self.stats.out_of_order += 1
-            return False
+            return None
         qn = (q[0] / norm, q[1] / norm, q[2] / norm, q[3] / norm)
         roll, pitch, yaw = quat_to_euler(qn)
         self._attitude_flow(time_s)
-        self.attitude = AttitudeSample(time_s, qn, roll, pitch, yaw, rates, t)
+        self.attitude = AttitudeSample(time_s, qn, roll, pitch, yaw, rates, t,
+                                       "ATTITUDE_QUATERNION")
         self._accepted_time(time_s, t)
-        return True
+        return self.attitude
 
-    def _on_attitude_target(self, msg: Any, t: float) -> bool:
+    def _on_attitude_target(self, msg: Any, t: float) -> AttitudeTargetSample | None:
         q = tuple(float(c) for c in msg.q)
         if not _all_finite((*q, float(msg.thrust))):
-            return self._reject_non_finite()
+            self._reject_non_finite()
+            return None
         norm = math.sqrt(sum(c * c for c in q))
         if not 0.5 < norm < 1.5:
-            return self._reject_non_finite()
+            self._reject_non_finite()
+            return None
         qn = (q[0] / norm, q[1] / norm, q[2] / norm, q[3] / norm)
         self.attitude_target = AttitudeTargetSample(msg.time_boot_ms / 1000.0, qn,
                                                     float(msg.thrust), t)
-        return True
+        return self.attitude_target
 
-    def _on_extended_sys_state(self, msg: Any, t: float) -> bool:
+    def _on_extended_sys_state(self, msg: Any, t: float) -> LandedState | None:
         self.landed_state = int(msg.landed_state)
         self.landed_state_arrival_s = t
-        return True
+        return LandedState(self.landed_state, t)
 
     def _origin(self, msg: Any, source: str, t: float) -> Origin | None:
         lat, lon, alt = msg.latitude / 1e7, msg.longitude / 1e7, msg.altitude / 1e3
@@ -580,26 +627,27 @@ class VehicleState:
             return None
         return Origin(lat, lon, alt, source, t)
 
-    def _on_gps_global_origin(self, msg: Any, t: float) -> bool:
+    def _on_gps_global_origin(self, msg: Any, t: float) -> Origin | None:
         origin = self._origin(msg, "GPS_GLOBAL_ORIGIN", t)
         if origin is None:
-            return False
+            return None
         self.gps_origin = origin
-        return True
+        return self.gps_origin
 
-    def _on_home_position(self, msg: Any, t: float) -> bool:
+    def _on_home_position(self, msg: Any, t: float) -> Origin | None:
         home = self._origin(msg, "HOME_POSITION", t)
         if home is None:
-            return False
+            return None
         ned = (float(msg.x), float(msg.y), float(msg.z))
         if not _all_finite(ned) or max(abs(c) for c in ned) > 1e5:
-            return self._reject_implausible()
+            self._reject_implausible()
+            return None
         self.home, self.home_ned = home, ned
         lat0, lon0, alt0 = origin_of(home.lat_deg, home.lon_deg, home.alt_m, *ned)
         self.home_origin = Origin(lat0, lon0, alt0, HOME_ORIGIN_SOURCE, t)
-        return True
+        return self.home
 
-    def _on_sys_status(self, msg: Any, t: float) -> bool:
+    def _on_sys_status(self, msg: Any, t: float) -> BatterySample | None:
         self.sensors_health = int(msg.onboard_control_sensors_health)
         remaining = float(msg.battery_remaining)
         volt = float(msg.voltage_battery)
@@ -608,9 +656,9 @@ class VehicleState:
         self.battery = BatterySample(remaining if 0 <= remaining <= 100 else math.nan,
                                      volt / 1000.0 if volt != 0xFFFF else math.nan,
                                      "SYS_STATUS", t)
-        return True
+        return self.battery
 
-    def _on_battery_status(self, msg: Any, t: float) -> bool:
+    def _on_battery_status(self, msg: Any, t: float) -> BatterySample | None:
         remaining = float(msg.battery_remaining)
         cells = [v for v in msg.voltages if v != 0xFFFF]
         volt = sum(cells) / 1000.0 if cells else math.nan
@@ -618,9 +666,9 @@ class VehicleState:
             self.stats.implausible += 1
         self.battery = BatterySample(remaining if 0 <= remaining <= 100 else math.nan, volt,
                                      "BATTERY_STATUS", t)
-        return True
+        return self.battery
 
-    def _on_statustext(self, msg: Any, t: float) -> bool:
+    def _on_statustext(self, msg: Any, t: float) -> StatusText | TextChunk | None:
         """MAVLink 2 splits texts over 50 characters into chunks sharing an ``id``
         (``chunk_seq`` 0, 1, ...); the last chunk is shorter than 50 characters."""
         raw = msg.text.decode("utf-8", "replace") if isinstance(msg.text, bytes) \
@@ -629,33 +677,36 @@ class VehicleState:
         text_id = int(getattr(msg, "id", 0) or 0)
         if text_id == 0:
             self.statustexts.append(StatusText(int(msg.severity), raw.strip(), t))
-            return True
+            return self.statustexts[-1]
         parts = self._chunks.setdefault(text_id, [])
         parts.append(raw)
         if len(raw) < 50 or len(parts) > 20:
             del self._chunks[text_id]
             self.statustexts.append(StatusText(int(msg.severity), "".join(parts).strip(), t))
-        return True
+            return self.statustexts[-1]
+        return TextChunk(text_id, t)
 
-    def _on_param_value(self, msg: Any, t: float) -> bool:
+    def _on_param_value(self, msg: Any, t: float) -> ParamValue | None:
         name = param_id_str(msg.param_id)
         value = param_value_to_float(float(msg.param_value), int(msg.param_type))
         if not math.isfinite(value):
-            return self._reject_non_finite()
+            self._reject_non_finite()
+            return None
         self.params[name] = ParamValue(name, value, int(msg.param_type), t)
-        return True
+        return self.params[name]
 
-    def _on_command_ack(self, msg: Any, t: float) -> bool:
+    def _on_command_ack(self, msg: Any, t: float) -> CommandAck | None:
         self.last_ack = CommandAck(int(msg.command), int(msg.result),
                                    int(getattr(msg, "progress", 0) or 0),
                                    int(getattr(msg, "result_param2", 0) or 0),
                                    int(getattr(msg, "target_system", 0) or 0),
                                    int(getattr(msg, "target_component", 0) or 0), t)
-        return True
+        return self.last_ack
 
-    def _on_timesync(self, msg: Any, t: float) -> bool:
+    def _on_timesync(self, msg: Any, t: float) -> Timesync | None:
         """Taken for the flight's loop-delay measure (:mod:`ibsmc_offboard.flight`)."""
-        return int(msg.tc1) >= 0 and int(msg.ts1) >= 0
+        tc1, ts1 = int(msg.tc1), int(msg.ts1)
+        return Timesync(tc1, ts1, t) if tc1 >= 0 and ts1 >= 0 else None
 
     # ------------------------------------------------------------------ queries
 

@@ -391,12 +391,11 @@ class FlightBase(FlightIO):
 
     # ====================================================== control tick
 
-    def _on_position(self, t_arrival: float) -> None:
-        """A LOCAL_POSITION_NED sample ``state`` has just taken (raw): one tracker step
-        (:meth:`Tracker.step`: the estimate guard, the supervision, the control) decides,
-        and :meth:`_enact` sends and carries out what it decided."""
-        pos = self.state.position
-        assert pos is not None
+    def _on_position(self, pos: PositionSample, t_arrival: float) -> None:
+        """A LOCAL_POSITION_NED sample, as the telemetry took it (raw, the typed sample
+        :meth:`VehicleState.update` returned): one tracker step (:meth:`Tracker.step`: the
+        estimate guard, the supervision, the control) decides, and :meth:`_enact` sends
+        and carries out what it decided."""
         judge = self._watch and not (self.config.lockstep and self._stalled(
             time.monotonic(), decide=self.link.backlog == 0))
         step = self.tracker.step(

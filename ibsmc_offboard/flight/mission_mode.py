@@ -58,6 +58,7 @@ from ..mavlink.transport import Link
 from ..mission import Mission, Plan
 from ..mission import plan as make_plan
 from ..params import Airframe, Gains
+from ..vehicle import PositionSample
 from .config import FlightConfig
 from .result import FlightResult
 from .runtime import Flight
@@ -199,8 +200,8 @@ class MissionFlight(Flight):
             if reply is not None:
                 self._send(reply)
 
-    def _on_position(self, t_arrival: float) -> None:
-        super()._on_position(t_arrival)     # the estimate guard and the supervision
+    def _on_position(self, pos: PositionSample, t_arrival: float) -> None:
+        super()._on_position(pos, t_arrival)    # the estimate guard and the supervision
         self._row()
 
     # --------------------------------------------------------------- mission upload

@@ -43,6 +43,15 @@ from ..mavlink.px4 import (
     MavCmd,
     PX4Mode,
 )
+from ..vehicle import (
+    AttitudeSample,
+    CommandAck,
+    HeartbeatSample,
+    Origin,
+    PositionSample,
+    StatusText,
+    Timesync,
+)
 from .base import _cancel_and_wait
 from .config import (
     DELAY_SAMPLES_WAIT_S,
@@ -131,9 +140,11 @@ class Flight(Preflight, FailsafeRunner, Timing):
                     self._uncork(keep=True)     # the answer, with what it answers for
 
     def _take(self, msg: Any, t: float) -> None:
-        """One message from the vehicle, arrived at ``t`` (the flight's clock)."""
+        """One message from the vehicle, arrived at ``t`` (the flight's clock): the
+        telemetry takes it (:meth:`VehicleState.update`) and returns the typed sample it
+        made, which is what the flight acts on (a LOCAL_POSITION_NED: one tracker step)."""
         state = self.state
-        kind = state.update(msg, t)
+        taken = state.update(msg, t)
         if state.stats.reboots != self._reboots_noted:
             self._on_reboot()
         if state.stats.unsigned_heartbeats and not self._unsigned_hb_warned:
@@ -141,31 +152,31 @@ class Flight(Preflight, FailsafeRunner, Timing):
             self.report("warning: an unsigned HEARTBEAT with the vehicle's ids "
                         "(the vehicle signs): ignored, as every unsigned frame "
                         "from now on (counted in telemetry_unsigned_ignored)")
-        if kind is None:
+        if taken is None:
             if self._reboot is None and state.pinned \
                     and msg.get_srcSystem() == state.system_id \
                     and msg.get_srcComponent() == state.component_id \
                     and not (state.seen_signing and not getattr(msg, "_signed", False)):
                 self._on_unhandled(msg, t)
             return
-        if self._reboot is not None and kind not in ("COMMAND_ACK", "STATUSTEXT"):
+        if self._reboot is not None and not isinstance(taken, (CommandAck, StatusText)):
             return    # the new boot's telemetry: nothing of it is flown on
-        if kind == "LOCAL_POSITION_NED":
-            self._on_position(t)
-        elif kind == "COMMAND_ACK":
-            self.commands.on_ack(msg, t)
-        elif kind in ("GPS_GLOBAL_ORIGIN", "HOME_POSITION"):
-            self._check_origin()
-        elif kind == "TIMESYNC":
-            self._on_timesync(msg)
-        elif kind in ("HEARTBEAT", "ATTITUDE_QUATERNION"):
-            if kind == "HEARTBEAT":
-                self._on_mode(state.heartbeat)
-            self._supervise(t)
-        elif kind == "STATUSTEXT":
-            st = state.statustexts[-1]
-            if st.severity <= 4:
-                self._vehicle_says(st.text, t)
+        match taken:
+            case PositionSample(source="LOCAL_POSITION_NED"):
+                self._on_position(taken, t)
+            case CommandAck():
+                self.commands.on_ack(msg, t)
+            case Origin():
+                self._check_origin()
+            case Timesync():
+                self._on_timesync(taken)
+            case HeartbeatSample():
+                self._on_mode(taken)
+                self._supervise(t)
+            case AttitudeSample(source="ATTITUDE_QUATERNION"):
+                self._supervise(t)
+            case StatusText(severity=severity, text=text) if severity <= 4:
+                self._vehicle_says(text, t)
 
     def _goodbye(self) -> None:
         """In lockstep, leaving: the ticks taken answered, then a HEARTBEAT with

@@ -11,9 +11,9 @@ from __future__ import annotations
 
 import math
 import time
-from typing import Any
 
 from ..failsafe import EXIT_LINK, Decision
+from ..vehicle import Timesync
 from .base import FlightBase
 from .config import DELAY_GRACE_S, DELAY_GRACE_WALL_S, LOCKSTEP_STALL_S
 
@@ -61,7 +61,7 @@ class Timing(FlightBase):
             del self._ts_sent[next(iter(self._ts_sent))]
         self._send(self.codec.mav.timesync_encode(0, ts1))
 
-    def _on_timesync(self, msg: Any) -> None:
+    def _on_timesync(self, msg: Timesync) -> None:
         """An answer: the loop delay is PX4's receipt time (tc1) minus the vehicle time of
         the newest sample ibsmc-fly held when it sent the request, the delay a setpoint
         computed then would have had (the sample's age on arrival, the processing, the

@@ -22,7 +22,7 @@ from flight_rig import finish, summary
 
 from ibsmc_offboard.mavlink.codec import MavCodec
 from ibsmc_offboard.mavlink.px4 import MAV_AUTOPILOT_PX4, MAV_TYPE_GCS, MAV_TYPE_QUADROTOR, PX4Mode
-from ibsmc_offboard.vehicle import VehicleState
+from ibsmc_offboard.vehicle import Telemetry, VehicleState
 
 MAV_AUTOPILOT_ARDUPILOTMEGA = 3
 CUSTOM, ARMED = 1, 128                  # MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, _SAFETY_ARMED
@@ -38,7 +38,7 @@ def _hb(sysid: int, compid: int, mav_type: int, autopilot: int, mode: PX4Mode,
                                            STANDBY))
 
 
-def _feed(s: VehicleState, frame: bytes, t: float) -> str | None:
+def _feed(s: VehicleState, frame: bytes, t: float) -> Telemetry | None:
     return s.update(MavCodec(255, 190).decode(frame)[0], t)
 
 
@@ -54,7 +54,7 @@ def test_the_pin_and_the_mode_come_from_the_named_autopilot_only() -> None:
     assert _feed(s, _hb(1, 1, MAV_TYPE_GCS, MAV_AUTOPILOT_PX4, PX4Mode.POSCTL), 0.2) is None
     assert not s.pinned
     assert _feed(s, _hb(1, 1, MAV_TYPE_QUADROTOR, MAV_AUTOPILOT_PX4, PX4Mode.OFFBOARD,
-                        armed=True), 0.3) == "HEARTBEAT"
+                        armed=True), 0.3) is s.heartbeat is not None
     assert (s.system_id, s.component_id) == (1, 1)
     # pinned: none of the spoofs changes the mode or the arming the flight reads
     for frame in (_hb(77, 1, MAV_TYPE_QUADROTOR, MAV_AUTOPILOT_PX4, PX4Mode.POSCTL),

@@ -83,7 +83,7 @@ def _stream(st: VehicleState, rx: MavCodec, tx: MavCodec, t0: float, ms0: int, n
     for _ in range(n):
         t += 0.02
         ms += int(20 * rate)
-        assert st.update(_msg(rx, _pos(tx, ms)), t) == "LOCAL_POSITION_NED"
+        assert st.update(_msg(rx, _pos(tx, ms)), t) is st.position is not None
     return t, ms
 
 
@@ -92,7 +92,7 @@ def _stream(st: VehicleState, rx: MavCodec, tx: MavCodec, t0: float, ms0: int, n
 def test_one_sample_stamped_ahead_is_held_and_the_clock_goes_on(rate, ahead_s):
     tx, rx = _vehicle_codec(), _rx()
     st = VehicleState()
-    assert st.update(_msg(rx, _hb(tx, OFFBOARD)), 0.0) == "HEARTBEAT"
+    assert st.update(_msg(rx, _hb(tx, OFFBOARD)), 0.0) is st.heartbeat is not None
     t, ms = _stream(st, rx, tx, 0.0, 10_000, 200, rate=rate)        # 4 s: rate measured
     assert st.clock_rate == pytest.approx(rate, rel=0.05)
     forged = _msg(rx, _pos(tx, ms + int(ahead_s * 1000), x=50.0))
@@ -110,7 +110,7 @@ def test_a_jump_the_arrival_clock_explains_is_taken_at_once():
     st = VehicleState()
     st.update(_msg(rx, _hb(tx, OFFBOARD)), 0.0)
     t, ms = _stream(st, rx, tx, 0.0, 10_000, 200)
-    assert st.update(_msg(rx, _pos(tx, ms + 1500)), t + 1.5) == "LOCAL_POSITION_NED"
+    assert st.update(_msg(rx, _pos(tx, ms + 1500)), t + 1.5) is st.position is not None
     assert st.stats.ahead_held == 0
 
 
@@ -121,7 +121,7 @@ def test_a_real_jump_is_confirmed_by_the_second_sample():
     t, ms = _stream(st, rx, tx, 0.0, 10_000, 200)
     jump = ms + 5000
     assert st.update(_msg(rx, _pos(tx, jump)), t + 0.02) is None
-    assert st.update(_msg(rx, _pos(tx, jump + 20)), t + 0.04) == "LOCAL_POSITION_NED"
+    assert st.update(_msg(rx, _pos(tx, jump + 20)), t + 0.04) is st.position is not None
     assert st.stats.clock_jumps == 1 and st.position is not None
     assert st.position.time_s == (jump + 20) / 1000
     assert FORWARD_TOLERANCE_S < 0.8      # below ibsmc-fly's telemetry-gap rule
@@ -132,7 +132,7 @@ def test_with_a_key_an_unsigned_heartbeat_never_changes_the_mode():
     forger = _vehicle_codec()                         # the vehicle's ids, no key
     rx = _rx(KEY)
     st = VehicleState(signed_state=True)
-    assert st.update(_msg(rx, _hb(vehicle, OFFBOARD)), 0.0) == "HEARTBEAT"
+    assert st.update(_msg(rx, _hb(vehicle, OFFBOARD)), 0.0) is st.heartbeat is not None
     assert st.seen_signing
     forged = _msg(rx, _hb(forger, POSCTL, armed=False))   # HEARTBEAT passes the codec
     assert not getattr(forged, "_signed", False)
@@ -155,7 +155,7 @@ def test_with_signing_required_only_a_signed_heartbeat_pins_the_vehicle():
     st = VehicleState(signed_state=True, pin_signed_only=True)
     assert st.update(_msg(rx, _hb(forger, OFFBOARD, armed=True)), 0.0) is None
     assert not st.pinned and st.stats.foreign == 1
-    assert st.update(_msg(rx, _hb(vehicle, OFFBOARD, armed=False)), 0.1) == "HEARTBEAT"
+    assert st.update(_msg(rx, _hb(vehicle, OFFBOARD, armed=False)), 0.1) is st.heartbeat is not None
     assert st.system_id == 1 and st.heartbeat is not None and not st.heartbeat.armed
 
 
@@ -165,7 +165,7 @@ def test_unsigned_state_is_ignored_even_when_unsigned_frames_are_accepted():
     vehicle, forger, rx = _vehicle_codec(KEY), _vehicle_codec(), _rx(KEY, require=False)
     st = VehicleState(signed_state=True)
     st.update(_msg(rx, _hb(vehicle, OFFBOARD)), 0.0)
-    assert st.update(_msg(rx, _pos(vehicle, 60_000)), 0.01) == "LOCAL_POSITION_NED"
+    assert st.update(_msg(rx, _pos(vehicle, 60_000)), 0.01) is st.position is not None
     for i in range(3):                               # a clock back at 0: a "reboot"
         assert st.update(_msg(rx, _pos(forger, 10 + 20 * i)), 0.02 + 0.02 * i) is None
     assert st.stats.reboots == 0 and st.stats.unsigned_ignored == 3

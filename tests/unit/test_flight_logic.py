@@ -32,7 +32,12 @@ from ibsmc_offboard.mavlink.codec import MavCodec
 from ibsmc_offboard.mavlink.px4 import PX4Mode, mode_name
 from ibsmc_offboard.params import CONFIG_DIR, load_airframe, load_gains
 from ibsmc_offboard.trajectory import DescentPlan, HoldReference
-from ibsmc_offboard.vehicle import HOME_ORIGIN_SOURCE, REBOOT_TOLERANCE_S, VehicleState
+from ibsmc_offboard.vehicle import (
+    HOME_ORIGIN_SOURCE,
+    REBOOT_TOLERANCE_S,
+    PositionSample,
+    VehicleState,
+)
 
 OFFBOARD = int(PX4Mode.OFFBOARD)
 POSCTL = int(PX4Mode.POSCTL)
@@ -62,7 +67,7 @@ class Vehicle:
 
 def pinned_state(now: float = 0.0) -> tuple[VehicleState, Vehicle]:
     s, veh = VehicleState(), Vehicle()
-    assert s.update(veh.heartbeat(), now) == "HEARTBEAT"
+    assert s.update(veh.heartbeat(), now) is s.heartbeat is not None
     return s, veh
 
 
@@ -76,11 +81,11 @@ def test_pins_the_first_px4_autopilot_and_ignores_others() -> None:
     assert s.update(gcs.heartbeat(autopilot=8, mav_type=6), 0.0) is None
     assert s.update(Vehicle(1, 100).heartbeat(), 0.0) is None   # camera-like component
     assert s.update(veh.heartbeat(autopilot=3), 0.0) is None    # not PX4 (ArduPilot)
-    assert s.update(veh.heartbeat(), 0.1) == "HEARTBEAT"
+    assert s.update(veh.heartbeat(), 0.1) is s.heartbeat is not None
     assert (s.system_id, s.component_id) == (1, 1)
     assert s.update(other.heartbeat(), 0.2) is None
     assert s.update(other.position(200, (5.0, 5.0, 5.0)), 0.2) is None
-    assert s.update(veh.position(200, (1.0, 2.0, -3.0)), 0.3) == "LOCAL_POSITION_NED"
+    assert s.update(veh.position(200, (1.0, 2.0, -3.0)), 0.3) is s.position is not None
     assert s.position is not None and s.position.p_ned == (1.0, 2.0, -3.0)
     assert s.stats.foreign >= 3
 
@@ -132,7 +137,7 @@ def test_odometry_body_velocity_is_rotated_into_ned() -> None:
     nan9 = [math.nan] * 21
     m = veh.msg("odometry", 5_000_000, 1, 12, 1.0, 2.0, -3.0, list(q), 1.0, 0.0, 0.0,
                 0, 0, 0, nan9, nan9, 7, 1, 100)
-    assert s.update(m, 1.0) == "ODOMETRY"
+    assert s.update(m, 1.0) is s.odometry is not None
     odo = s.odometry
     assert odo is not None
     assert odo.v_ned == pytest.approx((0.0, 1.0, 0.0), abs=1e-9)   # forward = east
@@ -532,13 +537,13 @@ def _quat(veh: Vehicle, t_ms: int) -> Any:
 def _flying_state() -> tuple[VehicleState, Vehicle]:
     """A state holding a position, an attitude, odometry and an origin at about 60 s."""
     s, veh = pinned_state()
-    assert s.update(veh.position(60_000, (1.0, 2.0, -3.0)), 10.0) == "LOCAL_POSITION_NED"
-    assert s.update(_quat(veh, 60_010), 10.01) == "ATTITUDE_QUATERNION"
+    assert s.update(veh.position(60_000, (1.0, 2.0, -3.0)), 10.0) is s.position is not None
+    assert s.update(_quat(veh, 60_010), 10.01) is s.attitude is not None
     assert s.update(veh.msg("odometry", 60_005_000, 1, 1, 1.0, 2.0, -3.0, [1, 0, 0, 0], 0, 0,
                             0, 0, 0, 0, [math.nan] * 21, [math.nan] * 21, 3, 1, 0),
-                    10.01) == "ODOMETRY"
+                    10.01) is s.odometry is not None
     assert s.update(veh.msg("gps_global_origin", 249680000, 1211900000, 30000, 0),
-                    10.02) == "GPS_GLOBAL_ORIGIN"
+                    10.02) is s.gps_origin is not None
     return s, veh
 
 
@@ -549,7 +554,7 @@ def test_a_clock_back_by_more_than_the_tolerance_twice_is_a_reboot() -> None:
     assert s.stats.reboots == 0 and s.stats.out_of_order == 1
     assert s.attitude is not None and s.attitude.time_s == pytest.approx(60.01)
     # a second sample on the same new clock confirms it: the old boot is dropped
-    assert s.update(veh.position(440, (0.0, 0.0, 0.0)), 11.02) == "LOCAL_POSITION_NED"
+    assert s.update(veh.position(440, (0.0, 0.0, 0.0)), 11.02) is s.position is not None
     assert s.stats.reboots == 1 and s.stats.stale_dropped == 4
     ev = s.last_reboot
     assert ev is not None and ev.from_s == pytest.approx(60.01) and ev.to_s == pytest.approx(0.42)
@@ -558,7 +563,7 @@ def test_a_clock_back_by_more_than_the_tolerance_twice_is_a_reboot() -> None:
     assert s.position is not None and s.position.time_s == pytest.approx(0.44)
     assert s.attitude is None and s.odometry is None and s.origin is None
     # the new boot goes on normally, and its own small reorders are still refused
-    assert s.update(_quat(veh, 450), 11.03) == "ATTITUDE_QUATERNION"
+    assert s.update(_quat(veh, 450), 11.03) is s.attitude is not None
     assert s.update(veh.position(430, (0.0, 0.0, 0.0)), 11.04) is None
     assert s.stats.reboots == 1 and s.stats.out_of_order == 2
 
@@ -579,10 +584,10 @@ def test_one_bad_timestamp_is_not_a_reboot() -> None:
     disagree with each other; the old clock going on clears the suspicion."""
     s, veh = _flying_state()
     assert s.update(veh.position(3_000), 11.0) is None
-    assert s.update(_quat(veh, 60_030), 11.01) == "ATTITUDE_QUATERNION"
+    assert s.update(_quat(veh, 60_030), 11.01) is s.attitude is not None
     assert s.update(veh.position(3_100), 11.02) is None     # not confirmed by the last one
     assert s.update(_quat(veh, 20_000), 11.03) is None      # 17 s apart: not one clock
-    assert s.update(veh.position(60_050, (1.0, 2.0, -3.0)), 11.04) == "LOCAL_POSITION_NED"
+    assert s.update(veh.position(60_050, (1.0, 2.0, -3.0)), 11.04) is s.position is not None
     assert s.stats.reboots == 0 and s.stats.out_of_order == 3
     assert s.origin is not None and s.attitude is not None
 
@@ -666,15 +671,16 @@ def _flight_on_wire(mission: Any = None) -> tuple[Any, Vehicle]:
                mission=mission, airframe=load_airframe(CONFIG_DIR / "airframe_x.yaml"),
                gains=load_gains(CONFIG_DIR / "gains_flight.yaml"))
     veh = Vehicle()
-    assert f.state.update(veh.heartbeat(), 0.0) == "HEARTBEAT"
+    assert f.state.update(veh.heartbeat(), 0.0) is f.state.heartbeat is not None
     return f, veh
 
 
 def _position_in(f: Any, veh: Vehicle, t_ms: int, p: tuple[float, float, float],
                  arrival_s: float) -> None:
     """One LOCAL_POSITION_NED through the reader's path: VehicleState, then the flight."""
-    assert f.state.update(veh.position(t_ms, p), arrival_s) == "LOCAL_POSITION_NED"
-    f._on_position(arrival_s)
+    taken = f.state.update(veh.position(t_ms, p), arrival_s)
+    assert isinstance(taken, PositionSample) and taken is f.state.position
+    f._on_position(taken, arrival_s)
 
 
 def test_a_refused_sample_never_becomes_the_estimate_and_is_retracted() -> None:
@@ -737,9 +743,9 @@ def test_an_estimator_reset_is_re_based_in_the_estimate_not_in_the_telemetry() -
     assert f.estimate is not None and f.estimate.time_s == 10.04
     assert f.estimate.p_ned == pytest.approx((0.0, 0.0, -0.5))
     assert f.estimate.arrival_s == raw.arrival_s and f.guard.offset == (2.0, 0.0, 0.0)
-    assert f.state.update(_quat(veh, 10_041), 1.041) == "ATTITUDE_QUATERNION"
+    assert f.state.update(_quat(veh, 10_041), 1.041) is f.state.attitude is not None
     assert f.state.update(veh.msg("gps_global_origin", 249680000, 1211900000, 30000, 0),
-                          1.042) == "GPS_GLOBAL_ORIGIN"
+                          1.042) is f.state.gps_origin is not None
     f.origin = f.state.origin
     f._make_plan()
     assert f.state.position is raw

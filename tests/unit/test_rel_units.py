@@ -27,7 +27,7 @@ from ibsmc_offboard.mavlink.signing import (
     unix_to_signing_timestamp,
 )
 from ibsmc_offboard.mavlink.transport import open_link
-from ibsmc_offboard.vehicle import VehicleState
+from ibsmc_offboard.vehicle import Telemetry, VehicleState
 from sitl_mock.signing import VehicleSigning
 
 KEY = bytes(range(1, 33))
@@ -128,16 +128,16 @@ def test_vehicle_state_refuses_what_no_px4_sends() -> None:
     s = VehicleState()
     m = c.mav
 
-    def up(msg: object, t: float) -> str | None:
+    def up(msg: object, t: float) -> Telemetry | None:
         return s.update(rx.decode(c.encode(msg))[0], t)
 
-    assert up(m.heartbeat_encode(2, 12, 129, 6 << 16, 4), 0.0) == "HEARTBEAT"
+    assert up(m.heartbeat_encode(2, 12, 129, 6 << 16, 4), 0.0) is s.heartbeat is not None
     # an invalid custom mode (main mode 200) is refused: it would look like a takeover
     assert up(m.heartbeat_encode(2, 12, 129, 200 << 16, 4), 0.1) is None
     assert s.heartbeat is not None and s.heartbeat.custom_mode == 6 << 16
     assert up(m.local_position_ned_encode(10, 3e38, 0, 0, 0, 0, 0), 0.2) is None
     assert up(m.local_position_ned_encode(11, 1.0, 2.0, -3.0, 0, 0, 0), 0.3) \
-        == "LOCAL_POSITION_NED"
+        is s.position is not None
     assert up(m.attitude_quaternion_encode(12, 1, 0, 0, 0, 99.0, 0, 0, (0, 0, 0, 0)),
               0.4) is None
     up(m.sys_status_encode(0, 0, 0, 0, 12000, 100, 127, 0, 0, 0, 0, 0, 0), 0.5)
