@@ -24,11 +24,15 @@ EKF2 picks a new origin), counted in ``stats.reboots`` and ``stats.stale_dropped
 described in :attr:`VehicleState.last_reboot`, and the confirming sample starts the new
 boot's state.
 
-``position`` is what the telemetry said (the newest LOCAL_POSITION_NED taken, raw): the
-flight never writes a sample into this state; it keeps the estimate its guard admitted
-apart (:class:`ibsmc_offboard.flight.view.EstimateView`) and only tells it which sample the
-guard refused or held back (:meth:`VehicleState.retract_position`), so that one does not
-set the order the next samples are judged by.
+``position`` is what the telemetry said (the newest LOCAL_POSITION_NED taken, raw, by
+vehicle time): the flight never writes into this state. A LOCAL_POSITION_NED stamped at
+or before the one held is not kept but still returned (counted in ``stats.behind``): which
+samples the flight flies on, in which order, is its estimate guard's to judge
+(:meth:`ibsmc_offboard.flight.tracker.Tracker.admit`: a sample not newer than the last one
+admitted is out of order), since only the guard knows which sample it refused. So a frame
+forged up to FORWARD_TOLERANCE_S ahead, which passes the clock checks and becomes the
+newest held, does not make the genuine samples after it look late (docs/reliability.md
+A4): they come back from :meth:`VehicleState.update` and are flown on.
 
 Size: over 600 lines, on purpose: :class:`VehicleState` is one sans-I/O class whose rules
 (the pinned autopilot, reordering, plausibility, a reboot told by the clock) act on each
@@ -264,7 +268,8 @@ class TelemetryStats:
     implausible: int = 0      # rejected: a value no PX4 sends (huge, unknown mode, ...)
     ignored: int = 0          # kinds this state does not keep
     ahead_held: int = 0       # held back: ahead of what the arrival clock allows
-    retracted: int = 0        # positions the flight's estimator refused or held back
+    behind: int = 0           # positions stamped at or before the one held: returned,
+    #                           not kept (the flight's guard judges their order)
     clock_jumps: int = 0      # forward jumps confirmed by a second sample
     unsigned_ignored: int = 0     # unsigned frames with the vehicle's ids, the vehicle signing
     unsigned_heartbeats: int = 0  # ... of them HEARTBEATs (mode, armed: never taken)
@@ -321,8 +326,6 @@ class VehicleState:
         self._reboot_candidate: tuple[float, float] | None = None
         # a sample far ahead of what the arrival clock allows, waiting for a second
         self._ahead_candidate: tuple[float, float] | None = None
-        # the position taken before the newest one (what a retraction goes back to)
-        self._position_before: PositionSample | None = None
         #: vehicle seconds per arrival second, measured over CLOCK_RATE_WINDOW_S (NaN
         #: before): the mock runs faster than real time
         self.clock_rate = math.nan
@@ -449,7 +452,6 @@ class VehicleState:
             self.position, self.odometry, self.attitude, self.attitude_target,
             self.gps_origin, self.home))
         self.position = self.odometry = None
-        self._position_before = None
         self.attitude = None
         self.attitude_target = None
         self.landed_state = MAV_LANDED_STATE_UNDEFINED
@@ -505,17 +507,17 @@ class VehicleState:
         time_s = msg.time_boot_ms / 1000.0
         if not self._clock(time_s, "LOCAL_POSITION_NED", t):
             return None
-        if self.position is not None and self.position.source == "LOCAL_POSITION_NED" \
-                and time_s <= self.position.time_s:
-            self.stats.out_of_order += 1
-            return None
         reset = self.odometry.reset_counter if self.odometry is not None else 0
-        self._position_before = self.position
-        self.position = PositionSample(time_s, (float(msg.x), float(msg.y), float(msg.z)),
-                                       (float(msg.vx), float(msg.vy), float(msg.vz)), t,
-                                       "LOCAL_POSITION_NED", reset)
+        sample = PositionSample(time_s, (float(msg.x), float(msg.y), float(msg.z)),
+                                (float(msg.vx), float(msg.vy), float(msg.vz)), t,
+                                "LOCAL_POSITION_NED", reset)
+        if self.position is not None and time_s <= self.position.time_s:
+            # not the newest: not kept, returned (the flight's guard judges its order)
+            self.stats.behind += 1
+            return sample
+        self.position = sample
         self._accepted_time(time_s, t)
-        return self.position
+        return sample
 
     def _on_odometry(self, msg: Any, t: float) -> PositionSample | None:
         q = tuple(float(c) for c in msg.q)
@@ -737,18 +739,6 @@ class VehicleState:
         if sample is None:
             return math.inf
         return now_s - float(sample.arrival_s)
-
-    def retract_position(self, sample: PositionSample) -> None:
-        """The flight's estimator refused or held back ``sample``, the newest position
-        taken: the one before it is the newest position again. So genuine samples after a
-        refused one and stamped before it are not taken for late ones (a frame forged up
-        to FORWARD_TOLERANCE_S ahead, which passes the clock checks, must not blank the
-        telemetry behind it: docs/reliability.md A4). Only a retraction comes back here;
-        the estimate itself (corrected, re-based) lives in the flight."""
-        if sample is self.position:
-            self.position = self._position_before
-            self._position_before = None
-            self.stats.retracted += 1
 
     def estimate_problem(self, now_s: float, max_age_s: float) -> str | None:
         """Why the estimate is not healthy enough to fly on, or None if it is."""

@@ -401,8 +401,7 @@ class FlightBase(FlightIO):
         step = self.tracker.step(
             self._sample(pos, backlog=0 if self.config.lockstep else self.link.backlog),
             engaged=self.supervisor.expected_mode is not None,
-            view=self.view if judge else None, now_s=t_arrival,
-            on_refused=self.state.retract_position)
+            view=self.view if judge else None, now_s=t_arrival)
         self._enact(step, t_arrival)
 
     def _enact(self, step: Step, t_arrival: float) -> None:

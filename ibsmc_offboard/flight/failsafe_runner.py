@@ -284,7 +284,10 @@ class FailsafeRunner(FlightBase):
         out = {k: int(v) for k, v in vars(self.link.stats).items()}
         out["telemetry_foreign"] = self.state.stats.foreign
         out["telemetry_non_finite"] = self.state.stats.non_finite
-        out["telemetry_out_of_order"] = self.state.stats.out_of_order
+        # refused for their order: far behind by the telemetry's clock checks, behind the
+        # estimate by the tracker's guard (Tracker.admit)
+        out["telemetry_out_of_order"] = self.state.stats.out_of_order \
+            + self.tracker.out_of_order
         out["telemetry_reboots"] = self.state.stats.reboots
         out["telemetry_stale_dropped"] = self.state.stats.stale_dropped
         out["telemetry_ahead_held"] = self.state.stats.ahead_held

@@ -112,6 +112,9 @@ class Admission:
     #: an estimator reset re-based now: time_s, north_m, east_m, down_m (the step)
     reset: dict[str, float] | None = None
     note: str | None = None
+    #: not newer than the last admitted sample (UDP reordering, or a sample behind one
+    #: forged ahead): refused before anything else, and nothing of the step runs
+    out_of_order: bool = False
 
 
 @dataclass
@@ -206,6 +209,8 @@ class Tracker:
         self.estimate: PositionSample | None = None
         self._skipped = 0                 # samples skipped in a row (a backlog)
         self.ticks_skipped = 0
+        #: samples refused for their order (not newer than the estimate)
+        self.out_of_order = 0
 
     # ------------------------------------------------------------------ set-up
 
@@ -260,8 +265,16 @@ class Tracker:
 
     def admit(self, pos: PositionSample, *, engaged: bool) -> Admission:
         """The estimate guard and the telemetry-gap rule on a new sample; ``engaged``:
-        OFFBOARD was engaged by this flight (the gap rule applies)."""
+        OFFBOARD was engaged by this flight (the gap rule applies). First the order: a
+        sample not newer than the last one admitted is refused (the telemetry returns
+        every sample its clock checks pass, :meth:`~ibsmc_offboard.vehicle.VehicleState.
+        update`; the order is judged against what the flight flew on, so the genuine
+        samples behind a frame forged ahead, which the guard refuses, are not late)."""
         tv = pos.time_s
+        est = self.estimate
+        if est is not None and tv <= est.time_s:
+            self.out_of_order += 1
+            return Admission(None, out_of_order=True)
         last = self.last_ctrl_s
         if self.streaming and last is not None and engaged:
             gap = tv - last
@@ -356,18 +369,18 @@ class Tracker:
         return None
 
     def step(self, sample: Sample, *, engaged: bool = False, view: VehicleView | None = None,
-             now_s: float = math.nan,
-             on_refused: Callable[[PositionSample], None] | None = None) -> Step:
+             now_s: float = math.nan) -> Step:
         """One position sample, the whole route (module docstring): :meth:`admit`; with a
         ``view`` (the rules are watched and the runtime is not stalled) the supervision at
         ``now_s`` (the sample's arrival); then, streaming, not behind and the control due,
         :meth:`control`. The step's ``decisions`` come in the order they were taken,
-        ``notes`` likewise; ``admission.position`` None: held or refused, and then
-        ``on_refused`` is told the raw sample before the supervision reads the telemetry
-        (the runtime's: the telemetry judges the samples after it against the last good
-        one, :meth:`~ibsmc_offboard.vehicle.VehicleState.retract_position`)."""
+        ``notes`` likewise; ``admission.position`` None: held or refused (the estimate
+        stays the last admitted one); ``admission.out_of_order``: refused for its order,
+        and nothing else ran (no supervision: a late sample says nothing new)."""
         adm = self.admit(sample.position, engaged=engaged)
         out = Step(admission=adm)
+        if adm.out_of_order:
+            return out
         if adm.decision is not None:
             out.decisions.append(adm.decision)
         if adm.note is not None:
@@ -376,8 +389,6 @@ class Tracker:
             # the estimate is the last one admitted; a held or refused sample is not one:
             # nothing downstream sees it and the estimate's age keeps running
             self.estimate = adm.position
-        elif on_refused is not None:
-            on_refused(sample.position)
         if view is not None:
             d = self.supervisor.check(view, now_s)
             if d is not None:

@@ -90,14 +90,18 @@ def test_pins_the_first_px4_autopilot_and_ignores_others() -> None:
     assert s.stats.foreign >= 3
 
 
-def test_non_finite_and_out_of_order_samples_are_rejected() -> None:
+def test_non_finite_samples_are_rejected_and_late_ones_not_kept() -> None:
+    """A position stamped before the one held is returned (the flight's guard judges its
+    order, Tracker.admit) but not kept: ``position`` stays the newest."""
     s, veh = pinned_state()
     s.update(veh.position(1000, (1.0, 1.0, -1.0)), 1.0)
     assert s.update(veh.position(1020, (math.nan, 1.0, -1.0)), 1.02) is None
     assert s.update(veh.position(1040, (1.0, 1.0, -1.0), (math.inf, 0, 0)), 1.04) is None
     assert s.stats.non_finite == 2
-    assert s.update(veh.position(990, (9.0, 9.0, 9.0)), 1.05) is None
-    assert s.stats.out_of_order == 1
+    late = s.update(veh.position(990, (9.0, 9.0, 9.0)), 1.05)
+    assert isinstance(late, PositionSample) and late.time_s == 0.99
+    assert late.p_ned == (9.0, 9.0, 9.0) and late is not s.position
+    assert s.stats.behind == 1 and s.stats.out_of_order == 0
     assert s.position is not None and s.position.time_s == 1.0
     assert s.update(veh.msg("attitude_quaternion", 1000, math.nan, 0, 0, 0, 0, 0, 0,
                             [0, 0, 0, 0]), 1.0) is None
@@ -562,17 +566,21 @@ def test_a_clock_back_by_more_than_the_tolerance_twice_is_a_reboot() -> None:
     assert ev.position.p_ned == (1.0, 2.0, -3.0)           # the old boot's, for the log
     assert s.position is not None and s.position.time_s == pytest.approx(0.44)
     assert s.attitude is None and s.odometry is None and s.origin is None
-    # the new boot goes on normally, and its own small reorders are still refused
+    # the new boot goes on normally: its own small reorders are not kept (the flight's
+    # guard refuses them), a far one is out of order
     assert s.update(_quat(veh, 450), 11.03) is s.attitude is not None
-    assert s.update(veh.position(430, (0.0, 0.0, 0.0)), 11.04) is None
-    assert s.stats.reboots == 1 and s.stats.out_of_order == 2
+    late = s.update(veh.position(430, (0.0, 0.0, 0.0)), 11.04)
+    assert late is not None and late is not s.position and s.stats.behind == 1
+    assert s.position.time_s == pytest.approx(0.44)
+    assert s.stats.reboots == 1 and s.stats.out_of_order == 1
 
 
 @pytest.mark.parametrize("back_ms", [1, 500, int(REBOOT_TOLERANCE_S * 1000)])
 def test_a_reorder_within_the_tolerance_is_not_a_reboot(back_ms: int) -> None:
     s, veh = _flying_state()            # newest sample: the attitude at 60.010 s
     for _ in range(3):
-        assert s.update(veh.position(min(60_000, 60_010 - back_ms)), 11.0) is None
+        late = s.update(veh.position(min(60_000, 60_010 - back_ms)), 11.0)
+        assert late is not None and late is not s.position      # not kept
         assert s.update(_quat(veh, 60_010 - back_ms), 11.0) is None
     assert s.stats.reboots == 0 and s.last_reboot is None
     assert s.position is not None and s.position.time_s == pytest.approx(60.0)
@@ -676,27 +684,30 @@ def _flight_on_wire(mission: Any = None) -> tuple[Any, Vehicle]:
 
 
 def _position_in(f: Any, veh: Vehicle, t_ms: int, p: tuple[float, float, float],
-                 arrival_s: float) -> None:
-    """One LOCAL_POSITION_NED through the reader's path: VehicleState, then the flight."""
+                 arrival_s: float, *, kept: bool | None = None) -> PositionSample:
+    """One LOCAL_POSITION_NED through the reader's path: VehicleState, then the flight
+    (``kept``: whether the telemetry keeps it as its newest, checked if given)."""
     taken = f.state.update(veh.position(t_ms, p), arrival_s)
-    assert isinstance(taken, PositionSample) and taken is f.state.position
+    assert isinstance(taken, PositionSample)
+    if kept is not None:
+        assert (taken is f.state.position) == kept
     f._on_position(taken, arrival_s)
+    return taken
 
 
-def test_a_refused_sample_never_becomes_the_estimate_and_is_retracted() -> None:
+def test_a_refused_sample_never_becomes_the_estimate() -> None:
     """The flight's estimate keeps the last sample the guard admitted, and its age (what
-    the failsafe rules read) runs on from that one's arrival; the telemetry is told the
-    refused sample was not the vehicle's (retracted), and the flight writes no sample of
-    its own into it. Until the write-back was removed the flight replaced
-    ``state.position`` with its estimate."""
+    the failsafe rules read) runs on from that one's arrival; the telemetry keeps what
+    the vehicle said, and the flight writes nothing into it (once it replaced
+    ``state.position`` with its estimate, then retracted the refused sample from it)."""
     f, veh = _flight_on_wire()
     _position_in(f, veh, 10_000, (0.0, 0.0, -5.0), 1.00)
     _position_in(f, veh, 10_020, (0.0, 0.0, -5.0), 1.02)
     admitted = f.state.position
     assert f.estimate is admitted                            # no offset: the same sample
     _position_in(f, veh, 10_040, (40.0, 0.0, -20.0), 1.04)   # forged: the guard holds it
-    assert f.guard.held == 1 and f.state.stats.retracted == 1
-    assert f.state.position is admitted                      # retracted: not the vehicle's
+    assert f.guard.held == 1 and not hasattr(f.state, "retract_position")
+    assert f.state.position is not None and f.state.position.p_ned == (40.0, 0.0, -20.0)
     assert f.estimate is admitted and f.view.position is admitted
     assert f.view.age_s("position", 1.78) == pytest.approx(0.76)
     # the flight's supervision judges the estimate: stale at 0.75 s
@@ -711,20 +722,27 @@ def test_a_refused_sample_never_becomes_the_estimate_and_is_retracted() -> None:
 def test_a_frame_forged_just_ahead_does_not_blank_the_genuine_samples_behind_it() -> None:
     """A forged LOCAL_POSITION_NED stamped 0.2 s ahead passes VehicleState's clock checks
     (within FORWARD_TOLERANCE_S) and is refused by the estimate guard (a 40 m jump): the
-    genuine samples after it, stamped before it, are still taken and flown on. Without
-    the retraction they were refused as out of order for 0.2 s of vehicle time, and a
-    forger sending one such frame every 0.2 s starved the flight of its estimate."""
+    genuine samples after it, stamped before it, are still taken and flown on: the
+    telemetry returns them (behind the forged one, not kept) and the guard judges their
+    order against the estimate. Once they were refused as out of order for 0.2 s of
+    vehicle time, and a forger sending one such frame every 0.2 s starved the flight of
+    its estimate; a late sample (reordered) is still refused, by the guard."""
     f, veh = _flight_on_wire()
     _position_in(f, veh, 10_000, (0.0, 0.0, -5.0), 1.00)
     _position_in(f, veh, 10_020, (0.0, 0.0, -5.0), 1.02)
     _position_in(f, veh, 10_220, (40.0, 0.0, -20.0), 1.03)   # forged, 0.2 s ahead
     assert f.guard.held == 1 and f.state.stats.ahead_held == 0
     for k in range(1, 6):                                    # genuine, 10.04 .. 10.12 s
-        _position_in(f, veh, 10_020 + 20 * k, (0.0, 0.0, -5.0), 1.02 + 0.02 * k)
-        assert f.state.position is not None
-        assert f.state.position.time_s == pytest.approx(10.02 + 0.02 * k)
-        assert f.estimate is f.state.position
-    assert f.state.stats.out_of_order == 0 and f.guard.held == 1
+        taken = _position_in(f, veh, 10_020 + 20 * k, (0.0, 0.0, -5.0), 1.02 + 0.02 * k)
+        assert taken.time_s == pytest.approx(10.02 + 0.02 * k)
+        assert f.estimate is taken
+    assert f.state.stats.behind == 5 and f.state.position is not None
+    assert f.state.position.time_s == pytest.approx(10.22)   # the newest the vehicle "said"
+    assert f.state.stats.out_of_order == 0 and f.tracker.out_of_order == 0
+    assert f.guard.held == 1
+    late = _position_in(f, veh, 10_100, (0.0, 0.0, -5.0), 1.13, kept=False)  # reordered
+    assert f.tracker.out_of_order == 1 and f.estimate is not late
+    assert f.estimate is not None and f.estimate.time_s == pytest.approx(10.12)
 
 
 def test_an_estimator_reset_is_re_based_in_the_estimate_not_in_the_telemetry() -> None:

@@ -123,7 +123,7 @@ def make(*, controller: Any | None = None, envelope: Envelope | None = None,
 def streaming(**kw: Any) -> tuple[Tracker, Any]:
     """A tracker streaming ground idle since t = 0 (the first sample controlled)."""
     tr, ctl = make(**kw)
-    tr.step(sample(0.0))                     # the first sample, before the stream
+    tr.step(sample(-DT))                     # the sample before the stream (and t = 0)
     tr.start_stream(0.0)
     return tr, ctl
 
@@ -620,8 +620,11 @@ def test_the_step_supervises_between_admission_and_control() -> None:
     assert len(ctl.inputs) == n                       # the controller was not asked
 
 
-def test_a_refused_sample_is_told_before_the_supervision() -> None:
-    tr, _ = streaming()
+def test_a_refused_sample_is_supervised_and_leaves_the_estimate() -> None:
+    """A sample the guard refuses is not the estimate, and the supervision still runs on
+    its arrival; a later one not newer than the estimate is refused for its order, and
+    nothing else of the step runs (no supervision, no control)."""
+    tr, ctl = streaming()
     tr.step(sample(0.02), engaged=True)
     order: list[str] = []
 
@@ -632,11 +635,20 @@ def test_a_refused_sample_is_told_before_the_supervision() -> None:
 
     # far outside what a vehicle can move in 20 ms: the guard refuses it
     out = tr.step(sample(0.04, (500.0, 0.0, 0.0)), engaged=True,
-                  view=Watching(tr, 0.0), now_s=1.0,  # type: ignore[arg-type]
-                  on_refused=lambda pos: order.append(f"refused {pos.p_ned[0]:g}"))
+                  view=Watching(tr, 0.0), now_s=1.0)  # type: ignore[arg-type]
     assert out.admission is not None and out.admission.position is None
-    assert order[:2] == ["refused 500", "supervised"]
+    assert not out.admission.out_of_order and order and set(order) == {"supervised"}
     assert tr.estimate is not None and tr.estimate.time_s == 0.02
+    n, checks = len(ctl.inputs), len(order)
+    for t in (0.02, 0.01):                      # at or before the estimate: out of order
+        late = tr.step(sample(t), engaged=True, view=Watching(tr, 0.0),  # type: ignore[arg-type]
+                       now_s=1.1)
+        assert late.admission is not None and late.admission.out_of_order
+        assert late.admission.position is None and not late.controlled
+    assert len(order) == checks and len(ctl.inputs) == n and tr.out_of_order == 2
+    assert tr.estimate.time_s == 0.02
+    ok = tr.step(sample(0.06), engaged=True)    # newer than the estimate: flown on
+    assert ok.controlled and tr.estimate.time_s == 0.06 and tr.out_of_order == 2
 
 
 def test_a_backlog_skips_the_control_at_most_max_behind_times() -> None:
