@@ -10,7 +10,7 @@ being designed to stay stable at 1.5 times its worst delay, a rung still flies w
 next one blends in.
 
 In flight, :meth:`GainSchedule.observe` takes each loop-delay measurement (``ibsmc-fly``:
-each TIMESYNC answer, :meth:`ibsmc_offboard.flight.timing.Timing._on_timesync`) and
+each TIMESYNC answer, :meth:`ibsmc_offboard.flight.timing.LoopDelay.on_timesync`) and
 judges the 95th percentile of the last :data:`WINDOW_S` of them:
 
 * above the flown rung's range: at once, the stiffest rung whose range holds it;

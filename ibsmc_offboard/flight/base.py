@@ -66,6 +66,7 @@ from .config import (
 )
 from .controllers import CONTROLLERS
 from .flightio import FlightIO
+from .timing import LoopDelay, StallWatch
 from .tracker import Sample, Step, Tracker
 from .view import EstimateView
 
@@ -109,35 +110,23 @@ class FlightBase(FlightIO):
             lambda req: self._send(command_long(self.codec.mav, req)),
             timeout_s=config.command_timeout_s, retries=config.command_retries,
             own_system=own_sys, wake=self._wake_pump)
-        # the loop delay by TIMESYNC (PX4 answers each request with its ts1 and its own
-        # boot time in tc1): ts1 -> vehicle time of the newest sample when it was sent
-        self._ts_sent: dict[int, float] = {}
-        self._ts_last_ns = 0
-        self._ts_last_vehicle = -math.inf
-        self._ts_period_s = RADIO_TIMESYNC_PERIOD_S if config.radio_baud() > 0 \
-            else TIMESYNC_PERIOD_S
-        self.delays_s: deque[tuple[float, float]] = deque(maxlen=20_000)  # (tc1 s, delay s)
-        self._delay_over_since: tuple[float, float] | None = None   # (vehicle s, wall s)
         self.loop_delay_s = math.nan                       # measured before OFFBOARD
-        self.loop_delay_max_s = math.nan                   # the largest in flight
         self.preflight_rate_hz = math.nan                 # setpoints/s before OFFBOARD
         #: frames gathered while the lockstep reader takes a datagram (None: send at once)
         self._corked: list[bytes] | None = None
         #: the waits of _until: (future, predicate in lockstep, deadline on the clock)
         self._waiters: list[tuple[asyncio.Future[None], Callable[[], bool] | None,
                                   float]] = []
-        #: TIMESYNC requests of the vehicle's to answer (ts1), and when the last datagram
-        #: came (monotonic: the lockstep's one wall-clock rule, a silent vehicle)
-        self._ts_requests: list[int] = []
+        #: when the last datagram came (monotonic: the lockstep's one wall-clock rule, a
+        #: silent vehicle)
         self._clock_last = 0.0              # the lockstep clock (:meth:`clock`)
         self._clock_offset = 0.0
         self._last_rx_wall = time.monotonic()
-        self._loop_alive_wall = time.monotonic()    # the lockstep watch's last round
-        self._stall_gap_s = 0.0                     # the longest stall seen (lockstep)
-        self._stall_told = False
-        self._stall_seen_wall = math.inf
-        self._stall_clock0: tuple[float, float] | None = None
         self.supervisor = Supervisor(config.failsafe_config(), mode_name=mode_name)
+        #: in lockstep, this process's own loop stalled (the flight's clock reads it)
+        self.stall = StallWatch(clock=self.clock, decide=self._trigger,
+                                watched=lambda: self.tracker.watch,
+                                stale_action=self._stale_action)
         self._decision_fut: asyncio.Future[Decision] | None = None
         # a vehicle reboot (docs/reliability.md E3): the decision, set once, and its event
         self._reboot: Decision | None = None
@@ -183,6 +172,19 @@ class FlightBase(FlightIO):
         if config.auto_gains and CONTROLLERS[config.controller].designs_gains:
             self.autogains = AutoGains(airframe.motor_time_constant_s, config.rate_hz,
                                        report=self.report, inline=config.lockstep)
+        #: the loop delay by TIMESYNC, and the lockstep simulator's ticks to answer
+        self.delay = LoopDelay(
+            mav=self.codec.mav, send=self._send, clock=self.clock, decide=self._trigger,
+            watched=lambda: self.supervisor.in_flight and self.tracker.streaming,
+            gains=gains, stale_action=self._stale_action, lockstep=config.lockstep,
+            delay_check=config.delay_check,
+            period_s=RADIO_TIMESYNC_PERIOD_S if config.radio_baud() > 0
+            else TIMESYNC_PERIOD_S, autogains=self.autogains)
+
+    def _stale_action(self) -> Action:
+        """What stale telemetry calls for (the failsafe configuration's, completed by
+        the preflight)."""
+        return self.supervisor.config.stale_action
 
     @property
     def streaming(self) -> bool:
@@ -227,10 +229,6 @@ class FlightBase(FlightIO):
         return self.tracker.resets
 
     # ====================================================== I/O plumbing
-
-    # the flight's time, in a room of its own (flight/timing.py, Timing)
-    _stalled: Callable[..., bool]
-    _send_timesync: Callable[[float], None]
 
     def _on_mode(self, hb: Any) -> None:
         """A heartbeat still showing the mode this flight engaged confirms the rows up to
@@ -346,8 +344,8 @@ class FlightBase(FlightIO):
     def _supervise(self, now: float) -> None:
         if not self._watch:
             return
-        if self.config.lockstep and self._stalled(time.monotonic(),
-                                                  decide=self.link.backlog == 0):
+        if self.config.lockstep and self.stall.stalled(time.monotonic(),
+                                                       decide=self.link.backlog == 0):
             return
         d = self.supervisor.check(self.view, now)
         if d is not None:
@@ -396,7 +394,7 @@ class FlightBase(FlightIO):
         :meth:`VehicleState.update` returned): one tracker step (:meth:`Tracker.step`: the
         estimate guard, the supervision, the control) decides, and :meth:`_enact` sends
         and carries out what it decided."""
-        judge = self._watch and not (self.config.lockstep and self._stalled(
+        judge = self._watch and not (self.config.lockstep and self.stall.stalled(
             time.monotonic(), decide=self.link.backlog == 0))
         step = self.tracker.step(
             self._sample(pos, backlog=0 if self.config.lockstep else self.link.backlog),
@@ -424,12 +422,11 @@ class FlightBase(FlightIO):
         tv = adm.position.time_s
         if tv - self._last_hb_vehicle >= 1.0:   # vehicle time running faster than the wall
             self._send_heartbeat(t_arrival, tv)
-        if tv - self._ts_last_vehicle >= self._ts_period_s and (
-                self.link.backlog == 0 or self.config.lockstep):
+        if self.delay.due(tv) and (self.link.backlog == 0 or self.config.lockstep):
             # only from the newest sample: one taken from a backlog (this process fell
             # behind, the tracker's backlog rule) measures the backlog, which the control
             # skips
-            self._send_timesync(tv)
+            self.delay.request(tv)
 
     def _sample(self, pos: PositionSample | None = None, att: AttitudeSample | None = None,
                 *, backlog: int = 0) -> Sample:

@@ -305,8 +305,8 @@ class FailsafeRunner(FlightBase):
             out["preflight_rate_hz"] = round(self.preflight_rate_hz)
         if math.isfinite(self.loop_delay_s):
             out["loop_delay_ms"] = round(self.loop_delay_s * 1e3)   # measured before OFFBOARD
-        if math.isfinite(self.loop_delay_max_s):
-            out["loop_delay_max_ms"] = round(self.loop_delay_max_s * 1e3)   # in flight
+        if math.isfinite(self.delay.loop_delay_max_s):
+            out["loop_delay_max_ms"] = round(self.delay.loop_delay_max_s * 1e3)   # in flight
         out["codec_bad_data"] = c.bad_data
         out["codec_unknown_id"] = c.unknown_id
         if self.codec.signing is not None:

@@ -19,6 +19,7 @@ from ..mavlink.codec import MavCodec
 from ..mavlink.transport import Link
 from ..vehicle import VehicleState
 from .config import CORK_BYTES, LOCKSTEP_SILENCE_S, FlightConfig
+from .timing import StallWatch
 
 
 def _resolve(fut: asyncio.Future[None]) -> None:
@@ -35,7 +36,7 @@ class FlightIO:
     state: VehicleState
     _corked: list[bytes] | None
     _waiters: list[tuple[asyncio.Future[None], Callable[[], bool] | None, float]]
-    _stall_clock0: tuple[float, float] | None
+    stall: StallWatch
     _clock_offset: float
     _clock_last: float
     _last_rx_wall: float
@@ -46,10 +47,11 @@ class FlightIO:
         lockstep flight runs on what the vehicle did, not on how fast the host was."""
         if not self.config.lockstep:
             return time.monotonic()
-        if self._stall_clock0 is not None:
+        clock0 = self.stall.clock0
+        if clock0 is not None:
             # after a stall the simulator has left the lockstep: the flight's clock runs
             # on at the wall's rate from the vehicle time it had, so what was held ages
-            c0, w0 = self._stall_clock0
+            c0, w0 = clock0
             return c0 + (time.monotonic() - w0)
         t = self.state.newest_time_s()
         t = t if t > 0.0 else 0.0

@@ -379,7 +379,7 @@ class Preflight(FlightBase):
     def _newest_delays_within(self, limit: float) -> bool:
         """The newest DELAY_JUDGED answers, all since the stream began, all within
         ``limit``."""
-        newest = list(self.delays_s)[-DELAY_JUDGED:]
+        newest = list(self.delay.delays_s)[-DELAY_JUDGED:]
         return len(newest) == DELAY_JUDGED and all(
             t >= self.tracker.stream_start_s and d <= limit for t, d in newest)
 
@@ -391,9 +391,9 @@ class Preflight(FlightBase):
         stream began (the loop closed, as it will fly), when there are enough of them,
         else all."""
         start = self.tracker.stream_start_s
-        delays = sorted(d for t, d in list(self.delays_s)[-DELAY_JUDGED:] if t >= start)
+        delays = sorted(d for t, d in list(self.delay.delays_s)[-DELAY_JUDGED:] if t >= start)
         if len(delays) < MIN_RTT_SAMPLES:
-            delays = sorted(d for _, d in self.delays_s)
+            delays = sorted(d for _, d in self.delay.delays_s)
         if len(delays) < MIN_RTT_SAMPLES:
             self.report(f"loop delay: not measured ({len(delays)} TIMESYNC answers)")
             return

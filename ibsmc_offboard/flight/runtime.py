@@ -69,11 +69,10 @@ from .failsafe_runner import FailsafeRunner
 from .flightio import _resolve
 from .preflight import Preflight
 from .result import EXIT_LOG_INCOMPLETE, FlightResult
-from .timing import Timing
 from .tracker import Phase
 
 
-class Flight(Preflight, FailsafeRunner, Timing):
+class Flight(Preflight, FailsafeRunner):
     """One flight over one open link (see the module docstring): the asyncio tasks
     (reader, heartbeat, pump), the sequence and ``run()``."""
 
@@ -101,7 +100,7 @@ class Flight(Preflight, FailsafeRunner, Timing):
             # cannot swallow the next datagram's first frame
             # after a stall of this process the simulator has left the lockstep: the
             # backlog is read as without it (the newest state first, nothing flown on it)
-            lockstep = self.config.lockstep and self._stall_gap_s <= 0.0
+            lockstep = self.config.lockstep and self.stall.gap_s <= 0.0
             if lockstep:
                 self._corked = []      # what this datagram sets off goes out as one
             try:
@@ -109,10 +108,10 @@ class Flight(Preflight, FailsafeRunner, Timing):
             finally:
                 self._uncork()
             self._notify()
-            if self.config.lockstep and self.link.backlog == 0 and self._stall_gap_s <= 0.0:
+            if self.config.lockstep and self.link.backlog == 0 and self.stall.gap_s <= 0.0:
                 continue    # in lockstep what was made ready has run (_settle), and the
                 # next recv() suspends: no extra event-loop round per datagram
-            if self.config.lockstep and self._stall_gap_s > 0.0 and self.link.backlog:
+            if self.config.lockstep and self.stall.gap_s > 0.0 and self.link.backlog:
                 continue    # after a stall: the backlog read through before any decision
             # recv() does not suspend while datagrams are queued: yield, or a backlog
             # would starve the watchdogs, the command retries and the failsafe handling
@@ -132,11 +131,11 @@ class Flight(Preflight, FailsafeRunner, Timing):
                 self._notify()
                 await self._settle()
                 self._chores()
-                if self._ts_requests:
-                    for ts1 in self._ts_requests:
+                if self.delay.requests:
+                    for ts1 in self.delay.requests:
                         self._send(self.codec.mav.timesync_encode(
                             max(1, int(round(self.clock() * 1e9))), ts1))
-                    self._ts_requests.clear()
+                    self.delay.requests.clear()
                     self._uncork(keep=True)     # the answer, with what it answers for
 
     def _take(self, msg: Any, t: float) -> None:
@@ -169,7 +168,7 @@ class Flight(Preflight, FailsafeRunner, Timing):
             case Origin():
                 self._check_origin()
             case Timesync():
-                self._on_timesync(taken)
+                self.delay.on_timesync(taken)
             case HeartbeatSample():
                 self._on_mode(taken)
                 self._supervise(t)
@@ -184,10 +183,10 @@ class Flight(Preflight, FailsafeRunner, Timing):
         at its next tick instead of waiting out its grace (sitl_mock.clock)."""
         with contextlib.suppress(Exception):    # a link already gone: nothing to tell
             self._uncork()
-            for ts1 in self._ts_requests:
+            for ts1 in self.delay.requests:
                 self._send(self.codec.mav.timesync_encode(
                     max(1, int(round(self.clock() * 1e9))), ts1))
-            self._ts_requests.clear()
+            self.delay.requests.clear()
             if self.state.system_id is not None:
                 self._send(self.codec.mav.heartbeat_encode(
                     self._own_type, MAV_AUTOPILOT_INVALID, 0, 0, MAV_STATE_POWEROFF))
@@ -197,8 +196,8 @@ class Flight(Preflight, FailsafeRunner, Timing):
         this process was stalled: :meth:`_supervise`) and wake the waits, which check
         for a silent vehicle."""
         while True:
-            self._stalled(time.monotonic(), decide=False)    # a gap since its last round
-            self._loop_alive_wall = time.monotonic()
+            self.stall.stalled(time.monotonic(), decide=False)    # a gap since its last round
+            self.stall.alive_wall = time.monotonic()
             self._notify(all_waiters=True)
             await asyncio.sleep(LOCKSTEP_WATCH_S)
 
@@ -277,7 +276,7 @@ class Flight(Preflight, FailsafeRunner, Timing):
                               and self.estimate.time_s >= start,
                               cfg.timeout_s + 10.0 * start, f"vehicle time {start:.1f} s")
         with contextlib.suppress(LinkTimeout):
-            await self._until(lambda: len(self.delays_s) >= MIN_RTT_SAMPLES,
+            await self._until(lambda: len(self.delay.delays_s) >= MIN_RTT_SAMPLES,
                               DELAY_SAMPLES_WAIT_S, "TIMESYNC answers")
         limit = self.gains.loop_delay_max_s
         if limit is not None and self.config.delay_check:
@@ -294,7 +293,8 @@ class Flight(Preflight, FailsafeRunner, Timing):
             # inline: the vehicle waits, and the gains act at the same tick); the loop as
             # measured since the stream began (MeasuredLoop: TIMESYNC and latency)
             start = self.tracker.stream_start_s
-            delays = [d for t, d in self.delays_s if t >= start] or [d for _, d in self.delays_s]
+            measured = self.delay.delays_s
+            delays = [d for t, d in measured if t >= start] or [d for _, d in measured]
             if cfg.lockstep:
                 self.controller.gains = self.autogains.prior(
                     delays, self.gains.translational, list(self.latency_s))
