@@ -1,8 +1,9 @@
 """The flight's state and what every part of it runs on: the link (send, wait for an
 update, the COMMAND_LONG client), the supervision (a decision stops the stream at once),
 the control tick on each position sample (the pure :class:`~.tracker.Tracker` in, its
-setpoint out), the record (rows held until a heartbeat confirms OFFBOARD) and the
-in-flight loop-delay watch (TIMESYNC).
+setpoint out) and the record (rows held until a heartbeat confirms OFFBOARD). It builds
+and holds the flight's time as two collaborators (:mod:`.timing`): ``delay``, the loop
+delay by TIMESYNC, and ``stall``, the lockstep stall.
 
 :class:`FlightBase` is the bottom of the flight's rooms: :mod:`.preflight` (the pre-flight
 handshake and the plan) and :mod:`.failsafe_runner` (how a flight ends) build on it, and
