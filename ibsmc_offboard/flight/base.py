@@ -111,7 +111,6 @@ class FlightBase(FlightIO):
             lambda req: self._send(command_long(self.codec.mav, req)),
             timeout_s=config.command_timeout_s, retries=config.command_retries,
             own_system=own_sys, wake=self._wake_pump)
-        self.loop_delay_s = math.nan                       # measured before OFFBOARD
         self.preflight_rate_hz = math.nan                 # setpoints/s before OFFBOARD
         #: frames gathered while the lockstep reader takes a datagram (None: send at once)
         self._corked: list[bytes] | None = None
@@ -180,7 +179,7 @@ class FlightBase(FlightIO):
             gains=gains, stale_action=self._stale_action, lockstep=config.lockstep,
             delay_check=config.delay_check,
             period_s=RADIO_TIMESYNC_PERIOD_S if config.radio_baud() > 0
-            else TIMESYNC_PERIOD_S, autogains=self.autogains)
+            else TIMESYNC_PERIOD_S, autogains=self.autogains, report=self.report)
 
     def _stale_action(self) -> Action:
         """What stale telemetry calls for (the failsafe configuration's, completed by

@@ -303,8 +303,8 @@ class FailsafeRunner(FlightBase):
         out["control_ticks_skipped_backlog"] = self.ticks_skipped
         if math.isfinite(self.preflight_rate_hz):
             out["preflight_rate_hz"] = round(self.preflight_rate_hz)
-        if math.isfinite(self.loop_delay_s):
-            out["loop_delay_ms"] = round(self.loop_delay_s * 1e3)   # measured before OFFBOARD
+        if math.isfinite(self.delay.loop_delay_s):
+            out["loop_delay_ms"] = round(self.delay.loop_delay_s * 1e3)   # measured before OFFBOARD
         if math.isfinite(self.delay.loop_delay_max_s):
             out["loop_delay_max_ms"] = round(self.delay.loop_delay_max_s * 1e3)   # in flight
         out["codec_bad_data"] = c.bad_data

@@ -1,8 +1,9 @@
 """The pre-flight handshake and the plan (:class:`Preflight`): pin the PX4 autopilot,
 set the message intervals, read the parameters, wait for the local origin and a healthy
 estimate, project the waypoints about PX4's origin (docs/math.md §8) and plan, open the
-log, start the setpoint stream, and judge the loop delay and the control rate before
-OFFBOARD. The origin check also runs in flight (a moved origin stops the flight).
+log, start the setpoint stream, and judge the control rate before OFFBOARD (the loop
+delay is judged by :class:`~.timing.LoopDelay`). The origin check also runs in flight (a
+moved origin stops the flight).
 """
 
 from __future__ import annotations
@@ -38,9 +39,7 @@ from ..mavlink.transport import UdpListenLink, UdpOutLink
 from ..mission import plan as make_plan
 from .base import FlightBase
 from .config import (
-    DELAY_JUDGED,
     GCS_SYSTEM_ID,
-    MIN_RTT_SAMPLES,
     MSG_ATTITUDE_QUATERNION,
     MSG_ATTITUDE_TARGET,
     MSG_EXTENDED_SYS_STATE,
@@ -375,46 +374,6 @@ class Preflight(FlightBase):
                     "flying on, rows kept in memory for the end of the flight")
 
     # =================================================== before OFFBOARD
-
-    def _newest_delays_within(self, limit: float) -> bool:
-        """The newest DELAY_JUDGED answers, all since the stream began, all within
-        ``limit``."""
-        newest = list(self.delay.delays_s)[-DELAY_JUDGED:]
-        return len(newest) == DELAY_JUDGED and all(
-            t >= self.tracker.stream_start_s and d <= limit for t, d in newest)
-
-    def _check_loop_delay(self) -> None:
-        """The loop delay, measured before OFFBOARD by TIMESYNC, against what the gains
-        tolerate: FlightAborted (nothing armed yet) when the median of the answers
-        exceeds the gains' ``loop_delay_max_s`` unless ``delay_check`` is off; a warning
-        above half. The answers judged are the newest DELAY_JUDGED since the setpoint
-        stream began (the loop closed, as it will fly), when there are enough of them,
-        else all."""
-        start = self.tracker.stream_start_s
-        delays = sorted(d for t, d in list(self.delay.delays_s)[-DELAY_JUDGED:] if t >= start)
-        if len(delays) < MIN_RTT_SAMPLES:
-            delays = sorted(d for _, d in self.delay.delays_s)
-        if len(delays) < MIN_RTT_SAMPLES:
-            self.report(f"loop delay: not measured ({len(delays)} TIMESYNC answers)")
-            return
-        delay = delays[len(delays) // 2]
-        self.loop_delay_s = delay
-        limit = self.gains.loop_delay_max_s
-        tolerated = f"; the gains tolerate {limit * 1e3:.0f} ms" if limit is not None else ""
-        self.report(f"loop delay: {delay * 1e3:.0f} ms of vehicle time (TIMESYNC, median of "
-                    f"{len(delays)}, max {delays[-1] * 1e3:.0f} ms){tolerated}")
-        if limit is None:
-            return
-        if delay > limit:
-            msg = (f"loop delay {delay * 1e3:.0f} ms exceeds the {limit * 1e3:.0f} ms the "
-                   f"gains {self.gains.name!r} tolerate (their loop_delay_max_s): over a "
-                   "slow radio fly --gains configs/gains_radio.yaml")
-            if self.config.delay_check:
-                raise FlightAborted(msg + " (--no-delay-check flies anyway)")
-            self.report(f"warning: {msg} (--no-delay-check: flying anyway)")
-        elif delay > 0.5 * limit:
-            self.report(f"warning: loop delay {delay * 1e3:.0f} ms is over half of the "
-                        f"{limit * 1e3:.0f} ms the gains {self.gains.name!r} tolerate")
 
     def _check_control_rate(self) -> None:
         """A warning when the preflight stream ran well below ``--rate``: the control runs

@@ -281,9 +281,10 @@ class Flight(Preflight, FailsafeRunner):
         limit = self.gains.loop_delay_max_s
         if limit is not None and self.config.delay_check:
             with contextlib.suppress(LinkTimeout):
-                await self._until(lambda: self._newest_delays_within(limit),
+                await self._until(lambda: self.delay.settled(limit,
+                                                             self.tracker.stream_start_s),
                                   DELAY_SETTLE_S, "the loop delay to settle")
-        self._check_loop_delay()
+        self.delay.judge(self.tracker.stream_start_s)
         self._check_control_rate()
         self._check_origin()
         if self._origin_error is not None:

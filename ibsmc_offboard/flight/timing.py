@@ -4,7 +4,8 @@ than its gains tolerate) and, in lockstep, the stall of this process's own loop.
 
 Two collaborators of the flight, each given what it needs when the flight is built
 (:class:`~.base.FlightBase`), none sharing the flight's state: :class:`LoopDelay` (the
-flight asks it for a request, hands it each TIMESYNC taken and reads ``delays_s``) and
+flight asks it for a request, hands it each TIMESYNC taken, reads ``delays_s`` and has
+it judge the delay before OFFBOARD) and
 :class:`StallWatch` (the reader and the lockstep watch ask it whether the loop stalled;
 the flight's clock reads ``clock0``). What they decide goes back through ``decide``, the
 flight's trigger.
@@ -19,24 +20,33 @@ from collections.abc import Callable
 from typing import Any
 
 from ..autogains import AutoGains
+from ..errors import FlightAborted
 from ..failsafe import EXIT_LINK, Action, Decision
 from ..params import Gains
 from ..vehicle import Timesync
-from .config import DELAY_GRACE_S, DELAY_GRACE_WALL_S, LOCKSTEP_STALL_S
+from .config import (
+    DELAY_GRACE_S,
+    DELAY_GRACE_WALL_S,
+    DELAY_JUDGED,
+    LOCKSTEP_STALL_S,
+    MIN_RTT_SAMPLES,
+)
 
 
 class LoopDelay:
     """The loop delay by TIMESYNC (PX4 answers each request with its ts1 and its own boot
     time in tc1): ``send`` sends a message, ``clock`` is the flight's clock, ``decide``
-    its trigger, ``watched()`` says the flight is armed and streaming (the delay rule
-    applies), ``stale_action()`` what a link too slow calls for (the failsafe
-    configuration's, read when it decides: the preflight completes it)."""
+    its trigger, ``report`` its progress line, ``watched()`` says the flight is armed and
+    streaming (the delay rule applies), ``stale_action()`` what a link too slow calls for
+    (the failsafe configuration's, read when it decides: the preflight completes it)."""
 
     def __init__(self, *, mav: Any, send: Callable[[Any], None], clock: Callable[[], float],
                  decide: Callable[[Decision], None], watched: Callable[[], bool],
                  gains: Gains, stale_action: Callable[[], Action], lockstep: bool,
-                 delay_check: bool, period_s: float, autogains: AutoGains | None) -> None:
+                 delay_check: bool, period_s: float, autogains: AutoGains | None,
+                 report: Callable[[str], None]) -> None:
         self._mav, self._send, self._clock, self._decide = mav, send, clock, decide
+        self._report = report
         self._watched = watched
         self.gains = gains
         self.stale_action = stale_action
@@ -50,9 +60,49 @@ class LoopDelay:
         self.last_vehicle_s = -math.inf
         self.delays_s: deque[tuple[float, float]] = deque(maxlen=20_000)  # (tc1 s, delay s)
         self._over_since: tuple[float, float] | None = None   # (vehicle s, wall s)
+        self.loop_delay_s = math.nan                         # judged before OFFBOARD
         self.loop_delay_max_s = math.nan                     # the largest in flight
         #: TIMESYNC requests of the vehicle's to answer (ts1): a lockstep simulator's ticks
         self.requests: list[int] = []
+
+    def settled(self, limit: float, since_s: float) -> bool:
+        """The newest DELAY_JUDGED answers, all since ``since_s`` (the stream began), all
+        within ``limit``."""
+        newest = list(self.delays_s)[-DELAY_JUDGED:]
+        return len(newest) == DELAY_JUDGED and all(
+            t >= since_s and d <= limit for t, d in newest)
+
+    def judge(self, since_s: float) -> None:
+        """The loop delay, measured before OFFBOARD by TIMESYNC, against what the gains
+        tolerate: FlightAborted (nothing armed yet) when the median of the answers
+        exceeds the gains' ``loop_delay_max_s`` unless ``delay_check`` is off; a warning
+        above half. The answers judged are the newest DELAY_JUDGED since ``since_s`` (the
+        setpoint stream began: the loop closed, as it will fly), when there are enough of
+        them, else all. The median is kept as ``loop_delay_s``."""
+        delays = sorted(d for t, d in list(self.delays_s)[-DELAY_JUDGED:] if t >= since_s)
+        if len(delays) < MIN_RTT_SAMPLES:
+            delays = sorted(d for _, d in self.delays_s)
+        if len(delays) < MIN_RTT_SAMPLES:
+            self._report(f"loop delay: not measured ({len(delays)} TIMESYNC answers)")
+            return
+        delay = delays[len(delays) // 2]
+        self.loop_delay_s = delay
+        limit = self.gains.loop_delay_max_s
+        tolerated = f"; the gains tolerate {limit * 1e3:.0f} ms" if limit is not None else ""
+        self._report(f"loop delay: {delay * 1e3:.0f} ms of vehicle time (TIMESYNC, median "
+                     f"of {len(delays)}, max {delays[-1] * 1e3:.0f} ms){tolerated}")
+        if limit is None:
+            return
+        if delay > limit:
+            msg = (f"loop delay {delay * 1e3:.0f} ms exceeds the {limit * 1e3:.0f} ms the "
+                   f"gains {self.gains.name!r} tolerate (their loop_delay_max_s): over a "
+                   "slow radio fly --gains configs/gains_radio.yaml")
+            if self.delay_check:
+                raise FlightAborted(msg + " (--no-delay-check flies anyway)")
+            self._report(f"warning: {msg} (--no-delay-check: flying anyway)")
+        elif delay > 0.5 * limit:
+            self._report(f"warning: loop delay {delay * 1e3:.0f} ms is over half of the "
+                         f"{limit * 1e3:.0f} ms the gains {self.gains.name!r} tolerate")
 
     def due(self, tv: float) -> bool:
         """A request is due at the sample of vehicle time ``tv``."""
@@ -103,7 +153,7 @@ class LoopDelay:
                 self._decide(Decision(self.stale_action(), stop, "delay", EXIT_LINK))
             watched = self._watched()
         limit = self.gains.loop_delay_max_s
-        # judged before OFFBOARD by Preflight._check_loop_delay; watched from arming on
+        # judged before OFFBOARD (judge); watched from arming on
         if not (watched and self.delay_check and limit is not None):
             return
         self.loop_delay_max_s = delay if not math.isfinite(self.loop_delay_max_s) \
