@@ -284,7 +284,10 @@ class FailsafeRunner(FlightBase):
         out = {k: int(v) for k, v in vars(self.link.stats).items()}
         out["telemetry_foreign"] = self.state.stats.foreign
         out["telemetry_non_finite"] = self.state.stats.non_finite
-        out["telemetry_out_of_order"] = self.state.stats.out_of_order
+        # refused for their order: far behind by the telemetry's clock checks, behind the
+        # estimate by the tracker's guard (Tracker.admit)
+        out["telemetry_out_of_order"] = self.state.stats.out_of_order \
+            + self.tracker.out_of_order
         out["telemetry_reboots"] = self.state.stats.reboots
         out["telemetry_stale_dropped"] = self.state.stats.stale_dropped
         out["telemetry_ahead_held"] = self.state.stats.ahead_held
@@ -300,10 +303,10 @@ class FailsafeRunner(FlightBase):
         out["control_ticks_skipped_backlog"] = self.ticks_skipped
         if math.isfinite(self.preflight_rate_hz):
             out["preflight_rate_hz"] = round(self.preflight_rate_hz)
-        if math.isfinite(self.loop_delay_s):
-            out["loop_delay_ms"] = round(self.loop_delay_s * 1e3)   # measured before OFFBOARD
-        if math.isfinite(self.loop_delay_max_s):
-            out["loop_delay_max_ms"] = round(self.loop_delay_max_s * 1e3)   # in flight
+        if math.isfinite(self.delay.loop_delay_s):
+            out["loop_delay_ms"] = round(self.delay.loop_delay_s * 1e3)   # measured before OFFBOARD
+        if math.isfinite(self.delay.loop_delay_max_s):
+            out["loop_delay_max_ms"] = round(self.delay.loop_delay_max_s * 1e3)   # in flight
         out["codec_bad_data"] = c.bad_data
         out["codec_unknown_id"] = c.unknown_id
         if self.codec.signing is not None:

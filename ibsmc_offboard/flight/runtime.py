@@ -43,6 +43,15 @@ from ..mavlink.px4 import (
     MavCmd,
     PX4Mode,
 )
+from ..vehicle import (
+    AttitudeSample,
+    CommandAck,
+    HeartbeatSample,
+    Origin,
+    PositionSample,
+    StatusText,
+    Timesync,
+)
 from .base import _cancel_and_wait
 from .config import (
     DELAY_SAMPLES_WAIT_S,
@@ -60,11 +69,10 @@ from .failsafe_runner import FailsafeRunner
 from .flightio import _resolve
 from .preflight import Preflight
 from .result import EXIT_LOG_INCOMPLETE, FlightResult
-from .timing import Timing
 from .tracker import Phase
 
 
-class Flight(Preflight, FailsafeRunner, Timing):
+class Flight(Preflight, FailsafeRunner):
     """One flight over one open link (see the module docstring): the asyncio tasks
     (reader, heartbeat, pump), the sequence and ``run()``."""
 
@@ -92,7 +100,7 @@ class Flight(Preflight, FailsafeRunner, Timing):
             # cannot swallow the next datagram's first frame
             # after a stall of this process the simulator has left the lockstep: the
             # backlog is read as without it (the newest state first, nothing flown on it)
-            lockstep = self.config.lockstep and self._stall_gap_s <= 0.0
+            lockstep = self.config.lockstep and self.stall.gap_s <= 0.0
             if lockstep:
                 self._corked = []      # what this datagram sets off goes out as one
             try:
@@ -100,10 +108,10 @@ class Flight(Preflight, FailsafeRunner, Timing):
             finally:
                 self._uncork()
             self._notify()
-            if self.config.lockstep and self.link.backlog == 0 and self._stall_gap_s <= 0.0:
+            if self.config.lockstep and self.link.backlog == 0 and self.stall.gap_s <= 0.0:
                 continue    # in lockstep what was made ready has run (_settle), and the
                 # next recv() suspends: no extra event-loop round per datagram
-            if self.config.lockstep and self._stall_gap_s > 0.0 and self.link.backlog:
+            if self.config.lockstep and self.stall.gap_s > 0.0 and self.link.backlog:
                 continue    # after a stall: the backlog read through before any decision
             # recv() does not suspend while datagrams are queued: yield, or a backlog
             # would starve the watchdogs, the command retries and the failsafe handling
@@ -123,17 +131,19 @@ class Flight(Preflight, FailsafeRunner, Timing):
                 self._notify()
                 await self._settle()
                 self._chores()
-                if self._ts_requests:
-                    for ts1 in self._ts_requests:
+                if self.delay.requests:
+                    for ts1 in self.delay.requests:
                         self._send(self.codec.mav.timesync_encode(
                             max(1, int(round(self.clock() * 1e9))), ts1))
-                    self._ts_requests.clear()
+                    self.delay.requests.clear()
                     self._uncork(keep=True)     # the answer, with what it answers for
 
     def _take(self, msg: Any, t: float) -> None:
-        """One message from the vehicle, arrived at ``t`` (the flight's clock)."""
+        """One message from the vehicle, arrived at ``t`` (the flight's clock): the
+        telemetry takes it (:meth:`VehicleState.update`) and returns the typed sample it
+        made, which is what the flight acts on (a LOCAL_POSITION_NED: one tracker step)."""
         state = self.state
-        kind = state.update(msg, t)
+        taken = state.update(msg, t)
         if state.stats.reboots != self._reboots_noted:
             self._on_reboot()
         if state.stats.unsigned_heartbeats and not self._unsigned_hb_warned:
@@ -141,31 +151,31 @@ class Flight(Preflight, FailsafeRunner, Timing):
             self.report("warning: an unsigned HEARTBEAT with the vehicle's ids "
                         "(the vehicle signs): ignored, as every unsigned frame "
                         "from now on (counted in telemetry_unsigned_ignored)")
-        if kind is None:
+        if taken is None:
             if self._reboot is None and state.pinned \
                     and msg.get_srcSystem() == state.system_id \
                     and msg.get_srcComponent() == state.component_id \
                     and not (state.seen_signing and not getattr(msg, "_signed", False)):
                 self._on_unhandled(msg, t)
             return
-        if self._reboot is not None and kind not in ("COMMAND_ACK", "STATUSTEXT"):
+        if self._reboot is not None and not isinstance(taken, (CommandAck, StatusText)):
             return    # the new boot's telemetry: nothing of it is flown on
-        if kind == "LOCAL_POSITION_NED":
-            self._on_position(t)
-        elif kind == "COMMAND_ACK":
-            self.commands.on_ack(msg, t)
-        elif kind in ("GPS_GLOBAL_ORIGIN", "HOME_POSITION"):
-            self._check_origin()
-        elif kind == "TIMESYNC":
-            self._on_timesync(msg)
-        elif kind in ("HEARTBEAT", "ATTITUDE_QUATERNION"):
-            if kind == "HEARTBEAT":
-                self._on_mode(state.heartbeat)
-            self._supervise(t)
-        elif kind == "STATUSTEXT":
-            st = state.statustexts[-1]
-            if st.severity <= 4:
-                self._vehicle_says(st.text, t)
+        match taken:
+            case PositionSample(source="LOCAL_POSITION_NED"):
+                self._on_position(taken, t)
+            case CommandAck():
+                self.commands.on_ack(msg, t)
+            case Origin():
+                self._check_origin()
+            case Timesync():
+                self.delay.on_timesync(taken)
+            case HeartbeatSample():
+                self._on_mode(taken)
+                self._supervise(t)
+            case AttitudeSample(source="ATTITUDE_QUATERNION"):
+                self._supervise(t)
+            case StatusText(severity=severity, text=text) if severity <= 4:
+                self._vehicle_says(text, t)
 
     def _goodbye(self) -> None:
         """In lockstep, leaving: the ticks taken answered, then a HEARTBEAT with
@@ -173,10 +183,10 @@ class Flight(Preflight, FailsafeRunner, Timing):
         at its next tick instead of waiting out its grace (sitl_mock.clock)."""
         with contextlib.suppress(Exception):    # a link already gone: nothing to tell
             self._uncork()
-            for ts1 in self._ts_requests:
+            for ts1 in self.delay.requests:
                 self._send(self.codec.mav.timesync_encode(
                     max(1, int(round(self.clock() * 1e9))), ts1))
-            self._ts_requests.clear()
+            self.delay.requests.clear()
             if self.state.system_id is not None:
                 self._send(self.codec.mav.heartbeat_encode(
                     self._own_type, MAV_AUTOPILOT_INVALID, 0, 0, MAV_STATE_POWEROFF))
@@ -186,8 +196,8 @@ class Flight(Preflight, FailsafeRunner, Timing):
         this process was stalled: :meth:`_supervise`) and wake the waits, which check
         for a silent vehicle."""
         while True:
-            self._stalled(time.monotonic(), decide=False)    # a gap since its last round
-            self._loop_alive_wall = time.monotonic()
+            self.stall.stalled(time.monotonic(), decide=False)    # a gap since its last round
+            self.stall.alive_wall = time.monotonic()
             self._notify(all_waiters=True)
             await asyncio.sleep(LOCKSTEP_WATCH_S)
 
@@ -266,14 +276,15 @@ class Flight(Preflight, FailsafeRunner, Timing):
                               and self.estimate.time_s >= start,
                               cfg.timeout_s + 10.0 * start, f"vehicle time {start:.1f} s")
         with contextlib.suppress(LinkTimeout):
-            await self._until(lambda: len(self.delays_s) >= MIN_RTT_SAMPLES,
+            await self._until(lambda: len(self.delay.delays_s) >= MIN_RTT_SAMPLES,
                               DELAY_SAMPLES_WAIT_S, "TIMESYNC answers")
         limit = self.gains.loop_delay_max_s
         if limit is not None and self.config.delay_check:
             with contextlib.suppress(LinkTimeout):
-                await self._until(lambda: self._newest_delays_within(limit),
+                await self._until(lambda: self.delay.settled(limit,
+                                                             self.tracker.stream_start_s),
                                   DELAY_SETTLE_S, "the loop delay to settle")
-        self._check_loop_delay()
+        self.delay.judge(self.tracker.stream_start_s)
         self._check_control_rate()
         self._check_origin()
         if self._origin_error is not None:
@@ -283,7 +294,8 @@ class Flight(Preflight, FailsafeRunner, Timing):
             # inline: the vehicle waits, and the gains act at the same tick); the loop as
             # measured since the stream began (MeasuredLoop: TIMESYNC and latency)
             start = self.tracker.stream_start_s
-            delays = [d for t, d in self.delays_s if t >= start] or [d for _, d in self.delays_s]
+            measured = self.delay.delays_s
+            delays = [d for t, d in measured if t >= start] or [d for _, d in measured]
             if cfg.lockstep:
                 self.controller.gains = self.autogains.prior(
                     delays, self.gains.translational, list(self.latency_s))
