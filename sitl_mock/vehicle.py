@@ -414,12 +414,28 @@ class Vehicle:
         # PX4's land detector (sitl_mock/land_detector.py: contact and low throttle)
         ld = self.land_detector
         self.landed = ld.update(t, on_ground=self.world.on_ground, armed=armed,
-                                thrust_sp=self.thrust_sp, param=self.params.get)
+                                thrust_sp=self.thrust_sp, param=self.params.get,
+                                climb_rate_control=self._climb_rate_control(),
+                                tilt_rate_rad_s=math.hypot(x[10], x[11]))
         self.ground_contact = ld.ground_contact
         self._slow_ticks += 1
         if self._slow_ticks % self.k_commander == 0:
             self.commander.update(t)
         self._setpoints(t)
+
+    def _climb_rate_control(self) -> bool:
+        """PX4's ``vehicle_control_mode.flag_control_climb_rate_enabled``
+        (``mode_util::getVehicleControlMode``, src/modules/commander/ModeUtil/
+        control_mode.cpp): on in ALTCTL, POSCTL (and orbit), the AUTO modes, and in
+        OFFBOARD with a position or velocity setpoint (rates, attitude or acceleration
+        only: off); off in MANUAL, STAB, ACRO and TERMINATION."""
+        mode = self.commander.nav_state
+        if mode == PX4Mode.OFFBOARD:
+            sp = self.ob_sp
+            return sp is not None and sp.kind == "trajectory" and (
+                any(x == x for x in sp.p) or any(x == x for x in sp.v))
+        return mode not in (PX4Mode.MANUAL, PX4Mode.STABILIZED, PX4Mode.ACRO,
+                            PX4Mode.TERMINATION)
 
     # ---------------------------------------------------------------- setpoints
 

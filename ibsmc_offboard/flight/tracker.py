@@ -4,10 +4,10 @@ and one log row out.
 It owns the phase (:class:`Phase`), the estimate guard (estimator resets re-based, not
 chased; the telemetry-gap rule), the choice of reference (the trajectory, the descent
 that presses onto the ground, the ground idle), the touchdown check and the waypoint
-bookkeeping (:class:`WaypointBook`). It holds no socket, no task and no clock of its own:
-every time it reads is the sample's vehicle time, and what it decides comes back in the
-:class:`Step` for the runtime (:mod:`.runtime`) to send, log and carry out. The failsafe
-rules it consults (tracking error, a refused setpoint) are the pure
+bookkeeping (:mod:`ibsmc_offboard.trajectory.waypoint_book`). It holds no socket, no task
+and no clock of its own: every time it reads is the sample's vehicle time, and what it
+decides comes back in the :class:`Step` for the runtime (:mod:`.runtime`) to send, log
+and carry out. The failsafe rules it consults (tracking error, a refused setpoint) are the pure
 :class:`~ibsmc_offboard.failsafe.Supervisor`'s.
 
     OFF --start_stream--> IDLE --take_off--> TRAJECTORY --reference ended--> DESCENT
@@ -34,10 +34,12 @@ from typing import Any
 from ..effectiveness import EffectivenessWatch
 from ..estimate import EstimateGuard, GuardResult
 from ..failsafe import EXIT_ABORTED, EXIT_LINK, Action, Decision, Supervisor, VehicleView
-from ..flightcontrol import Envelope
+from ..flightcontrol import AttitudeSetpoint, Envelope
 from ..frames import wrap_pi
+from ..ground_contact import GroundContact
 from ..trajectory import DescentPlan, HoldReference, Trajectory
 from ..trajectory.pacing import ReferencePacer, scaled_sample
+from ..trajectory.waypoint_book import TRACKING_PHASES, WaypointBook
 from ..vehicle import (
     MAV_LANDED_STATE_IN_AIR,
     MAV_LANDED_STATE_ON_GROUND,
@@ -50,7 +52,6 @@ from .controllers import SETPOINT_COLUMNS, Command, ControlInput, Controller, Re
 
 Vec3 = tuple[float, float, float]
 #: the phases of the log whose rows are tracking (the tracking-error rule, waypoints)
-TRACKING_PHASES = ("takeoff", "track", "hold")
 #: A telemetry gap (vehicle time) this close to COM_OF_LOSS_T means PX4 may already have
 #: left OFFBOARD (the control runs on telemetry: no sample, no setpoint): the flight stops
 #: rather than resume, which would re-engage OFFBOARD by itself (docs/reliability.md C4).
@@ -137,39 +138,6 @@ class Step:
     controlled: bool = False
 
 
-class WaypointBook:
-    """The waypoints' closest approach while tracking, and which were passed: in order
-    only, each while the reference flies to it (P1_return at P1 is not passed with P1)."""
-
-    def __init__(self, waypoints: list[tuple[str, float, float, float]] | None = None,
-                 radii: list[float] | None = None) -> None:
-        self.waypoints = list(waypoints or [])
-        self.radii = list(radii or [])
-        self.closest = [math.inf] * len(self.waypoints)
-        self.passed = [False] * len(self.waypoints)
-        self.next = 0
-
-    def see(self, row: dict[str, Any]) -> None:
-        """A committed log row (rows of other phases than tracking count for nothing)."""
-        if row["phase"] not in TRACKING_PHASES:
-            return
-        pn, pe, pd = row["north_m"], row["east_m"], row["down_m"]
-        k = self.next
-        for i, (_, n, e, d) in enumerate(self.waypoints):
-            dist = math.sqrt((pn - n) ** 2 + (pe - e) ** 2 + (pd - d) ** 2)
-            if dist < self.closest[i]:
-                self.closest[i] = dist
-            if i == k and dist <= self.radii[i] and int(row["waypoint_index"]) >= i:
-                self.passed[i] = True
-                self.next = i + 1
-
-    def summary(self) -> list[dict[str, Any]]:
-        return [{"name": name, "north_m": n, "east_m": e, "down_m": d,
-                 "closest_m": self.closest[i], "radius_m": self.radii[i],
-                 "passed": self.passed[i]}
-                for i, (name, n, e, d) in enumerate(self.waypoints)]
-
-
 class Tracker:
     """See the module docstring. ``params``: PX4's parameters as read (COM_OF_LOSS_T,
     MPC_TILTMAX_LND), shared with the preflight that fills them in."""
@@ -199,6 +167,7 @@ class Tracker:
         self.idle_p: Vec3 = (0.0, 0.0, 0.0)
         self.idle_yaw = 0.0
         self.on_ground_since: float | None = None
+        self.contact = GroundContact()    # attitude laws: pressing, still -> ground idle
         self.ground_since: float | None = None
         self.seen_airborne = False
         self.waypoints = WaypointBook()
@@ -428,8 +397,9 @@ class Tracker:
             return None
         tv = pos.time_s
         ref, phase, integrate_ok, idle = self.reference(tv)
-        airborne = self._airborne(sample)
+        airborne = self._airborne(sample) and not self.contact.pressing
         assert self.controller is not None
+        idle = self.contact.keep_idle(pos.v_ned[2]) or idle
         low = self._near_ground(sample, phase)
         cmd = self.controller.command(ControlInput(
             ref, pos, att, sample.attitude_target, dt, idle, self.idle_p, self.idle_yaw,
@@ -444,7 +414,17 @@ class Tracker:
             self._pace(step, cmd, dt, airborne, tv, low)
         if self.streaming:
             self._touchdown_check(sample, step)
+            self._contact_check(sample, step, cmd)
         return step
+
+    def _contact_check(self, sample: Sample, step: Step, cmd: Command) -> None:
+        """:mod:`ibsmc_offboard.ground_contact`, for the laws sending attitude setpoints."""
+        sp, ctl = cmd.setpoint, self.controller
+        if isinstance(sp, AttitudeSetpoint) and ctl and not ctl.follows_descent_on_ground:
+            note = self.contact.update(sample.time_s - self.t0, sample.position.p_ned,
+                                       sample.position.v_ned[2], sp.thrust_norm,
+                                       sp.hover_thrust_norm, self._landing(step))
+            step.notes.extend([note] if note else [])
 
     def _pace(self, step: Step, cmd: Command, dt: float, airborne: bool, tv: float,
               low: bool) -> None:
@@ -557,12 +537,14 @@ class Tracker:
             self.seen_airborne = True
         return air
 
+    def _landing(self, step: Step) -> bool:
+        """The descent or the plan's own landing segment, after it was seen airborne."""
+        return self.seen_airborne and (self.phase == Phase.DESCENT or (
+            self.phase == Phase.TRAJECTORY and step.phase == "land"))
+
     def _touchdown_check(self, sample: Sample, step: Step) -> None:
         """DESCENT -> GROUND after ON_GROUND (or, with no land detector, at the ground and
-        still) for TOUCHDOWN_DWELL_S. (flight.py's "touchdown not detected 60 s after the
-        reference ended" rule is gone: it tested for TRAJECTORY after the reference had
-        ended, which :meth:`reference` has always turned into DESCENT first; the runtime's
-        wall-clock wait for touchdown is the backstop it never was.)"""
+        still) for TOUCHDOWN_DWELL_S (the runtime's wall-clock wait is only a backstop)."""
         tv = sample.time_s
         pos = sample.position
         # the trajectory's own landing segment counts too: with a GPS's vertical error the
@@ -570,9 +552,7 @@ class Tracker:
         # and PX4 disarms COM_DISARM_LAND (2 s) after its land detector says landed
         # (Commander::handleAutoDisarm, _auto_disarm_landed): a touchdown seen only when
         # the plan ends came after that disarm, "disarmed in flight" (campaign draw 31)
-        landing = self.phase == Phase.DESCENT or (self.phase == Phase.TRAJECTORY
-                                                   and step.phase == "land")
-        if landing and self.seen_airborne:
+        if self._landing(step):
             if sample.landed_state != MAV_LANDED_STATE_UNDEFINED:
                 down = sample.landed_state == MAV_LANDED_STATE_ON_GROUND
             else:

@@ -218,6 +218,15 @@ def test_arming_refused_then_accepted_for_the_right_reasons(start_mock: StartMoc
     hb = c.last_heartbeat
     assert hb.base_mode == 17 + ARMED and hb.custom_mode == OFFBOARD
     assert hb.system_status == 4                                 # ACTIVE
+    # PX4's land detector: thrust 0.2 by attitude setpoints on the ground is ground
+    # contact but not maybe-landed (that needs MPC_MANTHR_MIN + 0.01 = 0.09 or less,
+    # MulticopterLandDetector::_get_maybe_landed_state): not landed, no disarm
+    assert c.command(400, 0) == 1
+    c.wait_sim(0.2, each=stream)
+    assert "Disarming denied: not landed" in c.texts
+    idle = c.every(0.05, lambda: c.mav.set_attitude_target_send(
+        c.time_boot_ms, c.target, 1, 7, (1, 0, 0, 0), 0, 0, 0, 0.0))
+    c.wait_sim(1.2, each=idle)                                   # LNDMC_TRIG_TIME
     assert c.command(400, 0) == 0                                # landed: disarm ok
     c.close()
 

@@ -375,12 +375,15 @@ def thrust_for(v: Vehicle, thrust: float, seconds: float) -> None:
 
 
 def test_land_detector_needs_low_throttle_and_auto_disarms_only_then() -> None:
-    """PX4's MulticopterLandDetector::_get_ground_contact_state: no ground contact, so no
-    landed and no COM_DISARM_LAND auto-disarm (Commander.cpp), while the thrust is above
-    MPC_THR_MIN + 30 % of the range to MPC_THR_HOVER: a vehicle held on the ground at high
-    thrust (fallen, or too heavy to climb) is not landed (campaign draw 83, P-PID: the
-    mock disarmed it "by landing" while its motors ran at full thrust). At low thrust it
-    lands, and COM_DISARM_LAND later it is disarmed."""
+    """PX4's MulticopterLandDetector: no ground contact, so no landed and no
+    COM_DISARM_LAND auto-disarm (Commander.cpp), while the thrust is above MPC_THR_MIN +
+    30 % of the range to MPC_THR_HOVER (_get_ground_contact_state): a vehicle held on the
+    ground at high thrust (fallen, or too heavy to climb) is not landed (campaign draw 83,
+    P-PID: the mock disarmed it "by landing" while its motors ran at full thrust). With
+    ground contact but attitude setpoints (no climb-rate control) maybe-landed needs the
+    thrust at MPC_MANTHR_MIN + 0.01 or less (_get_maybe_landed_state): pressing at
+    MPC_THR_MIN is not landed. Below that it lands, and COM_DISARM_LAND later it is
+    disarmed."""
     v = make(gps_noise=False, mass_scale=1.5)       # too heavy to lift at 0.6 thrust
     run(v, 3.5)
     c = v.commander
@@ -391,10 +394,39 @@ def test_land_detector_needs_low_throttle_and_auto_disarms_only_then() -> None:
     assert v.world.state.p[2] == 0.0 and not v.landed and c.armed
     p = v.params.get
     low = p("MPC_THR_MIN") + 0.3 * (p("MPC_THR_HOVER") - p("MPC_THR_MIN"))
-    thrust_for(v, low - 0.01, 1.5)                   # LNDMC_TRIG_TIME: landed
+    thrust_for(v, low - 0.01, 3.0)                   # ground contact, not minimal thrust
+    assert v.land_detector._contact.state and not v.landed and c.armed
+    thrust_for(v, p("MPC_THR_MIN"), 3.0)             # pressing at MPC_THR_MIN: still not
+    assert not v.landed and c.armed
+    thrust_for(v, 0.09, 0.6)                         # MPC_MANTHR_MIN + 0.01: 2 of 3 stages
+    assert not v.landed and c.armed
+    thrust_for(v, 0.09, 0.5)                         # LNDMC_TRIG_TIME in all: landed
     assert v.landed and c.armed
-    thrust_for(v, low - 0.01, 2.5)                   # then COM_DISARM_LAND
+    thrust_for(v, 0.09, 2.5)                         # then COM_DISARM_LAND
     assert not c.armed and "Disarmed by landing" in texts(v)
+
+
+def test_land_detector_in_the_climb_rate_modes_lands_at_thr_min_plus_a_tenth() -> None:
+    """In a climb-rate mode (offboard velocity setpoints here) maybe-landed's minimal
+    thrust is MPC_THR_MIN + 10 % of the range to MPC_THR_HOVER; rotating (roll/pitch rate
+    above LNDMC_ROT_MAX) is never landed."""
+    from sitl_mock.land_detector import LandDetector
+
+    params = {"MPC_THR_MIN": 0.12, "MPC_THR_HOVER": 0.5}
+    ld = LandDetector()
+    ld.reset(0.0, True)
+    t = 0.0
+    for thrust, climb, rate, want in ((0.6, True, 0.0, False),     # armed, high thrust
+                                      (0.15, True, 0.0, True),     # <= 0.12 + 0.038: landed
+                                      (0.6, True, 0.0, False),
+                                      (0.15, False, 0.0, False),   # attitude: > 0.09
+                                      (0.15, True, 1.0, False)):   # rotating
+        for _ in range(60):                                        # 1.2 s at 50 Hz
+            t += 0.02
+            got = ld.update(t, on_ground=True, armed=True, thrust_sp=thrust,
+                            param=params.__getitem__, climb_rate_control=climb,
+                            tilt_rate_rad_s=rate)
+        assert got is want, (thrust, climb, rate)
 
 
 def test_return_to_launch_climbs_returns_and_lands_at_home() -> None:

@@ -699,3 +699,63 @@ def test_a_backlog_skips_the_control_at_most_max_behind_times() -> None:
         controlled.append(out.controlled)
     assert controlled == [False] * MAX_BEHIND + [True]
     assert tr.ticks_skipped == MAX_BEHIND
+
+
+def test_an_attitude_law_pressing_still_on_the_ground_idles_until_px4_says_landed() -> None:
+    """PX4 calls a vehicle flown by attitude setpoints landed only at a thrust of
+    MPC_MANTHR_MIN + 0.01 or less (MulticopterLandDetector::_get_maybe_landed_state), so
+    the IB-SMC pressing onto the ground would never be called landed: once it presses
+    (thrust at most CONTACT_THRUST_OF_HOVER of hover) and the vehicle is still for
+    CONTACT_DWELL_S, it sends the ground idle (thrust 0), and no longer integrates or
+    learns the hover thrust; moving again ends the idle."""
+    from ibsmc_offboard.ground_contact import CONTACT_DWELL_S, CONTACT_THRUST_OF_HOVER
+
+    airframe = load_airframe(CONFIG_DIR / "airframe_x.yaml")
+    gains = load_gains(CONFIG_DIR / "gains_flight.yaml")
+    law = IbsmcOffboardController(gains.translational, airframe, Envelope(),
+                                  airframe.hover_thrust_norm)
+    tr, _ = streaming(controller=IbsmcControl(law))
+    tr.take_off(0.0)
+    t, _ = fly_to(tr, tr.t0 + 10.1, 0.0)          # flown, then the descent presses on
+    assert tr.phase == Phase.DESCENT and not tr.contact.held
+    hover = law.hover_thrust_norm
+    # down to the ground (the reference goes on down), PX4 still saying IN_AIR
+    t, steps = fly_to(tr, t + 12.0, t, landed=MAV_LANDED_STATE_IN_AIR)
+    assert tr.contact.held and tr.phase == Phase.DESCENT
+    notes = [n for s in steps for n in s.notes]
+    assert any(n.startswith("ground contact at t=") for n in notes)
+    cmd = steps[-1].command
+    assert isinstance(cmd, AttitudeCommand) and cmd.setpoint.idle
+    assert cmd.setpoint.thrust_norm == 0.0
+    assert law.hover_thrust_norm == pytest.approx(hover, abs=0.02)   # not learnt down
+    # the contact took the dwell: the first pressing, still sample is not yet contact
+    first = next(i for i, s in enumerate(steps)
+                 if s.command is not None and s.command.setpoint.thrust_norm
+                 <= CONTACT_THRUST_OF_HOVER * hover)
+    contact = next(i for i, s in enumerate(steps)
+                   if any(n.startswith("ground contact") for n in s.notes))
+    assert (contact - first) * DT >= CONTACT_DWELL_S - DT
+    # then PX4 says landed: touchdown as before
+    t, steps = fly_to(tr, t + 0.5, t, landed=MAV_LANDED_STATE_ON_GROUND)
+    assert tr.phase == Phase.GROUND
+    # moving again (it was not the ground): the idle ends
+    tr2, _ = streaming(controller=IbsmcControl(IbsmcOffboardController(
+        gains.translational, airframe, Envelope(), airframe.hover_thrust_norm)))
+    tr2.take_off(0.0)
+    t2, _ = fly_to(tr2, tr2.t0 + 10.1, 0.0)
+    t2, _ = fly_to(tr2, t2 + 12.0, t2, landed=MAV_LANDED_STATE_IN_AIR)
+    assert tr2.contact.held
+    step = tr2.step(sample(round(t2 + DT, 6), (6.0, 0.0, 0.0), (0.0, 0.0, 0.5),
+                           landed=MAV_LANDED_STATE_IN_AIR), engaged=True)
+    assert not tr2.contact.held
+    assert isinstance(step.command, AttitudeCommand) and not step.command.setpoint.idle
+
+
+def test_a_position_law_leaves_the_landing_to_px4() -> None:
+    """P-PID (position setpoints, PX4's climb-rate modes) never takes the ground idle
+    early: PX4's own land detector and position control end the landing."""
+    tr, _ = streaming(controller=Recording(follows=True))
+    tr.take_off(0.0)
+    t, _ = fly_to(tr, tr.t0 + 10.1, 0.0)
+    t, _ = fly_to(tr, t + 12.0, t, landed=MAV_LANDED_STATE_IN_AIR)
+    assert not tr.contact.held
