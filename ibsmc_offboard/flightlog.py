@@ -180,10 +180,9 @@ class FlightLogWriter:
     def write(self, row: Mapping[str, object]) -> None:
         if self._file is None:
             raise RuntimeError("flight log is not open")
-        unknown = row.keys() - _COLUMN_SET
-        if unknown:
-            raise KeyError(f"unknown flight log columns: {sorted(unknown)}")
-        self._pending.append([row.get(c) for c in COLUMNS])
+        if not _COLUMN_SET.issuperset(row):
+            raise KeyError(f"unknown flight log columns: {sorted(row.keys() - _COLUMN_SET)}")
+        self._pending.append(list(map(row.get, COLUMNS)))
         self.rows_written += 1
         now = time.monotonic()
         if now - self._last_flush >= self._flush_period_s:

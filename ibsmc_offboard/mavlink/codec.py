@@ -11,8 +11,10 @@ Framing is our own, not pymavlink's ``parse_buffer``:
   valid frame behind it (pymavlink loses both, docs/docs/reliability.md A3);
 * ``decode(data, datagram=True)`` drops an incomplete frame at the end of a UDP datagram at
   once instead of letting it wait for (and eat into) the next datagram;
-* pymavlink's generated ``decode`` is used only for one already-delimited, CRC-checked frame,
-  with no signing key on that parser, so its signature code never runs.
+* one delimited frame becomes the message pymavlink's generated ``MAVLink.decode`` (with no
+  signing key) would return, by :func:`_decode_frame`, which works out each message type's
+  layout once instead of per frame (``tests/unit/test_codec_decode.py`` checks it against
+  pymavlink's on every message type); signatures are checked here, never by pymavlink.
 
 Signing (:mod:`ibsmc_offboard.mavlink.signing`): outgoing frames are signed when a
 :class:`SigningConfig` is given; incoming signed frames are verified *before* any stream
@@ -22,6 +24,7 @@ signed, replayed, MAVLink 1 and unknown-id frames are rejected and counted.
 
 from __future__ import annotations
 
+import struct
 from dataclasses import dataclass, fields
 from typing import Any, TypeAlias
 
@@ -46,6 +49,93 @@ STX_V2 = 0xFD
 HEADER_LEN_V1 = 6
 HEADER_LEN_V2 = 10
 _MAP = mavlink2.mavlink_map
+_HEADER_V2 = struct.Struct("<cBBBBBBHB")
+_HEADER_V1 = struct.Struct("<cBBBBB")
+_mcrf4xx = mavlink2.mcrf4xx     # fastcrc's, as pymavlink's x25crc uses when it is there
+
+
+class _Layout:
+    """What pymavlink's ``MAVLink.decode`` works out for a message type on every frame,
+    worked out once: its payload size, the field order, where the arrays are."""
+
+    __slots__ = ("msgtype", "size", "unpack", "crc_extra", "extra_byte", "plain", "fields")
+
+    def __init__(self, msgtype: Any) -> None:
+        self.msgtype = msgtype
+        self.unpack = msgtype.unpacker.unpack
+        self.size = int(msgtype.unpacker.size)
+        self.crc_extra = int(msgtype.crc_extra)
+        self.extra_byte = bytes((self.crc_extra,))
+        lengths = list(msgtype.lengths)
+        orders = list(msgtype.orders)
+        #: no arrays: the fields are the unpacked values in ``orders`` order
+        self.plain = sum(lengths) == len(lengths)
+        #: per field: (first index in the unpacked tuple, array length)
+        self.fields = tuple((sum(lengths[:o]), lengths[o]) for o in orders)
+
+
+_LAYOUTS: dict[int, _Layout] = {}
+
+
+def _decode_frame(frame: bytes) -> MAVLinkMessage:
+    """One delimited frame as pymavlink's ``MAVLink.decode`` (with no signing key) returns
+    it, the same message object and fields, without redoing per frame what depends only on
+    the message type (:class:`_Layout`). Raises :class:`mavlink2.MAVError` as it does."""
+    if frame[0] == STX_V2:
+        headerlen = HEADER_LEN_V2
+        try:
+            _, mlen, incompat, compat, seq, sysid, compid, lo, hi = _HEADER_V2.unpack_from(frame)
+        except struct.error as emsg:
+            raise mavlink2.MAVError(f"Unable to unpack MAVLink header: {emsg}") from None
+        msgid = lo | (hi << 16)
+    else:
+        headerlen = HEADER_LEN_V1
+        try:
+            _, mlen, seq, sysid, compid, msgid = _HEADER_V1.unpack_from(frame)
+        except struct.error as emsg:
+            raise mavlink2.MAVError(f"Unable to unpack MAVLink header: {emsg}") from None
+        incompat = compat = 0
+    sig_len = 13 if incompat & IFLAG_SIGNED else 0
+    end = len(frame) - 2 - sig_len
+    if mlen != end - headerlen:
+        raise mavlink2.MAVError("invalid MAVLink message length")
+    lay = _LAYOUTS.get(msgid)
+    if lay is None:
+        lay = _LAYOUTS[msgid] = _Layout(_MAP[msgid])
+    crc = frame[end] | (frame[end + 1] << 8)
+    if _mcrf4xx is not None:
+        crc2 = _mcrf4xx(frame[1:end] + lay.extra_byte, 0xFFFF)
+    else:
+        crcbuf = bytearray(frame[1:end])
+        crcbuf.append(lay.crc_extra)
+        crc2 = mavlink2.x25crc(crcbuf).crc
+    if crc != crc2:
+        raise mavlink2.MAVError(f"invalid MAVLink CRC in msgID {msgid}")
+    payload = frame[headerlen:end]
+    if len(payload) < lay.size:
+        payload += bytes(lay.size - len(payload))   # MAVLink 2 trims trailing zeros
+    t = lay.unpack(payload[:lay.size])
+    if lay.plain:
+        vals: list[Any] = [t[i] for i, _ in lay.fields]
+    else:
+        vals = []
+        for i, n in lay.fields:
+            x = t[i]
+            vals.append(x if n == 1 or isinstance(x, bytes) else list(t[i:i + n]))
+    for k, x in enumerate(vals):
+        if isinstance(x, bytes):
+            vals[k] = x.rstrip(b"\x00")
+    try:
+        m = lay.msgtype(*vals)
+    except Exception as emsg:
+        raise mavlink2.MAVError(f"Unable to instantiate MAVLink message: {emsg}") from None
+    msgbuf = bytearray(frame)
+    m._signed = False
+    m._msgbuf = msgbuf
+    m._payload = msgbuf[6:end]
+    m._crc = crc
+    m._header = mavlink2.MAVLink_header(msgid, incompat, compat, mlen, seq, sysid, compid)
+    return m
 
 
 @dataclass
@@ -100,9 +190,6 @@ class MavCodec:
                  signing: SigningConfig | None = None) -> None:
         self.mav = mavlink2.MAVLink(None, srcSystem=system_id, srcComponent=component_id)
         self.mav.robust_parsing = True
-        # a second parser object for decode(): never holds a key, never sees our seq
-        self._rx = mavlink2.MAVLink(None, srcSystem=system_id, srcComponent=component_id)
-        self._rx.robust_parsing = True
         self.stats = CodecStats()
         self._buf = bytearray()
         self.signing: SigningState | None = SigningState(signing) if signing else None
@@ -223,7 +310,7 @@ class MavCodec:
                 stats.rejected_unknown += 1
             return None, False
         try:
-            msg = self._rx.decode(bytearray(frame))
+            msg = _decode_frame(frame)
         except mavlink2.MAVError as err:
             stats.bad_data += 1
             if "CRC" in str(err):
