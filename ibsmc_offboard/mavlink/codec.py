@@ -24,7 +24,9 @@ signed, replayed, MAVLink 1 and unknown-id frames are rejected and counted.
 
 from __future__ import annotations
 
+import operator
 import struct
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, fields
 from typing import Any, TypeAlias
 
@@ -51,6 +53,7 @@ HEADER_LEN_V2 = 10
 _MAP = mavlink2.mavlink_map
 _HEADER_V2 = struct.Struct("<cBBBBBBHB")
 _HEADER_V1 = struct.Struct("<cBBBBB")
+_PACK_HEADER_V2 = struct.Struct("<BBBBBBBHB").pack
 _mcrf4xx = mavlink2.mcrf4xx     # fastcrc's, as pymavlink's x25crc uses when it is there
 
 
@@ -58,7 +61,8 @@ class _Layout:
     """What pymavlink's ``MAVLink.decode`` works out for a message type on every frame,
     worked out once: its payload size, the field order, where the arrays are."""
 
-    __slots__ = ("msgtype", "size", "unpack", "crc_extra", "extra_byte", "plain", "fields")
+    __slots__ = ("msgtype", "size", "unpack", "pack", "crc_extra", "extra_byte", "plain",
+                 "fields", "getter", "arrays", "flat")
 
     def __init__(self, msgtype: Any) -> None:
         self.msgtype = msgtype
@@ -72,6 +76,22 @@ class _Layout:
         self.plain = sum(lengths) == len(lengths)
         #: per field: (first index in the unpacked tuple, array length)
         self.fields = tuple((sum(lengths[:o]), lengths[o]) for o in orders)
+        # encoding: the values the generated ``pack`` hands to the struct, in wire order
+        # (a char array as its ``_<name>_raw`` bytes, another array element by element)
+        self.pack = msgtype.unpacker.pack
+        ftype = dict(zip(msgtype.fieldnames, msgtype.fieldtypes, strict=True))
+        names = list(msgtype.ordered_fieldnames)
+        wire = [f"_{n}_raw" if ftype[n] == "char" else n for n in names]
+        self.arrays = tuple(1 if ftype[n] == "char" else k
+                            for n, k in zip(names, msgtype.array_lengths or [0] * len(names),
+                                            strict=True))
+        getter: Callable[[Any], Any] = operator.attrgetter(*wire)
+        if len(wire) == 1:
+            one = getter
+            getter = lambda m: (one(m),)   # noqa: E731
+        self.getter = getter
+        #: every value a scalar or bytes: the getter's tuple is the struct's arguments
+        self.flat = all(n <= 1 for n in self.arrays)
 
 
 _LAYOUTS: dict[int, _Layout] = {}
@@ -99,9 +119,7 @@ def _decode_frame(frame: bytes) -> MAVLinkMessage:
     end = len(frame) - 2 - sig_len
     if mlen != end - headerlen:
         raise mavlink2.MAVError("invalid MAVLink message length")
-    lay = _LAYOUTS.get(msgid)
-    if lay is None:
-        lay = _LAYOUTS[msgid] = _Layout(_MAP[msgid])
+    lay = _layout(msgid)
     crc = frame[end] | (frame[end + 1] << 8)
     if _mcrf4xx is not None:
         crc2 = _mcrf4xx(frame[1:end] + lay.extra_byte, 0xFFFF)
@@ -136,6 +154,47 @@ def _decode_frame(frame: bytes) -> MAVLinkMessage:
     m._crc = crc
     m._header = mavlink2.MAVLink_header(msgid, incompat, compat, mlen, seq, sysid, compid)
     return m
+
+
+def _layout(msgid: int) -> _Layout:
+    lay = _LAYOUTS.get(msgid)
+    if lay is None:
+        lay = _LAYOUTS[msgid] = _Layout(_MAP[msgid])
+    return lay
+
+
+def _encode_frame(msg: MAVLinkMessage, mav: Any) -> bytes:
+    """``msg.pack(mav)`` (MAVLink 2, no pymavlink signing) as pymavlink's generated
+    ``pack`` and ``MAVLink_message._pack`` build it: the payload with its trailing zeros
+    trimmed (one byte kept), the header with ``mav``'s sequence and ids, the CRC with
+    CRC_EXTRA; the message keeps ``_payload``, ``_header``, ``_msgbuf`` and ``_crc`` as
+    there. Falls back to pymavlink where fastcrc is missing."""
+    if _mcrf4xx is None:
+        return bytes(msg.pack(mav))
+    msgid = type(msg).id      # the class's: a field may be called "id" (STATUSTEXT)
+    lay = _layout(msgid)
+    vals: Sequence[Any] = lay.getter(msg)
+    if not lay.flat:
+        flat: list[Any] = []
+        for x, n in zip(vals, lay.arrays, strict=True):
+            if n > 1:
+                flat.extend(x[k] for k in range(n))
+            else:
+                flat.append(x)
+        vals = flat
+    payload = lay.pack(*vals)
+    trimmed = payload.rstrip(b"\x00") or payload[:1]
+    seq, sysid, compid = mav.seq, mav.srcSystem, mav.srcComponent
+    head = _PACK_HEADER_V2(STX_V2, len(trimmed), 0, 0, seq, sysid, compid, msgid & 0xFFFF,
+                           msgid >> 16)
+    body = head + trimmed
+    crc = _mcrf4xx(body[1:] + lay.extra_byte, 0xFFFF)
+    frame = body + struct.pack("<H", crc)
+    msg._payload = trimmed
+    msg._header = mavlink2.MAVLink_header(msgid, 0, 0, len(trimmed), seq, sysid, compid)
+    msg._msgbuf = bytearray(frame)
+    msg._crc = crc
+    return frame
 
 
 @dataclass
@@ -211,7 +270,7 @@ class MavCodec:
     def encode(self, msg: MAVLinkMessage) -> bytes:
         """Pack ``msg`` with our system/component ids and the next sequence number
         (signed when signing is configured with ``sign_outgoing``)."""
-        data: bytes = msg.pack(self.mav)
+        data = _encode_frame(msg, self.mav)
         self.mav.seq = (self.mav.seq + 1) % 256
         if self.signing is not None and self.signing.config.sign_outgoing:
             data = self.signing.sign(data, msg.crc_extra)

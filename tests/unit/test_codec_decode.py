@@ -1,7 +1,7 @@
-"""The codec's own frame decoder (``codec._decode_frame``) against pymavlink's
-``MAVLink.decode``: every message type of the dialect, random field values, MAVLink 1 and
-2, trimmed payloads, signed frames; the same fields, ids and buffers, and the same refusal
-of a bad CRC."""
+"""The codec's own frame decoder and encoder (``codec._decode_frame``, ``_encode_frame``)
+against pymavlink's ``MAVLink.decode`` and generated ``pack``: every message type of the
+dialect, random field values, MAVLink 1 and 2, trimmed payloads, signed frames; the same
+bytes, fields, ids and buffers, and the same refusal of a bad CRC."""
 
 from __future__ import annotations
 
@@ -29,6 +29,35 @@ def _value(rng: random.Random, ftype: str, n: int, zero: bool) -> object:
         lo, hi = _INT[ftype]
         return rng.randint(lo, hi)
     return [one() for _ in range(n)] if n > 1 else one()
+
+
+def _arguments(seed: int, zero_tail: bool) -> list[tuple[type, list[object]]]:
+    rng = random.Random(seed)
+    out = []
+    for cls in sorted(mav.mavlink_map.values(), key=lambda c: c.id):
+        lengths = dict(zip(cls.ordered_fieldnames, cls.lengths, strict=True))
+        args = []
+        for k, (name, ftype) in enumerate(zip(cls.fieldnames, cls.fieldtypes, strict=True)):
+            zero = zero_tail and k >= len(cls.fieldnames) // 2
+            args.append(_value(rng, ftype, max(1, lengths[name]), zero))
+        out.append((cls, args))
+    return out
+
+
+@pytest.mark.parametrize("zero_tail", [False, True])
+@pytest.mark.parametrize("seed", [1, 2])
+def test_encode_matches_pymavlink_on_every_message(seed: int, zero_tail: bool) -> None:
+    m = mav.MAVLink(None, srcSystem=17, srcComponent=42)
+    m.seq = 250
+    for cls, args in _arguments(seed, zero_tail):
+        ours, theirs = cls(*args), cls(*args)
+        want = bytes(theirs.pack(m))
+        got = codec._encode_frame(ours, m)
+        assert got == want, cls.msgname
+        for attr in ("_payload", "_msgbuf", "_crc"):
+            assert getattr(ours, attr) == getattr(theirs, attr), (cls.msgname, attr)
+        assert vars(ours._header) == vars(theirs._header)
+        m.seq = (m.seq + 1) % 256
 
 
 def _messages(seed: int, zero_tail: bool) -> list[bytes]:
