@@ -37,8 +37,6 @@ from .px4_math import (
     acos_nan,
     asin_nan,
     px4_constrain,
-    px4_max,
-    px4_min,
     q_between,
     q_canonical,
     q_dcm_z,
@@ -186,24 +184,32 @@ class RateControl:
         A non-finite component of ``rate_sp`` is replaced by the current rate (no
         correction on that axis, ``MulticopterRateControl``: ``PX4_ISFINITE``).
         """
-        sp = tuple(s if math.isfinite(s) else r for r, s in zip(rate, rate_sp, strict=True))
+        isfinite = math.isfinite
+        sp = (rate_sp[0] if isfinite(rate_sp[0]) else rate[0],
+              rate_sp[1] if isfinite(rate_sp[1]) else rate[1],
+              rate_sp[2] if isfinite(rate_sp[2]) else rate[2])
         acc = self.angular_accel(rate, dt)
         out = [0.0, 0.0, 0.0]
         integ = self.integral
-        for k in range(3):
+        kp, ki, kd, kff = self.p, self.i, self.d, self.ff
+        sat_pos, sat_neg, int_lim = self.sat_pos, self.sat_neg, self.int_lim
+        for k in (0, 1, 2):
             e = sp[k] - rate[k]
-            out[k] = self.p[k] * e + integ[k] - self.d[k] * acc[k] + self.ff[k] * sp[k]
+            out[k] = kp[k] * e + integ[k] - kd[k] * acc[k] + kff[k] * sp[k]
             if not landed:
-                if self.sat_pos[k]:
-                    e = px4_min(e, 0.0)
-                if self.sat_neg[k]:
-                    e = px4_max(e, 0.0)
+                # px4_min(e, 0), px4_max(e, 0), px4_max(0, 1 - f^2), px4_constrain written
+                # out (the same comparisons)
+                if sat_pos[k]:
+                    e = e if e < 0.0 else 0.0
+                if sat_neg[k]:
+                    e = e if e > 0.0 else 0.0
                 f = e / _I_FACTOR_RATE
-                i_factor = px4_max(0.0, 1.0 - f * f)
-                ri = integ[k] + i_factor * self.i[k] * e * dt
-                if math.isfinite(ri):
-                    lim = self.int_lim[k]
-                    integ[k] = px4_constrain(ri, -lim, lim)
+                g = 1.0 - f * f
+                i_factor = 0.0 if g < 0.0 else g
+                ri = integ[k] + i_factor * ki[k] * e * dt
+                if isfinite(ri):
+                    lim = int_lim[k]
+                    integ[k] = -lim if ri < -lim else (lim if ri > lim else ri)
         # AlphaFilter::update(tq_z, dt), time constant 1 / (2 pi MC_YAW_TQ_CUTOFF), 0 when
         # the cutoff is <= FLT_EPSILON: alpha = dt / (tau + dt)
         tau = 1.0 / (2.0 * math.pi * self.yaw_tq_cutoff_hz) \
@@ -294,14 +300,19 @@ class Allocator:
         col_r, col_p, col_y, col_tz = self._cols
         lo, hi = 0.0, 1.0
         # airmode disabled: never raise thrust to unsaturate; then reduce roll/pitch
-        self._desaturate(u, col_tz, lo, hi, increase_only=True)
-        self._desaturate(u, col_r, lo, hi)
-        self._desaturate(u, col_p, lo, hi)
+        # (each step only when a motor is saturated, _desaturate's own first test)
+        if not (min(u) >= lo and max(u) <= hi):
+            self._desaturate(u, col_tz, lo, hi, increase_only=True)
+            self._desaturate(u, col_r, lo, hi)
+            self._desaturate(u, col_p, lo, hi)
         # yaw mixed on its own, with 15 % headroom above the maximum, then thrust again
         for k in range(4):
             u[k] += col_y[k] * y
-        self._desaturate(u, col_y, lo, hi + 0.15 * (hi - lo))
-        self._desaturate(u, col_tz, lo, hi, increase_only=True)
+        hi_y = hi + 0.15 * (hi - lo)
+        if not (min(u) >= lo and max(u) <= hi_y):
+            self._desaturate(u, col_y, lo, hi_y)
+        if not (min(u) >= lo and max(u) <= hi):
+            self._desaturate(u, col_tz, lo, hi, increase_only=True)
         for k in range(4):
             u[k] = min(1.0, max(0.0, u[k]))
         e = self.effectiveness
