@@ -314,7 +314,9 @@ class Allocator:
         if not (min(u) >= lo and max(u) <= hi):
             self._desaturate(u, col_tz, lo, hi, increase_only=True)
         for k in range(4):
-            u[k] = min(1.0, max(0.0, u[k]))
+            x = u[k]
+            x = x if x > 0.0 else 0.0           # min(1, max(0, x)), the same picks
+            u[k] = x if x < 1.0 else 1.0
         e = self.effectiveness
         self.unallocated = (r - (e[0][0] * u[0] + e[0][1] * u[1] + e[0][2] * u[2] + e[0][3] * u[3]),
                             p - (e[1][0] * u[0] + e[1][1] * u[1] + e[1][2] * u[2] + e[1][3] * u[3]),
@@ -324,8 +326,11 @@ class Allocator:
     def rotor_speeds(self, u: Sequence[float]) -> tuple[float, float, float, float]:
         """Rotor speed commands (rad/s) for normalised motor thrusts (thrust linear in u)."""
         om, lo = self.omega_max, self.omega_min
-        return (max(lo, om * math.sqrt(u[0])), max(lo, om * math.sqrt(u[1])),
-                max(lo, om * math.sqrt(u[2])), max(lo, om * math.sqrt(u[3])))
+        sqrt = math.sqrt
+        w0, w1, w2, w3 = om * sqrt(u[0]), om * sqrt(u[1]), om * sqrt(u[2]), om * sqrt(u[3])
+        # max(lo, w) as a comparison: the same pick
+        return (w0 if w0 > lo else lo, w1 if w1 > lo else lo, w2 if w2 > lo else lo,
+                w3 if w3 > lo else lo)
 
     def saturation_flags(self, threshold: float = 1e-4) -> tuple[list[bool], list[bool]]:
         """(positive, negative) saturation per axis for the rate integrators (PX4 rule)."""

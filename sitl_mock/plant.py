@@ -171,10 +171,17 @@ class Plant:
         returns the next state (quaternion renormalised) and rotor speeds. Raises
         FloatingPointError when the state is no longer finite."""
         lo, hi = self.omin, self.omax
-        c0 = min(hi, max(lo, float(omega_cmd[0])))
-        c1 = min(hi, max(lo, float(omega_cmd[1])))
-        c2 = min(hi, max(lo, float(omega_cmd[2])))
-        c3 = min(hi, max(lo, float(omega_cmd[3])))
+        # min(hi, max(lo, c)) as comparisons: the same picks (ties and NaN included)
+        c0, c1, c2, c3 = (float(omega_cmd[0]), float(omega_cmd[1]), float(omega_cmd[2]),
+                          float(omega_cmd[3]))
+        c0 = c0 if c0 > lo else lo
+        c0 = c0 if c0 < hi else hi
+        c1 = c1 if c1 > lo else lo
+        c1 = c1 if c1 < hi else hi
+        c2 = c2 if c2 > lo else lo
+        c2 = c2 if c2 < hi else hi
+        c3 = c3 if c3 > lo else lo
+        c3 = c3 if c3 < hi else hi
         wrench = self.wrench
         if self.tau > 0.0:
             if dt != self._lag_dt:
