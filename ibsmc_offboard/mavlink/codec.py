@@ -11,8 +11,10 @@ Framing is our own, not pymavlink's ``parse_buffer``:
   valid frame behind it (pymavlink loses both, docs/docs/reliability.md A3);
 * ``decode(data, datagram=True)`` drops an incomplete frame at the end of a UDP datagram at
   once instead of letting it wait for (and eat into) the next datagram;
-* pymavlink's generated ``decode`` is used only for one already-delimited, CRC-checked frame,
-  with no signing key on that parser, so its signature code never runs.
+* one delimited frame becomes the message pymavlink's generated ``MAVLink.decode`` (with no
+  signing key) would return, by :func:`_decode_frame`, which works out each message type's
+  layout once instead of per frame (``tests/unit/test_codec_decode.py`` checks it against
+  pymavlink's on every message type); signatures are checked here, never by pymavlink.
 
 Signing (:mod:`ibsmc_offboard.mavlink.signing`): outgoing frames are signed when a
 :class:`SigningConfig` is given; incoming signed frames are verified *before* any stream
@@ -22,6 +24,9 @@ signed, replayed, MAVLink 1 and unknown-id frames are rejected and counted.
 
 from __future__ import annotations
 
+import operator
+import struct
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, fields
 from typing import Any, TypeAlias
 
@@ -46,6 +51,150 @@ STX_V2 = 0xFD
 HEADER_LEN_V1 = 6
 HEADER_LEN_V2 = 10
 _MAP = mavlink2.mavlink_map
+_HEADER_V2 = struct.Struct("<cBBBBBBHB")
+_HEADER_V1 = struct.Struct("<cBBBBB")
+_PACK_HEADER_V2 = struct.Struct("<BBBBBBBHB").pack
+_mcrf4xx = mavlink2.mcrf4xx     # fastcrc's, as pymavlink's x25crc uses when it is there
+
+
+class _Layout:
+    """What pymavlink's ``MAVLink.decode`` works out for a message type on every frame,
+    worked out once: its payload size, the field order, where the arrays are."""
+
+    __slots__ = ("msgtype", "size", "unpack", "pack", "crc_extra", "extra_byte", "plain",
+                 "fields", "getter", "arrays", "flat")
+
+    def __init__(self, msgtype: Any) -> None:
+        self.msgtype = msgtype
+        self.unpack = msgtype.unpacker.unpack
+        self.size = int(msgtype.unpacker.size)
+        self.crc_extra = int(msgtype.crc_extra)
+        self.extra_byte = bytes((self.crc_extra,))
+        lengths = list(msgtype.lengths)
+        orders = list(msgtype.orders)
+        #: no arrays: the fields are the unpacked values in ``orders`` order
+        self.plain = sum(lengths) == len(lengths)
+        #: per field: (first index in the unpacked tuple, array length)
+        self.fields = tuple((sum(lengths[:o]), lengths[o]) for o in orders)
+        # encoding: the values the generated ``pack`` hands to the struct, in wire order
+        # (a char array as its ``_<name>_raw`` bytes, another array element by element)
+        self.pack = msgtype.unpacker.pack
+        ftype = dict(zip(msgtype.fieldnames, msgtype.fieldtypes, strict=True))
+        names = list(msgtype.ordered_fieldnames)
+        wire = [f"_{n}_raw" if ftype[n] == "char" else n for n in names]
+        self.arrays = tuple(1 if ftype[n] == "char" else k
+                            for n, k in zip(names, msgtype.array_lengths or [0] * len(names),
+                                            strict=True))
+        getter: Callable[[Any], Any] = operator.attrgetter(*wire)
+        if len(wire) == 1:
+            one = getter
+            getter = lambda m: (one(m),)   # noqa: E731
+        self.getter = getter
+        #: every value a scalar or bytes: the getter's tuple is the struct's arguments
+        self.flat = all(n <= 1 for n in self.arrays)
+
+
+_LAYOUTS: dict[int, _Layout] = {}
+
+
+def _decode_frame(frame: bytes) -> MAVLinkMessage:
+    """One delimited frame as pymavlink's ``MAVLink.decode`` (with no signing key) returns
+    it, the same message object and fields, without redoing per frame what depends only on
+    the message type (:class:`_Layout`). Raises :class:`mavlink2.MAVError` as it does."""
+    if frame[0] == STX_V2:
+        headerlen = HEADER_LEN_V2
+        try:
+            _, mlen, incompat, compat, seq, sysid, compid, lo, hi = _HEADER_V2.unpack_from(frame)
+        except struct.error as emsg:
+            raise mavlink2.MAVError(f"Unable to unpack MAVLink header: {emsg}") from None
+        msgid = lo | (hi << 16)
+    else:
+        headerlen = HEADER_LEN_V1
+        try:
+            _, mlen, seq, sysid, compid, msgid = _HEADER_V1.unpack_from(frame)
+        except struct.error as emsg:
+            raise mavlink2.MAVError(f"Unable to unpack MAVLink header: {emsg}") from None
+        incompat = compat = 0
+    sig_len = 13 if incompat & IFLAG_SIGNED else 0
+    end = len(frame) - 2 - sig_len
+    if mlen != end - headerlen:
+        raise mavlink2.MAVError("invalid MAVLink message length")
+    lay = _layout(msgid)
+    crc = frame[end] | (frame[end + 1] << 8)
+    if _mcrf4xx is not None:
+        crc2 = _mcrf4xx(frame[1:end] + lay.extra_byte, 0xFFFF)
+    else:
+        crcbuf = bytearray(frame[1:end])
+        crcbuf.append(lay.crc_extra)
+        crc2 = mavlink2.x25crc(crcbuf).crc
+    if crc != crc2:
+        raise mavlink2.MAVError(f"invalid MAVLink CRC in msgID {msgid}")
+    payload = frame[headerlen:end]
+    if len(payload) < lay.size:
+        payload += bytes(lay.size - len(payload))   # MAVLink 2 trims trailing zeros
+    t = lay.unpack(payload[:lay.size])
+    if lay.plain:
+        vals: list[Any] = [t[i] for i, _ in lay.fields]
+    else:
+        vals = []
+        for i, n in lay.fields:
+            x = t[i]
+            vals.append(x if n == 1 or isinstance(x, bytes) else list(t[i:i + n]))
+    for k, x in enumerate(vals):
+        if isinstance(x, bytes):
+            vals[k] = x.rstrip(b"\x00")
+    try:
+        m = lay.msgtype(*vals)
+    except Exception as emsg:
+        raise mavlink2.MAVError(f"Unable to instantiate MAVLink message: {emsg}") from None
+    msgbuf = bytearray(frame)
+    m._signed = False
+    m._msgbuf = msgbuf
+    m._payload = msgbuf[6:end]
+    m._crc = crc
+    m._header = mavlink2.MAVLink_header(msgid, incompat, compat, mlen, seq, sysid, compid)
+    return m
+
+
+def _layout(msgid: int) -> _Layout:
+    lay = _LAYOUTS.get(msgid)
+    if lay is None:
+        lay = _LAYOUTS[msgid] = _Layout(_MAP[msgid])
+    return lay
+
+
+def _encode_frame(msg: MAVLinkMessage, mav: Any) -> bytes:
+    """``msg.pack(mav)`` (MAVLink 2, no pymavlink signing) as pymavlink's generated
+    ``pack`` and ``MAVLink_message._pack`` build it: the payload with its trailing zeros
+    trimmed (one byte kept), the header with ``mav``'s sequence and ids, the CRC with
+    CRC_EXTRA; the message keeps ``_payload``, ``_header``, ``_msgbuf`` and ``_crc`` as
+    there. Falls back to pymavlink where fastcrc is missing."""
+    if _mcrf4xx is None:
+        return bytes(msg.pack(mav))
+    msgid = type(msg).id      # the class's: a field may be called "id" (STATUSTEXT)
+    lay = _layout(msgid)
+    vals: Sequence[Any] = lay.getter(msg)
+    if not lay.flat:
+        flat: list[Any] = []
+        for x, n in zip(vals, lay.arrays, strict=True):
+            if n > 1:
+                flat.extend(x[k] for k in range(n))
+            else:
+                flat.append(x)
+        vals = flat
+    payload = lay.pack(*vals)
+    trimmed = payload.rstrip(b"\x00") or payload[:1]
+    seq, sysid, compid = mav.seq, mav.srcSystem, mav.srcComponent
+    head = _PACK_HEADER_V2(STX_V2, len(trimmed), 0, 0, seq, sysid, compid, msgid & 0xFFFF,
+                           msgid >> 16)
+    body = head + trimmed
+    crc = _mcrf4xx(body[1:] + lay.extra_byte, 0xFFFF)
+    frame = body + struct.pack("<H", crc)
+    msg._payload = trimmed
+    msg._header = mavlink2.MAVLink_header(msgid, 0, 0, len(trimmed), seq, sysid, compid)
+    msg._msgbuf = bytearray(frame)
+    msg._crc = crc
+    return frame
 
 
 @dataclass
@@ -100,9 +249,6 @@ class MavCodec:
                  signing: SigningConfig | None = None) -> None:
         self.mav = mavlink2.MAVLink(None, srcSystem=system_id, srcComponent=component_id)
         self.mav.robust_parsing = True
-        # a second parser object for decode(): never holds a key, never sees our seq
-        self._rx = mavlink2.MAVLink(None, srcSystem=system_id, srcComponent=component_id)
-        self._rx.robust_parsing = True
         self.stats = CodecStats()
         self._buf = bytearray()
         self.signing: SigningState | None = SigningState(signing) if signing else None
@@ -124,7 +270,7 @@ class MavCodec:
     def encode(self, msg: MAVLinkMessage) -> bytes:
         """Pack ``msg`` with our system/component ids and the next sequence number
         (signed when signing is configured with ``sign_outgoing``)."""
-        data: bytes = msg.pack(self.mav)
+        data = _encode_frame(msg, self.mav)
         self.mav.seq = (self.mav.seq + 1) % 256
         if self.signing is not None and self.signing.config.sign_outgoing:
             data = self.signing.sign(data, msg.crc_extra)
@@ -223,7 +369,7 @@ class MavCodec:
                 stats.rejected_unknown += 1
             return None, False
         try:
-            msg = self._rx.decode(bytearray(frame))
+            msg = _decode_frame(frame)
         except mavlink2.MAVError as err:
             stats.bad_data += 1
             if "CRC" in str(err):
