@@ -24,6 +24,7 @@ mission loader every command uses).
 from __future__ import annotations
 
 import contextlib
+import copy
 import io
 import math
 import tempfile
@@ -181,14 +182,16 @@ def _json_value() -> st.SearchStrategy[Any]:
                      st.integers(min_value=-10**20, max_value=10**20), st.text(max_size=12))
 
 
-def _paths(node: Any, at: tuple[Any, ...] = ()) -> list[tuple[Any, ...]]:
-    out = [at]
-    if isinstance(node, dict):
-        for k, v in node.items():
-            out += _paths(v, at + (k,))
-    elif isinstance(node, list):
-        for i, v in enumerate(node):
-            out += _paths(v, at + (i,))
+def _paths(node: Any) -> list[tuple[Any, ...]]:
+    """Every path into a JSON tree, depth first (iterative: no recursion limit)."""
+    out: list[tuple[Any, ...]] = []
+    stack: list[tuple[Any, tuple[Any, ...]]] = [(node, ())]
+    while stack:
+        n, at = stack.pop()
+        out.append(at)
+        items = n.items() if isinstance(n, dict) else enumerate(n) \
+            if isinstance(n, list) else ()
+        stack.extend((v, at + (k,)) for k, v in reversed(list(items)))
     return out
 
 
@@ -221,12 +224,14 @@ def plan_text(draw: Any) -> tuple[str, str]:
         for k in at[:-1]:
             parent = parent[k]
         op = draw(st.sampled_from(["value", "value", "value", "drop", "dup"]))
+        # copies: a value shared with HOSTILE_JSON (or a duplicated item) edited later
+        # would change the next example's input, or make the tree a cycle
         if op == "value":
-            parent[at[-1]] = draw(_json_value())
+            parent[at[-1]] = copy.deepcopy(draw(_json_value()))
         elif op == "drop":
             del parent[at[-1]]
         elif isinstance(parent, list):
-            parent.insert(at[-1], parent[at[-1]])
+            parent.insert(at[-1], copy.deepcopy(parent[at[-1]]))
     text = json.dumps(data, indent=4)
     if draw(st.integers(0, 5)) == 0:
         text = text[:draw(st.integers(0, len(text)))]
