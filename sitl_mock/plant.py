@@ -198,107 +198,25 @@ class Plant:
         else:
             nxt = (c0, c1, c2, c3)
             w0 = wh = w1 = wrench(c0, c1, c2, c3)
-        # RK4 written out (no calls, no loop): stage i's derivative (a_i, q_i, d_i: v_dot,
-        # q_dot, w_dot) at the stage state (v_i, s_i, r_i); the operations of _accel in
-        # its order, so the floats are those of the textbook form
-        m, k1, k2, k3, g, ix, iy, iz, ir, k4, k5, k6 = self._k
-        euler_drag = self._euler_drag
-        fx, fy, fz = f
-        tx, ty, tz = t_ext
+        # RK4: the four stages' derivatives (v_dot, q_dot, w_dot) from _accel, the rotor
+        # wrench at the step's start, middle (twice) and end (the lag's exact solution)
+        accel = self._accel
         px, py, pz, vx, vy, vz, qw, qx, qy, qz, wx, wy, wz = s
         h = 0.5 * dt
-        T, mx, my, mz, og = w0
-        bx = 2.0 * (qx * qz + qw * qy)
-        by = 2.0 * (qy * qz - qw * qx)
-        bz = 1.0 - 2.0 * (qx * qx + qy * qy)
-        tf = -1.0 * T
-        a1x = (tf * bx - k1 * vx + fx) / m
-        a1y = (tf * by - k2 * vy + fy) / m
-        a1z = (tf * bz - k3 * vz + fz) / m + g
-        hg = ir * og
-        if euler_drag:
-            dx, dy, dz = self._md(qw, qx, qy, qz, wx, wy, wz)
-        else:
-            dx = dy = dz = 0.0
-        q1w = -0.5 * (qx * wx + qy * wy + qz * wz)
-        q1x = 0.5 * (qw * wx + qy * wz - qz * wy)
-        q1y = 0.5 * (qw * wy - qx * wz + qz * wx)
-        q1z = 0.5 * (qw * wz + qx * wy - qy * wx)
-        d1x = (mx - (iz - iy) * wy * wz - hg * wy - dx + tx) / ix
-        d1y = (my - (ix - iz) * wz * wx - -hg * wx - dy + ty) / iy
-        d1z = (mz - (iy - ix) * wx * wy - dz + tz) / iz
+        a1x, a1y, a1z, q1w, q1x, q1y, q1z, d1x, d1y, d1z = accel(
+            vx, vy, vz, qw, qx, qy, qz, wx, wy, wz, *w0, f, t_ext)
         v2x, v2y, v2z = vx + h * a1x, vy + h * a1y, vz + h * a1z
-        s2w, s2x, s2y, s2z = (qw + h * q1w, qx + h * q1x, qy + h * q1y,
-                            qz + h * q1z)
-        r2x, r2y, r2z = wx + h * d1x, wy + h * d1y, wz + h * d1z
-        T, mx, my, mz, og = wh
-        bx = 2.0 * (s2x * s2z + s2w * s2y)
-        by = 2.0 * (s2y * s2z - s2w * s2x)
-        bz = 1.0 - 2.0 * (s2x * s2x + s2y * s2y)
-        tf = -1.0 * T
-        a2x = (tf * bx - k1 * v2x + fx) / m
-        a2y = (tf * by - k2 * v2y + fy) / m
-        a2z = (tf * bz - k3 * v2z + fz) / m + g
-        hg = ir * og
-        if euler_drag:
-            dx, dy, dz = self._md(s2w, s2x, s2y, s2z, r2x, r2y, r2z)
-        else:
-            dx = dy = dz = 0.0
-        q2w = -0.5 * (s2x * r2x + s2y * r2y + s2z * r2z)
-        q2x = 0.5 * (s2w * r2x + s2y * r2z - s2z * r2y)
-        q2y = 0.5 * (s2w * r2y - s2x * r2z + s2z * r2x)
-        q2z = 0.5 * (s2w * r2z + s2x * r2y - s2y * r2x)
-        d2x = (mx - (iz - iy) * r2y * r2z - hg * r2y - dx + tx) / ix
-        d2y = (my - (ix - iz) * r2z * r2x - -hg * r2x - dy + ty) / iy
-        d2z = (mz - (iy - ix) * r2x * r2y - dz + tz) / iz
+        a2x, a2y, a2z, q2w, q2x, q2y, q2z, d2x, d2y, d2z = accel(
+            v2x, v2y, v2z, qw + h * q1w, qx + h * q1x, qy + h * q1y, qz + h * q1z,
+            wx + h * d1x, wy + h * d1y, wz + h * d1z, *wh, f, t_ext)
         v3x, v3y, v3z = vx + h * a2x, vy + h * a2y, vz + h * a2z
-        s3w, s3x, s3y, s3z = (qw + h * q2w, qx + h * q2x, qy + h * q2y,
-                            qz + h * q2z)
-        r3x, r3y, r3z = wx + h * d2x, wy + h * d2y, wz + h * d2z
-        T, mx, my, mz, og = wh
-        bx = 2.0 * (s3x * s3z + s3w * s3y)
-        by = 2.0 * (s3y * s3z - s3w * s3x)
-        bz = 1.0 - 2.0 * (s3x * s3x + s3y * s3y)
-        tf = -1.0 * T
-        a3x = (tf * bx - k1 * v3x + fx) / m
-        a3y = (tf * by - k2 * v3y + fy) / m
-        a3z = (tf * bz - k3 * v3z + fz) / m + g
-        hg = ir * og
-        if euler_drag:
-            dx, dy, dz = self._md(s3w, s3x, s3y, s3z, r3x, r3y, r3z)
-        else:
-            dx = dy = dz = 0.0
-        q3w = -0.5 * (s3x * r3x + s3y * r3y + s3z * r3z)
-        q3x = 0.5 * (s3w * r3x + s3y * r3z - s3z * r3y)
-        q3y = 0.5 * (s3w * r3y - s3x * r3z + s3z * r3x)
-        q3z = 0.5 * (s3w * r3z + s3x * r3y - s3y * r3x)
-        d3x = (mx - (iz - iy) * r3y * r3z - hg * r3y - dx + tx) / ix
-        d3y = (my - (ix - iz) * r3z * r3x - -hg * r3x - dy + ty) / iy
-        d3z = (mz - (iy - ix) * r3x * r3y - dz + tz) / iz
+        a3x, a3y, a3z, q3w, q3x, q3y, q3z, d3x, d3y, d3z = accel(
+            v3x, v3y, v3z, qw + h * q2w, qx + h * q2x, qy + h * q2y, qz + h * q2z,
+            wx + h * d2x, wy + h * d2y, wz + h * d2z, *wh, f, t_ext)
         v4x, v4y, v4z = vx + dt * a3x, vy + dt * a3y, vz + dt * a3z
-        s4w, s4x, s4y, s4z = (qw + dt * q3w, qx + dt * q3x, qy + dt * q3y,
-                            qz + dt * q3z)
-        r4x, r4y, r4z = wx + dt * d3x, wy + dt * d3y, wz + dt * d3z
-        T, mx, my, mz, og = w1
-        bx = 2.0 * (s4x * s4z + s4w * s4y)
-        by = 2.0 * (s4y * s4z - s4w * s4x)
-        bz = 1.0 - 2.0 * (s4x * s4x + s4y * s4y)
-        tf = -1.0 * T
-        a4x = (tf * bx - k1 * v4x + fx) / m
-        a4y = (tf * by - k2 * v4y + fy) / m
-        a4z = (tf * bz - k3 * v4z + fz) / m + g
-        hg = ir * og
-        if euler_drag:
-            dx, dy, dz = self._md(s4w, s4x, s4y, s4z, r4x, r4y, r4z)
-        else:
-            dx = dy = dz = 0.0
-        q4w = -0.5 * (s4x * r4x + s4y * r4y + s4z * r4z)
-        q4x = 0.5 * (s4w * r4x + s4y * r4z - s4z * r4y)
-        q4y = 0.5 * (s4w * r4y - s4x * r4z + s4z * r4x)
-        q4z = 0.5 * (s4w * r4z + s4x * r4y - s4y * r4x)
-        d4x = (mx - (iz - iy) * r4y * r4z - hg * r4y - dx + tx) / ix
-        d4y = (my - (ix - iz) * r4z * r4x - -hg * r4x - dy + ty) / iy
-        d4z = (mz - (iy - ix) * r4x * r4y - dz + tz) / iz
+        a4x, a4y, a4z, q4w, q4x, q4y, q4z, d4x, d4y, d4z = accel(
+            v4x, v4y, v4z, qw + dt * q3w, qx + dt * q3x, qy + dt * q3y, qz + dt * q3z,
+            wx + dt * d3x, wy + dt * d3y, wz + dt * d3z, *w1, f, t_ext)
         h6 = dt / 6.0
         nw = qw + h6 * (q1w + 2.0 * q2w + 2.0 * q3w + q4w)
         nx = qx + h6 * (q1x + 2.0 * q2x + 2.0 * q3x + q4x)
