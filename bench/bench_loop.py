@@ -88,13 +88,14 @@ def make_flight(n: int, log_path: Path | None) -> tuple[Any, _CannedLink]:
     feed(m.extended_sys_state_encode(0, 2))
     feed(m.local_position_ned_encode(1000, 0, 0, 0, 0, 0, 0),
          m.attitude_quaternion_encode(1000, 1.0, 0.0, 0.0, 0.0, 0, 0, 0))
-    f.params = {"MPC_THR_HOVER": 0.5, "MPC_THR_MIN": 0.12, "MPC_THR_MAX": 1.0,
-                "MPC_TILTMAX_AIR": 45.0, "COM_OF_LOSS_T": 1.0}
-    f.hover_thrust_norm = 0.5
-    f.origin = f.state.origin          # what the preflight pins (Flight._preflight)
-    f._make_plan()
-    f._open_log()
-    f._start_stream()
+    f.params.update({"MPC_THR_HOVER": 0.5, "MPC_THR_MIN": 0.12, "MPC_THR_MAX": 1.0,
+                     "MPC_TILTMAX_AIR": 45.0, "COM_OF_LOSS_T": 1.0})
+    pf = f.preflight                   # what its steps would have found
+    pf.hover_thrust_norm = 0.5
+    pf.origin = f.state.origin
+    pf.make_plan()
+    f.log = pf.open_log()
+    pf.start_stream()
     f.tracker.take_off(1.0 - 1.0 / f.tracker.rate_hz)   # the reference from t = 1 s
     f.supervisor.expect_mode(PX4_OFFBOARD)
     f.supervisor.in_flight = True

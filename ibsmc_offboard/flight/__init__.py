@@ -2,18 +2,22 @@
 over MAVLink. The rooms:
 
 - :mod:`.config`: :class:`FlightConfig` and the constants the flight runs by;
-- :mod:`.result`: :class:`FlightResult` (also built by :mod:`.mission_mode`);
+- :mod:`.result`: :class:`FlightResult` and :func:`~.result.link_stats`, its counters;
 - :mod:`.controllers`: the :class:`~.controllers.Controller` protocol (IB-SMC, PX4
   pass-through; PX4's mission mode) and their registry ``CONTROLLERS``, which builds
   the law and is the one list of their names; the setpoints as
   commands that know their MAVLink message;
 - :mod:`.tracker`: the pure core, one sample in, one setpoint or decision and one log row
   out (phase, estimate guard, reference, touchdown, waypoints);
-- :mod:`.base`: the flight's state, link, supervision, control tick and record;
-- :mod:`.preflight`: the handshake and the plan, before OFFBOARD;
+- :mod:`.base`: :class:`~.base.FlightBase`, the flight's state, supervision, control
+  tick and record;
+- :mod:`.runtime`: :class:`Flight` (the asyncio tasks, ``run()`` and the result), which
+  composes the collaborators below, each given what it needs (no mixin);
+- :mod:`.flightio`: the link, the clock and the waits (``flight.io``);
+- :mod:`.timing`: the loop delay and the lockstep stall (``flight.delay``, ``stall``);
+- :mod:`.preflight`: the handshake and the plan, before OFFBOARD (``flight.preflight``);
 - :mod:`.failsafe_runner`: how a flight ends (disarm, controlled landing, failsafe
-  modes, a reboot) and its result;
-- :mod:`.runtime`: :class:`Flight` (the asyncio tasks and ``run()``);
+  modes, a reboot: ``flight.ending``);
 - :mod:`.mission_mode`: :class:`~.mission_mode.MissionFlight`, PX4's mission mode on the
   same runtime (the upload a strategy, :class:`~.mission_mode.MissionUpload`);
 - :mod:`.entry`: :func:`fly`, which picks the flight kind.

@@ -2,13 +2,15 @@
 update, the COMMAND_LONG client), the supervision (a decision stops the stream at once),
 the control tick on each position sample (the pure :class:`~.tracker.Tracker` in, its
 setpoint out) and the record (rows held until a heartbeat confirms OFFBOARD). It builds
-and holds the flight's time as two collaborators (:mod:`.timing`): ``delay``, the loop
-delay by TIMESYNC, and ``stall``, the lockstep stall.
+and holds its collaborators, each given what it needs and sharing none of the flight's
+state: ``io`` (:class:`~.flightio.FlightIO`: the clock, sending, the waits; the flight's
+``clock``, ``_send`` and ``_until`` are its methods), and the flight's time
+(:mod:`.timing`): ``delay``, the loop delay by TIMESYNC, and ``stall``, the lockstep stall.
 
-:class:`FlightBase` is the bottom of the flight's rooms: :mod:`.preflight` (the pre-flight
-handshake and the plan) and :mod:`.failsafe_runner` (how a flight ends) build on it, and
-:class:`~.runtime.Flight` joins them with the asyncio tasks and ``run()``. Nothing here
-calls up into them.
+:class:`FlightBase` is the bottom of the flight's rooms, a plain class (no mixin):
+:class:`~.runtime.Flight` builds on it and composes the two collaborators of
+:mod:`.preflight` (the pre-flight handshake and the plan) and :mod:`.failsafe_runner`
+(how a flight ends) with the asyncio tasks and ``run()``. Nothing here calls up into them.
 """
 
 from __future__ import annotations
@@ -33,7 +35,6 @@ from ..failsafe import (
 )
 from ..flightcontrol import (
     AttitudeSetpoint,
-    IbsmcOffboardController,
     PositionSetpoint,
 )
 from ..flightlog import FlightLogWriter, SummaryAccumulator
@@ -48,11 +49,10 @@ from ..mavlink.px4 import (
     mode_name,
 )
 from ..mavlink.transport import Link
-from ..mission import Mission, Plan
+from ..mission import Mission
 from ..params import Airframe, Gains
 from ..vehicle import (
     AttitudeSample,
-    Origin,
     PositionSample,
     VehicleState,
 )
@@ -74,16 +74,7 @@ from .view import EstimateView
 log = logging.getLogger(__name__)
 
 
-async def _cancel_and_wait(task: asyncio.Task[Any], timeout_s: float = 5.0) -> None:
-    """Cancel ``task`` and wait (bounded) for it to finish; its outcome is dropped."""
-    if not task.done():
-        task.cancel()
-    await asyncio.wait({task}, timeout=timeout_s)
-    if task.done() and not task.cancelled():
-        task.exception()        # retrieved: no "exception was never retrieved" warning
-
-
-class FlightBase(FlightIO):
+class FlightBase:
     """One flight over one open link: its state and its I/O (see the module docstring)."""
 
     def __init__(self, config: FlightConfig, link: Link, mission: Mission, airframe: Airframe,
@@ -101,6 +92,12 @@ class FlightBase(FlightIO):
                                   pin_signed_only=self.codec.signing is not None
                                   and self.codec.signing.config.require)
         self._unsigned_hb_warned = False
+        #: the link, the clock and the waits: the flight's clock, _send, _until are its methods
+        self.io = FlightIO(lockstep=config.lockstep, link=link, codec=self.codec,
+                           state=self.state)
+        self.clock = self.io.clock
+        self._send, self._send_bytes = self.io.send, self.io.send_bytes
+        self._until, self._notify, self._uncork = self.io.until, self.io.notify, self.io.uncork
         #: what the flight and its failsafe rules read of the vehicle: the telemetry, with
         #: the estimate guard's last admitted position (:attr:`estimate`) in place of the
         #: raw one, which stays in ``state`` as received
@@ -111,28 +108,17 @@ class FlightBase(FlightIO):
             lambda req: self._send(command_long(self.codec.mav, req)),
             timeout_s=config.command_timeout_s, retries=config.command_retries,
             own_system=own_sys, wake=self._wake_pump)
-        self.preflight_rate_hz = math.nan                 # setpoints/s before OFFBOARD
-        #: frames gathered while the lockstep reader takes a datagram (None: send at once)
-        self._corked: list[bytes] | None = None
-        #: the waits of _until: (future, predicate in lockstep, deadline on the clock)
-        self._waiters: list[tuple[asyncio.Future[None], Callable[[], bool] | None,
-                                  float]] = []
-        #: when the last datagram came (monotonic: the lockstep's one wall-clock rule, a
-        #: silent vehicle)
-        self._clock_last = 0.0              # the lockstep clock (:meth:`clock`)
-        self._clock_offset = 0.0
-        self._last_rx_wall = time.monotonic()
         self.supervisor = Supervisor(config.failsafe_config(), mode_name=mode_name)
         #: in lockstep, this process's own loop stalled (the flight's clock reads it)
         self.stall = StallWatch(clock=self.clock, decide=self._trigger,
                                 watched=lambda: self.tracker.watch,
                                 stale_action=self._stale_action)
+        self.io.stall = self.stall
         self._decision_fut: asyncio.Future[Decision] | None = None
         # a vehicle reboot (docs/reliability.md E3): the decision, set once, and its event
         self._reboot: Decision | None = None
         self._reboot_seen = asyncio.Event()
         self._reboots_noted = 0
-        self._failsafe_rows = 0
         # the pure core: phase, estimate guard, reference, touchdown, waypoints
         self.params: dict[str, float] = {}
         self.tracker = Tracker(self.supervisor, rate_hz=config.rate_hz, params=self.params,
@@ -144,16 +130,6 @@ class FlightBase(FlightIO):
         self._last_hb_vehicle = -math.inf
         self._pump_wake: asyncio.Future[None] | None = None
         self._reported_texts = 0
-        # planning and control
-        self.plan: Plan | None = None
-        #: the IB-SMC law (None: PX4 flies its own position loop); the gain design sets
-        #: its gains before takeoff
-        self.controller: IbsmcOffboardController | None = None
-        self.hover_thrust_norm = airframe.hover_thrust_norm
-        #: the local origin the waypoints are projected about, and why the flight must
-        #: not start when it moved before the vehicle was armed
-        self.origin: Origin | None = None
-        self._origin_error: str | None = None
         # rows waiting for a heartbeat to confirm OFFBOARD (_commit_rows), and the vehicle
         # time of the newest heartbeat that showed the mode this flight engaged
         self._pending_rows: deque[dict[str, Any]] = deque()
@@ -286,18 +262,6 @@ class FlightBase(FlightIO):
                 wake = min(wake, st.heartbeat.arrival_s
                            + max(self.config.heartbeat_timeout_s, limit))
         return wake
-
-    def _retry_allowed(self, mode: int) -> Callable[[float], bool]:
-        """The gate of a failsafe mode command (:meth:`_failsafe_mode`): it is resent
-        only once a heartbeat newer than its last transmission shows the vehicle still
-        in the mode this flight engaged: a retry from a stale picture of the vehicle
-        could reach it after PX4 (or the pilot) had chosen a mode of its own, and
-        override it."""
-        def allow(sent: float) -> bool:
-            hb = self.state.heartbeat
-            return not (hb is None or hb.arrival_s <= sent
-                        or self._px4_own_mode(mode) is not None)
-        return allow
 
     async def command(self, command: int, params: tuple[float, ...], what: str
                       ) -> CommandOutcome:
@@ -496,6 +460,25 @@ class FlightBase(FlightIO):
                 row["phase"] = "failsafe"
             self._commit(row)
         self._pending_rows.clear()
+
+    def _failsafe_row(self, samples: tuple[Any, Any] | None = None) -> bool:
+        """One ``failsafe`` row in the log (the latest estimate against the last reference,
+        no setpoint: none is sent any more) and the phase published to the GCS; False
+        when there was none to log. ``samples``: the (position, attitude) to use instead
+        of the estimate and the state's attitude (a reboot's last samples of the old
+        boot)."""
+        pos, att = samples if samples is not None else (self.estimate, self.state.attitude)
+        if pos is None or att is None:
+            return False
+        step = self.tracker.failsafe_row(self._sample(pos, att))
+        if step is None:
+            return False
+        self._last_status_s = -math.inf
+        self._after_step(pos, step)
+        self._flush_rows()
+        if self.log is not None:
+            self.log.flush()
+        return True
 
     def _commit(self, row: dict[str, Any]) -> None:
         if self.log is not None:

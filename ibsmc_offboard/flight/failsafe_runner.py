@@ -1,17 +1,26 @@
 """How a flight ends (:class:`FailsafeRunner`): the disarm after touchdown, the
 controlled landing (Ctrl-C, low battery), a failsafe decision carried out (stop, or Hold
 / Land unless PX4 has already chosen a mode of its own; Hold refused: Land), the
-emergency Land of a sequence failed in the air, a vehicle reboot (nothing more is sent),
-and the :class:`~.result.FlightResult` with the link's counters. The rules that decide
-are :mod:`ibsmc_offboard.failsafe`'s and the tracker's; this carries them out.
+emergency Land of a sequence failed in the air, a vehicle reboot (nothing more is sent).
+The rules that decide are :mod:`ibsmc_offboard.failsafe`'s and the tracker's; this carries
+them out.
+
+A collaborator of the flight, not a part of it: :class:`~.runtime.Flight` builds it with
+what it needs (the telemetry, the tracker, the supervisor, the command client and
+``command`` / ``set_mode`` to send, the link's backlog, the clock and ``until``,
+``own_mode`` the vehicle's mode when PX4 chose it, ``failsafe_row`` to log one, ``reboot``
+the reboot decision and ``reboot_seen`` its event, ``result`` the flight's
+:class:`~.result.FlightResult` builder). ``px4_flies_on``: the flight kind in which PX4
+flies its own mission (:mod:`.mission_mode`): a decision sends nothing, a Ctrl-C only
+ends the watch.
 """
 
 from __future__ import annotations
 
 import asyncio
 import contextlib
-import math
-from typing import Any
+from collections.abc import Awaitable, Callable
+from typing import Any, Protocol
 
 from ..errors import (
     CommandRejected,
@@ -22,12 +31,17 @@ from ..failsafe import (
     EXIT_ABORTED,
     Action,
     Decision,
+    Supervisor,
 )
+from ..flightcontrol import AttitudeSetpoint, PositionSetpoint
+from ..mavlink.command_tracker import CommandOutcome
+from ..mavlink.commands import CommandClient
 from ..mavlink.px4 import (
     MavCmd,
     PX4Mode,
 )
-from .base import FlightBase, _cancel_and_wait
+from ..mavlink.transport import Link
+from ..vehicle import VehicleState
 from .config import (
     CATCH_UP_S,
     GROUND_IDLE_S,
@@ -35,19 +49,48 @@ from .config import (
     HEARTBEAT_WAIT_S,
     REBOOT_SETTLE_S,
 )
+from .flightio import _cancel_and_wait
 from .result import FlightResult
-from .tracker import Phase
+from .tracker import Phase, Tracker
 
 
-class FailsafeRunner(FlightBase):
+class ResultOf(Protocol):
+    """The flight's result builder (``Flight._result``)."""
+
+    def __call__(self, exit_code: int, reason: str, *, landed: bool = False,
+                 disarmed: bool = False) -> FlightResult: ...
+
+
+class FailsafeRunner:
     """The end of a flight, however it comes (see the module docstring)."""
+
+    def __init__(self, *, state: VehicleState, tracker: Tracker, supervisor: Supervisor,
+                 commands: CommandClient, link: Link, clock: Callable[[], float],
+                 until: Callable[[Callable[[], bool], float, str], Awaitable[None]],
+                 command: Callable[[int, tuple[float, ...], str], Awaitable[CommandOutcome]],
+                 set_mode: Callable[[PX4Mode, str], Awaitable[CommandOutcome]],
+                 own_mode: Callable[[int | None], str | None],
+                 failsafe_row: Callable[[tuple[Any, Any] | None], bool],
+                 last_setpoint: Callable[[], AttitudeSetpoint | PositionSetpoint | None],
+                 reboot: Callable[[], Decision | None], reboot_seen: asyncio.Event,
+                 result: ResultOf, report: Callable[[str], None],
+                 px4_flies_on: bool = False) -> None:
+        self.state, self.tracker, self.supervisor = state, tracker, supervisor
+        self.commands, self.link, self.clock, self._until = commands, link, clock, until
+        self.command, self.set_mode, self._own_mode = command, set_mode, own_mode
+        self._failsafe_row, self._last_setpoint = failsafe_row, last_setpoint
+        self._reboot, self._reboot_seen = reboot, reboot_seen
+        self._result, self.report = result, report
+        self.px4_flies_on = px4_flies_on
+        #: ``failsafe`` rows logged (a reboot logs one only when none was)
+        self.failsafe_rows = 0
 
     # =========================================================== landing
 
-    async def _disarm_and_finish(self, exit_code: int, reason: str) -> FlightResult:
+    async def disarm_and_finish(self, exit_code: int, reason: str) -> FlightResult:
         tr = self.tracker
-        await self._until(lambda: tr.ground_since is not None and self.estimate
-                          is not None and self.estimate.time_s - tr.ground_since
+        await self._until(lambda: tr.ground_since is not None and tr.estimate
+                          is not None and tr.estimate.time_s - tr.ground_since
                           >= GROUND_IDLE_S, 10.0, "ground idle")
         # on the ground from here: a disarm (ours, or PX4's auto-disarm) is the plan now
         self.supervisor.in_flight = False
@@ -66,48 +109,42 @@ class FailsafeRunner(FlightBase):
             await self._until(lambda: not self.state.armed, 5.0, "the heartbeat to show "
                               "disarmed")
         disarmed = not self.state.armed
-        self.streaming = False
+        self.tracker.streaming = False
         self.supervisor.in_flight = False
         self.supervisor.expected_mode = None
-        self._watch = False
+        self.tracker.watch = False
         self.report("disarmed" if disarmed else "warning: still armed")
         return self._result(exit_code if disarmed else EXIT_ABORTED,
                             reason if disarmed else "touched down but did not disarm",
                             landed=True, disarmed=disarmed)
 
-    async def _controlled_landing(self, d: Decision) -> FlightResult:
-        pos = self.estimate
+    async def controlled_landing(self, d: Decision) -> FlightResult:
+        """Ctrl-C, low battery: the tracker lands where the vehicle is; with
+        ``px4_flies_on`` the client only stops watching (PX4 flies on: its mission, its
+        failsafes)."""
+        if self.px4_flies_on:
+            return await self.conclude(d)
+        pos = self.tracker.estimate
         assert pos is not None
         yaw = self.tracker.idle_yaw
-        if self.last_setpoint is not None and self.tracker.phase == Phase.TRAJECTORY:
-            yaw = self.last_setpoint.yaw_rad
+        last = self._last_setpoint()
+        if last is not None and self.tracker.phase == Phase.TRAJECTORY:
+            yaw = last.yaw_rad
         self.tracker.controlled_landing(pos, yaw)
         self.report(d.reason)
         await self._until(lambda: self.tracker.phase == Phase.GROUND, 120.0, "touchdown")
-        return await self._disarm_and_finish(d.exit_code, d.reason + ": landed")
+        return await self.disarm_and_finish(d.exit_code, d.reason + ": landed")
 
     # ========================================================== failsafe
 
     def _mark_failsafe(self, samples: tuple[Any, Any] | None = None) -> None:
-        """One ``failsafe`` row in the log (the latest estimate against the last reference,
-        no setpoint: none is sent any more) and the phase published to the GCS.
-        ``samples``: the (position, attitude) to use instead of the estimate and the
-        state's attitude (a reboot's last samples of the old boot)."""
-        pos, att = samples if samples is not None else (self.estimate, self.state.attitude)
-        if pos is None or att is None:
-            return
-        step = self.tracker.failsafe_row(self._sample(pos, att))
-        if step is None:
-            return
-        self._last_status_s = -math.inf
-        self._after_step(pos, step)
-        self._failsafe_rows += 1
-        self._flush_rows()
-        if self.log is not None:
-            self.log.flush()
+        """One ``failsafe`` row in the log (``failsafe_row``: the latest estimate against
+        the last reference, no setpoint: none is sent any more), counted."""
+        if self._failsafe_row(samples):
+            self.failsafe_rows += 1
 
     async def _failsafe(self, d: Decision) -> FlightResult:
-        self.streaming = False
+        self.tracker.streaming = False
         self._mark_failsafe()
         self.report(f"FAILSAFE: {d.reason}")
         if d.action == Action.STOP:
@@ -178,7 +215,19 @@ class FailsafeRunner(FlightBase):
                 await self._until(lambda: self.state.heartbeat is not None
                                   and self.state.heartbeat.arrival_s > heard,
                                   HEARTBEAT_WAIT_S, "a heartbeat")
-        return self._px4_own_mode()
+        return self._own_mode(None)
+
+    def _retry_allowed(self, mode: int) -> Callable[[float], bool]:
+        """The gate of a failsafe mode command (:meth:`_failsafe_mode`): it is resent
+        only once a heartbeat newer than its last transmission shows the vehicle still
+        in the mode this flight engaged: a retry from a stale picture of the vehicle
+        could reach it after PX4 (or the pilot) had chosen a mode of its own, and
+        override it."""
+        def allow(sent: float) -> bool:
+            hb = self.state.heartbeat
+            return not (hb is None or hb.arrival_s <= sent
+                        or self._own_mode(mode) is not None)
+        return allow
 
     async def _failsafe_mode(self, mode: PX4Mode, what: str) -> str | None:
         """Command ``mode`` (with the retries of any command): None once accepted. If the
@@ -192,7 +241,7 @@ class FailsafeRunner(FlightBase):
         self.commands.gate(key, self._retry_allowed(int(mode)), self.clock())
         cmd = asyncio.ensure_future(self.set_mode(mode, what))
         took = asyncio.ensure_future(self._until(
-            lambda: cmd.done() or self._px4_own_mode(int(mode)) is not None, 3600.0,
+            lambda: cmd.done() or self._own_mode(int(mode)) is not None, 3600.0,
             f"{what} or PX4's own mode"))
         try:
             await asyncio.wait({cmd, took}, return_when=asyncio.FIRST_COMPLETED)
@@ -210,108 +259,65 @@ class FailsafeRunner(FlightBase):
         cmd.cancel()
         with contextlib.suppress(asyncio.CancelledError):
             await cmd
-        return self._px4_own_mode(int(mode))
+        return self._own_mode(int(mode))
 
-    async def _emergency_land(self, exc: BaseException | None) -> None:
+    async def emergency_land(self, exc: BaseException | None) -> None:
         """The sequence failed in the air: stop streaming and hand the vehicle to Land."""
-        self.streaming = False
+        self.tracker.streaming = False
         self.report(f"FAILSAFE: {exc}: commanding Land")
         with contextlib.suppress(IbsmcError):
             await self.set_mode(PX4Mode.AUTO_LAND, "Land")
 
-    async def _conclude(self, d: Decision) -> FlightResult:
+    async def conclude(self, d: Decision) -> FlightResult:
         """Carry out the final decision ``d`` (:meth:`_failsafe`). A vehicle reboot seen
         before that is done ends the flight as a reboot instead, at once. A takeover or
         disarm decision (a stop: nothing is sent) first waits for the next sample, since
         a rebooted vehicle's first heartbeat causes one by itself (:data:`REBOOT_SETTLE_S`).
+        With ``px4_flies_on`` a decision sends nothing: PX4 flies the mission and its
+        failsafes are its own; the flight only stops watching (a reboot ends it as a
+        reboot).
         """
+        if self.px4_flies_on:
+            if self._reboot() is not None:
+                return self.reboot_result()
+            return self._result(d.exit_code, f"{d.reason}; PX4 flies on in its own mode")
         if d.action == Action.STOP and d.cause in ("takeover", "disarmed"):
             await self._settle_reboot()
-        if self._reboot is not None:
-            return self._reboot_result()
+        if self._reboot() is not None:
+            return self.reboot_result()
         fs = asyncio.ensure_future(self._failsafe(d))
         rb = asyncio.ensure_future(self._reboot_seen.wait())
         try:
             await asyncio.wait({fs, rb}, return_when=asyncio.FIRST_COMPLETED)
         finally:
             rb.cancel()
-        if self._reboot is None:
+        if self._reboot() is None:
             return fs.result()
         await _cancel_and_wait(fs)
-        return self._reboot_result()
+        return self.reboot_result()
 
     async def _settle_reboot(self) -> None:
         """Wait for the next timestamped sample (it tells a reboot) or REBOOT_SETTLE_S."""
         t0 = self.clock()
-        st = self.state
+        st, tr = self.state, self.tracker
 
         def told() -> bool:
-            return self._reboot is not None or any(
-                x is not None and x.arrival_s > t0 for x in (self.estimate, st.attitude))
+            return self._reboot() is not None or any(
+                x is not None and x.arrival_s > t0 for x in (tr.estimate, st.attitude))
 
         with contextlib.suppress(LinkTimeout):
             await self._until(told, REBOOT_SETTLE_S, "the next sample")
 
-    def _reboot_result(self) -> FlightResult:
+    def reboot_result(self) -> FlightResult:
         """How a flight ends when its vehicle rebooted: nothing more is sent."""
-        d = self._reboot
+        d = self._reboot()
         assert d is not None
-        self.streaming = False
+        self.tracker.streaming = False
         self.commands.withdraw_all()
         ev = self.state.last_reboot
-        if self._failsafe_rows == 0 and ev is not None:
+        if self.failsafe_rows == 0 and ev is not None:
             # the old boot's last admitted estimate (nothing of the new boot is admitted:
             # the reader no longer hands its samples to the flight) and its attitude
-            self._mark_failsafe((self.estimate, ev.attitude))
+            self._mark_failsafe((self.tracker.estimate, ev.attitude))
         self.report(f"FAILSAFE: {d.reason}")
         return self._result(d.exit_code, d.reason)
-
-    # ======================================================== the result
-
-    def _result(self, exit_code: int, reason: str, *, landed: bool = False,
-                disarmed: bool = False) -> FlightResult:
-        self._flush_rows()
-        summary = self.rows.result() if len(self.rows) else None
-        wps = self.tracker.waypoints.summary()
-        return FlightResult(exit_code, reason, landed, disarmed, summary, wps,
-                            self.config.log_path, list(self.latency_s), list(self.period_s),
-                            self.setpoints_sent, self.setpoints_refused,
-                            f"{self.state.system_id}/{self.state.component_id}",
-                            self.config.rate_hz, self._link_stats(), list(self.resets),
-                            self.autogains.result() if self.autogains is not None else {})
-
-    def _link_stats(self) -> dict[str, int]:
-        out = {k: int(v) for k, v in vars(self.link.stats).items()}
-        out["telemetry_foreign"] = self.state.stats.foreign
-        out["telemetry_non_finite"] = self.state.stats.non_finite
-        # refused for their order: far behind by the telemetry's clock checks, behind the
-        # estimate by the tracker's guard (Tracker.admit)
-        out["telemetry_out_of_order"] = self.state.stats.out_of_order \
-            + self.tracker.out_of_order
-        out["telemetry_reboots"] = self.state.stats.reboots
-        out["telemetry_stale_dropped"] = self.state.stats.stale_dropped
-        out["telemetry_ahead_held"] = self.state.stats.ahead_held
-        out["telemetry_clock_jumps"] = self.state.stats.clock_jumps
-        out["telemetry_unsigned_ignored"] = self.state.stats.unsigned_ignored
-        out["telemetry_unsigned_heartbeats"] = self.state.stats.unsigned_heartbeats
-        out["telemetry_implausible"] = self.state.stats.implausible + self.guard.implausible
-        out["estimate_resets"] = self.guard.resets
-        out["estimate_outliers"] = self.guard.outliers
-        out["estimate_held"] = self.guard.held
-        c = self.codec.stats
-        out["statustext_suppressed"] = self.texts_suppressed
-        out["control_ticks_skipped_backlog"] = self.ticks_skipped
-        if math.isfinite(self.preflight_rate_hz):
-            out["preflight_rate_hz"] = round(self.preflight_rate_hz)
-        if math.isfinite(self.delay.loop_delay_s):
-            out["loop_delay_ms"] = round(self.delay.loop_delay_s * 1e3)   # measured before OFFBOARD
-        if math.isfinite(self.delay.loop_delay_max_s):
-            out["loop_delay_max_ms"] = round(self.delay.loop_delay_max_s * 1e3)   # in flight
-        out["codec_bad_data"] = c.bad_data
-        out["codec_unknown_id"] = c.unknown_id
-        if self.codec.signing is not None:
-            out["signing_sent_signed"] = c.sent_signed
-            out["signing_accepted"] = c.signed_ok
-            out["signing_rejected"] = c.rejected
-            out["signing_previous_run"] = c.previous_run
-        return out

@@ -1,9 +1,9 @@
-"""The flight's link and clock, beneath :class:`~ibsmc_offboard.flight.base.FlightBase`:
-its clock (the monotonic clock, in lockstep the vehicle's), sending (in lockstep gathered
-into one datagram per answer), and the waits on updates (:meth:`FlightIO._until`).
-
-A room of ``flight/`` (tests/unit/test_architecture.py); ``FlightBase`` sets the state it
-reads in its ``__init__``.
+"""The flight's link and clock, a collaborator :class:`~ibsmc_offboard.flight.base.FlightBase`
+builds and holds as ``io``: its clock (the monotonic clock, in lockstep the vehicle's),
+sending (in lockstep gathered into one datagram per answer), and the waits on updates
+(:meth:`FlightIO.until`). It is given what it reads (the link, the codec, the telemetry,
+the lockstep switch, the stall watch whose ``clock0`` the clock runs on after a stall) and
+shares no other state with the flight.
 """
 
 from __future__ import annotations
@@ -18,7 +18,7 @@ from ..errors import LinkTimeout
 from ..mavlink.codec import MavCodec
 from ..mavlink.transport import Link
 from ..vehicle import VehicleState
-from .config import CORK_BYTES, LOCKSTEP_SILENCE_S, FlightConfig
+from .config import CORK_BYTES, LOCKSTEP_SILENCE_S
 from .timing import StallWatch
 
 
@@ -27,27 +27,43 @@ def _resolve(fut: asyncio.Future[None]) -> None:
         fut.set_result(None)
 
 
-class FlightIO:
-    """The link, the clock and the waits of a flight (the module's docstring)."""
+async def _cancel_and_wait(task: asyncio.Task[Any], timeout_s: float = 5.0) -> None:
+    """Cancel ``task`` and wait (bounded) for it to finish; its outcome is dropped."""
+    if not task.done():
+        task.cancel()
+    await asyncio.wait({task}, timeout=timeout_s)
+    if task.done() and not task.cancelled():
+        task.exception()        # retrieved: no "exception was never retrieved" warning
 
-    config: FlightConfig
-    link: Link
-    codec: MavCodec
-    state: VehicleState
-    _corked: list[bytes] | None
-    _waiters: list[tuple[asyncio.Future[None], Callable[[], bool] | None, float]]
-    stall: StallWatch
-    _clock_offset: float
-    _clock_last: float
-    _last_rx_wall: float
+
+class FlightIO:
+    """The link, the clock and the waits of a flight (the module's docstring). ``stall``
+    is set by the flight once built (its clock is this one): until then the clock has
+    seen no stall."""
+
+    def __init__(self, *, lockstep: bool, link: Link, codec: MavCodec,
+                 state: VehicleState) -> None:
+        self.lockstep = lockstep
+        self.link, self.codec, self.state = link, codec, state
+        self.stall: StallWatch | None = None
+        #: frames gathered while the lockstep reader takes a datagram (None: send at once)
+        self.corked: list[bytes] | None = None
+        #: the waits of until: (future, predicate in lockstep, deadline on the clock)
+        self._waiters: list[tuple[asyncio.Future[None], Callable[[], bool] | None,
+                                  float]] = []
+        self._clock_last = 0.0              # the lockstep clock (:meth:`clock`)
+        self._clock_offset = 0.0
+        #: when the last datagram came (monotonic: the lockstep's one wall-clock rule, a
+        #: silent vehicle); the reader sets it
+        self.last_rx_wall = time.monotonic()
 
     def clock(self) -> float:
         """The flight's clock (s): the monotonic clock; in lockstep the vehicle's time (the
         newest ``time_boot_ms`` held), so that every timeout, retry and watchdog of a
         lockstep flight runs on what the vehicle did, not on how fast the host was."""
-        if not self.config.lockstep:
+        if not self.lockstep:
             return time.monotonic()
-        clock0 = self.stall.clock0
+        clock0 = self.stall.clock0 if self.stall is not None else None
         if clock0 is not None:
             # after a stall the simulator has left the lockstep: the flight's clock runs
             # on at the wall's rate from the vehicle time it had, so what was held ages
@@ -60,32 +76,32 @@ class FlightIO:
         self._clock_last = t
         return self._clock_offset + t
 
-    def _send(self, msg: Any) -> None:
-        self._send_bytes(self.codec.encode(msg))
+    def send(self, msg: Any) -> None:
+        self.send_bytes(self.codec.encode(msg))
 
-    def _send_bytes(self, data: bytes) -> None:
+    def send_bytes(self, data: bytes) -> None:
         """To the vehicle at once, or, while the lockstep reader takes a datagram
-        (:attr:`_corked`), with the rest of its answer: the frames one datagram, the tick's
+        (:attr:`corked`), with the rest of its answer: the frames one datagram, the tick's
         answer last (the vehicle holds them all to that answer anyway; one datagram
         instead of two or three wakes its process once)."""
-        if self._corked is not None:
-            self._corked.append(data)
-            if sum(len(b) for b in self._corked) < CORK_BYTES:
+        if self.corked is not None:
+            self.corked.append(data)
+            if sum(len(b) for b in self.corked) < CORK_BYTES:
                 return
-            data = b"".join(self._corked)
-            self._corked.clear()
+            data = b"".join(self.corked)
+            self.corked.clear()
         self.link.send(data)
 
-    def _uncork(self, *, keep: bool = False) -> None:
-        """Send what the lockstep reader gathered (:meth:`_send_bytes`); ``keep``: and go
+    def uncork(self, *, keep: bool = False) -> None:
+        """Send what the lockstep reader gathered (:meth:`send_bytes`); ``keep``: and go
         on gathering."""
-        corked = self._corked
-        self._corked = [] if keep and corked is not None else None
+        corked = self.corked
+        self.corked = [] if keep and corked is not None else None
         if corked:
             self.link.send(b"".join(corked))
 
-    def _notify(self, *, all_waiters: bool = False) -> None:
-        """Wake the waits of :meth:`_until`. In lockstep only those whose predicate now
+    def notify(self, *, all_waiters: bool = False) -> None:
+        """Wake the waits of :meth:`until`. In lockstep only those whose predicate now
         holds or whose deadline has passed (``all_waiters``: every one, for its wall-clock
         checks): a wait woken to find its predicate still false would cost an event-loop
         round per message, most of a lockstep flight's CPU."""
@@ -103,7 +119,7 @@ class FlightIO:
                     continue
             w.set_result(None)
 
-    async def _until(self, predicate: Callable[[], bool], timeout_s: float, what: str) -> None:
+    async def until(self, predicate: Callable[[], bool], timeout_s: float, what: str) -> None:
         """Wait (``timeout_s`` of the flight's :meth:`clock`) until ``predicate()`` holds
         after some update. In lockstep a vehicle silent for LOCKSTEP_SILENCE_S of wall time
         ends the wait too: its clock has stopped."""
@@ -113,19 +129,19 @@ class FlightIO:
             remaining = deadline - self.clock()
             if remaining <= 0:
                 raise LinkTimeout(f"timed out after {timeout_s:.1f} s waiting for {what}")
-            if self.config.lockstep:
-                silent = time.monotonic() - self._last_rx_wall
+            if self.lockstep:
+                silent = time.monotonic() - self.last_rx_wall
                 if silent > LOCKSTEP_SILENCE_S:
                     raise LinkTimeout(f"the lockstep vehicle has sent nothing for "
                                       f"{silent:.0f} s (wall) while waiting for {what}")
             # a plain future and a timer, not asyncio.wait_for: on Python 3.11 wait_for
-            # loses a cancellation that arrives as its future completes, and _notify
+            # loses a cancellation that arrives as its future completes, and notify
             # completes these futures on every datagram (in lockstep no timer: the
             # lockstep watch wakes them on the wall clock, _lockstep_watch)
             fut: asyncio.Future[None] = loop.create_future()
-            self._waiters.append((fut, predicate if self.config.lockstep else None,
+            self._waiters.append((fut, predicate if self.lockstep else None,
                                   deadline))
-            timer = None if self.config.lockstep else \
+            timer = None if self.lockstep else \
                 loop.call_later(min(remaining, 0.1), _resolve, fut)
             try:
                 await fut

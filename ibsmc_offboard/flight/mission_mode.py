@@ -21,11 +21,15 @@ It runs on the flight's own runtime (:class:`MissionFlight` is a
 :class:`~.runtime.Flight`): the one reader loop (in lockstep, on the vehicle's clock), the
 heartbeat as the vehicle's onboard controller (FlightConfig.own_ids), the pre-flight
 handshake, streams, parameters and estimate of :mod:`.preflight`, the estimate guard and
-the supervision of the tracker's step (no setpoint: the tracker never streams), and the
-command client with its retries. What is its own: the streams it asks for, the upload
-(:class:`MissionUpload`, the strategy that answers PX4's item requests), the log row of
-each sample, and how it ends: a decision (stale telemetry, Ctrl-C, a reboot) sends
-nothing, since PX4 flies on and its failsafes are its own.
+the supervision of the tracker's step (no setpoint: the tracker never streams), the
+command client with its retries, and the failsafe runner of :mod:`.failsafe_runner`.
+What is its own, given to those collaborators as parameters: the streams it asks for
+(:func:`mission_streams`, the preflight's ``streams``), how it ends (the failsafe
+runner's ``px4_flies_on``: a decision, stale telemetry, Ctrl-C or a reboot, sends
+nothing, since PX4 flies on and its failsafes are its own) and the waypoints of its
+result (``waypoint_results``: the closest approach of each); and beside them the upload
+(:class:`MissionUpload`, the strategy that answers PX4's item requests) and the log row
+of each sample.
 
 The flight log has the columns of the other controllers (docs/contracts.md). "Desired"
 is the setpoint PX4's position controller is flying, as POSITION_TARGET_LOCAL_NED
@@ -46,7 +50,7 @@ from typing import Any
 
 from .. import __version__
 from ..errors import CommandRejected, FlightAborted, LinkError, LinkTimeout
-from ..failsafe import EXIT_ABORTED, EXIT_LINK, Decision
+from ..failsafe import EXIT_ABORTED, EXIT_LINK
 from ..flightlog import FlightLogWriter
 from ..frames import quat_to_euler
 from ..geodesy import reproject
@@ -159,6 +163,14 @@ class MissionUpload:
         return None
 
 
+def mission_streams(rate_hz: float) -> list[tuple[int, float]]:
+    """(message id, Hz) of the streams a mission flight sets (the preflight's
+    ``streams``): what its log rows read."""
+    return [(MSG_LOCAL_POSITION_NED, rate_hz), (MSG_ATTITUDE_QUATERNION, rate_hz),
+            (MSG_POSITION_TARGET_LOCAL_NED, rate_hz), (MSG_ATTITUDE_TARGET, rate_hz),
+            (MSG_EXTENDED_SYS_STATE, 5.0)]
+
+
 class MissionFlight(Flight):
     """One PX4-mission flight over an open link, on the flight runtime (module
     docstring)."""
@@ -166,7 +178,9 @@ class MissionFlight(Flight):
     def __init__(self, config: FlightConfig, link: Link, mission: Mission,
                  airframe: Airframe, gains: Gains, *,
                  report: Callable[[str], None] | None = None) -> None:
-        super().__init__(config, link, mission, airframe, gains, report=report)
+        super().__init__(config, link, mission, airframe, gains, report=report,
+                         streams=mission_streams(config.rate_hz), px4_flies_on=True,
+                         waypoint_results=self._waypoint_results_of_mission)
         self.waypoints: list[tuple[str, float, float, float]] = []
         self.mission_current = -1
         self.mission_total = -1
@@ -180,12 +194,6 @@ class MissionFlight(Flight):
         self._airborne = False
 
     # ------------------------------------------------------------------ the messages
-
-    def _streams(self) -> list[tuple[int, float]]:
-        rate = self.config.rate_hz
-        return [(MSG_LOCAL_POSITION_NED, rate), (MSG_ATTITUDE_QUATERNION, rate),
-                (MSG_POSITION_TARGET_LOCAL_NED, rate), (MSG_ATTITUDE_TARGET, rate),
-                (MSG_EXTENDED_SYS_STATE, 5.0)]
 
     def _on_unhandled(self, msg: Any, t: float) -> None:
         kind = msg.get_type()
@@ -325,16 +333,16 @@ class MissionFlight(Flight):
             return self._result(EXIT_LINK, str(exc))
 
     async def _fly(self) -> FlightResult:
-        cfg = self.config
-        await self._connect()
-        await self._set_intervals()
-        await self._read_params()
-        await self._wait_estimate()
+        cfg, pf = self.config, self.preflight
+        await pf.connect()
+        await pf.set_intervals()
+        await pf.read_params()
+        await pf.wait_estimate()
         sysid, compid = self.state.system_id or 0, self.state.component_id or 0
         while self.state.home is None:      # the mission's altitudes are AMSL
-            self._request_origin(sysid, compid)
+            pf.request_origin(sysid, compid)
             await self._until(lambda: self.state.home is not None, cfg.timeout_s, "home")
-        origin = self.origin
+        origin = pf.origin
         pos = self.estimate
         assert origin is not None and pos is not None
         pos = self.estimate = self.tracker.fold_offset(pos)
@@ -403,26 +411,14 @@ class MissionFlight(Flight):
 
     # ------------------------------------------------------------------ the end
 
-    async def _controlled_landing(self, d: Decision) -> FlightResult:
-        """Ctrl-C: the client stops watching; PX4 flies on (its mission, its failsafes)."""
-        return await self._conclude(d)
-
-    async def _conclude(self, d: Decision) -> FlightResult:
-        """A decision sends nothing: PX4 flies the mission and its failsafes are its own;
-        the flight only stops watching (a reboot ends it as a reboot)."""
-        if self._reboot is not None:
-            return self._reboot_result()
-        return self._result(d.exit_code, f"{d.reason}; PX4 flies on in its own mode")
-
-    def _result(self, exit_code: int, reason: str, *, landed: bool = False,
-                disarmed: bool = False) -> FlightResult:
-        result = super()._result(exit_code, reason, landed=landed, disarmed=disarmed)
+    def _waypoint_results_of_mission(self) -> list[dict[str, Any]]:
+        """The result's waypoints (the flight's ``waypoint_results``): the closest the
+        vehicle came to each while PX4 flew the mission."""
         radius = self.config.waypoint_radius_m
-        result.waypoints = [
+        return [
             {"name": name, "north_m": n, "east_m": e, "down_m": d,
              "closest_m": self.closest[k] if k < len(self.closest) else math.inf,
              "radius_m": (self.mission.waypoints[k].blend_radius_m or 0.0) + radius,
              "passed": k < len(self.closest) and self.closest[k]
              <= (self.mission.waypoints[k].blend_radius_m or 0.0) + radius}
             for k, (name, n, e, d) in enumerate(self.waypoints)]
-        return result

@@ -4,16 +4,26 @@ estimate, project the waypoints about PX4's origin (docs/math.md §8) and plan, 
 log, start the setpoint stream, and judge the control rate before OFFBOARD (the loop
 delay is judged by :class:`~.timing.LoopDelay`). The origin check also runs in flight (a
 moved origin stops the flight).
+
+A collaborator of the flight, not a part of it: :class:`~.runtime.Flight` builds it with
+what it needs (the link and codec, the telemetry and the flight's view of it, the tracker,
+the supervisor, the parameters' dict the tracker reads too, the clock, ``send`` and
+``until``, ``command`` to send a COMMAND_LONG, ``decide`` the flight's trigger, ``hello``
+and ``take_identity`` for the heartbeat, the streams its flight kind asks for) and reads
+what it found (``origin``, ``plan``, ``controller``, ``hover_thrust_norm``, ``rate_hz``,
+``origin_error``); the log it opens is returned.
 """
 
 from __future__ import annotations
 
 import contextlib
 import math
+from collections.abc import Awaitable, Callable
 from dataclasses import asdict
+from typing import Any
 
 from .. import __version__
-from ..autogains import AUTO_PARAM_DEFAULTS, AUTO_PARAMS, IdentifyingController
+from ..autogains import AUTO_PARAM_DEFAULTS, AUTO_PARAMS, AutoGains, IdentifyingController
 from ..errors import (
     CommandRejected,
     FlightAborted,
@@ -24,20 +34,26 @@ from ..failsafe import (
     EXIT_ABORTED,
     Action,
     Decision,
+    Supervisor,
 )
 from ..feasibility import preflight_refusal
 from ..flightcontrol import (
     Envelope,
+    IbsmcOffboardController,
 )
 from ..flightlog import FlightLogWriter
 from ..geodesy import geodetic_to_ned
+from ..mavlink.codec import MavCodec
+from ..mavlink.command_tracker import CommandOutcome
 from ..mavlink.px4 import (
     MavCmd,
     mode_name,
 )
-from ..mavlink.transport import UdpListenLink, UdpOutLink
+from ..mavlink.transport import Link, UdpListenLink, UdpOutLink
+from ..mission import Mission, Plan
 from ..mission import plan as make_plan
-from .base import FlightBase
+from ..params import Airframe, Gains
+from ..vehicle import Origin, VehicleState
 from .config import (
     GCS_SYSTEM_ID,
     MSG_ATTITUDE_QUATERNION,
@@ -54,16 +70,66 @@ from .config import (
     PARAMS,
     UNUSED_STREAMS,
     WRONG_KEY_FRAMES,
+    FlightConfig,
 )
 from .controllers import CONTROLLERS, LawInputs
+from .tracker import Tracker
+from .view import EstimateView
 
 
-class Preflight(FlightBase):
-    """The steps before OFFBOARD (see the module docstring)."""
+def offboard_streams(config: FlightConfig, autogains: AutoGains | None
+                     ) -> list[tuple[int, float]]:
+    """(message id, Hz; -1: off) of the streams a setpoint-streaming flight sets."""
+    rate = config.rate_hz
+    wanted: list[tuple[int, float]] = [
+        (MSG_LOCAL_POSITION_NED, rate), (MSG_ATTITUDE_QUATERNION, rate),
+        (MSG_EXTENDED_SYS_STATE, 10.0), (MSG_ODOMETRY, ODOMETRY_RATE_HZ)]
+    kind = CONTROLLERS[config.controller]
+    if kind.attitude_target_hz is not None:     # what PX4 flies, for the log
+        wanted.append((MSG_ATTITUDE_TARGET, kind.attitude_target_hz))
+    elif autogains is not None:     # what PX4 flies, for the identification
+        wanted.append((MSG_ATTITUDE_TARGET, rate))
+    else:
+        wanted.append((MSG_ATTITUDE_TARGET, -1.0))
+    return wanted + [(msg_id, -1.0) for msg_id in UNUSED_STREAMS]
+
+
+class Preflight:
+    """The steps before OFFBOARD (see the module docstring). ``streams``: (message id,
+    Hz; -1: off) of the streams to set (default :func:`offboard_streams`)."""
+
+    def __init__(self, *, config: FlightConfig, mission: Mission, airframe: Airframe,
+                 gains: Gains, link: Link, codec: MavCodec, state: VehicleState,
+                 view: EstimateView, tracker: Tracker, supervisor: Supervisor,
+                 params: dict[str, float], autogains: AutoGains | None,
+                 clock: Callable[[], float], send: Callable[[Any], None],
+                 until: Callable[[Callable[[], bool], float, str], Awaitable[None]],
+                 command: Callable[[int, tuple[float, ...], str], Awaitable[CommandOutcome]],
+                 decide: Callable[[Decision], None], hello: Callable[[float, float], None],
+                 take_identity: Callable[[], None], report: Callable[[str], None],
+                 streams: list[tuple[int, float]] | None = None) -> None:
+        self.config, self.mission, self.airframe, self.gains = config, mission, airframe, gains
+        self.link, self.codec, self.state, self.view = link, codec, state, view
+        self.tracker, self.supervisor, self.params = tracker, supervisor, params
+        self.autogains = autogains
+        self.clock, self._send, self._until, self.command = clock, send, until, command
+        self._trigger, self._hello, self._take_identity = decide, hello, take_identity
+        self.report = report
+        self.streams = streams if streams is not None else offboard_streams(config, autogains)
+        #: the local origin the waypoints are projected about, and why the flight must
+        #: not start when it moved before the vehicle was armed
+        self.origin: Origin | None = None
+        self.origin_error: str | None = None
+        self.plan: Plan | None = None
+        #: the IB-SMC law (None: PX4 flies its own position loop); the gain design sets
+        #: its gains before takeoff
+        self.controller: IbsmcOffboardController | None = None
+        self.hover_thrust_norm = airframe.hover_thrust_norm
+        self.rate_hz = math.nan                 # setpoints/s before OFFBOARD
 
     # ======================================================= the vehicle
 
-    async def _connect(self) -> None:
+    async def connect(self) -> None:
         cfg = self.config
         self.report(f"waiting for a PX4 heartbeat on {cfg.connect}")
         if cfg.identity == "gcs":
@@ -76,7 +142,7 @@ class Preflight(FlightBase):
         # when they are known (--system-id); everywhere else nothing is sent before the
         # vehicle is heard and pinned (its system id is then ours)
         if isinstance(self.link, UdpOutLink):
-            self._send_heartbeat(self.clock(), -math.inf)
+            self._hello(self.clock(), -math.inf)
         st = self.codec.stats
         # frames keep failing their signature and none passes: the other key (said at
         # once, not after the whole timeout)
@@ -99,7 +165,7 @@ class Preflight(FlightBase):
         hb = self.state.heartbeat
         assert hb is not None
         self._take_identity()
-        self._send_heartbeat(self.clock(), -math.inf)
+        self._hello(self.clock(), -math.inf)
         self.report(f"PX4 autopilot {self.state.system_id}/{self.state.component_id}: "
                     f"{mode_name(hb.custom_mode)}, {'armed' if hb.armed else 'disarmed'}; "
                     f"ibsmc-fly is {self.codec.system_id}/{self.codec.component_id} "
@@ -113,12 +179,12 @@ class Preflight(FlightBase):
         if isinstance(self.link, UdpListenLink):
             self.link.lock_peer()
 
-    async def _set_intervals(self) -> None:
+    async def set_intervals(self) -> None:
         """The streams the flight needs at its rates, and the onboard-mode defaults it does
         not use switched off: PX4's onboard link sends about 400 messages/s by default,
         about 16 kB/s, more than a 57600-baud radio carries (docs/math.md §7) and a large share of
         a companion computer's CPU; the flight needs about 120 messages/s."""
-        for msg_id, hz in self._streams():
+        for msg_id, hz in self.streams:
             interval_us = 1e6 / hz if hz > 0 else -1.0
             what = f"SET_MESSAGE_INTERVAL {msg_id} " + (f"at {hz:.0f} Hz" if hz > 0 else "off")
             try:
@@ -129,21 +195,6 @@ class Preflight(FlightBase):
                     self._signing_mismatch()
                 if hz > 0:      # a stream we need; one we switch off may not exist at all
                     self.report(f"warning: {what} not set: {exc}")
-
-    def _streams(self) -> list[tuple[int, float]]:
-        """(message id, Hz; -1: off) of the streams the flight sets (its kind's)."""
-        rate = self.config.rate_hz
-        wanted: list[tuple[int, float]] = [
-            (MSG_LOCAL_POSITION_NED, rate), (MSG_ATTITUDE_QUATERNION, rate),
-            (MSG_EXTENDED_SYS_STATE, 10.0), (MSG_ODOMETRY, ODOMETRY_RATE_HZ)]
-        kind = CONTROLLERS[self.config.controller]
-        if kind.attitude_target_hz is not None:     # what PX4 flies, for the log
-            wanted.append((MSG_ATTITUDE_TARGET, kind.attitude_target_hz))
-        elif self.autogains is not None:     # what PX4 flies, for the identification
-            wanted.append((MSG_ATTITUDE_TARGET, rate))
-        else:
-            wanted.append((MSG_ATTITUDE_TARGET, -1.0))
-        return wanted + [(msg_id, -1.0) for msg_id in UNUSED_STREAMS]
 
     def _signing_mismatch(self) -> None:
         """A command went unanswered: when the two sides disagree on signing, say so at
@@ -160,7 +211,7 @@ class Preflight(FlightBase):
             raise LinkError("the vehicle signs with another key (every signature failed): "
                             "check --signing-key")
 
-    async def _read_params(self) -> None:
+    async def read_params(self) -> None:
         cfg = self.config
         sysid, compid = self.state.system_id or 0, self.state.component_id or 0
         names = PARAMS + (AUTO_PARAMS if self.autogains is not None else ())
@@ -199,7 +250,7 @@ class Preflight(FlightBase):
 
     # =============================================== origin and estimate
 
-    async def _wait_estimate(self) -> None:
+    async def wait_estimate(self) -> None:
         cfg = self.config
         sysid, compid = self.state.system_id or 0, self.state.component_id or 0
         deadline = self.clock() + cfg.timeout_s
@@ -214,7 +265,7 @@ class Preflight(FlightBase):
                                   f"{problem}")
             if self.state.origin is None and now - last_request > 1.0:
                 last_request = now
-                self._request_origin(sysid, compid)
+                self.request_origin(sysid, compid)
             with contextlib.suppress(LinkTimeout):
                 await self._until(lambda: False, 0.1, "estimate")
         if self.state.gps_origin is None:
@@ -222,7 +273,7 @@ class Preflight(FlightBase):
             # and wait (at most ORIGIN_WAIT_S) before falling back to home moved back
             deadline = self.clock() + ORIGIN_WAIT_S
             while self.state.gps_origin is None and self.clock() < deadline:
-                self._request_origin(sysid, compid)
+                self.request_origin(sysid, compid)
                 with contextlib.suppress(LinkTimeout):
                     await self._until(lambda: self.state.gps_origin is not None, 0.5,
                                       "GPS_GLOBAL_ORIGIN")
@@ -239,7 +290,7 @@ class Preflight(FlightBase):
         self.report(f"local origin ({origin.source}): {origin.lat_deg:.7f}, "
                     f"{origin.lon_deg:.7f}, {origin.alt_m:.2f} m")
 
-    def _request_origin(self, sysid: int, compid: int) -> None:
+    def request_origin(self, sysid: int, compid: int) -> None:
         for msg_id in (MSG_GPS_GLOBAL_ORIGIN, MSG_HOME_POSITION):
             self._send(self.codec.mav.command_long_encode(
                 sysid, compid, MavCmd.REQUEST_MESSAGE, 0, float(msg_id), 0, 0, 0, 0, 0, 0))
@@ -254,7 +305,7 @@ class Preflight(FlightBase):
                                   used.lon_deg, used.alt_m)
         return math.sqrt(n * n + e * e + d * d)
 
-    def _check_origin(self) -> None:
+    def check_origin(self) -> None:
         """PX4 reset its EKF origin (a new GPS_GLOBAL_ORIGIN, or home's implied origin
         moved): the local frame the waypoints were projected in is gone. Before takeoff
         the flight refuses (no OFFBOARD, no arming); once streaming it stops and hands
@@ -267,22 +318,22 @@ class Preflight(FlightBase):
         why = (f"the local origin moved {shift:.2f} m ({self.origin.source} -> "
                f"{now.source}: PX4 reset its EKF origin); the waypoints were projected about "
                "the old one")
-        if self._watch:
+        if self.tracker.watch:
             self._trigger(Decision(self.supervisor.config.stale_action, why + ": stopped",
                                    "origin", EXIT_ABORTED))
         else:
-            self._origin_error = why
+            self.origin_error = why
 
     # ============================================== the plan and the log
 
-    def _make_plan(self) -> None:
+    def make_plan(self) -> None:
         origin = self.origin
-        pos = self.estimate
+        pos = self.tracker.estimate
         att = self.state.attitude
         assert origin is not None and pos is not None and att is not None
         # a step before the flight is not a frame change to fly in: the flight's frame
         # is PX4's (the waypoints are projected about PX4's origin)
-        pos = self.estimate = self.tracker.fold_offset(pos)
+        pos = self.tracker.estimate = self.tracker.fold_offset(pos)
         self.plan = make_plan(self.mission, origin.lat_deg, origin.lon_deg, origin.alt_m,
                               start_ned=pos.p_ned, start_yaw_rad=att.yaw_rad)
         wps = [(str(w[0]), float(w[1]), float(w[2]), float(w[3]))
@@ -341,9 +392,10 @@ class Preflight(FlightBase):
         else:
             self.report("gains auto: flying the designed gains")
 
-    def _open_log(self) -> None:
+    def open_log(self) -> FlightLogWriter | None:
+        """The flight log, opened with its header (None: no ``log_path``)."""
         if self.config.log_path is None:
-            return
+            return None
         origin, plan = self.origin, self.plan
         assert plan is not None
         meta = {
@@ -364,8 +416,8 @@ class Preflight(FlightBase):
             "time_s": "vehicle time since boot, s (time_boot_ms / 1000)",
         }
         # --gains auto: the header waits for the design (FlightLogWriter.write_header)
-        self.log = FlightLogWriter(self.config.log_path, meta, on_error=self._log_failed,
-                                   header_later=self.autogains is not None).open()
+        return FlightLogWriter(self.config.log_path, meta, on_error=self._log_failed,
+                               header_later=self.autogains is not None).open()
 
     def _log_failed(self, exc: OSError) -> None:
         """A flight-log write failed (a full disk): said once; the flight goes on, rows
@@ -375,24 +427,24 @@ class Preflight(FlightBase):
 
     # =================================================== before OFFBOARD
 
-    def _check_control_rate(self) -> None:
-        """A warning when the preflight stream ran well below ``--rate``: the control runs
-        on each position sample, and PX4 slows its streams on a slow link (half the baud,
-        ``Mavlink::update_rate_mult``) or a busy one."""
-        pos = self.estimate
+    def check_control_rate(self, setpoints_sent: int) -> None:
+        """A warning when the preflight stream (``setpoints_sent`` so far) ran well below
+        ``--rate``: the control runs on each position sample, and PX4 slows its streams on
+        a slow link (half the baud, ``Mavlink::update_rate_mult``) or a busy one."""
+        pos = self.tracker.estimate
         if pos is None or not math.isfinite(self.tracker.stream_start_s):
             return
         span = pos.time_s - self.tracker.stream_start_s
         if span <= 0.0:
             return
-        hz = self.setpoints_sent / span
-        self.preflight_rate_hz = hz
+        hz = setpoints_sent / span
+        self.rate_hz = hz
         if hz < 0.8 * self.config.rate_hz:
             self.report(f"warning: the control runs at {hz:.1f} Hz, not the {self.config.rate_hz:g}"
                         " Hz asked for: the vehicle sends its position no faster (a slow or "
                         "busy link)")
 
-    def _start_stream(self) -> None:
-        pos = self.estimate
+    def start_stream(self) -> None:
+        pos = self.tracker.estimate
         assert pos is not None
         self.tracker.start_stream(pos.time_s)

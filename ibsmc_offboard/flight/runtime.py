@@ -17,10 +17,12 @@ carries them out. Library code: nothing is printed; progress goes to ``report`` 
 prints it).
 
 This module holds :class:`Flight`: the asyncio tasks (reader, heartbeat, pump), the
-sequence above and ``run()``, over the rooms it joins: :mod:`.base` (state, link,
-supervision, the control tick around the pure :mod:`.tracker`, the record),
-:mod:`.preflight` (everything before OFFBOARD) and :mod:`.failsafe_runner` (how a
-flight ends). Each builds only on :mod:`.base`; nothing calls up.
+sequence above, ``run()`` and the result, on :mod:`.base` (state, link, supervision, the
+control tick around the pure :mod:`.tracker`, the record). It composes two collaborators,
+each given what it needs when the flight is built: ``preflight``
+(:class:`~.preflight.Preflight`, everything before OFFBOARD) and ``ending``
+(:class:`~.failsafe_runner.FailsafeRunner`, how a flight ends). Neither imports this
+module nor holds the flight; nothing calls up.
 """
 
 from __future__ import annotations
@@ -30,6 +32,7 @@ import contextlib
 import math
 import signal
 import time
+from collections.abc import Callable
 from typing import Any
 
 from ..errors import (
@@ -43,6 +46,9 @@ from ..mavlink.px4 import (
     MavCmd,
     PX4Mode,
 )
+from ..mavlink.transport import Link
+from ..mission import Mission
+from ..params import Airframe, Gains
 from ..vehicle import (
     AttitudeSample,
     CommandAck,
@@ -52,7 +58,7 @@ from ..vehicle import (
     StatusText,
     Timesync,
 )
-from .base import _cancel_and_wait
+from .base import FlightBase
 from .config import (
     DELAY_SAMPLES_WAIT_S,
     DELAY_SETTLE_S,
@@ -64,17 +70,43 @@ from .config import (
     PREFLIGHT_STREAM_S,
     SETTLE_MAX_ROUNDS,
     SIGNAL_NAMES,
+    FlightConfig,
 )
 from .failsafe_runner import FailsafeRunner
-from .flightio import _resolve
+from .flightio import _cancel_and_wait, _resolve
 from .preflight import Preflight
-from .result import EXIT_LOG_INCOMPLETE, FlightResult
+from .result import EXIT_LOG_INCOMPLETE, FlightResult, link_stats
 from .tracker import Phase
 
 
-class Flight(Preflight, FailsafeRunner):
+class Flight(FlightBase):
     """One flight over one open link (see the module docstring): the asyncio tasks
-    (reader, heartbeat, pump), the sequence and ``run()``."""
+    (reader, heartbeat, pump), the sequence and ``run()``. A flight kind of its own
+    (:mod:`.mission_mode`) gives the collaborators its ``streams`` (the preflight's),
+    ``px4_flies_on`` (the failsafe runner's) and ``waypoint_results`` (the result's
+    waypoints; default the tracker's)."""
+
+    def __init__(self, config: FlightConfig, link: Link, mission: Mission,
+                 airframe: Airframe, gains: Gains, *,
+                 report: Callable[[str], None] | None = None,
+                 streams: list[tuple[int, float]] | None = None, px4_flies_on: bool = False,
+                 waypoint_results: Callable[[], list[dict[str, Any]]] | None = None) -> None:
+        super().__init__(config, link, mission, airframe, gains, report=report)
+        self._waypoint_results = waypoint_results or self.tracker.waypoints.summary
+        self.preflight = Preflight(
+            config=config, mission=mission, airframe=airframe, gains=gains, link=link,
+            codec=self.codec, state=self.state, view=self.view, tracker=self.tracker,
+            supervisor=self.supervisor, params=self.params, autogains=self.autogains,
+            clock=self.clock, send=self._send, until=self._until, command=self.command,
+            decide=self._trigger, hello=self._send_heartbeat,
+            take_identity=self._take_identity, report=self.report, streams=streams)
+        self.ending = FailsafeRunner(
+            state=self.state, tracker=self.tracker, supervisor=self.supervisor,
+            commands=self.commands, link=link, clock=self.clock, until=self._until,
+            command=self.command, set_mode=self.set_mode, own_mode=self._px4_own_mode,
+            failsafe_row=self._failsafe_row, last_setpoint=lambda: self.last_setpoint,
+            reboot=lambda: self._reboot, reboot_seen=self._reboot_seen,
+            result=self._result, report=self.report, px4_flies_on=px4_flies_on)
 
     # ========================================================= the tasks
 
@@ -82,7 +114,7 @@ class Flight(Preflight, FailsafeRunner):
         while True:
             lockstep = self.config.lockstep
             data = await self.link.recv()
-            self._last_rx_wall = time.monotonic()
+            self.io.last_rx_wall = time.monotonic()
             # the arrival is when the event loop read the datagram: with a fleet the other
             # vehicles' work since then counts in the latency (and in the telemetry age);
             # in lockstep the flight's clock, the vehicle's time
@@ -102,7 +134,7 @@ class Flight(Preflight, FailsafeRunner):
             # backlog is read as without it (the newest state first, nothing flown on it)
             lockstep = self.config.lockstep and self.stall.gap_s <= 0.0
             if lockstep:
-                self._corked = []      # what this datagram sets off goes out as one
+                self.io.corked = []      # what this datagram sets off goes out as one
             try:
                 await self._take_datagram(data, t, lockstep)
             finally:
@@ -166,7 +198,7 @@ class Flight(Preflight, FailsafeRunner):
             case CommandAck():
                 self.commands.on_ack(msg, t)
             case Origin():
-                self._check_origin()
+                self.preflight.check_origin()
             case Timesync():
                 self.delay.on_timesync(taken)
             case HeartbeatSample():
@@ -256,14 +288,14 @@ class Flight(Preflight, FailsafeRunner):
     # ====================================================== the sequence
 
     async def _sequence(self) -> FlightResult:
-        cfg = self.config
-        await self._connect()
-        await self._set_intervals()
-        await self._read_params()
-        await self._wait_estimate()
-        self._make_plan()
-        self._open_log()
-        self._start_stream()
+        cfg, pf = self.config, self.preflight
+        await pf.connect()
+        await pf.set_intervals()
+        await pf.read_params()
+        await pf.wait_estimate()
+        pf.make_plan()
+        self.log = pf.open_log()
+        pf.start_stream()
         await self._until(lambda: self.setpoints_sent >= 10 and self.estimate is not None
                           and self.estimate.time_s - self.tracker.stream_start_s
                           >= PREFLIGHT_STREAM_S, cfg.timeout_s, "the preflight setpoint stream")
@@ -285,11 +317,12 @@ class Flight(Preflight, FailsafeRunner):
                                                              self.tracker.stream_start_s),
                                   DELAY_SETTLE_S, "the loop delay to settle")
         self.delay.judge(self.tracker.stream_start_s)
-        self._check_control_rate()
-        self._check_origin()
-        if self._origin_error is not None:
-            raise FlightAborted(self._origin_error + ": refusing to fly")
-        if self.autogains is not None and self.controller is not None:
+        pf.check_control_rate(self.setpoints_sent)
+        pf.check_origin()
+        if pf.origin_error is not None:
+            raise FlightAborted(pf.origin_error + ": refusing to fly")
+        controller = pf.controller
+        if self.autogains is not None and controller is not None:
             # a second of numpy: in a worker thread, the stream keeps going (in lockstep
             # inline: the vehicle waits, and the gains act at the same tick); the loop as
             # measured since the stream began (MeasuredLoop: TIMESYNC and latency)
@@ -297,10 +330,10 @@ class Flight(Preflight, FailsafeRunner):
             measured = self.delay.delays_s
             delays = [d for t, d in measured if t >= start] or [d for _, d in measured]
             if cfg.lockstep:
-                self.controller.gains = self.autogains.prior(
+                controller.gains = self.autogains.prior(
                     delays, self.gains.translational, list(self.latency_s))
             else:
-                self.controller.gains = await self.autogains.prior_apart(
+                controller.gains = await self.autogains.prior_apart(
                     delays, list(self.latency_s), self.gains.translational)
             if self.log is not None:
                 self.log.write_header({"gain_design": self.autogains.result()})
@@ -325,7 +358,7 @@ class Flight(Preflight, FailsafeRunner):
         flight_wall = max(120.0, 3.0 * duration + 60.0)
         await self._until(lambda: self.tracker.phase == Phase.GROUND, flight_wall,
                           "touchdown")
-        return await self._disarm_and_finish(0, "landed and disarmed")
+        return await self.ending.disarm_and_finish(0, "landed and disarmed")
 
     async def run(self) -> FlightResult:
         """Fly; returns how it ended, or raises an :class:`IbsmcError` before takeoff.
@@ -370,10 +403,10 @@ class Flight(Preflight, FailsafeRunner):
                 done, _ = await asyncio.wait(waitset, return_when=asyncio.FIRST_COMPLETED)
                 if self._reboot is not None:   # whatever else ended with it (E3)
                     await _cancel_and_wait(seq)
-                    return self._reboot_result()
+                    return self.ending.reboot_result()
                 if seq in done:
                     if seq.exception() is not None and self.supervisor.in_flight:
-                        await self._emergency_land(seq.exception())
+                        await self.ending.emergency_land(seq.exception())
                     result: FlightResult = seq.result()
                     return result
                 if tasks[0] in done:
@@ -386,9 +419,10 @@ class Flight(Preflight, FailsafeRunner):
                 self._decision_fut = loop.create_future()
                 await _cancel_and_wait(seq)
                 if d.action == Action.CONTROLLED_LAND and self._reboot is None:
-                    seq = asyncio.create_task(self._controlled_landing(d), name="landing")
+                    seq = asyncio.create_task(self.ending.controlled_landing(d),
+                                              name="landing")
                     continue
-                return await self._conclude(d)
+                return await self.ending.conclude(d)
         finally:
             self.streaming = False
             if self.config.lockstep:
@@ -401,3 +435,26 @@ class Flight(Preflight, FailsafeRunner):
                 self._flush_rows()
                 self.log.close()
             self.codec.close()          # persists the signing timestamp
+
+    # ======================================================== the result
+
+    def _result(self, exit_code: int, reason: str, *, landed: bool = False,
+                disarmed: bool = False) -> FlightResult:
+        """How the flight ended, with its record committed and the counters of its parts
+        (:func:`~.result.link_stats`)."""
+        self._flush_rows()
+        summary = self.rows.result() if len(self.rows) else None
+        wps = self._waypoint_results()
+        st, tr = self.state, self.tracker
+        link = link_stats(
+            link=self.link.stats, telemetry=st.stats, guard=tr.guard,
+            out_of_order=tr.out_of_order, ticks_skipped=tr.ticks_skipped,
+            codec=self.codec.stats, signing=self.codec.signing is not None,
+            texts_suppressed=self.texts_suppressed, preflight_rate_hz=self.preflight.rate_hz,
+            loop_delay_s=self.delay.loop_delay_s, loop_delay_max_s=self.delay.loop_delay_max_s)
+        return FlightResult(exit_code, reason, landed, disarmed, summary, wps,
+                            self.config.log_path, list(self.latency_s), list(self.period_s),
+                            self.setpoints_sent, self.setpoints_refused,
+                            f"{st.system_id}/{st.component_id}", self.config.rate_hz, link,
+                            list(self.resets),
+                            self.autogains.result() if self.autogains is not None else {})

@@ -764,8 +764,8 @@ def test_an_estimator_reset_is_re_based_in_the_estimate_not_in_the_telemetry() -
     assert f.state.update(_quat(veh, 10_041), 1.041) is f.state.attitude is not None
     assert f.state.update(veh.msg("gps_global_origin", 249680000, 1211900000, 30000, 0),
                           1.042) is f.state.gps_origin is not None
-    f.origin = f.state.origin
-    f._make_plan()
+    f.preflight.origin = f.state.origin
+    f.preflight.make_plan()
     assert f.state.position is raw
     assert f.estimate is not None and f.estimate.p_ned == pytest.approx((2.0, 0.0, -0.5))
     assert f.guard.offset == (0.0, 0.0, 0.0) and f.tracker.idle_p == f.estimate.p_ned
