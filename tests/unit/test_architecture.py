@@ -364,8 +364,73 @@ def test_the_flight_rooms_stay_small() -> None:
     sizes = {f.name: len(f.read_text().splitlines())
              for f in sorted((REPO / "ibsmc_offboard" / "flight").glob("*.py"))}
     assert {"tracker.py", "controllers.py", "base.py", "preflight.py", "failsafe_runner.py",
-            "runtime.py", "config.py", "result.py"} <= set(sizes)
+            "runtime.py", "config.py", "result.py", "flightio.py", "timing.py",
+            "mission_mode.py"} <= set(sizes)
     assert {n: s for n, s in sizes.items() if s > 600} == {}
+
+
+#: The flight's own line of classes, each on one base: no mixin (issue 25, point 4)
+FLIGHT_LINE = ("MissionFlight", "Flight", "FlightBase", "object")
+#: The collaborators a flight composes, each a plain class in its own room that imports
+#: neither the flight's base nor its runtime: what it needs it is given when built
+COLLABORATORS = {"ibsmc_offboard.flight.preflight": "Preflight",
+                 "ibsmc_offboard.flight.failsafe_runner": "FailsafeRunner",
+                 "ibsmc_offboard.flight.flightio": "FlightIO",
+                 "ibsmc_offboard.flight.timing": "LoopDelay"}
+FLIGHT_ITSELF = {"ibsmc_offboard.flight.base", "ibsmc_offboard.flight.runtime",
+                 "ibsmc_offboard.flight.mission_mode"}
+
+
+def _mixins(cls: type) -> list[str]:
+    """What in ``cls``'s line of classes is not the flight's own single line (a class
+    with two bases, or a base the line does not name: a mixin)."""
+    mro = [c.__name__ for c in cls.__mro__]
+    bad = [f"{c.__name__}({', '.join(b.__name__ for b in c.__bases__)})"
+           for c in cls.__mro__ if len(c.__bases__) > 1]
+    return bad + [n for n in mro if n not in FLIGHT_LINE]
+
+
+def test_the_flight_has_no_mixins() -> None:
+    """The flight is one line of classes (MissionFlight -> Flight -> FlightBase), and its
+    parts are collaborators it composes: the preflight, the failsafe runner, the link and
+    clock (``io``) and the time (``delay``, ``stall``), each built from ``object``, none
+    importing the flight, none holding it (they get what they need, not the flight)."""
+    from ibsmc_offboard.flight import FlightConfig
+    from ibsmc_offboard.flight.base import FlightBase
+    from ibsmc_offboard.flight.failsafe_runner import FailsafeRunner
+    from ibsmc_offboard.flight.flightio import FlightIO
+    from ibsmc_offboard.flight.mission_mode import MissionFlight
+    from ibsmc_offboard.flight.preflight import Preflight
+    from ibsmc_offboard.flight.runtime import Flight
+    from ibsmc_offboard.flight.timing import LoopDelay, StallWatch
+    from ibsmc_offboard.mission import MISSIONS_DIR, load_mission
+    from ibsmc_offboard.params import load_airframe, load_gains
+
+    assert [c.__name__ for c in MissionFlight.__mro__] == list(FLIGHT_LINE)
+    assert _mixins(MissionFlight) == [] and FlightBase.__bases__ == (object,)
+    # the rule sees one: the flight as it was, FlightBase on FlightIO and Flight on two
+    mixed = type("Flight", (type("Preflight", (FlightBase,), {}),
+                            type("FailsafeRunner", (FlightBase,), {})), {})
+    assert _mixins(mixed) == ["Flight(Preflight, FailsafeRunner)", "Preflight",
+                              "FailsafeRunner"]
+    for cls in (Preflight, FailsafeRunner, FlightIO, LoopDelay, StallWatch):
+        assert cls.__bases__ == (object,), cls
+    graph = import_graph()
+    assert set(COLLABORATORS) <= set(graph)
+    assert {m: sorted(graph[m] & FLIGHT_ITSELF) for m in COLLABORATORS
+            if graph[m] & FLIGHT_ITSELF} == {}
+    cfg = FlightConfig(mission=MISSIONS_DIR / "hover.yaml", handle_sigint=False)
+    for kind in (Flight, MissionFlight):
+        f = kind(cfg, object(), load_mission(cfg.mission),  # type: ignore[arg-type]
+                 load_airframe(cfg.airframe), load_gains(cfg.gains))
+        parts = {"preflight": f.preflight, "ending": f.ending, "io": f.io,
+                 "delay": f.delay, "stall": f.stall}
+        assert {n: type(p).__name__ for n, p in parts.items()} == {
+            "preflight": "Preflight", "ending": "FailsafeRunner", "io": "FlightIO",
+            "delay": "LoopDelay", "stall": "StallWatch"}
+        held = {n: k for n, p in parts.items() for k, v in vars(p).items() if v is f}
+        assert held == {}, kind
+        assert f.ending.px4_flies_on is (kind is MissionFlight)
 
 
 # ------------------------------------------------------------------ the mock, a witness
