@@ -92,7 +92,9 @@ class Flight(FlightBase):
                  streams: list[tuple[int, float]] | None = None, px4_flies_on: bool = False,
                  waypoint_results: Callable[[], list[dict[str, Any]]] | None = None) -> None:
         super().__init__(config, link, mission, airframe, gains, report=report)
-        self._waypoint_results = waypoint_results or self.tracker.waypoints.summary
+        #: the result's waypoints (the plan gives the tracker its waypoint book)
+        self._waypoint_results = waypoint_results or (
+            lambda: self.tracker.waypoints.summary())
         self.preflight = Preflight(
             config=config, mission=mission, airframe=airframe, gains=gains, link=link,
             codec=self.codec, state=self.state, view=self.view, tracker=self.tracker,

@@ -17,6 +17,7 @@ import pytest
 from flight_rig import finish, hover_mission, mock, start_fly
 
 from ibsmc_offboard.flightlog import read_flight_log
+from ibsmc_offboard.mission import load_mission
 from ibsmc_offboard.params import CONFIG_DIR, load_airframe
 from ibsmc_offboard.simflight import run_flight
 
@@ -61,8 +62,12 @@ def check_landed(res: dict[str, Any]) -> None:
     assert res["exit_code"] == 0, (res.get("reason"), Path(res["paths"]["fly_log"]).read_text()
                                    [-3000:])
     assert res["landed"] and res["disarmed"]
+    # every waypoint of the mission in the result, each passed (an empty list is a
+    # result that lost its waypoint book, not a mission flown)
+    assert len(res["waypoints"]) == len(load_mission(STADIUM).waypoints), res["waypoints"]
     missed = [w for w in res["waypoints"] if not w["passed"]]
     assert not missed, missed
+    assert res["all_waypoints_passed"]
     assert res["setpoints_refused"] == 0
 
 

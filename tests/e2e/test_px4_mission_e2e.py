@@ -9,6 +9,7 @@ from pathlib import Path
 import pytest
 
 from ibsmc_offboard.flightlog import read_flight_log
+from ibsmc_offboard.mission import load_mission
 from ibsmc_offboard.simflight import run_flight
 
 pytestmark = pytest.mark.e2e
@@ -22,6 +23,9 @@ def test_px4_mission_flies_the_square_and_logs_px4s_setpoint(tmp_path: Path) -> 
                      controller="px4-mission", seed=7, quiet=True, timeout_s=180.0)
     assert res["exit_code"] == 0, res.get("reason")
     assert res["landed"] and res["disarmed"]
+    # every waypoint of the mission in the result (the mission flight's own closest
+    # approach of each), each passed
+    assert len(res["waypoints"]) == len(load_mission(SQUARE).waypoints), res["waypoints"]
     assert all(w["passed"] for w in res["waypoints"]), res["waypoints"]
     log = read_flight_log(res["paths"]["log"])
     assert log.metadata["controller"] == "px4-mission"
