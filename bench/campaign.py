@@ -39,9 +39,10 @@ returns the row.
 Nothing here is tuned toward a result: the ranges above are fixed before any run, and the
 table reports what the flights did.
 
-Size: about 790 lines, one subject: the campaign end to end (the draws, one flight of a
-draw, the statistics, the table, CSV and CDF, and the Dask path), kept in one file so a
-study's rules can be read in one place; the flight itself is :mod:`ibsmc_offboard.simflight`'s,
+Size: about 690 lines, one subject: the campaign end to end (the draws, one flight of a
+draw, the table, CSV and CDF, and the Dask path), kept in one file so a study's rules can
+be read in one place; the flight itself is :mod:`ibsmc_offboard.simflight`'s, the
+statistics (percentiles, pairs, the bootstrap, the summary) :mod:`bench.campaign_stats`',
 the draws' feasibility classes :mod:`bench.campaign_classes`.
 """
 
@@ -60,7 +61,7 @@ import subprocess
 import sys
 import tempfile
 import time
-from collections.abc import Callable, Iterable, Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import asdict, dataclass
 from pathlib import Path
 from typing import Any
@@ -70,10 +71,12 @@ import numpy as np
 from ibsmc_offboard.progress import Progress
 
 from . import campaign_classes as classes
+from .campaign_stats import CONTROLLERS, summarize
+from .campaign_stats import as_bool as _bool
+from .campaign_stats import as_float as _num
 
 ROOT = Path(__file__).resolve().parent.parent
 STADIUM = ROOT / "missions" / "stadium.yaml"
-CONTROLLERS = ("ibsmc", "px4")
 
 # ---- the draw's ranges (fixed before any run; the module docstring says why each)
 WIND_MAX_M_S = 5.0
@@ -164,14 +167,6 @@ def make_draws(campaign_seed: int, n: int) -> list[Draw]:
 
 
 # ------------------------------------------------------------------------ one flight
-
-
-def _num(x: Any) -> float:
-    try:
-        v = float(x)
-    except (TypeError, ValueError):
-        return math.nan
-    return v
 
 
 def fly(draw: Draw, controller: str, *, mission: Path = STADIUM, out: Path | None = None,
@@ -345,122 +340,6 @@ def _stopped_at(clock: str) -> float:
         return _num(clock.rsplit(", until t=", 1)[1].split(",", 1)[0])
     head = clock.removeprefix("ibsmc-sim: ").removeprefix("stopped at t=")
     return _num(head.split(" ", 1)[0]) if head != clock else math.nan
-
-
-def streams_agree(a: str, b: str) -> bool | None:
-    """Whether two flights met the same random streams: their digests at every vehicle
-    time both reached agree (None: a flight without the mock's streams line)."""
-    da = dict(x.split(":", 1) for x in a.split() if ":" in x)
-    db = dict(x.split(":", 1) for x in b.split() if ":" in x)
-    common = set(da) & set(db)
-    if not common:
-        return None
-    return all(da[t] == db[t] for t in common)
-
-
-# ------------------------------------------------------------------------ statistics
-
-
-def percentile(values: Sequence[float], q: float) -> float:
-    """The ``q`` percentile (0-100) of the values that are not NaN, linear between order
-    statistics (numpy's default); +inf (a failed flight) ranks above every number, and a
-    percentile that reaches one is inf. NaN when there are no values."""
-    v = sorted(x for x in values if x == x)
-    if not v:
-        return math.nan
-    pos = q / 100.0 * (len(v) - 1)
-    lo, hi = math.floor(pos), math.ceil(pos)
-    if lo == hi or v[hi] == v[lo]:
-        return float(v[lo])
-    if math.isinf(v[hi]):
-        return math.inf
-    return float(v[lo] + (v[hi] - v[lo]) * (pos - lo))
-
-
-def describe(values: Sequence[float]) -> dict[str, float]:
-    """Median, 95th percentile and worst of the values that are not NaN (inf: a failed
-    flight), and how many there were."""
-    v = [x for x in values if x == x]
-    return {"n": len(v), "median": percentile(v, 50), "p95": percentile(v, 95),
-            "worst": max(v) if v else math.nan}
-
-
-def pairs(rows: Iterable[dict[str, Any]], key: str, a: str = "ibsmc", b: str = "px4"
-          ) -> list[tuple[int, float, float]]:
-    """(draw, a's value, b's value) for every draw both controllers flew with a finite
-    ``key``, in draw order."""
-    by: dict[tuple[int, str], float] = {}
-    for r in rows:
-        by[(int(r["index"]), str(r["controller"]))] = _num(r.get(key))
-    out = []
-    for i in sorted({k[0] for k in by}):
-        va, vb = by.get((i, a), math.nan), by.get((i, b), math.nan)
-        if math.isfinite(va) and math.isfinite(vb) and va > 0 and vb > 0:
-            out.append((i, va, vb))
-    return out
-
-
-def ratio_ci(a: Sequence[float], b: Sequence[float], *, n_boot: int = 5000, seed: int = 0,
-             level: float = 0.95) -> tuple[float, float, float]:
-    """The paired ratio a/b as the geometric mean of the per-draw ratios, and its bootstrap
-    percentile interval (draws resampled with replacement, ``n_boot`` times)."""
-    la = np.log(np.asarray(a, dtype=float))
-    lb = np.log(np.asarray(b, dtype=float))
-    if la.shape != lb.shape:
-        raise ValueError("ratio_ci needs paired samples of one length")
-    d = la - lb
-    if d.size == 0:
-        return math.nan, math.nan, math.nan
-    rng = np.random.default_rng(seed)
-    idx = rng.integers(0, d.size, size=(n_boot, d.size))
-    boot = d[idx].mean(axis=1)
-    lo, hi = np.percentile(boot, [100 * (1 - level) / 2, 100 * (1 + level) / 2])
-    return float(np.exp(d.mean())), float(np.exp(lo)), float(np.exp(hi))
-
-
-def summarize(rows: Sequence[dict[str, Any]], seed: int = 0) -> dict[str, Any]:
-    """The table's figures from the rows."""
-    out: dict[str, Any] = {"controllers": {}}
-    def judged(r: dict[str, Any], key: str) -> float:
-        # a failed flight ranks as the worst (its partial figures would flatter it)
-        return math.inf if _bool(r["failed"]) else _num(r[key])
-
-    for c in CONTROLLERS:
-        rs = [r for r in rows if r["controller"] == c]
-        out["controllers"][c] = {
-            "flights": len(rs),
-            "rms_3d_m": describe([judged(r, "rms_3d_m") for r in rs]),
-            "max_3d_m": describe([judged(r, "max_3d_m") for r in rs]),
-            "est_rms_3d_m": describe([judged(r, "est_rms_3d_m") for r in rs]),
-            "failsafes": sum(1 for r in rs if _bool(r["failsafe"])),
-            "failures": sum(1 for r in rs if _bool(r["failed"])),
-        }
-    # the pairs whose flights did not start at the same vehicle time (a handshake that
-    # ran past --start-at): they met different noise
-    starts = pairs(rows, "offboard_t_s")
-    out["pairs_started_apart"] = sum(1 for _, a, b in starts if abs(a - b) > 0.05)
-    by = {(int(r["index"]), str(r["controller"])): r for r in rows}
-    agree = [streams_agree(str(by[(i, "ibsmc")].get("streams") or ""),
-                           str(by[(i, "px4")].get("streams") or ""))
-             for i in sorted({k[0] for k in by}) if (i, "ibsmc") in by and (i, "px4") in by]
-    out["pairs_streams"] = {"pairs": len(agree), "equal": sum(1 for x in agree if x),
-                            "differ": sum(1 for x in agree if x is False),
-                            "unknown": sum(1 for x in agree if x is None)}
-    out["left_lockstep"] = sum(1 for r in rows if not _bool(r.get("lockstep_held", True)))
-    for key in ("rms_3d_m", "est_rms_3d_m"):
-        p = pairs(rows, key)
-        g, lo, hi = ratio_ci([x[1] for x in p], [x[2] for x in p], seed=seed)
-        wins = sum(1 for _, va, vb in p if va < vb)
-        out[f"ratio_{key}"] = {"pairs": len(p), "geomean": g, "lo": lo, "hi": hi,
-                               "ibsmc_better": wins}
-    # the draws told apart (infeasible / marginal / flyable) and the noise classes
-    out["classes"] = classes.by_class(rows, CONTROLLERS, seed=seed)
-    out["noise"] = classes.by_noise(rows, ratio_ci, pairs, seed=seed)
-    return out
-
-
-def _bool(x: Any) -> bool:
-    return x is True or str(x).lower() in ("true", "1")
 
 
 def _m(x: float) -> str:

@@ -14,6 +14,7 @@ from pathlib import Path
 import pytest
 
 from bench import campaign as cp
+from bench import campaign_stats as st
 
 HOVER = Path(__file__).resolve().parents[2] / "missions" / "hover.yaml"
 
@@ -43,7 +44,7 @@ def test_a_draws_two_flights_meet_one_world_and_the_results_do_not_depend_on_job
     assert starts[0] == starts[1], starts
     assert s["pairs_started_apart"] == 0 and s["left_lockstep"] == 0
     assert s["pairs_streams"] == {"pairs": 1, "equal": 1, "differ": 0, "unknown": 0}
-    assert cp.streams_agree(rows[0]["streams"], rows[1]["streams"])
+    assert st.streams_agree(rows[0]["streams"], rows[1]["streams"])
     e = [float(r["estimate_error_rms_m"]) for r in rows]
     assert abs(e[0] - e[1]) <= 0.02 * max(e), e
     timing = _rows(tmp_path / "j2" / "timing.csv")
@@ -58,12 +59,6 @@ def test_a_draws_two_flights_meet_one_world_and_the_results_do_not_depend_on_job
     cp.run_campaign(out=tmp_path / "j1", draws=1, seed=11, n_jobs=1, mission=HOVER)
     a = (tmp_path / "j2" / "results.csv").read_bytes()
     assert a == (tmp_path / "j1" / "results.csv").read_bytes()
-
-
-def test_streams_agree_compares_the_times_both_reached() -> None:
-    assert cp.streams_agree("10:aa 20:bb 30:cc", "10:aa 20:bb")
-    assert cp.streams_agree("10:aa 20:bb", "10:aa 20:bx") is False
-    assert cp.streams_agree("", "10:aa") is None
 
 
 @pytest.mark.e2e

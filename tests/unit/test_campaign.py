@@ -1,16 +1,17 @@
-"""The robustness campaign's draws and statistics (``bench.campaign``), no flights: the
-draws are fixed by the campaign seed and stay within their ranges; the percentiles, the
-pairing and the bootstrap interval of the paired ratio are right on cases worked by hand."""
+"""The robustness campaign's draws, summary and table (``bench.campaign``), no flights: the
+draws are fixed by the campaign seed and stay within their ranges; the summary counts what
+the rows hold and the table says it. The statistics themselves (percentiles, pairing, the
+bootstrap) are tests/unit/test_campaign_stats.py's."""
 
 from __future__ import annotations
 
 import dataclasses
 import math
 
-import numpy as np
 import pytest
 
 from bench import campaign as cp
+from bench import campaign_stats as st
 
 
 def test_draws_are_fixed_by_the_campaign_seed() -> None:
@@ -62,49 +63,6 @@ def test_a_draw_becomes_the_mocks_options() -> None:
     assert cfg.mass_scale == pytest.approx(1.1) and cfg.wind_ned_m_s[0] == pytest.approx(2.0)
 
 
-def test_percentiles_median_p95_worst() -> None:
-    v = [float(x) for x in range(1, 101)] + [math.nan]
-    d = cp.describe(v)
-    assert d["n"] == 100 and d["median"] == pytest.approx(50.5)
-    assert d["p95"] == pytest.approx(95.05)         # linear between order statistics
-    assert d["worst"] == 100.0
-    assert math.isnan(cp.describe([math.nan])["median"])
-    # failed flights (inf) rank above every number
-    f = cp.describe([1.0, 2.0, 3.0, math.inf])
-    assert f["median"] == pytest.approx(2.5) and f["p95"] == math.inf
-    assert f["worst"] == math.inf and cp.percentile([1.0, 2.0, 3.0, math.inf], 50) == 2.5
-
-
-def test_pairs_match_draws_and_drop_the_incomplete() -> None:
-    rows = [{"index": 0, "controller": "ibsmc", "rms_3d_m": 1.0},
-            {"index": 0, "controller": "px4", "rms_3d_m": 2.0},
-            {"index": 1, "controller": "px4", "rms_3d_m": 3.0},         # no IB-SMC flight
-            {"index": 2, "controller": "px4", "rms_3d_m": 4.0},
-            {"index": 2, "controller": "ibsmc", "rms_3d_m": "nan"},     # no figure
-            {"index": 3, "controller": "px4", "rms_3d_m": "8"},         # a CSV's strings
-            {"index": "3", "controller": "ibsmc", "rms_3d_m": "2"}]
-    assert cp.pairs(rows, "rms_3d_m") == [(0, 1.0, 2.0), (3, 2.0, 8.0)]
-
-
-def test_paired_ratio_and_its_bootstrap_interval() -> None:
-    # every draw has the ratio 0.5: the geometric mean and every resample say 0.5
-    g, lo, hi = cp.ratio_ci([1.0, 2.0, 4.0], [2.0, 4.0, 8.0])
-    assert g == pytest.approx(0.5) and lo == pytest.approx(0.5) and hi == pytest.approx(0.5)
-    # ratios 0.5 and 2: geometric mean 1; the interval holds it and lies within the extremes
-    rng = np.random.default_rng(3)
-    a = rng.lognormal(0.0, 0.3, 200)
-    b = a * np.where(np.arange(200) % 2 == 0, 2.0, 0.5)
-    g, lo, hi = cp.ratio_ci(a, b, seed=1)
-    assert g == pytest.approx(1.0)
-    assert 0.5 < lo < 1.0 < hi < 2.0
-    # the interval narrows with more pairs and is fixed by the seed
-    assert cp.ratio_ci(a, b, seed=1) == (g, lo, hi)
-    _, lo20, hi20 = cp.ratio_ci(a[:20], b[:20], seed=1)
-    assert hi20 - lo20 > hi - lo
-    with pytest.raises(ValueError):
-        cp.ratio_ci([1.0, 2.0], [1.0])
-
-
 def test_summary_counts_failsafes_failures_and_the_table_says_them() -> None:
     rows = []
     for i in range(4):
@@ -113,7 +71,7 @@ def test_summary_counts_failsafes_failures_and_the_table_says_them() -> None:
                          "est_rms_3d_m": rms, "failsafe": c == "px4" and i == 0,
                          "failed": "True" if c == "px4" and i < 2 else "False",
                          "offboard_t_s": 22.0})
-    s = cp.summarize(rows)
+    s = st.summarize(rows)
     assert s["controllers"]["px4"]["failsafes"] == 1
     assert s["controllers"]["px4"]["failures"] == 2
     assert s["controllers"]["ibsmc"]["failures"] == 0
@@ -191,7 +149,7 @@ def test_failures_are_counted_by_the_draws_class_and_noise_class() -> None:
                          "est_rms_3d_m": rms / 2, "failsafe": False, "failed": str(fail),
                          "offboard_t_s": 22.0, "feas_class": cls, "gps_noise": i < 3,
                          "estimate_error_rms_m": 0.5 if i < 3 else 0.0})
-    s = cp.summarize(rows)
+    s = st.summarize(rows)
     ib, px = s["classes"]["ibsmc"], s["classes"]["px4"]
     assert ib["failures_by_class"] == {"flyable": 0, "marginal": 0, "infeasible": 1,
                                        "unknown": 0}
@@ -242,6 +200,6 @@ def test_a_pairs_estimator_error_is_compared_over_the_vehicle_time_both_flew() -
 
     rows = [row(0, "ibsmc", long_, 1.6), row(0, "px4", short, 1.0),      # same over bins
             row(1, "ibsmc", "", 1.6), row(1, "px4", "", 1.0)]             # no bins: apart
-    s = cp.summarize(rows)
+    s = st.summarize(rows)
     assert s["noise"]["on"]["pairs_estimate"] == 2
     assert s["noise"]["on"]["pairs_same_estimate"] == 1
