@@ -37,7 +37,8 @@ from .control import Allocator, AttitudeControl, RateControl
 from .geo import euler_to_quat, quat_to_euler
 from .land_detector import LandDetector
 from .mission import MissionStore, StoredItem
-from .navigator import NAN, ManualInput, MissionFlight, Navigator, TrajectorySetpoint
+from .mission_flight import MissionFlight
+from .navigator import NAN, ManualInput, Navigator, TrajectorySetpoint
 from .params import ParamStore, default_params
 from .position_control import PositionModule, PositionParams
 from .px4_defs import PX4Mode

@@ -12,7 +12,7 @@ number and the MAV_CMD), never the YAML key it became.
 
 What each item means is PX4's multicopter reading of it (PX4
 ``src/modules/navigator/mission_block.cpp``, ``mission_base.cpp``; the mock's
-:class:`sitl_mock.navigator.MissionFlight` cites the functions):
+:class:`sitl_mock.mission_flight.MissionFlight` cites the functions):
 
 * ``NAV_TAKEOFF`` (22): the takeoff height (param7); PX4 climbs over where the vehicle
   stands, then flies to the item's position, so a position more than
