@@ -23,7 +23,10 @@ terms are the ``ibsmc_status`` topic (phase as its index in
 :data:`~ibsmc_offboard.flightlog.PHASES`, waypoint_index, commanded acceleration alpha4,
 S2, chi, thrust in N, saturated). ``vehicle_status`` is derived from the logged phase:
 the flight log does not record PX4's own mode (OFFBOARD while ``ibsmc-fly`` flies;
-``failsafe`` rows, flown by PX4, as AUTO_LOITER with failsafe set).
+AUTO_MISSION for a controller of the registry that lets PX4 fly the mission,
+:attr:`~ibsmc_offboard.flight.controllers.ControllerKind.runs_mission`; ``failsafe`` rows,
+flown by PX4, as AUTO_LOITER with failsafe set). The registry is a floor below: this
+module reads flights, as :mod:`ibsmc_offboard.report` does.
 
 Converted after the flight from the CSV rows (:func:`csv_to_ulog`), so a crash that leaves
 the CSV leaves what a ULog needs: ``python -m ibsmc_offboard.ulogwrite LOG.csv OUT.ulg``.
@@ -42,6 +45,7 @@ from typing import Any, BinaryIO
 
 from . import __version__
 from .fileio import make_parent
+from .flight.controllers import CONTROLLERS
 from .flightlog import PHASES, read_flight_log
 from .frames import euler_to_quat
 
@@ -253,7 +257,8 @@ def _status(phase: str, controller: str) -> tuple[int, int, bool]:
             ARMING_STATE_DISARMED, False
     if phase == "failsafe":
         return NAV_STATE["AUTO.LOITER"], ARMING_STATE_ARMED, True
-    if controller == "px4-mission":
+    kind = CONTROLLERS.get(controller)
+    if kind is not None and kind.runs_mission:     # PX4 flies the mission itself
         return NAV_STATE["AUTO.MISSION"], ARMING_STATE_ARMED, False
     return NAV_STATE["OFFBOARD"], ARMING_STATE_ARMED, False
 

@@ -161,10 +161,10 @@ FLOORS: list[tuple[str, set[str]]] = [
                               "flightlog", "estimate", "publish", "failsafe",
                               "effectiveness", "ground_contact", "identify", "flightcontrol",
                               "simproc"}),
-    ("mission and telemetry", {"mission", "vehicle", "feasibility", "autogains",
-                               "ulogwrite"}),
+    ("mission and telemetry", {"mission", "vehicle", "feasibility", "autogains"}),
     ("flights", {"flight", "fleet", "gcs"}),
-    ("readers of flights", {"report", "replicate", "replicate_page", "simflight"}),
+    ("readers of flights", {"report", "replicate", "replicate_page", "simflight",
+                            "ulogwrite"}),
     ("commands", {"cli", "demo"}),
 ]
 
