@@ -1,25 +1,15 @@
-"""ULog out: a flight log (``ibsmc-fly --ulog``) or the mock's ground truth
-(``ibsmc-sim --truth-ulog``) written as a PX4 ULog, for PlotJuggler, Flight Review and
-pyulog.
-
-The format is written from its specification (PX4 docs, "ULog File Format",
-docs.px4.io/main/en/dev_log/ulog_file_format): a 16-byte header (magic ``ULog`` 01 12 35,
-version 1, start time in microseconds), then messages of ``uint16 size, uint8 type``:
-the flag bits ``B`` (first, all zero: no appended data), formats ``F``
-(``name:type field;...``), information ``I`` / ``M`` (multi, for text over one message)
-and parameters ``P`` (``float NAME`` / ``int32_t NAME``), subscriptions ``A`` (multi id,
-msg id, name), then data ``D`` (msg id, the fields packed little-endian, no padding;
-the first field ``uint64_t timestamp``) and logged text ``L``. Everything is little-endian.
+"""ULog out: a flight log (``ibsmc-fly --ulog``) written as a PX4 ULog, for PlotJuggler,
+Flight Review and pyulog. The format's encoder is :mod:`ibsmc_offboard.ulogformat` (the
+mock writes its ground truth with it too, ``sitl_mock/truthulog.py``); what is logged is
+this module's.
 
 Topics and fields are PX4's where PX4 has them (``msg/*.msg`` in PX4-Autopilot, the
 subset that a flight log holds): ``vehicle_local_position`` (x, y, z, vx, vy, vz, heading,
 the ``*_valid`` flags, the reference ``ref_lat/lon/alt``), ``trajectory_setpoint``
 (position, velocity, acceleration, yaw), ``vehicle_attitude`` (q),
 ``vehicle_attitude_setpoint`` (q_d, thrust_body: ``[0, 0, -thrust]``), ``vehicle_status``
-(nav_state, arming_state, failsafe), ``hover_thrust_estimate`` (hover_thrust); for the
-truth PX4 SITL's ground-truth topics ``vehicle_local_position_groundtruth``,
-``vehicle_attitude_groundtruth``, ``vehicle_angular_velocity_groundtruth``. The IB-SMC's own
-terms are the ``ibsmc_status`` topic (phase as its index in
+(nav_state, arming_state, failsafe), ``hover_thrust_estimate`` (hover_thrust). The
+IB-SMC's own terms are the ``ibsmc_status`` topic (phase as its index in
 :data:`~ibsmc_offboard.flightlog.PHASES`, waypoint_index, commanded acceleration alpha4,
 S2, chi, thrust in N, saturated). ``vehicle_status`` is derived from the logged phase:
 the flight log does not record PX4's own mode (OFFBOARD while ``ibsmc-fly`` flies;
@@ -34,10 +24,8 @@ the CSV leaves what a ULog needs: ``python -m ibsmc_offboard.ulogwrite LOG.csv O
 
 from __future__ import annotations
 
-import csv
 import json
 import math
-import struct
 import sys
 from collections.abc import Iterable, Mapping, Sequence
 from pathlib import Path
@@ -48,12 +36,8 @@ from .fileio import make_parent
 from .flight.controllers import CONTROLLERS
 from .flightlog import PHASES, read_flight_log
 from .frames import euler_to_quat
+from .ulogformat import Field, ULogWriter
 
-MAGIC = b"ULog\x01\x12\x35"
-VERSION = 1
-_CODES = {"uint8_t": "B", "int8_t": "b", "uint16_t": "H", "int16_t": "h", "uint32_t": "I",
-          "int32_t": "i", "uint64_t": "Q", "int64_t": "q", "float": "f", "double": "d",
-          "bool": "?", "char": "c"}
 #: msg/VehicleStatus.msg NAVIGATION_STATE_* and ARMING_STATE_*
 NAV_STATE = {"MANUAL": 0, "ALTCTL": 1, "POSCTL": 2, "AUTO.MISSION": 3, "AUTO.LOITER": 4,
              "AUTO.RTL": 5, "POSCTL.SLOW": 6, "ACRO": 10, "TERMINATION": 13, "OFFBOARD": 14,
@@ -61,9 +45,6 @@ NAV_STATE = {"MANUAL": 0, "ALTCTL": 1, "POSCTL": 2, "AUTO.MISSION": 3, "AUTO.LOI
              "AUTO.FOLLOW_TARGET": 19, "AUTO.PRECLAND": 20, "POSCTL.ORBIT": 21,
              "AUTO.VTOL_TAKEOFF": 22}
 ARMING_STATE_DISARMED, ARMING_STATE_ARMED = 1, 2
-LOG_INFO = ord("6")
-
-Field = tuple[str, str]          # (type, name), type possibly "float[3]"
 
 # The topics, their fields in PX4's order (a subset of each msg/*.msg)
 LOCAL_POSITION: list[Field] = [
@@ -87,87 +68,6 @@ IBSMC: list[Field] = [("uint64_t", "timestamp"), ("uint8_t", "phase"),
                       ("int16_t", "waypoint_index"), ("float[3]", "a_cmd"),
                       ("float[3]", "s2"), ("float[3]", "chi"), ("float", "thrust_n"),
                       ("bool", "saturated")]
-ANGULAR_VELOCITY: list[Field] = [("uint64_t", "timestamp"), ("uint64_t", "timestamp_sample"),
-                                 ("float[3]", "xyz")]
-ROTORS: list[Field] = [("uint64_t", "timestamp"), ("float[4]", "rotor_rad_s")]
-
-
-def _struct_of(fields: Sequence[Field]) -> struct.Struct:
-    code = "<"
-    for typ, _ in fields:
-        base, _, rest = typ.partition("[")
-        n = int(rest[:-1]) if rest else 1
-        code += (str(n) if n > 1 else "") + _CODES[base]
-    return struct.Struct(code)
-
-
-class ULogWriter:
-    """A ULog written message by message to a binary stream (the module docstring)."""
-
-    def __init__(self, out: BinaryIO, start_us: int = 0) -> None:
-        self.out = out
-        self._ids: dict[str, tuple[int, struct.Struct]] = {}
-        self._subs: list[bytes] = []
-        out.write(MAGIC + bytes([VERSION]) + struct.pack("<Q", start_us))
-        self._msg(b"B", bytes(16) + struct.pack("<3Q", 0, 0, 0))
-        self._data_started = False
-
-    def _msg(self, kind: bytes, payload: bytes) -> None:
-        if len(payload) > 0xFFFF:
-            raise ValueError(f"ULog message of {len(payload)} bytes, above 65535")
-        self.out.write(struct.pack("<H", len(payload)) + kind + payload)
-
-    def info(self, typ: str, key: str, value: Any) -> None:
-        """An information message ``I`` (``typ`` like ``char[N]``, ``int32_t``); text
-        over 60000 bytes goes as continued ``M`` messages."""
-        if typ == "char":
-            data = str(value).encode("utf-8")
-            if len(data) > 60000:
-                for k in range(0, len(data), 60000):
-                    chunk = data[k:k + 60000]
-                    kk = f"char[{len(chunk)}] {key}".encode()
-                    self._msg(b"M", bytes([1 if k else 0, len(kk)]) + kk + chunk)
-                return
-            kk = f"char[{len(data)}] {key}".encode()
-            self._msg(b"I", bytes([len(kk)]) + kk + data)
-            return
-        kk = f"{typ} {key}".encode()
-        self._msg(b"I", bytes([len(kk)]) + kk + struct.pack("<" + _CODES[typ], value))
-
-    def param(self, name: str, value: float | int) -> None:
-        """A parameter ``P``: int32 for integers, float otherwise (as PX4 stores them)."""
-        if isinstance(value, int) and not isinstance(value, bool):
-            kk, data = f"int32_t {name}".encode(), struct.pack("<i", value)
-        else:
-            kk, data = f"float {name}".encode(), struct.pack("<f", float(value))
-        self._msg(b"P", bytes([len(kk)]) + kk + data)
-
-    def topic(self, name: str, fields: Sequence[Field], multi_id: int = 0) -> None:
-        """Define topic ``name`` (its format ``F``, in the definitions section); its
-        subscription (``A``) opens the data section, before the first data."""
-        if self._data_started:
-            raise ValueError("topics are defined before the first data")
-        fmt = name + ":" + "".join(f"{t} {n};" for t, n in fields)
-        self._msg(b"F", fmt.encode())
-        msg_id = len(self._ids)
-        self._ids[name] = (msg_id, _struct_of(fields))
-        self._subs.append(struct.pack("<BH", multi_id, msg_id) + name.encode())
-
-    def _start_data(self) -> None:
-        self._data_started = True
-        for sub in self._subs:
-            self._msg(b"A", sub)
-
-    def data(self, name: str, *values: Any) -> None:
-        if not self._data_started:
-            self._start_data()
-        msg_id, st = self._ids[name]
-        self._msg(b"D", struct.pack("<H", msg_id) + st.pack(*values))
-
-    def text(self, t_us: int, message: str, level: int = LOG_INFO) -> None:
-        if not self._data_started:
-            self._start_data()
-        self._msg(b"L", struct.pack("<BQ", level, t_us) + message.encode("utf-8"))
 
 
 def _f(row: Mapping[str, Any], key: str) -> float:
@@ -270,62 +170,20 @@ def csv_to_ulog(csv_path: str | Path, ulog_path: str | Path) -> int:
         return write_flight_ulog(out, log.rows, log.metadata)
 
 
-def truth_to_ulog(csv_path: str | Path, ulog_path: str | Path,
-                  home: tuple[float, float, float] | None = None) -> int:
-    """Convert the mock's ground-truth CSV (``sitl_mock/truth.py`` columns) to a ULog with
-    PX4 SITL's ground-truth topics; the rows written."""
-    with open(csv_path, encoding="utf-8", newline="") as f:
-        rows = [r for r in csv.DictReader(f) if r.get("armed") not in (None, "")]
-    t0 = int(round(float(rows[0]["time_s"]) * 1e6)) if rows else 0
-    with open(make_parent(ulog_path), "wb") as out:
-        w = ULogWriter(out, t0)
-        _header(w, {}, "truth")
-        for name, fields in (("vehicle_local_position_groundtruth", LOCAL_POSITION),
-                             ("vehicle_attitude_groundtruth", ATTITUDE),
-                             ("vehicle_angular_velocity_groundtruth", ANGULAR_VELOCITY),
-                             ("vehicle_status", STATUS), ("ibsmc_rotors", ROTORS)):
-            w.topic(name, fields)
-        ref = home if home is not None else (math.nan, math.nan, math.nan)
-        has_ref = home is not None
-        last = None
-        for r in rows:
-            t = int(round(float(r["time_s"]) * 1e6))
-            q = _vec(r, "q_w", "q_x", "q_y", "q_z")
-            yaw = math.atan2(2 * (q[0] * q[3] + q[1] * q[2]), 1 - 2 * (q[2] ** 2 + q[3] ** 2))
-            w.data("vehicle_local_position_groundtruth", t, t, True, True, True, True,
-                   *_vec(r, "north_m", "east_m", "down_m"), *_vec(r, "vn_m_s", "ve_m_s",
-                                                                  "vd_m_s"),
-                   yaw, has_ref, has_ref, *ref)
-            w.data("vehicle_attitude_groundtruth", t, t, *q)
-            w.data("vehicle_angular_velocity_groundtruth", t, t,
-                   *_vec(r, "p_rad_s", "q_rad_s", "r_rad_s"))
-            mode, armed = r["mode"], r["armed"] == "1"
-            if (mode, armed) != last:
-                w.data("vehicle_status", t, NAV_STATE.get(mode, 255),
-                       ARMING_STATE_ARMED if armed else ARMING_STATE_DISARMED, False)
-                w.text(t, f"mode {mode}, {'armed' if armed else 'disarmed'}")
-                last = (mode, armed)
-            w.data("ibsmc_rotors", t, *_vec(r, "rotor0_rad_s", "rotor1_rad_s",
-                                            "rotor2_rad_s", "rotor3_rad_s"))
-    return len(rows)
-
-
 def main(argv: Sequence[str] | None = None) -> int:
-    """``python -m ibsmc_offboard.ulogwrite LOG.csv OUT.ulg`` (a flight log or, with
-    ``--truth``, the mock's truth CSV)."""
+    """``python -m ibsmc_offboard.ulogwrite LOG.csv OUT.ulg``: a flight log as a ULog (the
+    mock's truth CSV is the mock's to convert: ``python -m sitl_mock.truthulog``)."""
     import argparse
 
     from .errors import IbsmcError
 
     p = argparse.ArgumentParser(prog="python -m ibsmc_offboard.ulogwrite",
-                                description="convert a flight log or truth CSV to a ULog")
+                                description="convert ibsmc-fly's flight log CSV to a ULog")
     p.add_argument("csv", type=Path)
     p.add_argument("ulog", type=Path)
-    p.add_argument("--truth", action="store_true", help="the input is ibsmc-sim's truth CSV")
     args = p.parse_args(argv)
     try:
-        n = truth_to_ulog(args.csv, args.ulog) if args.truth else csv_to_ulog(args.csv,
-                                                                              args.ulog)
+        n = csv_to_ulog(args.csv, args.ulog)
     except (IbsmcError, OSError, ValueError, KeyError) as exc:
         print(f"ulogwrite: error: {exc}", file=sys.stderr)
         return 2

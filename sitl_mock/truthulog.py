@@ -2,19 +2,10 @@
 Review and pyulog: PX4 SITL's ground-truth topics, written from the truth CSV when the
 mock stops (a crash that leaves the CSV leaves what the ULog needs).
 
-The format is written from its specification (PX4 docs, "ULog File Format",
-docs.px4.io/main/en/dev_log/ulog_file_format): the 16-byte header (magic ``ULog`` 01 12
-35, version 1, start time in us), then messages ``uint16 size, uint8 type, payload``:
-the flag bits ``B`` first (no appended data), information ``I``, formats ``F``
-(``name:type field;...``), then the data section: subscriptions ``A`` (multi id, msg id,
-name), data ``D`` (msg id, then the fields packed little-endian, no padding, the first
-``uint64_t timestamp``) and logged text ``L``.
-
-Why the mock has its own writer and does not share the client's (``ibsmc-fly --ulog``):
-the wire is shared because the two sides must agree with each other on every byte; a
-ULog is not exchanged between them, each is read by third-party tools, so each side
-answers to the format's specification on its own (pyulog reads both in the tests), and
-the wire package stays the wire. The topics and their numbers are PX4's, the mock's
+The format is written by the wire package's ULog encoder
+(:mod:`ibsmc_offboard.ulogformat`, from the format's specification), as the MAVLink
+frames are by its codec: a file format is shared as the wire is, a reading of PX4 is not.
+What is logged is the mock's own: the topics and their numbers are PX4's, the mock's
 knowledge: ``vehicle_local_position_groundtruth`` (msg/VehicleLocalPosition.msg's
 fields, a subset), ``vehicle_attitude_groundtruth`` (msg/VehicleAttitude.msg),
 ``vehicle_angular_velocity_groundtruth`` (msg/VehicleAngularVelocity.msg),
@@ -26,13 +17,11 @@ from __future__ import annotations
 
 import csv
 import math
-import struct
+import sys
 from collections.abc import Sequence
 from pathlib import Path
-from typing import Any, BinaryIO
 
-MAGIC = b"ULog\x01\x12\x35"
-_CODES = {"uint8_t": "B", "uint64_t": "Q", "float": "f", "double": "d", "bool": "?"}
+from ibsmc_offboard.ulogformat import Field, ULogWriter
 
 #: PX4 msg/VehicleStatus.msg NAVIGATION_STATE_* by the mode's PX4 name
 NAV_STATE = {"MANUAL": 0, "ALTCTL": 1, "POSCTL": 2, "AUTO.MISSION": 3, "AUTO.LOITER": 4,
@@ -42,10 +31,6 @@ NAV_STATE = {"MANUAL": 0, "ALTCTL": 1, "POSCTL": 2, "AUTO.MISSION": 3, "AUTO.LOI
              "AUTO.VTOL_TAKEOFF": 22}
 #: msg/VehicleStatus.msg ARMING_STATE_STANDBY, ARMING_STATE_ARMED
 ARMING_STATE_STANDBY, ARMING_STATE_ARMED = 1, 2
-#: a logged text's level: '6' (INFO, as PX4's ulog writes syslog levels)
-LOG_INFO = ord("6")
-
-Field = tuple[str, str]
 
 TOPICS: dict[str, list[Field]] = {
     "vehicle_local_position_groundtruth": [
@@ -63,44 +48,6 @@ TOPICS: dict[str, list[Field]] = {
                        ("uint8_t", "arming_state"), ("bool", "failsafe")],
     "ibsmc_rotors": [("uint64_t", "timestamp"), ("float[4]", "rotor_rad_s")],
 }
-
-
-def _struct_of(fields: Sequence[Field]) -> struct.Struct:
-    code = "<"
-    for typ, _ in fields:
-        base, _, rest = typ.partition("[")
-        code += (rest[:-1] if rest else "") + _CODES[base]
-    return struct.Struct(code)
-
-
-class _Writer:
-    def __init__(self, out: BinaryIO, start_us: int) -> None:
-        self.out = out
-        out.write(MAGIC + bytes([1]) + struct.pack("<Q", start_us))
-        self._msg(b"B", bytes(16) + struct.pack("<3Q", 0, 0, 0))
-        self.ids: dict[str, tuple[int, struct.Struct]] = {}
-
-    def _msg(self, kind: bytes, payload: bytes) -> None:
-        self.out.write(struct.pack("<H", len(payload)) + kind + payload)
-
-    def info(self, key: str, text: str) -> None:
-        data = text.encode("utf-8")[:60000]
-        kk = f"char[{len(data)}] {key}".encode()
-        self._msg(b"I", bytes([len(kk)]) + kk + data)
-
-    def topics(self, topics: dict[str, list[Field]]) -> None:
-        for name, fields in topics.items():
-            self._msg(b"F", (name + ":" + "".join(f"{t} {n};" for t, n in fields)).encode())
-            self.ids[name] = (len(self.ids), _struct_of(fields))
-        for name, (msg_id, _) in self.ids.items():
-            self._msg(b"A", struct.pack("<BH", 0, msg_id) + name.encode())
-
-    def data(self, name: str, *values: Any) -> None:
-        msg_id, st = self.ids[name]
-        self._msg(b"D", struct.pack("<H", msg_id) + st.pack(*values))
-
-    def text(self, t_us: int, message: str) -> None:
-        self._msg(b"L", struct.pack("<BQ", LOG_INFO, t_us) + message.encode("utf-8"))
 
 
 def _floats(row: dict[str, str], *keys: str) -> list[float]:
@@ -123,11 +70,13 @@ def truth_to_ulog(csv_path: str | Path, ulog_path: str | Path,
     ref = home if home is not None else (math.nan, math.nan, math.nan)
     has_ref = home is not None
     with open(ulog_path, "wb") as out:
-        w = _Writer(out, t0)
-        w.info("sys_name", "ibsmc-sim")
-        w.info("ver_hw", "IBSMC_MOCK")
-        w.info("ibsmc_log", "truth")
-        w.topics(TOPICS)
+        w = ULogWriter(out, t0)
+        w.info("char", "sys_name", "ibsmc-sim")
+        w.info("char", "ver_hw", "IBSMC_MOCK")
+        w.info("char", "ibsmc_log", "truth")
+        for name, fields in TOPICS.items():
+            w.topic(name, fields)
+        w.start_data()
         last = None
         for r in rows:
             t = int(round(float(r["time_s"]) * 1e6))
@@ -148,3 +97,27 @@ def truth_to_ulog(csv_path: str | Path, ulog_path: str | Path,
             w.data("ibsmc_rotors", t, *_floats(r, "rotor0_rad_s", "rotor1_rad_s",
                                                "rotor2_rad_s", "rotor3_rad_s"))
     return len(rows)
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """``python -m sitl_mock.truthulog TRUTH.csv OUT.ulg``: a truth CSV (``ibsmc-sim
+    --truth``, one a crash left too) as the ULog ``--truth-ulog`` writes, without a home
+    (the reference latitude, longitude and altitude NaN)."""
+    import argparse
+
+    p = argparse.ArgumentParser(prog="python -m sitl_mock.truthulog",
+                                description="convert ibsmc-sim's truth CSV to a ULog")
+    p.add_argument("csv", type=Path)
+    p.add_argument("ulog", type=Path)
+    args = p.parse_args(argv)
+    try:
+        n = truth_to_ulog(args.csv, args.ulog)
+    except (OSError, ValueError, KeyError, csv.Error) as exc:
+        print(f"truthulog: error: {exc}", file=sys.stderr)
+        return 2
+    print(f"wrote {n} rows to {args.ulog}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

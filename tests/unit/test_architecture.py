@@ -157,8 +157,8 @@ FLOORS: list[tuple[str, set[str]]] = [
     ("base", {"ibsmc_offboard", "errors", "data", "frames", "paramtypes", "geodesy",
               "progress"}),
     ("files", {"fileio", "yamlio"}),
-    ("wire, plant and laws", {"mavlink", "model", "control", "trajectory", "params",
-                              "flightlog", "estimate", "publish", "failsafe",
+    ("wire, plant and laws", {"mavlink", "ulogformat", "model", "control", "trajectory",
+                              "params", "flightlog", "estimate", "publish", "failsafe",
                               "effectiveness", "ground_contact", "identify", "flightcontrol",
                               "simproc"}),
     ("mission and telemetry", {"mission", "vehicle", "feasibility", "autogains"}),
@@ -372,7 +372,9 @@ def test_the_flight_rooms_stay_small() -> None:
 
 #: The wire package: the only part of the client the mock may import (issue 25). The
 #: MAVLink codec and framing (the dialect, the frames and their CRCs), MAVLink 2 signing
-#: (the signature and the key file), the link base (transport), and what these import
+#: (the signature and the key file), the link base (transport), the ULog file format's
+#: encoder (ulogformat: a format as the wire is; what is logged stays on each side),
+#: and what these import
 #: themselves: the exception hierarchy the links raise and the bounded file reading of
 #: the key store. PX4's numbers and rules are not in it: the mock has its own
 #: (sitl_mock/px4_defs.py, position_control.py, px4_math.py, control.py) and the client
@@ -383,15 +385,15 @@ def test_the_flight_rooms_stay_small() -> None:
 WIRE = {"ibsmc_offboard.mavlink", "ibsmc_offboard.mavlink.codec",
         "ibsmc_offboard.mavlink.framing",
         "ibsmc_offboard.mavlink.signing", "ibsmc_offboard.mavlink.transport",
-        "ibsmc_offboard.mavlink.urls",
+        "ibsmc_offboard.mavlink.urls", "ibsmc_offboard.ulogformat",
         "ibsmc_offboard.errors", "ibsmc_offboard.fileio"}
 
 #: What the mock still imports from the client beyond the wire, each with its reason.
 #: None is left: the mock reads its airframe file itself (sitl_mock/airframe.py), owns its
 #: physics (sitl_mock/plant.py: rigid body, rotors, mixer, the paper's disturbance), its
-#: command-line pieces (sitl_mock/cliargs.py), its angle parser (sitl_mock/geo.py) and its
-#: truth ULog writer (sitl_mock/truthulog.py). The list may only shrink (a stale entry
-#: fails).
+#: command-line pieces (sitl_mock/cliargs.py), its angle parser (sitl_mock/geo.py) and what
+#: its truth ULog holds (sitl_mock/truthulog.py, written with the wire's ulogformat). The
+#: list may only shrink (a stale entry fails).
 MOCK_IMPORTS_NOT_YET_CUT: dict[str, str] = {}
 
 #: Client modules that hold PX4's behaviour as the client understands it: the mock must
