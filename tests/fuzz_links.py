@@ -298,7 +298,9 @@ class MockHarness:
             self.v.step()
 
     def offboard(self) -> bool:
-        from ibsmc_offboard.mavlink.px4 import PX4Mode
+        # the mock's own mode numbers drive the mock's Commander (the witness line: the
+        # client's ibsmc_offboard.mavlink.px4.PX4Mode is the client's reading of PX4)
+        from sitl_mock.px4_defs import PX4Mode
 
         c = self.v.commander
         m = self.client.mav

@@ -12,13 +12,13 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from ibsmc_offboard.mavlink.px4 import MavResult, PX4Mode
 from ibsmc_offboard.model import mix, thrust_and_torque
 from ibsmc_offboard.params import load_airframe
 from sitl_mock.config import DEFAULT_AIRFRAME, LinkSpec, SimConfig, parse_link_spec
 from sitl_mock.control import Allocator, AttitudeControl, RateControl
 from sitl_mock.linkmodel import LinkModel
 from sitl_mock.params import INT32, ParamStore, default_params
+from sitl_mock.px4_defs import MavResult, PX4Mode
 from sitl_mock.vehicle import Vehicle, yaw_of
 from sitl_mock.world import NoiseStreams
 

@@ -15,9 +15,9 @@ import pytest
 from pymavlink.generator import mavcrc
 
 from ibsmc_offboard.mavlink.codec import MavCodec, mavlink2
-from ibsmc_offboard.mavlink.px4 import PX4Mode
 from sitl_mock.config import SimConfig
 from sitl_mock.endpoints import MavEndpoint
+from sitl_mock.px4_defs import PX4Mode
 from sitl_mock.sim import Simulator
 
 NAN = float("nan")
