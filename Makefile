@@ -42,7 +42,7 @@ lint: $(STAMP)
 	$(BIN)/ruff check ibsmc_offboard sitl_mock tests bench examples
 
 typecheck: $(STAMP)
-	$(BIN)/mypy ibsmc_offboard sitl_mock bench
+	$(BIN)/mypy ibsmc_offboard sitl_mock bench tests
 
 # two workers (pytest-xdist): most of the suite's time is flights waiting on the mock's
 # clock, so two run side by side on two cores; worksteal evens out the long tests

@@ -15,6 +15,7 @@ from collections.abc import Iterable, Sequence
 from typing import Any
 
 import numpy as np
+from numpy.typing import ArrayLike
 
 from . import campaign_classes as classes
 
@@ -87,7 +88,7 @@ def pairs(rows: Iterable[dict[str, Any]], key: str, a: str = "ibsmc", b: str = "
     return out
 
 
-def ratio_ci(a: Sequence[float], b: Sequence[float], *, n_boot: int = 5000, seed: int = 0,
+def ratio_ci(a: ArrayLike, b: ArrayLike, *, n_boot: int = 5000, seed: int = 0,
              level: float = 0.95) -> tuple[float, float, float]:
     """The paired ratio a/b as the geometric mean of the per-draw ratios, and its bootstrap
     percentile interval (draws resampled with replacement, ``n_boot`` times)."""

@@ -79,7 +79,8 @@ def fuzz_mock(tmp: Path, n: int, rate_hz: float) -> dict[str, Any]:
         mock.ctl.wait(lambda s: s["mode"] == "OFFBOARD" and s["armed"] and not s["landed"],
                       timeout_s=60, what="airborne")
         before = mock.ctl.status()
-        rows = []
+        rows: list[dict[str, Any]] = []
+        assert mock.gcs_port is not None          # started with its GCS link
         targets = [(LOCAL, mock.offboard_port), (LOCAL, mock.gcs_port)]
         t0 = time.monotonic()
         for i, name in enumerate(CORPORA):

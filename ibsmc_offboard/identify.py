@@ -26,6 +26,7 @@ from collections.abc import Sequence
 from dataclasses import dataclass
 
 import numpy as np
+from numpy.typing import ArrayLike
 
 from .control.gain_design import InnerLoop
 
@@ -103,8 +104,8 @@ def _zoh(t_src: np.ndarray, x_src: np.ndarray, t: np.ndarray) -> np.ndarray:
     return x_src[np.clip(idx, 0, t_src.size - 1)]
 
 
-def fit_attitude_loop(t_target_s: Sequence[float], target_rad: Sequence[Sequence[float]],
-                      t_att_s: Sequence[float], att_rad: Sequence[Sequence[float]], *,
+def fit_attitude_loop(t_target_s: ArrayLike, target_rad: ArrayLike,
+                      t_att_s: ArrayLike, att_rad: ArrayLike, *,
                       attitude_p: float, motor_tau_s: float,
                       rate_grid: Sequence[float] = RATE_GRID,
                       delay_grid: Sequence[float] = DELAY_GRID) -> AttitudeFit:

@@ -114,6 +114,12 @@ def mock_process(tmp_path: Path, instance: int, speed: float, *args: str,
 StartMock = Callable[..., MockProc]
 
 
+def field_is(name: str, value: Any) -> Callable[[Any], bool]:
+    """A message predicate for :meth:`Client.wait_type`: its field ``name`` is ``value``
+    (made once per loop step, so each step's value is its own)."""
+    return lambda m: getattr(m, name) == value
+
+
 class Client:
     """A mavutil connection that heartbeats as a GCS and keeps the vehicle's clock."""
 

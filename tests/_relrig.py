@@ -321,13 +321,13 @@ def soak(tmp: Path, *, mission: Path, laps: int, speed: float, instance: int,
     if gains is not None:
         fly_args += ["--gains", str(gains)]
     with rel_mock(tmp, instance, speed, *args, gcs=True, lockstep=lockstep) as mock:
-        gcs = RawClient(mock.gcs_remote or free_udp_port(), (LOCAL, mock.gcs_port),
-                        sysid=245)
+        assert mock.gcs_remote is not None and mock.gcs_port is not None   # gcs=True
+        gcs = RawClient(mock.gcs_remote, (LOCAL, mock.gcs_port), sysid=245)
         fly = start_fly(mission, mock.client_port, tmp, *fly_args, name="soak")
         if lockstep:     # vehicle time stands at 0 until ibsmc-fly answers the hello
             mock.ctl.wait(lambda s: s["t"] > 0.5, timeout_s=60, what="the lockstep")
         samples: list[tuple[float, int | None, int | None]] = []
-        pings = {"sent": 0, "acked": 0, "attempts": []}
+        pings: dict[str, Any] = {"sent": 0, "acked": 0, "attempts": []}
         stop = threading.Event()
 
         def pinger() -> None:

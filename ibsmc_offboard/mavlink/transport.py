@@ -41,7 +41,7 @@ from collections import deque
 from collections.abc import Callable
 from dataclasses import dataclass
 from types import TracebackType
-from typing import Any, Protocol, cast, runtime_checkable
+from typing import Any, Protocol, TypeVar, cast, runtime_checkable
 
 from ibsmc_offboard.errors import LinkError
 
@@ -160,6 +160,10 @@ class _Inbox:
         return data
 
 
+#: a link of whatever kind: ``open`` and ``async with`` give back the link itself
+_L = TypeVar("_L", bound="Link")
+
+
 class Link:
     """Base of every link: counters, inbox, context manager. Subclasses do the I/O.
 
@@ -238,7 +242,7 @@ class Link:
         self._after_get()
         return data
 
-    async def open(self) -> Link:
+    async def open(self: _L) -> _L:
         if self._closed:
             raise LinkError(f"{self.name}: link is closed")
         if not self._opened:
@@ -254,7 +258,7 @@ class Link:
         self._inbox.discard()
         await self._close()
 
-    async def __aenter__(self) -> Link:
+    async def __aenter__(self: _L) -> _L:
         return await self.open()
 
     async def __aexit__(self, exc_type: type[BaseException] | None,

@@ -16,6 +16,7 @@ import subprocess
 import sys
 from collections.abc import Iterator
 from pathlib import Path
+from typing import Any
 
 import pytest
 from _mockproc import MockProc, mock_process
@@ -86,6 +87,7 @@ def test_offset_mission_moves_local_waypoints() -> None:
     m = load_mission(HOVER)
     moved = offset_mission(m, (1.0, 2.0, 0.0))
     wp, wq = m.waypoints[0], moved.waypoints[0]
+    assert wp.north_m is not None and wp.east_m is not None
     assert (wq.north_m, wq.east_m, wq.height_m) == (wp.north_m + 1.0, wp.east_m + 2.0,
                                                     wp.height_m)
 
@@ -143,7 +145,7 @@ def _mocks(tmp: Path, ports: list[int], instances: tuple[int, ...] = INSTANCES
 
 
 def _fly(tmp: Path, ports: list[int], *extra: str, timeout_s: float = 35.0
-         ) -> tuple[subprocess.CompletedProcess[str], dict[str, object]]:
+         ) -> tuple[subprocess.CompletedProcess[str], dict[str, Any]]:
     connect = [a for p in ports for a in ("--connect", f"udp://127.0.0.1:{p}")]
     res = subprocess.run([str(FLY), str(HOVER), *connect, "--log", str(tmp / "flight.csv"),
                           "--summary-json", str(tmp / "fleet.json"), "--lockstep", *extra],
@@ -199,7 +201,7 @@ def test_a_vehicle_that_never_answers_fails_alone(tmp_path: Path) -> None:
     with _mocks(tmp_path, ports[:1]):
         res, summary = _fly(tmp_path, ports, "--timeout", "6")
     assert res.returncode == 3, res.stderr[-3000:]
-    v0, v1 = summary["vehicles"]  # type: ignore[misc]
+    v0, v1 = summary["vehicles"]
     assert v0["exit_code"] == 0 and v0["landed"] and v0["disarmed"], v0["reason"]
     assert v1["exit_code"] == 3 and "no PX4 heartbeat" in v1["reason"]
     assert "[1] no PX4 heartbeat" in res.stderr

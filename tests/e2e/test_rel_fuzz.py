@@ -62,6 +62,7 @@ def test_fuzzing_the_mock_ports_during_a_flight_acts_on_nothing(tmp_path: Path) 
                       timeout_s=30, what="the flight to be airborne in OFFBOARD")
         before = mock.ctl.status()
         sent: dict[str, int] = {}
+        assert mock.gcs_port is not None
         targets = [(LOCAL, mock.offboard_port), (LOCAL, mock.gcs_port)]
 
         def run() -> None:

@@ -73,6 +73,7 @@ def test_the_flight_set_is_the_rules_design_for_a_jittery_link() -> None:
         assert ax.margins.meets(d.rule, d.need_s)
         assert ax.margins.delay_margin_s >= 0.15
     g = d.translational()
+    assert d.xy is not None and d.z is not None
     assert g.A[0] == g.A[1] == d.xy.A and g.A[2] == d.z.A
     assert (g.A, g.J, g.Q, g.eps, g.delta) == (FLIGHT.A, FLIGHT.J, FLIGHT.Q, FLIGHT.eps,
                                                FLIGHT.delta)
@@ -170,10 +171,14 @@ def _simulate_mock_inner_loop(seed: int) -> tuple[list[float], list[tuple[float,
     from ibsmc_offboard.frames import euler_to_quat, quat_to_euler
     from ibsmc_offboard.model import hover_state, rk4_step
     from ibsmc_offboard.params import load_airframe
+    from sitl_mock.airframe import load_airframe as load_mock_airframe
     from sitl_mock.control import Allocator, AttitudeControl, RateControl
 
+    # the mock's controllers on the mock's reading of the airframe; the plant integrated
+    # here is the client's model (ibsmc_offboard.model), on the client's reading
     af = load_airframe(CONFIG_DIR / "airframe_x.yaml")
-    alloc, att, rc = Allocator(af), AttitudeControl(), RateControl()
+    alloc = Allocator(load_mock_airframe(CONFIG_DIR / "airframe_x.yaml"))
+    att, rc = AttitudeControl(), RateControl()
     hover = af.weight_n / alloc.max_thrust_n
     st = hover_state(af, frame="ned")
     dt = 1 / 500

@@ -19,7 +19,7 @@ from pathlib import Path
 from typing import Any
 
 import pytest
-from _mockproc import Client, MockProc, StartMock, mock_process
+from _mockproc import Client, MockProc, StartMock, field_is, mock_process
 
 from ibsmc_offboard.mavlink.px4 import float_to_param_value, param_value_to_float
 from ibsmc_offboard.simproc import free_udp_port
@@ -54,7 +54,7 @@ def test_heartbeat_is_px4s(client: Client) -> None:
     assert hb.get_srcSystem() == 6 and hb.get_srcComponent() == 1      # instance 5 -> id 6
     assert hb.base_mode == 29 and hb.custom_mode == HOLD               # AUTO.LOITER at boot
     t0 = client.t
-    stamps = []
+    stamps: list[float] = []
     while len(stamps) < 4:
         client.wait_type("HEARTBEAT")
         stamps.append(client.t)
@@ -117,7 +117,7 @@ def test_stream_rates_in_vehicle_time_and_message_interval(client: Client) -> No
     # ATTITUDE to 10 Hz, then back to the default
     assert client.command(511, 30, 100_000) == 0
     client.wait_sim(0.2)
-    stamps = []
+    stamps: list[float] = []
     while len(stamps) < 11:
         client.wait_type("ATTITUDE")
         stamps.append(client.t)
@@ -177,7 +177,7 @@ def test_parameter_protocol(client: Client) -> None:
     for name, value, ptype in (("COM_OF_LOSS_T", 1.0, 9), ("COM_OBL_RC_ACT", 0, 6)):
         client.mav.param_set_send(client.target, 1, name.encode(),
                                   float_to_param_value(value, ptype), ptype)
-        client.wait_type("PARAM_VALUE", lambda m, n=name: m.param_id == n)
+        client.wait_type("PARAM_VALUE", field_is("param_id", name))
 
 
 def test_timesync_request_is_answered(client: Client) -> None:
@@ -377,7 +377,7 @@ def test_named_value_float_is_forwarded_to_the_gcs_link(start_mock: StartMock) -
     gcs = Client(f"udpin:127.0.0.1:{gcs_port}", mock.sysid, source_system=255)
     off.wait_type("HEARTBEAT")
     gcs.wait_type("HEARTBEAT")
-    got = {}
+    got: dict[str, Any] = {}
     end = time.monotonic() + 10
     while len(got) < 2 and time.monotonic() < end:
         off.mav.named_value_float_send(off.time_boot_ms, b"ib_err3d", 0.125)

@@ -15,7 +15,7 @@ from pathlib import Path
 from typing import Any
 
 import pytest
-from _mockproc import Client, MockProc, mock_process
+from _mockproc import Client, MockProc, field_is, mock_process
 from pymavlink import mavutil, mavwp
 
 from ibsmc_offboard.geodesy import reproject
@@ -68,7 +68,7 @@ def download(c: Client) -> list[Any]:
     out = []
     for seq in range(n):
         c.mav.mission_request_int_send(c.target, 1, seq)
-        out.append(c.wait_type("MISSION_ITEM_INT", lambda m, s=seq: m.seq == s, 10))
+        out.append(c.wait_type("MISSION_ITEM_INT", field_is("seq", seq), 10))
     c.mav.mission_ack_send(c.target, 1, 0)
     return out
 
@@ -172,7 +172,7 @@ def test_mavwp_loader_upload_and_mission_mode_rules(client: Client, tmp_path: Pa
     assert c.wait_type("MISSION_COUNT", timeout_s=5).count == 3
     for seq in range(3):       # PX4 serves the items in order only
         c.conn.waypoint_request_send(seq)
-        back = c.wait_type("MISSION_ITEM", lambda m, s=seq: m.seq == s, 5)   # float: float
+        back = c.wait_type("MISSION_ITEM", field_is("seq", seq), 5)   # float: float
     assert back.frame == M.MAV_FRAME_GLOBAL_RELATIVE_ALT
     assert abs(back.x - (lat0 + 1e-4)) < 1e-5
     c.mav.mission_ack_send(c.target, 1, 0)

@@ -150,7 +150,7 @@ def test_a_signed_frame_replayed_onto_another_link_is_a_replay(tmp_path: Path) -
     """B11: distinct link ids per link, and one stream table for all of them."""
     key_path = _key_file(tmp_path, "vehicle.key", KEY_A)
     with rel_mock(tmp_path, 30, 5.0, "--signing-key", str(key_path), gcs=True) as mock:
-        assert mock.gcs_remote is not None
+        assert mock.gcs_remote is not None and mock.gcs_port is not None
         off = RawClient(mock.client_port, (LOCAL, mock.offboard_port), sysid=205, key=KEY_A,
                         link_id=7)
         gcs = RawClient(mock.gcs_remote, (LOCAL, mock.gcs_port), sysid=206, key=KEY_A,

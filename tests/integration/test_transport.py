@@ -199,6 +199,7 @@ def test_udp_listen_replies_to_the_peer_last_heard() -> None:
     async def body() -> None:
         async with await open_link("udp://127.0.0.1:0") as link:
             addr = link.local_address
+            assert isinstance(addr, tuple)
             a = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
             b = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
             a.bind((LOCAL, 0))
@@ -274,6 +275,7 @@ def test_udp_peer_endpoint_with_remote_elsewhere_waits_before_adopting() -> None
             async with UdpPeerEndpoint(0, default_remote=("192.0.2.1", 14540),
                                        partner_delay_s=0.2) as ep:
                 here = ep.local_address
+                assert here is not None
                 client.sendto(b"too early", here)
                 await asyncio.sleep(0.05)
                 assert not ep.partner_initialized and ep.stats.drops_in == 1
@@ -367,7 +369,7 @@ def test_tcp_frames_split_across_writes_are_reassembled() -> None:
                     if i % 70 == 0:
                         await asyncio.sleep(0.001)
                 ours = MavCodec(255, 190)
-                got = []
+                got: list[Any] = []
                 while len(got) < 20:
                     got.extend(ours.decode(await link.recv()))
                 assert [m.time_boot_ms for m in got] == list(range(20))

@@ -457,8 +457,10 @@ def _function_level_imports(path: Path) -> list[int]:
     for fn in ast.walk(ast.parse(path.read_text(), str(path))):
         if isinstance(fn, ast.FunctionDef | ast.AsyncFunctionDef):
             for node in ast.walk(fn):
+                if not isinstance(node, ast.Import | ast.ImportFrom):
+                    continue
                 names = [a.name for a in node.names] if isinstance(node, ast.Import) else \
-                    [node.module or ""] if isinstance(node, ast.ImportFrom) else []
+                    [node.module or ""]
                 if (isinstance(node, ast.ImportFrom) and node.level) \
                         or any(n.split(".")[0] in PACKAGES for n in names):
                     lines.append(node.lineno)

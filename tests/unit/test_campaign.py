@@ -7,6 +7,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
+from typing import Any
 
 import pytest
 
@@ -89,11 +90,12 @@ def test_summary_counts_failsafes_failures_and_the_table_says_them() -> None:
 
 
 def _draw(**kw: object) -> cp.Draw:
-    base = dict(index=0, seed=1, wind_m_s=0.0, wind_from_deg=0.0, gust_sigma_m_s=0.0,
-                mass_scale=1.0, hover_scale=1.0, motor_index=0, motor_eff=1.0,
-                gps_noise=False, paper_disturbances=False)
+    base: dict[str, Any] = dict(index=0, seed=1, wind_m_s=0.0, wind_from_deg=0.0,
+                                gust_sigma_m_s=0.0, mass_scale=1.0, hover_scale=1.0,
+                                motor_index=0, motor_eff=1.0, gps_noise=False,
+                                paper_disturbances=False)
     base.update(kw)
-    return cp.Draw(**base)  # type: ignore[arg-type]
+    return cp.Draw(**base)
 
 
 def test_a_draw_is_classed_from_its_airframe_payload_motor_and_wind() -> None:

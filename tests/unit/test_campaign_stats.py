@@ -6,6 +6,7 @@ streams' agreement."""
 from __future__ import annotations
 
 import math
+from typing import Any
 
 import numpy as np
 import pytest
@@ -28,7 +29,7 @@ def test_percentiles_median_p95_worst() -> None:
 
 
 def test_pairs_match_draws_and_drop_the_incomplete() -> None:
-    rows = [{"index": 0, "controller": "ibsmc", "rms_3d_m": 1.0},
+    rows: list[dict[str, Any]] = [{"index": 0, "controller": "ibsmc", "rms_3d_m": 1.0},
             {"index": 0, "controller": "px4", "rms_3d_m": 2.0},
             {"index": 1, "controller": "px4", "rms_3d_m": 3.0},         # no IB-SMC flight
             {"index": 2, "controller": "px4", "rms_3d_m": 4.0},

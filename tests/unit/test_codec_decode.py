@@ -31,7 +31,7 @@ def _value(rng: random.Random, ftype: str, n: int, zero: bool) -> object:
     return [one() for _ in range(n)] if n > 1 else one()
 
 
-def _arguments(seed: int, zero_tail: bool) -> list[tuple[type, list[object]]]:
+def _arguments(seed: int, zero_tail: bool) -> list[tuple[type[mav.MAVLink_message], list[object]]]:
     rng = random.Random(seed)
     out = []
     for cls in sorted(mav.mavlink_map.values(), key=lambda c: c.id):

@@ -284,7 +284,9 @@ def test_command_filter_on_a_ramp_lags_2_over_wn_with_consistent_derivatives() -
     ys, yds, ydds = [], [], []
     for k in range(1000):
         y, yd, ydd, st = command_filter(st, (slope * k * dt, 0.0, 0.0), dt, wn)
-        ys.append(y[0]), yds.append(yd[0]), ydds.append(ydd[0])
+        ys.append(y[0])
+        yds.append(yd[0])
+        ydds.append(ydd[0])
     assert ys[0] == 0.0 and yds[0] == 0.0        # starts at rest on the first command
     assert yds[-1] == pytest.approx(slope, rel=1e-3)   # the input is a staircase (ZOH)
     assert ydds[-1] == pytest.approx(0.0, abs=1e-9)

@@ -20,7 +20,7 @@ from ibsmc_offboard.mission import load_mission, plan
 from ibsmc_offboard.model import mix
 from ibsmc_offboard.params import load_airframe
 from ibsmc_offboard.simflight import STADIUM_HOME
-from ibsmc_offboard.trajectory import HoldReference
+from ibsmc_offboard.trajectory import Sample
 
 ROOT = Path(__file__).resolve().parents[2]
 AF = load_airframe(ROOT / "configs" / "airframe_x.yaml")
@@ -32,8 +32,8 @@ class _Hover:
 
     duration_s: float = 5.0
 
-    def sample(self, t: float) -> HoldReference:
-        return HoldReference(t, (0.0, 0.0, -5.0), phase="hold", waypoint_index=0)
+    def sample(self, t: float) -> Sample:
+        return Sample(t, np.array([0.0, 0.0, -5.0]), np.zeros(3), np.zeros(3), 0.0, "hold", 0)
 
 
 def _hover_path(duration_s: float = 5.0) -> _Hover:

@@ -628,7 +628,9 @@ def test_waypoints_are_passed_only_in_order_while_tracking() -> None:
     from ibsmc_offboard.flight import Flight, FlightConfig
     from ibsmc_offboard.flight.tracker import WaypointBook
 
-    f = Flight(FlightConfig(mission=Path("m.yaml")), link=None, mission=None,
+    # no link and no mission: the part tested touches neither
+    f = Flight(FlightConfig(mission=Path("m.yaml")), link=None,  # type: ignore[arg-type]
+               mission=None,  # type: ignore[arg-type]
                airframe=load_airframe(CONFIG_DIR / "airframe_x.yaml"),
                gains=load_gains(CONFIG_DIR / "gains_flight.yaml"))
     book = f.tracker.waypoints = WaypointBook(

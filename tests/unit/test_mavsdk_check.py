@@ -18,7 +18,7 @@ def test_native_mavsdk_passes() -> None:
 
 def test_a_grpc_mavsdk_is_one_clear_error(monkeypatch: pytest.MonkeyPatch) -> None:
     old = types.ModuleType("mavsdk")
-    old.System = object            # what mavsdk 3.x exports
+    old.System = object  # type: ignore[attr-defined]  # what mavsdk 3.x exports
     monkeypatch.setitem(sys.modules, "mavsdk", old)
     with pytest.raises(UsageError, match=r"needs mavsdk 4.x.*pip install 'mavsdk>=4.1,<5'"):
         check_mavsdk()

@@ -13,7 +13,8 @@ import numpy as np
 import pytest
 
 from ibsmc_offboard.model import mix, thrust_and_torque
-from ibsmc_offboard.params import load_airframe
+from ibsmc_offboard.params import load_airframe as load_client_airframe
+from sitl_mock.airframe import load_airframe
 from sitl_mock.config import DEFAULT_AIRFRAME, LinkSpec, SimConfig, parse_link_spec
 from sitl_mock.control import Allocator, AttitudeControl, RateControl
 from sitl_mock.linkmodel import LinkModel
@@ -23,7 +24,10 @@ from sitl_mock.vehicle import Vehicle, yaw_of
 from sitl_mock.world import NoiseStreams
 
 NAN = float("nan")
+#: the mock's airframe, read by the mock; the client's reading of the same file is only for
+#: comparing the mock's numbers with the client's model
 AIRFRAME = load_airframe(DEFAULT_AIRFRAME)
+CLIENT_AIRFRAME = load_client_airframe(DEFAULT_AIRFRAME)
 
 
 def make(**kw: object) -> Vehicle:
@@ -74,13 +78,13 @@ def test_allocator_is_px4s_normalised_quad_x() -> None:
 def test_allocation_is_linear_in_thrust_and_torque() -> None:
     alloc = Allocator(AIRFRAME)
     u = alloc.allocate((0.0, 0.0, 0.0), AIRFRAME.hover_thrust_norm)
-    thrust, torque = thrust_and_torque(AIRFRAME, alloc.rotor_speeds(u))
+    thrust, torque = thrust_and_torque(CLIENT_AIRFRAME, alloc.rotor_speeds(u))
     assert thrust == pytest.approx(AIRFRAME.weight_n)                 # thrust_norm * max
     assert torque == pytest.approx(np.zeros(3), abs=1e-12)
     tau = (0.05, -0.03, 0.02)
     u = alloc.allocate(tau, 0.5)
     omega = np.array(alloc.rotor_speeds(u))
-    thrust, torque = mix(AIRFRAME, omega ** 2, "ned")
+    thrust, torque = mix(CLIENT_AIRFRAME, omega ** 2, "ned")
     assert thrust == pytest.approx(0.5 * AIRFRAME.max_thrust_n)
     assert torque == pytest.approx(np.array(tau) * np.array(alloc.torque_scale_n_m))
     assert alloc.unallocated == pytest.approx((0, 0, 0), abs=1e-12)
@@ -579,7 +583,7 @@ def test_world_steps_give_the_floats_of_the_plantstate_form_bit_for_bit() -> Non
     hover = AIRFRAME.hover_rotor_speed_rad_s
     for kw in ({}, {"wind": WindConfig((3.0, -2.0, 0.0), 0.7)},
                {"paper_disturbances": True, "wind": WindConfig((1.0, 0.0, 0.0), 0.3)}):
-        a = reference_world(AIRFRAME, 0.002, 5, **kw)
+        a = reference_world(CLIENT_AIRFRAME, 0.002, 5, **kw)
         b = World(AIRFRAME, 0.002, NoiseStreams(5), **kw)  # type: ignore[arg-type]
         rng = np.random.default_rng(3)
         airborne = 0

@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import math
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import pytest
@@ -155,7 +156,7 @@ def test_the_plant_agrees_with_the_clients_on_the_same_inputs(path: Path) -> Non
     rng = np.random.default_rng(11)
     base = load_airframe(path)
     cbase = client_load_airframe(path)
-    extra = {"translational_drag_n_s_m": (0.1, 0.2, 0.3), "rotational_drag_n_m_s":
+    extra: dict[str, Any] = {"translational_drag_n_s_m": (0.1, 0.2, 0.3), "rotational_drag_n_m_s":
              (0.01, 0.02, 0.03), "rotor_inertia_kg_m2": 2e-5, "motor_time_constant_s": 0.03}
     for mine, theirs in ((base, cbase), (replace(base, **extra), replace(cbase, **extra))):
         plant = Plant(mine)

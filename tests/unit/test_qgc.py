@@ -54,6 +54,7 @@ def test_qgroundcontrols_documented_example_reads_as_takeoff_then_its_position()
     wp = m.waypoints[0]
     assert (wp.lat_deg, wp.lon_deg, wp.height_m) == (47.3985099, 8.5451002, 50.0)
     assert wp.speed_m_s == 5.0                         # hoverSpeed
+    assert wp.lat_deg is not None and wp.lon_deg is not None
     n, e = project(wp.lat_deg, wp.lon_deg, HOME[0], HOME[1])
     assert m.limits.geofence_radius_m >= math.hypot(n, e) + 10
     assert m.limits.max_height_m >= 55
@@ -194,7 +195,12 @@ def test_yaml_to_plan_to_yaml_keeps_the_waypoints_to_a_millimetre(name: str,
     yaml_path = tmp_path / "m.yaml"
     yaml_path.write_text(mission_yaml(back))
     again = load_mission(yaml_path)
-    o = origin or (src.waypoints[0].lat_deg, src.waypoints[0].lon_deg, 30.0)
+    w0 = src.waypoints[0]
+    if origin is None:
+        assert w0.lat_deg is not None and w0.lon_deg is not None
+        o = (w0.lat_deg, w0.lon_deg, 30.0)
+    else:
+        o = origin
     p0, p2 = plan(src, *o), plan(again, *o)
     assert len(p0.waypoints_ned) == len(p2.waypoints_ned)
     for (_, *a), (_, *b) in zip(p0.waypoints_ned, p2.waypoints_ned, strict=True):

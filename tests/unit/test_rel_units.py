@@ -8,6 +8,7 @@ import asyncio
 import math
 import socket
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import pytest
@@ -150,7 +151,7 @@ def test_vehicle_state_refuses_what_no_px4_sends() -> None:
 
 def test_the_summary_accumulator_equals_the_list_version() -> None:
     rng = np.random.default_rng(6)
-    rows = []
+    rows: list[dict[str, Any]] = []
     for i in range(500):
         rows.append({"time_s": i * 0.02, "phase": ["preflight", "takeoff", "track", "hold",
                                                    "land", "landed"][i // 90],

@@ -136,8 +136,12 @@ def fly_to(tr: Tracker, t_end: float, t: float, *, ref_follow: bool = True,
     while t < t_end - 1e-9:
         t = round(t + DT, 6)
         if ref_follow and tr.phase != Phase.IDLE:
-            ref = tr.trajectory.sample(t - tr.t0) if tr.phase == Phase.TRAJECTORY \
-                else tr.descent.sample(t) if tr.descent is not None else None
+            ref: Any       # a trajectory's sample or the descent's (HoldReference)
+            if tr.phase == Phase.TRAJECTORY:
+                assert tr.trajectory is not None
+                ref = tr.trajectory.sample(t - tr.t0)
+            else:
+                ref = tr.descent.sample(t) if tr.descent is not None else None
             p = tuple(float(c) for c in ref.p) if ref is not None else (0.0, 0.0, 0.0)
             v = tuple(float(c) for c in ref.v) if ref is not None else (0.0, 0.0, 0.0)
             if p[2] >= 0.0:                  # the reference presses on: the ground stops it
