@@ -52,6 +52,7 @@ class _CannedLink:
         self._t = math.nan
         self.stats = None
         self.last_arrival_s = math.nan      # not stamped: the reader's read time counts
+        self.prime: Any = None              # feeds the first estimate again, just before reading
 
     def send(self, data: bytes) -> None:
         self.sent += 1
@@ -86,8 +87,12 @@ def make_flight(n: int, log_path: Path | None) -> tuple[Any, _CannedLink]:
     feed(m.heartbeat_encode(2, 12, 157, PX4_OFFBOARD, 4))
     feed(m.gps_global_origin_encode(int(lat * 1e7), int(lon * 1e7), int(alt * 1e3), 0))
     feed(m.extended_sys_state_encode(0, 2))
-    feed(m.local_position_ned_encode(1000, 0, 0, 0, 0, 0, 0),
-         m.attitude_quaternion_encode(1000, 1.0, 0.0, 0.0, 0.0, 0, 0, 0))
+    def first_estimate() -> None:
+        feed(m.local_position_ned_encode(1000, 0, 0, 0, 0, 0, 0),
+             m.attitude_quaternion_encode(1000, 1.0, 0.0, 0.0, 0.0, 0, 0, 0))
+
+    first_estimate()
+    link.prime = first_estimate
     f.params.update({"MPC_THR_HOVER": 0.5, "MPC_THR_MIN": 0.12, "MPC_THR_MAX": 1.0,
                      "MPC_TILTMAX_AIR": 45.0, "COM_OF_LOSS_T": 1.0})
     pf = f.preflight                   # what its steps would have found
@@ -121,6 +126,11 @@ def make_flight(n: int, log_path: Path | None) -> tuple[Any, _CannedLink]:
 
 
 async def _drain(f: Any) -> None:
+    # The estimate was fed with the host's clock when the flight was built; on a loaded host
+    # (or with a fleet built one after another) more than the 0.75 s telemetry timeout can
+    # pass before the reading starts, and the supervisor rightly calls it stale. Fed again
+    # now, the canned datagrams start as fresh as a real link's would.
+    f.link.prime()
     with contextlib.suppress(LinkError):
         await f._reader()
 
