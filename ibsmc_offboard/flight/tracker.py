@@ -31,7 +31,7 @@ from dataclasses import dataclass, field, replace
 from enum import Enum
 from typing import Any
 
-from ..effectiveness import EffectivenessWatch
+from ..effectiveness import EffectivenessWatch, HoverThrustWatch
 from ..estimate import EstimateGuard, GuardResult
 from ..failsafe import EXIT_ABORTED, EXIT_LINK, Action, Decision, Supervisor, VehicleView
 from ..flightcontrol import AttitudeSetpoint, Envelope
@@ -174,6 +174,8 @@ class Tracker:
         #: the reference's time-scaling (controllers that pace it: the IB-SMC), else None
         self.pacer: ReferencePacer | None = None
         self.effectiveness = EffectivenessWatch()
+        #: the hover-thrust estimate against MPC_THR_MAX (with the pacer), else None
+        self.hover_watch: HoverThrustWatch | None = None
         self._slowed = False
         #: the last sample the estimate guard admitted (in the flight's frame), None
         #: before one: what the flight controls on and its failsafe rules judge
@@ -202,6 +204,10 @@ class Tracker:
         self.hover_thrust_norm = hover_thrust_norm
         self.pacer = ReferencePacer() if getattr(controller, "paces_reference", False) \
             else None
+        peak = getattr(trajectory, "peak_accel", None)
+        self.hover_watch = None if self.pacer is None or peak is None else HoverThrustWatch(
+            hover_thrust_norm, envelope.thrust_max_norm, float(peak()),
+            sigma_min=self.pacer.sigma_min)
 
     def start_stream(self, tv: float) -> None:
         """OFF -> IDLE: setpoints (ground idle) stream from the sample at ``tv``."""
@@ -441,10 +447,16 @@ class Tracker:
         saturated = airborne and bool(getattr(sp, "saturated", False))
         may_slow = not low or bool(getattr(sp, "thrust_limited", False))
         was = pacer.degraded
+        hw = self.hover_watch
+        hte = getattr(getattr(self.controller, "law", None), "hover", None)
+        if hw is not None and hte is not None and airborne:
+            fit = hw.check(float(hte.value), int(hte.updates))
+            if fit is not None:
+                pacer.degrade(fit[1], fit[0])
         sigma = pacer.feed(dt, saturated=saturated, error_m=err, may_slow=may_slow)
-        if pacer.degraded and not was:
-            step.notes.append(f"lost effectiveness at t={tv - self.t0:.1f} s: "
-                              f"{pacer.degraded}")
+        if pacer.degraded != was:
+            new = pacer.degraded[len(was) + 2:] if was else pacer.degraded
+            step.notes.append(f"lost effectiveness at t={tv - self.t0:.1f} s: {new}")
         why = self.effectiveness.check(tv, err, pacer.degraded)      # effectiveness.py
         if why is not None and self.streaming:
             d = self.supervisor.land_here(why, "effectiveness")

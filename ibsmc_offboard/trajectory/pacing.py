@@ -68,6 +68,7 @@ class ReferencePacer:
     duty: float = 0.0                # the saturated share of the last duty_tau_s
     cap: float = 1.0                 # sigma's ceiling (degraded_sigma once degraded)
     degraded: str = ""               # why the path was slowed for good ("": it was not)
+    duty_fired: bool = False         # the saturation duty has slowed it for good
 
     def __post_init__(self) -> None:
         if not 0.0 < self.sigma_min <= 1.0:
@@ -92,6 +93,13 @@ class ReferencePacer:
                 self.slowed_s += dt
         return self.tau
 
+    def degrade(self, reason: str, cap: float) -> None:
+        """Fly the rest of the path at most at ``cap`` (lost effectiveness: the duty's
+        rule here, or the hover-thrust estimate's, :mod:`ibsmc_offboard.effectiveness`);
+        the reasons add up in :attr:`degraded`."""
+        self.cap = min(self.cap, max(self.sigma_min, cap))
+        self.degraded = f"{self.degraded}; {reason}" if self.degraded else reason
+
     def feed(self, dt: float, *, saturated: bool, error_m: float,
              may_slow: bool = True) -> float:
         """What the last command said (its saturation, the position error in m) over
@@ -99,11 +107,12 @@ class ReferencePacer:
         the error slows the path now (it still counts toward lost effectiveness)."""
         k = min(1.0, dt / self.duty_tau_s) if dt > 0 else 0.0
         self.duty += k * ((1.0 if saturated else 0.0) - self.duty)
-        if self.duty > self.duty_limit and not self.degraded:
-            self.cap = self.degraded_sigma
-            self.degraded = (f"saturated {self.duty:.0%} of the last {self.duty_tau_s:g} s: "
-                             f"less thrust than planned (a weak motor or a payload?); "
-                             f"the path flown at {self.degraded_sigma:g} of its speed")
+        if self.duty > self.duty_limit and not self.duty_fired:
+            self.duty_fired = True
+            self.degrade(f"saturated {self.duty:.0%} of the last {self.duty_tau_s:g} s: "
+                         f"less thrust than planned (a weak motor or a payload?); "
+                         f"the path flown at {self.degraded_sigma:g} of its speed",
+                         self.degraded_sigma)
         target = self.cap
         if may_slow and math.isfinite(error_m) and error_m > self.error_slow_m:
             target = min(target, max(self.sigma_min, self.error_slow_m / error_m))

@@ -51,3 +51,40 @@ def test_a_weak_motor_with_payload_and_wind_flies_the_stadium_slower_and_lands(
     # slowed: the reference (takeoff to the last hold) took longer than planned
     assert flown_s > 1.3 * planned_s, (flown_s, planned_s)
     assert s["summary"]["tracking"]["max_3d_m"] < 2.0, s["summary"]["tracking"]
+
+
+def test_an_infeasible_draw_ends_in_a_controlled_landing_with_the_reason(
+        tmp_path: Path) -> None:
+    """The same world with a motor too weak for the stadium: payload 1.2 and one rotor at
+    50 % (the rotors cannot even hover it: ``feasibility.assess`` says 1.20 of their
+    capacity in calm air, an infeasible draw). The IB-SMC's command saturates, the path
+    slows for good ("lost effectiveness"), the vehicle still falls behind and does not
+    come back, and the flight ends in a controlled landing where the vehicle is, with the
+    reason said, landed and disarmed: not the 5 m Hold, which would keep a vehicle short
+    of thrust in the air."""
+    import math
+
+    from ibsmc_offboard.feasibility import Conditions, assess
+    from ibsmc_offboard.params import CONFIG_DIR, load_airframe
+
+    mission = ROOT / "missions" / "stadium.yaml"
+    af = load_airframe(CONFIG_DIR / "airframe_x.yaml")
+    planned = plan(load_mission(mission), *STADIUM_HOME)
+    verdict = assess(planned.trajectory, af, Conditions(
+        mass_kg=1.2 * af.mass_kg, motor_eff=(1.0, 1.0, 0.5, 1.0),
+        wind_ned_m_s=(-3.0, 0.0, 0.0), tilt_max_rad=math.radians(25.0)))
+    assert verdict.hover_utilisation > 1.0, verdict        # infeasible: cannot hover
+    extra = ["--gps-noise", "off", "--mass-scale", "1.2", "--wind=-3,0,0",
+             "--fault", "t=arm+0:motor=0.5,index=2"]
+    with mock(0, tmp_path, speed=0.0, seed=7, extra=extra) as sim:
+        code, _, err = finish(start_fly(mission, sim.client_port, tmp_path),
+                              timeout_s=300.0)
+    s = summary(tmp_path)
+    assert code == 5 and s["exit_code"] == 5, (code, err)
+    reason = s["reason"]
+    assert reason.startswith("lost effectiveness: ") and "landing where it is" in reason, \
+        reason
+    assert "lost effectiveness at t=" in err and "tracking error" not in reason, err
+    assert s["landed"] and s["disarmed"], s
+    rows = read_flight_log(tmp_path / "fly.csv").rows
+    assert any(r["phase"] == "land" for r in rows) and rows[-1]["phase"] == "landed"

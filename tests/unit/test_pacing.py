@@ -160,3 +160,49 @@ def test_behind_even_the_slowed_path_lands_where_it_is() -> None:
     px.take_off(0.0)
     _, steps = fly_to(px, 30.0, 0.0, ref_follow=False)
     assert not any(s.decisions for s in steps)
+
+
+def test_a_vehicle_closing_in_on_the_path_does_not_land() -> None:
+    """3 m behind for the dwell lands only a vehicle that is not coming back: one whose
+    error falls at 0.25 m/s or more (over the last 0.5 s) waits (campaign draw 53: pushed
+    off by the wind in a takeoff held to MPC_TILTMAX_LND, and returning at 1.7 m/s)."""
+    from ibsmc_offboard.effectiveness import LAND_DWELL_S, EffectivenessWatch
+
+    w = EffectivenessWatch()
+    t, e = 0.0, 4.5
+    while t < LAND_DWELL_S + 1.0:                  # closing at 0.5 m/s: never
+        assert w.check(t, e, "slow") is None, t
+        t, e = t + 0.02, e - 0.5 * 0.02
+    assert not w.fired and w.closing() == pytest.approx(0.5)
+    why = None
+    while why is None and t < 10.0:                # stalled at 3 m + : lands
+        why = w.check(t, e, "slow")
+        t += 0.02
+    assert why is not None and "landing where it is" in why and w.fired
+    assert t < LAND_DWELL_S + 1.0 + 0.6             # within the closing window
+
+
+def test_the_hover_thrust_estimate_slows_a_path_the_rotors_no_longer_fit() -> None:
+    """Headroom MPC_THR_MAX (1 - 10 %) / estimate against (g + a_peak) / g: a light
+    vehicle flies at full speed; a hover estimate of 0.8 leaves 1.125x hover, and the
+    path's 1.5 m/s^2 (1.153x) is flown at the time scale whose sigma^2 a fits; once; not
+    before the estimator has measured anything."""
+    from ibsmc_offboard.effectiveness import HoverThrustWatch
+
+    w = HoverThrustWatch(0.5, 1.0, 1.5)
+    assert w.check(0.6, 10) is None and not w.fired
+    assert w.check(0.8, 0) is None                     # nothing measured yet
+    fit = w.check(0.8, 10)
+    assert fit is not None and w.fired
+    sigma, why = fit
+    assert sigma == pytest.approx(math.sqrt((0.9 / 0.8 - 1.0) * 9.81 / 1.5))
+    assert w.need(sigma) == pytest.approx(0.9 / 0.8)
+    assert "hover thrust estimated 0.80" in why and "MPC_THR_HOVER 0.50" in why
+    assert w.check(0.9, 10) is None                    # once
+    assert HoverThrustWatch(0.5, 1.0, 1.5).check(1.0, 10)[0] == 0.3   # sigma_min
+    p = ReferencePacer()
+    p.degrade("hte", sigma)
+    assert p.cap == pytest.approx(sigma) and p.degraded == "hte"
+    for _ in range(400):                               # the duty's rule adds its cap
+        p.feed(0.02, saturated=True, error_m=0.0)
+    assert p.cap == p.degraded_sigma and p.degraded.startswith("hte; saturated")
