@@ -206,3 +206,36 @@ def test_the_hover_thrust_estimate_slows_a_path_the_rotors_no_longer_fit() -> No
     for _ in range(400):                               # the duty's rule adds its cap
         p.feed(0.02, saturated=True, error_m=0.0)
     assert p.cap == p.degraded_sigma and p.degraded.startswith("hte; saturated")
+
+
+def test_the_tracker_slows_the_path_on_the_hover_thrust_estimate() -> None:
+    """The IB-SMC's hover-thrust estimate at 0.8 (MPC_THR_HOVER 0.5) on a path whose peak
+    acceleration is 1.5 m/s^2: the tracker's watch (built at the plan from the path's
+    peak) says "lost effectiveness" once, with the estimate, and caps the path's speed;
+    PX4's pass-through has no watch."""
+    from test_tracker import position
+
+    from ibsmc_offboard.effectiveness import HoverThrustWatch
+
+    class PeakedLine(Line):
+        def peak_accel(self) -> float:
+            return 1.5
+
+    tr, _ = make(controller=_ibsmc(), max_error_m=50.0)
+    wps = [("P1", 0.0, 0.0, -2.0), ("P2", 6.0, 0.0, -2.0)]
+    tr.plan(PeakedLine(), position(0.0), 0.0, wps, [1.0, 1.0], envelope=Envelope(),
+            controller=tr.controller, descent_speed_m_s=0.5, hover_thrust_norm=0.5)
+    assert isinstance(tr.hover_watch, HoverThrustWatch) and tr.hover_watch.peak_accel == 1.5
+    hover = tr.controller.law.hover
+    hover.value, hover.upper, hover.updates = 0.8, 0.9, 10
+    tr.step(sample(0.0))
+    tr.start_stream(0.0)
+    tr.take_off(0.0)
+    _, steps = fly_to(tr, 3.0, 0.0, landed=MAV_LANDED_STATE_IN_AIR)
+    notes = [n for s in steps for n in s.notes if n.startswith("lost effectiveness at")]
+    assert len(notes) == 1 and "hover thrust estimated 0.8" in notes[0], notes
+    assert tr.pacer is not None and tr.pacer.cap < 1.0
+    px, _ = make(controller=Recording(Px4PassThrough(0.5, 10.0)))
+    px.plan(PeakedLine(), position(0.0), 0.0, wps, [1.0, 1.0], envelope=Envelope(),
+            controller=px.controller, descent_speed_m_s=0.5, hover_thrust_norm=0.5)
+    assert px.hover_watch is None
