@@ -221,12 +221,13 @@ def test_the_tracker_slows_the_path_on_the_hover_thrust_estimate() -> None:
         def peak_accel(self) -> float:
             return 1.5
 
-    tr, _ = make(controller=_ibsmc(), max_error_m=50.0)
+    ibsmc = _ibsmc()
+    tr, _ = make(controller=ibsmc, max_error_m=50.0)
     wps = [("P1", 0.0, 0.0, -2.0), ("P2", 6.0, 0.0, -2.0)]
     tr.plan(PeakedLine(), position(0.0), 0.0, wps, [1.0, 1.0], envelope=Envelope(),
-            controller=tr.controller, descent_speed_m_s=0.5, hover_thrust_norm=0.5)
+            controller=ibsmc, descent_speed_m_s=0.5, hover_thrust_norm=0.5)
     assert isinstance(tr.hover_watch, HoverThrustWatch) and tr.hover_watch.peak_accel == 1.5
-    hover = tr.controller.law.hover
+    hover = ibsmc.law.hover
     hover.value, hover.upper, hover.updates = 0.8, 0.9, 10
     tr.step(sample(0.0))
     tr.start_stream(0.0)
@@ -235,7 +236,8 @@ def test_the_tracker_slows_the_path_on_the_hover_thrust_estimate() -> None:
     notes = [n for s in steps for n in s.notes if n.startswith("lost effectiveness at")]
     assert len(notes) == 1 and "hover thrust estimated 0.8" in notes[0], notes
     assert tr.pacer is not None and tr.pacer.cap < 1.0
-    px, _ = make(controller=Recording(Px4PassThrough(0.5, 10.0)))
+    passthrough = Recording(Px4PassThrough(0.5, 10.0))
+    px, _ = make(controller=passthrough)
     px.plan(PeakedLine(), position(0.0), 0.0, wps, [1.0, 1.0], envelope=Envelope(),
-            controller=px.controller, descent_speed_m_s=0.5, hover_thrust_norm=0.5)
+            controller=passthrough, descent_speed_m_s=0.5, hover_thrust_norm=0.5)
     assert px.hover_watch is None
