@@ -63,6 +63,7 @@ from .config import (
     DELAY_SAMPLES_WAIT_S,
     DELAY_SETTLE_S,
     INTERRUPT_SIGNALS,
+    LOCKSTEP_SILENCE_S,
     LOCKSTEP_WATCH_S,
     MAV_AUTOPILOT_INVALID,
     MAV_STATE_POWEROFF,
@@ -228,10 +229,18 @@ class Flight(FlightBase):
     async def _lockstep_watch(self) -> None:
         """In lockstep, on the wall clock: note that the event loop runs (a gap says
         this process was stalled: :meth:`_supervise`) and wake the waits, which check
-        for a silent vehicle."""
+        for a silent vehicle. A command awaiting its ACK is ended here too: its retries
+        and time-out run on the vehicle's clock, which a silent lockstep vehicle has
+        stopped (without this, a Land commanded after the mock died waited forever)."""
         while True:
-            self.stall.stalled(time.monotonic(), decide=False)    # a gap since its last round
-            self.stall.alive_wall = time.monotonic()
+            now = time.monotonic()
+            self.stall.stalled(now, decide=False)    # a gap since its last round
+            self.stall.alive_wall = now
+            silent = now - self.io.last_rx_wall
+            if silent > LOCKSTEP_SILENCE_S:
+                self.commands.abandon_all(LinkTimeout(
+                    f"the lockstep vehicle has sent nothing for {silent:.0f} s (wall): "
+                    "no COMMAND_ACK can come"))
             self._notify(all_waiters=True)
             await asyncio.sleep(LOCKSTEP_WATCH_S)
 

@@ -139,6 +139,15 @@ class CommandClient:
                 fut.cancel()
         self._futures.clear()
 
+    def abandon_all(self, exc: BaseException) -> None:
+        """End every command awaiting its ACK with ``exc``: the vehicle is gone (in
+        lockstep its clock, by which the retries and the time-out run, has stopped)."""
+        for key, fut in list(self._futures.items()):
+            self.tracker.cancel(*key)
+            if not fut.done():
+                fut.set_exception(exc)
+        self._futures.clear()
+
     async def call(self, command: int, params: tuple[float, ...], sysid: int, compid: int,
                    what: str, now: float, *,
                    reason: Callable[[], Awaitable[str]] | None = None) -> CommandOutcome:
