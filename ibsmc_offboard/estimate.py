@@ -59,9 +59,13 @@ class GuardResult:
 
 
 def plausible(p: Vec3, v: Vec3) -> bool:
-    """Finite, and within what a multicopter's estimate can hold."""
-    return (all(math.isfinite(c) and abs(c) <= MAX_POSITION_M for c in p)
-            and all(math.isfinite(c) and abs(c) <= MAX_SPEED_M_S for c in v))
+    """Finite, and within what a multicopter's estimate can hold (plain comparisons: a
+    NaN fails every one, an infinity the bound)."""
+    x, y, z = p
+    vx, vy, vz = v
+    lp, lv = MAX_POSITION_M, MAX_SPEED_M_S
+    return (-lp <= x <= lp and -lp <= y <= lp and -lp <= z <= lp
+            and -lv <= vx <= lv and -lv <= vy <= lv and -lv <= vz <= lv)
 
 
 @dataclass

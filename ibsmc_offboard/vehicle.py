@@ -46,6 +46,7 @@ import math
 from collections import deque
 from collections.abc import Sequence
 from dataclasses import dataclass, field
+from math import isfinite
 from typing import Any
 
 from .estimate import plausible
@@ -277,7 +278,10 @@ class TelemetryStats:
 
 
 def _all_finite(values: Sequence[float]) -> bool:
-    return all(math.isfinite(v) for v in values)
+    for v in values:            # a loop, not all() over a generator: half the time
+        if not isfinite(v):
+            return False
+    return True
 
 
 def _text(value: Any) -> str:
@@ -320,6 +324,9 @@ class VehicleState:
         self.stats = TelemetryStats()
         self.last_reboot: RebootEvent | None = None
         self._newest_s = -math.inf          # the newest vehicle time held (any kind)
+        #: the newer of the held position's and attitude's times (NaN: neither), kept as
+        #: they are stored (each kind only ever replaced by a sample not older than it)
+        self._held_newest_s = math.nan
         self._newest_arrival_s = -math.inf  # ... and when it arrived (monotonic)
         # a sample far behind the newest, waiting for a second to confirm a reboot:
         # (vehicle time, arrival)
@@ -402,8 +409,12 @@ class VehicleState:
     def newest_time_s(self) -> float:
         """Vehicle time (s since boot) of the newest position or attitude sample (NaN
         before any)."""
-        times = [x.time_s for x in (self.position, self.attitude) if x is not None]
-        return max(times) if times else math.nan
+        return self._held_newest_s
+
+    def _held(self, time_s: float) -> None:
+        """A position or attitude sample at ``time_s`` is now held (:meth:`newest_time_s`)."""
+        if not time_s <= self._held_newest_s:       # NaN: the first one
+            self._held_newest_s = time_s
 
     def _reject_non_finite(self) -> None:
         self.stats.non_finite += 1
@@ -453,6 +464,7 @@ class VehicleState:
             self.gps_origin, self.home))
         self.position = self.odometry = None
         self.attitude = None
+        self._held_newest_s = math.nan
         self.attitude_target = None
         self.landed_state = MAV_LANDED_STATE_UNDEFINED
         self.landed_state_arrival_s = math.nan
@@ -497,11 +509,12 @@ class VehicleState:
         return self.heartbeat
 
     def _on_local_position(self, msg: Any, t: float) -> PositionSample | None:
-        vals = (msg.x, msg.y, msg.z, msg.vx, msg.vy, msg.vz)
-        if not _all_finite(vals):
+        x, y, z, vx, vy, vz = msg.x, msg.y, msg.z, msg.vx, msg.vy, msg.vz
+        if not (isfinite(x) and isfinite(y) and isfinite(z) and isfinite(vx)
+                and isfinite(vy) and isfinite(vz)):     # _all_finite, written out
             self._reject_non_finite()
             return None
-        if not plausible((msg.x, msg.y, msg.z), (msg.vx, msg.vy, msg.vz)):
+        if not plausible((x, y, z), (vx, vy, vz)):
             self._reject_implausible()
             return None
         time_s = msg.time_boot_ms / 1000.0
@@ -516,6 +529,7 @@ class VehicleState:
             self.stats.behind += 1
             return sample
         self.position = sample
+        self._held(time_s)
         self._accepted_time(time_s, t)
         return sample
 
@@ -571,19 +585,24 @@ class VehicleState:
         self.attitude = AttitudeSample(time_s, euler_to_quat(roll, pitch, yaw), roll, pitch,
                                        yaw, (float(msg.rollspeed), float(msg.pitchspeed),
                                              float(msg.yawspeed)), t, "ATTITUDE")
+        self._held(time_s)
         self._accepted_time(time_s, t)
         return self.attitude
 
     def _on_attitude_quaternion(self, msg: Any, t: float) -> AttitudeSample | None:
         q = (float(msg.q1), float(msg.q2), float(msg.q3), float(msg.q4))
         rates = (float(msg.rollspeed), float(msg.pitchspeed), float(msg.yawspeed))
-        if not _all_finite((*q, *rates)):
+        q1, q2, q3, q4 = q
+        wx, wy, wz = rates
+        if not (isfinite(q1) and isfinite(q2) and isfinite(q3) and isfinite(q4)
+                and isfinite(wx) and isfinite(wy) and isfinite(wz)):   # _all_finite
             self._reject_non_finite()
             return None
-        if any(abs(x) > MAX_RATE_RAD_S for x in rates):
-            self._reject_implausible()
+        lim = MAX_RATE_RAD_S
+        if not (-lim <= wx <= lim and -lim <= wy <= lim and -lim <= wz <= lim):
+            self._reject_implausible()      # (finite: only the bound can fail)
             return None
-        norm = math.sqrt(sum(c * c for c in q))
+        norm = math.sqrt(q1 * q1 + q2 * q2 + q3 * q3 + q4 * q4)
         if not 0.5 < norm < 1.5:
             self._reject_non_finite()
             return None
@@ -598,6 +617,7 @@ class VehicleState:
         self._attitude_flow(time_s)
         self.attitude = AttitudeSample(time_s, qn, roll, pitch, yaw, rates, t,
                                        "ATTITUDE_QUATERNION")
+        self._held(time_s)
         self._accepted_time(time_s, t)
         return self.attitude
 
@@ -730,12 +750,18 @@ class VehicleState:
 
     def age_s(self, kind: str, now_s: float) -> float:
         """Monotonic age of the latest sample of ``kind`` (inf if none yet)."""
-        sample: Any = {"position": self.position, "attitude": self.attitude,
-                       "heartbeat": self.heartbeat, "odometry": self.odometry,
-                       "battery": self.battery}.get(kind)
-        if kind == "landed_state":
+        sample: Any
+        if kind == "position":
+            sample = self.position
+        elif kind == "attitude":
+            sample = self.attitude
+        elif kind == "heartbeat":
+            sample = self.heartbeat
+        elif kind == "landed_state":
             t = self.landed_state_arrival_s
             return now_s - t if math.isfinite(t) else math.inf
+        else:
+            sample = {"odometry": self.odometry, "battery": self.battery}.get(kind)
         if sample is None:
             return math.inf
         return now_s - float(sample.arrival_s)

@@ -119,6 +119,9 @@ class FlightBase:
         self._reboot: Decision | None = None
         self._reboot_seen = asyncio.Event()
         self._reboots_noted = 0
+        #: in lockstep, the last completed check's inputs (the flight's clock and the
+        #: supervisor's state) while no message has been taken since (:meth:`_supervise`)
+        self._checked: tuple[Any, ...] | None = None
         # the pure core: phase, estimate guard, reference, touchdown, waypoints
         self.params: dict[str, float] = {}
         self.tracker = Tracker(self.supervisor, rate_hz=config.rate_hz, params=self.params,
@@ -306,12 +309,24 @@ class FlightBase:
     # ======================================================= supervision
 
     def _supervise(self, now: float) -> None:
+        """The failsafe rules on the telemetry held, at the flight's time ``now``.
+
+        In lockstep a check on the same inputs as the last one (the same clock, the
+        supervisor in the same state, no message taken since: :meth:`_take` forgets it)
+        is not run again: the reader's check before a datagram repeats the check after
+        the previous datagram's last message (:meth:`_chores`), and would decide the
+        same. The stall watch still runs first: a gap of this process is seen there."""
         if not self._watch:
             return
-        if self.config.lockstep and self.stall.stalled(time.monotonic(),
-                                                       decide=self.link.backlog == 0):
-            return
-        d = self.supervisor.check(self.view, now)
+        sup = self.supervisor
+        if self.config.lockstep:
+            if self.stall.stalled(time.monotonic(), decide=self.link.backlog == 0):
+                return
+            key = (now, sup.expected_mode, sup.in_flight, sup.decision)
+            if key == self._checked:
+                return
+            self._checked = key
+        d = sup.check(self.view, now)
         if d is not None:
             self._trigger(d)
 
