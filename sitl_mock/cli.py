@@ -34,7 +34,9 @@ from .cliargs import (
 from .clock import (
     DEFAULT_LOCKSTEP_DELAY_S,
     DEFAULT_LOCKSTEP_GRACE_S,
+    DEFAULT_LOCKSTEP_ORPHAN_S,
     DEFAULT_LOCKSTEP_WAIT_S,
+    EXIT_ORPHANED,
     LockstepConfig,
 )
 from .config import (
@@ -160,6 +162,12 @@ def build_parser() -> argparse.ArgumentParser:
                    default=DEFAULT_LOCKSTEP_WAIT_S,
                    metavar="S", help="wall seconds the mock waits at t=0 for a lockstep "
                    f"client before it free-runs (default {DEFAULT_LOCKSTEP_WAIT_S:g})")
+    p.add_argument("--lockstep-orphan", type=number("--lockstep-orphan", 0.0, 86400.0),
+                   default=DEFAULT_LOCKSTEP_ORPHAN_S, metavar="S",
+                   help="wall seconds the mock runs on once the lockstep is released with "
+                   "no datagram from any client on any link before it ends, exit "
+                   f"{EXIT_ORPHANED}: its lockstep client is gone (default "
+                   f"{DEFAULT_LOCKSTEP_ORPHAN_S:g}; 0: never)")
     p.add_argument("--mass-scale", type=number("--mass-scale", 0.5, 1.5), default=1.0,
                    metavar="K", help="the plant's mass is K times the airframe's (a payload "
                    "at the centre of mass; inertia and MPC_THR_HOVER stay the airframe's)")
@@ -255,7 +263,7 @@ def config_from_args(args: argparse.Namespace) -> SimConfig:
         signing_require=args.signing_require, signing_timestamp=args.signing_timestamp,
         control_port=args.control_port, faults=tuple(args.fault),
         lockstep=LockstepConfig(args.lockstep_delay / 1e3, args.lockstep_grace,
-                                args.lockstep_wait)
+                                args.lockstep_wait, args.lockstep_orphan)
         if args.lockstep else None, mass_scale=args.mass_scale)
 
 
@@ -286,7 +294,9 @@ async def run(cfg: SimConfig, *, ready: bool = True) -> int:
             # the random streams met, by vehicle time (a campaign pairs flights on them)
             marks = " ".join(f"{t:g}:{h}" for t, h in sim.stream_checkpoints)
             print(f"ibsmc-sim: streams {marks or '-'}", file=sys.stderr, flush=True)
-    return EXIT_OUTPUT_INCOMPLETE if incomplete else 0
+    if incomplete:
+        return EXIT_OUTPUT_INCOMPLETE
+    return EXIT_ORPHANED if sim.orphaned else 0
 
 
 def _gen_key(path: Path) -> int:

@@ -55,7 +55,9 @@ decide when the next step may run:
   QGroundControl), when a client speaks (more than heartbeats) on another link but the
   ground station's for :data:`HELLO_ANSWER_S` (an ``ibsmc-fly`` over ``--tcp`` without
   ``--lockstep``), or when no client answers within :attr:`LockstepConfig.wait_s` of
-  the start.
+  the start. Once released, a mock that hears nothing from any client on any link for
+  :attr:`LockstepConfig.orphan_s` of wall time (since the release or the last datagram)
+  ends, exit :data:`EXIT_ORPHANED`: its client is gone for good.
 """
 
 from __future__ import annotations
@@ -79,6 +81,13 @@ DEFAULT_LOCKSTEP_DELAY_S = 0.01
 DEFAULT_LOCKSTEP_GRACE_S = 5.0
 #: wall time the mock waits at t = 0 for a client to answer its hello
 DEFAULT_LOCKSTEP_WAIT_S = 120.0
+#: wall time a mock started in lockstep runs on, once released, with no datagram from any
+#: client on any link before it ends (:attr:`LockstepConfig.orphan_s`): its lockstep
+#: client (a campaign's ibsmc-fly, its parent killed) is gone for good, and a mock at
+#: ``--speed 0`` would otherwise burn a core until someone kills it
+DEFAULT_LOCKSTEP_ORPHAN_S = 60.0
+#: the exit code of a mock that ended so (``ibsmc-sim: ended: ...``)
+EXIT_ORPHANED = 7
 #: wall time between two hellos while the mock waits at t = 0
 HELLO_PERIOD_S = 0.5
 #: wall time a client that has spoken on the lockstep link may take to answer the hello
@@ -128,6 +137,8 @@ class LockstepConfig:
     delay_s: float = DEFAULT_LOCKSTEP_DELAY_S
     grace_s: float = DEFAULT_LOCKSTEP_GRACE_S
     wait_s: float = DEFAULT_LOCKSTEP_WAIT_S
+    #: 0: never end (see :data:`DEFAULT_LOCKSTEP_ORPHAN_S`)
+    orphan_s: float = DEFAULT_LOCKSTEP_ORPHAN_S
 
 
 @dataclass
@@ -182,6 +193,15 @@ class Lockstep:
         #: link): at the next tick's delivery, the one it will not answer, the lockstep
         #: flight ends
         self.goodbye = False
+        #: wall times of the last datagram from any client on any link, and of the release
+        self.heard_wall = -math.inf
+        self.released_wall = -math.inf
+
+    def orphaned(self, now: float) -> bool:
+        """Released, and no datagram from any client since the release or for
+        ``orphan_s`` of wall time (0: never): the client is gone for good."""
+        quiet = now - max(self.heard_wall, self.released_wall)
+        return self.free and 0.0 < self.cfg.orphan_s <= quiet
 
     @property
     def engaged(self) -> bool:

@@ -43,7 +43,14 @@ from ibsmc_offboard.mavlink.transport import Link, TcpServerEndpoint
 
 from . import status as report
 from .airframe import load_airframe
-from .clock import HELLO_ANSWER_S, HELLO_PERIOD_S, HELLO_TS1, SLEEP_MIN_S, Lockstep, Pacer
+from .clock import (
+    HELLO_ANSWER_S,
+    HELLO_PERIOD_S,
+    HELLO_TS1,
+    SLEEP_MIN_S,
+    Lockstep,
+    Pacer,
+)
 from .config import SimConfig
 from .controlport import ControlProtocol, open_control_port
 from .endpoints import STATUSTEXT_MAX_AGE_S, MavEndpoint
@@ -107,6 +114,7 @@ class Simulator:
         self._held: list[tuple[float, int, MavEndpoint, Any]] = []
         self._held_seq = 0
         self._hello_since = math.nan     # wall time the lockstep's hello began
+        self.orphaned = False            # ended: no client left (LockstepConfig.orphan_s)
         #: (vehicle time, digest of every random stream drawn so far) every
         #: STREAM_CHECKPOINT_S: two runs that met the same noise agree on them
         self.stream_checkpoints: list[tuple[float, str]] = []
@@ -345,6 +353,8 @@ class Simulator:
             if k % service_every == 0:
                 faults.watch(t)
                 self._service(t, service_every)
+                if ls is not None and ls.free and ls.orphaned(mono()):
+                    self._end_orphaned(t)
             else:
                 self._flush(t)
             if duration is not None and t >= duration - 1e-9:
@@ -489,12 +499,25 @@ class Simulator:
                  else ", the ground truth with it")
         self._release("the client said goodbye", t, warn=False)
 
+    def _end_orphaned(self, t: float) -> None:
+        """Released and silent for ``orphan_s``: the lockstep client is gone (a campaign
+        whose parent was killed); a mock at ``--speed 0`` would run on, a core's worth,
+        for ever. It stops (the closing line as ever; exit ``EXIT_ORPHANED``)."""
+        ls = self.lockstep
+        assert ls is not None
+        log.warning("t=%.2f no datagram from any client for %g s of wall since the "
+                    "lockstep's release: the lockstep client is gone, ending "
+                    "(--lockstep-orphan)", t, ls.cfg.orphan_s)
+        self.orphaned = True
+        self._stop.set()
+
     def _release(self, why: str, t: float, *, warn: bool = True) -> None:
         """Free-running for good: what was held is served now."""
         ls = self.lockstep
         if ls is None or ls.free:
             return
         held = ls.release(why, t)
+        ls.released_wall = time.monotonic()
         self.pacer.hold(time.monotonic(), t)
         by_name = {ep.name: ep for ep in self.endpoints}
         for name, msgs in held:
@@ -561,6 +584,8 @@ class Simulator:
         ``arrival_wall`` (monotonic s) is when they reached the socket, for input ages."""
         t = self.vehicle.t
         ta = t if t_arrival is None else t_arrival
+        if self.lockstep is not None:      # a client is there (LockstepConfig.orphan_s)
+            self.lockstep.heard_wall = time.monotonic()
         if (ta < ep.blocked_until and ep.blocked(ta)) or (t < ep.blocked_until
                                                           and ep.blocked(t)):
             ep.stats.fault_dropped_in += 1     # a link_drop fault: it never arrived

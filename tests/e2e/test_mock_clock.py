@@ -258,3 +258,56 @@ def test_a_client_that_does_not_answer_the_hello_gets_a_free_running_mock(
     assert "t=0.00 lockstep released (offboard client does not answer" in log, log
 
 
+
+
+def test_release_then_silence_ends_the_lockstep_mock() -> None:
+    """Lockstep.orphaned: only once released, and only after orphan_s of wall with no
+    datagram since the release or the last one heard (0: never)."""
+    ls = Lockstep(LockstepConfig(orphan_s=2.0))
+    ls.heard_wall = 100.0
+    assert not ls.orphaned(1000.0)                 # engaged or waiting: never
+    ls.release("no answer", 5.0)
+    ls.released_wall = 101.0
+    assert not ls.orphaned(102.9) and ls.orphaned(103.0)
+    ls.heard_wall = 103.0                          # a client spoke after the release
+    assert not ls.orphaned(104.9) and ls.orphaned(105.0)
+    never = Lockstep(LockstepConfig(orphan_s=0.0))
+    never.release("no answer", 5.0)
+    assert not never.orphaned(1e9)
+
+
+@pytest.mark.e2e
+def test_a_lockstep_mock_whose_client_vanished_ends(tmp_path: Path) -> None:
+    """A real mock at --speed 0 in lockstep; a client engages it (answers the hello and
+    a few ticks), then vanishes (its socket closed, as a killed ibsmc-fly's): the mock is
+    released after --lockstep-grace, hears nothing more, and ends after
+    --lockstep-orphan with exit 7 and its reason, instead of free-running for ever. The
+    30 s bound is a liveness check on a real process (grace 1 s + orphan 2 s), not a
+    speed judgement."""
+    with rel_mock(tmp_path, 32, 0.0, "--lockstep-grace", "1",
+                  "--lockstep-orphan", "2") as mock:
+        c = RawClient(mock.client_port, (LOCAL, mock.offboard_port))
+        try:
+            c.wait(lambda m: m.get_type() == "TIMESYNC" and m.tc1 == 0
+                   and m.ts1 == HELLO_TS1, 10, "the hello")
+            c.send(c.mav.timesync_encode(1, HELLO_TS1))            # engaged
+            answered = 0
+            end = time.monotonic() + 20.0
+            while answered < 5 and time.monotonic() < end:
+                for m in c.poll():
+                    if m.get_type() == "TIMESYNC" and m.tc1 == 0 and m.ts1 > 0:
+                        c.send(c.mav.timesync_encode(1, m.ts1))
+                        answered += 1
+            assert answered == 5, answered
+        finally:
+            c.close()                                    # the client is gone
+        proc = mock.proc.proc
+        try:
+            code = proc.wait(30.0)
+        except subprocess.TimeoutExpired:
+            code = None
+        log = mock.proc.stderr()
+        assert code == 7, f"the mock still ran 30 s after its client vanished: {log[-800:]}"
+    assert "lockstep released (no answer within 1 s)" in log, log
+    assert "the lockstep client is gone, ending (--lockstep-orphan)" in log, log
+    assert "ibsmc-sim: stopped at t=" in log, log       # the closing line as ever
