@@ -80,6 +80,10 @@ class MavEndpoint:
         self.forwarding = forwarding
         self.stats = EndpointStats()
         self._out: list[bytes] = []
+        #: the engaged lockstep link (sitl_mock.sim): what the steps send waits for the
+        #: next tick's wait (:meth:`flush` with ``force``), one datagram a tick, not one a
+        #: step; only without a link model (whose in-flight frames a flush judges)
+        self.deferred = False
         # wall-clock time of the last GCS / onboard-computer HEARTBEAT: clients beat at 1 Hz
         # of wall time whatever --speed is, so liveness is judged on the wall clock
         self.gcs_heartbeat_wall = -1e9
@@ -132,8 +136,11 @@ class MavEndpoint:
         self._out.append(frame)
         return t
 
-    def flush(self, t: float) -> None:
-        """Hand everything due to the transport (never blocks; the link drops if full)."""
+    def flush(self, t: float, *, force: bool = False) -> None:
+        """Hand everything due to the transport (never blocks; the link drops if full);
+        on a :attr:`deferred` link only with ``force``."""
+        if self.deferred and not force and self.tx is None:
+            return
         frames = self._out
         if self.tx is not None:
             due = self.tx.due(t)

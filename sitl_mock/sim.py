@@ -240,7 +240,7 @@ class Simulator:
         self._stop.set()
         for ep in self.endpoints:
             with contextlib.suppress(Exception):
-                ep.flush(self.vehicle.t)
+                ep.flush(self.vehicle.t, force=True)
                 await ep.link.close()
         self.signing.close()
         if self._control is not None:
@@ -305,7 +305,7 @@ class Simulator:
                     ls.wait_ended(mono())
             wait = pacer.wait_s(t + dt, mono())
             if wait >= SLEEP_MIN_S:
-                self._flush(t)
+                self._flush(t, force=True)
                 await asyncio.sleep(min(wait, 0.02))
                 last_yield = mono()
                 continue
@@ -356,7 +356,7 @@ class Simulator:
                 if ls is not None and ls.free and ls.orphaned(mono()):
                     self._end_orphaned(t)
             else:
-                self._flush(t)
+                self._flush(t, force=not v.powered)   # the last of a boot: now
             if duration is not None and t >= duration - 1e-9:
                 self._stop.set()
             now = mono()
@@ -370,7 +370,7 @@ class Simulator:
             if now - last_yield >= YIELD_EVERY_S:
                 await asyncio.sleep(0)          # the control port, TCP and pty links
                 last_yield = mono()
-        self._flush(v.t)
+        self._flush(v.t, force=True)
 
     def _inputs(self, t: float, *, poll: bool = True) -> None:
         """Read every link now (``poll``) and act on what is due at vehicle time ``t``."""
@@ -392,9 +392,9 @@ class Simulator:
             _, _, ep, msg = heapq.heappop(held)
             self._dispatch(ep, msg, held_to=t)
 
-    def _flush(self, t: float) -> None:
+    def _flush(self, t: float, *, force: bool = False) -> None:
         for ep in self.endpoints:
-            ep.flush(t)
+            ep.flush(t, force=force)
 
     def _tick(self, ep: MavEndpoint, t: float) -> None:
         """A lockstep tick on ``ep``: a TIMESYNC request stamped with the vehicle's boot
@@ -448,7 +448,7 @@ class Simulator:
         was sent, or the wall-clock grace runs out and the lockstep is released."""
         ls = self.lockstep
         assert ls is not None
-        self._flush(t)
+        self._flush(t, force=True)          # what the client must have by the tick
         self.texts_now(t)
         now = time.monotonic()
         ls.wait_began(now)
@@ -518,6 +518,8 @@ class Simulator:
             return
         held = ls.release(why, t)
         ls.released_wall = time.monotonic()
+        for ep in self.endpoints:
+            ep.deferred = False
         self.pacer.hold(time.monotonic(), t)
         by_name = {ep.name: ep for ep in self.endpoints}
         for name, msgs in held:
@@ -617,6 +619,10 @@ class Simulator:
                     if got is not None:
                         due, held = got
                         self._schedule(ep, held, due, t)
+                        # engaged: the link's output waits for each tick's wait, where
+                        # the client must have had it (one datagram a tick; the client
+                        # acts on each message in order, however they are batched)
+                        ep.deferred = ls.link == ep.name
                         if ls.link == ep.name:
                             by_name = {e.name: e for e in self.endpoints}
                             for name, msgs in ls.other_windows():
