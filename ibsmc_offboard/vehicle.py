@@ -278,7 +278,7 @@ class TelemetryStats:
 
 
 def _all_finite(values: Sequence[float]) -> bool:
-    for v in values:            # a loop, not all() over a generator: half the time
+    for v in values:  # noqa: SIM110 (a loop, not all() over a generator: half the time)
         if not isfinite(v):
             return False
     return True

@@ -518,8 +518,8 @@ class Simulator:
             return
         held = ls.release(why, t)
         ls.released_wall = time.monotonic()
-        for ep in self.endpoints:
-            ep.deferred = False
+        for e in self.endpoints:
+            e.deferred = False
         self.pacer.hold(time.monotonic(), t)
         by_name = {ep.name: ep for ep in self.endpoints}
         for name, msgs in held:

@@ -157,7 +157,7 @@ class Flight(FlightBase):
         for msg in self.codec.decode(data, datagram=self.link.datagram):
             if lockstep:
                 t = self.clock()
-            self._take(msg, t, chores=lockstep)
+            self._take(msg, t)
             if lockstep:
                 # each message's consequences run before the next is taken, and a tick
                 # is answered only then: the flight is a function of the messages, not
@@ -172,15 +172,13 @@ class Flight(FlightBase):
                     self.delay.requests.clear()
                     self._uncork(keep=True)     # the answer, with what it answers for
 
-    def _take(self, msg: Any, t: float, *, chores: bool = False) -> None:
+    def _take(self, msg: Any, t: float) -> None:
         """One message from the vehicle, arrived at ``t`` (the flight's clock): the
         telemetry takes it (:meth:`VehicleState.update`) and returns the typed sample it
         made, which is what the flight acts on (a LOCAL_POSITION_NED: one tracker step).
-        ``chores``: :meth:`_chores` follows (lockstep), and its supervision judges an
-        attitude sample: the same rules at the same or a later time, after the waits the
-        sample woke have run, and none of those can act on it first (the one wait on the
-        attitude, ``_settle_reboot``, runs once a stop is decided, when the rules decide
-        nothing more)."""
+        An attitude sample is judged at once, at its arrival ``t`` (the clock before it):
+        judged later, at the clock it advanced, the stale-position rule would come before
+        the position-lost one (tests/e2e/test_rel_reactions.py, GPS loss)."""
         state = self.state
         self._checked = None            # what the last check judged has changed
         taken = state.update(msg, t)
@@ -212,7 +210,7 @@ class Flight(FlightBase):
             case HeartbeatSample():
                 self._on_mode(taken)
                 self._supervise(t)
-            case AttitudeSample(source="ATTITUDE_QUATERNION") if not chores:
+            case AttitudeSample(source="ATTITUDE_QUATERNION"):
                 self._supervise(t)
             case StatusText(severity=severity, text=text) if severity <= 4:
                 self._vehicle_says(text, t)
