@@ -43,7 +43,14 @@ from ibsmc_offboard.mavlink.transport import Link, TcpServerEndpoint
 
 from . import status as report
 from .airframe import load_airframe
-from .clock import HELLO_ANSWER_S, HELLO_PERIOD_S, HELLO_TS1, SLEEP_MIN_S, Lockstep, Pacer
+from .clock import (
+    HELLO_ANSWER_S,
+    HELLO_PERIOD_S,
+    HELLO_TS1,
+    SLEEP_MIN_S,
+    Lockstep,
+    Pacer,
+)
 from .config import SimConfig
 from .controlport import ControlProtocol, open_control_port
 from .endpoints import STATUSTEXT_MAX_AGE_S, MavEndpoint
@@ -107,6 +114,7 @@ class Simulator:
         self._held: list[tuple[float, int, MavEndpoint, Any]] = []
         self._held_seq = 0
         self._hello_since = math.nan     # wall time the lockstep's hello began
+        self.orphaned = False            # ended: no client left (LockstepConfig.orphan_s)
         #: (vehicle time, digest of every random stream drawn so far) every
         #: STREAM_CHECKPOINT_S: two runs that met the same noise agree on them
         self.stream_checkpoints: list[tuple[float, str]] = []
@@ -232,7 +240,7 @@ class Simulator:
         self._stop.set()
         for ep in self.endpoints:
             with contextlib.suppress(Exception):
-                ep.flush(self.vehicle.t)
+                ep.flush(self.vehicle.t, force=True)
                 await ep.link.close()
         self.signing.close()
         if self._control is not None:
@@ -297,7 +305,7 @@ class Simulator:
                     ls.wait_ended(mono())
             wait = pacer.wait_s(t + dt, mono())
             if wait >= SLEEP_MIN_S:
-                self._flush(t)
+                self._flush(t, force=True)
                 await asyncio.sleep(min(wait, 0.02))
                 last_yield = mono()
                 continue
@@ -345,8 +353,10 @@ class Simulator:
             if k % service_every == 0:
                 faults.watch(t)
                 self._service(t, service_every)
+                if ls is not None and ls.free and ls.orphaned(mono()):
+                    self._end_orphaned(t)
             else:
-                self._flush(t)
+                self._flush(t, force=not v.powered)   # the last of a boot: now
             if duration is not None and t >= duration - 1e-9:
                 self._stop.set()
             now = mono()
@@ -360,7 +370,7 @@ class Simulator:
             if now - last_yield >= YIELD_EVERY_S:
                 await asyncio.sleep(0)          # the control port, TCP and pty links
                 last_yield = mono()
-        self._flush(v.t)
+        self._flush(v.t, force=True)
 
     def _inputs(self, t: float, *, poll: bool = True) -> None:
         """Read every link now (``poll``) and act on what is due at vehicle time ``t``."""
@@ -382,9 +392,9 @@ class Simulator:
             _, _, ep, msg = heapq.heappop(held)
             self._dispatch(ep, msg, held_to=t)
 
-    def _flush(self, t: float) -> None:
+    def _flush(self, t: float, *, force: bool = False) -> None:
         for ep in self.endpoints:
-            ep.flush(t)
+            ep.flush(t, force=force)
 
     def _tick(self, ep: MavEndpoint, t: float) -> None:
         """A lockstep tick on ``ep``: a TIMESYNC request stamped with the vehicle's boot
@@ -438,7 +448,7 @@ class Simulator:
         was sent, or the wall-clock grace runs out and the lockstep is released."""
         ls = self.lockstep
         assert ls is not None
-        self._flush(t)
+        self._flush(t, force=True)          # what the client must have by the tick
         self.texts_now(t)
         now = time.monotonic()
         ls.wait_began(now)
@@ -489,12 +499,27 @@ class Simulator:
                  else ", the ground truth with it")
         self._release("the client said goodbye", t, warn=False)
 
+    def _end_orphaned(self, t: float) -> None:
+        """Released and silent for ``orphan_s``: the lockstep client is gone (a campaign
+        whose parent was killed); a mock at ``--speed 0`` would run on, a core's worth,
+        for ever. It stops (the closing line as ever; exit ``EXIT_ORPHANED``)."""
+        ls = self.lockstep
+        assert ls is not None
+        log.warning("t=%.2f no datagram from any client for %g s of wall since the "
+                    "lockstep's release: the lockstep client is gone, ending "
+                    "(--lockstep-orphan)", t, ls.cfg.orphan_s)
+        self.orphaned = True
+        self._stop.set()
+
     def _release(self, why: str, t: float, *, warn: bool = True) -> None:
         """Free-running for good: what was held is served now."""
         ls = self.lockstep
         if ls is None or ls.free:
             return
         held = ls.release(why, t)
+        ls.released_wall = time.monotonic()
+        for e in self.endpoints:
+            e.deferred = False
         self.pacer.hold(time.monotonic(), t)
         by_name = {ep.name: ep for ep in self.endpoints}
         for name, msgs in held:
@@ -561,6 +586,8 @@ class Simulator:
         ``arrival_wall`` (monotonic s) is when they reached the socket, for input ages."""
         t = self.vehicle.t
         ta = t if t_arrival is None else t_arrival
+        if self.lockstep is not None:      # a client is there (LockstepConfig.orphan_s)
+            self.lockstep.heard_wall = time.monotonic()
         if (ta < ep.blocked_until and ep.blocked(ta)) or (t < ep.blocked_until
                                                           and ep.blocked(t)):
             ep.stats.fault_dropped_in += 1     # a link_drop fault: it never arrived
@@ -592,6 +619,10 @@ class Simulator:
                     if got is not None:
                         due, held = got
                         self._schedule(ep, held, due, t)
+                        # engaged: the link's output waits for each tick's wait, where
+                        # the client must have had it (one datagram a tick; the client
+                        # acts on each message in order, however they are batched)
+                        ep.deferred = ls.link == ep.name
                         if ls.link == ep.name:
                             by_name = {e.name: e for e in self.endpoints}
                             for name, msgs in ls.other_windows():

@@ -176,8 +176,12 @@ class Flight(FlightBase):
     def _take(self, msg: Any, t: float) -> None:
         """One message from the vehicle, arrived at ``t`` (the flight's clock): the
         telemetry takes it (:meth:`VehicleState.update`) and returns the typed sample it
-        made, which is what the flight acts on (a LOCAL_POSITION_NED: one tracker step)."""
+        made, which is what the flight acts on (a LOCAL_POSITION_NED: one tracker step).
+        An attitude sample is judged at once, at its arrival ``t`` (the clock before it):
+        judged later, at the clock it advanced, the stale-position rule would come before
+        the position-lost one (tests/e2e/test_rel_reactions.py, GPS loss)."""
         state = self.state
+        self._checked = None            # what the last check judged has changed
         taken = state.update(msg, t)
         if state.stats.reboots != self._reboots_noted:
             self._on_reboot()
