@@ -263,3 +263,31 @@ def test_a_disk_that_fills_mid_flight_never_ends_the_flight(tmp_path: Path) -> N
     observe("disk_fly", f"warned once; landed and disarmed, no Hold or Land; the log "
                         f"readable ({len(log.rows)} rows, {log_path.stat().st_size:,} B); "
                         f"exit {code}")
+
+
+def test_a_lockstep_flight_whose_mock_dies_ends_on_its_own(tmp_path: Path) -> None:
+    """The mock of a lockstep flight is killed in the air (a campaign's process group, a
+    crash), then ibsmc-fly gets SIGTERM: its controlled landing finds the vehicle silent,
+    it commands Land, and that command (whose retries and time-out run on the vehicle's
+    stopped clock) ends too: ibsmc-fly exits with the reason and its flight log, instead of
+    waiting for an ACK for ever. The 60 s bound is a liveness check on a real process
+    (LOCKSTEP_SILENCE_S 10 s of wall time, twice), not a speed judgement."""
+    inst = 5
+    with mock(inst, tmp_path, speed=0.0, lockstep=True) as sim:
+        fly = start_fly(hover_mission(tmp_path), sim.client_port, tmp_path, lockstep=True)
+        assert fly.stderr is not None
+        seen = []
+        for line in fly.stderr:
+            seen.append(line)
+            if "taking off" in line:
+                break
+        assert any("taking off" in x for x in seen), "".join(seen)
+        sim.proc.kill()                # the process this test started, by its handle
+        fly.send_signal(signal.SIGTERM)
+        code, _, err = finish(fly, timeout_s=60.0)
+    err = "".join(seen) + err
+    assert code == 3, err                  # the link lost, as over TCP above
+    assert "interrupted (SIGTERM): controlled landing" in err, err
+    assert "the lockstep vehicle has sent nothing for" in err, err
+    assert "Traceback" not in err, err
+    assert read_flight_log(tmp_path / "fly.csv").rows      # the record survives
