@@ -176,7 +176,7 @@ def test_one_process_flies_two_vehicles_in_formation(tmp_path: Path) -> None:
         assert v["exit_code"] == 0 and v["landed"] and v["disarmed"], v["reason"]
         assert v["vehicle"] == f"{INSTANCES[i] + 1}/1"          # each its own autopilot
         assert v["setpoints_refused"] == 0
-        assert all(w["passed"] for w in v["waypoints"])
+        assert v["waypoints"] and all(w["passed"] for w in v["waypoints"]), v["waypoints"]
         overall = v["summary"]["overall"]      # takeoff, hold (and vehicle 1's leg), land
         assert overall["samples"] > 100 and overall["rms_3d_m"] < 0.3, (i, overall)
         assert (tmp_path / f"flight_{i}.csv").exists()

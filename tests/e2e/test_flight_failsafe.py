@@ -138,8 +138,9 @@ def test_stale_telemetry_stops_streaming_and_commands_hold(tmp_path: Path) -> No
     # could not come back): the vehicle ends in Hold, or in Position first if PX4's own
     # offboard-loss fallback was quicker, and never back in OFFBOARD
     assert after and after[-1] == HOLD, after[-20:]
-    last_offboard = max(t for t, m, _ in rows if m == OFFBOARD)
-    assert all(m != OFFBOARD for t, m, _ in rows if t > last_offboard)
+    seq = modes_after(rows, t_cut)
+    left = next(i for i, m in enumerate(seq) if m != OFFBOARD)
+    assert OFFBOARD not in seq[left:], seq[left:left + 20]      # once left, never again
 
 
 # SIGTERM's first-is-a-landing is flown by test_second_ctrl_c_holds_and_exits[SIGTERM-SIGHUP]
