@@ -9,8 +9,11 @@ the first is connected and talking), and a pseudo-terminal (:func:`open_pty_pair
 in for a serial port (made exclusive, TIOCEXCL, once its client has spoken: a second
 opener gets EBUSY).
 
-Outgoing frames collect during a chunk of simulation and leave together, packed into
-datagrams of at most ``MTU`` bytes (PX4 also sends several messages per datagram). With
+Outgoing frames collect during a chunk of simulation and leave at its end, each in a
+datagram of its own, as PX4 sends them (``Mavlink::send_finish`` in
+src/modules/mavlink/mavlink_main.cpp, "send one MAVLink packet", called after every frame
+by ``mavlink_end_uart_send``). Only the engaged lockstep link (the project's lockstep, not
+PX4's) packs a tick's frames into datagrams of at most ``MTU`` bytes. With
 a link model the frames first pass through its latency, loss and bandwidth, in vehicle
 time; the receive direction likewise delays or loses whole messages.
 """
@@ -153,6 +156,10 @@ class MavEndpoint:
         self._out = []
         if not self.datagram:
             self.link.send(b"".join(frames))
+            return
+        if not self.deferred:
+            for f in frames:            # one message a datagram: PX4's send_finish
+                self.link.send(f)
             return
         batch: list[bytes] = []
         size = 0
