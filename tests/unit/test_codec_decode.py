@@ -31,8 +31,10 @@ def _value(rng: random.Random, ftype: str, n: int, zero: bool) -> object:
     return [one() for _ in range(n)] if n > 1 else one()
 
 
-def _arguments(seed: int, zero_tail: bool) -> list[tuple[type[mav.MAVLink_message], list[object]]]:
-    rng = random.Random(seed)
+def _arguments(rng: random.Random, zero_tail: bool
+               ) -> list[tuple[type[mav.MAVLink_message], list[object]]]:
+    """Every message type with random field values (the second half zero if ``zero_tail``:
+    what MAVLink 2 trims)."""
     out = []
     for cls in sorted(mav.mavlink_map.values(), key=lambda c: c.id):
         lengths = dict(zip(cls.ordered_fieldnames, cls.lengths, strict=True))
@@ -49,7 +51,7 @@ def _arguments(seed: int, zero_tail: bool) -> list[tuple[type[mav.MAVLink_messag
 def test_encode_matches_pymavlink_on_every_message(seed: int, zero_tail: bool) -> None:
     m = mav.MAVLink(None, srcSystem=17, srcComponent=42)
     m.seq = 250
-    for cls, args in _arguments(seed, zero_tail):
+    for cls, args in _arguments(random.Random(seed), zero_tail):
         ours, theirs = cls(*args), cls(*args)
         want = bytes(theirs.pack(m))
         got = codec._encode_frame(ours, m)
@@ -64,14 +66,8 @@ def _messages(seed: int, zero_tail: bool) -> list[bytes]:
     rng = random.Random(seed)
     m = mav.MAVLink(None, srcSystem=rng.randrange(1, 255), srcComponent=rng.randrange(1, 255))
     frames = []
-    for cls in sorted(mav.mavlink_map.values(), key=lambda c: c.id):
-        lengths = dict(zip(cls.ordered_fieldnames, cls.lengths, strict=True))
-        args = []
-        for k, (name, ftype) in enumerate(zip(cls.fieldnames, cls.fieldtypes, strict=True)):
-            zero = zero_tail and k >= len(cls.fieldnames) // 2
-            args.append(_value(rng, ftype, max(1, lengths[name]), zero))
-        msg = cls(*args)
-        frames.append(bytes(msg.pack(m)))
+    for cls, args in _arguments(rng, zero_tail):
+        frames.append(bytes(cls(*args).pack(m)))
         m.seq = (m.seq + 1) % 256
     return frames
 
