@@ -334,10 +334,7 @@ class MissionFlight(Flight):
 
     async def _fly(self) -> FlightResult:
         cfg, pf = self.config, self.preflight
-        await pf.connect()
-        await pf.set_intervals()
-        await pf.read_params()
-        await pf.wait_estimate()
+        await pf.meet_vehicle()
         sysid, compid = self.state.system_id or 0, self.state.component_id or 0
         while self.state.home is None:      # the mission's altitudes are AMSL
             pf.request_origin(sysid, compid)

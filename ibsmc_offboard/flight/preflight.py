@@ -129,6 +129,14 @@ class Preflight:
 
     # ======================================================= the vehicle
 
+    async def meet_vehicle(self) -> None:
+        """What every flight kind does first: the heartbeat, the stream rates, PX4's
+        parameters, a position estimate."""
+        await self.connect()
+        await self.set_intervals()
+        await self.read_params()
+        await self.wait_estimate()
+
     async def connect(self) -> None:
         cfg = self.config
         self.report(f"waiting for a PX4 heartbeat on {cfg.connect}")

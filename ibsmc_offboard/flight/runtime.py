@@ -304,10 +304,7 @@ class Flight(FlightBase):
 
     async def _sequence(self) -> FlightResult:
         cfg, pf = self.config, self.preflight
-        await pf.connect()
-        await pf.set_intervals()
-        await pf.read_params()
-        await pf.wait_estimate()
+        await pf.meet_vehicle()
         pf.make_plan()
         self.log = pf.open_log()
         pf.start_stream()
