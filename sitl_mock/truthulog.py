@@ -50,6 +50,12 @@ TOPICS: dict[str, list[Field]] = {
 }
 
 
+#: the truth CSV's columns this conversion reads (:data:`sitl_mock.truth.COLUMNS`)
+_NEEDED = ("time_s", "north_m", "east_m", "down_m", "vn_m_s", "ve_m_s", "vd_m_s", "q_w",
+           "q_x", "q_y", "q_z", "p_rad_s", "q_rad_s", "r_rad_s", "mode", "armed",
+           "rotor0_rad_s", "rotor1_rad_s", "rotor2_rad_s", "rotor3_rad_s")
+
+
 def _floats(row: dict[str, str], *keys: str) -> list[float]:
     out = []
     for k in keys:
@@ -65,7 +71,12 @@ def truth_to_ulog(csv_path: str | Path, ulog_path: str | Path,
     """Convert the truth CSV (:mod:`sitl_mock.truth`'s columns) to a ULog; the rows
     written."""
     with open(csv_path, encoding="utf-8", newline="") as f:
-        rows = [r for r in csv.DictReader(f) if r.get("armed") not in (None, "")]
+        reader = csv.DictReader(f)
+        missing = [c for c in _NEEDED if c not in (reader.fieldnames or ())]
+        if missing:     # before the ULog is created: a wrong file writes nothing
+            raise ValueError(f"{csv_path}:1: not an ibsmc-sim truth CSV (no column "
+                             f"{', '.join(missing)})")
+        rows = [r for r in reader if r.get("armed") not in (None, "")]
     t0 = int(round(float(rows[0]["time_s"]) * 1e6)) if rows else 0
     ref = home if home is not None else (math.nan, math.nan, math.nan)
     has_ref = home is not None

@@ -7,6 +7,7 @@ from __future__ import annotations
 
 import csv
 import io
+import re
 from pathlib import Path
 
 import pytest
@@ -169,3 +170,17 @@ def test_the_mocks_converter_says_a_bad_truth_csv_in_one_line(
     err = capsys.readouterr().err
     assert err.startswith("truthulog: error: ") and err.count("\n") == 1
     assert main([str(tmp_path / "missing.csv"), str(tmp_path / "x.ulg")]) == 2
+
+
+def test_a_csv_that_is_not_a_truth_file_is_refused_and_writes_nothing(tmp_path: Path) -> None:
+    from sitl_mock.truthulog import main as truthulog_main
+    from sitl_mock.truthulog import truth_to_ulog
+
+    bad = tmp_path / "flight.csv"
+    bad.write_text("time_s,north_m\n1.0,0.0\n")
+    out = tmp_path / "t.ulg"
+    with pytest.raises(ValueError, match=rf"^{re.escape(str(bad))}:1: not an ibsmc-sim truth "
+                                         r"CSV \(no column east_m, "):
+        truth_to_ulog(bad, out)
+    assert not out.exists()
+    assert truthulog_main([str(bad), str(out)]) == 2 and not out.exists()
