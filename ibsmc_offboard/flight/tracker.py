@@ -439,13 +439,15 @@ class Tracker:
         ground the tilt limit is MPC_TILTMAX_LND, PX4's on purpose, not the vehicle's:
         there only the thrust limit slows the path (slowed by the tilt limit or the drift
         it lets the wind cause, a takeoff would stay longer where it cannot lean into
-        the wind), though every saturation counts toward lost effectiveness."""
+        the wind). Only the thrust limit counts toward lost effectiveness, anywhere
+        (:mod:`ibsmc_offboard.trajectory.pacing`)."""
         pacer = self.pacer
         assert pacer is not None
         err = math.sqrt(sum(e * e for e in step.error))
         sp = cmd.setpoint
         saturated = airborne and bool(getattr(sp, "saturated", False))
-        may_slow = not low or bool(getattr(sp, "thrust_limited", False))
+        thrust_limited = airborne and bool(getattr(sp, "thrust_limited", False))
+        may_slow = not low or thrust_limited
         was = pacer.degraded
         hw = self.hover_watch
         hte = getattr(getattr(self.controller, "law", None), "hover", None)
@@ -453,7 +455,8 @@ class Tracker:
             fit = hw.check(float(hte.value), int(hte.updates))
             if fit is not None:
                 pacer.degrade(fit[1], fit[0])
-        sigma = pacer.feed(dt, saturated=saturated, error_m=err, may_slow=may_slow)
+        sigma = pacer.feed(dt, saturated=saturated, error_m=err, may_slow=may_slow,
+                           thrust_limited=thrust_limited)
         if pacer.degraded != was:
             new = pacer.degraded[len(was) + 2:] if was else pacer.degraded
             step.notes.append(f"lost effectiveness at t={tv - self.t0:.1f} s: {new}")

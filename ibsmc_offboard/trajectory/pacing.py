@@ -16,12 +16,17 @@ position controller lets the vehicle fall behind (its velocity-integral anti-win
 time. The rates are the project's choice: the slow-down in about a second, the return
 over about four.
 
-A command saturated for much of the recent flight says the vehicle has less thrust than
-it was planned with (a weak motor, a payload: lost effectiveness): when the saturated
-share of the last ``duty_tau_s`` (an exponential average) passes ``duty_limit``, the
-pacer caps sigma at ``degraded_sigma`` for the rest of the flight (:attr:`degraded`
-says why, once): at half speed the path's accelerations are a quarter, and a corner no
-longer asks for thrust the rotors do not have.
+A command held at its *thrust* limit for much of the recent flight says the vehicle has
+less thrust than it was planned with (a weak motor, a payload: lost effectiveness): when
+the thrust-limited share of the last ``duty_tau_s`` (an exponential average) passes
+``duty_limit``, the pacer caps sigma at ``degraded_sigma`` for the rest of the flight
+(:attr:`degraded` says why, once): at half speed the path's accelerations are a quarter,
+and a corner no longer asks for thrust the rotors do not have. A command at its *tilt*
+limit slows the path while it lasts but does not count: the tilt limit is a parameter
+(``MPC_TILTMAX_AIR``, ``MPC_TILTMAX_LND`` near the ground), not the rotors, and a wind
+the takeoff cannot lean into holds it there on a vehicle whose rotors are whole
+(campaign session 8: 22 of 92 pairs' IB-SMC flew the whole stadium at half speed after
+a takeoff held at ``MPC_TILTMAX_LND`` in a 3-5 m/s wind, motors at up to 99 %).
 
 Pure: the caller passes the vehicle time; nothing here reads a clock.
 """
@@ -101,15 +106,18 @@ class ReferencePacer:
         self.degraded = f"{self.degraded}; {reason}" if self.degraded else reason
 
     def feed(self, dt: float, *, saturated: bool, error_m: float,
-             may_slow: bool = True) -> float:
+             may_slow: bool = True, thrust_limited: bool | None = None) -> float:
         """What the last command said (its saturation, the position error in m) over
-        ``dt`` s; returns the new sigma. ``may_slow`` False: neither the saturation nor
-        the error slows the path now (it still counts toward lost effectiveness)."""
+        ``dt`` s; returns the new sigma. ``thrust_limited``: the saturation was the
+        thrust's (None: ``saturated`` says it); only that counts toward lost
+        effectiveness. ``may_slow`` False: neither the saturation nor the error slows the
+        path now (the thrust limit still counts toward lost effectiveness)."""
+        short = saturated if thrust_limited is None else thrust_limited
         k = min(1.0, dt / self.duty_tau_s) if dt > 0 else 0.0
-        self.duty += k * ((1.0 if saturated else 0.0) - self.duty)
+        self.duty += k * ((1.0 if short else 0.0) - self.duty)
         if self.duty > self.duty_limit and not self.duty_fired:
             self.duty_fired = True
-            self.degrade(f"saturated {self.duty:.0%} of the last {self.duty_tau_s:g} s: "
+            self.degrade(f"thrust-limited {self.duty:.0%} of the last {self.duty_tau_s:g} s: "
                          f"less thrust than planned (a weak motor or a payload?); "
                          f"the path flown at {self.degraded_sigma:g} of its speed",
                          self.degraded_sigma)

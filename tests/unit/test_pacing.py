@@ -101,7 +101,7 @@ def test_sustained_saturation_slows_the_path_for_good() -> None:
     p.start(0.0)
     for _ in range(100):
         p.feed(0.02, saturated=True, error_m=0.0)
-    assert "saturated" in p.degraded and p.cap == 0.5
+    assert "thrust-limited" in p.degraded and p.cap == 0.5
     for _ in range(1000):
         p.feed(0.02, saturated=False, error_m=0.0)
     assert p.sigma == pytest.approx(0.5)
@@ -109,9 +109,9 @@ def test_sustained_saturation_slows_the_path_for_good() -> None:
 
 def test_near_the_ground_the_landing_tilt_limit_does_not_slow_the_path() -> None:
     """may_slow False (the tracker: below 1 m under MPC_TILTMAX_LND, the thrust not
-    limited): neither the saturation nor the error slows the path, but the saturation
-    still counts toward lost effectiveness. A takeoff in a 4.9 m/s wind (campaign seed
-    2021, draw 2) slowed there stayed low, drifted and met the 5 m Hold."""
+    limited): neither the saturation nor the error slows the path, but a thrust-limited
+    one still counts toward lost effectiveness. A takeoff in a 4.9 m/s wind (campaign
+    seed 2021, draw 2) slowed there stayed low, drifted and met the 5 m Hold."""
     p = ReferencePacer()
     p.start(0.0)
     for _ in range(50):                                  # 1 s saturated, 3 m behind
@@ -125,6 +125,30 @@ def test_near_the_ground_the_landing_tilt_limit_does_not_slow_the_path() -> None
     for _ in range(50):
         q.feed(0.02, saturated=True, error_m=3.0)        # in the air: slowed at once
     assert q.sigma < 0.3 + 1e-9
+
+
+def test_only_the_thrust_limit_counts_as_lost_effectiveness() -> None:
+    """A command at its tilt limit (``thrust_limited`` False) slows the path while it
+    lasts but never degrades it for good: 4 s at the tilt limit, then the path is back to
+    full speed. The same 4 s at the thrust limit fly the rest at half speed. (Session 8:
+    22 of 92 campaign pairs' IB-SMC flew the stadium at half speed after a takeoff held
+    at MPC_TILTMAX_LND in the wind, its motors whole.)"""
+    tilt = ReferencePacer()
+    tilt.start(0.0)
+    for _ in range(200):
+        tilt.feed(0.02, saturated=True, error_m=0.0, thrust_limited=False)
+    assert tilt.sigma == pytest.approx(tilt.sigma_min) and tilt.duty == 0.0
+    for _ in range(500):
+        tilt.feed(0.02, saturated=False, error_m=0.0, thrust_limited=False)
+    assert not tilt.degraded and tilt.cap == 1.0 and tilt.sigma == pytest.approx(1.0)
+    thrust = ReferencePacer()
+    thrust.start(0.0)
+    for _ in range(200):
+        thrust.feed(0.02, saturated=True, error_m=0.0, thrust_limited=True)
+    for _ in range(500):
+        thrust.feed(0.02, saturated=False, error_m=0.0, thrust_limited=False)
+    assert thrust.degraded.startswith("thrust-limited")
+    assert thrust.sigma == pytest.approx(thrust.degraded_sigma)
 
 
 def test_behind_even_the_slowed_path_lands_where_it_is() -> None:
@@ -205,7 +229,7 @@ def test_the_hover_thrust_estimate_slows_a_path_the_rotors_no_longer_fit() -> No
     assert p.cap == pytest.approx(sigma) and p.degraded == "hte"
     for _ in range(400):                               # the duty's rule adds its cap
         p.feed(0.02, saturated=True, error_m=0.0)
-    assert p.cap == p.degraded_sigma and p.degraded.startswith("hte; saturated")
+    assert p.cap == p.degraded_sigma and p.degraded.startswith("hte; thrust-limited")
 
 
 def test_the_tracker_slows_the_path_on_the_hover_thrust_estimate() -> None:
@@ -241,3 +265,28 @@ def test_the_tracker_slows_the_path_on_the_hover_thrust_estimate() -> None:
     px.plan(PeakedLine(), position(0.0), 0.0, wps, [1.0, 1.0], envelope=Envelope(),
             controller=passthrough, descent_speed_m_s=0.5, hover_thrust_norm=0.5)
     assert px.hover_watch is None
+
+
+def test_the_tracker_counts_a_tilt_limited_command_as_no_lost_thrust() -> None:
+    """A vehicle pushed 4 m east of the path after its takeoff (as by a wind the takeoff
+    could not lean into), at 2 m/s (a step would be an estimator reset to the tracker):
+    the IB-SMC's command sits at its tilt limit (the envelope's 35 deg), not its thrust
+    limit, for 3 s and more; the tracker slows the path (the command saturated) but never says
+    "lost effectiveness", and the pacer's cap stays 1."""
+    tr, _ = make(controller=_ibsmc(), max_error_m=50.0)
+    tr.step(sample(0.0))
+    tr.start_stream(0.0)
+    tr.take_off(0.0)
+    t, steps = 0.0, []
+    while t < 6.0:
+        t = round(t + DT, 6)
+        assert tr.trajectory is not None
+        ref = tr.trajectory.sample(t - tr.t0)
+        p = (float(ref.p[0]), min(4.0, max(0.0, 2.0 * (t - 2.0))), float(ref.p[2]))
+        steps.append(tr.step(sample(t, p, landed=MAV_LANDED_STATE_IN_AIR), engaged=True))
+    sps = [s.command.setpoint for s in steps if s.command is not None]
+    assert all(sp.saturated for sp in sps[-150:])            # the last 3 s
+    assert not any(sp.thrust_limited for sp in sps)
+    assert tr.pacer is not None and tr.pacer.slowest < 0.9
+    assert not tr.pacer.degraded and tr.pacer.cap == 1.0
+    assert not any(n.startswith("lost effectiveness") for s in steps for n in s.notes)
