@@ -66,6 +66,9 @@ class Envelope:
     tilt_max_rad: float = math.radians(35.0)
     thrust_min_norm: float = 0.12        # MPC_THR_MIN default
     thrust_max_norm: float = 1.0         # MPC_THR_MAX default
+    #: kept for the horizontal when the vertical takes the thrust (MPC_THR_XY_MARG default;
+    #: PositionControl::_velocityControl)
+    thrust_xy_margin_norm: float = 0.3
     speed_max_m_s: float = 12.0          # MPC_XY_VEL_MAX default
     accel_max_m_s2: float = 10.0
     geofence_radius_m: float = math.inf  # horizontal, about the local origin
@@ -77,6 +80,8 @@ class Envelope:
             raise ValueError("tilt_max_rad must be in (0, 89 deg)")
         if not 0 <= self.thrust_min_norm < self.thrust_max_norm <= 1.0:
             raise ValueError("need 0 <= thrust_min_norm < thrust_max_norm <= 1")
+        if not 0 <= self.thrust_xy_margin_norm <= self.thrust_max_norm:
+            raise ValueError("need 0 <= thrust_xy_margin_norm <= thrust_max_norm")
 
 
 @dataclass(frozen=True)
@@ -289,7 +294,8 @@ class IbsmcOffboardController:
         at = allocate_ned(out.alpha4, yaw_d, R_ned_frd, af.mass_kg, af.gravity_m_s2,
                           self.hover.value, tilt_max_rad=tilt_max,
                           thrust_min_norm=env.thrust_min_norm,
-                          thrust_max_norm=env.thrust_max_norm)
+                          thrust_max_norm=env.thrust_max_norm,
+                          thrust_xy_margin_norm=env.thrust_xy_margin_norm)
         if integrate:
             # next_state_conditional, then the clamp, on plain floats (np.clip on a
             # 3-vector costs as much as the law itself)

@@ -78,7 +78,8 @@ def _limit_tilt(bx: float, by: float, bz: float, tilt_max: float
 def allocate_ned(a_ned: Vec, yaw_d: float, R_ned_frd: FloatArray | None, mass_kg: float,
                  g: float, hover_thrust_norm: float, tilt_max_rad: float | None = None,
                  thrust_min_norm: float = 0.0, thrust_max_norm: float = 1.0,
-                 prioritise_vertical: bool = True) -> AttitudeThrust:
+                 prioritise_vertical: bool = True, thrust_xy_margin_norm: float = 0.0
+                 ) -> AttitudeThrust:
     """docs/math.md §3 in NED/FRD: desired acceleration (m/s^2, gravity excluded) -> attitude +
     thrust.
 
@@ -87,7 +88,9 @@ def allocate_ned(a_ned: Vec, yaw_d: float, R_ned_frd: FloatArray | None, mass_kg
     the force's magnitude). ``hover_thrust_norm`` in (0, 1] is PX4's ``MPC_THR_HOVER``.
     ``prioritise_vertical``: a force above the thrust limit keeps its vertical part and
     gives up horizontal, as PX4's position control does (else: its direction is kept and
-    its magnitude clamped, altitude lost with the rest).
+    its magnitude clamped, altitude lost with the rest), keeping
+    ``thrust_xy_margin_norm`` (PX4's ``MPC_THR_XY_MARG``, normalised thrust) of it for the
+    horizontal: the vertical gets at most ``sqrt(thr_max^2 - min(thr_xy, margin)^2)``.
     """
     if not hover_thrust_norm > 0:
         raise ValueError("hover_thrust_norm must be > 0")
@@ -113,13 +116,16 @@ def allocate_ned(a_ned: Vec, yaw_d: float, R_ned_frd: FloatArray | None, mass_kg
     fz_max = thrust_max_norm * g / hover_thrust_norm
     if prioritise_vertical and fz > 0.0 and fx * fx + fy * fy + fz * fz > fz_max * fz_max:
         # PX4 PositionControl::_velocityControl (src/modules/mc_pos_control/
-        # PositionControl/PositionControl.cpp): above the maximum thrust the vertical part
-        # is saturated first (to MPC_THR_MAX), then the horizontal is cut to what is left,
-        # thrust_max_xy = sqrt(thr_max^2 - thr_z^2), keeping its direction; in specific
-        # force (m/s^2) through the hover thrust, as PositionControl::_accelerationControl
-        # scales acceleration to thrust (thrust = a * MPC_THR_HOVER / g)
-        fz = min(fz, fz_max)
+        # PositionControl/PositionControl.cpp, "Prioritize vertical control while keeping
+        # a horizontal margin"): above the maximum thrust the vertical part is saturated
+        # first, to sqrt(thr_max^2 - min(thr_xy, MPC_THR_XY_MARG)^2), then the horizontal
+        # is cut to what is left, thrust_max_xy = sqrt(thr_max^2 - thr_z^2), keeping its
+        # direction; in specific force (m/s^2) through the hover thrust, as
+        # PositionControl::_accelerationControl scales acceleration to thrust (thrust =
+        # a * MPC_THR_HOVER / g)
         h = math.hypot(fx, fy)
+        kept = min(h, thrust_xy_margin_norm * g / hover_thrust_norm)
+        fz = min(fz, math.sqrt(max(fz_max * fz_max - kept * kept, 0.0)))
         h_max = math.sqrt(max(fz_max * fz_max - fz * fz, 0.0))
         if h > h_max:
             fx, fy = (fx * h_max / h, fy * h_max / h) if h > 1e-12 else (0.0, 0.0)

@@ -385,6 +385,8 @@ class Preflight:
             tilt_max_rad=math.radians(tilt_deg),
             thrust_min_norm=self.params.get("MPC_THR_MIN", 0.12),
             thrust_max_norm=self.params.get("MPC_THR_MAX", 1.0),
+            thrust_xy_margin_norm=min(max(self.params.get("MPC_THR_XY_MARG", 0.3), 0.0),
+                                      self.params.get("MPC_THR_MAX", 1.0)),
             speed_max_m_s=float(lim.max_speed_m_s) * 1.5 + 0.5,
             accel_max_m_s2=max(10.0, 2.0 * float(lim.max_accel_m_s2)),
             geofence_radius_m=float(lim.geofence_radius_m),

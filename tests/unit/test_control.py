@@ -216,6 +216,30 @@ def test_above_the_maximum_thrust_the_vertical_comes_first() -> None:
                        [3.0, 0.0, -2.0])
 
 
+def test_the_vertical_priority_keeps_px4s_horizontal_margin() -> None:
+    """PX4 PositionControl::_velocityControl, "Prioritize vertical control while keeping a
+    horizontal margin": the vertical gets at most sqrt(thr_max^2 - min(thr_xy,
+    MPC_THR_XY_MARG)^2). A climb at 12 m/s^2 (more than the 2 g a hover thrust of 0.5
+    gives) with 12 m/s^2 north: without the margin all the thrust goes up and none north
+    (a vehicle short of thrust drifts with the wind); with PX4's default 0.3 (5.886 m/s^2
+    of specific force) the north keeps 5.886 and the climb gets sqrt(19.62^2 - 5.886^2).
+    A horizontal demand below the margin keeps all of it."""
+    a = [12.0, 0.0, -12.0]
+    none = allocate_ned(a, 0.0, None, M_KG, G, 0.5, thrust_max_norm=1.0)
+    assert none.a_achieved[0] == pytest.approx(0.0, abs=1e-9)
+    assert G - none.a_achieved[2] == pytest.approx(2 * G)
+    kept = allocate_ned(a, 0.0, None, M_KG, G, 0.5, thrust_max_norm=1.0,
+                        thrust_xy_margin_norm=0.3)
+    margin = 0.3 * G / 0.5
+    assert kept.thrust_limited and kept.thrust_norm == pytest.approx(1.0)
+    assert kept.a_achieved[0] == pytest.approx(margin)
+    assert G - kept.a_achieved[2] == pytest.approx(math.sqrt((2 * G) ** 2 - margin ** 2))
+    small = allocate_ned([2.0, 0.0, -12.0], 0.0, None, M_KG, G, 0.5, thrust_max_norm=1.0,
+                         thrust_xy_margin_norm=0.3)
+    assert small.a_achieved[0] == pytest.approx(2.0)
+    assert G - small.a_achieved[2] == pytest.approx(math.sqrt((2 * G) ** 2 - 4.0))
+
+
 # --- differentiator ---------------------------------------------------------------------
 
 def test_differentiator_is_exact_on_ramps_and_parabolas() -> None:
