@@ -24,6 +24,8 @@ from collections import deque
 from collections.abc import Callable
 from typing import Any
 
+from pymavlink.dialects.v20.common import MAVLINK_MSG_ID_LOCAL_POSITION_NED
+
 from .. import publish
 from ..autogains import AutoGains
 from ..errors import LinkTimeout
@@ -41,6 +43,7 @@ from ..flightlog import FlightLogWriter, SummaryAccumulator
 from ..mavlink.codec import MavCodec
 from ..mavlink.command_tracker import CommandOutcome
 from ..mavlink.commands import CommandClient, command_long
+from ..mavlink.framing import datagrams_holding
 from ..mavlink.px4 import (
     MAV_COMP_ID_MISSIONPLANNER,
     MavCmd,
@@ -376,10 +379,23 @@ class FlightBase:
         judge = self._watch and not (self.config.lockstep and self.stall.stalled(
             time.monotonic(), decide=self.link.backlog == 0))
         step = self.tracker.step(
-            self._sample(pos, backlog=0 if self.config.lockstep else self.link.backlog),
+            self._sample(pos, backlog=0 if self.config.lockstep else self._newer_positions()),
             engaged=self.supervisor.expected_mode is not None,
             view=self.view if judge else None, now_s=t_arrival)
         self._enact(step, t_arrival)
+
+    def _newer_positions(self) -> int:
+        """The received datagrams still queued that hold a newer LOCAL_POSITION_NED (the
+        tracker's backlog rule controls on the newest: a queue of attitude and status
+        messages is no reason to skip this sample; PX4 sends one message a datagram,
+        ``Mavlink::send_finish``). A stream link's chunks may cut a frame: there every
+        queued chunk counts."""
+        link = self.link
+        if not link.backlog:
+            return 0
+        if not link.datagram:
+            return link.backlog
+        return datagrams_holding(link.queued(), MAVLINK_MSG_ID_LOCAL_POSITION_NED)
 
     def _enact(self, step: Step, t_arrival: float) -> None:
         """A tracker step carried out: its command sent at once, its row held for the

@@ -384,8 +384,9 @@ class Tracker:
         return ctl
 
     def _behind(self, backlog: int) -> bool:
-        """True while received datagrams wait in the link's inbox (the process fell behind
-        the telemetry, e.g. starved of CPU): the control then runs on the newest sample
+        """True while newer position samples wait in the link's inbox (``backlog``: the
+        flight counts them, :meth:`~.base.FlightBase._newer_positions`; the process fell
+        behind the telemetry, e.g. starved of CPU): the control then runs on the newest sample
         only, instead of on each stale one in turn, which added the backlog to the loop
         delay (2.5 s of vehicle time in a soak on a loaded machine, and the vehicle
         diverged). At most :data:`MAX_BEHIND` samples in a row are skipped."""

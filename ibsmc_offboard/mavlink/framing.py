@@ -3,13 +3,14 @@
 ``ibsmc-gcs`` hands MAVSDK's bytes to the link and the link's bytes to MAVSDK. With
 signing on, MAVSDK's frames must be signed on the way out (:func:`sign_raw`) and only
 frames our codec verified may reach MAVSDK, without their signature block
-(:func:`strip_signature`; MAVSDK is given no key).
+(:func:`strip_signature`; MAVSDK is given no key). A flight client looks at its link's
+queue for a newer position sample (:func:`datagrams_holding`).
 """
 
 from __future__ import annotations
 
 import struct
-from collections.abc import Iterator
+from collections.abc import Iterable, Iterator
 
 from ibsmc_offboard.mavlink.codec import crc_extra_of
 from ibsmc_offboard.mavlink.signing import IFLAG_SIGNED, SIGNATURE_BLOCK_LEN, SigningState
@@ -41,6 +42,12 @@ def msgid_of(frame: bytes) -> int:
     if frame[0] == STX_V2:
         return frame[7] | (frame[8] << 8) | (frame[9] << 16)
     return frame[5]
+
+
+def datagrams_holding(datagrams: Iterable[bytes], msgid: int) -> int:
+    """How many of ``datagrams`` (each whole frames, as UDP gives them) hold a frame of
+    ``msgid``: a look at a link's queue without decoding it."""
+    return sum(1 for d in datagrams if any(msgid_of(f) == msgid for f in split_frames(d)))
 
 
 def _crc(body_after_stx: bytes, crc_extra: int) -> int:

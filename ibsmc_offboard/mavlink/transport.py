@@ -212,6 +212,11 @@ class Link:
         sees it grow (a flight client then controls on the newest sample only)."""
         return len(self._inbox._chunks)
 
+    def queued(self) -> tuple[bytes, ...]:
+        """The chunks received and not yet returned by recv(), oldest first (a look: they
+        stay queued)."""
+        return tuple(self._inbox._chunks)
+
     @property
     def last_arrival_s(self) -> float:
         """When the chunk the last recv() returned arrived (monotonic s; NaN before one):

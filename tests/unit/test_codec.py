@@ -288,3 +288,25 @@ def test_throughput_vs_pymavlink(capsys: pytest.CaptureFixture[str]) -> None:
     assert r["ours decode"] > 20_000
     with capsys.disabled():
         print("\n  throughput (msgs/s): " + ", ".join(f"{k} {v:,.0f}" for k, v in r.items()))
+
+
+def test_datagrams_holding_finds_a_message_in_a_queue_without_decoding_it() -> None:
+    """framing.datagrams_holding: the datagrams (whole frames each) that hold a frame of
+    a message id, MAVLink 2 (signed too) and 1 alike; a datagram of other messages, or a
+    cut one, does not count."""
+    from ibsmc_offboard.mavlink.framing import datagrams_holding
+    from ibsmc_offboard.mavlink.signing import SigningConfig, SigningState
+
+    c = MavCodec(1, 1)
+    pos = c.encode(c.mav.local_position_ned_encode(99, 1.0, 2.0, -3.0, 0.1, 0.2, 0.3))
+    att = valid_frame(c)
+    signed = SigningState(SigningConfig(bytes(range(32)), link_id=1, clock=lambda: 1e9)
+                          ).sign(pos, crc_extra_of(32))
+    assert signed is not None and len(signed) == len(pos) + 13
+    v1 = mavlink2.MAVLink(None, srcSystem=1, srcComponent=1)
+    pos_v1 = v1.local_position_ned_encode(1, 0, 0, 0, 0, 0, 0).pack(v1, force_mavlink1=True)
+    assert pos_v1[0] == 0xFE
+    queue = [att, att + pos, signed, pos[:-3], att + att, pos_v1]
+    assert datagrams_holding(queue, 32) == 3           # the cut one does not count
+    assert datagrams_holding(queue, 30) == 3           # ATTITUDE
+    assert datagrams_holding([], 32) == 0

@@ -306,3 +306,49 @@ def test_vehicle_texts_are_rate_limited_so_a_flood_cannot_block_the_loop() -> No
     assert len(said) == 5 and flight.texts_suppressed == 995
     flight._vehicle_says("later", 2.0)
     assert said[-1] == "vehicle says: later"
+
+
+# ------------------------------------------------------------------ backlog rule
+
+
+def test_the_backlog_rule_counts_only_queued_position_samples() -> None:
+    """On a real UDP link: datagrams of attitude and status waiting in the inbox are no
+    newer position to control on (PX4 sends one message a datagram, so one often waits
+    right behind a LOCAL_POSITION_NED); a queued LOCAL_POSITION_NED is. The flight's
+    count (``FlightBase._newer_positions``) reads the queue and leaves it whole."""
+    from types import SimpleNamespace
+
+    from ibsmc_offboard.flight.base import FlightBase
+    from ibsmc_offboard.mavlink.codec import MavCodec
+
+    async def main() -> None:
+        link = await open_link("udp://127.0.0.1:0")
+        assert link.local_address is not None
+        port = link.local_address[1]
+        c = MavCodec(1, 1)
+        vehicle = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        flight = SimpleNamespace(link=link)
+        try:
+            assert FlightBase._newer_positions(flight) == 0     # type: ignore[arg-type]
+            for msg in (c.mav.attitude_encode(1, 0, 0, 0, 0, 0, 0),
+                        c.mav.sys_status_encode(0, 0, 0, 0, 12000, -1, -1, 0, 0, 0, 0, 0, 0)):
+                vehicle.sendto(c.encode(msg), ("127.0.0.1", port))
+            for _ in range(100):
+                if link.backlog == 2:
+                    break
+                await asyncio.sleep(0.01)
+            assert link.backlog == 2
+            assert FlightBase._newer_positions(flight) == 0     # type: ignore[arg-type]
+            vehicle.sendto(c.encode(c.mav.local_position_ned_encode(2, 1, 2, 3, 0, 0, 0)),
+                           ("127.0.0.1", port))
+            for _ in range(100):
+                if link.backlog == 3:
+                    break
+                await asyncio.sleep(0.01)
+            assert FlightBase._newer_positions(flight) == 1     # type: ignore[arg-type]
+            assert link.backlog == 3                            # a look, not a read
+        finally:
+            vehicle.close()
+            await link.close()
+
+    asyncio.run(main())
