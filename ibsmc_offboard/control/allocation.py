@@ -123,8 +123,15 @@ def allocate_ned(a_ned: Vec, yaw_d: float, R_ned_frd: FloatArray | None, mass_kg
         # direction; in specific force (m/s^2) through the hover thrust, as
         # PositionControl::_accelerationControl scales acceleration to thrust (thrust =
         # a * MPC_THR_HOVER / g)
+        # The margin kept is at most what the tilt limit lets the maximum thrust lean by
+        # (fz_max sin(tilt_max)): the vertical's cut must not tilt the thrust past the
+        # limit. PX4 does not bound it so (its tilt can pass MPC_TILTMAX_LND near the
+        # ground by up to asin(MPC_THR_XY_MARG / MPC_THR_MAX), 17.5 deg by default); the
+        # tilt limit here is the envelope every setpoint is held to.
         h = math.hypot(fx, fy)
         kept = min(h, thrust_xy_margin_norm * g / hover_thrust_norm)
+        if tilt_max_rad is not None:
+            kept = min(kept, fz_max * math.sin(tilt_max_rad))
         fz = min(fz, math.sqrt(max(fz_max * fz_max - kept * kept, 0.0)))
         h_max = math.sqrt(max(fz_max * fz_max - fz * fz, 0.0))
         if h > h_max:

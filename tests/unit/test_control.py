@@ -412,3 +412,20 @@ def test_closed_loop_rejects_a_torque_the_papers_robustness_condition_covers() -
 
 def test_loop_gains_type() -> None:
     assert isinstance(GT, LoopGains) and GT.A == (9.0, 9.0, 9.0)
+
+
+def test_the_horizontal_margin_never_tilts_past_the_tilt_limit() -> None:
+    """Near the ground (MPC_TILTMAX_LND 12 deg) a climb far above the thrust limit with a
+    horizontal demand: the margin kept for the horizontal is at most fz_max sin(12 deg),
+    so the thrust leans 12 deg, not asin(0.3) = 17.5 deg as PX4's own saturation would
+    (campaign draw 92: 17.5 deg commanded while the vehicle lay on the ground)."""
+    tilt = math.radians(12.0)
+    out = allocate_ned([8.0, 0.0, -45.0], 0.0, None, M_KG, G, 0.5, tilt_max_rad=tilt,
+                       thrust_max_norm=1.0, thrust_xy_margin_norm=0.3)
+    assert out.thrust_limited and out.thrust_norm == pytest.approx(1.0)
+    a = out.a_achieved
+    assert math.atan2(math.hypot(a[0], a[1]), G - a[2]) == pytest.approx(tilt)
+    air = allocate_ned([8.0, 0.0, -45.0], 0.0, None, M_KG, G, 0.5,
+                       tilt_max_rad=math.radians(25.0), thrust_max_norm=1.0,
+                       thrust_xy_margin_norm=0.3)
+    assert math.hypot(air.a_achieved[0], air.a_achieved[1]) == pytest.approx(0.3 * G / 0.5)
