@@ -11,7 +11,7 @@ from test_tracker import DT, Line, Recording, fly_to, make, sample
 
 from ibsmc_offboard.flight.controllers import IbsmcControl, Px4PassThrough
 from ibsmc_offboard.flight.tracker import Phase
-from ibsmc_offboard.flightcontrol import Envelope, IbsmcOffboardController
+from ibsmc_offboard.flightcontrol import AttitudeSetpoint, Envelope, IbsmcOffboardController
 from ibsmc_offboard.params import CONFIG_DIR, load_airframe, load_gains
 from ibsmc_offboard.trajectory.pacing import ReferencePacer, scaled_sample
 from ibsmc_offboard.vehicle import MAV_LANDED_STATE_IN_AIR
@@ -284,7 +284,9 @@ def test_the_tracker_counts_a_tilt_limited_command_as_no_lost_thrust() -> None:
         ref = tr.trajectory.sample(t - tr.t0)
         p = (float(ref.p[0]), min(4.0, max(0.0, 2.0 * (t - 2.0))), float(ref.p[2]))
         steps.append(tr.step(sample(t, p, landed=MAV_LANDED_STATE_IN_AIR), engaged=True))
-    sps = [s.command.setpoint for s in steps if s.command is not None]
+    sent = [s.command.setpoint for s in steps if s.command is not None]
+    sps = [sp for sp in sent if isinstance(sp, AttitudeSetpoint)]
+    assert len(sps) == len(sent) > 150
     assert all(sp.saturated for sp in sps[-150:])            # the last 3 s
     assert not any(sp.thrust_limited for sp in sps)
     assert tr.pacer is not None and tr.pacer.slowest < 0.9
