@@ -30,6 +30,18 @@ from .control.ibsmc import (
 )
 from .frames import euler_to_quat, quat_to_euler, wrap_pi
 from .paramtypes import Airframe, LoopGains
+from .trajectory.base import PX4_MPC_YAWRAUTO_MAX_DEG_S
+
+#: A body yaw rate this far from the reference's (rad/s) is a heading the rotors have lost
+#: (a yaw torque they cannot cancel: a weak motor, the paper's d2): twice
+#: MPC_YAWRAUTO_MAX, the fastest a reference here ever turns (trajectory/base.py).
+YAW_RUNAWAY_RAD_S = 2.0 * math.radians(PX4_MPC_YAWRAUTO_MAX_DEG_S)
+#: While the yaw runs away the yaw setpoint leads the vehicle's heading by this much
+#: against the spin (rad): PX4's attitude loop then asks its most yaw rate against it on
+#: every revolution (AttitudeControl: MC_YAW_P 2.8 x pi/2 = 4.4 rad/s, above
+#: MC_YAWRATE_MAX 200 deg/s). A fixed heading, which the spinning vehicle passes once a
+#: turn, has PX4 take the shorter way to it: half of each turn with the spin.
+YAW_COUNTER_LEAD_RAD = math.pi / 2
 
 Vec3 = tuple[float, float, float]
 Quat = tuple[float, float, float, float]
@@ -103,6 +115,9 @@ class AttitudeSetpoint:
     #: the thrust limit (MPC_THR_MIN/MAX, or the horizontal cut to what MPC_THR_MAX
     #: leaves) among the limits hit; ``saturated`` alone may be the tilt limit
     thrust_limited: bool = False
+    #: the yaw ran away (:data:`YAW_RUNAWAY_RAD_S`): the yaw setpoint counters the spin
+    #: instead of holding the reference's heading
+    yaw_countered: bool = False
 
 
 @dataclass(frozen=True)
@@ -281,14 +296,23 @@ class IbsmcOffboardController:
     def update(self, ref: ReferenceSample, p_ned: Sequence[float], v_ned: Sequence[float],
                R_ned_frd: Any, tilt_rad: float, dt: float, *, integrate: bool,
                airborne: bool, tilt_max_rad: float | None = None,
-               freeze_xy: bool = False) -> AttitudeSetpoint:
+               freeze_xy: bool = False, yaw_rate_rad_s: float = 0.0) -> AttitudeSetpoint:
         """One control step. ``tilt_max_rad`` tightens the envelope's tilt limit (near the
         ground: PX4's MPC_TILTMAX_LND); ``freeze_xy`` holds the north and east integrals
-        (a position error on the ground is the estimate's, not a force to integrate)."""
+        (a position error on the ground is the estimate's, not a force to integrate).
+        ``yaw_rate_rad_s``: the body's measured yaw rate; more than
+        :data:`YAW_RUNAWAY_RAD_S` from the reference's, the yaw setpoint counters the spin
+        (:data:`YAW_COUNTER_LEAD_RAD` ahead of the heading against it) until it is back
+        within."""
         af, env = self.airframe, self.envelope
         out = translational_law(self.gains, self.state, ref.p, ref.v, ref.a, p_ned, v_ned,
                                 dt, integrate=integrate)
         yaw_d = wrap_pi(float(ref.yaw))
+        spin = yaw_rate_rad_s - float(getattr(ref, "yaw_rate", 0.0))
+        countered = R_ned_frd is not None and abs(spin) > YAW_RUNAWAY_RAD_S
+        if countered:
+            heading = math.atan2(float(R_ned_frd[1][0]), float(R_ned_frd[0][0]))
+            yaw_d = wrap_pi(heading - math.copysign(YAW_COUNTER_LEAD_RAD, spin))
         tilt_max = env.tilt_max_rad if tilt_max_rad is None \
             else min(env.tilt_max_rad, tilt_max_rad)
         at = allocate_ned(out.alpha4, yaw_d, R_ned_frd, af.mass_kg, af.gravity_m_s2,
@@ -319,7 +343,8 @@ class IbsmcOffboardController:
             roll_rad=float(at.roll_d), pitch_rad=float(at.pitch_d), yaw_rad=float(at.yaw_d),
             thrust_n=float(at.thrust_n), a_cmd_ned=_v3(out.alpha4),
             saturated=bool(at.saturated), s2=_v3(out.S2), chi=_v3(self.state.chi),
-            hover_thrust_norm=self.hover.value, thrust_limited=bool(at.thrust_limited))
+            hover_thrust_norm=self.hover.value, thrust_limited=bool(at.thrust_limited),
+            yaw_countered=countered)
 
     def idle(self, yaw_rad: float) -> AttitudeSetpoint:
         """Ground idle: level at ``yaw_rad``, zero thrust (before takeoff, after touchdown)."""

@@ -231,7 +231,7 @@ class IbsmcControl:
             u.ref, p, u.position.v_ned, quat_to_matrix(att.q_ned_frd),
             tilt_of_quat(att.q_ned_frd), u.dt, integrate=u.integrate and u.airborne,
             airborne=u.airborne, tilt_max_rad=u.tilt_land_rad if u.low else None,
-            freeze_xy=u.low))
+            freeze_xy=u.low, yaw_rate_rad_s=float(att.omega_frd[2])))
 
     def reset_integral(self) -> None:
         self.law.reset_integral()

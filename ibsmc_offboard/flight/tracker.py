@@ -177,6 +177,7 @@ class Tracker:
         #: the hover-thrust estimate against MPC_THR_MAX (with the pacer), else None
         self.hover_watch: HoverThrustWatch | None = None
         self._slowed = False
+        self._yaw_countered = False      # the IB-SMC's yaw setpoint counters a runaway
         #: the last sample the estimate guard admitted (in the flight's frame), None
         #: before one: what the flight controls on and its failsafe rules judge
         self.estimate: PositionSample | None = None
@@ -417,6 +418,15 @@ class Tracker:
                         phase=phase, refused=True)
         step = self.row(sample, ref, phase, cmd.columns())
         step.command = cmd
+        countered = bool(getattr(cmd.setpoint, "yaw_countered", False))
+        if countered != self._yaw_countered:
+            self._yaw_countered = countered
+            r = att.omega_frd[2]
+            step.notes.append(
+                f"yaw running away at t={tv - self.t0:.1f} s ({r:+.1f} rad/s): the heading "
+                f"let go, PX4 asked for its most yaw rate against the spin" if countered else
+                f"yaw back under control at t={tv - self.t0:.1f} s ({r:+.1f} rad/s): "
+                f"the path's heading again")
         if self.pacer is not None and self.phase == Phase.TRAJECTORY:
             self._pace(step, cmd, dt, airborne, tv, low)
         if self.streaming:

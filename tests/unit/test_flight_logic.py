@@ -26,7 +26,7 @@ from ibsmc_offboard.flightcontrol import (
     check_position_setpoint,
     tilt_of_quat,
 )
-from ibsmc_offboard.frames import euler_to_quat, quat_to_matrix
+from ibsmc_offboard.frames import euler_to_quat, quat_to_matrix, wrap_pi
 from ibsmc_offboard.geodesy import geodetic_to_ned, origin_of, project, reproject
 from ibsmc_offboard.mavlink.codec import MavCodec
 from ibsmc_offboard.mavlink.px4 import PX4Mode, mode_name
@@ -450,6 +450,38 @@ def test_at_rest_on_the_reference_it_commands_hover() -> None:
     assert tilt_of_quat(sp.q_ned_frd) == pytest.approx(0.0, abs=1e-9)
     assert sp.yaw_rad == pytest.approx(0.7)
     assert check_attitude_setpoint(sp, ENV) is None
+
+
+def test_a_yaw_running_away_is_countered_not_chased() -> None:
+    """A body yaw rate more than twice MPC_YAWRAUTO_MAX from the reference's (a yaw torque
+    the rotors cannot cancel) sets the yaw setpoint pi/2 ahead of the vehicle's heading
+    against the spin (PX4 then asks its most yaw rate against it on every turn), the
+    tilt and thrust unchanged; within the bound, or when the reference itself turns that
+    fast, the reference's heading is held."""
+    from ibsmc_offboard.flightcontrol import YAW_COUNTER_LEAD_RAD, YAW_RUNAWAY_RAD_S
+
+    heading = 2.0
+    R = quat_to_matrix(euler_to_quat(0.0, 0.0, heading))
+    ref = HoldReference(0.0, (1.0, 0.0, -5.0), yaw=0.3)
+
+    def sp_at(r: float, reference: Any = ref) -> Any:
+        return controller().update(reference, (0.0, 0.0, -5.0), (0.0, 0.0, 0.0), R, 0.0,
+                                   0.02, integrate=True, airborne=True, yaw_rate_rad_s=r)
+
+    held = sp_at(0.9 * YAW_RUNAWAY_RAD_S)
+    assert held.yaw_rad == pytest.approx(0.3) and not held.yaw_countered
+    neg = sp_at(-4.0)                 # yawing left (counter-clockwise seen from above)
+    lead = YAW_COUNTER_LEAD_RAD
+    assert neg.yaw_countered and neg.yaw_rad == pytest.approx(wrap_pi(heading + lead))
+    pos = sp_at(4.0)
+    assert pos.yaw_countered and pos.yaw_rad == pytest.approx(wrap_pi(heading - lead))
+    assert neg.thrust_norm == pytest.approx(held.thrust_norm)
+    assert tilt_of_quat(neg.q_ned_frd) == pytest.approx(tilt_of_quat(held.q_ned_frd))
+    from ibsmc_offboard.trajectory import Sample as RefSample
+
+    turning = RefSample(0.0, np.array(ref.p), np.zeros(3), np.zeros(3), 0.3, "track", 0,
+                        yaw_rate=3.5)       # the reference turns as fast: not a runaway
+    assert not sp_at(4.0, turning).yaw_countered
 
 
 def test_north_error_pitches_nose_down() -> None:

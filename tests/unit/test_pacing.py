@@ -292,3 +292,33 @@ def test_the_tracker_counts_a_tilt_limited_command_as_no_lost_thrust() -> None:
     assert tr.pacer is not None and tr.pacer.slowest < 0.9
     assert not tr.pacer.degraded and tr.pacer.cap == 1.0
     assert not any(n.startswith("lost effectiveness") for s in steps for n in s.notes)
+
+
+def test_the_tracker_says_when_the_yaw_runs_away_and_when_it_is_back() -> None:
+    """The IB-SMC on the path while the body yaw rate runs to -4 rad/s for 1 s (the
+    paper's d2 on a weak rotor), then back to 0: one note when the yaw setpoint starts
+    countering the spin, one when the path's heading is held again."""
+    from test_tracker import attitude, position
+
+    from ibsmc_offboard.flight.tracker import Sample
+    from ibsmc_offboard.vehicle import AttitudeSample
+
+    tr, _ = make(controller=_ibsmc(), max_error_m=50.0)
+    tr.step(sample(0.0))
+    tr.start_stream(0.0)
+    tr.take_off(0.0)
+    t, notes = 0.0, []
+    while t < 5.0:
+        t = round(t + DT, 6)
+        assert tr.trajectory is not None
+        ref = tr.trajectory.sample(t - tr.t0)
+        r = -4.0 if 3.0 <= t < 4.0 else 0.0
+        a = attitude(t)
+        att = AttitudeSample(a.time_s, a.q_ned_frd, 0.0, 0.0, 0.0, (0.0, 0.0, r), a.arrival_s)
+        p = (float(ref.p[0]), float(ref.p[1]), float(ref.p[2]))
+        step = tr.step(Sample(position(t, p), att, MAV_LANDED_STATE_IN_AIR, None),
+                       engaged=True)
+        notes += [n for n in step.notes if n.startswith("yaw ")]
+    assert len(notes) == 2, notes
+    assert notes[0].startswith("yaw running away at t=3.0 s (-4.0 rad/s)")
+    assert notes[1].startswith("yaw back under control at t=4.0 s")
