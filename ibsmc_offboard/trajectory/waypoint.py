@@ -6,6 +6,7 @@ docstring)."""
 from __future__ import annotations
 
 import bisect
+import functools
 import math
 from dataclasses import dataclass
 
@@ -79,12 +80,27 @@ class WaypointTrajectory:
                           self.first_phase, self.index[0] if self.index else 0, rate)
         i = bisect.bisect_right(self.t0, t) - 1
         tau = t - self.t0[i]
-        v0, a0, jk = self.v0[i], self.a0[i], self.jerk[i]
-        p = self.p0[i] + tau * (v0 + tau * (a0 / 2.0 + tau * jk / 6.0))
-        v = v0 + tau * (a0 + tau * jk / 2.0)
-        a = a0 + tau * jk
+        p, v, a = [], [], []
+        # per axis on plain floats (numpy's per-call cost dominates on 3-vectors), each
+        # axis the same operations in the same order as the vector form:
+        # p = p0 + tau (v0 + tau (a0 / 2 + tau j / 6)), v = v0 + tau (a0 + tau j / 2),
+        # a = a0 + tau j
+        for p0, v0, a0, jk in self._pieces[i]:
+            p.append(p0 + tau * (v0 + tau * (a0 / 2.0 + tau * jk / 6.0)))
+            v.append(v0 + tau * (a0 + tau * jk / 2.0))
+            a.append(a0 + tau * jk)
         yaw, rate = self.yaw.at(t)
-        return Sample(float(t), p, v, a, yaw, self.phase[i], self.index[i], rate)
+        return Sample(float(t), np.array(p), np.array(v), np.array(a), yaw, self.phase[i],
+                      self.index[i], rate)
+
+    @functools.cached_property
+    def _pieces(self) -> tuple[tuple[tuple[float, float, float, float], ...], ...]:
+        """Per piece, per axis (north, east, down): its start (p0, v0, a0) and jerk as
+        plain floats, for :meth:`sample`."""
+        return tuple(tuple(zip(p0, v0, a0, jk, strict=True))
+                     for p0, v0, a0, jk in zip(self.p0.tolist(), self.v0.tolist(),
+                                               self.a0.tolist(), self.jerk.tolist(),
+                                               strict=True))
 
     # -- figures ------------------------------------------------------------------------
 

@@ -266,6 +266,29 @@ def test_sample_is_a_protocol_trajectory_and_cheap():
     assert per_sample < 200e-6   # 250 Hz leaves 4 ms per period; this uses < 5 % of it
 
 
+def test_sample_is_the_vector_form_bit_for_bit():
+    """sample() works per axis on plain floats (WaypointTrajectory._pieces): the same
+    bits as the vector form on the trajectory's own arrays, in every piece, for a float
+    and a numpy time alike, and a fresh array each time."""
+    import bisect
+
+    tr = flight(holds=[0.0, 1.0, 0.0, 0.0, 0.0])
+    assert len(tr._pieces) == len(tr.t0) and all(len(axes) == 3 for axes in tr._pieces)
+    for t in np.linspace(1e-6, tr.duration_s - 1e-6, 3001):
+        for tt in (float(t), t):
+            i = bisect.bisect_right(tr.t0, tt) - 1
+            tau = tt - tr.t0[i]
+            v0, a0, jk = tr.v0[i], tr.a0[i], tr.jerk[i]
+            want = (tr.p0[i] + tau * (v0 + tau * (a0 / 2.0 + tau * jk / 6.0)),
+                    v0 + tau * (a0 + tau * jk / 2.0), a0 + tau * jk)
+            s = tr.sample(tt)
+            for got, exp in zip((s.p, s.v, s.a), want, strict=True):
+                assert got.dtype == np.float64 and got.tobytes() == exp.tobytes()
+    s = tr.sample(10.0)
+    s.p[:] = 99.0
+    assert not np.allclose(tr.sample(10.0).p, 99.0)
+
+
 def test_a_planned_trajectory_is_frozen():
     """plan_waypoints returns a value: no attribute can be set, no array written, and a
     sample handed out is a copy (changing it leaves the trajectory as it was)."""
