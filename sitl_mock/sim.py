@@ -3,10 +3,11 @@
 One asyncio loop does everything. The world advances one physics step at a time so that
 vehicle time runs ``speed`` times faster than the wall clock at most (``speed`` 0: as fast
 as the CPU allows); every link is read before each step, so a message is acted on at the
-vehicle time it had arrived by. Streams are scheduled per physics step in vehicle time and
-leave at the end of the step, batched per link. If the host cannot keep up, the clock
-gives way rather than run in a burst; in lockstep vehicle time waits for the client's
-answer (:mod:`sitl_mock.clock`).
+vehicle time it had arrived by (in an engaged lockstep at each tick's wait, where the
+client's messages are held to its answer anyway). Streams are scheduled per physics step
+in vehicle time and leave at the end of the step, batched per link. If the host cannot
+keep up, the clock gives way rather than run in a burst; in lockstep vehicle time waits
+for the client's answer (:mod:`sitl_mock.clock`).
 
 The rooms around the loop: :mod:`sitl_mock.handlers` (incoming MAVLink, each handler told
 which link and system a message came from), :mod:`sitl_mock.power` (reboots,
@@ -83,9 +84,6 @@ YIELD_EVERY_S = 0.002
 #: datagrams read from one UDP link before one physics step, at most (a flood beyond it
 #: waits in the socket; its buffer, not the mock, drops the excess)
 POLL_LIMIT = 2048
-#: in an engaged lockstep the links are read every this many physics steps (and at every
-#: tick's wait), not before each: what the lockstep link sends waits for its answer
-LOCKSTEP_POLL_STEPS = 5
 
 
 class Simulator:
@@ -261,9 +259,10 @@ class Simulator:
         """Advance the world until stopped or ``duration`` of vehicle time has passed.
 
         One physics step at a time: every link is read before each step (what the vehicle
-        acts on at vehicle time t is what had arrived by then), what the step sends leaves
-        at once, and the step runs no earlier than the pacing (``--speed``, a ceiling) and,
-        in lockstep, the client's answer allow (:mod:`sitl_mock.clock`)."""
+        acts on at vehicle time t is what had arrived by then; in an engaged lockstep at
+        each tick's wait), what the step sends leaves at once, and the step runs no
+        earlier than the pacing (``--speed``, a ceiling) and, in lockstep, the client's
+        answer allow (:mod:`sitl_mock.clock`)."""
         v = self.vehicle
         cfg = self.cfg
         dt = v.dt
@@ -285,10 +284,10 @@ class Simulator:
         step_walls = self._step_walls
         while not self._stop.is_set():
             t = v.t
-            # the links read before every step; in an engaged lockstep every 5th (10 ms)
-            # and at each tick's wait: the lockstep link's messages are held to the
+            # the links read before every step; in an engaged lockstep at each tick's
+            # wait only (_lockstep_wait): the lockstep link's messages are held to the
             # answers anyway, the other links are on the wall clock
-            self._inputs(t, poll=ls is None or not ls.engaged or k % LOCKSTEP_POLL_STEPS == 0)
+            self._inputs(t, poll=ls is None or not ls.engaged)
             if ls is not None and not ls.free:
                 if ls.waiting:
                     await self._lockstep_hello(t)
