@@ -284,10 +284,11 @@ class Simulator:
         step_walls = self._step_walls
         while not self._stop.is_set():
             t = v.t
-            # the links read before every step; in an engaged lockstep at each tick's
-            # wait only (_lockstep_wait): the lockstep link's messages are held to the
-            # answers anyway, the other links are on the wall clock
-            self._inputs(t, poll=ls is None or not ls.engaged)
+            # the sockets read before every step; in an engaged lockstep at each tick's
+            # wait only (_lockstep_wait; between, what the event loop has read is taken):
+            # the lockstep link's messages are held to the answers anyway, the other
+            # links are on the wall clock
+            self._inputs(t, read=ls is None or not ls.engaged)
             if ls is not None and not ls.free:
                 if ls.waiting:
                     await self._lockstep_hello(t)
@@ -371,15 +372,15 @@ class Simulator:
                 last_yield = mono()
         self._flush(v.t, force=True)
 
-    def _inputs(self, t: float, *, poll: bool = True) -> None:
-        """Read every link now (``poll``) and act on what is due at vehicle time ``t``."""
+    def _inputs(self, t: float, *, read: bool = True) -> None:
+        """Take what every link has received (its socket read now when ``read``, else what
+        the event loop has read) and act on what is due at vehicle time ``t``."""
         for ep in self.endpoints:
             link = ep.link
-            if poll:
-                if isinstance(link, UdpPeerEndpoint):
-                    link.poll(POLL_LIMIT)
-                for data, arrival in link.take_all():
-                    self.on_data(ep, data, t, arrival)
+            if read and isinstance(link, UdpPeerEndpoint):
+                link.poll(POLL_LIMIT)
+            for data, arrival in link.take_all():
+                self.on_data(ep, data, t, arrival)
             if ep.rx is not None:
                 for ep_msg in ep.rx.due(t):
                     if ep.blocked(t):      # in flight when the link went down
