@@ -11,7 +11,8 @@ seconds of the pair (what one core flies when the pair fills it; a campaign with
 pair per core flies that much per core), with its split: the mock, ``ibsmc-fly``, and the
 start-up inside each (the CPU of a process that only imports what the command imports:
 ``import sitl_mock.cli``, ``import ibsmc_offboard.cli.fly``; the interpreter's own start
-included).
+included; in the environment the flights' processes get,
+:func:`ibsmc_offboard.simproc.child_env`).
 
 Before the runs the two packages are byte-compiled (``compileall``, as ``make venv`` and
 an installed wheel have them), so that a ``PYTHONDONTWRITEBYTECODE`` environment does not
@@ -32,6 +33,8 @@ import time
 from pathlib import Path
 from typing import Any
 
+from ibsmc_offboard.simproc import child_env
+
 from .campaign import STADIUM, _stopped_at, run_flight_client_first
 
 
@@ -45,9 +48,10 @@ STARTUP = {"mock": "import sitl_mock.cli", "fly": "import ibsmc_offboard.cli.fly
 
 
 def startup_cpu_s(code: str) -> float:
-    """CPU seconds (user + system) of a fresh interpreter running ``code``."""
+    """CPU seconds (user + system) of a fresh interpreter running ``code``, in the
+    environment the flights' processes get (:func:`ibsmc_offboard.simproc.child_env`)."""
     cpu0 = _children_cpu_s()
-    subprocess.run([sys.executable, "-c", code], check=True, cwd=ROOT)
+    subprocess.run([sys.executable, "-c", code], check=True, cwd=ROOT, env=child_env())
     return _children_cpu_s() - cpu0
 
 

@@ -223,10 +223,10 @@ def run_flight_client_first(mission: Path, out: Path, *, speed: float, controlle
     takes (its GPS fix, some 15 s of vehicle time) and the stream begins before
     ``--start-at``."""
     from ibsmc_offboard.simflight import STADIUM_HOME, flight_outputs, flight_result, fly_command
-    from ibsmc_offboard.simproc import free_udp_port, launch_mock, stop_process
+    from ibsmc_offboard.simproc import child_env, free_udp_port, launch_mock, stop_process
 
     log, summary, truth = flight_outputs(out)
-    env = dict(os.environ, PYTHONUNBUFFERED="1")
+    env = child_env()
     port = free_udp_port()
     stdout = ""
     mock_cpu = math.nan

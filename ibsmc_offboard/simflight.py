@@ -16,7 +16,6 @@ import contextlib
 import csv
 import json
 import math
-import os
 import subprocess
 import sys
 from collections.abc import Sequence
@@ -26,7 +25,7 @@ from typing import Any
 from .data import MISSIONS_DIR
 from .flightlog import ErrorStats, read_flight_log
 from .geodesy import project, reproject
-from .simproc import launch_mock, mock_args, stop_process
+from .simproc import child_env, launch_mock, mock_args, stop_process
 
 __all__ = ["FLY_NICE", "STADIUM", "STADIUM_HOME", "flight_outputs", "flight_result",
            "fly_command", "mock_closing_line", "mock_command", "read_truth", "run_flight",
@@ -186,7 +185,7 @@ def run_flight(mission: Path, out: Path, *, instance: int = 0, speed: float = 20
     ``fly.log``).
     """
     log, summary, truth = flight_outputs(out)
-    env = dict(os.environ, PYTHONUNBUFFERED="1")
+    env = child_env()
     with launch_mock(out, name="mock", speed=speed, seed=seed, instance=instance,
                      lockstep=lockstep, gcs=gcs, truth=truth, home=home, extra=mock_args
                      ) as mock, open(out / "fly.log", "w") as fly_out:

@@ -160,6 +160,18 @@ def mock_args(*, speed: float, seed: int = 1, instance: int = 0, client_port: in
     return cmd + list(extra)
 
 
+def child_env() -> dict[str, str]:
+    """The environment of the mock and ``ibsmc-fly`` as launched here: ours, with output
+    unbuffered (each line reaches its log at once) and numpy's BLAS (OpenBLAS) on one
+    thread unless ``OPENBLAS_NUM_THREADS`` is set. Both processes work on 3- and 4-vectors,
+    where BLAS runs on the calling thread anyway; the pool OpenBLAS starts when numpy is
+    imported, a thread per core, only costs CPU: some 0.1 s of each process's start-up
+    (docs/performance.md, the lockstep pair). The numbers are the same either way."""
+    env = dict(os.environ, PYTHONUNBUFFERED="1")
+    env.setdefault("OPENBLAS_NUM_THREADS", "1")
+    return env
+
+
 def stop_process(proc: subprocess.Popen[Any], timeout_s: float = 5.0) -> None:
     """SIGINT, then SIGTERM, then SIGKILL: ends only the process we started."""
     if proc.poll() is not None:
@@ -200,7 +212,7 @@ def launch_mock(out_dir: Path, *, name: str = "mock", speed: float = 0.0, seed: 
                     gcs_client_port=gport, lockstep=lockstep, truth=truth, control=control,
                     home=home, extra=["--log-level", log_level, *extra])
     log_path = out_dir / f"{name}.log"
-    env = dict(os.environ, PYTHONUNBUFFERED="1")
+    env = child_env()
     with open(log_path, "w") as log:
         proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=log, text=True, env=env,
                                 cwd=cwd)

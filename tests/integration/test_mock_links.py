@@ -136,3 +136,15 @@ def test_port_in_use_is_exit_code_3(tmp_path: Path) -> None:
                               text=True, timeout=60)
     assert done.returncode == 3
     assert "cannot bind" in done.stderr.strip().splitlines()[-1]
+
+
+@pytest.mark.skipif(not Path("/proc/self/environ").exists(), reason="reads /proc (Linux)")
+def test_a_launched_mock_runs_in_the_launchers_environment(
+        start_mock: StartMock, monkeypatch: pytest.MonkeyPatch) -> None:
+    """launch_mock starts the mock with child_env (one OpenBLAS thread: the start-up
+    docs/performance.md measures), whatever the caller's environment lacks."""
+    monkeypatch.delenv("OPENBLAS_NUM_THREADS", raising=False)
+    mock = start_mock(0, 1.0)
+    env = Path(f"/proc/{mock.proc.pid}/environ").read_bytes().split(b"\0")
+    assert b"OPENBLAS_NUM_THREADS=1" in env and b"PYTHONUNBUFFERED=1" in env
+
