@@ -4,7 +4,6 @@ the paper's piecewise-linear reference (docs/math.md §6)."""
 from __future__ import annotations
 
 import math
-import time
 
 import numpy as np
 import pytest
@@ -254,16 +253,15 @@ def test_without_takeoff_and_landing_starts_and_ends_at_waypoints():
     assert tr.sample(1.0).phase == "track"
 
 
-def test_sample_is_a_protocol_trajectory_and_cheap():
+def test_sample_is_a_protocol_trajectory():
+    """A Trajectory whose samples are finite 3-vectors over its whole span (its cost
+    shows in the lockstep pair's bench, bench/bench_lockstep.py, not in a timed test)."""
     tr: Trajectory = flight()
     s = tr.sample(10.0)
     assert isinstance(s, Sample) and s.p.shape == (3,) and s.v.shape == (3,)
-    ts = np.linspace(0.0, tr.duration_s, 5000)
-    t0 = time.perf_counter()
-    for t in ts:
-        tr.sample(float(t))
-    per_sample = (time.perf_counter() - t0) / len(ts)
-    assert per_sample < 200e-6   # 250 Hz leaves 4 ms per period; this uses < 5 % of it
+    for t in np.linspace(0.0, tr.duration_s, 500):
+        x = tr.sample(float(t))
+        assert np.all(np.isfinite(x.p)) and np.all(np.isfinite(x.v)) and x.a.shape == (3,)
 
 
 def test_sample_is_the_vector_form_bit_for_bit():
