@@ -1,8 +1,8 @@
 """Lost effectiveness, the last step: land where the vehicle is when even the slowed path
 cannot be held (issue 22, point 3).
 
-The first step is the pacer's (:mod:`ibsmc_offboard.trajectory.pacing`): a command
-saturated for much of the recent flight says the rotors give less than planned, and the
+The first step is the pacer's (:mod:`ibsmc_offboard.trajectory.pacing`): a command at
+its thrust limit for much of the recent flight says the rotors give less than planned, and the
 rest of the path is flown at half speed. When the vehicle still falls behind that slowed
 path, by more than :data:`LAND_ERROR_M` for :data:`LAND_DWELL_S` of vehicle time, no
 speed will do: a Hold (PX4's position control where the vehicle is, the 5 m rule's
