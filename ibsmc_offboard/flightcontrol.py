@@ -32,9 +32,12 @@ from .frames import euler_to_quat, quat_to_euler, wrap_pi
 from .paramtypes import Airframe, LoopGains
 from .trajectory.base import PX4_MPC_YAWRAUTO_MAX_DEG_S
 
-#: A body yaw rate this far from the reference's (rad/s) is a heading the rotors have lost
-#: (a yaw torque they cannot cancel: a weak motor, the paper's d2): twice
-#: MPC_YAWRAUTO_MAX, the fastest a reference here ever turns (trajectory/base.py).
+#: A body yaw rate this far from the reference's (rad/s), turning away from the
+#: reference's heading (or past it), is a heading the rotors have lost (a yaw torque they
+#: cannot cancel: a weak motor, the paper's d2): twice MPC_YAWRAUTO_MAX, the fastest a
+#: reference here ever turns (trajectory/base.py). A vehicle turning fast *toward* its
+#: heading (PX4's attitude loop closing a heading error at up to MC_YAWRATE_MAX) obeys.
+#: Once countered, the runaway lasts until the rate is back within half of it.
 YAW_RUNAWAY_RAD_S = 2.0 * math.radians(PX4_MPC_YAWRAUTO_MAX_DEG_S)
 #: While the yaw runs away the yaw setpoint leads the vehicle's heading by this much
 #: against the spin (rad): PX4's attitude loop then asks its most yaw rate against it on
@@ -285,6 +288,8 @@ class IbsmcOffboardController:
                                                  envelope.thrust_max_norm)
         self.estimate_hover = estimate_hover
         self.chi_max_m_s = chi_max_m_s
+        #: the yaw setpoint counters a runaway (:data:`YAW_RUNAWAY_RAD_S`)
+        self.yaw_countering = False
 
     @property
     def hover_thrust_norm(self) -> float:
@@ -301,18 +306,26 @@ class IbsmcOffboardController:
         ground: PX4's MPC_TILTMAX_LND); ``freeze_xy`` holds the north and east integrals
         (a position error on the ground is the estimate's, not a force to integrate).
         ``yaw_rate_rad_s``: the body's measured yaw rate; more than
-        :data:`YAW_RUNAWAY_RAD_S` from the reference's, the yaw setpoint counters the spin
-        (:data:`YAW_COUNTER_LEAD_RAD` ahead of the heading against it) until it is back
-        within."""
+        :data:`YAW_RUNAWAY_RAD_S` from the reference's and turning away from (or past) the
+        reference's heading, the yaw setpoint counters the spin
+        (:data:`YAW_COUNTER_LEAD_RAD` ahead of the heading against it) until the rate is
+        back within half of that."""
         af, env = self.airframe, self.envelope
         out = translational_law(self.gains, self.state, ref.p, ref.v, ref.a, p_ned, v_ned,
                                 dt, integrate=integrate)
         yaw_d = wrap_pi(float(ref.yaw))
         spin = yaw_rate_rad_s - float(getattr(ref, "yaw_rate", 0.0))
-        countered = R_ned_frd is not None and abs(spin) > YAW_RUNAWAY_RAD_S
-        if countered:
+        countered = False
+        if R_ned_frd is not None:
             heading = math.atan2(float(R_ned_frd[1][0]), float(R_ned_frd[0][0]))
-            yaw_d = wrap_pi(heading - math.copysign(YAW_COUNTER_LEAD_RAD, spin))
+            if self.yaw_countering:
+                countered = abs(spin) > 0.5 * YAW_RUNAWAY_RAD_S
+            else:
+                away = spin * wrap_pi(yaw_d - heading) <= 0.0
+                countered = away and abs(spin) > YAW_RUNAWAY_RAD_S
+            if countered:
+                yaw_d = wrap_pi(heading - math.copysign(YAW_COUNTER_LEAD_RAD, spin))
+        self.yaw_countering = countered
         tilt_max = env.tilt_max_rad if tilt_max_rad is None \
             else min(env.tilt_max_rad, tilt_max_rad)
         at = allocate_ned(out.alpha4, yaw_d, R_ned_frd, af.mass_kg, af.gravity_m_s2,

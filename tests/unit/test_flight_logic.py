@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import math
 import struct
+from dataclasses import replace
 from typing import Any
 
 import numpy as np
@@ -453,35 +454,42 @@ def test_at_rest_on_the_reference_it_commands_hover() -> None:
 
 
 def test_a_yaw_running_away_is_countered_not_chased() -> None:
-    """A body yaw rate more than twice MPC_YAWRAUTO_MAX from the reference's (a yaw torque
-    the rotors cannot cancel) sets the yaw setpoint pi/2 ahead of the vehicle's heading
-    against the spin (PX4 then asks its most yaw rate against it on every turn), the
-    tilt and thrust unchanged; within the bound, or when the reference itself turns that
-    fast, the reference's heading is held."""
+    """A body yaw rate more than twice MPC_YAWRAUTO_MAX from the reference's, turning away
+    from the reference's heading (a yaw torque the rotors cannot cancel), sets the yaw
+    setpoint pi/2 ahead of the vehicle's heading against the spin (PX4 then asks its most
+    yaw rate against it on every turn), the tilt and thrust unchanged; it lasts until the
+    rate is within half the bound. Within the bound, turning fast toward the heading (PX4
+    closing a heading error), or with a reference that itself turns that fast, the
+    reference's heading is held."""
     from ibsmc_offboard.flightcontrol import YAW_COUNTER_LEAD_RAD, YAW_RUNAWAY_RAD_S
-
-    heading = 2.0
-    R = quat_to_matrix(euler_to_quat(0.0, 0.0, heading))
-    ref = HoldReference(0.0, (1.0, 0.0, -5.0), yaw=0.3)
-
-    def sp_at(r: float, reference: Any = ref) -> Any:
-        return controller().update(reference, (0.0, 0.0, -5.0), (0.0, 0.0, 0.0), R, 0.0,
-                                   0.02, integrate=True, airborne=True, yaw_rate_rad_s=r)
-
-    held = sp_at(0.9 * YAW_RUNAWAY_RAD_S)
-    assert held.yaw_rad == pytest.approx(0.3) and not held.yaw_countered
-    neg = sp_at(-4.0)                 # yawing left (counter-clockwise seen from above)
-    lead = YAW_COUNTER_LEAD_RAD
-    assert neg.yaw_countered and neg.yaw_rad == pytest.approx(wrap_pi(heading + lead))
-    pos = sp_at(4.0)
-    assert pos.yaw_countered and pos.yaw_rad == pytest.approx(wrap_pi(heading - lead))
-    assert neg.thrust_norm == pytest.approx(held.thrust_norm)
-    assert tilt_of_quat(neg.q_ned_frd) == pytest.approx(tilt_of_quat(held.q_ned_frd))
     from ibsmc_offboard.trajectory import Sample as RefSample
 
+    heading = 2.0                       # the reference's 0.3 lies to the left (negative)
+    R = quat_to_matrix(euler_to_quat(0.0, 0.0, heading))
+    ref = HoldReference(0.0, (1.0, 0.0, -5.0), yaw=0.3)
+    lead = YAW_COUNTER_LEAD_RAD
+
+    def step(c: IbsmcOffboardController, r: float, reference: Any = ref) -> Any:
+        return c.update(reference, (0.0, 0.0, -5.0), (0.0, 0.0, 0.0), R, 0.0, 0.02,
+                        integrate=True, airborne=True, yaw_rate_rad_s=r)
+
+    c = controller()
+    held = step(c, 0.9 * YAW_RUNAWAY_RAD_S)
+    assert held.yaw_rad == pytest.approx(0.3) and not held.yaw_countered
+    toward = step(c, -4.0)              # turning left, toward the heading: obeying
+    assert not toward.yaw_countered and toward.yaw_rad == pytest.approx(0.3)
+    away = step(c, 4.0)                 # turning right, away from it: a runaway
+    assert away.yaw_countered and away.yaw_rad == pytest.approx(wrap_pi(heading - lead))
+    assert away.thrust_norm == pytest.approx(held.thrust_norm)
+    assert tilt_of_quat(away.q_ned_frd) == pytest.approx(tilt_of_quat(held.q_ned_frd))
+    slower = step(c, 0.6 * YAW_RUNAWAY_RAD_S)      # still above half the bound: countered
+    assert slower.yaw_countered and slower.yaw_rad == pytest.approx(wrap_pi(heading - lead))
+    assert not step(c, 0.4 * YAW_RUNAWAY_RAD_S).yaw_countered     # back: the heading
+    left = step(controller(), -4.0, replace(ref, yaw=2.5))      # away to the left
+    assert left.yaw_countered and left.yaw_rad == pytest.approx(wrap_pi(heading + lead))
     turning = RefSample(0.0, np.array(ref.p), np.zeros(3), np.zeros(3), 0.3, "track", 0,
                         yaw_rate=3.5)       # the reference turns as fast: not a runaway
-    assert not sp_at(4.0, turning).yaw_countered
+    assert not step(controller(), 4.0, turning).yaw_countered
 
 
 def test_north_error_pitches_nose_down() -> None:
