@@ -45,6 +45,9 @@ YAW_RUNAWAY_RAD_S = 2.0 * math.radians(PX4_MPC_YAWRAUTO_MAX_DEG_S)
 #: MC_YAWRATE_MAX 200 deg/s). A fixed heading, which the spinning vehicle passes once a
 #: turn, has PX4 take the shorter way to it: half of each turn with the spin.
 YAW_COUNTER_LEAD_RAD = math.pi / 2
+#: MPC_THR_XY_MARG's default (multicopter_position_control_params.c: 0.3): the normalised
+#: thrust kept for the horizontal when the vertical takes the thrust
+MPC_THR_XY_MARG_DEFAULT = 0.3
 
 Vec3 = tuple[float, float, float]
 Quat = tuple[float, float, float, float]
@@ -81,9 +84,9 @@ class Envelope:
     tilt_max_rad: float = math.radians(35.0)
     thrust_min_norm: float = 0.12        # MPC_THR_MIN default
     thrust_max_norm: float = 1.0         # MPC_THR_MAX default
-    #: kept for the horizontal when the vertical takes the thrust (MPC_THR_XY_MARG default;
+    #: kept for the horizontal when the vertical takes the thrust (MPC_THR_XY_MARG;
     #: PositionControl::_velocityControl)
-    thrust_xy_margin_norm: float = 0.3
+    thrust_xy_margin_norm: float = MPC_THR_XY_MARG_DEFAULT
     speed_max_m_s: float = 12.0          # MPC_XY_VEL_MAX default
     accel_max_m_s2: float = 10.0
     geofence_radius_m: float = math.inf  # horizontal, about the local origin

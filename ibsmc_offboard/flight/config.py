@@ -13,6 +13,7 @@ from typing import Literal
 from .. import publish
 from ..errors import UsageError
 from ..failsafe import HEARTBEAT_TIMEOUT_S, Action, FailsafeConfig
+from ..flightcontrol import MPC_THR_XY_MARG_DEFAULT
 from ..mavlink.codec import MavCodec
 from ..mavlink.px4 import (
     MAV_COMP_ID_MISSIONPLANNER,
@@ -110,8 +111,8 @@ SIGNAL_NAMES = {signal.SIGINT: "Ctrl-C", signal.SIGTERM: "SIGTERM", signal.SIGHU
 
 PARAMS = ("MPC_THR_HOVER", "MPC_THR_MIN", "MPC_THR_MAX", "MPC_THR_XY_MARG", "MPC_TILTMAX_AIR",
           "MPC_TILTMAX_LND", "COM_OF_LOSS_T")
-PARAM_DEFAULTS = {"MPC_THR_MIN": 0.12, "MPC_THR_MAX": 1.0, "MPC_THR_XY_MARG": 0.3,
-                  "MPC_TILTMAX_AIR": 45.0,
+PARAM_DEFAULTS = {"MPC_THR_MIN": 0.12, "MPC_THR_MAX": 1.0,
+                  "MPC_THR_XY_MARG": MPC_THR_XY_MARG_DEFAULT, "MPC_TILTMAX_AIR": 45.0,
                   "MPC_TILTMAX_LND": MPC_TILTMAX_LND_DEFAULT_DEG,
                   "COM_OF_LOSS_T": COM_OF_LOSS_T_DEFAULT_S}   # PX4's defaults
 

@@ -247,6 +247,10 @@ class Preflight:
         if not (0.0 <= thr_min < hover < thr_max <= 1.0):
             raise FlightAborted(f"vehicle parameters inconsistent: MPC_THR_MIN {thr_min}, "
                                 f"MPC_THR_HOVER {hover}, MPC_THR_MAX {thr_max}")
+        margin = self.params["MPC_THR_XY_MARG"]
+        if not 0.0 <= margin <= thr_max:
+            raise FlightAborted(f"vehicle parameters inconsistent: MPC_THR_XY_MARG "
+                                f"{margin:.3g} outside [0, MPC_THR_MAX {thr_max:.3g}]")
         self.hover_thrust_norm = hover
         loss_t = self.params["COM_OF_LOSS_T"]
         if 1.0 / cfg.rate_hz > loss_t / 4:
@@ -385,8 +389,7 @@ class Preflight:
             tilt_max_rad=math.radians(tilt_deg),
             thrust_min_norm=self.params.get("MPC_THR_MIN", 0.12),
             thrust_max_norm=self.params.get("MPC_THR_MAX", 1.0),
-            thrust_xy_margin_norm=min(max(self.params.get("MPC_THR_XY_MARG", 0.3), 0.0),
-                                      self.params.get("MPC_THR_MAX", 1.0)),
+            thrust_xy_margin_norm=self.params["MPC_THR_XY_MARG"],
             speed_max_m_s=float(lim.max_speed_m_s) * 1.5 + 0.5,
             accel_max_m_s2=max(10.0, 2.0 * float(lim.max_accel_m_s2)),
             geofence_radius_m=float(lim.geofence_radius_m),

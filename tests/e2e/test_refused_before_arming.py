@@ -16,6 +16,7 @@ sys.path.insert(0, str(ROOT / "tests" / "unit"))
 from test_feasibility import fast_stadium  # noqa: E402
 
 from ibsmc_offboard.cli.fly import main  # noqa: E402
+from ibsmc_offboard.failsafe import EXIT_ABORTED  # noqa: E402
 
 pytestmark = pytest.mark.e2e
 STADIUM = ROOT / "missions" / "stadium.yaml"
@@ -52,3 +53,20 @@ def test_a_vehicle_that_says_it_hovers_at_75_percent_is_not_armed(tmp_path: Path
     modes = truth_modes(tmp_path, 0)
     assert modes and all(armed == 0 for _, _, armed in modes), modes[-3:]
     assert all(mode != "OFFBOARD" for _, mode, _ in modes)
+
+
+def test_a_horizontal_margin_above_the_thrust_limit_is_refused_before_arming(
+        tmp_path: Path) -> None:
+    """MPC_THR_XY_MARG (the thrust the IB-SMC keeps for the horizontal when the vertical
+    takes it, as PX4's PositionControl::_velocityControl does) above MPC_THR_MAX cannot be
+    kept: one line naming both parameters, and the vehicle is never armed."""
+    params = ["--param", "MPC_THR_HOVER=0.3", "--param", "MPC_THR_MAX=0.35",
+              "--param", "MPC_THR_XY_MARG=0.5"]
+    with mock(0, tmp_path, speed=0.0, extra=params) as sim:
+        code, _, err = finish(start_fly(STADIUM, sim.client_port, tmp_path))
+    assert code == EXIT_ABORTED and "Traceback" not in err, (code, err)
+    line = [ln for ln in err.splitlines() if "MPC_THR_XY_MARG" in ln]
+    assert len(line) == 1, err
+    assert "MPC_THR_XY_MARG 0.5 outside [0, MPC_THR_MAX 0.35]" in line[0], line
+    modes = truth_modes(tmp_path, 0)
+    assert modes and all(armed == 0 for _, _, armed in modes), modes[-3:]

@@ -4,14 +4,20 @@ of it: a vehicle that falls behind slows the path down, and stays on it."""
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 
 import numpy as np
 import pytest
 from test_tracker import DT, Line, Recording, fly_to, make, sample
 
 from ibsmc_offboard.flight.controllers import IbsmcControl, Px4PassThrough
-from ibsmc_offboard.flight.tracker import Phase
-from ibsmc_offboard.flightcontrol import AttitudeSetpoint, Envelope, IbsmcOffboardController
+from ibsmc_offboard.flight.tracker import Phase, Sample, Tracker
+from ibsmc_offboard.flightcontrol import (
+    AttitudeSetpoint,
+    Envelope,
+    IbsmcOffboardController,
+    Vec3,
+)
 from ibsmc_offboard.params import CONFIG_DIR, load_airframe, load_gains
 from ibsmc_offboard.trajectory.pacing import ReferencePacer, scaled_sample
 from ibsmc_offboard.vehicle import MAV_LANDED_STATE_IN_AIR
@@ -49,6 +55,24 @@ def _ibsmc() -> IbsmcControl:
     af = load_airframe(CONFIG_DIR / "airframe_x.yaml")
     gains = load_gains(CONFIG_DIR / "gains_flight.yaml").translational
     return IbsmcControl(IbsmcOffboardController(gains, af, Envelope(), 0.5))
+
+
+def _fly_ibsmc_path(until_s: float, vehicle_at: Callable[[float, Vec3], Sample]
+                    ) -> tuple[Tracker, list]:
+    """The IB-SMC tracker from its takeoff on the path to until_s, every DT, the vehicle
+    as vehicle_at(t, the reference's position) says; the tracker and its steps."""
+    tr, _ = make(controller=_ibsmc(), max_error_m=50.0)
+    tr.step(sample(0.0))
+    tr.start_stream(0.0)
+    tr.take_off(0.0)
+    t, steps = 0.0, []
+    while t < until_s:
+        t = round(t + DT, 6)
+        assert tr.trajectory is not None
+        ref = tr.trajectory.sample(t - tr.t0)
+        at = vehicle_at(t, (float(ref.p[0]), float(ref.p[1]), float(ref.p[2])))
+        steps.append(tr.step(at, engaged=True))
+    return tr, steps
 
 
 def test_a_vehicle_left_behind_slows_the_ibsmc_path_not_px4s() -> None:
@@ -273,17 +297,11 @@ def test_the_tracker_counts_a_tilt_limited_command_as_no_lost_thrust() -> None:
     the IB-SMC's command sits at its tilt limit (the envelope's 35 deg), not its thrust
     limit, for 3 s and more; the tracker slows the path (the command saturated) but never says
     "lost effectiveness", and the pacer's cap stays 1."""
-    tr, _ = make(controller=_ibsmc(), max_error_m=50.0)
-    tr.step(sample(0.0))
-    tr.start_stream(0.0)
-    tr.take_off(0.0)
-    t, steps = 0.0, []
-    while t < 6.0:
-        t = round(t + DT, 6)
-        assert tr.trajectory is not None
-        ref = tr.trajectory.sample(t - tr.t0)
-        p = (float(ref.p[0]), min(4.0, max(0.0, 2.0 * (t - 2.0))), float(ref.p[2]))
-        steps.append(tr.step(sample(t, p, landed=MAV_LANDED_STATE_IN_AIR), engaged=True))
+    def pushed_east(t: float, ref: Vec3) -> Sample:
+        p = (ref[0], min(4.0, max(0.0, 2.0 * (t - 2.0))), ref[2])
+        return sample(t, p, landed=MAV_LANDED_STATE_IN_AIR)
+
+    tr, steps = _fly_ibsmc_path(6.0, pushed_east)
     sent = [s.command.setpoint for s in steps if s.command is not None]
     sps = [sp for sp in sent if isinstance(sp, AttitudeSetpoint)]
     assert len(sps) == len(sent) > 150
@@ -300,25 +318,16 @@ def test_the_tracker_says_when_the_yaw_runs_away_and_when_it_is_back() -> None:
     countering the spin, one when the path's heading is held again."""
     from test_tracker import attitude, position
 
-    from ibsmc_offboard.flight.tracker import Sample
     from ibsmc_offboard.vehicle import AttitudeSample
 
-    tr, _ = make(controller=_ibsmc(), max_error_m=50.0)
-    tr.step(sample(0.0))
-    tr.start_stream(0.0)
-    tr.take_off(0.0)
-    t, notes = 0.0, []
-    while t < 5.0:
-        t = round(t + DT, 6)
-        assert tr.trajectory is not None
-        ref = tr.trajectory.sample(t - tr.t0)
+    def spinning(t: float, ref: Vec3) -> Sample:
         r = -4.0 if 3.0 <= t < 4.0 else 0.0
         a = attitude(t)
         att = AttitudeSample(a.time_s, a.q_ned_frd, 0.0, 0.0, 0.0, (0.0, 0.0, r), a.arrival_s)
-        p = (float(ref.p[0]), float(ref.p[1]), float(ref.p[2]))
-        step = tr.step(Sample(position(t, p), att, MAV_LANDED_STATE_IN_AIR, None),
-                       engaged=True)
-        notes += [n for n in step.notes if n.startswith("yaw ")]
+        return Sample(position(t, ref), att, MAV_LANDED_STATE_IN_AIR, None)
+
+    _, steps = _fly_ibsmc_path(5.0, spinning)
+    notes = [n for s in steps for n in s.notes if n.startswith("yaw ")]
     assert len(notes) == 2, notes
     assert notes[0].startswith("yaw running away at t=3.0 s (-4.0 rad/s)")
     assert notes[1].startswith("yaw back under control at t=4.0 s")
