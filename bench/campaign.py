@@ -289,7 +289,12 @@ def first_flight_time(log: Path) -> float:
 
 
 def outcome(res: dict[str, Any], max_height_m: float) -> dict[str, Any]:
-    """A flight's result (:func:`ibsmc_offboard.simflight.run_flight`) as the CSV's columns."""
+    """A flight's result (:func:`ibsmc_offboard.simflight.run_flight`) as the CSV's columns.
+    Failed: ``ibsmc-fly`` exited non-zero, the vehicle did not land and disarm, its true
+    height broke the mission's limit, or it hit the ground outside its landing
+    (:func:`ibsmc_offboard.simflight.contact_in_flight`)."""
+    from ibsmc_offboard.simflight import contact_in_flight, contact_text
+
     truth = res.get("truth") or {}
     tvt = truth.get("tracking_vs_truth") or {}
     est = truth.get("estimate_minus_truth") or {}
@@ -302,11 +307,17 @@ def outcome(res: dict[str, Any], max_height_m: float) -> dict[str, Any]:
     breach = not (height <= max_height_m + HEIGHT_MARGIN_M)      # NaN: no truth, a breach
     failsafe = bool(phases.get("failsafe", 0)) or code in (3, 5)
     reason = str(res.get("reason") or ("timed out" if code is None else ""))
+    crash = contact_in_flight(res)
+    if crash is not None:
+        # the mock's ground lets a vehicle that fell onto it fly on: a crash all the same
+        reason = f"{contact_text(crash)}; {reason}"
     started = _num(res.get("offboard_t_s"))
     return {
         "exit_code": -1 if code is None else int(code), "reason": reason[:200],
         "landed": landed, "failsafe": failsafe,
-        "failed": bool(code != 0 or not landed or breach),
+        "failed": bool(code != 0 or not landed or breach or crash is not None),
+        "ground_contact": "" if crash is None else f"{crash['t_s']:.2f}:{crash['sink_m_s']:.2f}:"
+                                                   f"{crash['phase']}",
         "true_height_max_m": height,
         "rms_3d_m": _num(tvt.get("rms_3d_m")), "max_3d_m": _num(tvt.get("max_3d_m")),
         "est_rms_3d_m": _num(tk.get("rms_3d_m")), "est_max_3d_m": _num(tk.get("max_3d_m")),
@@ -415,7 +426,7 @@ FIELDS = [*Draw.__dataclass_fields__, "controller", "exit_code", "reason", "land
           "failsafe", "failed", "true_height_max_m", "rms_3d_m", "max_3d_m", "est_rms_3d_m",
           "est_max_3d_m", "estimate_error_rms_m", "samples", "all_waypoints_passed",
           "offboard_t_s", "sim_s", "lockstep_held", "streams", "estimate_error_bins",
-          "fly_tail",
+          "ground_contact", "fly_tail",
           *classes.FIELDS]
 #: timing.csv: how the host ran it (wall, CPU, the mock's clock): not judged
 TIMING_FIELDS = ["index", "controller", "wall_s", "mock_cpu_s", "sim_s", "done_s",

@@ -27,6 +27,8 @@ from .simflight import (
     FLY_NICE,
     STADIUM,
     STADIUM_HOME,
+    contact_in_flight,
+    contact_text,
     flight_outputs,
     flight_result,
     fly_command,
@@ -100,7 +102,12 @@ def main(argv: Sequence[str] | None = None) -> int:
     if not landed:
         print(f"demo: the flight did not land (exit {res.get('exit_code')}); see "
               f"{args.out / 'fly.log'}", file=sys.stderr)
-    return 0 if landed else 1
+    crash = contact_in_flight(res)
+    if crash is not None:
+        print(f"demo: the vehicle {contact_text(crash)}, outside its landing: a crash on a "
+              f"real airframe (the mock's ground let it fly on); see {args.out / 'truth.csv'}",
+              file=sys.stderr)
+    return 0 if landed and crash is None else 1
 
 
 if __name__ == "__main__":

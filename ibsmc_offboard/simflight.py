@@ -27,9 +27,10 @@ from .flightlog import ErrorStats, read_flight_log
 from .geodesy import project, reproject
 from .simproc import child_env, launch_mock, mock_args, stop_process
 
-__all__ = ["FLY_NICE", "STADIUM", "STADIUM_HOME", "flight_outputs", "flight_result",
-           "fly_command", "mock_closing_line", "mock_command", "read_truth", "run_flight",
-           "stop_process", "truth_errors"]
+__all__ = ["FLY_NICE", "STADIUM", "STADIUM_HOME", "contact_in_flight", "contact_text",
+           "flight_outputs", "flight_result", "fly_command", "ground_contacts",
+           "mock_closing_line", "mock_command", "read_truth", "run_flight", "stop_process",
+           "truth_errors"]
 
 STADIUM = MISSIONS_DIR / "stadium.yaml"
 # The stadium's P1 (paper section 4.2) at the mock's assumed 30 m AMSL (sitl_mock.config).
@@ -138,6 +139,41 @@ def truth_errors(log_path: Path, truth_path: Path, home: tuple[float, float, flo
                                             for k, v in sorted(bins.items()))}
 
 
+#: the height the vehicle must first have reached before a return to the ground counts as a
+#: contact: a lift-off that settles back below it (a spool-up hop) is still the takeoff's
+CONTACT_AFTER_HEIGHT_M = 0.5
+#: the flight log's phases in which the vehicle is meant to meet the ground
+LANDING_PHASES = ("land", "landed")
+
+
+def ground_contacts(truth: dict[str, list[float]], log_path: Path) -> list[dict[str, Any]]:
+    """Every time the vehicle came back onto the ground after its first climb past
+    :data:`CONTACT_AFTER_HEIGHT_M`, from the mock's truth (its ground holds ``down_m`` at
+    exactly 0: sitl_mock/world.py ``World._ground``): the vehicle time, the sink speed in
+    the last row above the ground (m/s, downward) and the flight log's phase then.
+
+    The mock's ground never breaks anything (it levels the vehicle and lets it fly on), so
+    a fall onto it mid-mission can look like a flight that recovered; a contact outside
+    :data:`LANDING_PHASES` is what a real airframe meets as a crash (``in_flight``)."""
+    ts, downs, vds = truth["time_s"], truth["down_m"], truth["vd_m_s"]
+    phases: list[tuple[float, str]] = []
+    with contextlib.suppress(OSError, KeyError, ValueError):
+        phases = [(float(r["time_s"]), str(r["phase"])) for r in read_flight_log(log_path).rows]
+    times = [t for t, _ in phases]
+    out: list[dict[str, Any]] = []
+    risen = False
+    for i in range(1, len(ts)):
+        if not risen:
+            risen = -downs[i] >= CONTACT_AFTER_HEIGHT_M
+            continue
+        if downs[i] >= 0.0 > downs[i - 1]:
+            k = bisect.bisect_right(times, ts[i]) - 1
+            phase = phases[k][1] if k >= 0 else "preflight"
+            out.append({"t_s": ts[i], "sink_m_s": vds[i - 1], "phase": phase,
+                        "in_flight": phase not in LANDING_PHASES})
+    return out
+
+
 #: the estimator error's vehicle-time bins (s), airborne: two flights of one world are
 #: compared over the bins both flew (their track phases cover different vehicle times
 #: when one is slowed down, and the GPS's drift is slow)
@@ -222,8 +258,9 @@ def flight_result(out: Path, exit_code: int | None, stdout: str,
                   home: tuple[float, float, float]) -> dict[str, Any]:
     """A flown flight's result from the files in ``out`` (:func:`flight_outputs`):
     ``ibsmc-fly``'s summary, its exit code and output, the mock's closing line, the true
-    height's maximum and the tracking error against the truth (``truth``: an ``error``
-    entry where the files cannot be compared)."""
+    height's maximum, the vehicle's returns to the ground (``ground_contacts``:
+    :func:`ground_contacts`) and the tracking error against the truth (``truth``: an
+    ``error`` entry where the files cannot be compared)."""
     log, summary, truth = out / "flight.csv", out / "summary.json", out / "truth.csv"
     result: dict[str, Any] = {}
     if summary.exists():
@@ -235,12 +272,24 @@ def flight_result(out: Path, exit_code: int | None, stdout: str,
         with contextlib.suppress(KeyError, ValueError, OSError):
             cols = read_truth(truth)
             result["true_height_max_m"] = -min(cols["down_m"]) if cols["down_m"] else None
+            result["ground_contacts"] = ground_contacts(cols, log)
     if log.exists() and truth.exists():
         try:
             result["truth"] = truth_errors(log, truth, home)
         except (KeyError, ValueError, OSError) as exc:
             result["truth"] = {"error": str(exc)}
     return result
+
+
+def contact_in_flight(result: dict[str, Any]) -> dict[str, Any] | None:
+    """The first of a flight result's ground contacts outside its landing (a crash on a
+    real airframe), None when there is none."""
+    return next((c for c in result.get("ground_contacts") or () if c["in_flight"]), None)
+
+
+def contact_text(c: dict[str, Any]) -> str:
+    """A ground contact in words: "hit the ground at 8.8 m/s in the takeoff (t=30.3 s)"."""
+    return f"hit the ground at {c['sink_m_s']:.1f} m/s in the {c['phase']} (t={c['t_s']:.1f} s)"
 
 
 def mock_closing_line(path: Path) -> str:
