@@ -378,8 +378,8 @@ def format_table(s: dict[str, Any]) -> str:
                                        "controller sees)")):
         q = s[f"ratio_{key}"]
         lines.append(f"IB-SMC / P-PID, {what}: {q['geomean']:.3f} (bootstrap 95 % interval "
-                     f"{q['lo']:.3f}-{q['hi']:.3f}; geometric mean of {q['pairs']} paired "
-                     f"draws; IB-SMC lower in {q['ibsmc_better']} of them)")
+                     f"{q['lo']:.3f}-{q['hi']:.3f}; geometric mean of the {q['pairs']} draws "
+                     f"both flew through; IB-SMC lower in {q['ibsmc_better']} of them)")
         lines.append("")
     if s.get("classes"):
         lines.append(classes.format_classes(s))

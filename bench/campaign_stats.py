@@ -135,8 +135,12 @@ def summarize(rows: Sequence[dict[str, Any]], seed: int = 0) -> dict[str, Any]:
                             "differ": sum(1 for x in agree if x is False),
                             "unknown": sum(1 for x in agree if x is None)}
     out["left_lockstep"] = sum(1 for r in rows if not as_bool(r.get("lockstep_held", True)))
+    # the ratios over the pairs both flew through (as per noise class: a failed flight's
+    # figures are of part of the path, or of a path that ended on the ground)
+    failed = {int(r["index"]) for r in rows if as_bool(r["failed"])}
+    through = [r for r in rows if int(r["index"]) not in failed]
     for key in ("rms_3d_m", "est_rms_3d_m"):
-        p = pairs(rows, key)
+        p = pairs(through, key)
         g, lo, hi = ratio_ci([x[1] for x in p], [x[2] for x in p], seed=seed)
         wins = sum(1 for _, va, vb in p if va < vb)
         out[f"ratio_{key}"] = {"pairs": len(p), "geomean": g, "lo": lo, "hi": hi,

@@ -29,8 +29,8 @@ from .simproc import child_env, launch_mock, mock_args, stop_process
 
 __all__ = ["FLY_NICE", "STADIUM", "STADIUM_HOME", "contact_in_flight", "contact_text",
            "flight_outputs", "flight_result", "fly_command", "ground_contacts",
-           "mock_closing_line", "mock_command", "read_truth", "run_flight", "stop_process",
-           "truth_errors"]
+           "log_phases", "mock_closing_line", "mock_command", "read_truth", "run_flight",
+           "stop_process", "truth_errors"]
 
 STADIUM = MISSIONS_DIR / "stadium.yaml"
 # The stadium's P1 (paper section 4.2) at the mock's assumed 30 m AMSL (sitl_mock.config).
@@ -146,19 +146,25 @@ CONTACT_AFTER_HEIGHT_M = 0.5
 LANDING_PHASES = ("land", "landed")
 
 
-def ground_contacts(truth: dict[str, list[float]], log_path: Path) -> list[dict[str, Any]]:
+def log_phases(log_path: Path) -> list[tuple[float, str]]:
+    """The flight log's (vehicle time, phase) rows; [] when it cannot be read."""
+    with contextlib.suppress(OSError, KeyError, ValueError):
+        return [(float(r["time_s"]), str(r["phase"])) for r in read_flight_log(log_path).rows]
+    return []
+
+
+def ground_contacts(truth: dict[str, list[float]], phases: Sequence[tuple[float, str]]
+                    ) -> list[dict[str, Any]]:
     """Every time the vehicle came back onto the ground after its first climb past
     :data:`CONTACT_AFTER_HEIGHT_M`, from the mock's truth (its ground holds ``down_m`` at
     exactly 0: sitl_mock/world.py ``World._ground``): the vehicle time, the sink speed in
-    the last row above the ground (m/s, downward) and the flight log's phase then.
+    the last row above the ground (m/s, downward) and the flight's phase then (``phases``:
+    :func:`log_phases`, in time order).
 
     The mock's ground never breaks anything (it levels the vehicle and lets it fly on), so
     a fall onto it mid-mission can look like a flight that recovered; a contact outside
     :data:`LANDING_PHASES` is what a real airframe meets as a crash (``in_flight``)."""
     ts, downs, vds = truth["time_s"], truth["down_m"], truth["vd_m_s"]
-    phases: list[tuple[float, str]] = []
-    with contextlib.suppress(OSError, KeyError, ValueError):
-        phases = [(float(r["time_s"]), str(r["phase"])) for r in read_flight_log(log_path).rows]
     times = [t for t, _ in phases]
     out: list[dict[str, Any]] = []
     risen = False
@@ -272,7 +278,7 @@ def flight_result(out: Path, exit_code: int | None, stdout: str,
         with contextlib.suppress(KeyError, ValueError, OSError):
             cols = read_truth(truth)
             result["true_height_max_m"] = -min(cols["down_m"]) if cols["down_m"] else None
-            result["ground_contacts"] = ground_contacts(cols, log)
+            result["ground_contacts"] = ground_contacts(cols, log_phases(log))
     if log.exists() and truth.exists():
         try:
             result["truth"] = truth_errors(log, truth, home)

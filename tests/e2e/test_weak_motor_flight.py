@@ -13,6 +13,7 @@ from flight_rig import STADIUM_HOME, finish, mock, start_fly, summary
 
 from ibsmc_offboard.flightlog import read_flight_log
 from ibsmc_offboard.mission import load_mission, plan
+from ibsmc_offboard.simflight import contact_in_flight, ground_contacts, log_phases, read_truth
 
 ROOT = Path(__file__).resolve().parents[2]
 pytestmark = pytest.mark.e2e
@@ -51,6 +52,16 @@ def test_a_weak_motor_with_payload_and_wind_flies_the_stadium_slower_and_lands(
     # slowed: the reference (takeoff to the last hold) took longer than planned
     assert flown_s > 1.3 * planned_s, (flown_s, planned_s)
     assert s["summary"]["tracking"]["max_3d_m"] < 2.0, s["summary"]["tracking"]
+    landing = assert_no_fall(tmp_path)
+    assert [c["phase"] for c in landing] == ["land"], landing     # the touchdown, seen
+
+
+def assert_no_fall(tmp: Path) -> list[dict]:
+    """The mock's truth: the vehicle met the ground only in its landing (a fall onto the
+    mock's ground, which lets a vehicle fly on, is a crash); its ground contacts."""
+    contacts = ground_contacts(read_truth(tmp / "truth0.csv"), log_phases(tmp / "fly.csv"))
+    assert contact_in_flight({"ground_contacts": contacts}) is None, contacts
+    return contacts
 
 
 def test_an_infeasible_draw_ends_in_a_controlled_landing_with_the_reason(
@@ -88,3 +99,4 @@ def test_an_infeasible_draw_ends_in_a_controlled_landing_with_the_reason(
     assert s["landed"] and s["disarmed"], s
     rows = read_flight_log(tmp_path / "fly.csv").rows
     assert any(r["phase"] == "land" for r in rows) and rows[-1]["phase"] == "landed"
+    assert_no_fall(tmp_path)

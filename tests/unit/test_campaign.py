@@ -80,7 +80,10 @@ def test_summary_counts_failsafes_failures_and_the_table_says_them() -> None:
     assert s["controllers"]["px4"]["rms_3d_m"]["worst"] == math.inf     # failed ones rank last
     assert s["controllers"]["px4"]["rms_3d_m"]["median"] == math.inf
     assert s["ratio_rms_3d_m"]["geomean"] == pytest.approx(0.5)
-    assert s["ratio_rms_3d_m"]["ibsmc_better"] == 4 and s["pairs_started_apart"] == 0
+    # the ratio over the two draws both flew through (a failed flight's figures are of
+    # part of the path, or of one that ended on the ground)
+    assert s["ratio_rms_3d_m"]["pairs"] == 2 and s["ratio_rms_3d_m"]["ibsmc_better"] == 2
+    assert s["pairs_started_apart"] == 0
     table = cp.format_table(s)
     assert "| IB-SMC | 4 | 0.250 |" in table and "| P-PID (PX4) | 4 | failed |" in table
     assert "0.500 (bootstrap" in table
@@ -205,3 +208,45 @@ def test_a_pairs_estimator_error_is_compared_over_the_vehicle_time_both_flew() -
     s = st.summarize(rows)
     assert s["noise"]["on"]["pairs_estimate"] == 2
     assert s["noise"]["on"]["pairs_same_estimate"] == 1
+
+
+def _truth(heights: list[tuple[float, float]]) -> dict[str, list[float]]:
+    """Truth columns of a vertical flight: (time, height) rows, the sink speed between
+    rows (the mock's ground holds ``down_m`` at exactly 0)."""
+    ts = [t for t, _ in heights]
+    downs = [0.0 if h <= 0.0 else -h for _, h in heights]
+    vds = [0.0] + [(downs[i] - downs[i - 1]) / (ts[i] - ts[i - 1]) for i in range(1, len(ts))]
+    return {"time_s": ts, "down_m": downs, "vd_m_s": vds}
+
+
+def test_a_fall_onto_the_ground_outside_the_landing_is_a_crash() -> None:
+    """Campaign draw 92's P-PID flight: the vehicle fell from 4.6 m onto the mock's ground
+    at 8.8 m/s in the takeoff, the ground levelled it, it flew on and landed: counted a
+    success until the truth's ground contacts were judged. A hop of the spool-up (below
+    0.5 m) and the landing's touchdown are no crash; a fall in the takeoff is, with the
+    sink speed and the phase in the reason."""
+    from ibsmc_offboard.simflight import contact_in_flight, ground_contacts
+
+    heights = [(0.0, 0.0), (0.5, 0.2), (1.0, 0.0),              # a spool-up hop
+               (2.0, 3.0), (3.0, 4.6), (3.5, 0.2), (3.52, 0.0),  # the fall: 10 m/s
+               (5.0, 5.0), (9.0, 5.0), (10.0, 0.3), (10.5, 0.15),  # on, and the landing
+               (11.0, 0.0)]
+    phases = [(0.0, "preflight"), (0.4, "takeoff"), (6.0, "track"), (9.0, "land"),
+              (11.2, "landed")]
+    contacts = ground_contacts(_truth(heights), phases)
+    assert [(c["t_s"], c["phase"], c["in_flight"]) for c in contacts] == [
+        (3.52, "takeoff", True), (11.0, "land", False)]
+    assert contacts[0]["sink_m_s"] == pytest.approx(8.8) and \
+        contacts[1]["sink_m_s"] == pytest.approx(0.3)
+    res = {"exit_code": 0, "landed": True, "disarmed": True, "true_height_max_m": 5.0,
+           "reason": "landed and disarmed", "ground_contacts": contacts}
+    assert contact_in_flight(res) is contacts[0]
+    row = cp.outcome(res, max_height_m=10.0)
+    assert row["failed"] and row["landed"], row
+    assert row["reason"].startswith("hit the ground at 8.8 m/s in the takeoff (t=3.5 s)")
+    assert row["ground_contact"] == "3.52:8.80:takeoff"
+    # the same flight without the fall: a success, no contact in flight
+    clean = [h for h in heights if not 3.0 < h[0] < 5.0]
+    res["ground_contacts"] = ground_contacts(_truth(clean), phases)
+    row = cp.outcome(res, max_height_m=10.0)
+    assert not row["failed"] and row["ground_contact"] == "", row
