@@ -347,8 +347,11 @@ def _stopped_at(clock: str) -> float:
     """The vehicle time the flight took, from the mock's closing line: where the lockstep
     ended (``until t=``: the client's goodbye, deterministic), else where the mock
     stopped (NaN: neither; free-running, that depends on when it was stopped)."""
-    if ", until t=" in clock:
-        return _num(clock.rsplit(", until t=", 1)[1].split(",", 1)[0])
+    from ibsmc_offboard.simflight import lockstep_until
+
+    until = lockstep_until(clock)
+    if until == until:
+        return until
     head = clock.removeprefix("ibsmc-sim: ").removeprefix("stopped at t=")
     return _num(head.split(" ", 1)[0]) if head != clock else math.nan
 

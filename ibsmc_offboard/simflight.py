@@ -29,8 +29,8 @@ from .simproc import child_env, launch_mock, mock_args, stop_process
 
 __all__ = ["FLY_NICE", "STADIUM", "STADIUM_HOME", "contact_in_flight", "contact_text",
            "flight_outputs", "flight_result", "fly_command", "ground_contacts",
-           "log_phases", "mock_closing_line", "mock_command", "read_truth", "run_flight",
-           "stop_process", "truth_errors"]
+           "judged_truth", "lockstep_until", "log_phases", "mock_closing_line",
+           "mock_command", "read_truth", "run_flight", "stop_process", "truth_errors"]
 
 STADIUM = MISSIONS_DIR / "stadium.yaml"
 # The stadium's P1 (paper section 4.2) at the mock's assumed 30 m AMSL (sitl_mock.config).
@@ -276,7 +276,7 @@ def flight_result(out: Path, exit_code: int | None, stdout: str,
     result["mock_clock"] = mock_closing_line(out / "mock.log")
     if truth.exists():
         with contextlib.suppress(KeyError, ValueError, OSError):
-            cols = read_truth(truth)
+            cols = judged_truth(read_truth(truth), lockstep_until(result["mock_clock"]))
             result["true_height_max_m"] = -min(cols["down_m"]) if cols["down_m"] else None
             result["ground_contacts"] = ground_contacts(cols, log_phases(log))
     if log.exists() and truth.exists():
@@ -285,6 +285,28 @@ def flight_result(out: Path, exit_code: int | None, stdout: str,
         except (KeyError, ValueError, OSError) as exc:
             result["truth"] = {"error": str(exc)}
     return result
+
+
+def lockstep_until(clock: str) -> float:
+    """The vehicle time the lockstep ended at, from the mock's closing line (``until t=``:
+    the client's goodbye, the same in every run); NaN when it has none."""
+    if ", until t=" not in clock:
+        return math.nan
+    try:
+        return float(clock.rsplit(", until t=", 1)[1].split(",", 1)[0])
+    except ValueError:
+        return math.nan
+
+
+def judged_truth(cols: dict[str, list[float]], until_s: float) -> dict[str, list[float]]:
+    """The truth's rows up to ``until_s`` (all of them when NaN). After a lockstep ends
+    the mock free-runs, and a vehicle left in the air (PX4's failsafe) goes on in the
+    truth for as long as the mock is left running, which the host decides: a judged
+    figure (the height, the ground contacts) covers the flight up to its goodbye."""
+    if until_s != until_s:
+        return cols
+    n = bisect.bisect_right(cols["time_s"], until_s + 1e-6)
+    return {k: v[:n] for k, v in cols.items()}
 
 
 def contact_in_flight(result: dict[str, Any]) -> dict[str, Any] | None:

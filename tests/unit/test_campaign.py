@@ -250,3 +250,23 @@ def test_a_fall_onto_the_ground_outside_the_landing_is_a_crash() -> None:
     res["ground_contacts"] = ground_contacts(_truth(clean), phases)
     row = cp.outcome(res, max_height_m=10.0)
     assert not row["failed"] and row["ground_contact"] == "", row
+
+
+def test_the_truth_is_judged_up_to_the_lockstep_goodbye() -> None:
+    """After the client's goodbye the mock free-runs, and a vehicle left in PX4's Hold goes
+    on in the truth for as long as the host keeps the mock running (campaign draw 39's
+    P-PID: its fall onto the ground at 29.4 s was in one run's truth and not in the next):
+    a judged figure covers the truth up to the closing line's ``until t=``."""
+    from ibsmc_offboard.simflight import ground_contacts, judged_truth, lockstep_until
+
+    clock = ("ibsmc-sim: stopped at t=30.46 s, lockstep free (engaged 1, ticks 1503, "
+             "until t=30.03, released: the client said goodbye 1), faults 1")
+    assert lockstep_until(clock) == pytest.approx(30.03)
+    assert math.isnan(lockstep_until("ibsmc-sim: stopped at t=30.46 s, faults 0"))
+    truth = _truth([(0.0, 0.0), (20.0, 5.0), (30.0, 5.0), (30.03, 4.9), (30.4, 0.1),
+                    (30.45, 0.0)])
+    phases = [(0.0, "preflight"), (1.0, "takeoff"), (29.0, "failsafe")]
+    assert [c["t_s"] for c in ground_contacts(truth, phases)] == [30.45]
+    cut = judged_truth(truth, lockstep_until(clock))
+    assert cut["time_s"][-1] == 30.03 and ground_contacts(cut, phases) == []
+    assert judged_truth(truth, math.nan) is truth
