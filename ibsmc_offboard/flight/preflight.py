@@ -38,6 +38,7 @@ from ..failsafe import (
 )
 from ..feasibility import preflight_refusal
 from ..flightcontrol import (
+    MPC_THR_XY_MARG_DEFAULT,
     Envelope,
     IbsmcOffboardController,
 )
@@ -236,9 +237,10 @@ class Preflight:
             if got:
                 self.params[name] = self.state.params[name].value
             elif name in PARAM_DEFAULTS or name in AUTO_PARAMS:
-                self.params[name] = PARAM_DEFAULTS.get(name) or AUTO_PARAM_DEFAULTS[name]
-                self.report(f"warning: {name} not read, using PX4's default "
-                            f"{PARAM_DEFAULTS[name]}")
+                default = PARAM_DEFAULTS[name] if name in PARAM_DEFAULTS \
+                    else AUTO_PARAM_DEFAULTS[name]
+                self.params[name] = default
+                self.report(f"warning: {name} not read, using PX4's default {default}")
             else:
                 self.report(f"warning: {name} not read, using the airframe's hover thrust "
                             f"{self.airframe.hover_thrust_norm:.3f}")
@@ -389,7 +391,7 @@ class Preflight:
             tilt_max_rad=math.radians(tilt_deg),
             thrust_min_norm=self.params.get("MPC_THR_MIN", 0.12),
             thrust_max_norm=self.params.get("MPC_THR_MAX", 1.0),
-            thrust_xy_margin_norm=self.params["MPC_THR_XY_MARG"],
+            thrust_xy_margin_norm=self.params.get("MPC_THR_XY_MARG", MPC_THR_XY_MARG_DEFAULT),
             speed_max_m_s=float(lim.max_speed_m_s) * 1.5 + 0.5,
             accel_max_m_s2=max(10.0, 2.0 * float(lim.max_accel_m_s2)),
             geofence_radius_m=float(lim.geofence_radius_m),

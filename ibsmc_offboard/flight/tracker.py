@@ -27,16 +27,17 @@ from __future__ import annotations
 
 import math
 from collections.abc import Callable
-from dataclasses import dataclass, field, replace
+from dataclasses import dataclass, replace
 from enum import Enum
 from typing import Any
 
 from ..effectiveness import EffectivenessWatch, HoverThrustWatch
 from ..estimate import EstimateGuard, GuardResult
 from ..failsafe import EXIT_ABORTED, EXIT_LINK, Action, Decision, Supervisor, VehicleView
-from ..flightcontrol import AttitudeSetpoint, Envelope
+from ..flightcontrol import AttitudeSetpoint, Envelope, yaw_note
 from ..frames import wrap_pi
 from ..ground_contact import GroundContact
+from ..impact import ImpactWatch
 from ..trajectory import DescentPlan, HoldReference, Trajectory
 from ..trajectory.pacing import ReferencePacer, scaled_sample
 from ..trajectory.waypoint_book import TRACKING_PHASES, WaypointBook
@@ -49,6 +50,7 @@ from ..vehicle import (
     PositionSample,
 )
 from .controllers import SETPOINT_COLUMNS, Command, ControlInput, Controller, Reference
+from .steps import Admission, Step
 
 Vec3 = tuple[float, float, float]
 #: the phases of the log whose rows are tracking (the tracking-error rule, waypoints)
@@ -104,40 +106,6 @@ class Sample:
         return self.position.time_s
 
 
-@dataclass(frozen=True)
-class Admission:
-    """The estimate guard's verdict on a sample. ``position``: the sample in the flight's
-    frame, or None (held or refused: the last admitted one stays the estimate)."""
-
-    position: PositionSample | None
-    decision: Decision | None = None
-    #: an estimator reset re-based now: time_s, north_m, east_m, down_m (the step)
-    reset: dict[str, float] | None = None
-    note: str | None = None
-    #: not newer than the last admitted sample (UDP reordering, or a sample behind one
-    #: forged ahead): refused before anything else, and nothing of the step runs
-    out_of_order: bool = False
-
-
-@dataclass
-class Step:
-    """What one sample gave: the command to send (None: none, see ``decision``), the log
-    row of it, decisions for the runtime to carry out, and what to report."""
-
-    command: Command | None = None
-    row: dict[str, Any] | None = None
-    decisions: list[Decision] = field(default_factory=list)
-    notes: list[str] = field(default_factory=list)
-    #: the desired position and its error (desired - estimate), for the status published
-    desired: Vec3 = (math.nan, math.nan, math.nan)
-    error: Vec3 = (math.nan, math.nan, math.nan)
-    phase: str = ""
-    refused: bool = False            # a setpoint was computed and refused
-    admission: Admission | None = None
-    #: the control ran on this sample (its command, or its refusal, is in the step)
-    controlled: bool = False
-
-
 class Tracker:
     """See the module docstring. ``params``: PX4's parameters as read (COM_OF_LOSS_T,
     MPC_TILTMAX_LND), shared with the preflight that fills them in."""
@@ -176,6 +144,7 @@ class Tracker:
         self.effectiveness = EffectivenessWatch()
         #: the hover-thrust estimate against MPC_THR_MAX (with the pacer), else None
         self.hover_watch: HoverThrustWatch | None = None
+        self.impact: ImpactWatch | None = None   # a fall onto the ground (impact.py)
         self._slowed = False
         self._yaw_countered = False      # the IB-SMC's yaw setpoint counters a runaway
         #: the last sample the estimate guard admitted (in the flight's frame), None
@@ -209,6 +178,7 @@ class Tracker:
         self.hover_watch = None if self.pacer is None or peak is None else HoverThrustWatch(
             hover_thrust_norm, envelope.thrust_max_norm, float(peak()),
             sigma_min=self.pacer.sigma_min)
+        self.impact = ImpactWatch.of(hover_thrust_norm, envelope.thrust_max_norm)
 
     def start_stream(self, tv: float) -> None:
         """OFF -> IDLE: setpoints (ground idle) stream from the sample at ``tv``."""
@@ -421,18 +391,24 @@ class Tracker:
         countered = bool(getattr(cmd.setpoint, "yaw_countered", False))
         if countered != self._yaw_countered:
             self._yaw_countered = countered
-            r = att.omega_frd[2]
-            step.notes.append(
-                f"yaw running away at t={tv - self.t0:.1f} s ({r:+.1f} rad/s): the heading "
-                f"let go, PX4 asked for its most yaw rate against the spin" if countered else
-                f"yaw back under control at t={tv - self.t0:.1f} s ({r:+.1f} rad/s): "
-                f"the path's heading again")
+            step.notes.append(yaw_note(countered, tv - self.t0, att.omega_frd[2]))
         if self.pacer is not None and self.phase == Phase.TRAJECTORY:
             self._pace(step, cmd, dt, airborne, tv, low)
         if self.streaming:
             self._touchdown_check(sample, step)
             self._contact_check(sample, step, cmd)
+            self._impact_check(sample, step)
         return step
+
+    def _impact_check(self, sample: Sample, step: Step) -> None:
+        """:mod:`ibsmc_offboard.impact` on the path (not its landing), once airborne: a fall
+        onto the ground ends in a controlled landing where the vehicle is, any law."""
+        on_path = self.phase == Phase.TRAJECTORY and step.phase in TRACKING_PHASES
+        why = None if self.impact is None else self.impact.update(
+            sample.time_s - self.t0, sample.position.v_ned[2], on_path and self.seen_airborne)
+        d = None if why is None else self.supervisor.land_here(why, "impact")
+        step.notes.extend([] if why is None else [why])
+        step.decisions.extend([] if d is None else [self._decide(d)])
 
     def _contact_check(self, sample: Sample, step: Step, cmd: Command) -> None:
         """:mod:`ibsmc_offboard.ground_contact`, for the laws sending attitude setpoints."""

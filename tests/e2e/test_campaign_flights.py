@@ -74,3 +74,20 @@ def test_a_touchdown_before_the_plans_end_is_a_landing_not_a_disarm_in_flight() 
     row = cp.fly(draw, "ibsmc")
     assert row["exit_code"] == 0 and row["landed"], row.get("fly_tail", row["reason"])
     assert row["reason"] == "landed and disarmed" and row["lockstep_held"], row
+
+
+@pytest.mark.e2e
+def test_a_fall_onto_the_ground_ends_in_a_landing_there_not_a_climb_back() -> None:
+    """Campaign draw 92 of seed 2021, PX4's P-PID (motor 0 at 80 %, the paper's d2): the
+    d2 spin drops the vehicle onto the ground at 8.8 m/s in its takeoff. It used to climb
+    back and fly the stadium ("landed and disarmed"); now the impact is seen (the
+    estimate's sink stopped within one sample, some 20 times what the rotors can do) and
+    the flight ends in a controlled landing where it lies, landed and disarmed, exit 5,
+    the reason said. The campaign counts it failed either way (the truth's contact)."""
+    draw = cp.make_draws(2021, 93)[92]
+    assert draw.paper_disturbances and draw.motor_eff < 0.85
+    row = cp.fly(draw, "px4")
+    assert row["exit_code"] == 5 and row["landed"], row.get("fly_tail", row["reason"])
+    assert "impact at t=" in row["reason"], row["reason"]
+    assert "landing where it is, not flying on: landed" in row["fly_tail"], row["fly_tail"]
+    assert row["failed"] and row["ground_contact"].endswith(":takeoff"), row

@@ -159,8 +159,8 @@ FLOORS: list[tuple[str, set[str]]] = [
     ("files", {"fileio", "yamlio"}),
     ("wire, plant and laws", {"mavlink", "ulogformat", "model", "control", "trajectory",
                               "params", "flightlog", "estimate", "publish", "failsafe",
-                              "effectiveness", "ground_contact", "identify", "flightcontrol",
-                              "simproc"}),
+                              "effectiveness", "ground_contact", "impact", "identify",
+                              "flightcontrol", "simproc"}),
     ("mission and telemetry", {"mission", "vehicle", "feasibility", "autogains"}),
     ("flights", {"flight", "fleet", "gcs"}),
     ("readers of flights", {"report", "replicate", "replicate_page", "simflight",
@@ -336,8 +336,12 @@ def test_no_module_is_long_without_saying_why() -> None:
     assert bench == []
 
 
+#: the rooms of ``flight/`` the tracker may reach: the laws it calls, and what a step gives
+PURE_FLIGHT_ROOMS = ("ibsmc_offboard.flight.controllers", "ibsmc_offboard.flight.steps")
+
+
 def test_the_tracker_is_pure() -> None:
-    """The flight's core (``flight/tracker.py`` and the controllers it calls) reaches no
+    """The flight's core (``flight/tracker.py``, the controllers it calls, its steps) reaches no
     link, no loader and no room of the flight that runs tasks: it is tested sample by
     sample without a socket (tests/unit/test_tracker.py)."""
     graph = import_graph()
@@ -350,7 +354,7 @@ def test_the_tracker_is_pure() -> None:
         bad = {m for m in reached if m in readers or m in (
             "ibsmc_offboard.mavlink.transport", "ibsmc_offboard.mavlink.codec",
             "ibsmc_offboard.mavlink.commands") or (m.startswith("ibsmc_offboard.flight.")
-                                                   and m != "ibsmc_offboard.flight.controllers")}
+                                                   and m not in PURE_FLIGHT_ROOMS)}
         assert bad == set(), (core, sorted(bad))
         tree = ast.parse(mods[core].read_text())
         stdlib = {a.name.split(".")[0] for n in ast.walk(tree) if isinstance(n, ast.Import)
