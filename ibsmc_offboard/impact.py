@@ -9,16 +9,19 @@ not be asked to take off again.
 
 PX4 says nothing of it over MAVLink: its land detector calls a vehicle landed only at low
 thrust (``MulticopterLandDetector``), which a controller climbing back does not send, and
-sends neither ground contact nor maybe-landed. What the flight does see is the estimate's
-vertical speed, which EKF2 (fusing the accelerometer) and the mock alike stop within one
-position sample at an impact: 8.8 m/s down to 0.02 m/s in 20 ms on campaign draw 92, some
-440 m/s^2 upward. No rotor thrust does that: at ``MPC_THR_MAX`` the rotors give
-``g MPC_THR_MAX / MPC_THR_HOVER`` (PX4's linear thrust model: the hover thrust holds g),
-2 g here, less gravity. So an upward acceleration of the estimate above
-:data:`IMPACT_OF_THRUST` times the rotors' whole acceleration, from a sink of at least
-:data:`IMPACT_SINK_M_S`, is an impact, and the flight ends in a controlled landing where
-the vehicle is (the supervisor's ``land_here``: OFFBOARD kept, a vertical descent onto the
-ground it is already on, then PX4's land detector and the disarm), with the reason said.
+sends neither ground contact nor maybe-landed (:mod:`ibsmc_offboard.ground_contact`). What
+the flight does see is the estimate's vertical speed: the mock's stops within one position
+sample at an impact (8.8 m/s down to 0.02 m/s in 20 ms on campaign draw 92, some 440 m/s^2
+upward); EKF2, which fuses the accelerometer at the IMU's rate, should stop it within a
+sample or two (not checked against a real impact here: a stop spread over more samples
+than the threshold allows is missed, never mistaken). No rotor thrust does that: at
+``MPC_THR_MAX`` the rotors give ``g MPC_THR_MAX / MPC_THR_HOVER`` (PX4's linear thrust
+model: the hover thrust holds g), 2 g here, less gravity. So an upward acceleration of the
+estimate above :data:`IMPACT_OF_THRUST` times the rotors' whole acceleration, from a sink
+of at least :data:`IMPACT_SINK_M_S`, is an impact, and the flight ends in a controlled
+landing where the vehicle is (the supervisor's ``land_here``: OFFBOARD kept, a vertical
+descent onto the ground it is already on, then PX4's land detector and the disarm), with
+the reason said.
 
 Watched only while the flight flies its path after the vehicle was seen airborne (its
 takeoff, track and hold; not its landing, where the vehicle is meant to meet the ground:
