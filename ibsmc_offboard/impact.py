@@ -18,10 +18,10 @@ than the threshold allows is missed, never mistaken). No rotor thrust does that:
 ``MPC_THR_MAX`` the rotors give ``g MPC_THR_MAX / MPC_THR_HOVER`` (PX4's linear thrust
 model: the hover thrust holds g), 2 g here, less gravity. So an upward acceleration of the
 estimate above :data:`IMPACT_OF_THRUST` times the rotors' whole acceleration, from a sink
-of at least :data:`IMPACT_SINK_M_S`, is an impact, and the flight ends in a controlled
-landing where the vehicle is (the supervisor's ``land_here``: OFFBOARD kept, a vertical
-descent onto the ground it is already on, then PX4's land detector and the disarm), with
-the reason said.
+of at least :data:`IMPACT_SINK_M_S` to at most :data:`IMPACT_STOPPED_OF_SINK` of it, is an
+impact, and the flight ends in a controlled landing where the vehicle is (the supervisor's
+``land_here``: OFFBOARD kept, a vertical descent onto the ground it is already on, then
+PX4's land detector and the disarm), with the reason said.
 
 Watched only while the flight flies its path after the vehicle was seen airborne (its
 takeoff, track and hold; not its landing, where the vehicle is meant to meet the ground:
@@ -40,6 +40,8 @@ from dataclasses import dataclass
 IMPACT_SINK_M_S = 1.0
 #: how many times the rotors' whole upward acceleration the stop must exceed
 IMPACT_OF_THRUST = 3.0
+#: the sink left after the stop, at most, as a share of the sink before
+IMPACT_STOPPED_OF_SINK = 0.5
 #: samples further apart than this (s, vehicle time) are not compared
 IMPACT_MAX_GAP_S = 0.1
 
@@ -71,7 +73,9 @@ class ImpactWatch:
         if not 0.0 < dt <= IMPACT_MAX_GAP_S or last[1] < IMPACT_SINK_M_S:
             return None
         stop = (last[1] - vz_down_m_s) / dt
-        if stop <= self.threshold_m_s2:
+        # and the sink is (nearly) gone: at a fast telemetry rate (250 Hz) a blip of the
+        # estimate's noise on a brisk descent may pass the rate, but does not halve it
+        if stop <= self.threshold_m_s2 or vz_down_m_s > IMPACT_STOPPED_OF_SINK * last[1]:
             return None
         return (f"impact at t={t:.1f} s: the vehicle was sinking at {last[1]:.1f} m/s and "
                 f"stopped within {dt * 1e3:.0f} ms ({stop:.0f} m/s^2, "

@@ -42,6 +42,9 @@ def test_a_flights_own_motions_never_trip_it() -> None:
     assert _fly(ImpactWatch.of(0.5, 1.0), [0.7, 0.7, 0.0, 0.0]) == []
     # a slow sink stopped at once (under IMPACT_SINK_M_S)
     assert _fly(ImpactWatch.of(0.5, 1.0), [0.9, 0.0]) == []
+    # a 1.5 m/s descent sampled at 250 Hz with a 0.3 m/s blip of noise: past the rate
+    # (75 m/s^2 over 4 ms), but the sink is not gone
+    assert _fly(ImpactWatch.of(0.5, 1.0), [1.5, 1.5, 1.2, 1.5, 1.5], dt=0.004) == []
     # the same fall while not watched (the landing), and samples too far apart
     assert _fly(ImpactWatch.of(0.5, 1.0), [8.8, 0.0], watching=False) == []
     assert _fly(ImpactWatch.of(0.5, 1.0), [8.8, 0.0], dt=0.5) == []
