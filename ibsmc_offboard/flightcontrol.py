@@ -50,16 +50,6 @@ YAW_COUNTER_LEAD_RAD = math.pi / 2
 MPC_THR_XY_MARG_DEFAULT = 0.3
 
 
-
-def yaw_note(countered: bool, t_s: float, rate_rad_s: float) -> str:
-    """What the flight says when the yaw setpoint begins or stops countering a runaway."""
-    if countered:
-        return (f"yaw running away at t={t_s:.1f} s ({rate_rad_s:+.1f} rad/s): the heading "
-                "let go, PX4 asked for its most yaw rate against the spin")
-    return (f"yaw back under control at t={t_s:.1f} s ({rate_rad_s:+.1f} rad/s): the path's "
-            "heading again")
-
-
 Vec3 = tuple[float, float, float]
 Quat = tuple[float, float, float, float]
 

@@ -38,7 +38,6 @@ from ..failsafe import (
 )
 from ..feasibility import preflight_refusal
 from ..flightcontrol import (
-    MPC_THR_XY_MARG_DEFAULT,
     Envelope,
     IbsmcOffboardController,
 )
@@ -384,14 +383,18 @@ class Preflight:
                     f"{self.plan.peak_speed_m_s:.2f} m/s, {self.plan.peak_accel_m_s2:.2f} m/s^2, "
                     f"{self.plan.peak_tilt_deg:.1f} deg")
 
+    def _param(self, name: str) -> float:
+        """A parameter as read from the vehicle, else PX4's default (``PARAM_DEFAULTS``)."""
+        return float(self.params.get(name, PARAM_DEFAULTS[name]))
+
     def _envelope(self) -> Envelope:
         lim = self.mission.limits
         tilt_deg = min(float(lim.max_tilt_deg), self.params.get("MPC_TILTMAX_AIR", 45.0))
         return Envelope(
             tilt_max_rad=math.radians(tilt_deg),
-            thrust_min_norm=self.params.get("MPC_THR_MIN", 0.12),
-            thrust_max_norm=self.params.get("MPC_THR_MAX", 1.0),
-            thrust_xy_margin_norm=self.params.get("MPC_THR_XY_MARG", MPC_THR_XY_MARG_DEFAULT),
+            thrust_min_norm=self._param("MPC_THR_MIN"),
+            thrust_max_norm=self._param("MPC_THR_MAX"),
+            thrust_xy_margin_norm=self._param("MPC_THR_XY_MARG"),
             speed_max_m_s=float(lim.max_speed_m_s) * 1.5 + 0.5,
             accel_max_m_s2=max(10.0, 2.0 * float(lim.max_accel_m_s2)),
             geofence_radius_m=float(lim.geofence_radius_m),

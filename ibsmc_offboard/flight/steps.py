@@ -47,3 +47,13 @@ class Step:
     admission: Admission | None = None
     #: the control ran on this sample (its command, or its refusal, is in the step)
     controlled: bool = False
+
+
+def yaw_note(countered: bool, t_s: float, rate_rad_s: float) -> str:
+    """What the flight says when the IB-SMC's yaw setpoint begins or stops countering a
+    runaway (:data:`ibsmc_offboard.flightcontrol.YAW_RUNAWAY_RAD_S`)."""
+    if countered:
+        return (f"yaw running away at t={t_s:.1f} s ({rate_rad_s:+.1f} rad/s): the heading "
+                "let go, PX4 asked for its most yaw rate against the spin")
+    return (f"yaw back under control at t={t_s:.1f} s ({rate_rad_s:+.1f} rad/s): the path's "
+            "heading again")

@@ -34,7 +34,7 @@ from typing import Any
 from ..effectiveness import EffectivenessWatch, HoverThrustWatch
 from ..estimate import EstimateGuard, GuardResult
 from ..failsafe import EXIT_ABORTED, EXIT_LINK, Action, Decision, Supervisor, VehicleView
-from ..flightcontrol import AttitudeSetpoint, Envelope, yaw_note
+from ..flightcontrol import AttitudeSetpoint, Envelope
 from ..frames import wrap_pi
 from ..ground_contact import GroundContact
 from ..impact import ImpactWatch
@@ -50,7 +50,7 @@ from ..vehicle import (
     PositionSample,
 )
 from .controllers import SETPOINT_COLUMNS, Command, ControlInput, Controller, Reference
-from .steps import Admission, Step
+from .steps import Admission, Step, yaw_note
 
 Vec3 = tuple[float, float, float]
 #: the phases of the log whose rows are tracking (the tracking-error rule, waypoints)
