@@ -39,7 +39,7 @@ returns the row.
 Nothing here is tuned toward a result: the ranges above are fixed before any run, and the
 table reports what the flights did.
 
-Size: about 690 lines, one subject: the campaign end to end (the draws, one flight of a
+Size: about 700 lines, one subject: the campaign end to end (the draws, one flight of a
 draw, the table, CSV and CDF, and the Dask path), kept in one file so a study's rules can
 be read in one place; the flight itself is :mod:`ibsmc_offboard.simflight`'s, the
 statistics (percentiles, pairs, the bootstrap, the summary) :mod:`bench.campaign_stats`',
