@@ -16,18 +16,20 @@ upward); EKF2, which fuses the accelerometer at the IMU's rate, should stop it w
 sample or two (not checked against a real impact here: a stop spread over more samples
 than the threshold allows is missed, never mistaken). No rotor thrust does that: at
 ``MPC_THR_MAX`` the rotors give ``g MPC_THR_MAX / MPC_THR_HOVER`` (PX4's linear thrust
-model: the hover thrust holds g), 2 g here, less gravity. So an upward acceleration of the
-estimate above :data:`IMPACT_OF_THRUST` times the rotors' whole acceleration, from a sink
-of at least :data:`IMPACT_SINK_M_S` to at most :data:`IMPACT_STOPPED_OF_SINK` of it, is an
-impact, and the flight ends in a controlled landing where the vehicle is (the supervisor's
+model, PositionControl::_accelerationControl: "hover thrust produces standard gravity"), 2
+g here, less gravity. So an upward acceleration of the estimate above
+:data:`IMPACT_OF_THRUST` times the rotors' whole acceleration, from a sink of at least
+:data:`IMPACT_SINK_M_S` to at most :data:`IMPACT_STOPPED_OF_SINK` of it, is an impact, and
+the flight ends in a controlled landing where the vehicle is (the supervisor's
 ``land_here``: OFFBOARD kept, a vertical descent onto the ground it is already on, then
 PX4's land detector and the disarm), with the reason said.
 
 Watched only while the flight flies its path after the vehicle was seen airborne (its
-takeoff, track and hold; not its landing, where the vehicle is meant to meet the ground:
-a touchdown at ``MPC_LAND_SPEED`` 0.7 m/s stops at some 35 m/s^2). An estimator reset is a
-position step, re-based by :mod:`ibsmc_offboard.estimate`; a velocity step of this size
-in the air would be one too, and a landing is then the safe answer as well.
+takeoff, track and hold; not its landing, where the vehicle is meant to meet the ground: a
+touchdown at ``MPC_LAND_SPEED``, 0.7 m/s by default in
+multicopter_position_control_params.c, stops at some 35 m/s^2). An estimator reset is a
+position step, re-based by :mod:`ibsmc_offboard.estimate`; a velocity step of this size in
+the air would be one too, and a landing is then the safe answer as well.
 
 Pure: the caller passes the vehicle time and the estimate's vertical speed.
 """
