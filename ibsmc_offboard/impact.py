@@ -27,9 +27,10 @@ PX4's land detector and the disarm), with the reason said.
 Watched only while the flight flies its path after the vehicle was seen airborne (its
 takeoff, track and hold; not its landing, where the vehicle is meant to meet the ground: a
 touchdown at ``MPC_LAND_SPEED``, 0.7 m/s by default in
-multicopter_position_control_params.c, stops at some 35 m/s^2). An estimator reset is a
-position step, re-based by :mod:`ibsmc_offboard.estimate`; a velocity step of this size in
-the air would be one too, and a landing is then the safe answer as well.
+multicopter_position_control_params.c, stopped in one 20 ms sample, would be 35 m/s^2). An
+estimator reset is a position step, re-based by :mod:`ibsmc_offboard.estimate`; a velocity
+step of this size in the air would be one too, and a landing is then the safe answer as
+well.
 
 Pure: the caller passes the vehicle time and the estimate's vertical speed.
 """
